@@ -1,0 +1,90 @@
+"""hcipy's ``InfiniteAtmosphericLayer`` behind the :class:`PhaseScreens` interface.
+
+A reference for benchmarks and fidelity comparisons, not for results: the layer lives on a
+pixel grid (the phase-point pitch divided by ``oversampling``) and moves by an order-5 spline
+sub-pixel shift, which has almost no temporal power above v / (2 pixel). At the 0.5 m pitch it
+has only about 0.3 of the true D(2 ms) (physics.md); `benchmarks/bench_screens.py` measures it.
+The velocity is set every frame and the layer evolved by dt, so the displacement is the
+rectangle-rule sum of the speeds.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from ..seeding import realisation_keys, seed_sequence
+
+__all__ = ["HcipyScreens"]
+
+
+class HcipyScreens:
+    """R hcipy infinite layers, one per realisation, sampled at the phase points.
+
+    Parameters are those of :class:`~mcengine.turbulence.PhaseScreens` plus ``oversampling``
+    (hcipy pixels per phase-point pitch). ``duration``, ``max_speed`` and ``resolution`` are
+    accepted for interface compatibility; the layer is endless. Only point sampling.
+    """
+
+    def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
+                 wind_direction=0.0, dtype=torch.float64, device="cpu", duration=None,
+                 max_speed=None, sampling="point", resolution=None, oversampling=1,
+                 backend="hcipy"):
+        import hcipy
+
+        if sampling != "point":
+            raise ValueError("sampling: the hcipy backend supports only 'point'")
+        self.n, self.pitch, self.r0, self.L0, self.dt = int(n), float(pitch), float(r0), float(L0), float(dt)
+        self.realisations = int(realisations)
+        self.keys = realisation_keys(seed, self.realisations)
+        self.oversampling = int(oversampling)
+        self.dtype, self.device = dtype, torch.device(device)
+        self._direction = np.array([math.cos(math.radians(wind_direction)),
+                                    math.sin(math.radians(wind_direction))])
+        npix = self.n * self.oversampling
+        grid = hcipy.make_pupil_grid(npix, self.n * self.pitch)
+        wavelength = 500e-9  # any: Cn² and phase_for use the same one
+        cn2 = hcipy.Cn_squared_from_fried_parameter(self.r0, wavelength)
+        self._wavelength = wavelength
+        self._layers = [
+            hcipy.InfiniteAtmosphericLayer(grid, cn2, self.L0, velocity=0.0,
+                                           seed=np.random.default_rng(seed_sequence(*k, stream="screen")))
+            for k in self.keys]
+        o = self.oversampling
+        # pixel centres nearest the phase points (the point grid is centred like the pixels)
+        self._take = np.arange(self.n) * o + o // 2
+        self.reset()
+
+    def reset(self):
+        for layer in self._layers:
+            layer.reset()
+        self.frame = 0
+        self.displacement = torch.zeros(self.realisations, dtype=torch.float64)
+
+    @property
+    def time(self) -> float:
+        return self.frame * self.dt
+
+    def steps(self, wind_speed):
+        """Advance k frames: wind_speed Tensor (R, k) m/s -> Tensor (R, k, n, n) rad."""
+        v = np.asarray(torch.as_tensor(wind_speed, dtype=torch.float64).cpu())
+        R, k = v.shape
+        npix = self.n * self.oversampling
+        out = np.empty((R, k, self.n, self.n))
+        for j in range(k):
+            t = (self.frame + j) * self.dt
+            for r, layer in enumerate(self._layers):
+                if self.frame + j > 0:
+                    layer.velocity = v[r, j] * self._direction
+                    layer.evolve_until(t)
+                ph = np.asarray(layer.phase_for(self._wavelength)).reshape(npix, npix)
+                out[r, j] = ph[np.ix_(self._take, self._take)]
+            if self.frame + j > 0:
+                self.displacement += torch.as_tensor(v[:, j] * self.dt)
+        self.frame += k
+        return torch.as_tensor(out, dtype=self.dtype, device=self.device)
+
+    def step(self, wind_speed):
+        """Advance one frame: wind_speed Tensor (R,) -> Tensor (R, n, n)."""
+        return self.steps(torch.as_tensor(wind_speed, dtype=torch.float64).reshape(-1, 1))[:, 0]

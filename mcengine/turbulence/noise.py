@@ -1,0 +1,88 @@
+"""Measurement noise: white Gaussian per point, frame and realisation, from its own stream."""
+from __future__ import annotations
+
+from typing import Mapping
+
+import torch
+
+from ..errors import InputError
+from ..seeding import realisation_keys, torch_generator
+from .von_karman import von_karman_variance
+
+__all__ = ["MeasurementNoise", "noise_rms", "noise_reference_variance"]
+
+
+def noise_reference_variance(reference: str, r0: float, L0: float, grid) -> float:
+    """The variance the noise ratio multiplies, rad².
+
+    ``'point'`` is C(0), the phase variance at a point; ``'pupil'`` the expected
+    piston-removed variance over the grid's valid points (:meth:`PhaseGrid.pupil_variance`).
+    The paper's "50 times smaller than the full wavefront phase variance" fits either
+    (physics.md), so every dataset records which one was used.
+    """
+    if reference == "point":
+        return von_karman_variance(r0, L0)
+    if reference == "pupil":
+        return grid.pupil_variance(r0, L0)
+    raise InputError(f"system.noise_reference: expected one of point, pupil, got {reference!r}")
+
+
+def noise_rms(system: Mapping, r0: float, L0: float, grid) -> float:
+    """Per-point noise RMS in rad for a validated ``system`` section.
+
+    Parameters
+    ----------
+    system : Mapping
+        Keys ``noise_rms`` (absolute, rad, wins when set), ``noise_ratio`` and
+        ``noise_reference``.
+    r0, L0 : float
+        Fried parameter at the sensing wavelength and outer scale, metres.
+    grid : PhaseGrid
+        Needed for the ``'pupil'`` reference.
+    """
+    if system.get("noise_rms") is not None:
+        return float(system["noise_rms"])
+    ref = noise_reference_variance(system.get("noise_reference", "point"), r0, L0, grid)
+    return float((system["noise_ratio"] * ref) ** 0.5)
+
+
+class MeasurementNoise:
+    """White Gaussian measurement noise, each realisation from its own seeded generator.
+
+    Parameters
+    ----------
+    shape : tuple of int
+        Shape of one frame, e.g. (n, n).
+    rms : float
+        Standard deviation in rad.
+    keys : int or sequence of tuple
+        Realisation keys as for :class:`PhaseScreens` (stream ``'noise'``).
+    dtype, device : torch dtype and device of the samples.
+
+    Notes
+    -----
+    The per-realisation loop is over RNG draws only, each a whole block of frames: it is what
+    makes realisation r's noise independent of how many realisations share the batch.
+    """
+
+    def __init__(self, shape, rms, keys, dtype=torch.float64, device="cpu", realisations=None):
+        self.shape = tuple(int(s) for s in shape)
+        self.rms = float(rms)
+        if not self.rms >= 0:
+            raise ValueError(f"rms: expected a non-negative noise RMS in rad, got {rms!r}")
+        if realisations is None:
+            realisations = 1 if isinstance(keys, int) else len(keys)
+        self.keys = realisation_keys(keys, realisations)
+        self.dtype, self.device = dtype, torch.device(device)
+        self._gens = [torch_generator(*k, stream="noise") for k in self.keys]
+
+    @property
+    def realisations(self) -> int:
+        return len(self.keys)
+
+    def sample(self, k: int = 1):
+        """The next k frames of noise, Tensor (R, k, *shape) in rad."""
+        out = torch.empty((len(self._gens), k, *self.shape), dtype=torch.float64)
+        for r, g in enumerate(self._gens):
+            out[r] = torch.randn((k, *self.shape), generator=g, dtype=torch.float64)
+        return (out * self.rms).to(device=self.device, dtype=self.dtype)

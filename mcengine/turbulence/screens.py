@@ -1,0 +1,330 @@
+"""Batched frozen-flow von Kármán phase screens whose wind speed changes every frame.
+
+Method, and why it is exact enough
+----------------------------------
+Frozen flow means φ(x, t) = φ0(x − s(t) ê): the phase points only ever see φ0 on lines along
+the wind ê through their positions. With the wind along a grid axis those lines are the grid's
+rows (or columns), spaced by the pitch Δ. So each realisation draws one *strip*: φ0 sampled on a
+lattice that is **fine along the wind** (step ``resolution`` h, 1 mm by default) and **at the
+pitch across it**, long enough for the whole run. A frame is a gather from the strip at the
+lattice step nearest to the travelled distance s(t) — a whole-step shift, with no interpolation
+that would remove small-scale power (physics.md: the pitfall that decides the paper's
+conclusions). The displacement error is at most h/2 = 0.5 mm, exactly the same for every point.
+
+The strip is a Gaussian random field with the **exact point-sampled statistics of the lattice**:
+its spectrum is the von Kármán W(κ) folded (aliased) over the lattice's frequency period,
+``S(ku, kc) = Σ_p Σ_q W(ku + p/h, kc + q/Δ)``. Across the wind the fold sum runs over |q| ≤ 8
+with the rest added in closed form (an incomplete-beta integral of the κ^(-11/3) tail); along
+the wind the p ≠ 0 terms (κ ≥ 500 m⁻¹ for h = 1 mm) are added in the continuum limit. By the
+Poisson summation formula a periodic field with this spectrum sampled on the discrete
+frequencies has covariance Σ_n C(r + n L) on the lattice, i.e. the exact C(r) plus wrapped
+copies; the strip is made longer than the run plus 2 L0 along the wind and wider than the grid
+plus 2 L0 across it, so the wrapped copies add less than 1e-5 C(0) at any separation used.
+``sampling='subaperture'`` multiplies W by the squared transfer function of the 0.5 m box,
+sinc²(Δ kx) sinc²(Δ ky), before folding: box averages of a frozen field are again a frozen
+field, so the same construction is exact for them.
+
+Time-varying wind: the strip never moves by itself; frame k sits at the travelled distance
+s_k = Σ_{j<k} (v_j + v_{j+1}) dt / 2, the integral of the linearly interpolated speed (the
+paper interpolates measured speeds linearly to the loop rate). A run longer than the strip
+raises an error rather than wrapping; the strip is sized from ``duration`` and ``max_speed``.
+
+Memory: the strip of R realisations is R · n · (duration · max_speed + n Δ + 2 L0) / h float32
+values: R = 10, n = 74, 30 s at up to 25 m/s, L0 = 24 m is 2.5 GB (float32 is ample: its rounding
+error, 1e-7 of the phase, is far below D at one lattice step). Generation costs one FFT of the
+strip per realisation; frames are then a gather, a few microseconds per realisation-frame.
+
+The strip covers wind directions that are multiples of 90°; other angles would need tracks
+that are not on a lattice and are rejected with a clear error.
+"""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+import torch
+from scipy import special
+
+from ..seeding import realisation_keys, torch_generator
+from .von_karman import von_karman_psd_constant
+
+__all__ = ["PhaseScreens", "folded_spectrum", "strip_shape"]
+
+_FOLDS = 8  # explicit cross-wind fold terms each side; the rest is a closed-form tail
+
+
+def _tail(a2, u0, p=11.0 / 6.0):
+    """∫_{u0}^{∞} (a² + u²)^(-p) du for u0 >= 0, elementwise."""
+    a = np.sqrt(a2)
+    x = a2 / (a2 + u0 ** 2)
+    return 0.5 * a ** (1.0 - 2.0 * p) * special.beta(0.5, p - 0.5) * special.betainc(p - 0.5, 0.5, x)
+
+
+def folded_spectrum(ku, kc, r0, L0, h, pitch, sampling="point"):
+    """Lattice power spectrum of φ0 sampled at (h along, Δ across) the wind.
+
+    Parameters
+    ----------
+    ku : ndarray (U,)
+        Along-wind frequencies in cycles/m, within the lattice period (|ku| <= 1/(2h)).
+    kc : ndarray (C,)
+        Cross-wind frequencies in cycles/m (|kc| <= 1/(2Δ)).
+    r0, L0 : float
+        Fried parameter (at the phase's wavelength) and outer scale, metres.
+    h, pitch : float
+        Lattice steps along and across the wind, metres.
+    sampling : {'point', 'subaperture'}
+        Point samples, or box averages over pitch × pitch.
+
+    Returns
+    -------
+    ndarray (C, U)
+        S(ku, kc) in rad² m²; its integral over one lattice period of frequencies is C(0).
+    """
+    A = von_karman_psd_constant * r0 ** (-5.0 / 3.0)
+    KU, KC = np.meshgrid(ku, kc)  # (C, U)
+    inv = L0 ** -2.0
+    S = np.zeros_like(KU)
+    box = sampling == "subaperture"
+    folds = 3 * _FOLDS if box else _FOLDS
+    for q in range(-folds, folds + 1):
+        ky = KC + q / pitch
+        term = (KU ** 2 + ky ** 2 + inv) ** (-11.0 / 6.0)
+        if box:
+            term = term * np.sinc(pitch * KU) ** 2 * np.sinc(pitch * ky) ** 2
+        S += term
+    if not box:
+        a2 = KU ** 2 + inv
+        # Σ_{q>Q} f(q) ≈ ∫_{Q+1/2}^∞ f dq (midpoint rule; f ∝ q^(-11/3) is smooth there).
+        S += (_tail(a2, np.abs(KC + (folds + 0.5) / pitch))
+              + _tail(a2, np.abs(KC - (folds + 0.5) / pitch))) * pitch
+        # Along-wind aliases at |ku + p/h| >= 1/(2h): W is flat across one cross-wind period
+        # there, so their fold over q is pitch times the full ky integral.
+        full = special.beta(0.5, 4.0 / 3.0) * pitch  # ∫ (a² + u²)^(-11/6) du = a^(-8/3) B(1/2, 4/3)
+        for p in (-2, -1, 1, 2):
+            S += full * ((KU + p / h) ** 2 + inv) ** (-4.0 / 3.0)
+    return A * S
+
+
+def _fast_len(n):
+    """Smallest 2^a 3^b 5^c >= n (FFT-friendly)."""
+    best = 1 << max(0, int(n - 1).bit_length())
+    f5 = 1
+    while f5 < best:
+        f35 = f5
+        while f35 < best:
+            f = f35
+            while f < n:
+                f *= 2
+            best = min(best, f)
+            f35 *= 3
+        f5 *= 5
+    return best
+
+
+def strip_shape(n, pitch, L0, resolution, duration, max_speed):
+    """Lattice sizes of a strip: (cross rows C, along steps U, steps per pitch m, start offset).
+
+    The strip is periodic over C · pitch across and U · h along the wind; both exceed what the
+    grid sees by 2 L0 so wrapped covariance copies are negligible (module docstring).
+    """
+    m = max(1, int(round(pitch / resolution)))
+    h = pitch / m
+    margin = max(2.0 * L0, 8.0 * pitch)
+    C = _fast_len(int(math.ceil(n + margin / pitch)))
+    start = int(math.ceil(duration * max_speed / h)) + 2
+    U = _fast_len(int(math.ceil(start + (n - 1) * m + 1 + margin / h)))
+    return C, U, m, start
+
+
+@lru_cache(maxsize=2)
+def _amplitude(C, U, h, pitch, r0, L0, sampling):
+    """sqrt(S Δku Δkc) on the rfft half plane, float32 Tensor (C, U//2 + 1); cached per geometry."""
+    ku = np.fft.rfftfreq(U, d=h)
+    kc = np.fft.fftfreq(C, d=pitch)
+    amp = np.empty((C, ku.size), dtype=np.float32)
+    chunk = max(1, 2_000_000 // C)
+    for lo in range(0, ku.size, chunk):  # bounded temporaries for long strips
+        s = folded_spectrum(ku[lo:lo + chunk], kc, r0, L0, h, pitch, sampling)
+        amp[:, lo:lo + chunk] = np.sqrt(s / (U * h * C * pitch))
+    # irfft keeps only the real part of the ku = 0 (and Nyquist) bins: give it all the power.
+    amp[:, 0] *= math.sqrt(2.0)
+    if U % 2 == 0:
+        amp[:, -1] *= math.sqrt(2.0)
+    return torch.from_numpy(amp)
+
+
+class PhaseScreens:
+    """R independent time-variant frozen-flow phase screens at an n × n phase-point grid.
+
+    Parameters
+    ----------
+    n : int
+        Phase points across (74).
+    pitch : float
+        Point spacing in metres (0.5).
+    r0 : float
+        Fried parameter in metres at the wavefront-sensor wavelength (0.769 m at 2.2 µm).
+    L0 : float
+        Outer scale in metres.
+    dt : float
+        Frame interval in seconds (1e-3).
+    realisations : int
+        R, the number of independent screens.
+    seed : int or sequence of tuple
+        An int (realisation r uses key (seed, r)) or one key per realisation, e.g.
+        (experiment seed, case, realisation). A realisation's frames depend only on its key.
+    wind_direction : float
+        Direction the screen moves to, in degrees from +x (axis 1, columns) towards +y
+        (axis 0, rows); a multiple of 90.
+    dtype : torch.dtype
+        Output dtype.
+    device : str or torch.device
+        Where frames are produced.
+    duration : float
+        Longest run in seconds; with ``max_speed`` it sizes the strip (default 10 s).
+    max_speed : float
+        Highest wind speed in m/s the run may use (default 25 m/s).
+    sampling : {'point', 'subaperture'}
+        Point samples or subaperture averages.
+    backend : {'torch', 'hcipy'}
+        ``'hcipy'`` returns :class:`~mcengine.turbulence.hcipy_backend.HcipyScreens`, hcipy's
+        infinite layer behind this interface (a reference; less faithful on this grid).
+    resolution : float
+        Along-wind lattice step in metres (1 mm); rounded so that pitch / resolution is whole.
+
+    Examples
+    --------
+    >>> screens = PhaseScreens(n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=8,
+    ...                        seed=0, wind_direction=0.0, dtype=torch.float64)  # doctest: +SKIP
+    >>> phi = screens.step(torch.full((8,), 12.0))  # Tensor (8, 74, 74), rad  # doctest: +SKIP
+    """
+
+    def __new__(cls, *args, backend="torch", **kwargs):
+        if backend == "hcipy":
+            from .hcipy_backend import HcipyScreens
+
+            return HcipyScreens(*args, **kwargs)
+        if backend != "torch":
+            raise ValueError(f"backend: expected one of torch, hcipy, got {backend!r}")
+        return super().__new__(cls)
+
+    def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
+                 wind_direction=0.0, dtype=torch.float64, device="cpu", duration=10.0,
+                 max_speed=25.0, sampling="point", backend="torch", resolution=1e-3):
+        for name, value in (("pitch", pitch), ("r0", r0), ("L0", L0), ("dt", dt),
+                            ("duration", duration), ("max_speed", max_speed),
+                            ("resolution", resolution)):
+            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+                raise ValueError(f"{name}: expected a positive number, got {value!r}")
+        q = wind_direction / 90.0
+        if not math.isclose(q, round(q), abs_tol=1e-9):
+            raise ValueError(f"wind_direction: expected a multiple of 90 degrees, got {wind_direction!r}")
+        if sampling not in ("point", "subaperture"):
+            raise ValueError(f"sampling: expected one of point, subaperture, got {sampling!r}")
+        self.n, self.pitch, self.r0, self.L0, self.dt = int(n), float(pitch), float(r0), float(L0), float(dt)
+        self.realisations = int(realisations)
+        self.keys = realisation_keys(seed, self.realisations)
+        self.wind_direction = float(wind_direction)
+        self._quadrant = int(round(q)) % 4
+        self.dtype, self.device = dtype, torch.device(device)
+        self.duration, self.max_speed, self.sampling = float(duration), float(max_speed), sampling
+        C, U, m, start = strip_shape(self.n, self.pitch, self.L0, resolution, self.duration,
+                                     self.max_speed)
+        self._C, self._U, self._m, self._start = C, U, m, start
+        self.resolution = self.pitch / m
+        self._strip = torch.empty((self.realisations, self.n, start + (self.n - 1) * m + 1),
+                                  dtype=torch.float32)
+        amp = _amplitude(C, U, self.resolution, self.pitch, self.r0, self.L0, sampling)
+        for r, key in enumerate(self.keys):
+            self._strip[r] = self._draw(amp, key)
+        self._strip = self._strip.to(self.device)
+        self._base = torch.arange(self.n, device=self.device) * m + start
+        self.reset()
+
+    def _draw(self, amp, key):
+        """One realisation's strip rows (n, used length) from its own generator."""
+        g = torch_generator(*key, stream="screen")
+        noise = torch.randn(amp.shape, generator=g, dtype=torch.complex64)
+        field = torch.fft.irfft2(noise * amp, s=(self._C, self._U), norm="forward")
+        return field[: self.n, : self._strip.shape[-1]]
+
+    def reset(self):
+        """Return every realisation to its starting position (frame 0, s = 0)."""
+        self.frame = 0
+        self.displacement = torch.zeros(self.realisations, dtype=torch.float64, device=self.device)
+        self._last_speed = None
+
+    @property
+    def time(self) -> float:
+        """Time of the next frame, seconds."""
+        return self.frame * self.dt
+
+    def steps(self, wind_speed):
+        """Advance k frames.
+
+        Parameters
+        ----------
+        wind_speed : Tensor (R, k)
+            Speed in m/s for each realisation and frame (>= 0).
+
+        Returns
+        -------
+        Tensor (R, k, n, n)
+            Phase in rad at the phase points, frames t..t+k-1.
+        """
+        v = torch.as_tensor(wind_speed, dtype=torch.float64, device=self.device)
+        if v.ndim != 2 or v.shape[0] != self.realisations:
+            raise ValueError(f"wind_speed: expected a Tensor (R={self.realisations}, k), "
+                             f"got shape {tuple(v.shape)}")
+        if torch.any(v < 0) or not torch.all(torch.isfinite(v)):
+            raise ValueError("wind_speed: expected finite speeds >= 0 m/s")
+        prev = v[:, :1] if self._last_speed is None else self._last_speed[:, None]
+        both = torch.cat([prev, v], dim=1)
+        increments = 0.5 * (both[:, 1:] + both[:, :-1]) * self.dt
+        if self._last_speed is None:
+            increments[:, 0] = 0.0  # frame 0 is at s = 0
+        s = self.displacement[:, None] + torch.cumsum(increments, dim=1)  # (R, k)
+        steps = torch.round(s / self.resolution).to(torch.long)
+        if int(steps.max()) > self._start:
+            raise RuntimeError(
+                f"PhaseScreens: the run travelled {float(s.max()):.2f} m, beyond the strip's "
+                f"{self._start * self.resolution:.2f} m (duration {self.duration} s x max_speed "
+                f"{self.max_speed} m/s); create the screens with a larger duration or max_speed")
+        self.displacement = s[:, -1].clone()
+        self._last_speed = v[:, -1].clone()
+        self.frame += v.shape[1]
+        R, k, n = self.realisations, v.shape[1], self.n
+        idx = self._base[None, None, :] - steps[:, :, None]  # (R, k, n) along-wind index
+        idx = idx[:, None, :, :].expand(R, n, k, n).reshape(R, n, k * n)
+        rows = torch.gather(self._strip, 2, idx).reshape(R, n, k, n).permute(0, 2, 1, 3)
+        return self._orient(rows).to(self.dtype)
+
+    def _orient(self, a):
+        """Map wind-frame frames (R, k, cross, along) to grid axes (rows, columns)."""
+        if self._quadrant == 0:
+            out = a
+        elif self._quadrant == 1:      # towards +y: along the rows axis
+            out = a.transpose(-1, -2)
+        elif self._quadrant == 2:      # towards -x
+            out = a.flip(-1)
+        else:                          # towards -y
+            out = a.transpose(-1, -2).flip(-2)
+        return out.contiguous()
+
+    def step(self, wind_speed):
+        """Advance one frame.
+
+        Parameters
+        ----------
+        wind_speed : Tensor (R,)
+            Speed in m/s for this frame.
+
+        Returns
+        -------
+        Tensor (R, n, n)
+            Phase in rad.
+        """
+        v = torch.as_tensor(wind_speed, dtype=torch.float64, device=self.device).reshape(-1, 1)
+        return self.steps(v)[:, 0]
