@@ -199,6 +199,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "separation": _nonneg("a non-negative gap between sections in seconds", 600.0),
         "file": Field("str", None, "a path to a CSV or netCDF wind file", nullable=True),
         "filter": Field("bool", True, "true or false"),
+        # Night length for model 'night' (sections are cut from it; see mcengine.wind.series).
+        "hours": _pos("a positive night length in hours", 8.0),
+        # Butterworth low-pass for measured files (removes the anemometer's 20 Hz artefact).
+        "filter_cutoff": _pos("a positive cut-off frequency in Hz", 10.0),
+        "filter_order": Field("int", 4, "a filter order between 1 and 12", low=1, high=12),
     },
     "ensemble": {
         "realisations": Field("int", 6, "a positive integer", low=1),

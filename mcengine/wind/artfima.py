@@ -1,0 +1,633 @@
+"""The ARTFIMA(p, d, λ, q) wind-speed model of the paper's Eq. 3.
+
+Conventions follow the R package ``artfima`` (McLeod, Meerschaert & Sabzikar), Box–Jenkins
+minus signs::
+
+    φ(B) (1 − e^(−λ) B)^d X_t = θ(B) ε_t,   φ(z) = 1 − Σ φ_j z^j,  θ(z) = 1 − Σ θ_j z^j,
+    Var ε_t = σ².
+
+With z = e^(−ik) the spectral shape is Φ(k) = |θ(z)|² / |φ(z)|² · |1 − e^(−λ−ik)|^(−2d) and the
+spectral density on [−π, π] is σ²/(2π) Φ(k); the one-sided PSD in physical units is
+S(f) = (2σ²/fs) Φ(2πf/fs), which integrates over [0, fs/2] to γ(0).
+
+The known flaws of the R package are deliberately not copied (see
+``shared/reference/physics.md``): no 0.99 cap on e^(−2λ), no truncation of the autocovariance
+at 2·max(128, maxlag) lags, and the simulator scales by σ, not σ².
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Sequence
+
+import numpy as np
+from scipy import optimize, signal, special
+
+__all__ = ["ARTFIMA", "PAPER_PARAMETERS", "EmbeddingError", "tempered_acvf", "arma_acvf",
+           "whittle_periodogram"]
+
+#: The paper's Eq. 3 fit (Mauna Kea ground-layer wind speed, fs = 20 Hz).
+PAPER_PARAMETERS = dict(phi=(0.999,), theta=(1.0047,), d=0.91, lam=0.016, sigma2=1.0, fs=20.0)
+
+#: Relative size below which a neglected autocovariance tail is considered exactly zero.
+_TAIL_TOL = 1e-20
+#: The largest circulant embedding tried before giving up (samples).
+_MAX_EMBED = 1 << 24
+#: Negative circulant eigenvalues smaller than this times the largest are rounding and are
+#: set to zero (their effect on any covariance is below this relative size).
+_EIG_TOL = 1e-10
+
+
+class EmbeddingError(ValueError):
+    """The circulant embedding is not non-negative up to the largest size tried."""
+
+
+def _poly(coefs, z):
+    """1 − Σ c_j z^j for an array of complex z."""
+    out = np.ones_like(z)
+    zp = np.ones_like(z)
+    for c in coefs:
+        zp = zp * z
+        out = out - c * zp
+    return out
+
+
+def _root_radius(coefs) -> float:
+    """Largest |1/root| of 1 − Σ c_j z^j (the decay rate of the matching recursion); 0 if none."""
+    coefs = np.asarray(coefs, float)
+    if coefs.size == 0 or not np.any(coefs):
+        return 0.0
+    # z^p − Σ c_j z^(p−j): its roots are the inverse roots of 1 − Σ c_j z^j
+    return float(np.max(np.abs(np.roots(np.r_[1.0, -coefs]))))
+
+
+def tempered_acvf(d: float, lam: float, maxlag: int, sigma2: float = 1.0) -> np.ndarray:
+    """Exact autocovariance of the tempered fractional part (1 − e^(−λ)B)^(−d) ε.
+
+    γ(k) = σ² e^(−λk) Γ(d+k) / (Γ(d) k!) · ₂F₁(d, d+k; k+1; e^(−2λ)), with no cap on e^(−2λ).
+
+    Parameters
+    ----------
+    d, lam : float
+        Fractional order and tempering (λ > 0; λ = 0 only for d < 1/2, where it is ARFIMA).
+    maxlag : int
+        Last lag.
+    sigma2 : float
+        Innovation variance σ².
+
+    Returns
+    -------
+    gamma : ndarray (maxlag + 1,)
+    """
+    k = np.arange(maxlag + 1, dtype=float)
+    if lam == 0.0:
+        if d >= 0.5:
+            raise ValueError(f"lam: expected > 0 for d >= 0.5 (non-stationary), got {lam}")
+        # ARFIMA(0, d, 0): γ(0) = Γ(1−2d)/Γ(1−d)², γ(k+1) = γ(k)(k+d)/(k+1−d)
+        g0 = math.exp(special.gammaln(1 - 2 * d) - 2 * special.gammaln(1 - d))
+        ratio = np.r_[1.0, np.cumprod((k[:-1] + d) / (k[:-1] + 1 - d))]
+        return sigma2 * g0 * ratio
+    # Γ(d+k)/(Γ(d) k!) by the stable product ∏ (j−1+d)/j, valid for negative d too
+    coef = np.r_[1.0, np.cumprod((k[1:] - 1 + d) / k[1:])]
+    # the product underflows long after e^(−λk) has; combine in logs where it is tiny
+    with np.errstate(under="ignore", divide="ignore"):
+        hyp = special.hyp2f1(d, d + k, k + 1, math.exp(-2 * lam))
+        out = sigma2 * coef * np.exp(-lam * k) * hyp
+    return np.where(np.isfinite(out), out, 0.0)
+
+
+def arma_acvf(phi: Sequence[float], theta: Sequence[float], maxlag: int) -> np.ndarray:
+    """Exact autocovariance of the ARMA(p, q) part with unit innovation variance.
+
+    Solves the p + 1 linear equations for γ(0..p) (Brockwell & Davis, method 2) and continues
+    with the exact recursion γ(k) = Σ φ_j γ(k−j) + Σ_{j≥k} c_j ψ_(j−k), c_0 = 1, c_j = −θ_j.
+
+    Returns
+    -------
+    gamma : ndarray (maxlag + 1,)
+    """
+    phi = np.asarray(phi, float)
+    c = np.r_[1.0, -np.asarray(theta, float)]
+    p, q = phi.size, c.size - 1
+    if _root_radius(phi) >= 1.0:
+        raise ValueError(f"phi: expected a stationary AR polynomial (roots outside the unit "
+                         f"circle), got {tuple(phi)}")
+    psi = np.zeros(q + 1)
+    for j in range(q + 1):
+        psi[j] = c[j] + sum(phi[i - 1] * psi[j - i] for i in range(1, min(j, p) + 1))
+    rhs_full = np.array([sum(c[j] * psi[j - k] for j in range(k, q + 1)) for k in range(q + 1)])
+    n = max(p, q) + 1
+    rhs = np.zeros(n)
+    rhs[:min(n, q + 1)] = rhs_full[:min(n, q + 1)]
+    # equations for k = 0..n−1 in unknowns γ(0..n−1)
+    a = np.eye(n)
+    for k in range(n):
+        for j in range(1, p + 1):
+            a[k, abs(k - j)] -= phi[j - 1]
+    g = np.zeros(max(maxlag + 1, n))
+    g[:n] = np.linalg.solve(a, rhs)
+    for k in range(n, maxlag + 1):
+        g[k] = np.dot(phi, g[k - 1::-1][:p]) if p else 0.0
+    if p == 0:
+        g[q + 1:] = 0.0
+    elif p == 1 and maxlag >= n:
+        # geometric continuation, exact and vectorised
+        g[n:] = g[n - 1] * phi[0] ** np.arange(1, maxlag + 2 - n)
+    return g[:maxlag + 1]
+
+
+def _tail_length(rate: float, power: float, scale: float = 1.0) -> int:
+    """Lag L beyond which a sequence ~ scale·L^power·rate^L is below _TAIL_TOL."""
+    if rate <= 0.0:
+        return 0
+    if rate >= 1.0:
+        raise ValueError("the autocovariance does not decay (unit root)")
+    lo = -math.log(rate)
+    L = 1.0
+    for _ in range(60):   # fixed point of L = (log(scale/tol) + power·log L)/(−log rate)
+        L = max(1.0, (math.log(max(scale, 1.0) / _TAIL_TOL) + max(power, 0.0) * math.log(L)) / lo)
+    return int(math.ceil(L)) + 8
+
+
+def whittle_periodogram(x: np.ndarray, taper: float = 0.0):
+    """Fourier frequencies k_j = 2πj/n, 0 < j < n/2, and the periodogram I(k_j) of ``x``.
+
+    I(k) = |Σ x_t e^(−ikt)|² / (2π Σ h_t²) with taper h (a split cosine bell over the fraction
+    ``taper`` of the series; 0 = none); E I(k) ≈ σ²Φ(k)/(2π).
+
+    Returns
+    -------
+    k, I : ndarray (m,)
+    """
+    x = np.asarray(x, float)
+    n = x.size
+    x = x - x.mean()
+    h = signal.windows.tukey(n, taper) if taper > 0 else np.ones(n)
+    X = np.fft.rfft(x * h)
+    j = np.arange(1, (n - 1) // 2 + 1)
+    return 2 * np.pi * j / n, np.abs(X[j]) ** 2 / (2 * np.pi * np.sum(h * h))
+
+
+def _pacf_to_coefs(r):
+    """Partial autocorrelations in (−1, 1) -> coefficients c of 1 − Σ c_j z^j (all roots outside)."""
+    c = np.zeros(0)
+    for rk in r:
+        c = np.r_[c - rk * c[::-1], rk]
+    return c
+
+
+def _coefs_to_pacf(c):
+    """Inverse of :func:`_pacf_to_coefs` (Durbin–Levinson run backwards)."""
+    c = np.asarray(c, float).copy()
+    r = np.zeros(c.size)
+    for k in range(c.size - 1, -1, -1):
+        rk = c[k]
+        r[k] = rk
+        if k:
+            c = (c[:k] + rk * c[:k][::-1]) / (1 - rk * rk)
+    return r
+
+
+def _invert_ma(theta):
+    """Flip MA roots inside the unit circle to outside; returns (theta', variance factor)."""
+    theta = np.asarray(theta, float)
+    if theta.size == 0:
+        return theta, 1.0
+    inv_roots = np.roots(np.r_[1.0, -theta])       # roots of z^q − Σθ_j z^(q−j)
+    factor = 1.0
+    flipped = []
+    for r in inv_roots:
+        if abs(r) > 1.0:
+            factor *= abs(r) ** 2
+            r = 1.0 / np.conj(r)
+        flipped.append(r)
+    poly = np.real(np.poly(flipped))               # z^q + a_1 z^(q−1) + ...
+    return -poly[1:], factor
+
+
+@dataclass(frozen=True)
+class ARTFIMA:
+    """ARTFIMA(p, d, λ, q) process with the R ``artfima`` sign conventions.
+
+    Parameters
+    ----------
+    d : float
+        Fractional order (paper: 0.91).
+    lam : float
+        Tempering λ ≥ 0 in 1/sample (paper: 0.016).
+    phi : tuple of float
+        AR coefficients φ_j of φ(z) = 1 − Σ φ_j z^j (paper: (0.999,)).
+    theta : tuple of float
+        MA coefficients θ_j of θ(z) = 1 − Σ θ_j z^j (paper: (1.0047,), non-invertible).
+    sigma2 : float
+        Innovation variance σ² (the PSD gain; unit for the paper's normalised shape).
+    fs : float
+        Sampling rate in Hz that the lags refer to (paper: 20 Hz).
+    stderr : dict
+        Standard errors of a fit (empty for a model built by hand).
+    """
+
+    d: float = 0.91
+    lam: float = 0.016
+    phi: tuple = (0.999,)
+    theta: tuple = (1.0047,)
+    sigma2: float = 1.0
+    fs: float = 20.0
+    stderr: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "phi", tuple(float(v) for v in np.atleast_1d(self.phi)))
+        object.__setattr__(self, "theta", tuple(float(v) for v in np.atleast_1d(self.theta)))
+        for name in ("d", "lam", "sigma2", "fs"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        if self.lam < 0:
+            raise ValueError(f"lam: expected a non-negative tempering parameter, got {self.lam}")
+        if self.sigma2 <= 0 or self.fs <= 0:
+            raise ValueError(f"sigma2, fs: expected positive numbers, got {self.sigma2}, {self.fs}")
+        if _root_radius(self.phi) >= 1.0:
+            raise ValueError(f"phi: expected a stationary AR polynomial, got {self.phi}")
+        if self.lam == 0.0 and self.d >= 0.5:
+            raise ValueError(f"lam: expected > 0 when d >= 0.5 (non-stationary), got 0")
+
+    # ------------------------------------------------------------------ spectra
+    def spectral_shape(self, k) -> np.ndarray:
+        """Φ(k) = |θ(e^(−ik))|²/|φ(e^(−ik))|² · |1 − e^(−λ−ik)|^(−2d), without σ² or 1/(2π).
+
+        Parameters
+        ----------
+        k : array_like
+            Angular frequency in rad/sample.
+
+        Returns
+        -------
+        Phi : ndarray, shape of ``k``
+        """
+        k = np.asarray(k, float)
+        z = np.exp(-1j * k)
+        arma = np.abs(_poly(self.theta, z)) ** 2 / np.abs(_poly(self.phi, z)) ** 2
+        # |1 − e^(−λ) z|² written to keep precision when λ and k are both small
+        temp = (1 - math.exp(-self.lam)) ** 2 + 4 * math.exp(-self.lam) * np.sin(k / 2) ** 2
+        return arma * temp ** (-self.d)
+
+    def psd(self, f) -> np.ndarray:
+        """One-sided PSD S(f) = (2σ²/fs)·Φ(2πf/fs) in (m/s)²/Hz.
+
+        Parameters
+        ----------
+        f : array_like
+            Frequency in Hz, 0 ≤ f ≤ fs/2.
+
+        Returns
+        -------
+        S : ndarray, shape of ``f``
+        """
+        f = np.asarray(f, float)
+        return 2 * self.sigma2 / self.fs * self.spectral_shape(2 * np.pi * f / self.fs)
+
+    @property
+    def variance(self) -> float:
+        """γ(0), the process variance."""
+        return float(self.autocovariance(0)[0])
+
+    # --------------------------------------------------------- autocovariance
+    def autocovariance(self, maxlag: int) -> np.ndarray:
+        """Exact γ(0..maxlag), including σ².
+
+        γ_X = γ_ARMA ⋆ γ_TF: the closed-form tempered autocovariance (₂F₁, uncapped) convolved
+        with the exact ARMA autocovariance. The sum over the faster-decaying factor is cut where
+        its tail is below 1e-20 of its peak (exact in double precision); the ARMA factor of a
+        pure MA has finite support and is not cut at all.
+
+        Parameters
+        ----------
+        maxlag : int
+
+        Returns
+        -------
+        gamma : ndarray (maxlag + 1,)
+        """
+        return _acvf_cached(self.d, self.lam, self.phi, self.theta, int(maxlag)) * self.sigma2
+
+    # ------------------------------------------------------------- simulation
+    def embedding_sqrt_eigs(self, n: int) -> np.ndarray:
+        """√(eigenvalues / 1) of the smallest non-negative circulant embedding for length n.
+
+        The embedding size starts at the next fast FFT length ≥ 2(n − 1) and doubles until the
+        eigenvalues are ≥ −1e-10·max (those tiny negatives are rounding and set to zero).
+
+        Returns
+        -------
+        sqrt_eigs : ndarray (M/2 + 1,)
+            For an embedding of even size M, including σ².
+
+        Raises
+        ------
+        EmbeddingError
+            When no size up to 2^24 gives a non-negative embedding.
+        """
+        return _embedding_cached(self.d, self.lam, self.phi, self.theta, int(n)) * math.sqrt(
+            self.sigma2)
+
+    def simulate(self, n: int, realisations: int = 1, seed=0) -> np.ndarray:
+        """Exact Gaussian ARTFIMA samples by circulant embedding (Davies & Harte), batched.
+
+        Parameters
+        ----------
+        n : int
+            Samples per realisation (at rate ``fs``).
+        realisations : int
+            R, the number of independent series.
+        seed : int, numpy Generator, or sequence of R Generators / SeedSequences / ints
+            One generator per realisation is used, so realisation r depends only on its own
+            generator, never on R or the batch.
+
+        Returns
+        -------
+        x : ndarray (R, n)
+            Zero-mean series with autocovariance γ(0..n−1), O(R·M log M) for an embedding of
+            size M ≥ 2(n − 1).
+        """
+        if n < 1:
+            raise ValueError(f"n: expected a positive number of samples, got {n}")
+        gens = _generators(seed, realisations)
+        s = self.embedding_sqrt_eigs(n)
+        return _circulant_draw(s, n, gens)
+
+    # ------------------------------------------------------------------ fitting
+    @classmethod
+    def fit(cls, series, fs: float = 20.0, p: int = 1, q: int = 1, start: "ARTFIMA | None" = None,
+            noninvertible: bool = True, taper: float = 0.0) -> "ARTFIMA":
+        """Whittle maximum-likelihood fit of (d, λ, φ, θ, σ²) to an evenly sampled series.
+
+        Minimises Σ_j [log f(k_j) + I(k_j)/f(k_j)] over the Fourier frequencies 0 < k_j < π,
+        f = σ²Φ/(2π). The Σ log Φ term is kept: it is not zero when θ(z) has a root inside the
+        unit circle (θ1 > 1, as in the paper), so the usual simplification would be wrong.
+        σ² is profiled out, the search runs over the invertible MA branch (θ and 1/θ give the
+        same Gaussian process, with σ² scaled by θ1²), and the result is mapped to the
+        non-invertible branch when ``noninvertible`` (the paper's convention).
+
+        Parameters
+        ----------
+        series : array_like (n,)
+            Wind speed at rate ``fs`` (the mean is removed).
+        fs : float
+            Sampling rate in Hz.
+        p, q : int
+            AR and MA orders.
+        start : ARTFIMA, optional
+            Starting point; default the paper's model (if orders match) and a generic one.
+        noninvertible : bool
+            Report MA roots inside the unit circle (θ1 > 1) like the paper.
+        taper : float
+            Tukey taper fraction for the periodogram (reduces leakage; 0 = plain).
+
+        Returns
+        -------
+        ARTFIMA
+            With ``stderr``: dict of standard errors for ``d``, ``lam``, ``phi1``.., ``theta1``..,
+            ``sigma2`` from the inverse Whittle Hessian.
+        """
+        x = np.asarray(series, float).ravel()
+        if x.size < 64 or not np.all(np.isfinite(x)):
+            raise ValueError(f"series: expected >= 64 finite samples, got {x.size}")
+        k, I = whittle_periodogram(x, taper)
+        return _whittle_fit(k, I, np.ones_like(k), fs, p, q, start, noninvertible)
+
+    @classmethod
+    def fit_psd(cls, f, S, fs: float, dof: float | np.ndarray = 2.0, p: int = 1, q: int = 1,
+                start: "ARTFIMA | None" = None, noninvertible: bool = True) -> "ARTFIMA":
+        """Whittle fit to a segment-averaged one-sided PSD estimate.
+
+        An average of K periodograms is ≈ S·χ²_(2K)/(2K); the Whittle contrast of each
+        frequency is weighted by K = dof/2.
+
+        Parameters
+        ----------
+        f, S : array_like (m,)
+            Frequencies in Hz (0 < f < fs/2) and the PSD estimate in (m/s)²/Hz.
+        fs : float
+            Model sampling rate in Hz.
+        dof : float or array (m,)
+            Degrees of freedom per frequency (2 × number of averaged segments).
+        """
+        f = np.asarray(f, float)
+        S = np.asarray(S, float)
+        ok = (f > 0) & (f < fs / 2) & np.isfinite(S) & (S > 0)
+        k = 2 * np.pi * f[ok] / fs
+        # S = (2σ²/fs)Φ and I = σ²Φ/(2π)  =>  I = S·fs/(4π)
+        I = S[ok] * fs / (4 * np.pi)
+        w = np.broadcast_to(np.asarray(dof, float) / 2.0, f.shape)[ok]
+        return _whittle_fit(k, I, w, fs, p, q, start, noninvertible)
+
+    def describe(self) -> str:
+        """One line per parameter, with ± standard errors when fitted."""
+        rows = [("d", self.d, self.stderr.get("d")), ("lam", self.lam, self.stderr.get("lam"))]
+        rows += [(f"phi{j + 1}", v, self.stderr.get(f"phi{j + 1}")) for j, v in enumerate(self.phi)]
+        rows += [(f"theta{j + 1}", v, self.stderr.get(f"theta{j + 1}"))
+                 for j, v in enumerate(self.theta)]
+        rows += [("sigma2", self.sigma2, self.stderr.get("sigma2"))]
+        out = []
+        for name, v, e in rows:
+            out.append(f"{name:>7} = {v:.6g}" + (f" ± {e:.2g}" if e is not None else ""))
+        return "\n".join(out) + f"\n     fs = {self.fs:g} Hz"
+
+    def to_attrs(self) -> dict:
+        """Model parameters as flat netCDF-friendly attributes."""
+        return {"model": "ARTFIMA", "d": self.d, "lam": self.lam, "phi": list(self.phi),
+                "theta": list(self.theta), "sigma2": self.sigma2, "fs_model": self.fs}
+
+
+# ------------------------------------------------------------------------- helpers
+@lru_cache(maxsize=64)
+def _acvf_cached(d, lam, phi, theta, maxlag):
+    r_arma = _root_radius(phi)
+    r_tf = math.exp(-lam)
+    if r_arma < r_tf:
+        # ARMA part decays faster (or has finite support): cut it, keep the TF part exact
+        L = len(theta) if r_arma == 0.0 else _tail_length(r_arma, len(phi) + len(theta), 1e3)
+        ga = arma_acvf(phi, theta, L)
+        gt = tempered_acvf(d, lam, maxlag + L)
+        short, long_ = ga, gt
+    else:
+        scale = 1.0 / (1 - math.exp(-2 * lam)) if lam > 0 else 1.0
+        L = _tail_length(r_tf, abs(2 * d - 1) + 1, scale)
+        gt = tempered_acvf(d, lam, L)
+        ga = arma_acvf(phi, theta, maxlag + L)
+        short, long_ = gt, ga
+    # γ(h) = Σ_{|m|≤L} short(|m|)·long(|h−m|), h = 0..maxlag
+    sym_short = np.r_[short[:0:-1], short]                # m = −L..L
+    L = short.size - 1
+    idx = np.abs(np.arange(-L, maxlag + L + 1))           # h − m spans −L..maxlag+L
+    seq = long_[idx]
+    if sym_short.size * (maxlag + 1) <= 2e7:
+        out = np.convolve(seq, sym_short, mode="valid")[: maxlag + 1]
+    else:
+        out = signal.fftconvolve(seq, sym_short, mode="valid")[: maxlag + 1]
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=32)
+def _embedding_cached(d, lam, phi, theta, n):
+    from scipy.fft import next_fast_len
+
+    M = max(2, next_fast_len(max(2 * (n - 1), 2), real=True))
+    M += M % 2
+    while M <= _MAX_EMBED:
+        g = _acvf_cached(d, lam, phi, theta, M // 2)
+        row = np.r_[g, g[M // 2 - 1:0:-1]]
+        eig = np.fft.rfft(row).real
+        if eig.min() >= -_EIG_TOL * eig.max():
+            out = np.sqrt(np.clip(eig, 0.0, None))
+            out.setflags(write=False)
+            return out
+        M *= 2
+    raise EmbeddingError(
+        f"circulant embedding of ARTFIMA(d={d}, lam={lam}, phi={phi}, theta={theta}) for "
+        f"n={n}: expected non-negative eigenvalues up to size {_MAX_EMBED}, got a negative one")
+
+
+def _generators(seed, R):
+    if isinstance(seed, np.random.Generator):
+        if R != 1:
+            # one shared generator would make realisation r depend on R; spawn children instead
+            return [np.random.default_rng(s) for s in seed.bit_generator.seed_seq.spawn(R)]
+        return [seed]
+    if isinstance(seed, (int, np.integer)):
+        ss = np.random.SeedSequence(int(seed))
+        return [np.random.default_rng(s) for s in ss.spawn(R)]
+    gens = []
+    for s in seed:
+        gens.append(s if isinstance(s, np.random.Generator) else np.random.default_rng(s))
+    if len(gens) != R:
+        raise ValueError(f"seed: expected {R} generators, got {len(gens)}")
+    return gens
+
+
+def _circulant_draw(sqrt_eigs, n, gens):
+    """Draw (R, n) from √eigenvalues (M/2+1,) of an even-size-M circulant embedding."""
+    h = sqrt_eigs.size
+    M = 2 * (h - 1)
+    W = np.empty((len(gens), h), complex)
+    for r, g in enumerate(gens):
+        # M real normals per realisation: real end points, complex interior with var 1/2 each
+        z = g.standard_normal(M)
+        W[r].real = z[:h]
+        W[r, 1:h - 1].imag = z[h:]
+        W[r, 0] = z[0]
+        W[r, h - 1] = z[h - 1]
+    W[:, 1:h - 1] *= math.sqrt(0.5)
+    W *= sqrt_eigs
+    x = np.fft.irfft(W, n=M, axis=-1)[:, :n]
+    x *= math.sqrt(M)
+    return x
+
+
+def _unpack(u, p, q):
+    d = u[0]
+    lam = math.exp(u[1])
+    phi = _pacf_to_coefs(np.tanh(u[2:2 + p]))
+    theta = _pacf_to_coefs(np.tanh(u[2 + p:2 + p + q]))
+    return d, lam, phi, theta
+
+
+def _shape(k, d, lam, phi, theta):
+    z = np.exp(-1j * k)
+    arma = np.abs(_poly(theta, z)) ** 2 / np.abs(_poly(phi, z)) ** 2
+    temp = (1 - math.exp(-lam)) ** 2 + 4 * math.exp(-lam) * np.sin(k / 2) ** 2
+    return arma * temp ** (-d)
+
+
+def _whittle_fit(k, I, w, fs, p, q, start, noninvertible):
+    W = w.sum()
+
+    def profile(u):
+        d, lam, phi, theta = _unpack(u, p, q)
+        Phi = _shape(k, d, lam, phi, theta)
+        s2 = 2 * np.pi * np.sum(w * I / Phi) / W
+        # Σ w [log(σ²Φ/2π) + I/f] with σ² at its optimum
+        return float(W * math.log(s2 / (2 * np.pi)) + np.sum(w * np.log(Phi)) + W)
+
+    def pack(d, lam, phi, theta):
+        theta_i, _ = _invert_ma(theta)
+        phi = np.asarray(phi, float)
+        return np.r_[d, math.log(max(lam, 1e-8)),
+                     np.arctanh(np.clip(_coefs_to_pacf(phi), -1 + 1e-12, 1 - 1e-12)),
+                     np.arctanh(np.clip(_coefs_to_pacf(theta_i), -1 + 1e-12, 1 - 1e-12))]
+
+    starts = []
+    if start is not None:
+        starts.append(pack(start.d, start.lam, start.phi, start.theta))
+    elif p == 1 and q == 1:
+        starts.append(pack(0.91, 0.016, (0.999,), (1.0047,)))
+    starts.append(pack(0.5, 0.05, np.full(p, 0.5 / max(p, 1)) if p else (),
+                       np.full(q, 0.3 / max(q, 1)) if q else ()))
+    best = None
+    for u0 in starts:
+        res = optimize.minimize(profile, u0, method="L-BFGS-B",
+                                bounds=[(-0.99, 1.99), (math.log(1e-6), math.log(3.0))]
+                                + [(-12, 12)] * (p + q))
+        res = optimize.minimize(profile, res.x, method="Nelder-Mead",
+                                options=dict(xatol=1e-8, fatol=1e-9, maxiter=4000))
+        if best is None or res.fun < best.fun:
+            best = res
+    d, lam, phi, theta = _unpack(best.x, p, q)
+    Phi = _shape(k, d, lam, phi, theta)
+    s2 = 2 * np.pi * np.sum(w * I / Phi) / W
+
+    # standard errors from the full (unprofiled) Whittle Hessian in natural parameters
+    theta0 = np.asarray(theta, float)
+    nat = np.r_[d, lam, phi, theta0, s2]
+
+    def full(v):
+        dd, ll, ph, th, ss = v[0], v[1], v[2:2 + p], v[2 + p:2 + p + q], v[-1]
+        if ll <= 0 or ss <= 0:
+            return np.inf
+        f = ss * _shape(k, dd, ll, ph, th) / (2 * np.pi)
+        return float(np.sum(w * (np.log(f) + I / f)))
+
+    steps = np.r_[1e-4, 1e-4 * lam, [1e-4 * max(1 - abs(v), 1e-4) for v in phi],
+                  [1e-4 * max(1 - abs(v), 1e-4) for v in theta0], 1e-4 * s2]
+    H = _hessian(full, nat, steps)
+    try:
+        cov = np.linalg.inv(H)
+        se = np.sqrt(np.clip(np.diag(cov), 0, None))
+    except np.linalg.LinAlgError:
+        cov = np.full(H.shape, np.nan)
+        se = np.full(nat.size, np.nan)
+    se_theta = se[2 + p:2 + p + q].copy()
+    se_s2 = se[-1]
+    if noninvertible and q == 1 and 0 < abs(theta0[0]) < 1:
+        # θ' = 1/θ, σ'² = θ²σ² (same spectrum); delta method for the errors
+        t = theta0[0]
+        J = np.eye(nat.size)
+        J[2 + p, 2 + p] = -1 / t ** 2
+        J[-1, 2 + p] = 2 * t * s2
+        J[-1, -1] = t * t
+        cov2 = J @ cov @ J.T
+        se2 = np.sqrt(np.clip(np.diag(cov2), 0, None))
+        se_theta, se_s2 = se2[2 + p:2 + p + q], se2[-1]
+        theta = np.array([1 / t])
+        s2 = s2 * t * t
+    stderr = {"d": float(se[0]), "lam": float(se[1]), "sigma2": float(se_s2)}
+    stderr.update({f"phi{j + 1}": float(se[2 + j]) for j in range(p)})
+    stderr.update({f"theta{j + 1}": float(se_theta[j]) for j in range(q)})
+    return ARTFIMA(d=float(d), lam=float(lam), phi=tuple(phi), theta=tuple(theta),
+                   sigma2=float(s2), fs=fs, stderr=stderr)
+
+
+def _hessian(fun, x, h):
+    n = x.size
+    H = np.empty((n, n))
+    f0 = fun(x)
+    for i in range(n):
+        ei = np.zeros(n)
+        ei[i] = h[i]
+        H[i, i] = (fun(x + ei) - 2 * f0 + fun(x - ei)) / h[i] ** 2
+        for j in range(i):
+            ej = np.zeros(n)
+            ej[j] = h[j]
+            H[i, j] = H[j, i] = (fun(x + ei + ej) - fun(x + ei - ej) - fun(x - ei + ej)
+                                 + fun(x - ei - ej)) / (4 * h[i] * h[j])
+    return H

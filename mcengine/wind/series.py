@@ -1,0 +1,249 @@
+"""Wind-speed series for experiments: ``wind_series(wind, loop_rate, n_frames, keys)``.
+
+``wind.model`` selects one of
+
+``constant``  ``speed`` for every frame;
+``jump``      ``v0`` before ``t_jump`` seconds, ``v1`` from it on (frame k at t = k / loop_rate);
+``artfima``   ``|mean + std · x / √γ(0)|`` with x an exact ARTFIMA(``d``, ``lam``, ``phi``,
+              ``theta``) draw at ``fs`` (``std`` is the stationary standard deviation);
+``night``     a synthetic night (:data:`~mcengine.wind.presets.NIGHT_PRESETS`) of ``hours``
+              hours at 20 Hz, cut into ``section``-long pieces ``separation`` seconds apart
+              (the paper: six 5 s sections at least 10 minutes apart);
+``measured``  a user's file (``file``), optionally Butterworth-filtered (``filter``,
+              ``filter_cutoff``, ``filter_order``), cut into sections the same way.
+
+Every model is resampled to the loop rate by linear interpolation, as the paper does.
+
+Speeds stay ≥ 0: stochastic models are *reflected*, v = |v_raw| (a speed is a magnitude, and
+reflection keeps the series continuous where clipping would stick it at 0); measured data are
+checked to be ≥ 0 on reading.
+
+Reproducibility: realisation r's series depends only on its key ``keys[r] = (seed, case, r)``
+and the configuration — never on R, on the order of the keys or on chunking:
+
+* ``artfima`` draws from ``numpy_generator(seed, case, r, stream="wind")``;
+* ``night`` generates the whole night from ``numpy_generator(seed, case, stream="wind")``
+  (the key without its last entry), and realisation r takes section r, starting at
+  r · (section + separation) s; there must be a section r in the night, or an
+  :class:`~mcengine.errors.InputError` names ``wind.hours``;
+* ``measured`` takes section r of the (filtered) file the same way, or names ``wind.file``.
+"""
+from __future__ import annotations
+
+import math
+import os
+from functools import lru_cache
+from typing import Mapping, Sequence
+
+import numpy as np
+import torch
+
+from ..errors import InputError
+from ..seeding import numpy_generator
+from .artfima import ARTFIMA
+from .measured import butterworth_filter, read_wind_file
+from .presets import night_preset
+
+__all__ = ["wind_series", "wind_duration", "simulate_night", "section_start", "n_sections",
+           "wind_model"]
+
+_DEFAULTS = dict(model="constant", duration=None, speed=12.0, v0=5.0, v1=12.0, t_jump=2.5,
+                 mean=10.0, std=2.0, d=0.91, lam=0.016, phi=(0.999,), theta=(1.0047,),
+                 fs=20.0, night="2007-06-15", section=5.0, separation=600.0, file=None,
+                 filter=True, hours=8.0, filter_cutoff=10.0, filter_order=4)
+
+
+def _get(wind, key):
+    if isinstance(wind, Mapping) and key in wind:
+        return wind[key]
+    return _DEFAULTS[key]
+
+
+def wind_duration(wind) -> float | None:
+    """The run length the wind section implies, in s: the section length for ``night`` and
+    ``measured``, otherwise ``wind.duration`` (``None`` when unset)."""
+    if _get(wind, "model") in ("night", "measured"):
+        return float(_get(wind, "section"))
+    d = _get(wind, "duration")
+    return None if d is None else float(d)
+
+
+def wind_model(wind) -> ARTFIMA:
+    """The ARTFIMA model of an ``artfima`` section (σ² scaled so that γ(0) = std²) or the
+    preset's model of a ``night`` section."""
+    if _get(wind, "model") == "night":
+        return night_preset(_get(wind, "night")).model
+    unit = ARTFIMA(d=_get(wind, "d"), lam=_get(wind, "lam"), phi=tuple(_get(wind, "phi")),
+                   theta=tuple(_get(wind, "theta")), fs=_get(wind, "fs"))
+    std = float(_get(wind, "std"))
+    return ARTFIMA(d=unit.d, lam=unit.lam, phi=unit.phi, theta=unit.theta,
+                   sigma2=max(std, 1e-300) ** 2 / unit.variance, fs=unit.fs)
+
+
+def section_start(r: int, section: float, separation: float) -> float:
+    """Start time (s) of section r: r · (section + separation)."""
+    return r * (float(section) + float(separation))
+
+
+def n_sections(total: float, section: float, separation: float) -> int:
+    """How many sections fit in a record of ``total`` seconds."""
+    if total < section:
+        return 0
+    return int(math.floor((total - section) / (section + separation) + 1e-9)) + 1
+
+
+@lru_cache(maxsize=8)
+def _night_cached(name, hours, key):
+    preset = night_preset(name)
+    model = preset.model
+    n = int(round(hours * 3600.0 * model.fs)) + 1
+    gen = numpy_generator(*key, stream="wind")
+    x = model.simulate(n, 1, seed=[gen])[0]
+    v = np.abs(preset.mean + x)
+    t = np.arange(n) / model.fs
+    t.setflags(write=False)
+    v.setflags(write=False)
+    return t, v
+
+
+def simulate_night(night, hours: float = 8.0, seed: int = 0, case: int = 0):
+    """A synthetic night of a preset, at the model rate (20 Hz).
+
+    Parameters
+    ----------
+    night : str or date
+        Preset name (``2007-06-15``, ``2008-05-09``, ``2006-11-22``).
+    hours : float
+        Night length.
+    seed, case : int
+        The night is drawn from ``numpy_generator(seed, case, stream="wind")``, the same night
+        that ``wind_series`` cuts into sections for that case.
+
+    Returns
+    -------
+    t : ndarray (N,)
+        s from the start of the night.
+    v : ndarray (N,)
+        m/s, ≥ 0 (reflected).
+    """
+    if not hours > 0:
+        raise InputError(f"wind.hours: expected a positive night length in hours, got {hours}")
+    return _night_cached(night_preset(night).name, float(hours), (int(seed), int(case)))
+
+
+@lru_cache(maxsize=4)
+def _record_cached(path, mtime, filt, cutoff, order):
+    rec = read_wind_file(path)
+    v = butterworth_filter(rec.t, rec.speed, cutoff, order) if filt else rec.speed
+    # the filter can ring slightly below zero next to a calm patch
+    v = np.abs(v)
+    v.setflags(write=False)
+    return rec.t, v
+
+
+def _interp_regular(x, fs, times, dtype, device):
+    """Linear interpolation of (R, n) samples at rate fs onto ``times`` (T,) -> Tensor (R, T)."""
+    n = x.shape[1]
+    pos = np.asarray(times, float) * fs
+    i0 = np.clip(np.floor(pos + 1e-9).astype(np.int64), 0, max(n - 2, 0))
+    w = torch.as_tensor(pos - i0, dtype=dtype, device=device)
+    xt = torch.as_tensor(x, device=device).to(dtype)
+    if n == 1:
+        return xt[:, :1].expand(-1, len(times)).clone()
+    i0 = torch.as_tensor(i0, device=device)
+    a = xt[:, i0]
+    return torch.addcmul(a, xt[:, i0 + 1] - a, w)
+
+
+def wind_series(wind, loop_rate: float = 1000.0, n_frames: int | None = None,
+                keys: Sequence[Sequence[int]] = ((0, 0, 0),), dtype=torch.float64,
+                device="cpu") -> torch.Tensor:
+    """Wind speed for every frame of every realisation.
+
+    Parameters
+    ----------
+    wind : Mapping
+        The validated ``wind`` configuration section (keys of ``SCHEMA["wind"]``; missing
+        keys take the schema defaults).
+    loop_rate : float
+        AO loop rate in Hz; frame k is at t = k / loop_rate.
+    n_frames : int
+        T, frames per realisation.
+    keys : sequence of R tuples
+        ``(seed, case, realisation)`` per realisation.
+    dtype, device : torch dtype and device of the result.
+
+    Returns
+    -------
+    v : Tensor (R, T)
+        m/s, ≥ 0.
+
+    Raises
+    ------
+    InputError
+        A night or file without a section r, a run longer than a section, or a bad file.
+    """
+    if n_frames is None or int(n_frames) < 1:
+        raise InputError(f"n_frames: expected a positive number of frames, got {n_frames}")
+    T = int(n_frames)
+    if not loop_rate > 0:
+        raise InputError(f"loop_rate: expected a positive rate in Hz, got {loop_rate}")
+    keys = [tuple(int(k) for k in key) for key in keys]
+    R = len(keys)
+    times = np.arange(T) / float(loop_rate)
+    model = _get(wind, "model")
+    if model == "constant":
+        return torch.full((R, T), float(_get(wind, "speed")), dtype=dtype, device=device)
+    if model == "jump":
+        tj = float(_get(wind, "t_jump"))
+        row = torch.where(torch.as_tensor(times < tj - 1e-12, device=device),
+                          torch.tensor(float(_get(wind, "v0")), dtype=dtype, device=device),
+                          torch.tensor(float(_get(wind, "v1")), dtype=dtype, device=device))
+        return row.to(dtype).expand(R, T).clone()
+    if model == "artfima":
+        m = wind_model(wind)
+        n = int(math.floor(times[-1] * m.fs + 1e-9)) + 2
+        gens = [numpy_generator(*key, stream="wind") for key in keys]
+        x = m.simulate(n, R, seed=gens)
+        x += float(_get(wind, "mean"))
+        np.abs(x, out=x)
+        return _interp_regular(x, m.fs, times, dtype, device)
+    if model in ("night", "measured"):
+        section = float(_get(wind, "section"))
+        sep = float(_get(wind, "separation"))
+        if times[-1] > section + 1e-9:
+            raise InputError(f"wind.section: expected at least the run length "
+                             f"{times[-1]:g} s, got {section:g}")
+        out = np.empty((R, T))
+        for i, key in enumerate(keys):
+            if model == "night":
+                hours = float(_get(wind, "hours"))
+                seed, case = (key[:-1] + (0,))[:2]     # (seed, case, r) -> (seed, case)
+                t, v = simulate_night(_get(wind, "night"), hours, seed, case)
+                where = "wind.hours"
+            else:
+                path = _get(wind, "file")
+                if not path:
+                    raise InputError("wind.file: expected a path to a CSV or netCDF wind file, "
+                                     "got null")
+                try:
+                    mtime = os.stat(path).st_mtime_ns
+                except OSError:
+                    mtime = None
+                t, v = _record_cached(os.fspath(path), mtime, bool(_get(wind, "filter")),
+                                      float(_get(wind, "filter_cutoff")),
+                                      int(_get(wind, "filter_order")))
+                where = f"{path}"
+            r = key[-1]
+            s0 = section_start(r, section, sep)
+            have = n_sections(t[-1] - t[0], section, sep)
+            if r >= have:
+                raise InputError(
+                    f"{where}: expected a record with at least {r + 1} section(s) of "
+                    f"{section:g} s every {section + sep:g} s "
+                    f"({section_start(r, section, sep) + section:g} s), got "
+                    f"{t[-1] - t[0]:g} s ({have} section(s))")
+            out[i] = np.interp(t[0] + s0 + times, t, v)
+        return torch.as_tensor(out, device=device).to(dtype)
+    raise InputError(f"wind.model: expected one of constant, jump, artfima, night, measured, "
+                     f"got {model!r}")
