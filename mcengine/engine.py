@@ -1,0 +1,324 @@
+"""The frame loop: wind → screens → noisy measurement → every predictor → residual RMS.
+
+One call of :func:`run_chunk` simulates a chunk of realisations of one case, streaming the
+frames in blocks of ``runtime.block``; nothing keeps the phase history. All predictors see the
+same phase and the same noise (common random numbers), so their differences are not Monte-Carlo
+noise.
+
+Timing (``../shared/reference/physics.md``): at frame ``t`` the measurement is
+``m(t) = φ(t) + n(t)``; a predictor's output at ``t`` is its prediction ``ŷ(t+d)`` of the phase
+``d`` frames later, built from ``m(t), m(t−1), …``. The residual scored at frame ``t`` is
+``e(t) = φ(t) − ŷ(t)``, where ``ŷ(t)`` was produced at frame ``t − d``; the last ``d``
+predictions wait in a small ring. **The first d frames have no prediction yet and their
+residual is NaN** (rather than an arbitrary zero-order hold); summaries ignore NaNs and the
+default analysis window starts later anyway.
+
+The figure of merit per realisation, frame and predictor is the RMS over the valid points of
+the residual with its pupil mean (piston) removed, in rad at the sensing wavelength.
+
+The physics components are reached through a :class:`Components` object, so tests can swap in
+small fakes; the default one wires the real subsystems (``mcengine.turbulence``,
+``mcengine.wind``, ``mcengine.predictors``).
+"""
+from __future__ import annotations
+
+import math
+import os
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from .errors import InputError
+
+__all__ = ["Components", "run_chunk", "run_duration", "n_frames", "piston_removed_rms",
+           "frame_blocks", "snapshot_frames", "PROBE_HALF"]
+
+#: Probes record the (2·PROBE_HALF+1)² neighbourhood around each probe point.
+PROBE_HALF = 1
+
+
+def run_duration(wind) -> float:
+    """Run length in seconds for a wind section.
+
+    ``wind.duration`` when set; for the ``night`` and ``measured`` models the section length
+    (``wind.section``) otherwise. The wind subsystem's own helper, when it has one, decides.
+
+    Parameters
+    ----------
+    wind : Section
+        The validated ``wind`` section of one case.
+
+    Returns
+    -------
+    float
+        Seconds.
+    """
+    try:
+        from . import wind as _wind
+        helper = getattr(_wind, "run_duration", None)
+    except ImportError:  # pragma: no cover - wind subsystem absent
+        helper = None
+    if helper is not None:
+        return float(helper(wind))
+    if wind.duration is not None:
+        return float(wind.duration)
+    if wind.model in ("night", "measured"):
+        return float(wind.section)
+    if wind.model == "jump":
+        # A jump run needs some time after the jump; twice the jump time is the paper's layout.
+        return float(2.0 * wind.t_jump) if wind.t_jump > 0 else 5.0
+    raise InputError(f"wind.duration: expected a positive run length in seconds for model "
+                     f"'{wind.model}', got null")
+
+
+def n_frames(cfg) -> int:
+    """Number of frames of one case: ``round(duration · loop_rate)``, at least ``delay + 1``."""
+    T = int(round(run_duration(cfg.wind) * cfg.system.loop_rate))
+    if T <= cfg.system.delay:
+        raise InputError(f"wind.duration: expected a run longer than the delay of "
+                         f"{cfg.system.delay} frame(s), got {T} frame(s)")
+    return T
+
+
+def snapshot_frames(cfg, T: int) -> list:
+    """Frame indices of ``outputs.snapshots`` (seconds → nearest frame, clipped to the run)."""
+    rate = cfg.system.loop_rate
+    return [min(max(int(round(s * rate)), 0), T - 1) for s in cfg.outputs.snapshots]
+
+
+def frame_blocks(T: int, block: int, cuts: Sequence[int] = ()) -> list:
+    """Split frames ``0..T-1`` into ``(start, stop)`` blocks of at most ``block`` frames.
+
+    A block also ends right after every frame in ``cuts`` (snapshot frames), so coefficients
+    can be read exactly at those frames.
+    """
+    ends = set(range(block, T, block)) | {c + 1 for c in cuts if 0 <= c < T - 1} | {T}
+    out, start = [], 0
+    for end in sorted(ends):
+        out.append((start, end))
+        start = end
+    return out
+
+
+def piston_removed_rms(e: torch.Tensor, index: torch.Tensor | None) -> torch.Tensor:
+    """RMS over the valid points of a residual with its pupil mean removed.
+
+    Parameters
+    ----------
+    e : Tensor (R, k, n, n)
+        Residual phase in rad.
+    index : Tensor (V,) of int64 or None
+        Row-major indices of the valid points; None means all points are valid.
+
+    Returns
+    -------
+    Tensor (R, k)
+        RMS in rad; NaN where ``e`` is NaN.
+    """
+    flat = e.reshape(*e.shape[:2], -1)
+    if index is not None:
+        flat = flat.index_select(-1, index)
+    flat = flat - flat.mean(dim=-1, keepdim=True)
+    return flat.square().mean(dim=-1).sqrt()
+
+
+class Components:
+    """Factory of the physics pieces the frame loop uses; override methods in tests.
+
+    Every method receives the scalar case configuration ``cfg`` (an ``ExperimentConfig``)
+    and the realisation keys ``keys`` — a list of ``(experiment seed, case, realisation)``
+    tuples — so each realisation's streams are independent of chunking.
+    """
+
+    def grid(self, cfg):
+        """The phase-point grid (``.mask`` (n, n) bool, ``.valid_count``)."""
+        from .turbulence import PhaseGrid
+        s = cfg.system
+        return PhaseGrid(s.n, s.pitch, s.aperture, s.diameter, s.obstruction, s.sampling)
+
+    def r0(self, cfg) -> float:
+        """Fried parameter in metres at the sensing wavelength."""
+        from .turbulence import r0_at_wavelength
+        a = cfg.atmosphere
+        return r0_at_wavelength(a.r0, cfg.system.wavelength, a.r0_wavelength)
+
+    def wind(self, cfg, T, keys, dtype):
+        """Wind speed, Tensor (R, T) in m/s, one value per frame."""
+        from .wind import wind_series
+        return wind_series(cfg.wind, loop_rate=cfg.system.loop_rate, n_frames=T, keys=keys,
+                           dtype=dtype)
+
+    def screens(self, cfg, grid, r0, keys, T, max_speed, dtype, device):
+        """Phase screens with ``.steps(v (R, k)) -> (R, k, n, n)`` in rad."""
+        from .turbulence import PhaseScreens
+        s, a = cfg.system, cfg.atmosphere
+        return PhaseScreens(n=s.n, pitch=s.pitch, r0=r0, L0=a.L0, dt=1.0 / s.loop_rate,
+                            realisations=len(keys), seed=keys,
+                            wind_direction=a.wind_direction, dtype=dtype, device=device,
+                            duration=T / s.loop_rate, max_speed=max_speed,
+                            sampling=s.sampling, backend=a.backend, resolution=a.resolution)
+
+    def noise_rms(self, cfg, r0, grid) -> float:
+        """Per-point measurement-noise RMS in rad (noise_ratio × reference, or noise_rms)."""
+        from .turbulence import noise_rms
+        return float(noise_rms(cfg.system, r0, cfg.atmosphere.L0, grid))
+
+    def noise(self, cfg, sigma, keys, dtype, device):
+        """Measurement noise with ``.sample(k) -> (R, k, n, n)``, its own seeded stream."""
+        from .turbulence import MeasurementNoise
+        n = cfg.system.n
+        return MeasurementNoise(shape=(n, n), rms=sigma, keys=keys, dtype=dtype, device=device)
+
+    def predictors(self, cfg, grid, r0, sigma, R, dtype, device):
+        """One predictor per ``cfg.predictors`` entry, in order."""
+        from .predictors import PredictorContext, build_predictor
+        s = cfg.system
+        ctx = PredictorContext(grid=grid, realisations=R, delay=s.delay, dt=1.0 / s.loop_rate,
+                               r0=r0, L0=cfg.atmosphere.L0, noise_variance=sigma ** 2,
+                               wind_direction=cfg.atmosphere.wind_direction, device=device,
+                               dtype=dtype, block=cfg.runtime.block)
+        return [build_predictor(p, ctx) for p in cfg.predictors]
+
+
+_DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+
+def _probe_index(probes, n):
+    """Flat indices (P·m²,) into an n × n frame, and the validity mask (P, m, m)."""
+    off = np.arange(-PROBE_HALF, PROBE_HALF + 1)
+    p = np.asarray(probes, dtype=np.int64).reshape(-1, 2)
+    rr = p[:, 0, None, None] + off[None, :, None]
+    cc = p[:, 1, None, None] + off[None, None, :]
+    rr, cc = np.broadcast_arrays(rr, cc)
+    ok = (rr >= 0) & (rr < n) & (cc >= 0) & (cc < n)
+    flat = np.clip(rr, 0, n - 1) * n + np.clip(cc, 0, n - 1)
+    return torch.as_tensor(flat.reshape(-1)), torch.as_tensor(ok)
+
+
+def check_probes(cfg):
+    """Raise :class:`InputError` when a probe point lies outside the n × n grid."""
+    n = cfg.system.n
+    for i, (r, c) in enumerate(cfg.outputs.probes):
+        if r >= n or c >= n:
+            raise InputError(f"outputs.probes[{i}]: expected a [row, column] inside the "
+                             f"{n} x {n} grid, got {[r, c]}")
+
+
+def run_chunk(cfg, case_index: int, realisations: Sequence[int],
+              components: Components | None = None,
+              progress: Callable[[int], None] | None = None) -> dict:
+    """Simulate a chunk of realisations of one case.
+
+    Parameters
+    ----------
+    cfg : ExperimentConfig
+        The case's scalar configuration (``Case.config``).
+    case_index : int
+        The case's index; part of every realisation's seed key.
+    realisations : sequence of int
+        Realisation indices of this chunk (r of them); realisation ``i`` is keyed
+        ``(ensemble.seed, case_index, i)`` and does not depend on the chunk it runs in.
+    components : Components, optional
+        Physics factory; the real subsystems by default.
+    progress : callable, optional
+        Called with the number of frames just finished (per block).
+
+    Returns
+    -------
+    dict of ndarray
+        ``residual_rms`` (P, r, T) rad, NaN for the first ``delay`` frames; ``wind_speed``
+        (r, T) m/s; ``noise_rms`` () rad; ``realisations`` (r,); ``extra:<name>`` (P, r, T)
+        per-frame predictor extras (NaN for predictors without it); with probes,
+        ``probe_phase`` and ``probe_measurement`` (r, T, n_probe, m, m) rad; with snapshots,
+        ``coefficients:<predictor>`` (n_snapshot, n_point, r, n_reg) at the probe points (the
+        centre point without probes), and ``coefficient_points`` (n_point, 2).
+    """
+    comp = components or Components()
+    rt, s = cfg.runtime, cfg.system
+    torch.set_num_threads(int(rt.threads))
+    dtype, device = _DTYPES[rt.dtype], torch.device(rt.device)
+    check_probes(cfg)
+    keys = [(int(cfg.ensemble.seed), int(case_index), int(r)) for r in realisations]
+    R, n, d = len(keys), s.n, s.delay
+    T = n_frames(cfg)
+
+    grid = comp.grid(cfg)
+    mask = np.asarray(grid.mask, dtype=bool)
+    # Indexing costs a copy per block; skip it when every point is valid (the paper's square).
+    index = None if mask.all() else torch.as_tensor(np.flatnonzero(mask.reshape(-1)),
+                                                    device=device)
+    r0 = comp.r0(cfg)
+    v = comp.wind(cfg, T, keys, dtype).to(device=device, dtype=dtype)
+    if tuple(v.shape) != (R, T):
+        raise RuntimeError(f"wind series: expected shape {(R, T)}, got {tuple(v.shape)}")
+    screens = comp.screens(cfg, grid, r0, keys, T, float(v.max()) if v.numel() else 0.0,
+                           dtype, device)
+    sigma = comp.noise_rms(cfg, r0, grid)
+    noise = comp.noise(cfg, sigma, keys, dtype, device)
+    preds = comp.predictors(cfg, grid, r0, sigma, R, dtype, device)
+    P = len(preds)
+
+    rms = torch.full((P, R, T), math.nan, dtype=torch.float64)
+    extras: dict = {}
+    # The ring holds the predictions made for the next d frames; NaN = none made yet.
+    ring = [torch.full((R, d, n, n), math.nan, dtype=dtype, device=device) for _ in preds]
+
+    probes = cfg.outputs.probes
+    if probes:
+        pidx, pok = _probe_index(probes, n)
+        pidx = pidx.to(device)
+        m_side = 2 * PROBE_HALF + 1
+        shape = (R, T, len(probes), m_side, m_side)
+        probe_phase = torch.full(shape, math.nan, dtype=torch.float64)
+        probe_meas = torch.full(shape, math.nan, dtype=torch.float64)
+        pnan = ~pok
+    snaps = snapshot_frames(cfg, T)
+    # Coefficients are kept at the probe points, or at the centre point when there are none.
+    points = list(probes) or [(n // 2, n // 2)]
+    snap_points = [r * n + c for r, c in points]
+    coefs = [[None] * len(snaps) for _ in preds]
+
+    for t0, t1 in frame_blocks(T, int(rt.block), snaps):
+        k = t1 - t0
+        vk = v[:, t0:t1]
+        phi = screens.steps(vk)
+        m = phi + noise.sample(k)
+        if probes:
+            pp = phi.reshape(R, k, n * n).index_select(-1, pidx).reshape(R, k, *pok.shape)
+            pm = m.reshape(R, k, n * n).index_select(-1, pidx).reshape(R, k, *pok.shape)
+            probe_phase[:, t0:t1] = pp.masked_fill(pnan.to(device), math.nan).cpu().double()
+            probe_meas[:, t0:t1] = pm.masked_fill(pnan.to(device), math.nan).cpu().double()
+        for j, pred in enumerate(preds):
+            y = pred.step_block(m, wind_speed=vk)
+            # Predictions for frames t0 .. t1-1+d: the ring's d, then this block's k.
+            every = torch.cat([ring[j], y], dim=1)
+            ring[j] = every[:, k:]
+            rms[j, :, t0:t1] = piston_removed_rms(phi - every[:, :k], index).cpu().double()
+            for name, val in (pred.extra_outputs() or {}).items():
+                arr = extras.setdefault(name, torch.full((P, R, T), math.nan,
+                                                         dtype=torch.float64))
+                arr[j, :, t0:t1] = torch.as_tensor(val).reshape(R, k).cpu().double()
+            for i, f in enumerate(snaps):
+                if f == t1 - 1:
+                    c = pred.coefficients
+                    coefs[j][i] = c[:, snap_points].permute(1, 0, 2).cpu().double().numpy()
+        if progress is not None:
+            progress(k)
+
+    out = {
+        "residual_rms": rms.numpy(),
+        "wind_speed": v.cpu().double().numpy(),
+        "noise_rms": np.asarray(float(sigma)),
+        "realisations": np.asarray(list(realisations), dtype=np.int64),
+    }
+    for name, arr in extras.items():
+        out[f"extra:{name}"] = arr.numpy()
+    if probes:
+        out["probe_phase"] = probe_phase.numpy()
+        out["probe_measurement"] = probe_meas.numpy()
+    if snaps:
+        for j, p in enumerate(cfg.predictors):
+            out[f"coefficients:{p.name}"] = np.stack(coefs[j])
+        out["coefficient_points"] = np.asarray(points, dtype=np.int64).reshape(-1, 2)
+    return out

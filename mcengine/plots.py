@@ -1,0 +1,349 @@
+"""Figures and the summary table, all rebuilt from a results dataset alone.
+
+* ``rms_time.png`` — residual RMS against time with 1σ bands per predictor, above a
+  wind-speed panel (mean and 1σ band), one cell per case (the paper's Figs. 5–8);
+* ``coefficients.png`` — coefficient maps of the newest frame's s × s taps for every
+  predictor at each snapshot, averaged over realisations (Fig. 4, left);
+* ``wind_psd.png`` — the simulated wind-speed PSD beside the ARTFIMA model (Fig. 3), when
+  ``outputs.wind_psd`` is set;
+* ``summary.md`` — the Table-2-style ratios to the ideal predictor, ours beside the paper's.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+
+import numpy as np
+import yaml
+
+__all__ = ["make_report", "plot_rms_time", "plot_coefficients", "plot_wind_psd",
+           "write_summary", "case_selections", "paper_value"]
+
+_KIND_COLOURS = {"classical": "tab:red", "batch": "tab:green", "reset_batch": "tab:green",
+                 "rls": "black", "ideal": "tab:blue", "analytic": "tab:purple"}
+_SPARE = ["tab:orange", "tab:cyan", "tab:brown", "tab:pink", "tab:olive", "tab:gray"]
+
+
+def _mpl():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def sweep_dims(ds) -> list:
+    """The dataset's sweep axes (the dimensions of ``noise_rms``), in case order."""
+    return list(ds["noise_rms"].dims)
+
+
+def case_selections(ds, night_first: bool = False) -> list:
+    """One ``{dim: value}`` selection per case, in case order (night outermost on request,
+    as the paper's Table 2 is laid out)."""
+    dims = sweep_dims(ds)
+    if night_first and "night" in dims:
+        dims = ["night"] + [d for d in dims if d != "night"]
+    return [dict(zip(dims, combo)) for combo in
+            itertools.product(*(ds[d].values.tolist() for d in dims))]
+
+
+def _label(sel) -> str:
+    return ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} {v}"
+                     for k, v in sel.items()) or "single case"
+
+
+def _colours(ds) -> dict:
+    out, used, spare = {}, set(), iter(_SPARE * 4)
+    for name, kind in zip(ds["predictor"].values.tolist(),
+                          ds["predictor_kind"].values.tolist()):
+        c = _KIND_COLOURS.get(kind)
+        if c is None or c in used:
+            c = next(spare)
+        used.add(c)
+        out[name] = c
+    return out
+
+
+def _config(ds) -> dict:
+    return yaml.safe_load(ds.attrs.get("config", "")) or {}
+
+
+def plot_rms_time(ds, path: str) -> str:
+    """RMS vs time with 1σ bands per predictor above a wind-speed panel, one cell per case.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A results dataset (``rms_mean``, ``rms_std``, ``wind_speed_mean``, …).
+    path : str
+        PNG file to write.
+    """
+    plt = _mpl()
+    sels = case_selections(ds)
+    dims = sweep_dims(ds)
+    if len(dims) == 2:
+        nrow, ncol = ds.sizes[dims[0]], ds.sizes[dims[1]]
+    else:
+        ncol = min(len(sels), 3)
+        nrow = int(np.ceil(len(sels) / ncol))
+    fig = plt.figure(figsize=(5.2 * ncol, 4.2 * nrow), constrained_layout=True)
+    outer = fig.add_gridspec(nrow, ncol)
+    colours = _colours(ds)
+    t = ds["time"].values
+    for i, sel in enumerate(sels):
+        cell = outer[i // ncol, i % ncol].subgridspec(2, 1, height_ratios=(3, 1), hspace=0.05)
+        ax = fig.add_subplot(cell[0])
+        axw = fig.add_subplot(cell[1], sharex=ax)
+        sub = ds.sel(sel) if sel else ds
+        for name in ds["predictor"].values.tolist():
+            m = sub["rms_mean"].sel(predictor=name).values
+            s = sub["rms_std"].sel(predictor=name).values
+            kind = str(sub["predictor_kind"].sel(predictor=name).values)
+            so = int(sub["spatial_order"].sel(predictor=name).values)
+            to = int(sub["temporal_order"].sel(predictor=name).values)
+            ax.plot(t, m, color=colours[name], lw=1.0, label=f"{name} ({kind} s{so}t{to})")
+            ax.fill_between(t, m - s, m + s, color=colours[name], alpha=0.2, lw=0)
+        a = ds.attrs.get("analysis_window_start_s")
+        if a is not None:
+            ax.axvline(a, color="0.6", lw=0.6, ls=":")
+        ax.set_ylabel("residual RMS [rad]")
+        ax.set_title(_label(sel), fontsize=10)
+        ax.tick_params(labelbottom=False)
+        if i == 0:
+            ax.legend(fontsize=7, loc="upper right")
+        wm, ws = sub["wind_speed_mean"].values, sub["wind_speed_std"].values
+        axw.plot(t, wm, color="k", lw=0.8)
+        axw.fill_between(t, wm - ws, wm + ws, color="0.5", alpha=0.3, lw=0)
+        axw.set_ylabel("wind [m/s]")
+        axw.set_xlabel("time [s]")
+    note = ds.attrs.get("wind_note", "")
+    fig.suptitle(f"{ds.attrs.get('experiment', '')}: mean over {ds.sizes['realisation']} "
+                 f"realisations, 1σ bands" + (f" — {note}" if "synthetic" in note else ""),
+                 fontsize=9)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_coefficients(ds, path: str) -> str | None:
+    """Coefficient maps (newest frame, s × s taps) per predictor and snapshot (Fig. 4, left).
+
+    Regressors are ordered ``q · s² + a · s + b`` (lag-major, then row-major), so the newest
+    frame's taps are the first s². Averaged over realisations, first case, first point.
+    Returns None when the dataset holds no coefficients.
+    """
+    names = [v[len("coefficients_"):] for v in ds.data_vars if v.startswith("coefficients_")]
+    if not names:
+        return None
+    plt = _mpl()
+    sel0 = case_selections(ds)[0]
+    snaps = ds["snapshot"].values
+    fig, axes = plt.subplots(len(names), len(snaps), squeeze=False,
+                             figsize=(2.8 * len(snaps) + 0.8, 2.6 * len(names)),
+                             constrained_layout=True)
+    cfg = _config(ds)
+    direction = float(cfg.get("atmosphere", {}).get("wind_direction", 0.0))
+    for i, name in enumerate(names):
+        s = int(ds["spatial_order"].sel(predictor=name).values)
+        coef = ds[f"coefficients_{name}"]
+        coef = coef.sel(sel0) if sel0 else coef
+        for j in range(len(snaps)):
+            ax = axes[i, j]
+            c = coef.isel(snapshot=j, point=0).mean("realisation").values[: s * s]
+            img = c.reshape(s, s)
+            lim = max(float(np.nanmax(np.abs(img))), 1e-12)
+            im = ax.imshow(img, cmap="RdBu_r", vmin=-lim, vmax=lim, origin="lower")
+            ax.add_patch(plt.Rectangle((s // 2 - 0.5, s // 2 - 0.5), 1, 1, fill=False,
+                                       ec="red", lw=1.5))
+            for (a, b), val in np.ndenumerate(img):
+                ax.text(b, a, f"{val:.2f}", ha="center", va="center", fontsize=6)
+            ang = np.deg2rad(direction)
+            ax.annotate("", xy=(s - 0.7, -0.2 + 0.3 * np.sin(ang)),
+                        xytext=(s - 0.7 - 0.6 * np.cos(ang), -0.2), annotation_clip=False,
+                        arrowprops=dict(arrowstyle="->", color="k"))
+            ax.set_title(f"{name} at t = {snaps[j]:g} s", fontsize=8)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            fig.colorbar(im, ax=ax, shrink=0.7)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_wind_psd(ds, path: str) -> str:
+    """Wind-speed PSD of the simulated series (Welch, averaged over realisations and cases)
+    beside the configured ARTFIMA model's shape (Fig. 3).
+
+    The model's gain is fitted to the simulated PSD in log space: the paper notes that the
+    nightly gain varies by an order of magnitude while the shape holds.
+    """
+    from scipy import signal
+
+    plt = _mpl()
+    cfg = _config(ds)
+    rate = float(ds.attrs.get("loop_rate_hz", 1000.0))
+    v = ds["wind_speed"].values.reshape(-1, ds.sizes["time"])
+    nper = min(v.shape[-1], max(256, v.shape[-1] // 8))
+    f, p = signal.welch(v, fs=rate, nperseg=nper, detrend="linear", axis=-1)
+    p = p.mean(axis=0)
+    f, p = f[1:], p[1:]
+    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    ax.loglog(f, p, color="k", lw=1.0, label="simulated (Welch, mean over series)")
+    w = cfg.get("wind", {})
+    model = None
+    try:
+        from .wind.artfima import ARTFIMA
+        model = ARTFIMA(phi=tuple(w.get("phi", (0.999,))), theta=tuple(w.get("theta", (1.0047,))),
+                        d=float(w.get("d", 0.91)), lam=float(w.get("lam", 0.016)),
+                        fs=float(w.get("fs", 20.0)))
+        fm = f[f <= model.fs / 2]
+        shape = np.asarray(model.psd(fm), dtype=float)
+        pm = p[: fm.size]
+        gain = np.exp(np.nanmean(np.log(pm) - np.log(shape)))
+        ax.loglog(fm, gain * shape, color="tab:red", lw=1.2, label="ARTFIMA model (gain fitted)")
+    except Exception as exc:  # noqa: BLE001 - the figure still shows the simulated PSD
+        ax.text(0.02, 0.02, f"model PSD unavailable: {exc}", transform=ax.transAxes, fontsize=7)
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("PSD [(m/s)² / Hz]")
+    ax.set_title(f"{ds.attrs.get('experiment', '')}: wind-speed PSD", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _paper_name(name, kind, spatial, temporal, forgetting):
+    from .results import PAPER_TABLE2
+    if name in PAPER_TABLE2:
+        return name
+    if kind in ("batch", "classical") and spatial == 1 and temporal == 1:
+        return "classical"
+    if kind == "reset_batch":
+        return "batch"
+    if kind == "rls" and forgetting is not None and forgetting < 1:
+        return "forgetting"
+    return None
+
+
+def paper_value(name, kind, spatial, temporal, forgetting, sel):
+    """The paper's Table 2 ratio for this predictor and case, or None."""
+    from .results import PAPER_TABLE2
+    key = _paper_name(name, kind, spatial, temporal, forgetting)
+    if key is None or "night" not in sel or "L0" not in sel:
+        return None
+    return PAPER_TABLE2[key].get((str(sel["night"]), float(sel["L0"])))
+
+
+def write_summary(ds, path: str) -> str:
+    """``summary.md``: ratios to the ideal beside the paper's Table 2, RMS levels and bands."""
+    cfg = _config(ds)
+    preds = {p["name"]: p for p in cfg.get("predictors", [])}
+    sels = case_selections(ds, night_first=True)
+    names = ds["predictor"].values.tolist()
+    smoke = bool(ds.attrs.get("smoke", 0))
+    lines = [f"# {ds.attrs.get('experiment', '')} — summary", ""]
+    if ds.attrs.get("description"):
+        lines += [ds.attrs["description"], ""]
+    if smoke:
+        lines += ["**Smoke run** (shrunk grid, frames and realisations): numbers are not "
+                  "meaningful, only the pipeline is exercised.", ""]
+    lines += [f"- Realisations per case: {ds.sizes['realisation']}; run length "
+              f"{ds.sizes['time'] / float(ds.attrs.get('loop_rate_hz', 1)):g} s; delay "
+              f"{ds.attrs.get('delay_frames')} frame(s).",
+              f"- Noise reference: {ds.attrs.get('noise_reference', '?')}; per-point noise RMS "
+              + ", ".join(f"{float(x):.3g}" for x in np.ravel(ds['noise_rms'].values)) + " rad.",
+              f"- Analysis window: {ds.attrs.get('analysis_window_start_s', 0):g} – "
+              f"{ds.attrs.get('analysis_window_end_s', 0):g} s "
+              f"({ds.attrs.get('analysis_window_rule', '')}).",
+              f"- Wind: {ds.attrs.get('wind_note', '')}."]
+    if "synthetic" in ds.attrs.get("wind_note", ""):
+        lines.append("- The nights below are **synthetic** stand-ins labelled by the paper's "
+                     "dates; the paper used the measured TMT series.")
+    lines.append("")
+    header = "| predictor | " + " | ".join(_label(s) for s in sels) + " |"
+    rule = "|---|" + "---|" * len(sels)
+
+    def info(name):
+        p = preds.get(name, {})
+        return (p.get("kind"), p.get("spatial"), p.get("temporal"), p.get("forgetting"))
+
+    if "ratio_to_ideal" in ds:
+        ref = ds.attrs.get("reference_predictor", "")
+        lines += [f"## Time-mean RMS over that of `{ref}` (paper Table 2)", "",
+                  "Ours (paper's value in brackets where the paper has one).", "",
+                  header, rule]
+        for name in names:
+            if name == ref:
+                continue
+            cells = []
+            for sel in sels:
+                r = float(ds["ratio_to_ideal"].sel(sel).sel(predictor=name)) if sel else \
+                    float(ds["ratio_to_ideal"].sel(predictor=name))
+                pv = paper_value(name, *info(name), sel)
+                cells.append(f"{r:.2f}" + (f" ({pv:.2f})" if pv is not None else ""))
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += ["## Time-mean RMS ± mean 1σ band over the window [rad]", "", header, rule]
+    for name in names:
+        cells = []
+        for sel in sels:
+            sub = ds.sel(sel) if sel else ds
+            m = float(sub["rms_window_mean"].sel(predictor=name))
+            b = float(sub["band_window_mean"].sel(predictor=name))
+            cells.append(f"{m:.3f} ± {b:.3f}")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines += _conclusions(ds, preds, sels)
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write("\n".join(lines) + "\n")
+    return path
+
+
+def _conclusions(ds, preds, sels):
+    """The paper's conclusions 1, 2 and 4, checked case by case where the roles exist."""
+    if "ratio_to_ideal" not in ds:
+        return []
+    kinds = {n: preds.get(n, {}).get("kind") for n in ds["predictor"].values.tolist()}
+    ref = ds.attrs.get("reference_predictor", "")
+    lmmse = [n for n, k in kinds.items() if k in ("reset_batch", "rls") and n != ref]
+    batch = [n for n, k in kinds.items() if k == "reset_batch"]
+    forget = [n for n, k in kinds.items() if k == "rls"
+              and (preds[n].get("forgetting") or 1.0) < 1.0]
+    if not lmmse:
+        return []
+    out = ["## The paper's conclusions, checked on these cases", ""]
+    r = ds["ratio_to_ideal"]
+    ok1 = bool((r.sel(predictor=lmmse) > 1).all())
+    out.append(f"1. All LMMSE ratios above 1: **{'yes' if ok1 else 'no'}** "
+               f"(min {float(r.sel(predictor=lmmse).min()):.3f}).")
+    if batch and forget:
+        diff = r.sel(predictor=forget[0]) - r.sel(predictor=batch[0])
+        ok2 = bool((diff < 0).all())
+        n_ok = int((diff < 0).sum())
+        out.append(f"2. Forgetting below reset batch: **{'yes' if ok2 else 'no'}** "
+                   f"({n_ok} of {diff.size} cases).")
+    out.append("3. s3t5-vs-classical gap smaller than under stationary wind: compare with "
+               "`experiments/paper/stationary.yaml` (not decidable from this dataset alone).")
+    band = ds["band_window_mean"]
+    if ref:
+        others = [n for n in ds["predictor"].values.tolist() if n != ref]
+        ok4 = bool((band.sel(predictor=ref) < band.sel(predictor=others).min("predictor")).all())
+        out.append(f"4. The ideal's spread smallest: **{'yes' if ok4 else 'no'}**.")
+    out.append("")
+    return out
+
+
+def make_report(ds, folder: str) -> list:
+    """Write every figure that applies and ``summary.md`` into ``folder``; return the paths."""
+    os.makedirs(folder, exist_ok=True)
+    cfg = _config(ds)
+    outs = cfg.get("outputs", {})
+    paths = [write_summary(ds, os.path.join(folder, "summary.md"))]
+    if outs.get("figures", True):
+        paths.append(plot_rms_time(ds, os.path.join(folder, "rms_time.png")))
+        c = plot_coefficients(ds, os.path.join(folder, "coefficients.png"))
+        if c:
+            paths.append(c)
+        if outs.get("wind_psd"):
+            paths.append(plot_wind_psd(ds, os.path.join(folder, "wind_psd.png")))
+    return paths
+

@@ -1,0 +1,358 @@
+"""Results: chunks → one labelled, CF-annotated xarray Dataset; summaries; netCDF I/O.
+
+Dimensions: the sweep axes (e.g. ``night``, ``L0``, in case order), ``predictor``,
+``realisation`` and ``time`` (s, frame index / loop rate). Variables:
+
+``residual_rms`` (sweeps…, predictor, realisation, time), rad
+    Piston-removed RMS over the valid points of φ(t) − ŷ(t); NaN for the first ``delay``
+    frames (no prediction exists yet).
+``wind_speed`` (sweeps…, realisation, time), m/s
+``noise_rms`` (sweeps…), rad — the per-point measurement-noise RMS used.
+``rms_mean``, ``rms_std`` (sweeps…, predictor, time), rad
+    Mean and 1σ band (population standard deviation, ddof = 0) across realisations.
+``wind_speed_mean``, ``wind_speed_std`` (sweeps…, time), m/s
+``rms_window_mean``, ``band_window_mean`` (sweeps…, predictor), rad
+    Time means over the analysis window of ``rms_mean`` and ``rms_std``.
+``ratio_to_ideal`` (sweeps…, predictor), 1
+    ``rms_window_mean`` over the reference's (``analysis.reference``, default the first
+    predictor of kind ``ideal``): the paper's Table 2. Present only with a reference.
+
+The analysis window is ``analysis.window`` when given; otherwise it runs from the end of the
+longest *initial* training among the batch-type predictors (``batch``, ``classical``,
+``reset_batch``: their ``train``) — so every predictor is online — or from the first predicted
+frame when there are none, to the end of the run. The window used is in the attributes.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import subprocess
+import tempfile
+
+import numpy as np
+import xarray as xr
+
+__all__ = ["assemble", "summarise", "analysis_window", "write_dataset", "open_dataset",
+           "reference_predictor", "PAPER_TABLE2", "versions", "git_commit"]
+
+#: The paper's Table 2: predictor → {(night, L0): ratio to the ideal s3t5}.
+PAPER_TABLE2 = {
+    "classical": dict(zip([("2007-06-15", 24.0), ("2007-06-15", 80.0), ("2008-05-09", 24.0),
+                           ("2008-05-09", 80.0), ("2006-11-22", 24.0), ("2006-11-22", 80.0)],
+                          [1.42, 1.40, 1.96, 1.59, 1.19, 1.49])),
+    "batch": dict(zip([("2007-06-15", 24.0), ("2007-06-15", 80.0), ("2008-05-09", 24.0),
+                       ("2008-05-09", 80.0), ("2006-11-22", 24.0), ("2006-11-22", 80.0)],
+                      [1.21, 1.19, 1.83, 1.55, 1.59, 1.77])),
+    "forgetting": dict(zip([("2007-06-15", 24.0), ("2007-06-15", 80.0), ("2008-05-09", 24.0),
+                            ("2008-05-09", 80.0), ("2006-11-22", 24.0), ("2006-11-22", 80.0)],
+                           [1.08, 1.13, 1.47, 1.35, 1.04, 1.36])),
+}
+
+# Units and long names of sweepable keys (by their last path element).
+_SWEEP_META = {
+    "L0": ("m", "outer scale"),
+    "r0": ("m", "Fried parameter at r0_wavelength"),
+    "noise_ratio": ("1", "noise variance over the reference variance"),
+    "speed": ("m s-1", "wind speed"),
+    "v1": ("m s-1", "wind speed after the jump"),
+    "mean": ("m s-1", "mean wind speed"),
+    "std": ("m s-1", "wind-speed standard deviation"),
+    "night": ("1", "night preset (synthetic ARTFIMA stand-in)"),
+    "forgetting": ("1", "RLS forgetting factor"),
+}
+_BATCH_KINDS = ("batch", "classical", "reset_batch")
+
+
+def versions() -> dict:
+    """Versions of mcengine and the packages that decide the numbers."""
+    out = {}
+    for mod in ("mcengine", "torch", "numpy", "scipy", "xarray", "netCDF4", "hcipy", "dask"):
+        try:
+            out[mod] = str(importlib.import_module(mod).__version__)
+        except Exception:  # noqa: BLE001 - a missing optional package is just not listed
+            pass
+    return out
+
+
+def git_commit() -> str:
+    """The source tree's git commit (with ``-dirty`` when modified), or 'unknown'."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
+                             text=True, timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "."], cwd=here,
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        return sha + ("-dirty" if dirty else "")
+    except Exception:  # noqa: BLE001 - not a checkout, or no git
+        return "unknown"
+
+
+def reference_predictor(cfg) -> str | None:
+    """Name of the predictor ratios divide by: ``analysis.reference`` or the first ideal."""
+    if cfg.analysis.reference:
+        return cfg.analysis.reference
+    for p in cfg.predictors:
+        if p.kind == "ideal":
+            return p.name
+    return None
+
+
+def analysis_window(cfg, duration: float) -> tuple:
+    """The analysis window ``(start, end, rule)`` in seconds (see the module docstring)."""
+    if cfg.analysis.window is not None:
+        a, b = cfg.analysis.window
+        return float(a), float(min(b, duration)), "analysis.window"
+    trains = [float(p.params["train"]) for p in cfg.predictors
+              if p.kind in _BATCH_KINDS and p.params.get("train") is not None]
+    first = cfg.system.delay / cfg.system.loop_rate
+    if trains:
+        return max(max(trains), first), float(duration), \
+            "after the longest initial batch training"
+    return first, float(duration), "from the first predicted frame"
+
+
+def _sweep_coord(sweep):
+    units, long = _SWEEP_META.get(sweep.path[-1], ("1", sweep.name))
+    values = list(sweep.values)
+    if all(isinstance(v, str) for v in values):
+        data = np.asarray(values, dtype=object)
+    else:
+        data = np.asarray(values, dtype=float)
+    return xr.Variable(sweep.name, data, {"units": units, "long_name": long})
+
+
+def assemble(cfg, parts: dict) -> xr.Dataset:
+    """Build the results dataset from finished chunks.
+
+    Parameters
+    ----------
+    cfg : ExperimentConfig
+        The experiment (sweeps kept).
+    parts : dict
+        ``{(case index, realisation tuple): arrays}`` as :func:`mcengine.engine.run_chunk`
+        returns them; every chunk of the plan must be present.
+
+    Returns
+    -------
+    xarray.Dataset
+        See the module docstring.
+    """
+    from .ensemble import fingerprint, plan_chunks
+
+    plan = plan_chunks(cfg)
+    missing = [k for k in plan if k not in parts]
+    if missing:
+        raise RuntimeError(f"assemble: {len(missing)} chunk(s) missing, e.g. {missing[0]}")
+    shape = tuple(len(s.values) for s in cfg.sweeps)
+    C = int(np.prod(shape)) if shape else 1
+    R = int(cfg.ensemble.realisations)
+    names = [p.name for p in cfg.predictors]
+    P = len(names)
+    first = parts[plan[0]]
+    T = first["residual_rms"].shape[-1]
+    rate = float(cfg.system.loop_rate)
+
+    rms = np.full((C, P, R, T), np.nan)
+    wind = np.full((C, R, T), np.nan)
+    noise = np.full((C,), np.nan)
+    extra_names = sorted({k.split(":", 1)[1] for a in parts.values() for k in a
+                          if k.startswith("extra:")})
+    extras = {e: np.full((C, P, R, T), np.nan) for e in extra_names}
+    probe = {}
+    coefs = {}
+    for (case, reals), a in parts.items():
+        ri = np.asarray(reals)
+        rms[case][:, ri] = a["residual_rms"]
+        wind[case][ri] = a["wind_speed"]
+        noise[case] = float(a["noise_rms"])
+        for e in extra_names:
+            if f"extra:{e}" in a:
+                extras[e][case][:, ri] = a[f"extra:{e}"]
+        for key in ("probe_phase", "probe_measurement"):
+            if key in a:
+                probe.setdefault(key, np.full((C, R) + a[key].shape[1:], np.nan))
+                probe[key][case][ri] = a[key]
+        for p in names:
+            key = f"coefficients:{p}"
+            if key in a:
+                c = a[key]  # (n_snapshot, n_point, r, n_reg)
+                arr = coefs.setdefault(p, np.full((C,) + c.shape[:2] + (R,) + c.shape[3:],
+                                                  np.nan))
+                arr[case][:, :, ri] = c
+                coefs.setdefault("_points", a["coefficient_points"])
+
+    sdims = tuple(cfg.dims)
+    coords = {s.name: _sweep_coord(s) for s in cfg.sweeps}
+    coords["predictor"] = xr.Variable("predictor", np.asarray(names, dtype=object),
+                                      {"units": "1", "long_name": "predictor name"})
+    coords["predictor_kind"] = xr.Variable(
+        "predictor", np.asarray([p.kind for p in cfg.predictors], dtype=object),
+        {"units": "1", "long_name": "predictor kind"})
+    coords["spatial_order"] = xr.Variable(
+        "predictor", np.asarray([p.spatial for p in cfg.predictors], dtype=np.int64),
+        {"units": "1", "long_name": "spatial order s (s x s neighbourhood)"})
+    coords["temporal_order"] = xr.Variable(
+        "predictor", np.asarray([p.temporal for p in cfg.predictors], dtype=np.int64),
+        {"units": "1", "long_name": "temporal order Q (past frames)"})
+    coords["realisation"] = xr.Variable("realisation", np.arange(R, dtype=np.int64),
+                                        {"units": "1", "long_name": "realisation index"})
+    coords["time"] = xr.Variable("time", np.arange(T) / rate,
+                                 {"units": "s", "long_name": "time since the start of the run"})
+
+    def shaped(x):
+        return x.reshape(shape + x.shape[1:])
+
+    data = {
+        "residual_rms": xr.Variable(sdims + ("predictor", "realisation", "time"), shaped(rms), {
+            "units": "rad", "long_name": "piston-removed residual RMS over the valid points "
+            "(phase minus the prediction made delay frames earlier)"}),
+        "wind_speed": xr.Variable(sdims + ("realisation", "time"), shaped(wind), {
+            "units": "m s-1", "long_name": "wind speed"}),
+        "noise_rms": xr.Variable(sdims, shaped(noise), {
+            "units": "rad", "long_name": "per-point measurement-noise RMS"}),
+    }
+    for e, arr in extras.items():
+        data[f"extra_{e}"] = xr.Variable(sdims + ("predictor", "realisation", "time"),
+                                         shaped(arr), {"units": "1",
+                                                       "long_name": f"predictor output '{e}'"})
+    if probe:
+        side = next(iter(probe.values())).shape[-1]
+        half = side // 2
+        coords["probe_row"] = xr.Variable("probe", np.asarray(
+            [p[0] for p in cfg.outputs.probes], dtype=np.int64), {
+            "units": "1", "long_name": "probe point row index"})
+        coords["probe_column"] = xr.Variable("probe", np.asarray(
+            [p[1] for p in cfg.outputs.probes], dtype=np.int64), {
+            "units": "1", "long_name": "probe point column index"})
+        coords["offset_row"] = xr.Variable("offset_row", np.arange(-half, half + 1), {
+            "units": "1", "long_name": "row offset from the probe point"})
+        coords["offset_column"] = xr.Variable("offset_column", np.arange(-half, half + 1), {
+            "units": "1", "long_name": "column offset from the probe point"})
+        pd = sdims + ("realisation", "time", "probe", "offset_row", "offset_column")
+        for key, long in (("probe_phase", "true phase around the probe point"),
+                          ("probe_measurement", "measurement (phase + noise) around the "
+                                                "probe point")):
+            data[key] = xr.Variable(pd, shaped(probe[key]), {"units": "rad",
+                                                            "long_name": long})
+    if coefs:
+        pts = coefs.pop("_points")
+        times = [f / rate for f in _snap_frames(cfg, T)]
+        coords["snapshot"] = xr.Variable("snapshot", np.asarray(times, dtype=float), {
+            "units": "s", "long_name": "time of the coefficient snapshot"})
+        coords["point_row"] = xr.Variable("point", pts[:, 0].astype(np.int64), {
+            "units": "1", "long_name": "row index of the predicted point"})
+        coords["point_column"] = xr.Variable("point", pts[:, 1].astype(np.int64), {
+            "units": "1", "long_name": "column index of the predicted point"})
+        for p, arr in coefs.items():
+            rdim = f"regressor_{p}"
+            data[f"coefficients_{p}"] = xr.Variable(
+                sdims + ("snapshot", "point", "realisation", rdim), shaped(arr), {
+                    "units": "1", "long_name": f"prediction coefficients of '{p}' "
+                    "(regressors ordered lag-major, then row-major in the s x s neighbourhood)"})
+            coords[rdim] = xr.Variable(rdim, np.arange(arr.shape[-1], dtype=np.int64), {
+                "units": "1", "long_name": f"regressor index of '{p}'"})
+
+    ds = xr.Dataset(data, coords=coords)
+    ref = reference_predictor(cfg)
+    a, b, rule = analysis_window(cfg, T / rate)
+    ds.attrs.update({
+        "title": f"mcengine experiment '{cfg.name}'",
+        "description": cfg.description,
+        "Conventions": "CF-1.8",
+        "experiment": cfg.name,
+        "config": cfg.to_yaml(),
+        "config_fingerprint": fingerprint(cfg),
+        "seed": int(cfg.ensemble.seed),
+        "versions": json.dumps(versions(), sort_keys=True),
+        "git_commit": git_commit(),
+        "noise_reference": (f"noise_rms = {cfg.system.noise_rms} rad (absolute)"
+                            if cfg.system.noise_rms is not None else
+                            f"noise_ratio x {cfg.system.noise_reference} variance "
+                            f"({'C(0), the point variance' if cfg.system.noise_reference == 'point' else 'piston-removed variance over the valid points'})"),
+        "noise_reference_kind": ("absolute" if cfg.system.noise_rms is not None
+                                 else cfg.system.noise_reference),
+        "delay_frames": int(cfg.system.delay),
+        "loop_rate_hz": float(rate),
+        "first_frames": "the first delay frames have no prediction: residual_rms is NaN",
+        "analysis_window_start_s": float(a),
+        "analysis_window_end_s": float(b),
+        "analysis_window_rule": rule,
+        "reference_predictor": ref or "",
+        "smoke": int(bool(cfg.runtime.smoke)),
+        "wind_note": ("night presets are synthetic stand-ins drawn from the ARTFIMA model "
+                      "with each class's mean and spread, not the measured TMT series"
+                      if cfg.wind.model == "night" else f"wind model '{cfg.wind.model}'"),
+    })
+    return summarise(ds)
+
+
+def _snap_frames(cfg, T):
+    from .engine import snapshot_frames
+    return snapshot_frames(cfg, T)
+
+
+def summarise(ds: xr.Dataset) -> xr.Dataset:
+    """Add (or recompute) the summary variables from ``residual_rms`` and ``wind_speed``.
+
+    Uses the attributes ``analysis_window_start_s``/``_end_s`` and ``reference_predictor``.
+    """
+    ds = ds.copy()
+    rms = ds["residual_rms"]
+    with np.errstate(invalid="ignore"):
+        mean = rms.mean("realisation", skipna=True)
+        std = rms.std("realisation", skipna=True, ddof=0)
+    ds["rms_mean"] = mean.assign_attrs(units="rad", long_name="residual RMS, mean over "
+                                       "realisations")
+    ds["rms_std"] = std.assign_attrs(units="rad", long_name="residual RMS, standard deviation "
+                                     "across realisations (1 sigma band, ddof=0)")
+    ds["wind_speed_mean"] = ds["wind_speed"].mean("realisation").assign_attrs(
+        units="m s-1", long_name="wind speed, mean over realisations")
+    ds["wind_speed_std"] = ds["wind_speed"].std("realisation", ddof=0).assign_attrs(
+        units="m s-1", long_name="wind speed, standard deviation across realisations")
+    a = ds.attrs.get("analysis_window_start_s", 0.0)
+    b = ds.attrs.get("analysis_window_end_s", float(ds["time"].max()) + 1.0)
+    sel = (ds["time"] >= a - 1e-12) & (ds["time"] <= b + 1e-12)
+    ds["rms_window_mean"] = mean.where(sel).mean("time", skipna=True).assign_attrs(
+        units="rad", long_name="time mean of rms_mean over the analysis window")
+    ds["band_window_mean"] = std.where(sel).mean("time", skipna=True).assign_attrs(
+        units="rad", long_name="time mean of rms_std over the analysis window")
+    ref = ds.attrs.get("reference_predictor") or ""
+    if ref and ref in list(ds["predictor"].values):
+        ratio = ds["rms_window_mean"] / ds["rms_window_mean"].sel(predictor=ref, drop=True)
+        ds["ratio_to_ideal"] = ratio.assign_attrs(
+            units="1", long_name=f"time-mean RMS over the analysis window divided by that of "
+            f"'{ref}' (paper Table 2)")
+    return ds
+
+
+def _encoding(ds):
+    enc = {}
+    for name, var in ds.variables.items():
+        if var.dtype.kind == "f":
+            enc[name] = {"zlib": True, "complevel": 1} if var.ndim else {}
+        elif var.dtype == object:
+            enc[name] = {"dtype": str}
+    return enc
+
+
+def write_dataset(ds: xr.Dataset, path: str) -> str:
+    """Write ``ds`` to netCDF-4 atomically: a temporary file in the same folder, then
+    ``os.replace`` — a reader never sees a half-written file."""
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".nc", dir=folder)
+    os.close(fd)
+    try:
+        ds.to_netcdf(tmp, engine="netcdf4", encoding=_encoding(ds))
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def open_dataset(path: str) -> xr.Dataset:
+    """Open a results file fully into memory (the file is closed again)."""
+    with xr.open_dataset(path, engine="netcdf4") as ds:
+        return ds.load()

@@ -1,0 +1,94 @@
+"""``mcengine run FILE`` and ``mcengine report DIR`` (registered by :mod:`mcengine.cli`).
+
+``run`` validates everything it can before it creates the output folder, so bad input exits
+with status 2 and one line, leaving nothing behind. ``--smoke`` shrinks the run through the
+same code path (see :func:`mcengine.ensemble.smoke_doc`).
+"""
+from __future__ import annotations
+
+import glob
+import os
+import time
+
+from .errors import InputError
+
+__all__ = ["add_commands", "cmd_run", "cmd_report"]
+
+
+def add_commands(subparsers) -> None:
+    """Add the ``run`` and ``report`` subcommands to an argparse subparsers object."""
+    p = subparsers.add_parser("run", help="run an experiment YAML file into a dataset, "
+                                          "figures and a summary")
+    p.add_argument("file", help="experiment YAML file")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a key, e.g. --set ensemble.realisations=2 (repeatable)")
+    p.add_argument("--smoke", action="store_true",
+                   help="shrink the run (points, frames, realisations) to seconds")
+    p.add_argument("--out", metavar="DIR", help="output folder (default outputs.dir, else "
+                                               "outputs/<name>)")
+    p.set_defaults(func=cmd_run)
+    r = subparsers.add_parser("report", help="rebuild figures and summary.md from a dataset")
+    r.add_argument("dir", help="a run's output folder (or its .nc file)")
+    r.set_defaults(func=cmd_report)
+
+
+def _load(args):
+    from .config import ConfigError, load_config, parse_config
+    from .ensemble import smoke_doc
+
+    cfg = load_config(args.file, args.set or ())
+    if args.smoke:
+        try:
+            cfg = parse_config(smoke_doc(cfg.raw), source=cfg.source)
+        except ConfigError as exc:
+            raise ConfigError(f"{os.path.basename(args.file)} (--smoke): {exc}") from None
+    return cfg
+
+
+def cmd_run(args) -> int:
+    """Run an experiment; print where the dataset, figures and summary went."""
+    from .ensemble import run_experiment
+    from .plots import make_report
+
+    t0 = time.perf_counter()
+    cfg = _load(args)
+    ds, path = run_experiment(cfg, args.out or None)
+    folder = os.path.dirname(path)
+    paths = make_report(ds, folder)
+    print(f"{cfg.name}: wrote {path} and {', '.join(os.path.basename(p) for p in paths)} "
+          f"in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _find_dataset(target: str) -> str:
+    if os.path.isfile(target) and target.endswith(".nc"):
+        return target
+    if not os.path.isdir(target):
+        raise InputError(f"report: expected a run folder or a .nc file, got '{target}' "
+                         "(no such folder)")
+    found = [p for p in sorted(glob.glob(os.path.join(target, "*.nc")))
+             if not os.path.basename(p).startswith(".tmp-")]
+    if not found:
+        raise InputError(f"report: expected a results dataset (*.nc) in '{target}', found none")
+    name = os.path.basename(os.path.normpath(target)) + ".nc"
+    for p in found:
+        if os.path.basename(p) == name:
+            return p
+    return found[0]
+
+
+def cmd_report(args) -> int:
+    """Rebuild the figures and ``summary.md`` from a dataset."""
+    from .plots import make_report
+    from .results import open_dataset
+
+    path = _find_dataset(args.dir)
+    try:
+        ds = open_dataset(path)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is bad input here
+        raise InputError(f"report: cannot read '{path}' as a results dataset ({exc})") from None
+    if "residual_rms" not in ds or "noise_rms" not in ds:
+        raise InputError(f"report: '{path}' is not an mcengine results dataset")
+    paths = make_report(ds, os.path.dirname(os.path.abspath(path)))
+    print(f"report: wrote {', '.join(paths)}")
+    return 0

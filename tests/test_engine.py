@@ -1,0 +1,142 @@
+"""The frame loop: timing of the prediction, piston removal, streaming, seeds, probes."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mcengine.config import parse_config
+from mcengine.engine import (Components, frame_blocks, piston_removed_rms, run_chunk,
+                             snapshot_frames)
+
+from _engine_fakes import FakeComponents, FakeGrid
+
+
+def _doc(**over):
+    doc = {"name": "t", "system": {"n": 6, "delay": 2},
+           "wind": {"model": "constant", "duration": 0.04},
+           "ensemble": {"realisations": 3, "seed": 7},
+           "predictors": [{"name": "hold", "kind": "classical", "spatial": 1, "temporal": 1,
+                           "train": 0.01},
+                          {"name": "ideal", "kind": "ideal", "spatial": 3, "temporal": 5}]}
+    for k, v in over.items():
+        sec, key = k.split("__")
+        doc.setdefault(sec, {})[key] = v
+    return parse_config(doc)
+
+
+class RampScreens:
+    """φ(t) = (t + 1) · pattern, the same for every realisation: residuals are known exactly."""
+
+    def __init__(self, n, R):
+        yy, xx = np.mgrid[:n, :n]
+        self.pattern = torch.tensor(xx + 0.5 * yy ** 2, dtype=torch.float64)
+        self.t, self.R = 0, R
+
+    def steps(self, v):
+        k = v.shape[1]
+        t = torch.arange(self.t, self.t + k, dtype=torch.float64) + 1.0
+        self.t += k
+        return (t[None, :, None, None] * self.pattern).expand(self.R, k, *self.pattern.shape).clone()
+
+
+class ZeroNoise:
+    def __init__(self, R, n):
+        self.R, self.n = R, n
+
+    def sample(self, k):
+        return torch.zeros(self.R, k, self.n, self.n, dtype=torch.float64)
+
+
+class RampComponents(FakeComponents):
+    def screens(self, cfg, grid, r0, keys, T, max_speed, dtype, device):
+        return RampScreens(cfg.system.n, len(keys))
+
+    def noise(self, cfg, sigma, keys, dtype, device):
+        return ZeroNoise(len(keys), cfg.system.n)
+
+
+def test_residual_is_phase_minus_prediction_made_delay_frames_earlier():
+    # The hold predicts φ(t+d) = m(t) = φ(t): e(t) = φ(t) − φ(t−d) = d · pattern.
+    cfg = _doc(system__delay=3, runtime__block=4)
+    out = run_chunk(cfg, 0, [0, 1], components=RampComponents())
+    rms = out["residual_rms"]                           # (P, r, T)
+    pat = RampScreens(6, 1).pattern.numpy()
+    expected = 3 * np.sqrt(np.mean((pat - pat.mean()) ** 2))
+    assert np.all(np.isnan(rms[:, :, :3]))              # no prediction for the first d frames
+    np.testing.assert_allclose(rms[0, :, 3:], expected, rtol=1e-12)
+    # the "ideal" fake uses gain 0.95: e(t) = φ(t) − 0.95 φ(t−d)
+    t = np.arange(3, rms.shape[-1]) + 1.0
+    e = t[:, None, None] * pat - 0.95 * (t - 3)[:, None, None] * pat
+    want = np.sqrt(((e - e.mean(axis=(1, 2), keepdims=True)) ** 2).mean(axis=(1, 2)))
+    np.testing.assert_allclose(rms[1, 0, 3:], want, rtol=1e-12)
+
+
+@pytest.mark.parametrize("block", [1, 3, 10, 100])
+def test_block_size_does_not_change_the_result(block):
+    ref = run_chunk(_doc(runtime__block=7), 0, [0, 1], components=FakeComponents())
+    out = run_chunk(_doc(runtime__block=block), 0, [0, 1], components=FakeComponents())
+    np.testing.assert_array_equal(out["residual_rms"], ref["residual_rms"])
+
+
+def test_realisation_does_not_depend_on_its_chunk():
+    comp = FakeComponents()
+    full = run_chunk(_doc(), 2, [0, 1, 2], components=comp)
+    alone = run_chunk(_doc(), 2, [1], components=comp)
+    np.testing.assert_array_equal(full["residual_rms"][:, 1], alone["residual_rms"][:, 0])
+    np.testing.assert_array_equal(full["wind_speed"][1], alone["wind_speed"][0])
+    other_case = run_chunk(_doc(), 3, [1], components=comp)
+    assert not np.array_equal(other_case["residual_rms"][:, 0, 5:],
+                              alone["residual_rms"][:, 0, 5:])
+
+
+def test_piston_removed_rms_ignores_piston_and_invalid_points():
+    e = torch.zeros(2, 3, 4, 4, dtype=torch.float64) + 5.0      # pure piston
+    assert torch.all(piston_removed_rms(e, None) == 0)
+    e[..., 0, 0] = 100.0                                         # an invalid point only
+    idx = torch.arange(1, 16)
+    assert torch.allclose(piston_removed_rms(e, idx), torch.zeros(2, 3, dtype=torch.float64))
+    x = torch.randn(2, 3, 4, 4, dtype=torch.float64)
+    flat = x.reshape(2, 3, 16).numpy()
+    want = flat.std(axis=-1)
+    np.testing.assert_allclose(piston_removed_rms(x, None).numpy(), want, rtol=1e-12)
+
+
+def test_circular_mask_is_used():
+    out = run_chunk(_doc(system__aperture="circular"), 0, [0], components=RampComponents())
+    g = FakeGrid(6, "circular")
+    pat = RampScreens(6, 1).pattern.numpy()[g.mask]
+    expected = 2 * pat.std()
+    np.testing.assert_allclose(out["residual_rms"][0, 0, 2:], expected, rtol=1e-12)
+
+
+def test_frame_blocks_cover_and_cut_at_snapshots():
+    blocks = frame_blocks(25, 10, cuts=[3, 24, 0])
+    assert blocks[0] == (0, 1) and (1, 4) in blocks and blocks[-1][1] == 25
+    assert all(a < b for a, b in blocks)
+    assert [b for _, b in blocks][:-1] == [a for a, _ in blocks][1:]
+    assert all(b - a <= 10 for a, b in blocks)
+
+
+def test_probes_snapshots_and_extras():
+    cfg = _doc(outputs__probes=[[0, 0], [3, 2]], outputs__snapshots=[0.005, 0.03])
+    out = run_chunk(cfg, 0, [0, 1], components=RampComponents())
+    T = out["residual_rms"].shape[-1]
+    pp = out["probe_phase"]                               # (r, T, probe, 3, 3)
+    assert pp.shape == (2, T, 2, 3, 3)
+    pat = RampScreens(6, 1).pattern.numpy()
+    assert np.isnan(pp[0, 0, 0, 0, 0]) and np.isnan(pp[0, 0, 0, 1, 0])  # outside the grid
+    np.testing.assert_allclose(pp[0, 4, 1], 5.0 * pat[2:5, 1:4])
+    np.testing.assert_allclose(out["probe_measurement"], pp, equal_nan=True)  # zero noise
+    assert snapshot_frames(cfg, T) == [5, 30]
+    c = out["coefficients:hold"]                          # (snap, point, r, n_reg)
+    assert c.shape == (2, 2, 2, 1)
+    # the fake's coefficient encodes the number of frames processed when it was read
+    np.testing.assert_allclose(c[:, 0, 0, 0], [1.0 + 6e-6, 1.0 + 31e-6])
+    assert out["extra:gain"].shape == (2, 2, T)
+
+
+def test_probe_outside_grid_is_input_error():
+    from mcengine.errors import InputError
+    with pytest.raises(InputError, match=r"outputs.probes\[0\]"):
+        run_chunk(_doc(outputs__probes=[[6, 0]]), 0, [0], components=FakeComponents())
