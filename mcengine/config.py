@@ -212,14 +212,19 @@ SCHEMA: dict[str, dict[str, Field]] = {
                        nullable=True),
     },
     "analysis": {
+        # Default window: from the end of the longest initial batch training to the end.
         "window": Field("any", None, "null or [start, end] in seconds", check=_check_window,
                         nullable=True),
+        # Predictor the ratios divide by; default the first of kind 'ideal'.
+        "reference": Field("str", None, "the name of a configured predictor", nullable=True),
     },
     "outputs": {
         "dir": Field("str", None, "a folder path", nullable=True),
         "figures": Field("bool", True, "true or false"),
         "probes": Field("pairs", (), "a list of [row, column] phase-point indices"),
         "snapshots": Field("floats", (), "a list of times in seconds"),
+        "wind_psd": Field("bool", False, "true or false"),
+        "turbulence": Field("bool", False, "true or false"),
     },
     "runtime": {
         "device": Field("choice", "cpu", "one of cpu, cuda", choices=("cpu", "cuda")),
@@ -230,6 +235,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
                              check=_check_distributed, nullable=True),
         "block": Field("int", 10, "a positive number of frames per block update", low=1),
         "progress": Field("bool", True, "true or false"),
+        "smoke": Field("bool", False, "true or false"),
     },
 }
 
