@@ -226,6 +226,8 @@ class ARTFIMA:
         Sampling rate in Hz that the lags refer to (paper: 20 Hz).
     stderr : dict
         Standard errors of a fit (empty for a model built by hand).
+    cov : ndarray (2 + p + q + 1, 2 + p + q + 1) or None
+        Covariance of a fit's (d, lam, phi..., theta..., sigma2), from the Whittle Hessian.
     """
 
     d: float = 0.91
@@ -235,6 +237,7 @@ class ARTFIMA:
     sigma2: float = 1.0
     fs: float = 20.0
     stderr: dict = field(default_factory=dict, compare=False, repr=False)
+    cov: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         object.__setattr__(self, "phi", tuple(float(v) for v in np.atleast_1d(self.phi)))
@@ -284,6 +287,37 @@ class ARTFIMA:
         """
         f = np.asarray(f, float)
         return 2 * self.sigma2 / self.fs * self.spectral_shape(2 * np.pi * f / self.fs)
+
+    def shape_log_stderr(self, k) -> np.ndarray:
+        """Standard error of log Φ(k) of a fitted model (delta method on ``cov``).
+
+        Parameters
+        ----------
+        k : array_like (K,)
+            rad/sample.
+
+        Returns
+        -------
+        se : ndarray (K,)
+            ≈ the relative standard error of Φ(k); NaN without ``cov``.
+        """
+        k = np.atleast_1d(np.asarray(k, float))
+        if self.cov is None:
+            return np.full(k.shape, np.nan)
+        p = len(self.phi)
+        x = np.r_[self.d, self.lam, self.phi, self.theta]
+        G = np.empty((x.size, k.size))
+        for i in range(x.size):
+            h = 1e-6 * max(abs(x[i]), 1e-3)
+            if i >= 2:
+                h = 1e-6 * max(abs(1 - abs(x[i])), 1e-6)
+            lo, hi = x.copy(), x.copy()
+            lo[i] -= h
+            hi[i] += h
+            f = [np.log(_shape(k, v[0], v[1], v[2:2 + p], v[2 + p:])) for v in (hi, lo)]
+            G[i] = (f[0] - f[1]) / (2 * h)
+        C = self.cov[:x.size, :x.size]
+        return np.sqrt(np.clip(np.einsum("ik,ij,jk->k", G, C, G), 0, None))
 
     @property
     def variance(self) -> float:
@@ -608,13 +642,14 @@ def _whittle_fit(k, I, w, fs, p, q, start, noninvertible):
         cov2 = J @ cov @ J.T
         se2 = np.sqrt(np.clip(np.diag(cov2), 0, None))
         se_theta, se_s2 = se2[2 + p:2 + p + q], se2[-1]
+        cov = cov2
         theta = np.array([1 / t])
         s2 = s2 * t * t
     stderr = {"d": float(se[0]), "lam": float(se[1]), "sigma2": float(se_s2)}
     stderr.update({f"phi{j + 1}": float(se[2 + j]) for j in range(p)})
     stderr.update({f"theta{j + 1}": float(se_theta[j]) for j in range(q)})
     return ARTFIMA(d=float(d), lam=float(lam), phi=tuple(phi), theta=tuple(theta),
-                   sigma2=float(s2), fs=fs, stderr=stderr)
+                   sigma2=float(s2), fs=fs, stderr=stderr, cov=cov)
 
 
 def _hessian(fun, x, h):

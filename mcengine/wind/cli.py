@@ -1,0 +1,132 @@
+"""``mcengine wind fit FILE`` and ``mcengine wind simulate --night ... --hours ... --out ...``."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..errors import InputError
+
+__all__ = ["add_commands", "cmd_fit", "cmd_simulate", "night_dataset"]
+
+
+def add_commands(subparsers) -> None:
+    """Register the ``wind`` command group on an argparse ``_SubParsersAction``."""
+    wind = subparsers.add_parser("wind", help="wind-speed models: fit a file, simulate a night")
+    sub = wind.add_subparsers(dest="wind_command", required=True)
+
+    p = sub.add_parser("fit", help="fit the ARTFIMA model to a measured CSV/netCDF series")
+    p.add_argument("file")
+    p.add_argument("--out", default=".", help="folder for the PSD figure (default: .)")
+    p.add_argument("--segment", type=float, default=600.0, help="PSD segment length, s")
+    p.add_argument("--fs", type=float, default=20.0, help="model sampling rate, Hz")
+    p.add_argument("--no-filter", action="store_true", help="skip the Butterworth filter")
+    p.add_argument("--cutoff", type=float, default=10.0, help="Butterworth cut-off, Hz")
+    p.set_defaults(func=cmd_fit)
+
+    p = sub.add_parser("simulate", help="write a synthetic night preset as netCDF")
+    p.add_argument("--night", default="2007-06-15",
+                   help="2007-06-15 (varying speed), 2008-05-09 (frozen flow), "
+                        "2006-11-22 (varying direction)")
+    p.add_argument("--hours", type=float, default=1.0)
+    p.add_argument("--out", required=True, help="output .nc file")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_simulate)
+
+
+def cmd_fit(args) -> int:
+    """Read, filter, estimate the segment-averaged LS PSD, Whittle-fit, print, plot."""
+    from .figures import psd_fit_figure
+    from .measured import butterworth_filter, classify, read_wind_file
+    from .psd import segment_psd, whittle_fit_psd
+
+    rec = read_wind_file(args.file)
+    span = rec.duration * rec.t.size / (rec.t.size - 1)
+    if span < args.segment:
+        raise InputError(f"{args.file}: expected at least one {args.segment:g} s segment of "
+                         f"data, got {span:g} s")
+    v = rec.speed if args.no_filter else butterworth_filter(rec.t, rec.speed, args.cutoff)
+    est = segment_psd(rec.t, v, segment=args.segment)
+    try:
+        fit = whittle_fit_psd(est, fs=args.fs)
+    except (ValueError, FloatingPointError) as exc:
+        raise InputError(f"{args.file}: expected a series the ARTFIMA model can fit, got "
+                         f"{exc}") from None
+    cls = classify(rec.speed, rec.direction)
+    print(f"{args.file}: {rec.t.size} samples, {rec.duration / 3600:.3g} h, "
+          f"{est.n_segments} segment(s) of {args.segment:g} s; mean {cls['mean']:.3g} m/s, "
+          f"std {cls['std']:.3g} m/s; class: {cls['classification']}")
+    print(f"ARTFIMA Whittle fit (fs = {args.fs:g} Hz, ± 1 standard error):")
+    print(fit.describe())
+    os.makedirs(args.out, exist_ok=True)
+    stem = os.path.splitext(os.path.basename(args.file))[0]
+    path = psd_fit_figure(est, fit, os.path.join(args.out, f"{stem}_psd_fit.png"),
+                          title=f"{stem}: wind-speed PSD and ARTFIMA fit")
+    print(f"figure: {path}")
+    return 0
+
+
+def night_dataset(night, hours: float, seed: int = 0):
+    """A synthetic night as an ``xarray.Dataset`` (time in s, speed in m/s, model attributes).
+
+    Parameters
+    ----------
+    night : str
+        Preset name.
+    hours : float
+    seed : int
+        The night of ``simulate_night(night, hours, seed, case=0)`` (the night case 0 of an
+        experiment with that seed uses).
+
+    Returns
+    -------
+    xarray.Dataset
+        ``speed(time)``.
+    """
+    import xarray as xr
+
+    from .presets import night_preset
+    from .series import simulate_night
+
+    p = night_preset(night, "--night")
+    t, v = simulate_night(p.name, hours, seed, 0)
+    m = p.model
+    attrs = {
+        "title": f"synthetic wind-speed night {p.name} ({p.classification})",
+        "comment": "SYNTHETIC stand-in for a Table 1 night of van Kooten et al.; the measured "
+                   "TMT sonic-anemometer data are not available. Exact ARTFIMA draw "
+                   "(circulant embedding), v = |mean + x|.",
+        "Conventions": "CF-1.8",
+        "night": p.name, "classification": p.classification, "mean_speed": p.mean,
+        "std_speed": p.std, "psd_gain_sigma2": m.sigma2, "seed": int(seed),
+        "hours": float(hours), "source": "mcengine wind simulate",
+    }
+    for k, val in m.to_attrs().items():
+        attrs[f"artfima_{k}"] = np.asarray(val, float) if isinstance(val, list) else val
+    return xr.Dataset(
+        {"speed": ("time", np.asarray(v), {"units": "m s-1", "long_name": "wind speed",
+                                            "standard_name": "wind_speed"})},
+        coords={"time": ("time", np.asarray(t), {"units": "s",
+                                                 "long_name": "time since start of night"})},
+        attrs=attrs)
+
+
+def cmd_simulate(args) -> int:
+    """Write a night preset to netCDF atomically (temporary name, then os.replace)."""
+    if not args.hours > 0:
+        raise InputError(f"--hours: expected a positive number of hours, got {args.hours:g}")
+    ds = night_dataset(args.night, args.hours, args.seed)
+    out = os.fspath(args.out)
+    folder = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(folder):
+        raise InputError(f"--out: expected a file in an existing folder, got {out}")
+    tmp = out + f".tmp{os.getpid()}"
+    try:
+        ds.to_netcdf(tmp, engine="netcdf4")
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    print(f"{out}: {ds.sizes['time']} samples of {ds.attrs['title']} "
+          f"(mean {float(ds.speed.mean()):.3g} m/s, std {float(ds.speed.std()):.3g} m/s)")
+    return 0
