@@ -81,29 +81,48 @@ def folded_spectrum(ku, kc, r0, L0, h, pitch, sampling="point"):
     -------
     ndarray (C, U)
         S(ku, kc) in rad² m²; its integral over one lattice period of frequencies is C(0).
+
+    Notes
+    -----
+    Where |ku| >= K the cross-wind fold Σ_q W(ku, kc + q/Δ) equals Δ ∫ W dky up to terms of
+    order exp(-2π K Δ) (Poisson summation; W is analytic with width |ku| in ky), so it is
+    computed once per ku: K = 5 m⁻¹ (error e^-15.7) for points. For the box, whose cross-wind
+    sinc² folds to exactly 1, the sum is W(ku, 0) sinc²(Δ ku) beyond K = 50 m⁻¹ to about
+    2/(π² Δ K) ≈ 1 % of a term the along-wind sinc² has already cut by 1e-4.
     """
+    ku = np.asarray(ku, dtype=float)
+    kc = np.asarray(kc, dtype=float)
     A = von_karman_psd_constant * r0 ** (-5.0 / 3.0)
-    KU, KC = np.meshgrid(ku, kc)  # (C, U)
     inv = L0 ** -2.0
-    S = np.zeros_like(KU)
     box = sampling == "subaperture"
-    folds = 3 * _FOLDS if box else _FOLDS
-    for q in range(-folds, folds + 1):
-        ky = KC + q / pitch
-        term = (KU ** 2 + ky ** 2 + inv) ** (-11.0 / 6.0)
+    full = special.beta(0.5, 4.0 / 3.0) * pitch  # Δ ∫ (a² + u²)^(-11/6) du = Δ a^(-8/3) B(1/2, 4/3)
+
+    def continuum(k):
         if box:
-            term = term * np.sinc(pitch * KU) ** 2 * np.sinc(pitch * ky) ** 2
-        S += term
-    if not box:
-        a2 = KU ** 2 + inv
-        # Σ_{q>Q} f(q) ≈ ∫_{Q+1/2}^∞ f dq (midpoint rule; f ∝ q^(-11/3) is smooth there).
-        S += (_tail(a2, np.abs(KC + (folds + 0.5) / pitch))
-              + _tail(a2, np.abs(KC - (folds + 0.5) / pitch))) * pitch
-        # Along-wind aliases at |ku + p/h| >= 1/(2h): W is flat across one cross-wind period
-        # there, so their fold over q is pitch times the full ky integral.
-        full = special.beta(0.5, 4.0 / 3.0) * pitch  # ∫ (a² + u²)^(-11/6) du = a^(-8/3) B(1/2, 4/3)
-        for p in (-2, -1, 1, 2):
-            S += full * ((KU + p / h) ** 2 + inv) ** (-4.0 / 3.0)
+            # Σ_q sinc²(x + q) = 1 and W is flat in ky across the sinc's width: W(k, 0) sinc²(Δk)
+            return (k ** 2 + inv) ** (-11.0 / 6.0) * np.sinc(pitch * k) ** 2
+        return full * (k ** 2 + inv) ** (-4.0 / 3.0)
+
+    # Along-wind aliases at |ku + p/h| >= 1/(2h), always in the continuum regime.
+    s1 = sum(continuum(ku + p / h) for p in (-2, -1, 1, 2))
+    S = np.broadcast_to(continuum(ku) + s1, (kc.size, ku.size)).copy()
+    near = np.abs(ku) < (50.0 if box else 5.0)
+    if near.any():
+        KU, KC = np.meshgrid(ku[near], kc)
+        folds = 3 * _FOLDS if box else _FOLDS
+        T = np.zeros_like(KU)
+        for q in range(-folds, folds + 1):
+            ky = KC + q / pitch
+            term = (KU ** 2 + ky ** 2 + inv) ** (-11.0 / 6.0)
+            if box:
+                term = term * np.sinc(pitch * KU) ** 2 * np.sinc(pitch * ky) ** 2
+            T += term
+        if not box:
+            a2 = KU ** 2 + inv
+            # Σ_{q>Q} f(q) ≈ ∫_{Q+1/2}^∞ f dq (midpoint rule; f ∝ q^(-11/3) is smooth there).
+            T += (_tail(a2, np.abs(KC + (folds + 0.5) / pitch))
+                  + _tail(a2, np.abs(KC - (folds + 0.5) / pitch))) * pitch
+        S[:, near] = T + s1[near]
     return A * S
 
 
@@ -144,7 +163,7 @@ def _amplitude(C, U, h, pitch, r0, L0, sampling):
     ku = np.fft.rfftfreq(U, d=h)
     kc = np.fft.fftfreq(C, d=pitch)
     amp = np.empty((C, ku.size), dtype=np.float32)
-    chunk = max(1, 2_000_000 // C)
+    chunk = max(1, 4_000_000 // C)
     for lo in range(0, ku.size, chunk):  # bounded temporaries for long strips
         s = folded_spectrum(ku[lo:lo + chunk], kc, r0, L0, h, pitch, sampling)
         amp[:, lo:lo + chunk] = np.sqrt(s / (U * h * C * pitch))
@@ -246,9 +265,13 @@ class PhaseScreens:
     def _draw(self, amp, key):
         """One realisation's strip rows (n, used length) from its own generator."""
         g = torch_generator(*key, stream="screen")
-        noise = torch.randn(amp.shape, generator=g, dtype=torch.complex64)
-        field = torch.fft.irfft2(noise * amp, s=(self._C, self._U), norm="forward")
-        return field[: self.n, : self._strip.shape[-1]]
+        spec = torch.randn(amp.shape, generator=g, dtype=torch.complex64).mul_(amp)
+        # Cross-wind transform first, then the along-wind one only for the n rows the grid
+        # sees: the same numbers as a full irfft2, at about half the cost.
+        rows = torch.fft.ifft(spec, dim=0, norm="forward")[: self.n]
+        del spec
+        field = torch.fft.irfft(rows, n=self._U, dim=1, norm="forward")
+        return field[:, : self._strip.shape[-1]]
 
     def reset(self):
         """Return every realisation to its starting position (frame 0, s = 0)."""
