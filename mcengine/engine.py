@@ -55,12 +55,13 @@ def run_duration(wind) -> float:
         Seconds.
     """
     try:
-        from . import wind as _wind
-        helper = getattr(_wind, "run_duration", None)
+        from .wind import wind_duration as helper
     except ImportError:  # pragma: no cover - wind subsystem absent
         helper = None
     if helper is not None:
-        return float(helper(wind))
+        value = helper(wind)
+        if value is not None:
+            return float(value)
     if wind.duration is not None:
         return float(wind.duration)
     if wind.model in ("night", "measured"):

@@ -130,12 +130,13 @@ def smoke_doc(doc) -> dict:
         dur = run_duration(case0.wind)
     except InputError:
         dur = SMOKE["duration"]
-    f = min(1.0, SMOKE["duration"] / dur)
     sysd = doc.setdefault("system", {})
+    rate = float(sysd.get("loop_rate", 1000.0))
+    # At least 64 frames, so slow-rate experiments (the 20 Hz wind PSD) still get a spectrum.
+    f = min(1.0, max(SMOKE["duration"], 64.0 / rate) / dur)
     n_old = int(sysd.get("n", 74))
     n_new = min(n_old, SMOKE["n"])
     sysd["n"] = n_new
-    rate = float(sysd.get("loop_rate", 1000.0))
     min_t = 20.0 / rate  # a batch needs more frames than its history to train at all
     wind = doc.setdefault("wind", {})
     if wind.get("model") in ("night", "measured"):
@@ -151,6 +152,9 @@ def smoke_doc(doc) -> dict:
         for key in ("train", "reset_every", "window"):
             if p.get(key) is not None:
                 p[key] = _scale(p[key], f, min_t)
+        if p.get("kind") == "ideal":
+            # The oracle's speed table dominates a smoke run's set-up; a coarse one will do.
+            p["speed_step"] = max(float(p.get("speed_step", 0.05)), 0.5)
         if p.get("kind") in ("batch", "classical", "reset_batch") and p.get("train") is None:
             default = 2.5 if p.get("kind") != "classical" else 0.05
             p["train"] = max(default * f, min_t)

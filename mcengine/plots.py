@@ -4,7 +4,7 @@
   wind-speed panel (mean and 1σ band), one cell per case (the paper's Figs. 5–8);
 * ``coefficients.png`` — coefficient maps of the newest frame's s × s taps for every
   predictor at each snapshot, averaged over realisations (Fig. 4, left);
-* ``wind_psd.png`` — the simulated wind-speed PSD beside the ARTFIMA model (Fig. 3), when
+* ``wind_psd.png`` — the simulated wind-speed PSD beside the ARTFIMA model's PSD (Fig. 3), when
   ``outputs.wind_psd`` is set;
 * ``summary.md`` — the Table-2-style ratios to the ideal predictor, ours beside the paper's.
 """
@@ -117,8 +117,9 @@ def plot_rms_time(ds, path: str) -> str:
         axw.set_xlabel("time [s]")
     note = ds.attrs.get("wind_note", "")
     fig.suptitle(f"{ds.attrs.get('experiment', '')}: mean over {ds.sizes['realisation']} "
-                 f"realisations, 1σ bands" + (f" — {note}" if "synthetic" in note else ""),
-                 fontsize=9)
+                 f"realisations, 1σ bands; noise {ds.attrs.get('noise_reference_kind', '?')} "
+                 f"reference" + ("\nnights: synthetic ARTFIMA stand-ins" if "synthetic" in note
+                                 else ""), fontsize=9)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -155,12 +156,13 @@ def plot_coefficients(ds, path: str) -> str | None:
             ax.add_patch(plt.Rectangle((s // 2 - 0.5, s // 2 - 0.5), 1, 1, fill=False,
                                        ec="red", lw=1.5))
             for (a, b), val in np.ndenumerate(img):
-                ax.text(b, a, f"{val:.2f}", ha="center", va="center", fontsize=6)
+                ax.text(b, a, f"{val:.2f}", ha="center", va="center", fontsize=6,
+                        color="white" if abs(val) > 0.6 * lim else "black")
             ang = np.deg2rad(direction)
             ax.annotate("", xy=(s - 0.7, -0.2 + 0.3 * np.sin(ang)),
                         xytext=(s - 0.7 - 0.6 * np.cos(ang), -0.2), annotation_clip=False,
                         arrowprops=dict(arrowstyle="->", color="k"))
-            ax.set_title(f"{name} at t = {snaps[j]:g} s", fontsize=8)
+            ax.set_title(f"{name}, newest frame, t = {snaps[j]:g} s", fontsize=8)
             ax.set_xticks([])
             ax.set_yticks([])
             fig.colorbar(im, ax=ax, shrink=0.7)
@@ -171,11 +173,7 @@ def plot_coefficients(ds, path: str) -> str | None:
 
 def plot_wind_psd(ds, path: str) -> str:
     """Wind-speed PSD of the simulated series (Welch, averaged over realisations and cases)
-    beside the configured ARTFIMA model's shape (Fig. 3).
-
-    The model's gain is fitted to the simulated PSD in log space: the paper notes that the
-    nightly gain varies by an order of magnitude while the shape holds.
-    """
+    beside the configured ARTFIMA model's one-sided PSD (Fig. 3), both in (m/s)²/Hz."""
     from scipy import signal
 
     plt = _mpl()
@@ -188,18 +186,12 @@ def plot_wind_psd(ds, path: str) -> str:
     f, p = f[1:], p[1:]
     fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
     ax.loglog(f, p, color="k", lw=1.0, label="simulated (Welch, mean over series)")
-    w = cfg.get("wind", {})
-    model = None
     try:
-        from .wind.artfima import ARTFIMA
-        model = ARTFIMA(phi=tuple(w.get("phi", (0.999,))), theta=tuple(w.get("theta", (1.0047,))),
-                        d=float(w.get("d", 0.91)), lam=float(w.get("lam", 0.016)),
-                        fs=float(w.get("fs", 20.0)))
+        from .wind import wind_model
+        model = wind_model(cfg.get("wind", {}))
         fm = f[f <= model.fs / 2]
-        shape = np.asarray(model.psd(fm), dtype=float)
-        pm = p[: fm.size]
-        gain = np.exp(np.nanmean(np.log(pm) - np.log(shape)))
-        ax.loglog(fm, gain * shape, color="tab:red", lw=1.2, label="ARTFIMA model (gain fitted)")
+        ax.loglog(fm, np.asarray(model.psd(fm), dtype=float), color="tab:red", lw=1.2,
+                  label=f"ARTFIMA model ({model.describe() if hasattr(model, 'describe') else ''})"[:80])
     except Exception as exc:  # noqa: BLE001 - the figure still shows the simulated PSD
         ax.text(0.02, 0.02, f"model PSD unavailable: {exc}", transform=ax.transAxes, fontsize=7)
     ax.set_xlabel("frequency [Hz]")
@@ -228,7 +220,7 @@ def paper_value(name, kind, spatial, temporal, forgetting, sel):
     """The paper's Table 2 ratio for this predictor and case, or None."""
     from .results import PAPER_TABLE2
     key = _paper_name(name, kind, spatial, temporal, forgetting)
-    if key is None or "night" not in sel or "L0" not in sel:
+    if key is None or "night" not in sel or "L0" not in sel or not sel.get("_night_model", 1):
         return None
     return PAPER_TABLE2[key].get((str(sel["night"]), float(sel["L0"])))
 
@@ -262,6 +254,16 @@ def write_summary(ds, path: str) -> str:
     header = "| predictor | " + " | ".join(_label(s) for s in sels) + " |"
     rule = "|---|" + "---|" * len(sels)
 
+    # A night or L0 that is not swept is still a Table 2 case: take it from the config.
+    wind, atm = cfg.get("wind", {}), cfg.get("atmosphere", {})
+    fixed = {}
+    if wind.get("model") == "night" and not isinstance(wind.get("night"), list):
+        fixed["night"] = str(wind.get("night"))
+    if not isinstance(atm.get("L0"), list):
+        fixed["L0"] = atm.get("L0")
+    if wind.get("model") != "night":
+        fixed["_night_model"] = 0
+
     def info(name):
         p = preds.get(name, {})
         return (p.get("kind"), p.get("spatial"), p.get("temporal"), p.get("forgetting"))
@@ -278,7 +280,7 @@ def write_summary(ds, path: str) -> str:
             for sel in sels:
                 r = float(ds["ratio_to_ideal"].sel(sel).sel(predictor=name)) if sel else \
                     float(ds["ratio_to_ideal"].sel(predictor=name))
-                pv = paper_value(name, *info(name), sel)
+                pv = paper_value(name, *info(name), {**fixed, **sel})
                 cells.append(f"{r:.2f}" + (f" ({pv:.2f})" if pv is not None else ""))
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
