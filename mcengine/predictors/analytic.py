@@ -1,0 +1,248 @@
+"""Analytic (theoretical-covariance) LMMSE predictors under frozen flow, with measurement noise.
+
+For a regressor of measurements m = φ + n at (x_i, t − q_i) and the target φ(x_0, t + d), frozen
+flow φ(x, t) = φ0(x − s(t) ê) at constant speed v gives (physics.md)
+
+    cov(w_i, w_j) = C(|x_i − x_j + v·dt·(q_i − q_j) ê|) + σ_n² δ_ij,
+    cov(w_i, y)   = C(|x_i − x_0 + v·dt·(q_i + d) ê|),
+
+with C the von Kármán covariance; the optimal coefficients are a = (C_ww + σ_n² I)⁻¹ c_wy and
+the residual variance of the true phase is C(0) − c_wyᵀ a. The point upwind of the target,
+x_0 − v·dt·(q + d) ê, is the best-correlated one. ê = (cos θ, sin θ) in the grid's (x, y), x
+along axis 1; θ = 0 is wind toward +x.
+
+Edge points: entries flagged unavailable (neighbours outside grid/aperture, which the
+regressors fill with zeros) are removed from the problem exactly — their rows/columns are
+decoupled and their coefficients are zero — so the result is the optimal predictor for the
+truncated neighbourhood.
+
+The covariance depends on a pair of regressor entries only through the offset (Δa, Δb, Δq), so
+C(r) is evaluated on the (2s − 1)² (2Q − 1) distinct offsets per speed and then gathered; tables
+over hundreds of speeds cost well under a second.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from ..turbulence.von_karman import von_karman_covariance, von_karman_variance
+
+__all__ = ["analytic_covariances", "analytic_predictor", "solve_psd"]
+
+
+def _offsets(s, Q):
+    q, a, b = np.meshgrid(np.arange(Q), np.arange(s), np.arange(s), indexing="ij")
+    h = s // 2
+    return q.ravel(), (a.ravel() - h), (b.ravel() - h)   # lag, row offset (y), column offset (x)
+
+
+def analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
+                         noise_variance=0.0):
+    """Theoretical C_ww (with noise) and c_wy of an sNtM predictor for a list of wind speeds.
+
+    Parameters
+    ----------
+    s, Q : int
+        Spatial (odd) and temporal order; regressor order ``q·s² + a·s + b`` as in
+        :mod:`mcengine.predictors.regressors`.
+    pitch : float
+        Point spacing, m.
+    r0, L0 : float
+        Fried parameter at the sensing wavelength and outer scale, m.
+    speeds : array_like (V,)
+        Wind speeds, m/s.
+    dt : float
+        Frame interval, s.
+    delay : int
+        Prediction horizon d in frames.
+    direction : float
+        Wind direction θ in degrees (0: toward +x, along axis 1).
+    noise_variance : float
+        σ_n², rad² per measurement (white in space and time).
+
+    Returns
+    -------
+    C_ww : ndarray (V, n_reg, n_reg)
+    c_wy : ndarray (V, n_reg)
+    c00 : float
+        C(0), the phase variance.
+    """
+    speeds = np.atleast_1d(np.asarray(speeds, dtype=float))
+    q, a, b = _offsets(s, Q)
+    th = math.radians(direction)
+    ex, ey = math.cos(th), math.sin(th)
+    shift = speeds[:, None] * dt                                   # (V, 1): metres per frame
+    # Cross-covariance with the target: separation x_i − x_0 + v dt (q_i + d) ê.
+    dx = b[None] * pitch + shift * (q[None] + delay) * ex
+    dy = a[None] * pitch + shift * (q[None] + delay) * ey
+    c_wy = von_karman_covariance(np.hypot(dx, dy), r0, L0)
+    # Auto-covariance on distinct offsets (Δq, Δa, Δb), then gathered.
+    dq = np.arange(-(Q - 1), Q)
+    da = np.arange(-(s - 1), s)
+    dq3, da3, db3 = np.meshgrid(dq, da, da, indexing="ij")
+    ox = db3.ravel()[None] * pitch + shift * dq3.ravel()[None] * ex
+    oy = da3.ravel()[None] * pitch + shift * dq3.ravel()[None] * ey
+    table = von_karman_covariance(np.hypot(ox, oy), r0, L0)        # (V, n_off)
+    nd = 2 * s - 1
+    idx = (((q[:, None] - q[None]) + Q - 1) * nd + (a[:, None] - a[None] + s - 1)) * nd \
+        + (b[:, None] - b[None] + s - 1)
+    C_ww = table[:, idx]
+    C_ww = C_ww + noise_variance * np.eye(len(q))[None]
+    return C_ww, c_wy, float(von_karman_variance(r0, L0))
+
+
+def solve_psd(C, c, rcond=1e-13):
+    """Solve C a = c for symmetric positive semi-definite C by an eigen-pseudo-inverse.
+
+    Parameters
+    ----------
+    C : Tensor (..., n, n)
+    c : Tensor (..., n)
+    rcond : float
+        Eigenvalues below ``rcond · max eigenvalue`` (per matrix) are discarded: the
+        documented cut-off of the batch and analytic solvers.
+
+    Returns
+    -------
+    Tensor (..., n)
+    """
+    evals, evecs = torch.linalg.eigh(C)
+    cut = rcond * evals[..., -1:].clamp_min(0)
+    inv = torch.where(evals > cut, 1.0 / torch.where(evals > cut, evals, torch.ones_like(evals)),
+                      torch.zeros_like(evals))
+    proj = (evecs.mT @ c.unsqueeze(-1)).squeeze(-1)
+    return (evecs @ (inv * proj).unsqueeze(-1)).squeeze(-1)
+
+
+def analytic_predictor(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
+                       noise_variance=0.0, available=None, rcond=1e-13):
+    """Optimal stationary sNtM predictors and their residual variances.
+
+    Parameters
+    ----------
+    s, Q, pitch, r0, L0, speeds, dt, delay, direction, noise_variance
+        As in :func:`analytic_covariances`.
+    available : array_like (P, n_reg) bool, optional
+        Availability patterns (e.g. the distinct rows of
+        :func:`~mcengine.predictors.regressors.availability`); default one full pattern.
+    rcond : float
+        Cut-off of :func:`solve_psd`.
+
+    Returns
+    -------
+    a : Tensor (V, P, n_reg) float64
+        Coefficients; zero on unavailable entries.
+    residual : Tensor (V, P) float64
+        Predicted residual variance of the true phase, C(0) − c_wyᵀ a, rad².
+    """
+    C_ww, c_wy, c00 = analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction,
+                                           noise_variance)
+    C_ww = torch.as_tensor(C_ww, dtype=torch.float64)
+    c_wy = torch.as_tensor(c_wy, dtype=torch.float64)
+    n_reg = c_wy.shape[-1]
+    if available is None:
+        available = torch.ones((1, n_reg), dtype=torch.bool)
+    m = torch.as_tensor(np.asarray(available), dtype=torch.float64)
+    out_a, out_res = [], []
+    for p in range(m.shape[0]):                  # patterns: a handful, built once
+        mp = m[p]
+        Cp = C_ww * (mp[:, None] * mp[None]) + torch.diag(1.0 - mp)
+        cp = c_wy * mp
+        ap = solve_psd(Cp, cp, rcond) * mp
+        out_a.append(ap)
+        out_res.append(c00 - torch.linalg.vecdot(cp, ap))
+    return torch.stack(out_a, 1), torch.stack(out_res, 1)
+
+
+def pattern_index(available):
+    """Distinct availability patterns and each point's pattern.
+
+    Parameters
+    ----------
+    available : Tensor (S, n_reg) bool
+
+    Returns
+    -------
+    patterns : Tensor (P, n_reg) bool
+    index : Tensor (S,) long
+        ``patterns[index[p]] == available[p]``.
+    """
+    patterns, index = torch.unique(available.cpu(), dim=0, return_inverse=True)
+    return patterns, index.to(available.device)
+
+
+from .base import Predictor, register  # noqa: E402  (the kind builds on the functions above)
+
+
+@register("analytic")
+class AnalyticPredictor(Predictor):
+    """The optimal stationary predictor for a design speed, with its predicted residual variance.
+
+    Coefficients from :func:`analytic_predictor` with the context's r0, L0, noise variance and
+    wind direction, per availability pattern (edge points get the optimum for their truncated
+    neighbourhood). Static; it never learns.
+
+    Parameters
+    ----------
+    name : str
+    spatial, temporal : int
+    context : PredictorContext
+    speed : float, optional
+        Design speed, m/s. ``None``: each realisation is designed at the true speed of the
+        first frame it sees (``wind_speed`` must then be passed to the first ``step``).
+
+    Attributes
+    ----------
+    residual_variance : Tensor (R, S)
+        C(0) − c_wyᵀ a of each point's filter, rad² (true-phase residual at t + d).
+    """
+
+    def __init__(self, name, spatial, temporal, context, speed=None):
+        super().__init__(name, spatial, temporal, context)
+        self.speed = None if speed is None else float(speed)
+        self.patterns, self.point_pattern = pattern_index(self.available)
+        self._reset_state()
+
+    def design(self, speeds):
+        """Coefficients for per-realisation speeds.
+
+        Parameters
+        ----------
+        speeds : array_like (R,) or scalar
+
+        Returns
+        -------
+        a : Tensor (R, S, n_reg)
+        residual : Tensor (R, S)
+        """
+        v = torch.as_tensor(speeds, dtype=torch.float64).reshape(-1).expand(self.R).cpu()
+        uniq, inv = torch.unique(v, return_inverse=True)
+        c = self.ctx
+        a, res = analytic_predictor(self.s, self.Q, c.grid.pitch, c.r0, c.L0, uniq.numpy(), c.dt,
+                                    self.d, c.wind_direction, c.noise_variance, self.patterns)
+        a = a.to(self.device, self.dtype)[inv][:, self.point_pattern]
+        res = res.to(self.device, self.dtype)[inv][:, self.point_pattern]
+        return a, res
+
+    def _reset_state(self):
+        if self.speed is not None:
+            a, self.residual_variance = self.design(self.speed)
+            self.a = a.reshape(self.R * self.S, self.n_reg)
+        else:
+            self.a, self.residual_variance = None, None
+
+    def _coefficients(self):
+        if self.a is None:
+            raise RuntimeError(f"{self.name}: no design speed yet (speed: null and no wind_speed seen)")
+        return self.a
+
+    def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
+        if self.a is None:
+            if wind_speed is None:
+                raise ValueError(f"{self.name}: analytic predictor with speed null needs "
+                                 "wind_speed on its first step")
+            a, self.residual_variance = self.design(wind_speed[:, 0])
+            self.a = a.reshape(self.R * self.S, self.n_reg)
+        return torch.linalg.vecdot(w_predict, self.a.unsqueeze(1))

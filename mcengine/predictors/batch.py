@@ -1,0 +1,174 @@
+"""Batch LMMSE predictors: trained once (``batch``, ``classical``) or retrained (``reset_batch``).
+
+Training accumulates, for every point and realisation, the sample moments
+C = Σ w(t − d) w(t − d)ᵀ and c = Σ w(t − d) m(t) over the training pairs and solves C a = c by
+the eigen-pseudo-inverse :func:`~mcengine.predictors.analytic.solve_psd` with the documented
+cut-off: eigenvalues below ``rcond`` × the largest are discarded (edge points' structurally zero
+regressors have eigenvalue 0 and get coefficient 0). A model trained on the pairs of frames
+t < T is used for the predictions from frame T on; before the first model the output is the
+zero-order hold.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .analytic import solve_psd
+from .base import Predictor, register
+
+__all__ = ["BatchPredictor", "ClassicalPredictor", "ResetBatchPredictor"]
+
+
+def _frames(seconds, dt):
+    return max(1, int(round(seconds / dt)))
+
+
+class _Moments:
+    """Running sample moments of B filters: C (B, n, n) and c (B, n)."""
+
+    def __init__(self, B, n, dtype, device):
+        self.C = torch.zeros((B, n, n), dtype=dtype, device=device)
+        self.c = torch.zeros((B, n), dtype=dtype, device=device)
+
+    def add(self, w, y):
+        """Add pairs: w Tensor (B, k, n), y Tensor (B, k)."""
+        self.C.baddbmm_(w.mT, w)
+        self.c.add_(torch.bmm(w.mT, y.unsqueeze(2)).squeeze(2))
+
+    def solve(self, rcond):
+        """Tensor (B, n): the least-squares coefficients."""
+        return solve_psd(self.C, self.c, rcond)
+
+
+@register("batch")
+class BatchPredictor(Predictor):
+    """Batch LMMSE: trained on the first ``train`` seconds of pairs, then static.
+
+    Parameters
+    ----------
+    name : str
+    spatial, temporal : int
+    context : PredictorContext
+    train : float
+        Training length, s: the pairs of frames t < round(train / dt) are used.
+    rcond : float
+        Relative eigenvalue cut-off of the pseudo-inverse.
+    """
+
+    def __init__(self, name, spatial, temporal, context, train=2.5, rcond=1e-10):
+        super().__init__(name, spatial, temporal, context)
+        self.train, self.rcond = float(train), float(rcond)
+        self.train_frames = _frames(self.train, context.dt)
+        self._reset_state()
+
+    def _reset_state(self):
+        self.a = self.zoh_coefficients()
+        self._moments = None
+        self.trained = False
+
+    def _coefficients(self):
+        return self.a
+
+    def _boundaries(self, t0, t1):
+        return (self.train_frames,)
+
+    def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
+        yhat = torch.linalg.vecdot(w_predict, self.a.unsqueeze(1))
+        if learn and t0 < self.train_frames:
+            if self._moments is None:
+                self._moments = _Moments(self.R * self.S, self.n_reg, self.dtype, self.device)
+            self._moments.add(w_update, y)
+            if t0 + y.shape[1] == self.train_frames:
+                self.a = self._moments.solve(self.rcond)
+                self._moments = None
+                self.trained = True
+        return yhat
+
+
+@register("classical")
+class ClassicalPredictor(BatchPredictor):
+    """The paper's classical reference: an s1t1 batch LMMSE trained on ``train`` (0.05 s).
+
+    Always s = 1, Q = 1 (the configured orders are ignored): a pure temporal gain on the latest
+    measurement of the point itself.
+    """
+
+    def __init__(self, name, spatial, temporal, context, train=0.05, rcond=1e-10):
+        super().__init__(name, 1, 1, context, train=train, rcond=rcond)
+
+
+@register("reset_batch")
+class ResetBatchPredictor(Predictor):
+    """Batch LMMSE retrained at regular intervals on the most recent window.
+
+    First model at T_0 = round(train / dt) frames, trained on the pairs of frames
+    [T_0 − W, T_0); then retrained at T_j = T_0 + j · round(reset_every / dt) on the pairs of
+    [T_j − W, T_j), W = round(window / dt) (``window`` defaults to ``train``). Windows that
+    overlap are accumulated side by side (at most ⌈W / reset⌉ + 1 moment sets live at once), so
+    no history of regressors is stored. Before T_0 the output is the zero-order hold.
+
+    Parameters
+    ----------
+    name : str
+    spatial, temporal : int
+    context : PredictorContext
+    train, reset_every : float
+        Seconds.
+    window : float, optional
+        Seconds; default ``train``.
+    rcond : float
+        Relative eigenvalue cut-off.
+    """
+
+    def __init__(self, name, spatial, temporal, context, train=2.5, reset_every=1.0,
+                 window=None, rcond=1e-10):
+        super().__init__(name, spatial, temporal, context)
+        self.train, self.reset_every = float(train), float(reset_every)
+        self.window = self.train if window is None else float(window)
+        self.rcond = float(rcond)
+        self.T0 = _frames(self.train, context.dt)
+        self.Tr = _frames(self.reset_every, context.dt)
+        self.Tw = _frames(self.window, context.dt)
+        self._reset_state()
+
+    def _reset_state(self):
+        self.a = self.zoh_coefficients()
+        self._acc = {}
+        self.trainings = 0
+
+    def _coefficients(self):
+        return self.a
+
+    def retrain_time(self, j):
+        """Frame of the j-th (re)training."""
+        return self.T0 + j * self.Tr
+
+    def _boundaries(self, t0, t1):
+        out = []
+        j = max(0, (t0 - self.T0) // self.Tr)
+        while True:
+            T = self.retrain_time(j)
+            if T - self.Tw >= t1:
+                break
+            out += [T, T - self.Tw]
+            j += 1
+        return out
+
+    def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
+        yhat = torch.linalg.vecdot(w_predict, self.a.unsqueeze(1))
+        if not learn:
+            return yhat
+        k = y.shape[1]
+        # Windows j with T_j − W ≤ t0 < T_j; the chunk never crosses a window edge.
+        j_lo = max(0, math.floor((t0 - self.T0) / self.Tr) + 1)
+        j_hi = math.floor((t0 + self.Tw - self.T0) / self.Tr)
+        for j in range(j_lo, j_hi + 1):
+            if j not in self._acc:
+                self._acc[j] = _Moments(self.R * self.S, self.n_reg, self.dtype, self.device)
+            self._acc[j].add(w_update, y)
+        for j in sorted(self._acc):
+            if self.retrain_time(j) == t0 + k:
+                self.a = self._acc.pop(j).solve(self.rcond)
+                self.trainings += 1
+        return yhat

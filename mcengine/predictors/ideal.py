@@ -1,0 +1,137 @@
+"""The oracle bound: stationary analytic predictors applied at the true current wind speed.
+
+A lookup table of analytic sNtM predictors (:func:`~mcengine.predictors.analytic.analytic_predictor`,
+with noise) is built once over speeds 0, Δv, 2Δv, …, ``max_speed`` for every distinct
+regressor-availability pattern (interior points share one; each edge/corner truncation, or each
+aperture-edge shape, has its own), and interpolated linearly in speed at the frame's true speed.
+Speeds outside [0, max_speed] are clamped to the table's ends.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from .analytic import analytic_predictor, pattern_index
+from .base import Predictor, register
+
+__all__ = ["IdealPredictor", "SpeedTable"]
+
+
+class SpeedTable:
+    """Analytic predictors over a regular speed grid, linearly interpolated.
+
+    Parameters
+    ----------
+    s, Q : int
+    pitch, r0, L0, dt : float
+    delay : int
+    direction : float
+        Degrees.
+    noise_variance : float
+        rad².
+    patterns : Tensor (P, n_reg) bool
+        Availability patterns.
+    speed_step, max_speed : float
+        Table step and end, m/s.
+
+    Attributes
+    ----------
+    speeds : ndarray (V,)
+    a : Tensor (V, P, n_reg) float64
+    residual : Tensor (V, P) float64
+    """
+
+    def __init__(self, s, Q, pitch, r0, L0, dt, delay, direction, noise_variance, patterns,
+                 speed_step=0.05, max_speed=25.0):
+        self.step = float(speed_step)
+        V = int(math.floor(max_speed / self.step + 1e-9)) + 1
+        self.speeds = np.arange(V) * self.step
+        if self.speeds[-1] < max_speed - 1e-9:          # keep max_speed inside the table
+            self.speeds = np.append(self.speeds, self.speeds[-1] + self.step)
+        self.a, self.residual = analytic_predictor(s, Q, pitch, r0, L0, self.speeds, dt, delay,
+                                                   direction, noise_variance, patterns)
+
+    def lookup(self, v, table=None):
+        """Interpolate at speeds v.
+
+        Parameters
+        ----------
+        v : Tensor (...,)
+            Speeds, m/s.
+        table : Tensor (V, ...), optional
+            Table to interpolate (default the coefficients, already cast by the caller).
+
+        Returns
+        -------
+        Tensor (..., P, n_reg)
+        """
+        table = self.a if table is None else table
+        V = table.shape[0]
+        x = (v / self.step).clamp(0.0, V - 1.0)
+        i0 = x.floor().clamp(max=V - 2).long()
+        f = (x - i0).to(table.dtype)
+        f = f.reshape(f.shape + (1,) * (table.dim() - 1))
+        return table[i0] * (1.0 - f) + table[i0 + 1] * f
+
+
+@register("ideal")
+class IdealPredictor(Predictor):
+    """Oracle: the stationary optimal predictor at the true wind speed of every frame.
+
+    Needs ``wind_speed`` (R, k) in every ``step_block``; never learns.
+
+    Parameters
+    ----------
+    name : str
+    spatial, temporal : int
+    context : PredictorContext
+    speed_step, max_speed : float
+        Table grid, m/s.
+    """
+
+    def __init__(self, name, spatial, temporal, context, speed_step=0.05, max_speed=25.0):
+        super().__init__(name, spatial, temporal, context)
+        self.patterns, self.point_pattern = pattern_index(self.available)
+        c = context
+        self.table = SpeedTable(self.s, self.Q, c.grid.pitch, c.r0, c.L0, c.dt, self.d,
+                                c.wind_direction, c.noise_variance, self.patterns,
+                                speed_step, max_speed)
+        self._a_table = self.table.a.to(self.device, self.dtype)
+        self._reset_state()
+
+    def _reset_state(self):
+        self._last = None
+        self._last_speed = None
+
+    def coefficients_at(self, v):
+        """Coefficients of every point at per-realisation speeds.
+
+        Parameters
+        ----------
+        v : Tensor (R,) or (R, k)
+
+        Returns
+        -------
+        Tensor (R, S, n_reg) or (R, k, S, n_reg)
+        """
+        v = torch.as_tensor(v, dtype=self.dtype, device=self.device)
+        return self.table.lookup(v, self._a_table)[..., self.point_pattern, :]
+
+    def _coefficients(self):
+        if self._last_speed is None:
+            return self.zoh_coefficients()
+        return self.coefficients_at(self._last_speed).reshape(self.R * self.S, self.n_reg)
+
+    def extra_outputs(self):
+        return {}
+
+    def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
+        if wind_speed is None:
+            raise ValueError(f"{self.name}: the ideal (oracle) predictor needs the true wind_speed")
+        k = wind_speed.shape[1]
+        A = self.coefficients_at(wind_speed)                         # (R, k, S, n_reg)
+        A = A.transpose(1, 2).reshape(self.R * self.S, k, self.n_reg)
+        self._last_speed = wind_speed[:, -1]
+        return torch.linalg.vecdot(w_predict, A)

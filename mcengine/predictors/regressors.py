@@ -1,0 +1,158 @@
+"""sNtM regressors for every phase point and realisation at once.
+
+Layout
+------
+A predictor of spatial order ``s`` (odd) and temporal order ``Q`` uses, for the phase point at
+grid position (i, j) and frame t, the measurements on the s × s neighbourhood centred on (i, j)
+at frames t, t − 1, …, t − Q + 1. The regressor vector has ``n_reg = Q · s²`` entries with
+
+    index = q · s² + a · s + b,
+
+where q = 0 is the newest frame m(t), ``a`` runs over rows (axis 0, y) with row offset a − s//2
+and ``b`` over columns (axis 1, x) with column offset b − s//2. So for s = 3 the own point of the
+newest frame is index 4, its −x (left) neighbour index 3 and its +x (right) neighbour index 5.
+Points are flattened row-major, ``p = i · n + j``, so S = n² points.
+
+Neighbours that fall outside the grid, or outside the aperture mask, are **zero**: the filter
+simply has no information there. :func:`availability` reports which regressor entries are
+structurally available for each point, so that edge filters can be matched with the analytic
+predictor for their truncated neighbourhood.
+
+The history is a sliding buffer of the last ``Q − 1 + d`` masked frames for all realisations
+and points, and regressors for a block of k frames are produced in one strided copy (no loop
+over points or realisations; the only Python loop is over the Q temporal taps).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+__all__ = ["regressor_index", "own_index", "regressor_block", "availability", "FrameHistory"]
+
+
+def regressor_index(q: int, a: int, b: int, s: int) -> int:
+    """Position of tap (q, a, b) in the regressor vector: ``q · s² + a · s + b``.
+
+    Parameters
+    ----------
+    q : int
+        Frame lag, 0 = newest measurement m(t).
+    a, b : int
+        Row (axis 0, y) and column (axis 1, x) index inside the s × s neighbourhood,
+        0 … s − 1; the centre is (s // 2, s // 2).
+    s : int
+        Spatial order (odd).
+    """
+    return q * s * s + a * s + b
+
+
+def own_index(s: int) -> int:
+    """Index of the point's own newest measurement (q = 0, centre of the neighbourhood)."""
+    return regressor_index(0, s // 2, s // 2, s)
+
+
+def regressor_block(frames: torch.Tensor, s: int, Q: int) -> torch.Tensor:
+    """Regressors of all points for every frame of a time-ordered stack that has Q − 1 frames of history.
+
+    Parameters
+    ----------
+    frames : Tensor (R, T, n, n)
+        Measurements in time order (index T − 1 newest), already multiplied by the aperture
+        mask. Needs T ≥ Q.
+    s : int
+        Spatial order, odd.
+    Q : int
+        Temporal order.
+
+    Returns
+    -------
+    Tensor (R, S, K, Q·s²)
+        With K = T − Q + 1: entry ``[r, p, j]`` is the regressor of point p at the time of
+        ``frames[:, j + Q − 1]``, in the order documented in the module (zeros outside the grid).
+        The (R, S, K, ·) layout puts each filter's frames next to each other, as the block
+        solvers want them.
+    """
+    if s % 2 != 1 or s < 1:
+        raise ValueError(f"spatial order must be odd and >= 1, got {s}")
+    R, T, n, n2 = frames.shape
+    if n != n2:
+        raise ValueError(f"frames must be square, got {tuple(frames.shape)}")
+    if T < Q:
+        raise ValueError(f"need at least Q = {Q} frames, got {T}")
+    K = T - Q + 1
+    h = s // 2
+    padded = torch.nn.functional.pad(frames, (h, h, h, h)) if h else frames
+    out = torch.empty((R, n, n, K, Q, s, s), dtype=frames.dtype, device=frames.device)
+    for q in range(Q):
+        # Frames j + Q − 1 − q for j = 0 … K − 1: the q-th lag of each output time.
+        view = padded[:, Q - 1 - q:Q - 1 - q + K].unfold(2, s, 1).unfold(3, s, 1)  # (R,K,n,n,s,s)
+        out[:, :, :, :, q] = view.permute(0, 2, 3, 1, 4, 5)
+    return out.reshape(R, n * n, K, Q * s * s)
+
+
+def availability(mask, s: int, Q: int) -> torch.Tensor:
+    """Which regressor entries of each point carry data (inside grid and aperture).
+
+    Parameters
+    ----------
+    mask : ndarray or Tensor (n, n) bool
+        Aperture mask.
+    s, Q : int
+        sNtM orders.
+
+    Returns
+    -------
+    Tensor (S, Q·s²) bool
+        The same for every lag q, since the neighbourhood does not move in time.
+    """
+    m = torch.as_tensor(np.asarray(mask), dtype=torch.float64)
+    frames = m.expand(1, Q, *m.shape).contiguous()
+    return regressor_block(frames, s, Q)[0, :, 0] > 0.5
+
+
+class FrameHistory:
+    """Sliding buffer of the most recent masked frames of all realisations.
+
+    Parameters
+    ----------
+    realisations : int
+    n : int
+        Points across.
+    length : int
+        Frames kept (Q − 1 + d for a predictor that updates with w(t − d)).
+    mask : Tensor (n, n)
+        Aperture mask as 0/1 in the working dtype; frames are multiplied by it on entry.
+    dtype, device
+        Working precision and device.
+
+    Notes
+    -----
+    Before any frame has arrived the buffer holds zeros; the predictors do not learn from
+    regressors that reach into that zero history (see :class:`~mcengine.predictors.base.Predictor`).
+    """
+
+    def __init__(self, realisations, n, length, mask, dtype, device):
+        self.length = int(length)
+        self.mask = mask
+        self._buf = torch.zeros((realisations, self.length, n, n), dtype=dtype, device=device)
+
+    def reset(self):
+        """Forget all frames (zeros)."""
+        self._buf.zero_()
+
+    def extend(self, block: torch.Tensor) -> torch.Tensor:
+        """Append a block of frames and return history + block.
+
+        Parameters
+        ----------
+        block : Tensor (R, k, n, n)
+
+        Returns
+        -------
+        Tensor (R, length + k, n, n)
+            Time-ordered, masked; the buffer then keeps the newest ``length`` of them.
+        """
+        frames = torch.cat([self._buf, block * self.mask], dim=1)
+        if self.length:
+            self._buf = frames[:, frames.shape[1] - self.length:].clone()
+        return frames

@@ -1,0 +1,257 @@
+"""Batched recursive least squares (paper Eqs. 10–12), frame by frame and in exact blocks.
+
+One :class:`RLS` holds B independent filters of n regressors: coefficients ``a`` (B, n) and
+inverse-covariance-like matrices ``P`` (B, n, n). With forgetting factor λ the recursion is
+
+    k = P w / (λ + wᵀ P w),   a ← a + k (y − aᵀ w),   P ← (P − k wᵀ P) / λ,
+
+which is exactly the exponentially weighted least-squares solution with prior (a(0), P(0) = δI):
+
+    a(t) = argmin  λ^t (a − a0)ᵀ P0⁻¹ (a − a0) + Σ_{i ≤ t} λ^{t−i} (y_i − w_iᵀ a)².
+
+Implementation notes (why the code looks the way it does)
+---------------------------------------------------------
+* **Memory traffic.** For n = 45 the P matrices dominate everything (5476 × 6 filters in float64
+  are 0.53 GB); each frame must read P once (P w) and read + write it once (rank-1 update).
+  The division by λ would be a third pass, so P is stored as ``P = scale · P_s`` with a scalar
+  ``scale`` that absorbs λ⁻¹; it is folded back into ``P_s`` only every few thousand frames.
+* **Symmetry.** The rank-1 update is written as ``P_s ← P_s − h hᵀ`` with ``h = u · √(scale/den)``,
+  which is bitwise symmetric (h_i h_j = h_j h_i), so float32 P stays symmetric without an extra
+  pass; block updates (a GEMM) are re-symmetrised at every fold.
+* **Blocks.** For k buffered frames with regressors W (k × n) the same result follows from one
+  pass over P: with U = P0 Wᵀ, G = W U and Λ = diag(λ¹ … λᵏ) (forgetting folded in as the
+  observation variances λ^i), L Lᵀ = Λ + G,
+
+      a_j = a0 + P0 W_jᵀ (Λ_j + G_j)⁻¹ r_j     (the leading j × j blocks; r = y − W a0),
+      P_k = λ⁻ᵏ (P0 − (U L⁻ᵀ)(U L⁻ᵀ)ᵀ).
+
+  The leading blocks of L are the Cholesky factors of the leading blocks of Λ + G, so all k
+  sequential predictions come from one triangular solve (see :meth:`RLS.run_block`).
+* **Unexcited directions.** With λ < 1 a regressor entry that is always zero (a neighbour
+  outside the grid) has P growing like δ λ^{−t}; it never influences anything, but would
+  overflow float32. Pass ``active`` and such entries are held at δ at every fold.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+__all__ = ["RLS"]
+
+
+class RLS:
+    """B independent recursive least-squares filters of n regressors.
+
+    Parameters
+    ----------
+    batch : int
+        Number of filters B (e.g. points × realisations).
+    n : int
+        Regressors per filter.
+    forgetting : float
+        λ in (0, 1]; 1 is the recursive LMMSE, < 1 the forgetting LMMSE (memory ≈ 1/(1 − λ)).
+    delta : float
+        P(0) = δ I.
+    dtype : torch.dtype
+    device : torch.device or str, optional
+    initial : Tensor (B, n), optional
+        a(0); zeros by default.
+    active : Tensor (B, n) bool, optional
+        Regressor entries that can be non-zero; the others are kept decoupled at δ (see the
+        module notes). Default: all active.
+    """
+
+    #: fold ``scale`` into P_s when it leaves [1/FOLD, FOLD], or after FOLD_EVERY frames
+    FOLD = 1e3
+    FOLD_EVERY = 4096
+
+    def __init__(self, batch, n, forgetting=1.0, delta=1e3, dtype=torch.float64, device=None,
+                 initial=None, active=None):
+        if not 0.0 < forgetting <= 1.0:
+            raise ValueError(f"forgetting: expected a factor in (0, 1], got {forgetting!r}")
+        if not delta > 0:
+            raise ValueError(f"delta: expected a positive initial P scale, got {delta!r}")
+        self.batch, self.n = int(batch), int(n)
+        self.forgetting, self.delta = float(forgetting), float(delta)
+        self.dtype = dtype
+        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self._initial = None if initial is None else torch.as_tensor(
+            initial, dtype=dtype, device=self.device).expand(self.batch, self.n).clone()
+        self._inactive = None if active is None else ~torch.as_tensor(
+            active, dtype=torch.bool, device=self.device).expand(self.batch, self.n)
+        self.reset()
+
+    # -- state ---------------------------------------------------------------------------
+    def reset(self):
+        """Back to a = a(0), P = δ I."""
+        B, n = self.batch, self.n
+        self.a = (torch.zeros((B, n), dtype=self.dtype, device=self.device)
+                  if self._initial is None else self._initial.clone())
+        self._P = torch.zeros((B, n, n), dtype=self.dtype, device=self.device)
+        self._P.diagonal(0, 1, 2).fill_(self.delta)
+        self._scale = 1.0
+        self._since_fold = 0
+        self.frames = 0
+
+    @property
+    def coefficients(self) -> torch.Tensor:
+        """Tensor (B, n): the current coefficients a."""
+        return self.a
+
+    @property
+    def P(self) -> torch.Tensor:
+        """Tensor (B, n, n): the current P (a new tensor; the stored one is scaled)."""
+        return self._P * self._scale
+
+    def _fold(self, symmetrise):
+        if self._scale != 1.0:
+            self._P.mul_(self._scale)
+            self._scale = 1.0
+        if symmetrise:
+            self._P = (self._P + self._P.mT).mul_(0.5)
+        if self._inactive is not None:
+            self._P.diagonal(0, 1, 2).masked_fill_(self._inactive, self.delta)
+        self._since_fold = 0
+
+    def _after(self, k, symmetrise):
+        self.frames += k
+        self._since_fold += k
+        if (self._scale > self.FOLD or self._scale < 1.0 / self.FOLD
+                or self._since_fold >= self.FOLD_EVERY):
+            self._fold(symmetrise)
+
+    # -- frame by frame --------------------------------------------------------------------
+    def predict(self, w: torch.Tensor) -> torch.Tensor:
+        """Prediction aᵀ w.
+
+        Parameters
+        ----------
+        w : Tensor (B, n)
+
+        Returns
+        -------
+        Tensor (B,)
+        """
+        return torch.linalg.vecdot(self.a, w)
+
+    def update(self, w: torch.Tensor, y: torch.Tensor) -> None:
+        """One RLS step (Eqs. 10–12) with regressor w and target y.
+
+        Parameters
+        ----------
+        w : Tensor (B, n)
+        y : Tensor (B,)
+        """
+        lam, scale = self.forgetting, self._scale
+        u = torch.bmm(self._P, w.unsqueeze(2)).squeeze(2)            # P_s w: the one read of P
+        den = lam + scale * torch.linalg.vecdot(w, u)
+        err = y - torch.linalg.vecdot(self.a, w)
+        self.a.addcmul_(u, (scale * err / den).unsqueeze(1))
+        h = u * torch.sqrt(scale / den).unsqueeze(1)
+        self._P.addcmul_(h.unsqueeze(2), h.unsqueeze(1), value=-1.0)  # the read + write of P
+        self._scale = scale / lam
+        self._after(1, symmetrise=False)
+
+    def run_frames(self, w_update, y, w_predict):
+        """k frames as k calls of :meth:`update` then :meth:`predict` (the reference path).
+
+        Parameters
+        ----------
+        w_update : Tensor (B, k, n)
+        y : Tensor (B, k)
+        w_predict : Tensor (B, k, n)
+
+        Returns
+        -------
+        Tensor (B, k)
+        """
+        out = torch.empty(y.shape, dtype=self.dtype, device=self.device)
+        for j in range(y.shape[1]):
+            self.update(w_update[:, j], y[:, j])
+            out[:, j] = self.predict(w_predict[:, j])
+        return out
+
+    # -- block -------------------------------------------------------------------------------
+    def run_block(self, w_update, y, w_predict):
+        """k frames in one exact block update; each prediction is made after that frame's update.
+
+        Parameters
+        ----------
+        w_update : Tensor (B, k, n)
+            Regressors of the k updates, in time order.
+        y : Tensor (B, k)
+            Their targets.
+        w_predict : Tensor (B, k, n)
+            Regressor for the prediction after each update.
+
+        Returns
+        -------
+        Tensor (B, k)
+            The same as :meth:`run_frames` up to rounding, and the state afterwards equal too.
+        """
+        B, k, n = w_update.shape
+        lam, scale = self.forgetting, self._scale
+        U = torch.bmm(self._P, w_update.mT)                           # (B, n, k): one read of P
+        G = torch.bmm(w_update, U).mul_(scale)                        # W P0 Wᵀ
+        H = torch.bmm(w_predict, U).mul_(scale)                       # Wp P0 Wᵀ
+        lam_pow = lam ** torch.arange(1, k + 1, dtype=self.dtype, device=self.device)
+        G.diagonal(0, 1, 2).add_(lam_pow)
+        L = torch.linalg.cholesky(G)
+        r = y - torch.bmm(w_update, self.a.unsqueeze(2)).squeeze(2)
+        # One triangular solve for [H L⁻ᵀ]ᵀ, z = L⁻¹ r and (U L⁻ᵀ)ᵀ together.
+        rhs = torch.cat([H.mT, r.unsqueeze(2), U.mT.mul(scale)], dim=2)
+        X = torch.linalg.solve_triangular(L, rhs, upper=False)
+        Mt, z, Vt = X[:, :, :k], X[:, :, k], X[:, :, k + 1:]
+        # Prediction j only sees updates 1 … j: the lower triangle of H L⁻ᵀ.
+        pred = torch.linalg.vecdot(w_predict, self.a.unsqueeze(1))
+        pred = pred + torch.bmm(torch.tril(Mt.mT), z.unsqueeze(2)).squeeze(2)
+        self.a.add_(torch.bmm(Vt.mT, z.unsqueeze(2)).squeeze(2))
+        # P_s·scale·λ⁻ᵏ = λ⁻ᵏ (scale P_s − V Vᵀ)  ⇒  P_s ← P_s − (V/√scale)(V/√scale)ᵀ
+        Vs = Vt.mT.mul_(1.0 / math.sqrt(scale))
+        self._P.baddbmm_(Vs, Vs.mT, alpha=-1.0)
+        self._scale = scale * lam ** (-k)
+        self._after(k, symmetrise=True)
+        return pred
+
+
+from .base import Predictor, register  # noqa: E402  (the kind builds on the class above)
+
+
+@register("rls")
+class RLSPredictor(Predictor):
+    """Recursive (λ = 1) or forgetting (λ < 1) LMMSE predictor on every point.
+
+    One :class:`RLS` filter per point and realisation (B = R·S), P(0) = δ I, a(0) = zero-order
+    hold (so the first predictions are the latest measurement, and the prior pulls towards it by
+    1/δ). Pairs (w(t − d), m(t)) are applied in exact blocks of the chunk size
+    (:meth:`RLS.run_block`), each prediction after its frame's update.
+
+    Parameters
+    ----------
+    name : str
+    spatial, temporal : int
+    context : PredictorContext
+    forgetting : float
+        λ in (0, 1].
+    delta : float
+        δ of P(0).
+    """
+
+    def __init__(self, name, spatial, temporal, context, forgetting=1.0, delta=1e3):
+        super().__init__(name, spatial, temporal, context)
+        self.forgetting, self.delta = float(forgetting), float(delta)
+        self.rls = RLS(self.R * self.S, self.n_reg, self.forgetting, self.delta, self.dtype,
+                       self.device, initial=self.zoh_coefficients(),
+                       active=self.available.repeat(self.R, 1))
+
+    def _reset_state(self):
+        self.rls.reset()
+
+    def _coefficients(self):
+        return self.rls.coefficients
+
+    def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
+        if not learn:
+            return torch.linalg.vecdot(w_predict, self.rls.a.unsqueeze(1))
+        return self.rls.run_block(w_update, y, w_predict)

@@ -1,0 +1,146 @@
+"""RLS against exact least-squares algebra; block == frame by frame; float32 stability."""
+import math
+
+import pytest
+import torch
+
+from mcengine.predictors import RLS
+
+f64 = torch.float64
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """These problems are tiny: thread hand-offs on shared cores cost 100× the arithmetic."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def _stream(B, T, n, seed=0, corr=0.9, noise=0.1, dtype=f64):
+    """Correlated regressors (AR(1) across entries, like neighbouring phase points) and targets."""
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(B, T, n, generator=g, dtype=f64)
+    for i in range(1, n):
+        x[..., i] = corr * x[..., i - 1] + math.sqrt(1 - corr ** 2) * x[..., i]
+    a = torch.randn(B, n, generator=g, dtype=f64)
+    y = torch.einsum("btn,bn->bt", x, a) + noise * torch.randn(B, T, generator=g, dtype=f64)
+    return x.to(dtype), y.to(dtype), a
+
+
+def test_lambda_one_large_delta_is_batch_least_squares():
+    B, T, n = 8, 400, 12
+    w, y, _ = _stream(B, T, n)
+    rls = RLS(B, n, forgetting=1.0, delta=1e6, dtype=f64)
+    for t in range(T):
+        rls.update(w[:, t], y[:, t])
+    a_ls = torch.linalg.lstsq(w, y.unsqueeze(2)).solution.squeeze(2)
+    rel = (rls.coefficients - a_ls).norm(dim=1) / a_ls.norm(dim=1)
+    assert rel.max() < 1e-6, rel.max()
+    # and it is not trivially so: the small-δ prior pulls visibly away from LS
+    soft = RLS(B, n, forgetting=1.0, delta=1e-3, dtype=f64)
+    soft.run_block(w, y, w)
+    assert ((soft.coefficients - a_ls).norm(dim=1) / a_ls.norm(dim=1)).min() > 1e-3
+
+
+@pytest.mark.parametrize("lam", [0.99, 0.9])
+def test_forgetting_is_exponentially_weighted_least_squares(lam):
+    B, T, n, delta = 6, 300, 10, 10.0
+    w, y, _ = _stream(B, T, n, seed=1)
+    a0 = torch.randn(B, n, dtype=f64)
+    rls = RLS(B, n, forgetting=lam, delta=delta, dtype=f64, initial=a0)
+    for t in range(T):
+        rls.update(w[:, t], y[:, t])
+    # argmin λ^T (a − a0)ᵀ(a − a0)/δ + Σ λ^(T−t) (y_t − w_tᵀ a)²  (t = 1 … T)
+    wt = lam ** torch.arange(T - 1, -1, -1, dtype=f64)
+    A = torch.einsum("btn,btm,t->bnm", w, w, wt) + lam ** T / delta * torch.eye(n, dtype=f64)
+    c = torch.einsum("btn,bt,t->bn", w, y, wt) + lam ** T / delta * a0
+    a = torch.linalg.solve(A, c)
+    assert ((rls.coefficients - a).norm(dim=1) / a.norm(dim=1)).max() < 1e-10
+    P = torch.linalg.inv(A)
+    assert ((rls.P - P).norm(dim=(1, 2)) / P.norm(dim=(1, 2))).max() < 1e-9
+
+
+@pytest.mark.parametrize("lam,k", [(1.0, 1), (1.0, 7), (0.999, 16), (0.95, 50), (0.98, 64)])
+def test_block_equals_frame_by_frame(lam, k):
+    B, T, n = 16, 256, 45
+    w, y, _ = _stream(B, T + 1, n, seed=2)
+    wu, yy, wp = w[:, :T], y[:, :T], w[:, 1:]
+    ref = RLS(B, n, lam, 1e3, f64)
+    blk = RLS(B, n, lam, 1e3, f64)
+    p_ref = ref.run_frames(wu, yy, wp)
+    p_blk = torch.cat([blk.run_block(wu[:, i:i + k], yy[:, i:i + k], wp[:, i:i + k])
+                       for i in range(0, T, k)], 1)
+    rel = lambda a, b: ((a - b).abs().max() / b.abs().max()).item()
+    assert rel(p_blk, p_ref) < 1e-10
+    assert rel(blk.coefficients, ref.coefficients) < 1e-10
+    assert rel(blk.P, ref.P) < 1e-10
+
+
+def test_predict_and_update_shapes():
+    rls = RLS(batch=5, n=45, forgetting=0.999, delta=1e3, dtype=f64)
+    w = torch.randn(5, 45, dtype=f64)
+    assert rls.predict(w).shape == (5,)
+    rls.update(w, torch.ones(5, dtype=f64))
+    assert rls.coefficients.shape == (5, 45)
+    out = rls.run_block(torch.randn(5, 3, 45, dtype=f64), torch.randn(5, 3, dtype=f64),
+                        torch.randn(5, 3, 45, dtype=f64))
+    assert out.shape == (5, 3)
+
+
+def _float32_vs_64(T, k, lam=0.999):
+    B, n = 8, 45
+    w, y, _ = _stream(B, T + 1, n, seed=3, corr=0.95, noise=0.3)
+    res = {}
+    for dt in (torch.float32, f64):
+        rls = RLS(B, n, lam, 1e3, dt)
+        wu, yy, wp = w[:, :T].to(dt), y[:, :T].to(dt), w[:, 1:].to(dt)
+        if k == 1:
+            pred = rls.run_frames(wu, yy, wp)
+        else:
+            pred = torch.cat([rls.run_block(wu[:, i:i + k], yy[:, i:i + k], wp[:, i:i + k])
+                              for i in range(0, T, k)], 1)
+        e = (y[:, 1:T + 1] - pred.to(f64))[:, T // 10:]        # a-priori residual of y(t+1)
+        res[dt] = (e.pow(2).mean().sqrt().item(), rls.P.to(f64))
+    return res
+
+
+def _check_spd_and_agreement(res):
+    P32 = res[torch.float32][1]
+    assert torch.isfinite(P32).all()
+    assert (P32 - P32.mT).abs().max() <= 1e-5 * P32.abs().max()
+    assert torch.linalg.eigvalsh(0.5 * (P32 + P32.mT)).min() > 0
+    r32, r64 = res[torch.float32][0], res[f64][0]
+    assert abs(r32 / r64 - 1) < 0.01, (r32, r64)
+
+
+def test_float32_stays_spd_block_1e4_steps():
+    """Quick version: 10⁴ forgetting steps (λ = 0.99, 100 memory lengths), block path."""
+    _check_spd_and_agreement(_float32_vs_64(10_000, 50, lam=0.99))
+
+
+@pytest.mark.slow
+def test_float32_stays_spd_block_1e5_steps():
+    """10⁵ forgetting steps (λ = 0.999, ~100 memory lengths) through the block path."""
+    _check_spd_and_agreement(_float32_vs_64(100_000, 50))
+
+
+@pytest.mark.slow
+def test_float32_stays_spd_frame_by_frame_1e5_steps():
+    _check_spd_and_agreement(_float32_vs_64(100_000, 1))
+
+
+def test_unexcited_entries_do_not_overflow_float32():
+    """An always-zero regressor entry (edge neighbour) under forgetting stays at δ when marked."""
+    B, n, T = 4, 6, 20000
+    w, y, _ = _stream(B, T, n, seed=4)
+    w[:, :, 0] = 0.0
+    active = torch.ones(B, n, dtype=torch.bool)
+    active[:, 0] = False
+    rls = RLS(B, n, 0.99, 1e3, torch.float32, active=active)
+    for i in range(0, T, 100):
+        rls.run_block(w[:, i:i + 100].float(), y[:, i:i + 100].float(), w[:, i:i + 100].float())
+    assert torch.isfinite(rls.P).all() and torch.isfinite(rls.coefficients).all()
+    assert rls.P[:, 0, 0].max() <= 1e3 * 0.99 ** -RLS.FOLD_EVERY
+    assert rls.coefficients[:, 0].abs().max() == 0
