@@ -235,9 +235,17 @@ def run_chunk(cfg, case_index: int, realisations: Sequence[int],
         ``coefficients:<predictor>`` (n_snapshot, n_point, r, n_reg) at the probe points (the
         centre point without probes), and ``coefficient_points`` (n_point, 2).
     """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(int(cfg.runtime.threads))
+    try:
+        return _run_chunk(cfg, case_index, realisations, components, progress)
+    finally:
+        torch.set_num_threads(threads)  # leave the caller's setting as it was
+
+
+def _run_chunk(cfg, case_index, realisations, components, progress):
     comp = components or Components()
     rt, s = cfg.runtime, cfg.system
-    torch.set_num_threads(int(rt.threads))
     dtype, device = _DTYPES[rt.dtype], torch.device(rt.device)
     check_probes(cfg)
     keys = [(int(cfg.ensemble.seed), int(case_index), int(r)) for r in realisations]

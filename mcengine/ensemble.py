@@ -105,8 +105,9 @@ def _scale(value, f, floor=None):
 def smoke_doc(doc) -> dict:
     """Shrink a configuration document for ``--smoke``: same code path, a few seconds.
 
-    n → 12 points (probe points scaled with it), the run → 0.3 s (night/measured sections
-    too), realisations → 2, and every time-like setting (training windows, reset intervals,
+    n → 12 points (probe points scaled with it), the run → 0.3 s or 64 frames (night/measured
+    sections too), realisations → 2, one torch thread, the ideal's speed table at 0.5 m/s
+    steps, and every time-like setting (training windows, reset intervals,
     the wind jump, snapshots, the analysis window) scaled by the same factor, so the run keeps
     its shape. Frame-count floors keep the batch trainings longer than their regressor
     history.
@@ -172,7 +173,12 @@ def smoke_doc(doc) -> dict:
     ana = doc.setdefault("analysis", {})
     if ana.get("window"):
         ana["window"] = [w * f for w in ana["window"]]
-    doc.setdefault("runtime", {})["smoke"] = True
+    rt = doc.setdefault("runtime", {})
+    rt["smoke"] = True
+    # Tiny batched kernels gain nothing from threads, and on a shared CI machine torch's
+    # OpenMP workers spin against each other (a batched 45 x 45 eigh ran 100x slower on 2
+    # threads than on 1 under load), so smoke runs use one thread.
+    rt["threads"] = 1
     return doc
 
 

@@ -1,0 +1,36 @@
+"""Every experiment YAML in experiments/ validates and runs with --smoke (same code path)."""
+import glob
+import os
+
+import pytest
+
+from mcengine.cli import main
+from mcengine.results import open_dataset
+
+ROOT = os.path.join(os.path.dirname(__file__), os.pardir, "experiments")
+FILES = sorted(glob.glob(os.path.join(ROOT, "*.yaml")) + glob.glob(os.path.join(ROOT, "*", "*.yaml")))
+
+
+def test_there_are_experiments():
+    names = {os.path.basename(f) for f in FILES}
+    for want in ("quickstart.yaml", "stationary.yaml", "orders.yaml", "adaptive.yaml",
+                 "table2.yaml", "noise.yaml", "wind_psd.yaml"):
+        assert want in names
+
+
+@pytest.mark.parametrize("path", FILES, ids=[os.path.relpath(f, ROOT) for f in FILES])
+def test_validates(path):
+    assert main(["validate", path]) == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", FILES, ids=[os.path.relpath(f, ROOT) for f in FILES])
+def test_smoke_run(path, tmp_path):
+    out = tmp_path / "out"
+    assert main(["run", path, "--smoke", "--out", str(out)]) == 0
+    nc = [p for p in os.listdir(out) if p.endswith(".nc")]
+    assert len(nc) == 1 and (out / "summary.md").exists() and (out / "rms_time.png").exists()
+    ds = open_dataset(str(out / nc[0]))
+    assert ds.attrs["smoke"] == 1 and ds.sizes["realisation"] == 2
+    finite = ds["residual_rms"].isel(time=slice(ds.attrs["delay_frames"], None))
+    assert bool(finite.notnull().all())
