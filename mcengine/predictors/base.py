@@ -158,10 +158,11 @@ class Predictor:
         raise NotImplementedError
 
     def zoh_coefficients(self) -> torch.Tensor:
-        """Tensor (R·S, n_reg): the zero-order hold (1 on the own newest measurement)."""
-        a = torch.zeros((self.R * self.S, self.n_reg), dtype=self.dtype, device=self.device)
-        a[:, own_index(self.s)] = 1.0
-        return a
+        """Tensor (R·S, n_reg): the zero-order hold (1 on the own newest measurement; 0 off-aperture)."""
+        a = torch.zeros((self.S, self.n_reg), dtype=self.dtype, device=self.device)
+        # points outside the aperture have no own measurement: coefficient 0 there
+        a[:, own_index(self.s)] = self.available[:, own_index(self.s)].to(self.dtype)
+        return a.repeat(self.R, 1)
 
     @property
     def coefficients(self) -> torch.Tensor:

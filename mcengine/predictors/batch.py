@@ -5,8 +5,9 @@ C = Σ w(t − d) w(t − d)ᵀ and c = Σ w(t − d) m(t) over the training pai
 the eigen-pseudo-inverse :func:`~mcengine.predictors.analytic.solve_psd` with the documented
 cut-off: eigenvalues below ``rcond`` × the largest are discarded (edge points' structurally zero
 regressors have eigenvalue 0 and get coefficient 0). A model trained on the pairs of frames
-t < T is used for the predictions from frame T on; before the first model the output is the
-zero-order hold.
+t < T is used from the prediction made at frame T − 1 on (update first, then predict, as for
+RLS: the last pair, (w(T − 1 − d), m(T − 1)), is available when that prediction is made);
+before the first model the output is the zero-order hold.
 """
 from __future__ import annotations
 
@@ -36,9 +37,13 @@ class _Moments:
         self.C.baddbmm_(w.mT, w)
         self.c.add_(torch.bmm(w.mT, y.unsqueeze(2)).squeeze(2))
 
-    def solve(self, rcond):
-        """Tensor (B, n): the least-squares coefficients."""
-        return solve_psd(self.C, self.c, rcond)
+    def solve(self, rcond, active):
+        """Tensor (B, n): the least-squares coefficients.
+
+        ``active`` (B, n) 0/1 zeroes the structurally absent taps exactly (the pseudo-inverse
+        leaves them at rounding level only).
+        """
+        return solve_psd(self.C, self.c, rcond) * active
 
 
 @register("batch")
@@ -60,6 +65,7 @@ class BatchPredictor(Predictor):
         super().__init__(name, spatial, temporal, context)
         self.train, self.rcond = float(train), float(rcond)
         self.train_frames = _frames(self.train, context.dt)
+        self._active = self.available.repeat(self.R, 1).to(self.dtype)
         self._reset_state()
 
     def _reset_state(self):
@@ -80,9 +86,10 @@ class BatchPredictor(Predictor):
                 self._moments = _Moments(self.R * self.S, self.n_reg, self.dtype, self.device)
             self._moments.add(w_update, y)
             if t0 + y.shape[1] == self.train_frames:
-                self.a = self._moments.solve(self.rcond)
+                self.a = self._moments.solve(self.rcond, self._active)
                 self._moments = None
                 self.trained = True
+                yhat[:, -1] = torch.linalg.vecdot(w_predict[:, -1], self.a)
         return yhat
 
 
@@ -103,7 +110,7 @@ class ResetBatchPredictor(Predictor):
     """Batch LMMSE retrained at regular intervals on the most recent window.
 
     First model at T_0 = round(train / dt) frames, trained on the pairs of frames
-    [T_0 − W, T_0); then retrained at T_j = T_0 + j · round(reset_every / dt) on the pairs of
+    [T_0 − W, T_0) and used from the prediction at frame T_0 − 1 on; then retrained at T_j = T_0 + j · round(reset_every / dt) on the pairs of
     [T_j − W, T_j), W = round(window / dt) (``window`` defaults to ``train``). Windows that
     overlap are accumulated side by side (at most ⌈W / reset⌉ + 1 moment sets live at once), so
     no history of regressors is stored. Before T_0 the output is the zero-order hold.
@@ -130,6 +137,7 @@ class ResetBatchPredictor(Predictor):
         self.T0 = _frames(self.train, context.dt)
         self.Tr = _frames(self.reset_every, context.dt)
         self.Tw = _frames(self.window, context.dt)
+        self._active = self.available.repeat(self.R, 1).to(self.dtype)
         self._reset_state()
 
     def _reset_state(self):
@@ -169,6 +177,7 @@ class ResetBatchPredictor(Predictor):
             self._acc[j].add(w_update, y)
         for j in sorted(self._acc):
             if self.retrain_time(j) == t0 + k:
-                self.a = self._acc.pop(j).solve(self.rcond)
+                self.a = self._acc.pop(j).solve(self.rcond, self._active)
                 self.trainings += 1
+                yhat[:, -1] = torch.linalg.vecdot(w_predict[:, -1], self.a)
         return yhat

@@ -1,0 +1,146 @@
+"""Analytic predictor and the ideal table against direct evaluation of the theory."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mcengine.predictors import (PredictorContext, SpeedTable, analytic_covariances,
+                                 analytic_predictor, availability, build_predictor,
+                                 pattern_index, regressor_index)
+from mcengine.config import PredictorConfig
+from mcengine.turbulence import PhaseGrid
+from mcengine.turbulence.von_karman import von_karman_covariance, von_karman_variance
+
+R0, L0, DT, D = 0.769, 24.0, 1e-3, 2
+C0 = von_karman_variance(R0, L0)
+NOISE = C0 / 50
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def test_covariances_match_pairwise_definition():
+    """Every entry from the frozen-flow formula, written out pair by pair (wind 90°: +y)."""
+    s, Q, v, th = 3, 2, 7.0, 90.0
+    C, c, c00 = analytic_covariances(s, Q, 0.5, R0, L0, [v], DT, D, th, NOISE)
+    e = np.array([math.cos(math.radians(th)), math.sin(math.radians(th))])
+    taps = [(q, a, b) for q in range(Q) for a in range(s) for b in range(s)]
+    pos = lambda a, b: np.array([(b - 1) * 0.5, (a - 1) * 0.5])     # (x, y)
+    for i, (qi, ai, bi) in enumerate(taps):
+        # target φ(0, t + d): separation x_i + v dt (q_i + d) ê
+        r = np.linalg.norm(pos(ai, bi) + v * DT * (qi + D) * e)
+        assert c[0, i] == pytest.approx(von_karman_covariance(r, R0, L0), rel=1e-13)
+        for j, (qj, aj, bj) in enumerate(taps):
+            r = np.linalg.norm(pos(ai, bi) - pos(aj, bj) + v * DT * (qi - qj) * e)
+            want = von_karman_covariance(r, R0, L0) + (NOISE if i == j else 0.0)
+            assert C[0, i, j] == pytest.approx(want, rel=1e-13)
+    assert c00 == pytest.approx(C0)
+
+
+def test_s1t1_closed_form():
+    v = 12.0
+    a, res = analytic_predictor(1, 1, 0.5, R0, L0, [v], DT, D, 0.0, NOISE)
+    cd = von_karman_covariance(v * DT * D, R0, L0)
+    assert a.item() == pytest.approx(cd / (C0 + NOISE), rel=1e-12)
+    assert res.item() == pytest.approx(C0 - cd ** 2 / (C0 + NOISE), rel=1e-12)
+
+
+def test_fig4_pattern_s5t1_10ms():
+    """Paper Fig. 4: own point largest, ≈ 0.1 on the neighbour along the wind (upwind, −x)."""
+    a, _ = analytic_predictor(5, 1, 0.5, R0, L0, [10.0], DT, D, 0.0, NOISE)
+    a = a[0, 0].reshape(5, 5)
+    own, up, down = a[2, 2], a[2, 1], a[2, 3]
+    others = a.clone()
+    others[2, 2] = -1
+    assert own == a.max() and own > 2 * others.max()
+    assert up == others.max()
+    assert 0.07 < up < 0.15
+    assert up > down                       # the wind breaks the ±x symmetry
+    assert torch.allclose(a, a.flip(0), atol=1e-12)   # but not ±y (wind along x)
+
+
+def test_s1t1_over_s3t5_ratio_matches_physics_reference():
+    """physics.md: analytic stationary RMS ratio s1t1/s3t5 ≈ 2.1 at L0 = 24 m, 12 m/s."""
+    _, r11 = analytic_predictor(1, 1, 0.5, R0, L0, [12.0], DT, D, 0.0, NOISE)
+    _, r35 = analytic_predictor(3, 5, 0.5, R0, L0, [12.0], DT, D, 0.0, NOISE)
+    ratio = math.sqrt(r11.item() / r35.item())
+    assert 2.0 < ratio < 2.25, ratio
+
+
+def test_edge_pattern_is_the_truncated_problem():
+    """Unavailable entries are removed exactly: same as solving the reduced system."""
+    s, Q = 3, 2
+    mask = np.ones((5, 5), bool)
+    avail = availability(mask, s, Q)
+    corner = avail[0]                                    # point (0, 0)
+    a, res = analytic_predictor(s, Q, 0.5, R0, L0, [9.0], DT, D, 0.0, NOISE, corner[None])
+    C, c, _ = analytic_covariances(s, Q, 0.5, R0, L0, [9.0], DT, D, 0.0, NOISE)
+    keep = corner.numpy()
+    sub = np.linalg.solve(C[0][np.ix_(keep, keep)], c[0][keep])
+    np.testing.assert_allclose(a[0, 0].numpy()[keep], sub, rtol=1e-9)
+    assert np.all(a[0, 0].numpy()[~keep] == 0)
+    assert res.item() == pytest.approx(C0 - c[0][keep] @ sub, rel=1e-12)
+    _, res_full = analytic_predictor(s, Q, 0.5, R0, L0, [9.0], DT, D, 0.0, NOISE)
+    assert res.item() > res_full.item()                  # less information, worse
+
+
+def test_ideal_table_interpolation_within_1e3():
+    mask = np.ones((6, 6), bool)
+    patterns, _ = pattern_index(availability(mask, 3, 5))
+    assert len(patterns) == 9                            # interior, 4 edges, 4 corners
+    table = SpeedTable(3, 5, 0.5, R0, L0, DT, D, 0.0, NOISE, patterns, 0.05, 25.0)
+    rng = np.random.default_rng(0)
+    v = np.concatenate([rng.uniform(0, 25, 40), [0.025, 0.33, 24.99]])
+    got = table.lookup(torch.as_tensor(v))
+    want, _ = analytic_predictor(3, 5, 0.5, R0, L0, v, DT, D, 0.0, NOISE, patterns)
+    err = (got - want).abs().max().item()
+    assert err < 1e-3, err
+    # the table is not trivially flat: coefficients change by far more across the speeds
+    assert (want[0] - want[-2]).abs().max() > 50 * err
+
+
+def _ctx(n=6, R=2, **kw):
+    return PredictorContext(grid=PhaseGrid(n=n, pitch=0.5), realisations=R, delay=D, dt=DT,
+                            r0=R0, L0=L0, noise_variance=NOISE, **kw)
+
+
+def test_ideal_kind_uses_true_speed_each_frame():
+    ctx = _ctx()
+    p = build_predictor(PredictorConfig("ideal", "ideal", 3, 2,
+                                        {"speed_step": 0.05, "max_speed": 25.0}), ctx)
+    g = torch.Generator().manual_seed(0)
+    M = torch.randn(2, 6, 6, 6, generator=g, dtype=torch.float64)
+    ws = torch.tensor([[3.0, 3.2, 8.7, 8.7, 15.01, 20.0], [0.0, 1.0, 2.0, 3.0, 4.0, 25.0]],
+                      dtype=torch.float64)
+    Y = p.step_block(M, ws)
+    # frame 5: w(5) from frames 5, 4; coefficients of the true speed at frame 5, per point
+    from mcengine.predictors import regressor_block
+    W = regressor_block(M[:, 4:6], 3, 2)[:, :, 0]                      # (R, S, 18)
+    pats, idx = pattern_index(p.available)
+    direct, _ = analytic_predictor(3, 2, 0.5, R0, L0, ws[:, 5].numpy(), DT, D, 0.0, NOISE, pats)
+    want = torch.einsum("rsn,rsn->rs", W, direct[:, idx])
+    assert torch.allclose(Y[:, 5].reshape(2, 36), want, atol=1e-3 * want.abs().max())
+    assert torch.allclose(p.coefficients, direct[:, idx], atol=1e-3)
+    with pytest.raises(ValueError, match="wind_speed"):
+        p.step(M[:, 0])
+
+
+def test_analytic_kind_and_residual_variance():
+    ctx = _ctx()
+    p = build_predictor(PredictorConfig("an", "analytic", 3, 1, {"speed": 10.0}), ctx)
+    a, res = analytic_predictor(3, 1, 0.5, R0, L0, [10.0], DT, D, 0.0, NOISE)
+    centre = 2 * 6 + 2
+    assert torch.allclose(p.coefficients[:, centre], a[0, 0].expand(2, 9), rtol=1e-12)
+    assert torch.allclose(p.residual_variance[:, centre], res[0, 0].expand(2), rtol=1e-12)
+    # corner differs (truncated), speed null designs at the first true speed per realisation
+    assert not torch.allclose(p.coefficients[0, 0], a[0, 0])
+    q = build_predictor(PredictorConfig("an2", "analytic", 3, 1, {"speed": None}), ctx)
+    q.step(torch.zeros(2, 6, 6, dtype=torch.float64), torch.tensor([10.0, 4.0]))
+    assert torch.allclose(q.coefficients[0], p.coefficients[0], rtol=1e-12)
+    assert not torch.allclose(q.coefficients[1], p.coefficients[1])

@@ -1,0 +1,180 @@
+"""The predictor interface: timing convention, exact learning, block == step, edges, registry."""
+import numpy as np
+import pytest
+import torch
+
+from mcengine.config import PREDICTOR_KINDS, parse_config
+from mcengine.predictors import (PREDICTORS, RLS, Predictor, PredictorContext, build_predictor,
+                                 own_index, regressor_block, regressor_index)
+from mcengine.turbulence import PhaseGrid
+
+f64 = torch.float64
+N, R, D = 8, 2, 2
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def _ctx(n=N, block=32, aperture="square", **kw):
+    grid = PhaseGrid(n=n, pitch=0.5, aperture=aperture)
+    return PredictorContext(grid=grid, realisations=R, delay=D, dt=1e-3, r0=0.769, L0=24.0,
+                            noise_variance=0.5, block=block, **kw)
+
+
+def _cfg(kind, s=3, Q=1, **params):
+    doc = {"name": "x", "predictors": [{"name": "p", "kind": kind, "spatial": s,
+                                         "temporal": Q, **params}]}
+    return parse_config(doc).predictors[0]
+
+
+def _shifting(T, n=N, seed=0):
+    """Frozen flow by exactly one column per frame toward +x: m(t)[i, j] = m(t−1)[i, j−1]."""
+    g = torch.Generator().manual_seed(seed)
+    wide = torch.randn(R, n, T + n, generator=g, dtype=f64)
+    return torch.stack([wide[:, :, T - t:T - t + n] for t in range(T)], 1)   # (R, T, n, n)
+
+
+def test_registry_matches_config_and_builds_every_kind():
+    assert set(PREDICTORS) == set(PREDICTOR_KINDS)
+    for kind in PREDICTOR_KINDS:
+        extra = {"speed": 10.0} if kind == "analytic" else {}
+        p = build_predictor(_cfg(kind, 3, 2, **extra), _ctx())
+        assert isinstance(p, Predictor) and p.kind == kind and p.name == "p"
+        assert p.extra_outputs() == {}
+        s = 1 if kind == "classical" else 3
+        Q = 1 if kind == "classical" else 2
+        assert p.coefficients.shape == (R, N * N, Q * s * s)
+
+
+@pytest.mark.parametrize("kind,params", [
+    ("rls", {"forgetting": 1.0, "delta": 1e6}),
+    ("batch", {"train": 0.04}),
+])
+def test_learns_from_w_t_minus_d_and_m_t_only(kind, params):
+    """Shift by one column a frame, d = 2: m(t)[i, j] = m(t − 2)[i, j − 2] exactly, so the
+    pair (w(t − d), m(t)) is fitted exactly by 1 on the (0, centre row, −2 column) tap, and the
+    prediction made at t must then equal m(t + 2) on every point that has that tap."""
+    T = 120
+    M = _shifting(T + D)
+    p = build_predictor(_cfg(kind, 5, 1, **params), _ctx())
+    Y = p.step_block(M[:, :T])
+    tap = regressor_index(0, 2, 0, 5)
+    a = p.coefficients.reshape(R, N, N, 25)[:, :, 2:]          # points with column j ≥ 2
+    want = torch.zeros(25, dtype=f64)
+    want[tap] = 1.0
+    assert torch.allclose(a, want.expand_as(a), atol=1e-6)
+    late = slice(60, T)
+    assert torch.allclose(Y[:, late, :, 2:], M[:, D + 60:D + T, :, 2:], atol=1e-6)
+    # edge columns 0, 1 cannot be predicted (new turbulence enters there): they must not be
+    err_edge = (Y[:, late, :, :2] - M[:, D + 60:D + T, :, :2]).abs().mean()
+    assert err_edge > 0.3
+
+
+def test_zero_order_hold_before_first_model():
+    M = torch.randn(R, 30, N, N, dtype=f64)
+    p = build_predictor(_cfg("batch", 3, 2, train=0.02), _ctx())
+    Y = p.step_block(M)
+    # trained on the pairs of frames < 20, in force from the prediction at frame 19 on
+    assert torch.equal(Y[:, :19], M[:, :19])
+    assert (Y[:, 19:] - M[:, 19:]).abs().min(dim=-1).values.min(dim=-1).values.min() > 0
+    assert not torch.allclose(p.coefficients[..., own_index(3)], torch.ones(1, dtype=f64))
+
+
+def _pairs(M, s, Q, t_lo, t_hi):
+    """Direct (w(t − d), m(t)) pairs for t in [t_lo, t_hi): (R, S, k, n_reg), (R, S, k)."""
+    W = regressor_block(M[:, t_lo - D - Q + 1:t_hi - D], s, Q)
+    y = M[:, t_lo:t_hi].reshape(R, t_hi - t_lo, -1).transpose(1, 2)
+    return W, y
+
+
+def test_batch_equals_direct_least_squares():
+    M = torch.randn(R, 80, N, N, dtype=f64)
+    p = build_predictor(_cfg("batch", 3, 2, train=0.06), _ctx(block=7))
+    p.step_block(M)
+    W, y = _pairs(M, 3, 2, D + 1, 60)                    # first usable pair t = d + Q − 1 = 3
+    a = torch.linalg.lstsq(W, y.unsqueeze(-1)).solution.squeeze(-1)
+    interior = p.available.all(1)
+    assert torch.allclose(p.coefficients[:, interior], a[:, interior], rtol=1e-8, atol=1e-10)
+    # edge filters: the minimum-norm solution, zero on the absent taps
+    assert torch.all(p.coefficients[:, ~p.available] == 0)
+
+
+def test_classical_is_s1t1_gain():
+    M = torch.randn(R, 80, N, N, dtype=f64) + 0.5 * torch.randn(R, 1, N, N, dtype=f64)
+    p = build_predictor(_cfg("classical", 3, 3), _ctx())       # orders ignored: s1t1
+    p.step_block(M)
+    x, y = M[:, 0:50 - D].reshape(R, -1, N * N), M[:, D:50].reshape(R, -1, N * N)
+    gain = (x * y).sum(1) / (x * x).sum(1)
+    assert p.coefficients.shape == (R, N * N, 1)
+    assert torch.allclose(p.coefficients[..., 0], gain, rtol=1e-10)
+
+
+def test_reset_batch_retrains_on_recent_window():
+    M = torch.randn(R, 140, N, N, dtype=f64)
+    cfg = _cfg("reset_batch", 3, 1, train=0.04, reset_every=0.03, window=0.05)
+    p = build_predictor(cfg, _ctx(block=9))
+    seen = []
+    for t in range(140):
+        p.step(M[:, t])
+        seen.append(p.coefficients.clone())
+    # retrainings at 40, 70, 100, 130; each on the pairs of [T − 50, T) (clipped to t ≥ 2)
+    assert p.trainings == 4
+    for T in (40, 70, 100, 130):
+        W, y = _pairs(M, 3, 1, max(D, T - 50), T)
+        a = torch.linalg.lstsq(W, y.unsqueeze(-1)).solution.squeeze(-1)
+        interior = p.available.all(1)
+        # the model trained on frames < T makes the prediction at T − 1 and after
+        assert torch.allclose(seen[T - 1][:, interior], a[:, interior], rtol=1e-8, atol=1e-10)
+        assert not torch.allclose(seen[T - 2][:, interior], a[:, interior], rtol=1e-3)
+
+
+@pytest.mark.parametrize("kind,params", [
+    ("rls", {"forgetting": 0.98, "delta": 100.0}),
+    ("rls", {"forgetting": 1.0, "delta": 1e3}),
+    ("batch", {"train": 0.03}),
+    ("classical", {}),
+    ("reset_batch", {"train": 0.02, "reset_every": 0.011, "window": 0.015}),
+    ("ideal", {"speed_step": 0.5}),
+    ("analytic", {"speed": 12.0}),
+])
+def test_step_block_equals_repeated_step(kind, params):
+    T = 70
+    M = torch.randn(R, T, N, N, dtype=f64).cumsum(1) * 0.2
+    ws = torch.linspace(2.0, 20.0, T, dtype=f64).expand(R, T) + torch.tensor([[0.0], [1.3]])
+    p = build_predictor(_cfg(kind, 3, 2, **params), _ctx(block=6))
+    Y1 = torch.stack([p.step(M[:, t], ws[:, t]) for t in range(T)], 1)
+    c1 = p.coefficients.clone()
+    p.reset()
+    Y2 = torch.cat([p.step_block(M[:, i:i + 17], ws[:, i:i + 17]) for i in range(0, T, 17)], 1)
+    scale = Y1.abs().max()
+    assert ((Y1 - Y2).abs().max() / scale) < 1e-10
+    assert ((c1 - p.coefficients).abs().max() / c1.abs().max()) < 1e-10
+
+
+def test_aperture_mask_zeroes_outside_points():
+    ctx = _ctx(n=10, aperture="circular")
+    mask = torch.as_tensor(ctx.grid.mask)
+    M = torch.randn(R, 40, 10, 10, dtype=f64)
+    p = build_predictor(_cfg("rls", 3, 1, forgetting=0.99), ctx)
+    Y = p.step_block(M)
+    assert torch.all(Y[:, :, ~mask] == 0)
+    assert torch.isfinite(Y).all() and Y[:, :, mask].abs().mean() > 0.1
+    # an inside point next to the rim has no taps on outside points
+    assert torch.all(p.coefficients[:, ~p.available] == 0)
+
+
+def test_rls_kind_is_the_low_level_filter():
+    M = torch.randn(R, 25, N, N, dtype=f64)
+    p = build_predictor(_cfg("rls", 3, 1, forgetting=0.995, delta=50.0), _ctx())
+    p.step_block(M)
+    ref = RLS(R * N * N, 9, 0.995, 50.0, f64, initial=p.zoh_coefficients())
+    W = regressor_block(M, 3, 1).reshape(R * N * N, 25, 9)
+    y = M.reshape(R, 25, -1).transpose(1, 2).reshape(-1, 25)
+    for t in range(D, 25):
+        ref.update(W[:, t - D], y[:, t])
+    assert torch.allclose(p.coefficients.reshape(-1, 9), ref.coefficients, rtol=1e-10, atol=1e-12)
