@@ -16,6 +16,7 @@ may be resumed on a cluster and vice versa.
 from __future__ import annotations
 
 import copy
+import glob
 import hashlib
 import json
 import logging
@@ -242,6 +243,9 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> bool:
             shutil.rmtree(folder, ignore_errors=True)
         raise InputError(f"outputs.dir: cannot write the output folder '{folder}' "
                          f"({exc.strerror or exc})") from None
+    # A killed run may leave a half-written temporary chunk behind; it is never read.
+    for stale in glob.glob(os.path.join(folder, "chunks", ".tmp-*")):
+        os.unlink(stale)
     if not os.path.exists(meta):
         tmp = meta + ".tmp"
         with open(tmp, "w", encoding="utf-8") as fh:
