@@ -90,11 +90,58 @@ def tempered_acvf(d: float, lam: float, maxlag: int, sigma2: float = 1.0) -> np.
         return sigma2 * g0 * ratio
     # Γ(d+k)/(Γ(d) k!) by the stable product ∏ (j−1+d)/j, valid for negative d too
     coef = np.r_[1.0, np.cumprod((k[1:] - 1 + d) / k[1:])]
-    # the product underflows long after e^(−λk) has; combine in logs where it is tiny
-    with np.errstate(under="ignore", divide="ignore"):
-        hyp = special.hyp2f1(d, d + k, k + 1, math.exp(-2 * lam))
-        out = sigma2 * coef * np.exp(-lam * k) * hyp
-    return np.where(np.isfinite(out), out, 0.0)
+    out = np.full(k.size, np.nan)
+    z = math.exp(-2 * lam)
+    with np.errstate(under="ignore", divide="ignore", invalid="ignore", over="ignore"):
+        # in blocks: once scipy's ₂F₁ fails it is also slow, so stop at the first failure
+        for a in range(0, k.size, 1024):
+            kk = k[a:a + 1024]
+            out[a:a + 1024] = coef[a:a + 1024] * np.exp(-lam * kk) * special.hyp2f1(
+                d, d + kk, kk + 1, z)
+            if not np.all(np.isfinite(out[a:a + 1024])):
+                break
+    bad = ~np.isfinite(out)
+    if bad.any():
+        # scipy's ₂F₁ fails (NaN) at large k when e^(−2λ) is near 1 and d is large; continue
+        # with the exact recurrence instead of dropping those lags
+        m0 = int(np.argmax(bad))
+        if m0 < 2:
+            raise FloatingPointError(f"hyp2f1 failed at lag {m0} for d={d}, lam={lam}")
+        out[m0:] = _tempered_tail(d, lam, out[m0 - 2], out[m0 - 1], m0, maxlag)
+    return sigma2 * out
+
+
+def _tempered_tail(d, lam, g_a, g_b, m0, maxlag):
+    """γ(m0..maxlag) of (1 − ρB)^(−d) ε (σ² = 1, ρ = e^(−λ)) from γ(m0−2), γ(m0−1).
+
+    The generating function g(z) = (1 − ρz)^(−d) (1 − ρ/z)^(−d) satisfies
+    (1 − ρz)(z − ρ) z g' = dρ (z² − 1) g, whose coefficients give the exact recurrence
+    ρ(m − d) γ(m) = (1 + ρ²)(m − 1) γ(m−1) − ρ(m − 2 + d) γ(m−2).
+    γ is its minimal (decaying as ρ^m) solution, so the recursion runs *backwards* (Miller's
+    algorithm, stable) from far beyond maxlag and is scaled to match γ(m0−1); γ(m0−2) checks
+    the result.
+    """
+    rho = math.exp(-lam)
+    N = maxlag + int(math.ceil(25.0 / lam)) + 2      # the dominant solution dies as ρ^(2(N−m))
+    hi, lo = 1 + rho * rho, rho
+    # plain floats: this loop is sequential, and numpy scalars would make it 30× slower
+    rev = [0.0, 1e-300]                               # γ(N+1), γ(N), then downwards
+    gm, gm1 = 0.0, 1e-300
+    for m in range(N + 1, m0 - 1, -1):               # γ(m − 2) from γ(m−1), γ(m)
+        g2 = (hi * (m - 1) * gm1 - lo * (m - d) * gm) / (lo * (m - 2 + d))
+        if abs(g2) > 1e250:
+            rev = [v * 1e-250 for v in rev]
+            gm1 *= 1e-250
+            g2 *= 1e-250
+        rev.append(g2)
+        gm, gm1 = gm1, g2
+    vals = np.array(rev[::-1])                        # index i <-> lag m0 − 2 + i
+    scale = g_b / vals[1]
+    check = vals[0] * scale
+    if not math.isclose(check, g_a, rel_tol=1e-9):
+        raise FloatingPointError(f"tempered autocovariance recurrence for d={d}, lam={lam}: "
+                                 f"expected {g_a:g} at lag {m0 - 2}, got {check:g}")
+    return vals[2:2 + maxlag + 1 - m0] * scale
 
 
 def arma_acvf(phi: Sequence[float], theta: Sequence[float], maxlag: int) -> np.ndarray:
@@ -508,8 +555,13 @@ def _embedding_cached(d, lam, phi, theta, n):
 
     M = max(2, next_fast_len(max(2 * (n - 1), 2), real=True))
     M += M % 2
+    have, g_all = -1, None
     while M <= _MAX_EMBED:
-        g = _acvf_cached(d, lam, phi, theta, M // 2)
+        if M // 2 > have:
+            # after a first failure, compute far ahead once instead of once per doubling
+            have = M // 2 if g_all is None else min(8 * (M // 2), _MAX_EMBED // 2)
+            g_all = _acvf_cached(d, lam, phi, theta, have)
+        g = g_all[:M // 2 + 1]
         row = np.r_[g, g[M // 2 - 1:0:-1]]
         eig = np.fft.rfft(row).real
         if eig.min() >= -_EIG_TOL * eig.max():
