@@ -34,3 +34,19 @@ def test_smoke_run(path, tmp_path):
     assert ds.attrs["smoke"] == 1 and ds.sizes["realisation"] == 2
     finite = ds["residual_rms"].isel(time=slice(ds.attrs["delay_frames"], None))
     assert bool(finite.notnull().all())
+
+
+@pytest.mark.slow
+def test_analysis_notebook_runs_on_a_smoke_dataset(tmp_path, monkeypatch):
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    out = tmp_path / "qs"
+    assert main(["run", os.path.join(ROOT, "quickstart.yaml"), "--smoke", "--out", str(out)]) == 0
+    monkeypatch.setenv("MCENGINE_DATASET", str(out / "quickstart.nc"))
+    monkeypatch.delenv("MPLBACKEND", raising=False)   # the kernel's inline backend shows figures
+    nb = nbformat.read(os.path.join(ROOT, "notebooks", "analysis.ipynb"), as_version=4)
+    nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
+                            resources={"metadata": {"path": str(tmp_path)}}).execute()
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    assert not [o for o in outputs if o.get("output_type") == "error"]
+    assert any("image/png" in o.get("data", {}) for o in outputs)
