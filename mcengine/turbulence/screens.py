@@ -104,7 +104,8 @@ def folded_spectrum(ku, kc, r0, L0, h, pitch, sampling="point"):
         return full * (k ** 2 + inv) ** (-4.0 / 3.0)
 
     # Along-wind aliases at |ku + p/h| >= 1/(2h), always in the continuum regime.
-    s1 = sum(continuum(ku + p / h) for p in (-2, -1, 1, 2))
+    # Σ_{|p|<=32} of a p^(-8/3) tail leaves < 1e-4 of D at one lattice step.
+    s1 = sum(continuum(ku + p / h) for p in range(-32, 33) if p != 0)
     S = np.broadcast_to(continuum(ku) + s1, (kc.size, ku.size)).copy()
     near = np.abs(ku) < (50.0 if box else 5.0)
     if near.any():

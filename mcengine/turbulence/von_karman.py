@@ -126,7 +126,31 @@ def von_karman_structure_function(r, r0, L0):
     """
     arr, restore = _to_numpy(r)
     c0 = von_karman_variance(r0, L0)
-    return restore(2.0 * (c0 - np.asarray(von_karman_covariance(arr, r0, L0))))
+    x = 2.0 * np.pi * np.abs(arr) / L0
+    d = 2.0 * (c0 - np.asarray(von_karman_covariance(arr, r0, L0), dtype=float))
+    small = x < 0.5
+    if np.any(small):
+        # 2 (C(0) - C(r)) cancels catastrophically for r << L0; use the series of
+        # 1 - x^ν K_ν(x) / (2^(ν-1) Γ(ν)), ν = 5/6, which has no cancellation.
+        d = np.where(small, 2.0 * c0 * _one_minus_shape(np.where(small, x, 0.0)), d)
+    return restore(d)
+
+
+def _one_minus_shape(x, terms=12):
+    """1 - x^ν K_ν(x) / lim_{x->0}(x^ν K_ν(x)) for ν = 5/6, by its power series (x < 1)."""
+    nu = 5.0 / 6.0
+    q = (x / 2.0) ** 2
+    # x^ν K_ν = 2^(ν-1) Γ(ν) Σ q^k/(k! (1-ν)_k) + 2^(-ν-1) Γ(-ν) x^(2ν) Σ q^k/(k! (1+ν)_k)
+    a, b = np.zeros_like(x), np.zeros_like(x)
+    ta, tb = np.ones_like(x), np.ones_like(x)
+    for k in range(terms):
+        if k > 0:
+            ta = ta * q / (k * (k - nu))
+            a = a + ta
+        b = b + tb
+        tb = tb * q / ((k + 1) * (k + 1 + nu))
+    ratio = special.gamma(-nu) / special.gamma(nu) * 2.0 ** (-2.0 * nu)
+    return -a - ratio * x ** (2.0 * nu) * b
 
 
 def von_karman_psd(kappa, r0, L0):
