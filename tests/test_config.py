@@ -1,0 +1,119 @@
+"""Config: YAML -> frozen dataclasses, one-line key-path errors, sweeps, overrides, validate CLI."""
+import dataclasses
+
+import pytest
+
+from mcengine.cli import main
+from mcengine.config import ConfigError, apply_overrides, load_config, parse_config
+
+BASE = {"name": "t", "predictors": [{"name": "p", "kind": "rls", "spatial": 3, "temporal": 2}]}
+
+
+def parse(**sections):
+    doc = dict(BASE)
+    doc.update(sections)
+    return parse_config(doc)
+
+
+def test_defaults_and_frozen():
+    cfg = parse()
+    assert cfg.system.n == 74 and cfg.system.pitch == 0.5 and cfg.system.delay == 2
+    assert cfg.atmosphere.r0 == 0.13 and cfg.atmosphere.L0 == 24.0
+    assert cfg.predictors[0].forgetting == 1.0 and cfg.predictors[0].temporal == 2
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.name = "x"
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.system.n = 3
+    assert cfg.cases()[0].config is cfg and cfg.dims == ()
+
+
+@pytest.mark.parametrize("sections,message", [
+    ({"atmosphere": {"L0": [24, "eighty"]}},
+     "atmosphere.L0[1]: expected a positive number of metres, got 'eighty'"),
+    ({"atmosphere": {"LO": 3}}, "atmosphere.LO: unknown key; did you mean 'L0'?"),
+    ({"system": {"delay": 0}}, "system.delay: expected an integer number of frames, at least 1, got 0"),
+    ({"system": {"n": 7.5}}, "system.n: expected an integer number of phase points"),
+    ({"system": {"aperture": "hexagon"}}, "system.aperture: expected one of square, circular, elt"),
+    ({"atmosphere": {"wind_direction": 45}}, "atmosphere.wind_direction: expected an angle"),
+    ({"ensemble": {"realisations": 0}}, "ensemble.realisations: expected a positive integer, got 0"),
+    ({"predictors": []}, "predictors: expected a non-empty list of predictors"),
+    ({"predictors": [{"name": "a", "kind": "rsl"}]}, "did you mean 'rls'?"),
+    ({"predictors": [{"name": "a", "kind": "rls", "spatial": 2}]}, "predictors[0].spatial: expected an odd"),
+    ({"predictors": [{"name": "a", "kind": "rls"}, {"name": "a", "kind": "ideal"}]},
+     "predictors[1].name: expected a name not used by another predictor, got 'a'"),
+    ({"predictors": [{"name": "a", "kind": "rls", "forgeting": 0.9}]},
+     "predictors[0].forgeting: unknown key; did you mean 'forgetting'?"),
+    ({"system": {"pitch": [0.5, 1.0]}}, "system.pitch: expected a positive number of metres (this key cannot be swept)"),
+    ({"sytem": {}}, "sytem: unknown key; did you mean 'system'?"),
+])
+def test_errors_are_one_line_with_key_path(sections, message):
+    with pytest.raises(ConfigError) as err:
+        parse(**sections)
+    text = str(err.value)
+    assert message in text and "\n" not in text
+
+
+def test_sweeps_are_cartesian_product_in_schema_order():
+    cfg = parse(atmosphere={"L0": [24.0, 80.0]},
+                wind={"model": "night", "night": ["2007-06-15", "2008-05-09", "2006-11-22"]})
+    assert cfg.dims == ("L0", "night")
+    cases = cfg.cases()
+    assert len(cases) == 6
+    assert [dict(c.coords) for c in cases[:2]] == [{"L0": 24.0, "night": "2007-06-15"},
+                                                  {"L0": 24.0, "night": "2008-05-09"}]
+    assert cases[4].config.atmosphere.L0 == 80.0 and cases[4].config.wind.night == "2008-05-09"
+    assert all(c.config.sweeps == () for c in cases)
+
+
+def test_yaml_dates_become_night_labels(tmp_path):
+    p = tmp_path / "e.yaml"
+    p.write_text("name: e\nwind: {model: night, night: [2007-06-15, 2006-11-22]}\n"
+                 "predictors:\n  - {name: a, kind: ideal}\n")
+    cfg = load_config(p)
+    assert cfg.sweeps[0].values == ("2007-06-15", "2006-11-22")
+    assert "2007-06-15" in cfg.to_yaml()
+
+
+def test_overrides_and_predictor_index():
+    doc = apply_overrides(BASE, ["atmosphere.L0=[24, 80]", "predictors[0].forgetting=0.99",
+                                 "system.noise_ratio=0.5"])
+    cfg = parse_config(doc)
+    assert cfg.dims == ("L0",) and cfg.predictors[0].forgetting == 0.99
+    assert cfg.system.noise_ratio == 0.5
+    with pytest.raises(ConfigError, match="--set"):
+        apply_overrides(BASE, ["nonsense"])
+
+
+def test_noise_rms_and_ratio_are_exclusive():
+    with pytest.raises(ConfigError, match="either noise_rms or noise_ratio"):
+        parse(system={"noise_rms": 0.5, "noise_ratio": 0.02})
+    assert parse(system={"noise_rms": 0.5}).system.noise_rms == 0.5
+
+
+def test_validate_cli_exit_codes(tmp_path, capsys):
+    good = tmp_path / "good.yaml"
+    good.write_text("name: g\natmosphere: {L0: [24, 80]}\npredictors:\n  - {name: a, kind: rls}\n")
+    assert main(["validate", str(good)]) == 0
+    assert "2 case(s)" in capsys.readouterr().out
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: b\natmosphere: {L0: [24, eighty]}\npredictors:\n  - {name: a, kind: rls}\n")
+    assert main(["validate", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("mcengine: error: bad.yaml: atmosphere.L0[1]: expected a positive number "
+                   "of metres, got 'eighty'")
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("name: [unclosed\n")
+    assert main(["validate", str(broken)]) == 2
+    assert "invalid YAML at line" in capsys.readouterr().err
+    assert main(["validate", str(tmp_path / "missing.yaml")]) == 2
+    assert "cannot read experiment file" in capsys.readouterr().err
+
+
+def test_every_shipped_experiment_validates(repo_root):
+    import glob
+    import os
+
+    files = glob.glob(os.path.join(repo_root, "experiments", "**", "*.yaml"), recursive=True)
+    assert files
+    for f in files:
+        load_config(f)
