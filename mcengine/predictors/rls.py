@@ -26,7 +26,8 @@ Implementation notes (why the code looks the way it does)
       P_k = λ⁻ᵏ (P0 − (U L⁻ᵀ)(U L⁻ᵀ)ᵀ).
 
   The leading blocks of L are the Cholesky factors of the leading blocks of Λ + G, so all k
-  sequential predictions come from one triangular solve (see :meth:`RLS.run_block`).
+  sequential predictions come from one triangular solve, V = U L⁻ᵀ and z = L⁻¹ r giving
+  a_j = a0 + V[:, :j] z[:j] (see :meth:`RLS.run_block`).
 * **Unexcited directions.** With λ < 1 a regressor entry that is always zero (a neighbour
   outside the grid) has P growing like δ λ^{−t}; it never influences anything, but would
   overflow float32. Pass ``active`` and such entries are held at δ at every fold.
@@ -144,7 +145,9 @@ class RLS:
         y : Tensor (B,)
         """
         lam, scale = self.forgetting, self._scale
-        u = torch.bmm(self._P, w.unsqueeze(2)).squeeze(2)            # P_s w: the one read of P
+        # P_s w as wᵀ P_s (P_s is symmetric): the row-vector GEMM streams P about 2× faster
+        # than the matrix-vector form on CPU. This is the one read of P.
+        u = torch.bmm(w.unsqueeze(1), self._P).squeeze(1)
         den = lam + scale * torch.linalg.vecdot(w, u)
         err = y - torch.linalg.vecdot(self.a, w)
         self.a.addcmul_(u, (scale * err / den).unsqueeze(1))
@@ -192,24 +195,22 @@ class RLS:
         """
         B, k, n = w_update.shape
         lam, scale = self.forgetting, self._scale
-        U = torch.bmm(self._P, w_update.mT)                           # (B, n, k): one read of P
-        G = torch.bmm(w_update, U).mul_(scale)                        # W P0 Wᵀ
-        H = torch.bmm(w_predict, U).mul_(scale)                       # Wp P0 Wᵀ
+        # (P0 Wᵀ)ᵀ = W P0 (P symmetric), computed in row form: the one read of P.
+        Ut = torch.bmm(w_update, self._P).mul_(scale)                 # (B, k, n), true scale
+        G = torch.bmm(Ut, w_update.mT)                                # W P0 Wᵀ  (B, k, k)
         lam_pow = lam ** torch.arange(1, k + 1, dtype=self.dtype, device=self.device)
         G.diagonal(0, 1, 2).add_(lam_pow)
         L = torch.linalg.cholesky(G)
         r = y - torch.bmm(w_update, self.a.unsqueeze(2)).squeeze(2)
-        # One triangular solve for [H L⁻ᵀ]ᵀ, z = L⁻¹ r and (U L⁻ᵀ)ᵀ together.
-        rhs = torch.cat([H.mT, r.unsqueeze(2), U.mT.mul(scale)], dim=2)
-        X = torch.linalg.solve_triangular(L, rhs, upper=False)
-        Mt, z, Vt = X[:, :, :k], X[:, :, k], X[:, :, k + 1:]
-        # Prediction j only sees updates 1 … j: the lower triangle of H L⁻ᵀ.
+        # Vᵀ = L⁻¹ (P0 Wᵀ)ᵀ and z = L⁻¹ r; then a_j = a0 + V[:, :j] z[:j] exactly.
+        Vt = torch.linalg.solve_triangular(L, Ut, upper=False)       # (B, k, n)
+        z = torch.linalg.solve_triangular(L, r.unsqueeze(2), upper=False)   # (B, k, 1)
+        # Prediction j only sees updates 1 … j: the lower triangle of Wp V.
         pred = torch.linalg.vecdot(w_predict, self.a.unsqueeze(1))
-        pred = pred + torch.bmm(torch.tril(Mt.mT), z.unsqueeze(2)).squeeze(2)
-        self.a.add_(torch.bmm(Vt.mT, z.unsqueeze(2)).squeeze(2))
-        # P_s·scale·λ⁻ᵏ = λ⁻ᵏ (scale P_s − V Vᵀ)  ⇒  P_s ← P_s − (V/√scale)(V/√scale)ᵀ
-        Vs = Vt.mT.mul_(1.0 / math.sqrt(scale))
-        self._P.baddbmm_(Vs, Vs.mT, alpha=-1.0)
+        pred = pred + torch.bmm(torch.tril(torch.bmm(w_predict, Vt.mT)), z).squeeze(2)
+        self.a.add_(torch.bmm(Vt.mT, z).squeeze(2))
+        # P_s·scale·λ⁻ᵏ = λ⁻ᵏ (scale P_s − V Vᵀ)  ⇒  P_s ← P_s − V Vᵀ / scale: read + write of P
+        self._P.baddbmm_(Vt.mT, Vt, alpha=-1.0 / scale)
         self._scale = scale * lam ** (-k)
         self._after(k, symmetrise=True)
         return pred

@@ -1,0 +1,122 @@
+"""Benchmark of the batched RLS: frame-by-frame and block updates against the memory roofline.
+
+Prints, in one run (medians of repeats):
+
+(a) ms per frame for B = 5476 × R filters (R = 1 and 6; the paper's 74 × 74 points), n = 45
+    (s3t5), float32 and float64, frame by frame (update + predict) and in exact blocks of k;
+(b) that time relative to a same-run ``torch`` copy of P (read + write of every P once: the
+    frame-by-frame roofline; frame-by-frame RLS has to read P twice and write it once, so
+    2/3 ≈ 67 % is its ceiling); for blocks, the multiple of the roofline per frame;
+(c) the same work through padasip's ``FilterRLS`` on a subset of filters, scaled to B;
+(d) peak resident memory of the process after each configuration, and the state size.
+
+Run: ``python benchmarks/bench_rls.py [--threads N] [--block K] [--repeats N] [--device cuda]``.
+"""
+from __future__ import annotations
+
+import argparse
+import resource
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+
+from mcengine.predictors import RLS
+
+POINTS, N_REG = 74 * 74, 45
+
+
+def _median_ms(fn, repeats, sync):
+    times = []
+    for _ in range(repeats):
+        sync()
+        t = time.perf_counter()
+        fn()
+        sync()
+        times.append(time.perf_counter() - t)
+    return 1e3 * statistics.median(times)
+
+
+def _peak_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _padasip_ms_per_filter_frame(lam, filters=8, frames=60):
+    """padasip FilterRLS: one Python object per filter, one adapt() per frame."""
+    import padasip as pa
+
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((filters, frames, N_REG))
+    d = rng.standard_normal((filters, frames))
+    objs = [pa.filters.FilterRLS(N_REG, mu=lam, eps=1e-3, w="zeros") for _ in range(filters)]
+    t = time.perf_counter()
+    for f in range(filters):
+        for j in range(frames):
+            objs[f].adapt(d[f, j], x[f, j])
+            objs[f].predict(x[f, j])
+    return 1e3 * (time.perf_counter() - t) / (filters * frames)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--block", type=int, default=16)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--realisations", type=int, nargs="+", default=[1, 6])
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    dev = torch.device(args.device)
+    sync = (lambda: torch.cuda.synchronize()) if dev.type == "cuda" else (lambda: None)
+    lam, k = 0.999, args.block
+    print(f"bench_rls: n = {N_REG}, λ = {lam}, block k = {k}, threads = {args.threads}, "
+          f"device = {dev}, torch {torch.__version__}, medians of {args.repeats}")
+    pad = _padasip_ms_per_filter_frame(lam)
+    print(f"(c) padasip FilterRLS: {pad * 1e3:.1f} µs per filter-frame (8 filters × 60 frames, "
+          f"float64), scaled below to B filters")
+    hdr = (f"{'R':>2} {'B':>6} {'dtype':>8} {'P MB':>7} | {'copy ms':>8} | {'frame ms':>9} "
+           f"{'%roof':>6} | {'block ms/fr':>11} {'x roof':>7} | {'padasip ms':>11} "
+           f"{'x frame':>8} {'x block':>8} | {'peak MB':>8}")
+    print(hdr)
+    print("-" * len(hdr))
+    g = torch.Generator(device="cpu").manual_seed(0)
+    rows = []
+    for R in args.realisations:
+        for dtype in (torch.float32, torch.float64):
+            B = POINTS * R
+            rls = RLS(B, N_REG, lam, 1e3, dtype, dev)
+            w = torch.randn(B, k + 1, N_REG, generator=g).to(dev, dtype)
+            y = torch.randn(B, k, generator=g).to(dev, dtype)
+            rls.run_block(w[:, :k], y, w[:, 1:])           # a realistic (non-diagonal) P
+            P_bytes = rls._P.numel() * rls._P.element_size()
+            dst = torch.empty_like(rls._P)
+            copy = _median_ms(lambda: dst.copy_(rls._P), args.repeats, sync)
+            del dst
+
+            def frame():
+                rls.update(w[:, 0], y[:, 0])
+                rls.predict(w[:, 1])
+
+            fr = _median_ms(frame, args.repeats, sync)
+            blk = _median_ms(lambda: rls.run_block(w[:, :k], y, w[:, 1:]), args.repeats,
+                             sync) / k
+            scaled = pad * B
+            peak = _peak_mb()
+            rows.append((R, B, dtype, P_bytes, copy, fr, blk, scaled, peak))
+            print(f"{R:>2} {B:>6} {str(dtype)[6:]:>8} {P_bytes / 2**20:>7.0f} | {copy:>8.2f} | "
+                  f"{fr:>9.2f} {100 * copy / fr:>5.0f}% | {blk:>11.2f} {copy / blk:>7.2f} | "
+                  f"{scaled:>11.0f} {scaled / fr:>8.0f} {scaled / blk:>8.0f} | {peak:>8.0f}",
+                  flush=True)
+            del rls, w, y
+    print("(a) frame ms: update + predict of all B filters; block ms/fr: one exact block of "
+          f"k = {k} frames divided by k")
+    print("(b) %roof = copy / frame (target ≥ 60 %; ceiling 67 %); x roof = copy / block-per-frame "
+          "(target ≥ 2)")
+    print("(d) peak MB: process peak RSS so far (monotone; configurations run smallest first)")
+    return rows
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
