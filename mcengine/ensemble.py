@@ -309,7 +309,7 @@ class _Progress:
         self.bar = None
         if enabled and sys.stderr.isatty():
             from tqdm import tqdm
-            self.bar = tqdm(total=total, unit="frame", unit_scale=True, dynamic_ncols=True,
+            self.bar = tqdm(total=total, unit="frame", unit_scale=True,
                             desc=f"{n_cases} case(s)")
 
     def __call__(self, k):

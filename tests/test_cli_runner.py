@@ -104,3 +104,23 @@ def test_run_then_report_then_refuse_changed_config(tmp_path, capsys):
     rc, err = _run(["run", str(f), "--out", str(out), "--set", "ensemble.seed=2"], capsys)
     assert rc == 2 and "different configuration (it differs at ensemble.seed)" in err
     assert (out / "cli.nc").exists()                  # the old run is untouched
+
+
+def test_progress_bar_only_on_a_terminal(monkeypatch):
+    import io
+    import sys
+
+    from mcengine.ensemble import _Progress
+
+    class TTY(io.StringIO):
+        def isatty(self):
+            return True
+
+    for stream, shown in ((TTY(), True), (io.StringIO(), False)):
+        monkeypatch.setattr(sys, "stderr", stream)
+        bar = _Progress(100, True, 2)
+        for _ in range(4):
+            bar(25)
+        bar.close()
+        text = stream.getvalue()
+        assert ("100/100" in text and "frame" in text) is shown, text
