@@ -29,6 +29,17 @@ def test_lomb_scargle_matches_astropy_on_uneven_data():
     np.testing.assert_allclose(ours, ref, rtol=1e-8)
 
 
+def test_block_factored_sums_match_direct_sums():
+    """The fast grid evaluation used for uneven segments equals the direct trig sums."""
+    rng = np.random.default_rng(5)
+    t = uneven_times(rng, 300.0 + 1)
+    y = rng.standard_normal(t.size)
+    fast = segment_psd(t, y, segment=300.0, fmax=12.0, method="lombscargle")
+    slow = segment_psd(t, y, segment=300.0, fmax=12.0, method="direct")
+    np.testing.assert_allclose(fast.S, slow.S, rtol=1e-8)
+    assert fast.S.size == 3600
+
+
 def test_segment_lomb_scargle_equals_welch_on_even_data():
     """Boxcar, no overlap, linear detrend: the same numbers at the Fourier frequencies
     (the direct Lomb–Scargle sums and the FFT fast path both)."""

@@ -46,7 +46,8 @@ def cmd_fit(args) -> int:
         raise InputError(f"{args.file}: expected at least one {args.segment:g} s segment of "
                          f"data, got {span:g} s")
     v = rec.speed if args.no_filter else butterworth_filter(rec.t, rec.speed, args.cutoff)
-    est = segment_psd(rec.t, v, segment=args.segment)
+    # the model lives at fs: frequencies above fs/2 are neither fitted nor plotted
+    est = segment_psd(rec.t, v, segment=args.segment, fmax=args.fs / 2)
     try:
         fit = whittle_fit_psd(est, fs=args.fs)
     except (ValueError, FloatingPointError) as exc:

@@ -196,7 +196,7 @@ def read_wind_file(path) -> WindRecord:
         i = int(np.flatnonzero(dt <= 0)[0])
         kind = "a duplicate" if dt[i] == 0 else "a decreasing"
         raise InputError(f"{path}: expected strictly increasing time, got {kind} time "
-                         f"{t[i + 1]:g} s after {t[i]:g} s at sample {i + 1}")
+                         f"{t[i + 1]:.9g} s after {t[i]:.9g} s at sample {i + 1}")
     if np.any(v < 0):
         i = int(np.flatnonzero(v < 0)[0])
         raise InputError(f"{path}: expected non-negative speeds in m/s, got {v[i]:g} at "
@@ -228,7 +228,7 @@ def butterworth_filter(t, v, cutoff: float = 10.0, order: int = 4,
 
     The anemometer rate varies (10–60 Hz), so the filter is designed for the *local* rate: the
     record is split where the median sampling step over 10-minute blocks changes by more than
-    ``rate_tol`` (or at gaps longer than 5 steps), each run is linearly resampled onto a
+    ``rate_tol`` (or at gaps longer than 10 median steps and 0.5 s), each run of ≥ 64 samples is linearly resampled onto a
     regular grid at its own median rate, filtered forwards and backwards (``sosfiltfilt``: no
     delay, squared magnitude response) and interpolated back to the original stamps. A run
     whose Nyquist frequency is at or below 1.05 × ``cutoff`` holds nothing above the cutoff
@@ -255,7 +255,8 @@ def butterworth_filter(t, v, cutoff: float = 10.0, order: int = 4,
     dt = np.diff(t)
     med = np.median(dt)
     # run boundaries: gaps, and 10-minute blocks whose median step differs
-    breaks = set(np.flatnonzero(dt > 5 * med) + 1)
+    # a gap is where the record stops (not the jitter of an irregular clock)
+    breaks = set(np.flatnonzero(dt > max(10 * med, 0.5)) + 1)
     block = np.searchsorted(t, np.arange(t[0], t[-1], 600.0))
     steps = [np.median(dt[a:b - 1]) if b - a > 2 else med for a, b in zip(block, np.r_[block[1:], t.size])]
     for i in range(1, len(block)):
@@ -263,7 +264,7 @@ def butterworth_filter(t, v, cutoff: float = 10.0, order: int = 4,
             breaks.add(int(block[i]))
     edges = [0] + sorted(b for b in breaks if 0 < b < t.size) + [t.size]
     for a, b in zip(edges[:-1], edges[1:]):
-        if b - a < 16:
+        if b - a < 64:       # too short for filtfilt's edge padding: left as measured
             continue
         ts, vs = t[a:b], v[a:b]
         step = np.median(np.diff(ts))

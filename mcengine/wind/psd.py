@@ -69,6 +69,45 @@ def lomb_scargle(t, y, f) -> np.ndarray:
     return out
 
 
+def _lomb_scargle_grid(t, y, df, K, block=64):
+    """:func:`lomb_scargle` on the grid f_k = k·df, k = 1..K, in O(N·K) multiply-adds.
+
+    e^(iω_k t) for k = k0 + j factors as e^(i2π k0 df t) · e^(i2π j df t); the second factor is
+    the same for every block of frequencies, so each block costs N exponentials and two
+    complex matrix–vector products instead of 2·block·N trigonometric calls.
+    """
+    t = np.asarray(t, float)
+    t = t - 0.5 * (t.min() + t.max())
+    y = np.asarray(y, float)
+    j = np.arange(block)
+    Ej = np.exp(2j * np.pi * df * np.outer(j, t))       # (block, N)
+    Ej2 = Ej * Ej
+    N = t.size
+    k0 = np.arange(1, K + 1, block)
+    Z = np.empty((k0.size, block), complex)
+    Z2 = np.empty((k0.size, block), complex)
+    step = max(1, 2_000_000 // max(N, 1))             # block starts per matrix product
+    for a in range(0, k0.size, step):
+        E0 = np.exp(2j * np.pi * df * np.outer(t, k0[a:a + step]))     # (N, nb)
+        # one matrix product for many blocks: compute-bound instead of memory-bound
+        Z[a:a + step] = (Ej @ (y[:, None] * E0)).T               # Σ y e^(iωt) = C + iS
+        Z2[a:a + step] = (Ej2 @ (E0 * E0)).T                     # Σ e^(2iωt)
+    Z, Z2 = Z.ravel()[:K], Z2.ravel()[:K]
+    C, S = Z.real, Z.imag
+    CC = 0.5 * (N + Z2.real)                          # Σ cos² = (N + Σ cos 2ωt)/2
+    SS = N - CC
+    CS = 0.5 * Z2.imag
+    wt = 0.5 * np.arctan2(2 * CS, CC - SS)
+    c, s = np.cos(wt), np.sin(wt)
+    YC = c * C + s * S
+    YS = c * S - s * C
+    CCt = c * c * CC + 2 * c * s * CS + s * s * SS
+    SSt = s * s * CC - 2 * c * s * CS + c * c * SS
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = 0.5 * (YC ** 2 / CCt + np.where(SSt > 1e-12 * N, YS ** 2 / SSt, 0.0))
+    return out
+
+
 @dataclass(frozen=True)
 class PSDEstimate:
     """A segment-averaged one-sided PSD.
@@ -112,9 +151,10 @@ def segment_psd(t, v, segment: float = 600.0, fmax: float | None = None,
         Window length in s (the paper: 600 s).
     fmax : float, optional
         Highest frequency; default the lowest per-segment mean-rate Nyquist.
-    method : {"auto", "lombscargle"}
-        ``auto`` uses an FFT on evenly sampled windows (identical at these frequencies);
-        ``lombscargle`` always sums directly.
+    method : {"auto", "lombscargle", "direct"}
+        ``auto`` uses an FFT on evenly sampled windows (identical at these frequencies) and
+        the block-factored Lomb–Scargle sums otherwise; ``lombscargle`` always uses those
+        sums; ``direct`` evaluates every sine and cosine (slow reference).
     min_fill : float
         Windows with fewer than this fraction of the median window's samples are skipped
         (gaps in the record).
@@ -164,8 +204,10 @@ def segment_psd(t, v, segment: float = 600.0, fmax: float | None = None,
                 # at Nyquist Σ sin² = 0 and LS keeps half of |X|²/N (the bin is not doubled
                 # in a one-sided density either)
                 P[N // 2 - 1] *= 0.5
-        else:
+        elif method == "direct":
             P = lomb_scargle(ts, vs, f)
+        else:
+            P = _lomb_scargle_grid(ts, vs, 1.0 / segment, K)
         total += 2 * P * segment / N
         used += 1
     return PSDEstimate(f=f, S=total / used, n_segments=used, segment=float(segment))
