@@ -277,6 +277,20 @@ PREDICTOR_KINDS: dict[str, dict[str, Field]] = {
     "analytic": {
         "speed": _nonneg("a non-negative design speed in m/s", None, nullable=True),
     },
+    "pooled": {
+        "forgetting": Field("float", 0.95, "a forgetting factor in (0, 1]", low=0.0, high=1.0,
+                            low_open=True, sweep=True),
+        "solve_every": Field("int", 1, "a positive number of frames between solves", low=1),
+        "rcond": _pos("a positive relative ridge for the pooled solve", 1e-10),
+    },
+    "scheduled": {
+        "forgetting": Field("float", 0.95, "a forgetting factor in (0, 1]", low=0.0, high=1.0,
+                            low_open=True, sweep=True),
+        "estimate_every": Field("int", 1, "a positive number of frames between estimates",
+                                low=1),
+        "speed_step": _pos("a positive table step in m/s", 0.05),
+        "max_speed": _pos("a positive table end in m/s", 25.0),
+    },
 }
 
 

@@ -17,6 +17,7 @@ from .batch import BatchPredictor, ClassicalPredictor, ResetBatchPredictor
 from .analytic import (AnalyticPredictor, analytic_covariances, analytic_predictor,
                        pattern_index, solve_psd)
 from .ideal import IdealPredictor, SpeedTable
+from .pooled import PooledMoments, PooledPredictor, ScheduledPredictor
 
 __all__ = [
     "PREDICTORS",
@@ -32,6 +33,9 @@ __all__ = [
     "AnalyticPredictor",
     "IdealPredictor",
     "SpeedTable",
+    "PooledPredictor",
+    "ScheduledPredictor",
+    "PooledMoments",
     "analytic_covariances",
     "analytic_predictor",
     "solve_psd",

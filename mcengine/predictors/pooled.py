@@ -61,10 +61,15 @@ class PooledMoments:
         self.R, self.P, self.n = int(R), int(n_pat), int(n_reg)
         self.lam = float(forgetting)
         self.dtype, self.device = dtype, device
-        order = torch.argsort(point_pattern.cpu(), stable=True)
-        counts = torch.bincount(point_pattern.cpu(), minlength=self.P)
-        self.order = order.to(device)
-        self.bounds = [0, *torch.cumsum(counts, 0).tolist()]
+        pp = point_pattern.cpu()
+        counts = torch.bincount(pp, minlength=self.P)
+        #: the largest class (the interior): its sums are all points' minus the others'
+        self.main = int(torch.argmax(counts))
+        others = torch.nonzero(pp != self.main)[:, 0]
+        others = others[torch.argsort(pp[others], stable=True)]
+        self.others = others.to(device)
+        sizes = torch.bincount(pp[others], minlength=self.P)
+        self.bounds = [0, *torch.cumsum(sizes, 0).tolist()]   # class c: others[b[c]:b[c+1]]
         self.reset()
 
     def reset(self):
@@ -77,6 +82,9 @@ class PooledMoments:
     def frame_sums(self, w, y):
         """Per-frame sums over each pattern's points.
 
+        One GEMM over all points gives the sums of every class together; the few edge
+        classes are summed from their own (small) slices and subtracted to leave the interior.
+
         Parameters
         ----------
         w : Tensor (R, S, k, n_reg)
@@ -86,15 +94,28 @@ class PooledMoments:
         -------
         G : Tensor (R, k, P, n_reg, n_reg), g : Tensor (R, k, P, n_reg), e : Tensor (R, k, P)
         """
-        w = w.index_select(1, self.order).transpose(1, 2)   # (R, k, S, n) grouped by pattern
-        y = y.index_select(1, self.order).transpose(1, 2)   # (R, k, S)
-        G, g, e = [], [], []
-        for lo, hi in zip(self.bounds[:-1], self.bounds[1:]):   # a handful of patterns
-            wp, yp = w[:, :, lo:hi], y[:, :, lo:hi]
-            G.append(wp.transpose(-1, -2) @ wp)
-            g.append((wp.transpose(-1, -2) @ yp.unsqueeze(-1)).squeeze(-1))
-            e.append((yp * yp).sum(-1))
-        return torch.stack(G, 2), torch.stack(g, 2), torch.stack(e, 2)
+        wt = w.permute(0, 2, 3, 1)                                   # (R, k, n, S)
+        yt = y.transpose(1, 2)                                       # (R, k, S)
+        G_all = wt @ wt.transpose(-1, -2)
+        g_all = (wt @ yt.unsqueeze(-1)).squeeze(-1)
+        e_all = (yt * yt).sum(-1)
+        R, k = yt.shape[:2]
+        G = torch.zeros((R, k, self.P, self.n, self.n), dtype=w.dtype, device=w.device)
+        g = torch.zeros((R, k, self.P, self.n), dtype=w.dtype, device=w.device)
+        e = torch.zeros((R, k, self.P), dtype=w.dtype, device=w.device)
+        if self.others.numel():
+            wo = w.index_select(1, self.others).permute(0, 2, 3, 1)  # (R, k, n, S_edge)
+            yo = yt.index_select(2, self.others)                    # (R, k, S_edge)
+            for c, (lo, hi) in enumerate(zip(self.bounds[:-1], self.bounds[1:])):
+                if hi > lo:
+                    wc, yc = wo[..., lo:hi], yo[..., lo:hi]
+                    G[:, :, c] = wc @ wc.transpose(-1, -2)
+                    g[:, :, c] = (wc @ yc.unsqueeze(-1)).squeeze(-1)
+                    e[:, :, c] = (yc * yc).sum(-1)
+        G[:, :, self.main] = G_all - G.sum(2)
+        g[:, :, self.main] = g_all - g.sum(2)
+        e[:, :, self.main] = e_all - e.sum(2)
+        return G, g, e
 
     def add(self, G, g, e):
         """Fold in one frame: G (R, P, n, n), g (R, P, n), e (R, P)."""
@@ -141,22 +162,32 @@ class _PooledBase(Predictor):
         """Recompute ``self._a`` after frame t's update (subclasses decide when and how)."""
         raise NotImplementedError
 
+    def _record(self):
+        """Per-frame bookkeeping after the update (nothing by default)."""
+
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
         k = y.shape[1]
         wu = w_update.reshape(self.R, self.S, k, self.n_reg)
         wp = w_predict.reshape(self.R, self.S, k, self.n_reg)
         if learn:
             G, g, e = self.moments.frame_sums(wu, y.reshape(self.R, self.S, k))
+        main, others = self.moments.main, self.moments.others
+        po = self.point_pattern.index_select(0, others)                # (S_edge,)
         out = []
         for j in range(k):  # frames of one block: each prediction after that frame's update
             if learn:
                 self.moments.add(G[:, j], g[:, j], e[:, j])
                 self._refresh(t0 + j)
+            self._record()
+            w = wp[:, :, j]                                             # (R, S, n_reg)
             if self._a is None:
-                out.append(wp[:, :, j, self._own])
-            else:
-                A = self._a[:, self.point_pattern]                 # (R, S, n_reg)
-                out.append(torch.linalg.vecdot(wp[:, :, j], A))
+                out.append(w[..., self._own])
+                continue
+            # the interior coefficients for every point by one GEMV, then the edge classes
+            yhat = (w @ self._a[:, main].unsqueeze(-1)).squeeze(-1)     # (R, S)
+            if others.numel():
+                yhat[:, others] = torch.linalg.vecdot(w[:, others], self._a[:, po])
+            out.append(yhat)
         return torch.stack(out, -1).reshape(self.R * self.S, k)
 
     @property
@@ -225,9 +256,7 @@ class ScheduledPredictor(_PooledBase):
         self.estimate_every = int(estimate_every)
         if self.estimate_every < 1:
             raise ValueError(f"{name}: estimate_every must be >= 1, got {estimate_every}")
-        # the interior (largest) class carries the speed information
-        counts = torch.bincount(self.point_pattern.cpu(), minlength=self.patterns.shape[0])
-        self._main = int(torch.argmax(counts))
+        self._main = self.moments.main  # the interior class carries the speed information
         self._reset_state()
 
     def _reset_state(self):
@@ -258,14 +287,17 @@ class ScheduledPredictor(_PooledBase):
             self.speed = self.estimate_speed()
             self._a = self.table.lookup(self.speed, self._table)        # (R, P, n_reg)
 
-    def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
-        k = y.shape[1]
-        out = super()._process(w_update, y, w_predict, learn, t0, wind_speed)
+    def _record(self):
         nan = torch.full((self.R,), float("nan"), dtype=self.dtype, device=self.device)
-        # the estimate in force for each frame of the block (NaN before the first)
-        self._speeds.append((self.speed if self.speed is not None else nan)[:, None]
-                            .expand(self.R, k) if not learn else None)
-        return out
+        self._speeds.append(nan if self.speed is None else self.speed)
+
+    def step_block(self, M, wind_speed=None):
+        self._speeds = []
+        return super().step_block(M, wind_speed)
 
     def extra_outputs(self):
-        return {}
+        """``estimated_speed``: Tensor (R, k), m/s, the estimate in force at each frame of the
+        last block (NaN before the first estimate)."""
+        if not self._speeds:
+            return {}
+        return {"estimated_speed": torch.stack(self._speeds, 1)}
