@@ -53,6 +53,7 @@ def test_fit_psd_recovers_exact_spectrum():
     np.testing.assert_allclose(fit.psd(f), truth.psd(f), rtol=1e-3)
 
 
+@pytest.mark.slow
 def test_invertible_and_noninvertible_branches_agree():
     """Same likelihood optimum: θ' = 1/θ, σ'² = θ²σ², errors by the delta method."""
     x = PAPER.simulate(20 * 60 * 20, 1, seed=3)[0]

@@ -133,3 +133,16 @@ def test_schema_has_wind_keys():
         assert key in SCHEMA["wind"]
     assert wind_duration(section(model="artfima", duration=3.0)) == 3.0
     assert wind_duration(section(model="constant", duration=None)) is None
+
+
+@pytest.mark.parametrize("rate,T", [(1000.0, 1234), (333.0, 400), (50.0, 3)])
+def test_interpolation_fast_and_general_paths(rate, T):
+    """Integer loop/model rate ratios use an in-place broadcast, others a gather: both are
+    np.interp of the model-rate draw (to rounding)."""
+    w = section(model="artfima", mean=10.0, std=2.0)
+    v = wind_series(w, rate, T, [(1, 0, 0)])
+    m = wind_model(w)
+    t = np.arange(T) / rate
+    n = int(math.floor(t[-1] * m.fs + 1e-9)) + 2
+    x = np.abs(10.0 + m.simulate(n, 1, seed=[numpy_generator(1, 0, 0, stream="wind")])[0])
+    np.testing.assert_allclose(v[0].numpy(), np.interp(t, np.arange(n) / m.fs, x), rtol=1e-12)

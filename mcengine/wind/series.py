@@ -142,17 +142,44 @@ def _record_cached(path, mtime, filt, cutoff, order):
 
 
 def _interp_regular(x, fs, times, dtype, device):
-    """Linear interpolation of (R, n) samples at rate fs onto ``times`` (T,) -> Tensor (R, T)."""
+    """Linear interpolation of (R, n) samples at rate fs onto ``times`` (T,) -> Tensor (R, T).
+
+    When ``times`` is the loop's regular grid k / loop_rate and loop_rate / fs is an integer q
+    (1000 / 20 = 50 in the paper), frame k = j q + i is x_j + (x_(j+1) − x_j) i / q: written
+    in place as an (R, n, q) broadcast, which is several times faster than gathering.
+    """
     n = x.shape[1]
-    pos = np.asarray(times, float) * fs
-    i0 = np.clip(np.floor(pos + 1e-9).astype(np.int64), 0, max(n - 2, 0))
-    w = torch.as_tensor(pos - i0, dtype=dtype, device=device)
+    times = np.asarray(times, float)
+    T = times.size
     xt = torch.as_tensor(x, device=device).to(dtype)
     if n == 1:
-        return xt[:, :1].expand(-1, len(times)).clone()
-    i0 = torch.as_tensor(i0, device=device)
-    a = xt[:, i0]
-    return torch.addcmul(a, xt[:, i0 + 1] - a, w)
+        return xt[:, :1].expand(-1, T).clone()
+    dx = xt[:, 1:] - xt[:, :-1]
+    out = torch.empty((x.shape[0], T), dtype=dtype, device=device)
+    done = 0
+    if T > 1:
+        q = 1.0 / ((times[1] - times[0]) * fs)
+        qi = int(round(q))
+        if qi >= 1 and abs(q - qi) < 1e-9 * q and times[0] == 0.0 and np.allclose(
+                times, np.arange(T) / (qi * fs), rtol=0, atol=1e-12 * max(times[-1], 1.0)):
+            nseg = min(T // qi, n - 1)
+        else:
+            nseg = 0
+        if nseg > 0:
+            view = out[:, :nseg * qi].view(-1, nseg, qi)
+            frac = torch.arange(qi, dtype=dtype, device=device) / qi
+            torch.mul(dx[:, :nseg, None], frac, out=view)
+            view.add_(xt[:, :nseg, None])
+            done = nseg * qi
+    if done < T:
+        pos = times[done:] * fs
+        i0 = np.clip(np.floor(pos + 1e-9).astype(np.int64), 0, n - 2)
+        w = torch.as_tensor(pos - i0, dtype=dtype, device=device)
+        i0 = torch.as_tensor(i0, device=device)
+        rest = torch.index_select(xt, 1, i0)
+        rest.addcmul_(torch.index_select(dx, 1, i0), w)
+        out[:, done:] = rest
+    return out
 
 
 def wind_series(wind, loop_rate: float = 1000.0, n_frames: int | None = None,
