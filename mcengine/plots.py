@@ -6,6 +6,8 @@
   predictor at each snapshot, averaged over realisations (Fig. 4, left);
 * ``wind_psd.png`` — the simulated wind-speed PSD beside the ARTFIMA model's PSD (Fig. 3), when
   ``outputs.wind_psd`` is set;
+* ``turbulence_<case>.png`` — simulated vs theoretical structure functions, when
+  ``outputs.turbulence`` is set (``experiments/validation/turbulence.yaml``);
 * ``summary.md`` — the Table-2-style ratios to the ideal predictor, ours beside the paper's.
 """
 from __future__ import annotations
@@ -347,5 +349,46 @@ def make_report(ds, folder: str) -> list:
             paths.append(c)
         if outs.get("wind_psd"):
             paths.append(plot_wind_psd(ds, os.path.join(folder, "wind_psd.png")))
+        if outs.get("turbulence"):
+            paths += plot_turbulence(ds, folder)
+    return paths
+
+
+def plot_turbulence(ds, folder: str) -> list:
+    """Simulated vs theoretical D(r) and D(τ) per case (``outputs.turbulence``).
+
+    The run loop streams and keeps no phase history, so the screens are drawn again here with
+    the case's atmosphere, grid, speed and seed (deterministic) and measured by
+    :func:`mcengine.turbulence.validation.measure_structure_functions`; lags beyond the grid
+    or the run are left out. One ``turbulence_<case>.png`` per case.
+    """
+    from .turbulence import r0_at_wavelength
+    from .turbulence.validation import measure_structure_functions, plot_structure_functions
+
+    plt = _mpl()
+    cfg = _config(ds)
+    sysd, atm, wind = cfg["system"], cfg["atmosphere"], cfg["wind"]
+    rate = float(ds.attrs.get("loop_rate_hz", 1000.0))
+    duration = min(ds.sizes["time"] / rate, 4.0)
+    n, pitch = int(sysd["n"]), float(sysd["pitch"])
+    lags = [r for r in (0.5, 1.0, 2.0, 5.0, 10.0) if r / pitch < n - 1]
+    taus = [t for t in (1e-3, 2e-3, 5e-3, 1e-2, 1e-1) if t < duration / 2]
+    paths = []
+    for i, sel in enumerate(case_selections(ds)):
+        L0 = float(sel.get("L0", atm["L0"] if not isinstance(atm["L0"], list) else atm["L0"][0]))
+        r0_500 = float(sel.get("r0", atm["r0"] if not isinstance(atm["r0"], list) else atm["r0"][0]))
+        sub = ds.sel(sel) if sel else ds
+        speed = float(sub["wind_speed"].mean())
+        r0 = r0_at_wavelength(r0_500, float(sysd["wavelength"]), float(atm["r0_wavelength"]))
+        res = measure_structure_functions(
+            r0, L0, speed=speed, n=n, pitch=pitch, realisations=ds.sizes["realisation"],
+            duration=duration, dt=1.0 / rate, seed=int(ds.attrs.get("seed", 0)),
+            sampling=sysd.get("sampling", "point"), backend=atm.get("backend", "torch"),
+            lags=lags, taus=taus)
+        tag = "_".join(f"{k}-{v}" for k, v in sel.items()) or "case"
+        path = os.path.join(folder, f"turbulence_{tag}.png")
+        fig = plot_structure_functions(res, path)
+        plt.close(fig)
+        paths.append(path)
     return paths
 
