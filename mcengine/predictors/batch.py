@@ -68,9 +68,14 @@ class BatchPredictor(Predictor):
         self._active = self.available.repeat(self.R, 1).to(self.dtype)
         self._reset_state()
 
+    #: keep the training moments after solving (``moments``: C (B, n, n), c (B, n)); off by
+    #: default since for 74² points they are as large as the RLS P matrices
+    keep_moments = False
+
     def _reset_state(self):
         self.a = self.zoh_coefficients()
         self._moments = None
+        self.moments = None
         self.trained = False
 
     def _coefficients(self):
@@ -87,6 +92,8 @@ class BatchPredictor(Predictor):
             self._moments.add(w_update, y)
             if t0 + y.shape[1] == self.train_frames:
                 self.a = self._moments.solve(self.rcond, self._active)
+                if self.keep_moments:
+                    self.moments = (self._moments.C, self._moments.c)
                 self._moments = None
                 self.trained = True
                 yhat[:, -1] = torch.linalg.vecdot(w_predict[:, -1], self.a)
