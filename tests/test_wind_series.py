@@ -48,6 +48,11 @@ def test_artfima_is_interpolated_model_draw():
     assert float(v.min()) >= 0.0
 
 
+def test_artfima_with_zero_std_is_constant():
+    v = wind_series(section(model="artfima", mean=7.0, std=0.0), 1000.0, 50, KEYS)
+    assert torch.all(v == 7.0)
+
+
 def test_reflection_keeps_distribution_of_abs():
     """Mean 0: v = |x| is half-normal with E v = σ√(2/π) (z-test over 4000 independent
     frame-0 values, level 1e-3)."""
@@ -102,6 +107,10 @@ def test_night_errors():
         wind_series(w, 1000.0, 100, [(0, 0, 3)])
     with pytest.raises(InputError, match="wind.section: expected at least the run length"):
         wind_series(w, 1000.0, 6001, [(0, 0, 0)])
+    with pytest.raises(InputError, match="wind.phi: expected a stationary AR polynomial"):
+        wind_series(section(model="artfima", phi=[1.01]), 1000.0, 10, [(0, 0, 0)])
+    with pytest.raises(InputError, match="wind.lam: expected > 0 when d >= 0.5"):
+        wind_series(section(model="artfima", lam=0.0), 1000.0, 10, [(0, 0, 0)])
     with pytest.raises(InputError, match="wind.night: expected a night preset"):
         wind_series(section(model="night", night="2001-01-01"), 1000.0, 10, [(0, 0, 0)])
 

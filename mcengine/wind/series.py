@@ -73,11 +73,15 @@ def wind_model(wind) -> ARTFIMA:
     preset's model of a ``night`` section."""
     if _get(wind, "model") == "night":
         return night_preset(_get(wind, "night")).model
-    unit = ARTFIMA(d=_get(wind, "d"), lam=_get(wind, "lam"), phi=tuple(_get(wind, "phi")),
-                   theta=tuple(_get(wind, "theta")), fs=_get(wind, "fs"))
+    try:
+        unit = ARTFIMA(d=_get(wind, "d"), lam=_get(wind, "lam"), phi=tuple(_get(wind, "phi")),
+                       theta=tuple(_get(wind, "theta")), fs=_get(wind, "fs"))
+    except ValueError as exc:
+        # the model's own message starts with the parameter name: give it the key path
+        raise InputError(f"wind.{exc}") from None
     std = float(_get(wind, "std"))
     return ARTFIMA(d=unit.d, lam=unit.lam, phi=unit.phi, theta=unit.theta,
-                   sigma2=max(std, 1e-300) ** 2 / unit.variance, fs=unit.fs)
+                   sigma2=max(std * std, 1e-300) / unit.variance, fs=unit.fs)
 
 
 def section_start(r: int, section: float, separation: float) -> float:
@@ -228,6 +232,8 @@ def wind_series(wind, loop_rate: float = 1000.0, n_frames: int | None = None,
                           torch.tensor(float(_get(wind, "v1")), dtype=dtype, device=device))
         return row.to(dtype).expand(R, T).clone()
     if model == "artfima":
+        if float(_get(wind, "std")) == 0.0:
+            return torch.full((R, T), float(_get(wind, "mean")), dtype=dtype, device=device)
         m = wind_model(wind)
         n = int(math.floor(times[-1] * m.fs + 1e-9)) + 2
         gens = [numpy_generator(*key, stream="wind") for key in keys]
