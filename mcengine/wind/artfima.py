@@ -520,7 +520,7 @@ class ARTFIMA:
 
 
 # ------------------------------------------------------------------------- helpers
-@lru_cache(maxsize=64)
+@lru_cache(maxsize=16)
 def _acvf_cached(d, lam, phi, theta, maxlag):
     r_arma = _root_radius(phi)
     r_tf = math.exp(-lam)
@@ -549,7 +549,7 @@ def _acvf_cached(d, lam, phi, theta, maxlag):
     return out
 
 
-@lru_cache(maxsize=32)
+@lru_cache(maxsize=8)
 def _embedding_cached(d, lam, phi, theta, n):
     from scipy.fft import next_fast_len
 

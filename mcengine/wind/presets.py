@@ -4,16 +4,12 @@
 Each is the paper's ARTFIMA shape (Eq. 3, fs = 20 Hz) with a class-specific mean, spread and
 PSD gain chosen from the paper's text:
 
-=================  =========================  ======  =====  ======  ======================
-night              class (Table 1)            mean    std    gain    why
-=================  =========================  ======  =====  ======  ======================
-2007-06-15         varying wind speed         10 m/s  4 m/s  σ²=16/γ "large variance (0–20
-                                                                      m/s)": ±2.5σ spans 0–20
-2008-05-09         realistic frozen flow      12 m/s  2 m/s  σ²=4/γ  "fast (> 8 m/s), medium
-                                                                      variance"; 12 m/s is the
-                                                                      paper's stationary speed
-2006-11-22         varying wind direction     3 m/s   1 m/s  σ²=1/γ  "slow (< 5 m/s)"
-=================  =========================  ======  =====  ======  ======================
+* ``2007-06-15`` — *varying wind speed*: mean 10 m/s, std 4 m/s, σ² = 16/γ ≈ 0.44. Table 1
+  says "large variance (0–20 m/s)"; mean ± 2.5 std spans 0–20 m/s.
+* ``2008-05-09`` — *realistic frozen flow*: mean 12 m/s, std 2 m/s, σ² = 4/γ ≈ 0.11.
+  "Fast (> 8 m/s), medium variance"; 12 m/s is also the paper's stationary speed.
+* ``2006-11-22`` — *varying wind direction*: mean 3 m/s, std 1 m/s, σ² = 1/γ ≈ 0.028.
+  "Slow (< 5 m/s)"; its defining feature, the ± 100° direction swings, is not simulated.
 
 (γ = γ(0) of the unit-σ² paper model, ≈ 36.1.) The gains span a factor 16, matching "the gain of
 the nightly PSD does vary by one order of magnitude". The PSD *shape* is the same for all
@@ -21,7 +17,7 @@ three, as the paper reports. Directions are not simulated (the paper ignores the
 ``direction_spread`` only records Table 1 for :func:`~mcengine.wind.measured.classify`.
 
 Speeds are kept non-negative by reflection, v = |mean + x| (a speed is a magnitude); for the
-varying-speed night about 0.6 % of samples are reflected, which raises the mean by ≈ 0.01 m/s.
+varying-speed night about 0.6 % of samples are reflected, which raises the mean by ≈ 0.016 m/s.
 """
 from __future__ import annotations
 

@@ -22,8 +22,10 @@ Reproducibility: realisation r's series depends only on its key ``keys[r] = (see
 and the configuration — never on R, on the order of the keys or on chunking:
 
 * ``artfima`` draws from ``numpy_generator(seed, case, r, stream="wind")``;
-* ``night`` generates the whole night from ``numpy_generator(seed, case, stream="wind")``
-  (the key without its last entry), and realisation r takes section r, starting at
+* ``night`` generates the whole night from
+  ``numpy_generator(seed, case, NIGHT_KEY + i, stream="wind")`` (the key without its last
+  entry, plus the preset's position i in ``NIGHT_PRESETS`` far above any realisation index,
+  so the three presets are independent nights), and realisation r takes section r, starting at
   r · (section + separation) s; there must be a section r in the night, or an
   :class:`~mcengine.errors.InputError` names ``wind.hours``;
 * ``measured`` takes section r of the (filtered) file the same way, or names ``wind.file``.
@@ -42,10 +44,14 @@ from ..errors import InputError
 from ..seeding import numpy_generator
 from .artfima import ARTFIMA
 from .measured import butterworth_filter, read_wind_file
-from .presets import night_preset
+from .presets import NIGHT_PRESETS, night_preset
 
 __all__ = ["wind_series", "wind_duration", "simulate_night", "section_start", "n_sections",
            "wind_model"]
+
+#: Offset of the night presets' seed keys: far above any realisation index, so a night never
+#: shares its random stream with a realisation's.
+NIGHT_KEY = 1 << 40
 
 _DEFAULTS = dict(model="constant", duration=None, speed=12.0, v0=5.0, v1=12.0, t_jump=2.5,
                  mean=10.0, std=2.0, d=0.91, lam=0.016, phi=(0.999,), theta=(1.0047,),
@@ -101,7 +107,7 @@ def _night_cached(name, hours, key):
     preset = night_preset(name)
     model = preset.model
     n = int(round(hours * 3600.0 * model.fs)) + 1
-    gen = numpy_generator(*key, stream="wind")
+    gen = numpy_generator(*key, NIGHT_KEY + list(NIGHT_PRESETS).index(name), stream="wind")
     x = model.simulate(n, 1, seed=[gen])[0]
     v = np.abs(preset.mean + x)
     t = np.arange(n) / model.fs
@@ -120,7 +126,8 @@ def simulate_night(night, hours: float = 8.0, seed: int = 0, case: int = 0):
     hours : float
         Night length.
     seed, case : int
-        The night is drawn from ``numpy_generator(seed, case, stream="wind")``, the same night
+        The night is drawn from ``numpy_generator(seed, case, NIGHT_KEY + i, stream="wind")``
+        (i: the preset's position in ``NIGHT_PRESETS``), the same night
         that ``wind_series`` cuts into sections for that case.
 
     Returns
