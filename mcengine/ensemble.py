@@ -332,7 +332,7 @@ def _client(dist):
         return Client(dist["address"]), None
     cluster = LocalCluster(n_workers=int(dist["local_workers"]),
                            threads_per_worker=int(dist.get("threads_per_worker", 1)),
-                           processes=True, dashboard_address=None,
+                           processes=True, dashboard_address=":0",
                            silence_logs=logging.ERROR)
     return Client(cluster), cluster
 

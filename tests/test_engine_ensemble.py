@@ -90,3 +90,26 @@ def test_local_cluster_of_two_workers_equals_serial(tmp_path):
     np.testing.assert_array_equal(dist["residual_rms"].values, serial["residual_rms"].values)
     np.testing.assert_array_equal(dist["wind_speed"].values, serial["wind_speed"].values)
     assert open_dataset(path)["residual_rms"].identical(serial["residual_rms"])
+
+
+@pytest.mark.slow
+def test_scheduler_address_with_real_subsystems_equals_serial(tmp_path):
+    """`{address: ...}` on an external cluster, the real screens/wind/predictors."""
+    distributed = pytest.importorskip("distributed")
+    doc = {"name": "real", "system": {"n": 8, "delay": 2},
+           "atmosphere": {"L0": [24.0, 80.0]},
+           "wind": {"model": "night", "night": "2008-05-09", "section": 0.1},
+           "ensemble": {"realisations": 2, "seed": 3, "chunk": 1},
+           "predictors": [{"name": "classical", "kind": "classical", "train": 0.02},
+                          {"name": "forgetting", "kind": "rls", "spatial": 3, "temporal": 2,
+                           "forgetting": 0.99},
+                          {"name": "ideal", "kind": "ideal", "spatial": 3, "temporal": 2,
+                           "speed_step": 1.0}],
+           "runtime": {"threads": 1, "progress": False}}
+    serial, _ = run_experiment(parse_config(doc), str(tmp_path / "serial"))
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=":0") as cluster:
+        doc["runtime"]["distributed"] = {"address": cluster.scheduler_address}
+        dist, _ = run_experiment(parse_config(doc), str(tmp_path / "dist"))
+    np.testing.assert_array_equal(dist["residual_rms"].values, serial["residual_rms"].values)
+    assert dist.drop_attrs().identical(serial.drop_attrs())
