@@ -79,6 +79,8 @@ def test_psd_units_and_integral(name):
     assert area == pytest.approx(m.autocovariance(0)[0], rel=1e-8)
 
 
+# quad asks for 1e-12 and may warn that rounding stops it there; the check is at 1e-8
+@pytest.mark.filterwarnings("ignore::scipy.integrate.IntegrationWarning")
 @pytest.mark.parametrize("name", SETS)
 def test_autocovariance_vs_quadrature(name):
     m = ARTFIMA(**SETS[name], sigma2=1.7)

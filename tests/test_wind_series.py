@@ -101,6 +101,13 @@ def test_night_presets_statistics():
         assert v.std() == pytest.approx(p.std, rel=0.15), name
 
 
+def test_presets_are_independent_nights():
+    """Same (seed, case), different presets: different random streams, not scaled copies."""
+    a = simulate_night("2007-06-15", 0.5, 0, 0)[1]
+    b = simulate_night("2008-05-09", 0.5, 0, 0)[1]
+    assert abs(np.corrcoef(a, b)[0, 1]) < 0.5
+
+
 def test_night_errors():
     w = section(model="night", section=5.0, separation=600.0, hours=0.5)
     with pytest.raises(InputError, match="wind.hours: expected a record with at least 4"):

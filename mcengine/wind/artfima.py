@@ -501,13 +501,17 @@ class ARTFIMA:
         w = np.broadcast_to(np.asarray(dof, float) / 2.0, f.shape)[ok]
         return _whittle_fit(k, I, w, fs, p, q, start, noninvertible)
 
-    def describe(self) -> str:
-        """One line per parameter, with ± standard errors when fitted."""
+    def describe(self, multiline: bool = False) -> str:
+        """The parameters with ± standard errors when fitted: one line (for legends) or one
+        parameter per line (``multiline``, for the CLI)."""
         rows = [("d", self.d, self.stderr.get("d")), ("lam", self.lam, self.stderr.get("lam"))]
         rows += [(f"phi{j + 1}", v, self.stderr.get(f"phi{j + 1}")) for j, v in enumerate(self.phi)]
         rows += [(f"theta{j + 1}", v, self.stderr.get(f"theta{j + 1}"))
                  for j, v in enumerate(self.theta)]
         rows += [("sigma2", self.sigma2, self.stderr.get("sigma2"))]
+        if not multiline:
+            return ", ".join(f"{n}={v:.5g}" + (f"±{e:.2g}" if e is not None else "")
+                             for n, v, e in rows) + f", fs={self.fs:g} Hz"
         out = []
         for name, v, e in rows:
             out.append(f"{name:>7} = {v:.6g}" + (f" ± {e:.2g}" if e is not None else ""))

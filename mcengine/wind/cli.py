@@ -58,7 +58,7 @@ def cmd_fit(args) -> int:
           f"{est.n_segments} segment(s) of {args.segment:g} s; mean {cls['mean']:.3g} m/s, "
           f"std {cls['std']:.3g} m/s; class: {cls['classification']}")
     print(f"ARTFIMA Whittle fit (fs = {args.fs:g} Hz, ± 1 standard error):")
-    print(fit.describe())
+    print(fit.describe(multiline=True))
     os.makedirs(args.out, exist_ok=True)
     stem = os.path.splitext(os.path.basename(args.file))[0]
     path = psd_fit_figure(est, fit, os.path.join(args.out, f"{stem}_psd_fit.png"),
