@@ -178,3 +178,21 @@ def test_rls_kind_is_the_low_level_filter():
     for t in range(D, 25):
         ref.update(W[:, t - D], y[:, t])
     assert torch.allclose(p.coefficients.reshape(-1, 9), ref.coefficients, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("s,Q,lam", [(3, 5, 0.999), (3, 1, 0.99), (1, 1, 1.0)])
+def test_rls_float32_matches_float64_at_phase_amplitudes(s, Q, lam):
+    """Phase-like data (a 5 rad static part, drift, noise): float32 within 1 % residual RMS."""
+    g = torch.Generator().manual_seed(0)
+    M = (torch.randn(R, 1500, N, N, generator=g, dtype=f64).cumsum(1) * 0.1
+         + 0.7 * torch.randn(R, 1500, N, N, generator=g, dtype=f64)
+         + 5 * torch.randn(R, 1, N, N, generator=g, dtype=f64))
+    rms = {}
+    for dt in (torch.float32, f64):
+        ctx = PredictorContext(grid=PhaseGrid(n=N), realisations=R, delay=D, dt=1e-3,
+                               noise_variance=0.5, block=10, dtype=dt)
+        p = build_predictor(_cfg("rls", s, Q, forgetting=lam), ctx)
+        Y = p.step_block(M.to(dt)).double()
+        assert torch.isfinite(Y).all()
+        rms[dt] = (Y[:, 300:-D] - M[:, 300 + D:]).pow(2).mean().sqrt().item()
+    assert abs(rms[torch.float32] / rms[f64] - 1) < 0.01

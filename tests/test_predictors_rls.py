@@ -92,6 +92,7 @@ def test_predict_and_update_shapes():
 def _float32_vs_64(T, k, lam=0.999):
     B, n = 8, 45
     w, y, _ = _stream(B, T + 1, n, seed=3, corr=0.95, noise=0.3)
+    w, y = 5 * w, 5 * y            # phase-like amplitudes (C(0) ≈ 27 rad²): δ |w|² ≈ 10⁶
     res = {}
     for dt in (torch.float32, f64):
         rls = RLS(B, n, lam, 1e3, dt)
@@ -144,3 +145,19 @@ def test_unexcited_entries_do_not_overflow_float32():
     assert torch.isfinite(rls.P).all() and torch.isfinite(rls.coefficients).all()
     assert rls.P[:, 0, 0].max() <= 1e3 * 0.99 ** -RLS.FOLD_EVERY
     assert rls.coefficients[:, 0].abs().max() == 0
+
+
+def test_float32_block_rank_deficient_huge_delta():
+    """k > n with δ = 1e7 makes Λ + G nearly singular in float32; result must still equal the
+    frame-by-frame float64 recursion (float32 accuracy)."""
+    B, n, k, T = 64, 1, 50, 500
+    w, y, _ = _stream(B, T + 1, n, seed=5, noise=0.5)
+    ref = RLS(B, n, 0.999, 1e7, f64)
+    p64 = ref.run_frames(w[:, :T], y[:, :T], w[:, 1:])
+    blk = RLS(B, n, 0.999, 1e7, torch.float32)
+    wf, yf = w.float(), y.float()
+    p32 = torch.cat([blk.run_block(wf[:, i:i + k], yf[:, i:i + k], wf[:, i + 1:i + 1 + k])
+                     for i in range(0, T, k)], 1)
+    assert torch.isfinite(p32).all()
+    tail = slice(k, T)
+    assert ((p32[:, tail].double() - p64[:, tail]).abs().max() / p64[:, tail].abs().max()) < 1e-4

@@ -28,6 +28,11 @@ Implementation notes (why the code looks the way it does)
   The leading blocks of L are the Cholesky factors of the leading blocks of Λ + G, so all k
   sequential predictions come from one triangular solve, V = U L⁻ᵀ and z = L⁻¹ r giving
   a_j = a0 + V[:, :j] z[:j] (see :meth:`RLS.run_block`).
+* **float32 start-up.** The first updates shrink P from δ I to about (Σ w wᵀ)⁻¹, many orders
+  of magnitude, by subtraction: in float32 that cancellation loses P's definiteness at phase
+  amplitudes (δ |w|² ~ 10⁶). So a float32 filter runs its first ``warmup`` frames (default
+  10 n) in float64 and then continues in float32, where each update changes P by a small
+  relative amount and float32 is stable (tested over 10⁵ forgetting steps).
 * **Unexcited directions.** With λ < 1 a regressor entry that is always zero (a neighbour
   outside the grid) has P growing like δ λ^{−t}; it never influences anything, but would
   overflow float32. Pass ``active`` and such entries are held at δ at every fold.
@@ -58,6 +63,9 @@ class RLS:
     device : torch.device or str, optional
     initial : Tensor (B, n), optional
         a(0); zeros by default.
+    warmup : int, optional
+        Frames computed in float64 before a float32 filter switches to float32 (module
+        notes); default 10 n for float32, 0 otherwise.
     active : Tensor (B, n) bool, optional
         Regressor entries that can be non-zero; the others are kept decoupled at δ (see the
         module notes). Default: all active.
@@ -68,7 +76,7 @@ class RLS:
     FOLD_EVERY = 4096
 
     def __init__(self, batch, n, forgetting=1.0, delta=1e3, dtype=torch.float64, device=None,
-                 initial=None, active=None):
+                 initial=None, active=None, warmup=None):
         if not 0.0 < forgetting <= 1.0:
             raise ValueError(f"forgetting: expected a factor in (0, 1], got {forgetting!r}")
         if not delta > 0:
@@ -81,15 +89,19 @@ class RLS:
             initial, dtype=dtype, device=self.device).expand(self.batch, self.n).clone()
         self._inactive = None if active is None else ~torch.as_tensor(
             active, dtype=torch.bool, device=self.device).expand(self.batch, self.n)
+        if warmup is None:
+            warmup = 10 * self.n if dtype == torch.float32 else 0
+        self.warmup = int(warmup)
         self.reset()
 
     # -- state ---------------------------------------------------------------------------
     def reset(self):
         """Back to a = a(0), P = δ I."""
         B, n = self.batch, self.n
-        self.a = (torch.zeros((B, n), dtype=self.dtype, device=self.device)
-                  if self._initial is None else self._initial.clone())
-        self._P = torch.zeros((B, n, n), dtype=self.dtype, device=self.device)
+        work = torch.float64 if self.warmup > 0 else self.dtype
+        self.a = (torch.zeros((B, n), dtype=work, device=self.device)
+                  if self._initial is None else self._initial.to(work).clone())
+        self._P = torch.zeros((B, n, n), dtype=work, device=self.device)
         self._P.diagonal(0, 1, 2).fill_(self.delta)
         self._scale = 1.0
         self._since_fold = 0
@@ -97,8 +109,8 @@ class RLS:
 
     @property
     def coefficients(self) -> torch.Tensor:
-        """Tensor (B, n): the current coefficients a."""
-        return self.a
+        """Tensor (B, n): the current coefficients a (in the filter's dtype)."""
+        return self.a.to(self.dtype)
 
     @property
     def P(self) -> torch.Tensor:
@@ -121,6 +133,14 @@ class RLS:
         if (self._scale > self.FOLD or self._scale < 1.0 / self.FOLD
                 or self._since_fold >= self.FOLD_EVERY):
             self._fold(symmetrise)
+        if self._P.dtype != self.dtype and self.frames >= self.warmup:
+            self._fold(True)
+            self._P = self._P.to(self.dtype)
+            self.a = self.a.to(self.dtype)
+
+    def _work(self, *tensors):
+        """Inputs in the working precision (float64 during a float32 filter's warm-up)."""
+        return [t.to(self._P.dtype) for t in tensors]
 
     # -- frame by frame --------------------------------------------------------------------
     def predict(self, w: torch.Tensor) -> torch.Tensor:
@@ -134,7 +154,7 @@ class RLS:
         -------
         Tensor (B,)
         """
-        return torch.linalg.vecdot(self.a, w)
+        return torch.linalg.vecdot(self.a, w.to(self.a.dtype)).to(self.dtype)
 
     def update(self, w: torch.Tensor, y: torch.Tensor) -> None:
         """One RLS step (Eqs. 10–12) with regressor w and target y.
@@ -144,6 +164,7 @@ class RLS:
         w : Tensor (B, n)
         y : Tensor (B,)
         """
+        w, y = self._work(w, y)
         lam, scale = self.forgetting, self._scale
         # P_s w as wᵀ P_s (P_s is symmetric): the row-vector GEMM streams P about 2× faster
         # than the matrix-vector form on CPU. This is the one read of P.
@@ -194,13 +215,18 @@ class RLS:
             The same as :meth:`run_frames` up to rounding, and the state afterwards equal too.
         """
         B, k, n = w_update.shape
+        w_update, y, w_predict = self._work(w_update, y, w_predict)
         lam, scale = self.forgetting, self._scale
         # (P0 Wᵀ)ᵀ = W P0 (P symmetric), computed in row form: the one read of P.
         Ut = torch.bmm(w_update, self._P).mul_(scale)                 # (B, k, n), true scale
         G = torch.bmm(Ut, w_update.mT)                                # W P0 Wᵀ  (B, k, k)
-        lam_pow = lam ** torch.arange(1, k + 1, dtype=self.dtype, device=self.device)
+        lam_pow = lam ** torch.arange(1, k + 1, dtype=G.dtype, device=self.device)
         G.diagonal(0, 1, 2).add_(lam_pow)
-        L = torch.linalg.cholesky(G)
+        L, info = torch.linalg.cholesky_ex(G)
+        if bool((info != 0).any()):
+            # Λ + G is SPD in exact arithmetic; only float32 with k > n (rank-deficient G at a
+            # huge δ) can round it indefinite. The frame-by-frame path is the same algebra.
+            return self.run_frames(w_update, y, w_predict)
         r = y - torch.bmm(w_update, self.a.unsqueeze(2)).squeeze(2)
         # Vᵀ = L⁻¹ (P0 Wᵀ)ᵀ and z = L⁻¹ r; then a_j = a0 + V[:, :j] z[:j] exactly.
         Vt = torch.linalg.solve_triangular(L, Ut, upper=False)       # (B, k, n)
@@ -213,7 +239,7 @@ class RLS:
         self._P.baddbmm_(Vt.mT, Vt, alpha=-1.0 / scale)
         self._scale = scale * lam ** (-k)
         self._after(k, symmetrise=True)
-        return pred
+        return pred.to(self.dtype)
 
 
 from .base import Predictor, register  # noqa: E402  (the kind builds on the class above)
@@ -254,5 +280,5 @@ class RLSPredictor(Predictor):
 
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
         if not learn:
-            return torch.linalg.vecdot(w_predict, self.rls.a.unsqueeze(1))
+            return torch.linalg.vecdot(w_predict, self.rls.coefficients.unsqueeze(1))
         return self.rls.run_block(w_update, y, w_predict)
