@@ -23,7 +23,7 @@ def test_simulate_writes_labelled_dataset(tmp_path, capsys):
         assert ds.attrs["night"] == "2007-06-15" and ds.attrs["artfima_d"] == 0.91
         assert "SYNTHETIC" in ds.attrs["comment"]
         assert ds.sizes["time"] == 0.25 * 3600 * 20 + 1
-        t, v = simulate_night("2007-06-15", 0.25, 5, 0)
+        t, v = simulate_night("2007-06-15", 0.25, 5)
         np.testing.assert_array_equal(ds.speed.values, v)
 
 
@@ -38,7 +38,7 @@ def test_simulate_bad_options(tmp_path, capsys, argv, msg):
 
 
 def test_fit_prints_parameters_and_writes_figure(tmp_path, capsys):
-    t, v = simulate_night("2008-05-09", 0.34, 2, 0)
+    t, v = simulate_night("2008-05-09", 0.34, 2)
     # an irregular ≈ 25 Hz record (random stamps), 4 segments of 300 s
     rng = np.random.default_rng(0)
     tt = np.unique(np.round(rng.uniform(0, t[-1], int(t[-1] * 25)), 6))
@@ -81,7 +81,7 @@ def test_fit_unreadable_file_exit_2(tmp_path, capsys):
 def test_figures(tmp_path):
     path = presets_figure(tmp_path / "presets.png", hours=0.5)
     assert os.path.getsize(path) > 10_000
-    t, v = simulate_night("2006-11-22", 0.5, 0, 0)
+    t, v = simulate_night("2006-11-22", 0.5, 0)
     est = segment_psd(t, v, segment=600.0)
     path = psd_fit_figure(est, None, tmp_path / "psd.png")
     assert os.path.getsize(path) > 10_000

@@ -71,14 +71,19 @@ def test_realisation_depends_only_on_its_key(model):
     torch.testing.assert_close(part[0], full[4], rtol=0, atol=0)
     torch.testing.assert_close(part[1], full[2], rtol=0, atol=0)
     other_case = wind_series(w, 500.0, 400, [(3, 2, 2)])
-    assert not torch.allclose(other_case[0], full[2])
+    if model == "night":
+        # one night per (seed, preset), shared by all cases (the paper's L0 columns)
+        torch.testing.assert_close(other_case[0], full[2], rtol=0, atol=0)
+        assert not torch.allclose(wind_series(w, 500.0, 400, [(4, 1, 2)])[0], full[2])
+    else:
+        assert not torch.allclose(other_case[0], full[2])
     assert not torch.allclose(full[0], full[1])
 
 
 def test_night_sections_are_cut_from_one_night():
     w = section(model="night", night="2008-05-09", section=2.0, separation=600.0, hours=1.0)
     v = wind_series(w, 1000.0, 2000, KEYS)
-    t, night = simulate_night("2008-05-09", 1.0, 3, 1)
+    t, night = simulate_night("2008-05-09", 1.0, 3)
     for r in range(5):
         s0 = section_start(r, 2.0, 600.0)
         np.testing.assert_allclose(v[r].numpy(), np.interp(s0 + np.arange(2000) / 1000.0,
@@ -103,8 +108,8 @@ def test_night_presets_statistics():
 
 def test_presets_are_independent_nights():
     """Same (seed, case), different presets: different random streams, not scaled copies."""
-    a = simulate_night("2007-06-15", 0.5, 0, 0)[1]
-    b = simulate_night("2008-05-09", 0.5, 0, 0)[1]
+    a = simulate_night("2007-06-15", 0.5, 0)[1]
+    b = simulate_night("2008-05-09", 0.5, 0)[1]
     assert abs(np.corrcoef(a, b)[0, 1]) < 0.5
 
 

@@ -76,7 +76,7 @@ def night_dataset(night, hours: float, seed: int = 0):
         Preset name.
     hours : float
     seed : int
-        The night of ``simulate_night(night, hours, seed, case=0)`` (the night case 0 of an
+        The night of ``simulate_night(night, hours, seed)`` (the night every case of an
         experiment with that seed uses).
 
     Returns
@@ -90,7 +90,7 @@ def night_dataset(night, hours: float, seed: int = 0):
     from .series import simulate_night
 
     p = night_preset(night, "--night")
-    t, v = simulate_night(p.name, hours, seed, 0)
+    t, v = simulate_night(p.name, hours, seed)
     m = p.model
     attrs = {
         "title": f"synthetic wind-speed night {p.name} ({p.classification})",

@@ -95,7 +95,7 @@ def presets_figure(path, hours: float = 8.0, seed: int = 0) -> str:
     hours : float
         Night length.
     seed : int
-        Nights are those of ``simulate_night(name, hours, seed, case=0)``.
+        Nights are those of ``simulate_night(name, hours, seed)``.
     """
     from .series import simulate_night
 
@@ -103,7 +103,7 @@ def presets_figure(path, hours: float = 8.0, seed: int = 0) -> str:
     fig, axes = plt.subplots(len(NIGHT_PRESETS), 2, figsize=(9, 7),
                              gridspec_kw=dict(width_ratios=(3, 1)), sharey="row")
     for row, (name, p) in zip(axes, NIGHT_PRESETS.items()):
-        t, v = simulate_night(name, hours, seed, 0)
+        t, v = simulate_night(name, hours, seed)
         step = max(1, t.size // 20000)  # plotting every sample of 8 h adds nothing visible
         row[0].plot(t[::step] / 3600, v[::step], lw=0.4, color="k")
         row[0].set_ylabel("speed [m/s]")

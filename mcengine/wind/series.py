@@ -22,10 +22,11 @@ Reproducibility: realisation r's series depends only on its key ``keys[r] = (see
 and the configuration — never on R, on the order of the keys or on chunking:
 
 * ``artfima`` draws from ``numpy_generator(seed, case, r, stream="wind")``;
-* ``night`` generates the whole night from
-  ``numpy_generator(seed, case, NIGHT_KEY + i, stream="wind")`` (the key without its last
-  entry, plus the preset's position i in ``NIGHT_PRESETS`` far above any realisation index,
-  so the three presets are independent nights), and realisation r takes section r, starting at
+* ``night`` generates the whole night from ``numpy_generator(seed, NIGHT_KEY + i,
+  stream="wind")`` — i is the preset's position in ``NIGHT_PRESETS``, so the three presets
+  are independent nights, and the key has no case: cases that differ in something else
+  (``atmosphere.L0: [24, 80]``) see the *same* night, as the paper's two L0 columns share
+  their measured nights — and realisation r takes section r, starting at
   r · (section + separation) s; there must be a section r in the night, or an
   :class:`~mcengine.errors.InputError` names ``wind.hours``;
 * ``measured`` takes section r of the (filtered) file the same way, or names ``wind.file``.
@@ -103,11 +104,11 @@ def n_sections(total: float, section: float, separation: float) -> int:
 
 
 @lru_cache(maxsize=8)
-def _night_cached(name, hours, key):
+def _night_cached(name, hours, seed):
     preset = night_preset(name)
     model = preset.model
     n = int(round(hours * 3600.0 * model.fs)) + 1
-    gen = numpy_generator(*key, NIGHT_KEY + list(NIGHT_PRESETS).index(name), stream="wind")
+    gen = numpy_generator(seed, NIGHT_KEY + list(NIGHT_PRESETS).index(name), stream="wind")
     x = model.simulate(n, 1, seed=[gen])[0]
     v = np.abs(preset.mean + x)
     t = np.arange(n) / model.fs
@@ -116,7 +117,7 @@ def _night_cached(name, hours, key):
     return t, v
 
 
-def simulate_night(night, hours: float = 8.0, seed: int = 0, case: int = 0):
+def simulate_night(night, hours: float = 8.0, seed: int = 0):
     """A synthetic night of a preset, at the model rate (20 Hz).
 
     Parameters
@@ -125,10 +126,10 @@ def simulate_night(night, hours: float = 8.0, seed: int = 0, case: int = 0):
         Preset name (``2007-06-15``, ``2008-05-09``, ``2006-11-22``).
     hours : float
         Night length.
-    seed, case : int
-        The night is drawn from ``numpy_generator(seed, case, NIGHT_KEY + i, stream="wind")``
-        (i: the preset's position in ``NIGHT_PRESETS``), the same night
-        that ``wind_series`` cuts into sections for that case.
+    seed : int
+        The night is drawn from ``numpy_generator(seed, NIGHT_KEY + i, stream="wind")``
+        (i: the preset's position in ``NIGHT_PRESETS``): the night that ``wind_series`` cuts
+        into sections for every case of an experiment with this seed.
 
     Returns
     -------
@@ -139,7 +140,7 @@ def simulate_night(night, hours: float = 8.0, seed: int = 0, case: int = 0):
     """
     if not hours > 0:
         raise InputError(f"wind.hours: expected a positive night length in hours, got {hours}")
-    return _night_cached(night_preset(night).name, float(hours), (int(seed), int(case)))
+    return _night_cached(night_preset(night).name, float(hours), int(seed))
 
 
 @lru_cache(maxsize=4)
@@ -258,8 +259,8 @@ def wind_series(wind, loop_rate: float = 1000.0, n_frames: int | None = None,
         for i, key in enumerate(keys):
             if model == "night":
                 hours = float(_get(wind, "hours"))
-                seed, case = (key[:-1] + (0,))[:2]     # (seed, case, r) -> (seed, case)
-                t, v = simulate_night(_get(wind, "night"), hours, seed, case)
+                # (seed, case, r): the night depends on the seed only (see the module notes)
+                t, v = simulate_night(_get(wind, "night"), hours, key[0])
                 where = "wind.hours"
             else:
                 path = _get(wind, "file")
