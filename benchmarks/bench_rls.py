@@ -86,7 +86,8 @@ def main(argv=None):
     for R in args.realisations:
         for dtype in (torch.float32, torch.float64):
             B = POINTS * R
-            rls = RLS(B, N_REG, lam, 1e3, dtype, dev)
+            # warmup=0: time the steady-state float32 path (not the float64 start-up frames)
+            rls = RLS(B, N_REG, lam, 1e3, dtype, dev, warmup=0)
             w = torch.randn(B, k + 1, N_REG, generator=g).to(dev, dtype)
             y = torch.randn(B, k, generator=g).to(dev, dtype)
             rls.run_block(w[:, :k], y, w[:, 1:])           # a realistic (non-diagonal) P

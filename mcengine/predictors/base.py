@@ -191,7 +191,9 @@ class Predictor:
         Tensor (R, n, n)
             Prediction of the phase at t + d.
         """
-        ws = None if wind_speed is None else torch.as_tensor(wind_speed).reshape(self.R, 1)
+        ws = None if wind_speed is None else torch.as_tensor(wind_speed)
+        if ws is not None and ws.ndim == 1:
+            ws = ws.reshape(self.R, 1)
         return self.step_block(m.unsqueeze(1), ws)[:, 0]
 
     def step_block(self, M: torch.Tensor, wind_speed=None) -> torch.Tensor:
@@ -216,6 +218,8 @@ class Predictor:
                              f"{self.n}), got {tuple(M.shape)}")
         if wind_speed is not None:
             wind_speed = torch.as_tensor(wind_speed).to(device=self.device, dtype=self.dtype)
+            if wind_speed.ndim == 0:            # one speed for every realisation and frame
+                wind_speed = wind_speed.expand(self.R, k)
             wind_speed = wind_speed.reshape(self.R, k)
         cuts = {0, k}
         for b in (self.first_update, *self._boundaries(self.t, self.t + k)):
