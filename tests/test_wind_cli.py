@@ -85,3 +85,15 @@ def test_figures(tmp_path):
     est = segment_psd(t, v, segment=600.0)
     path = psd_fit_figure(est, None, tmp_path / "psd.png")
     assert os.path.getsize(path) > 10_000
+
+
+def test_simulate_then_fit_round_trip(tmp_path, capsys):
+    """The netCDF written by ``wind simulate`` is a valid ``wind fit`` input, and the fit of
+    40 minutes of the varying-speed preset finds its d within 4 standard errors."""
+    out = tmp_path / "n.nc"
+    assert main(["wind", "simulate", "--hours", "0.67", "--out", str(out), "--seed", "9"]) == 0
+    assert main(["wind", "fit", str(out), "--segment", "300", "--out", str(tmp_path)]) == 0
+    text = capsys.readouterr().out
+    line = next(s for s in text.splitlines() if s.strip().startswith("d ="))
+    d, se = (float(v) for v in line.split("=")[1].split("±"))
+    assert abs(d - 0.91) < 4 * se
