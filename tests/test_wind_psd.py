@@ -32,12 +32,12 @@ def test_lomb_scargle_matches_astropy_on_uneven_data():
 def test_block_factored_sums_match_direct_sums():
     """The fast grid evaluation used for uneven segments equals the direct trig sums."""
     rng = np.random.default_rng(5)
-    t = uneven_times(rng, 300.0 + 1)
+    t = uneven_times(rng, 2 * 100.0 + 1)
     y = rng.standard_normal(t.size)
-    fast = segment_psd(t, y, segment=300.0, fmax=12.0, method="lombscargle")
-    slow = segment_psd(t, y, segment=300.0, fmax=12.0, method="direct")
+    fast = segment_psd(t, y, segment=100.0, fmax=12.0, method="lombscargle")
+    slow = segment_psd(t, y, segment=100.0, fmax=12.0, method="direct")
     np.testing.assert_allclose(fast.S, slow.S, rtol=1e-8)
-    assert fast.S.size == 3600
+    assert fast.S.size == 1200 and fast.n_segments == 2
 
 
 def test_segment_lomb_scargle_equals_welch_on_even_data():
