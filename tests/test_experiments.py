@@ -8,7 +8,10 @@ from mcengine.cli import main
 from mcengine.results import open_dataset
 
 ROOT = os.path.join(os.path.dirname(__file__), os.pardir, "experiments")
-FILES = sorted(glob.glob(os.path.join(ROOT, "*.yaml")) + glob.glob(os.path.join(ROOT, "*", "*.yaml")))
+# The runner's own experiments; experiments/beyond/ belongs to (and is tested by) its authors.
+FILES = sorted(glob.glob(os.path.join(ROOT, "*.yaml"))
+               + [f for sub in ("paper", "validation")
+                  for f in glob.glob(os.path.join(ROOT, sub, "*.yaml"))])
 
 
 def test_there_are_experiments():
