@@ -169,3 +169,13 @@ def test_arfima_limit_lambda_zero():
     # and the tempered formula tends to it, slowly: the gap is O((2λ)^(1−2d)) ≈ 2e-5 here
     assert tempered_acvf(d, 1e-12, 3)[3] == pytest.approx(g[3], rel=2e-4)
     assert tempered_acvf(d, 1e-7, 3)[3] != pytest.approx(g[3], rel=1e-3)
+
+
+@pytest.mark.parametrize("phi,theta", [((0.6, -0.2), (0.4,)), ((0.5, 0.3), (0.2, -0.4, 0.1)),
+                                       ((), (0.3, 0.2)), ((0.3, 0.2, 0.1), ())])
+def test_arma_acvf_general_orders(phi, theta):
+    """Exact ARMA(p, q) autocovariance against Σ ψ_j ψ_(j+h) for several orders."""
+    psi = signal.lfilter(np.r_[1.0, -np.asarray(theta, float)],
+                         np.r_[1.0, -np.asarray(phi, float)], np.r_[1.0, np.zeros(5000)])
+    ref = np.array([np.dot(psi[:psi.size - h], psi[h:]) for h in range(40)])
+    np.testing.assert_allclose(arma_acvf(phi, theta, 39), ref, rtol=1e-10, atol=1e-14 * ref[0])

@@ -174,13 +174,18 @@ def arma_acvf(phi: Sequence[float], theta: Sequence[float], maxlag: int) -> np.n
             a[k, abs(k - j)] -= phi[j - 1]
     g = np.zeros(max(maxlag + 1, n))
     g[:n] = np.linalg.solve(a, rhs)
-    for k in range(n, maxlag + 1):
-        g[k] = np.dot(phi, g[k - 1::-1][:p]) if p else 0.0
-    if p == 0:
-        g[q + 1:] = 0.0
-    elif p == 1 and maxlag >= n:
-        # geometric continuation, exact and vectorised
-        g[n:] = g[n - 1] * phi[0] ** np.arange(1, maxlag + 2 - n)
+    if maxlag >= n:
+        if p == 0:
+            g[n:] = 0.0
+        elif p == 1:
+            # geometric continuation, exact and vectorised
+            g[n:] = g[n - 1] * phi[0] ** np.arange(1, maxlag + 2 - n)
+        else:
+            # the homogeneous AR recursion γ(k) = Σ φ_j γ(k−j), run as a zero-input IIR filter
+            a_poly = np.r_[1.0, -phi]
+            zi = signal.lfiltic([1.0], a_poly, g[n - 1:n - 1 - p:-1] if n - 1 - p >= 0
+                                else g[n - 1::-1])
+            g[n:] = signal.lfilter([1.0], a_poly, np.zeros(maxlag + 1 - n), zi=zi)[0]
     return g[:maxlag + 1]
 
 
