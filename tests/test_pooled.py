@@ -22,7 +22,7 @@ def test_pooled_moments_equal_brute_force_sums():
     w = torch.randn((2, 49, 3, p.n_reg), generator=rng, dtype=torch.float64)
     w = w * p.available[None, :, None, :]
     y = torch.randn((2, 49, 3), generator=rng, dtype=torch.float64)
-    G, g, e = p.moments.frame_sums(w, y)
+    G, g, e = p.moments.frame_sums(w.transpose(1, 2).contiguous(), y.transpose(1, 2).contiguous())
     for cls in range(p.patterns.shape[0]):
         sel = (p.point_pattern == cls)
         wc, yc = w[:, sel], y[:, sel]

@@ -82,39 +82,37 @@ class PooledMoments:
     def frame_sums(self, w, y):
         """Per-frame sums over each pattern's points.
 
-        One GEMM over all points gives the sums of every class together; the few edge
-        classes are summed from their own (small) slices and subtracted to leave the interior.
+        One batched GEMM over all points gives the sums of every class together; the few
+        edge classes are summed from their own (small) slices and subtracted to leave the
+        interior.
 
         Parameters
         ----------
-        w : Tensor (R, S, k, n_reg)
-        y : Tensor (R, S, k)
+        w : Tensor (R, k, S, n_reg)
+            Frame-major regressors (contiguous, so the GEMM needs no copy).
+        y : Tensor (R, k, S)
 
         Returns
         -------
         G : Tensor (R, k, P, n_reg, n_reg), g : Tensor (R, k, P, n_reg), e : Tensor (R, k, P)
         """
-        wt = w.permute(0, 2, 3, 1)                                   # (R, k, n, S)
-        yt = y.transpose(1, 2)                                       # (R, k, S)
-        G_all = wt @ wt.transpose(-1, -2)
-        g_all = (wt @ yt.unsqueeze(-1)).squeeze(-1)
-        e_all = (yt * yt).sum(-1)
-        R, k = yt.shape[:2]
+        R, k = y.shape[:2]
+        wt = w.transpose(-1, -2)                                     # (R, k, n, S) view
         G = torch.zeros((R, k, self.P, self.n, self.n), dtype=w.dtype, device=w.device)
         g = torch.zeros((R, k, self.P, self.n), dtype=w.dtype, device=w.device)
         e = torch.zeros((R, k, self.P), dtype=w.dtype, device=w.device)
         if self.others.numel():
-            wo = w.index_select(1, self.others).permute(0, 2, 3, 1)  # (R, k, n, S_edge)
-            yo = yt.index_select(2, self.others)                    # (R, k, S_edge)
+            wo = w.index_select(2, self.others)                     # (R, k, S_edge, n)
+            yo = y.index_select(2, self.others)
             for c, (lo, hi) in enumerate(zip(self.bounds[:-1], self.bounds[1:])):
                 if hi > lo:
-                    wc, yc = wo[..., lo:hi], yo[..., lo:hi]
-                    G[:, :, c] = wc @ wc.transpose(-1, -2)
-                    g[:, :, c] = (wc @ yc.unsqueeze(-1)).squeeze(-1)
+                    wc, yc = wo[:, :, lo:hi], yo[:, :, lo:hi]
+                    G[:, :, c] = wc.transpose(-1, -2) @ wc
+                    g[:, :, c] = (yc.unsqueeze(-2) @ wc).squeeze(-2)
                     e[:, :, c] = (yc * yc).sum(-1)
-        G[:, :, self.main] = G_all - G.sum(2)
-        g[:, :, self.main] = g_all - g.sum(2)
-        e[:, :, self.main] = e_all - e.sum(2)
+        G[:, :, self.main] = wt @ w - G.sum(2)
+        g[:, :, self.main] = (y.unsqueeze(-2) @ w).squeeze(-2) - g.sum(2)
+        e[:, :, self.main] = (y * y).sum(-1) - e.sum(2)
         return G, g, e
 
     def add(self, G, g, e):
@@ -167,28 +165,31 @@ class _PooledBase(Predictor):
 
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
         k = y.shape[1]
-        wu = w_update.reshape(self.R, self.S, k, self.n_reg)
-        wp = w_predict.reshape(self.R, self.S, k, self.n_reg)
+        R, S, n = self.R, self.S, self.n_reg
         if learn:
-            G, g, e = self.moments.frame_sums(wu, y.reshape(self.R, self.S, k))
-        main, others = self.moments.main, self.moments.others
-        po = self.point_pattern.index_select(0, others)                # (S_edge,)
-        out = []
+            wu = w_update.reshape(R, S, k, n).transpose(1, 2).contiguous()   # (R, k, S, n)
+            G, g, e = self.moments.frame_sums(wu, y.reshape(R, S, k).transpose(1, 2)
+                                              .contiguous())
+        coefs = []                        # (R, P, n) in force at each frame, None = ZOH
         for j in range(k):  # frames of one block: each prediction after that frame's update
             if learn:
                 self.moments.add(G[:, j], g[:, j], e[:, j])
                 self._refresh(t0 + j)
             self._record()
-            w = wp[:, :, j]                                             # (R, S, n_reg)
-            if self._a is None:
-                out.append(w[..., self._own])
-                continue
-            # the interior coefficients for every point by one GEMV, then the edge classes
-            yhat = (w @ self._a[:, main].unsqueeze(-1)).squeeze(-1)     # (R, S)
-            if others.numel():
-                yhat[:, others] = torch.linalg.vecdot(w[:, others], self._a[:, po])
-            out.append(yhat)
-        return torch.stack(out, -1).reshape(self.R * self.S, k)
+            coefs.append(self._a)
+        wp = w_predict.reshape(R, S, k, n)
+        if all(a is None for a in coefs):
+            return wp[..., self._own].reshape(R * S, k)
+        zoh = torch.zeros((R, self.moments.P, n), dtype=self.dtype, device=self.device)
+        zoh[..., self._own] = 1.0
+        A = torch.stack([zoh if a is None else a for a in coefs], 1)       # (R, k, P, n)
+        main, others = self.moments.main, self.moments.others
+        # the interior coefficients for every point in one pass, then the edge classes
+        out = torch.einsum("rskn,rkn->rsk", wp, A[:, :, main])
+        if others.numel():
+            po = self.point_pattern.index_select(0, others)                  # (S_edge,)
+            out[:, others] = torch.einsum("rekn,rken->rek", wp[:, others], A[:, :, po])
+        return out.reshape(R * S, k)
 
     @property
     def _own(self):

@@ -1,0 +1,18 @@
+# Beyond the paper: the Table 2 cases (same seed, so the same turbulence and noise as
+# experiments/paper/table2.yaml) with the pooled and scheduled predictors added. Their
+# forgetting factors come from experiments/beyond/forgetting_sweep.yaml (held-out nights).
+name: table2_beyond
+description: The Table 2 cases with the pooled and scheduled predictors added (beyond the paper)
+system:   {n: 74, pitch: 0.5, aperture: square, sampling: point, wavelength: 2.2e-6, loop_rate: 1000.0, delay: 2, noise_ratio: 0.02}
+atmosphere: {r0: 0.13, r0_wavelength: 5.0e-7, L0: [24.0, 80.0], wind_direction: 0.0, backend: torch}
+wind:     {model: night, night: [2007-06-15, 2008-05-09, 2006-11-22], section: 5.0}
+ensemble: {realisations: 6, seed: 1}
+predictors:
+  - {name: classical,  kind: batch,       spatial: 1, temporal: 1, train: 0.05}
+  - {name: batch,      kind: reset_batch, spatial: 3, temporal: 5, train: 2.5, reset_every: 1.0}
+  - {name: forgetting, kind: rls,         spatial: 3, temporal: 5, forgetting: 0.999}
+  - {name: pooled,     kind: pooled,      spatial: 3, temporal: 5, forgetting: 0.95}
+  - {name: scheduled,  kind: scheduled,   spatial: 3, temporal: 5, forgetting: 0.95}
+  - {name: ideal,      kind: ideal,       spatial: 3, temporal: 5}
+outputs:  {dir: outputs/table2_beyond, figures: true}
+runtime:  {device: cpu, dtype: float64, threads: 2, distributed: null}
