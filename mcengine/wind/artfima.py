@@ -36,7 +36,7 @@ _TAIL_TOL = 1e-20
 _MAX_EMBED = 1 << 24
 #: Negative circulant eigenvalues smaller than this times the largest are rounding and are
 #: set to zero (their effect on any covariance is below this relative size).
-_EIG_TOL = 1e-10
+_EIG_TOL = 1e-12
 
 
 class EmbeddingError(ValueError):
@@ -400,7 +400,7 @@ class ARTFIMA:
         """√(eigenvalues / 1) of the smallest non-negative circulant embedding for length n.
 
         The embedding size starts at the next fast FFT length ≥ 2(n − 1) and doubles until the
-        eigenvalues are ≥ −1e-10·max (those tiny negatives are rounding and set to zero).
+        eigenvalues are ≥ −1e-12·max (those tiny negatives are rounding and set to zero).
 
         Returns
         -------
