@@ -63,7 +63,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--block", type=int, default=16)
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--realisations", type=int, nargs="+", default=[1, 6])
     args = ap.parse_args(argv)
@@ -93,16 +93,21 @@ def main(argv=None):
             rls.run_block(w[:, :k], y, w[:, 1:])           # a realistic (non-diagonal) P
             P_bytes = rls._P.numel() * rls._P.element_size()
             dst = torch.empty_like(rls._P)
-            copy = _median_ms(lambda: dst.copy_(rls._P), args.repeats, sync)
-            del dst
 
             def frame():
                 rls.update(w[:, 0], y[:, 0])
                 rls.predict(w[:, 1])
 
-            fr = _median_ms(frame, args.repeats, sync)
-            blk = _median_ms(lambda: rls.run_block(w[:, :k], y, w[:, 1:]), args.repeats,
-                             sync) / k
+            # Interleaved repeats (copy, frame, block, copy, …) so that load from other
+            # processes on shared cores hits the three alike; medians of each.
+            t_copy, t_frame, t_block = [], [], []
+            for _ in range(args.repeats):
+                t_copy.append(_median_ms(lambda: dst.copy_(rls._P), 1, sync))
+                t_frame.append(_median_ms(frame, 1, sync))
+                t_block.append(_median_ms(lambda: rls.run_block(w[:, :k], y, w[:, 1:]), 1,
+                                          sync) / k)
+            copy, fr, blk = (statistics.median(t) for t in (t_copy, t_frame, t_block))
+            del dst
             scaled = pad * B
             peak = _peak_mb()
             rows.append((R, B, dtype, P_bytes, copy, fr, blk, scaled, peak))
