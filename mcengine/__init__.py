@@ -1,2 +1,39 @@
-"""mcengine: Monte-Carlo engine for data-driven wavefront prediction under time-variant turbulence."""
+"""mcengine: Monte-Carlo engine for data-driven wavefront prediction under time-variant turbulence.
+
+The public API is small; everything else is reachable through the subpackages
+(:mod:`mcengine.turbulence`, :mod:`mcengine.wind`, :mod:`mcengine.predictors`).
+"""
+from .config import ConfigError, ExperimentConfig, load_config, parse_config
+from .ensemble import run_experiment
+from .errors import InputError
+from .metrics import tracking_metrics
+from .predictors import PREDICTORS, RLS, PredictorContext, build_predictor
+from .results import open_dataset, write_dataset
+from .turbulence import (MeasurementNoise, PhaseGrid, PhaseScreens, von_karman_covariance,
+                         von_karman_structure_function)
+from .wind import ARTFIMA, wind_series
+
 __version__ = "0.1.0"
+
+__all__ = [
+    "load_config",
+    "parse_config",
+    "ExperimentConfig",
+    "ConfigError",
+    "InputError",
+    "run_experiment",
+    "open_dataset",
+    "write_dataset",
+    "tracking_metrics",
+    "PhaseScreens",
+    "PhaseGrid",
+    "MeasurementNoise",
+    "von_karman_covariance",
+    "von_karman_structure_function",
+    "ARTFIMA",
+    "wind_series",
+    "RLS",
+    "PREDICTORS",
+    "PredictorContext",
+    "build_predictor",
+]
