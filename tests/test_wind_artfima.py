@@ -117,7 +117,8 @@ def test_tempered_tail_where_scipy_fails(d, lam, k):
     """Large lags with e^(−2λ) near 1, where scipy's hyp2f1 returns NaN: exact recurrence."""
     mpmath.mp.dps = 30
     ref = (mpmath.gamma(d + k) / (mpmath.gamma(d) * mpmath.factorial(k))
-           * mpmath.e ** (-lam * k) * mpmath.hyp2f1(d, d + k, k + 1, mpmath.e ** (-2 * mpmath.mpf(lam))))
+           * mpmath.e ** (-lam * k)
+           * mpmath.hyp2f1(d, d + k, k + 1, mpmath.e ** (-2 * mpmath.mpf(lam))))
     assert tempered_acvf(d, lam, k)[k] == pytest.approx(float(ref), rel=1e-8)
 
 

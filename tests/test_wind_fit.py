@@ -1,6 +1,4 @@
 """Whittle fits of the ARTFIMA model."""
-import math
-
 import numpy as np
 import pytest
 
@@ -15,9 +13,9 @@ def test_whittle_recovers_paper_model_from_two_hours():
 
     * d and λ within 2 standard errors (a correct fit fails this for ≈ 5 % of seeds each);
     * the fitted Φ within 10 % of the paper's over 0.002–10 Hz wherever the fit's own
-      1σ of log Φ is below 5 % (from ≈ 0.01–0.05 Hz up) — below that two hours cannot pin Φ to 10 % (the AR pole
-      and the MA zero near 1 nearly cancel there, and their difference has a ≈ 15 % error),
-      so there the check is that Φ is within 3σ of its delta-method error;
+      1σ of log Φ is below 5 % (from ≈ 0.01–0.05 Hz up) — below that two hours cannot pin Φ
+      to 10 % (the AR pole and the MA zero near 1 nearly cancel there, and their difference
+      has a ≈ 15 % error), so there the check is that Φ is within 3σ of its delta-method error;
     * θ1 > 1 is reported, as in the paper."""
     x = PAPER.simulate(2 * 3600 * 20, 1, seed=20240601)[0]
     fit = ARTFIMA.fit(x, fs=20.0)

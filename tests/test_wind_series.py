@@ -8,7 +8,7 @@ import torch
 from mcengine.config import SCHEMA, Section
 from mcengine.errors import InputError
 from mcengine.seeding import numpy_generator
-from mcengine.wind import (ARTFIMA, NIGHT_PRESETS, n_sections, section_start, simulate_night,
+from mcengine.wind import (NIGHT_PRESETS, n_sections, section_start, simulate_night,
                            wind_duration, wind_model, wind_series)
 
 

@@ -222,7 +222,11 @@ def whittle_periodogram(x: np.ndarray, taper: float = 0.0):
 
 
 def _pacf_to_coefs(r):
-    """Partial autocorrelations in (−1, 1) -> coefficients c of 1 − Σ c_j z^j (all roots outside)."""
+    """Partial autocorrelations in (−1, 1) -> coefficients c of 1 − Σ c_j z^j.
+
+    Every such c has all its roots outside the unit circle (Durbin–Levinson), so an
+    unconstrained search over arctanh(r) stays stationary / invertible.
+    """
     c = np.zeros(0)
     for rk in r:
         c = np.r_[c - rk * c[::-1], rk]

@@ -228,9 +228,9 @@ def butterworth_filter(t, v, cutoff: float = 10.0, order: int = 4,
 
     The anemometer rate varies (10–60 Hz), so the filter is designed for the *local* rate: the
     record is split where the median sampling step over 10-minute blocks changes by more than
-    ``rate_tol`` (or at gaps longer than 10 median steps and 0.5 s), each run of ≥ 64 samples is linearly resampled onto a
-    regular grid at its own median rate, filtered forwards and backwards (``sosfiltfilt``: no
-    delay, squared magnitude response) and interpolated back to the original stamps. A run
+    ``rate_tol`` (or at gaps longer than 10 median steps and 0.5 s), each run of ≥ 64 samples
+    is linearly resampled onto a regular grid at its own median rate, filtered forwards and
+    backwards (``sosfiltfilt``: no delay, squared magnitude response) and interpolated back to the original stamps. A run
     whose Nyquist frequency is at or below 1.05 × ``cutoff`` holds nothing above the cutoff
     and is passed unchanged (a 20 Hz artefact is already aliased at such rates).
 
@@ -258,7 +258,8 @@ def butterworth_filter(t, v, cutoff: float = 10.0, order: int = 4,
     # a gap is where the record stops (not the jitter of an irregular clock)
     breaks = set(np.flatnonzero(dt > max(10 * med, 0.5)) + 1)
     block = np.searchsorted(t, np.arange(t[0], t[-1], 600.0))
-    steps = [np.median(dt[a:b - 1]) if b - a > 2 else med for a, b in zip(block, np.r_[block[1:], t.size])]
+    ends = np.r_[block[1:], t.size]
+    steps = [np.median(dt[a:b - 1]) if b - a > 2 else med for a, b in zip(block, ends)]
     for i in range(1, len(block)):
         if abs(steps[i] - steps[i - 1]) > rate_tol * steps[i - 1]:
             breaks.add(int(block[i]))
