@@ -62,6 +62,7 @@ def test_pooled_with_lambda_one_is_least_squares_pooled_over_each_class():
         torch.testing.assert_close(p._a[:, cls][:, live], a, rtol=1e-6, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_pooled_converges_to_analytic_interior_predictor():
     n, R, T, v = 24, 2, 600, 10.0
     phi, m, _ = stream(n, R, T, v, seed=3)
@@ -76,6 +77,7 @@ def test_pooled_converges_to_analytic_interior_predictor():
     assert float((a_main - a_th[0, 0]).norm() / a_th[0, 0].norm()) < 0.05
 
 
+@pytest.mark.slow
 def test_scheduled_estimates_the_speed_and_matches_the_ideal():
     n, R, T = 24, 2, 400
     v = np.where(np.arange(T) < 200, 6.0, 14.0)
@@ -103,7 +105,8 @@ def test_scheduled_estimates_the_speed_and_matches_the_ideal():
 def test_block_equals_frame_by_frame():
     n, R, T = 8, 2, 30
     _, m, _ = stream(n, R, T, 9.0, seed=5)
-    for cls, kw in ((PooledPredictor, {"solve_every": 3}), (ScheduledPredictor, {})):
+    for cls, kw in ((PooledPredictor, {"solve_every": 3}),
+                    (ScheduledPredictor, {"speed_step": 0.5, "max_speed": 20.0})):
         a = cls("a", 3, 2, ctx(n=n, R=R, block=7), **kw)
         b = cls("b", 3, 2, ctx(n=n, R=R, block=1), **kw)
         ya = a.step_block(m)

@@ -12,7 +12,7 @@ from mcengine.turbulence.screens import folded_spectrum, strip_shape
 R0 = 0.769
 
 
-@pytest.mark.parametrize("L0", [24.0, 80.0])
+@pytest.mark.parametrize("L0", [24.0, pytest.param(80.0, marks=pytest.mark.slow)])
 def test_lattice_spectrum_gives_exact_structure_function(L0):
     """E[D] of the generated lattice field, from its own spectrum, equals theory.
 
@@ -119,6 +119,7 @@ def test_memory_budget_of_paper_scale_strip():
     assert strip_bytes + transient < 4 * 2 ** 30
 
 
+@pytest.mark.slow
 def test_subaperture_sampling_variance_matches_box_average_theory():
     from scipy import integrate
 
