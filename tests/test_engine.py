@@ -140,3 +140,25 @@ def test_probe_outside_grid_is_input_error():
     from mcengine.errors import InputError
     with pytest.raises(InputError, match=r"outputs.probes\[0\]"):
         run_chunk(_doc(outputs__probes=[[6, 0]]), 0, [0], components=FakeComponents())
+
+
+def test_real_subsystems_do_not_depend_on_the_chunk():
+    """With the real wind, screens, noise and predictors, realisation 2 alone equals
+    realisation 2 of a batch of 3, bit for bit."""
+    doc = {"name": "real", "system": {"n": 8, "delay": 2},
+           "wind": {"model": "night", "night": "2008-05-09", "section": 0.06},
+           "ensemble": {"realisations": 3, "seed": 3},
+           "predictors": [{"name": "classical", "kind": "classical", "train": 0.02},
+                          {"name": "b", "kind": "reset_batch", "spatial": 3, "temporal": 2,
+                           "train": 0.02, "reset_every": 0.02},
+                          {"name": "forgetting", "kind": "rls", "spatial": 3, "temporal": 2,
+                           "forgetting": 0.99},
+                          {"name": "ideal", "kind": "ideal", "spatial": 3, "temporal": 2,
+                           "speed_step": 1.0}],
+           "runtime": {"threads": 1}}
+    cfg = parse_config(doc)
+    a = run_chunk(cfg, 0, [0, 1, 2])
+    b = run_chunk(cfg, 0, [2])
+    np.testing.assert_array_equal(a["residual_rms"][:, 2], b["residual_rms"][:, 0])
+    np.testing.assert_array_equal(a["wind_speed"][2], b["wind_speed"][0])
+    assert np.isfinite(a["residual_rms"][:, :, 2:]).all()
