@@ -52,6 +52,18 @@ def test_fit_psd_recovers_exact_spectrum():
 
 
 @pytest.mark.slow
+def test_misleading_start_does_not_trap_the_fit():
+    """The Whittle surface has a second mode without the AR/MA near-cancellation; a user start
+    near it must not stop the multi-start search from reaching the paper model's optimum."""
+    f = np.arange(1, 6000) / 600.0
+    f = f[f < 10]
+    fit = ARTFIMA.fit_psd(f, PAPER.psd(f), fs=20.0, dof=200,
+                          start=ARTFIMA(d=0.5, lam=0.05, phi=(0.5,), theta=(0.3,)))
+    assert fit.d == pytest.approx(PAPER.d, rel=1e-4)
+    assert fit.theta[0] == pytest.approx(PAPER.theta[0], abs=1e-5)
+
+
+@pytest.mark.slow
 def test_invertible_and_noninvertible_branches_agree():
     """Same likelihood optimum: θ' = 1/θ, σ'² = θ²σ², errors by the delta method."""
     x = PAPER.simulate(20 * 60 * 20, 1, seed=3)[0]

@@ -466,7 +466,8 @@ class ARTFIMA:
         p, q : int
             AR and MA orders.
         start : ARTFIMA, optional
-            Starting point; default the paper's model (if orders match) and a generic one.
+            An extra starting point; the paper's model and a near-unit-root point (for
+            p = q = 1) and a generic point are always tried too.
         noninvertible : bool
             Report MA roots inside the unit circle (θ1 > 1) like the paper.
         taper : float
@@ -655,22 +656,23 @@ def _whittle_fit(k, I, w, fs, p, q, start, noninvertible):
                      np.arctanh(np.clip(_coefs_to_pacf(phi), -1 + 1e-12, 1 - 1e-12)),
                      np.arctanh(np.clip(_coefs_to_pacf(theta_i), -1 + 1e-12, 1 - 1e-12))]
 
+    # the likelihood is multimodal (a near-cancelling AR pole / MA zero pair is one mode), so
+    # several starts are searched and only the best is polished
     starts = []
     if start is not None:
         starts.append(pack(start.d, start.lam, start.phi, start.theta))
-    elif p == 1 and q == 1:
-        starts.append(pack(0.91, 0.016, (0.999,), (1.0047,)))
+    if p == 1 and q == 1:
+        starts.append(pack(0.91, 0.016, (0.999,), (1.0047,)))          # the paper's fit
+        starts.append(pack(0.8, 0.02, (0.99,), (0.95,)))
     starts.append(pack(0.5, 0.05, np.full(p, 0.5 / max(p, 1)) if p else (),
                        np.full(q, 0.3 / max(q, 1)) if q else ()))
-    best = None
-    for u0 in starts:
-        res = optimize.minimize(profile, u0, method="L-BFGS-B",
-                                bounds=[(-0.99, 1.99), (math.log(1e-6), math.log(3.0))]
-                                + [(-12, 12)] * (p + q))
-        res = optimize.minimize(profile, res.x, method="Nelder-Mead",
-                                options=dict(xatol=1e-8, fatol=1e-9, maxiter=4000))
-        if best is None or res.fun < best.fun:
-            best = res
+    bounds = [(-0.99, 1.99), (math.log(1e-6), math.log(3.0))] + [(-12, 12)] * (p + q)
+    best = min((optimize.minimize(profile, u0, method="L-BFGS-B", bounds=bounds)
+                for u0 in starts), key=lambda r: r.fun)
+    polished = optimize.minimize(profile, best.x, method="Nelder-Mead",
+                                 options=dict(xatol=1e-8, fatol=1e-9, maxiter=4000))
+    if polished.fun <= best.fun:
+        best = polished
     d, lam, phi, theta = _unpack(best.x, p, q)
     Phi = _shape(k, d, lam, phi, theta)
     s2 = 2 * np.pi * np.sum(w * I / Phi) / W
