@@ -51,7 +51,6 @@ def test_fit_psd_recovers_exact_spectrum():
     np.testing.assert_allclose(fit.psd(f), truth.psd(f), rtol=1e-3)
 
 
-@pytest.mark.slow
 def test_misleading_start_does_not_trap_the_fit():
     """The Whittle surface has a second mode without the AR/MA near-cancellation; a user start
     near it must not stop the multi-start search from reaching the paper model's optimum."""
