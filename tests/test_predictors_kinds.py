@@ -76,7 +76,7 @@ def test_learns_from_w_t_minus_d_and_m_t_only(kind, params):
 
 
 def test_zero_order_hold_before_first_model():
-    M = torch.randn(R, 30, N, N, dtype=f64)
+    M = torch.randn(R, 30, N, N, generator=torch.Generator().manual_seed(1), dtype=f64)
     p = build_predictor(_cfg("batch", 3, 2, train=0.02), _ctx())
     Y = p.step_block(M)
     # trained on the pairs of frames < 20, in force from the prediction at frame 19 on
@@ -93,7 +93,7 @@ def _pairs(M, s, Q, t_lo, t_hi):
 
 
 def test_batch_equals_direct_least_squares():
-    M = torch.randn(R, 80, N, N, dtype=f64)
+    M = torch.randn(R, 80, N, N, generator=torch.Generator().manual_seed(2), dtype=f64)
     p = build_predictor(_cfg("batch", 3, 2, train=0.06), _ctx(block=7))
     p.step_block(M)
     W, y = _pairs(M, 3, 2, D + 1, 60)                    # first usable pair t = d + Q − 1 = 3
@@ -105,7 +105,9 @@ def test_batch_equals_direct_least_squares():
 
 
 def test_classical_is_s1t1_gain():
-    M = torch.randn(R, 80, N, N, dtype=f64) + 0.5 * torch.randn(R, 1, N, N, dtype=f64)
+    g = torch.Generator().manual_seed(6)
+    M = (torch.randn(R, 80, N, N, generator=g, dtype=f64)
+         + 0.5 * torch.randn(R, 1, N, N, generator=g, dtype=f64))
     p = build_predictor(_cfg("classical", 3, 3), _ctx())       # orders ignored: s1t1
     p.step_block(M)
     x, y = M[:, 0:50 - D].reshape(R, -1, N * N), M[:, D:50].reshape(R, -1, N * N)
@@ -115,7 +117,7 @@ def test_classical_is_s1t1_gain():
 
 
 def test_reset_batch_retrains_on_recent_window():
-    M = torch.randn(R, 140, N, N, dtype=f64)
+    M = torch.randn(R, 140, N, N, generator=torch.Generator().manual_seed(3), dtype=f64)
     cfg = _cfg("reset_batch", 3, 1, train=0.04, reset_every=0.03, window=0.05)
     p = build_predictor(cfg, _ctx(block=9))
     seen = []
@@ -138,13 +140,15 @@ def test_reset_batch_retrains_on_recent_window():
     ("rls", {"forgetting": 1.0, "delta": 1e3}),
     ("batch", {"train": 0.03}),
     ("classical", {}),
-    ("reset_batch", {"train": 0.02, "reset_every": 0.011, "window": 0.015}),
+    # windows hold more pairs (≥ 25) than regressors (18): well-posed least squares
+    ("reset_batch", {"train": 0.03, "reset_every": 0.011, "window": 0.025}),
     ("ideal", {"speed_step": 0.5}),
     ("analytic", {"speed": 12.0}),
 ])
 def test_step_block_equals_repeated_step(kind, params):
     T = 70
-    M = torch.randn(R, T, N, N, dtype=f64).cumsum(1) * 0.2
+    g = torch.Generator().manual_seed(7)
+    M = torch.randn(R, T, N, N, generator=g, dtype=f64).cumsum(1) * 0.2
     ws = torch.linspace(2.0, 20.0, T, dtype=f64).expand(R, T) + torch.tensor([[0.0], [1.3]])
     p = build_predictor(_cfg(kind, 3, 2, **params), _ctx(block=6))
     Y1 = torch.stack([p.step(M[:, t], ws[:, t]) for t in range(T)], 1)
@@ -159,7 +163,7 @@ def test_step_block_equals_repeated_step(kind, params):
 def test_aperture_mask_zeroes_outside_points():
     ctx = _ctx(n=10, aperture="circular")
     mask = torch.as_tensor(ctx.grid.mask)
-    M = torch.randn(R, 40, 10, 10, dtype=f64)
+    M = torch.randn(R, 40, 10, 10, generator=torch.Generator().manual_seed(4), dtype=f64)
     p = build_predictor(_cfg("rls", 3, 1, forgetting=0.99), ctx)
     Y = p.step_block(M)
     assert torch.all(Y[:, :, ~mask] == 0)
@@ -169,7 +173,7 @@ def test_aperture_mask_zeroes_outside_points():
 
 
 def test_rls_kind_is_the_low_level_filter():
-    M = torch.randn(R, 25, N, N, dtype=f64)
+    M = torch.randn(R, 25, N, N, generator=torch.Generator().manual_seed(5), dtype=f64)
     p = build_predictor(_cfg("rls", 3, 1, forgetting=0.995, delta=50.0), _ctx())
     p.step_block(M)
     ref = RLS(R * N * N, 9, 0.995, 50.0, f64, initial=p.zoh_coefficients())
