@@ -193,7 +193,10 @@ def plot_wind_psd(ds, path: str) -> str:
         model = wind_model(cfg.get("wind", {}))
         fm = f[f <= model.fs / 2]
         ax.loglog(fm, np.asarray(model.psd(fm), dtype=float), color="tab:red", lw=1.2,
-                  label=f"ARTFIMA model ({model.describe() if hasattr(model, 'describe') else ''})"[:80])
+                  label="ARTFIMA model")
+        ax.text(0.02, 0.02, f"d = {model.d:g}, λ = {model.lam:g}, φ = {list(model.phi)}, "
+                f"θ = {list(model.theta)}, fs = {model.fs:g} Hz", transform=ax.transAxes,
+                fontsize=7)
     except Exception as exc:  # noqa: BLE001 - the figure still shows the simulated PSD
         ax.text(0.02, 0.02, f"model PSD unavailable: {exc}", transform=ax.transAxes, fontsize=7)
     ax.set_xlabel("frequency [Hz]")
