@@ -27,7 +27,7 @@ Implementation notes (why the code looks the way it does)
 
   The leading blocks of L are the Cholesky factors of the leading blocks of Λ + G, so all k
   sequential predictions come from one triangular solve, V = U L⁻ᵀ and z = L⁻¹ r giving
-  a_j = a0 + V[:, :j] z[:j], a running sum over the block (see :meth:`RLS.run_block`).
+  a_j = a0 + V[:, :j] z[:j] (see :meth:`RLS.run_block`).
 * **float32 start-up.** The first updates shrink P from δ I to about (Σ w wᵀ)⁻¹, many orders
   of magnitude, by subtraction: in float32 that cancellation loses P's definiteness at phase
   amplitudes (δ |w|² ~ 10⁶). So a float32 filter runs its first ``warmup`` frames (default
@@ -231,11 +231,12 @@ class RLS:
         # Vᵀ = L⁻¹ (P0 Wᵀ)ᵀ and z = L⁻¹ r; then a_j = a0 + V[:, :j] z[:j] exactly.
         Vt = torch.linalg.solve_triangular(L, Ut, upper=False)       # (B, k, n)
         z = torch.linalg.solve_triangular(L, r.unsqueeze(2), upper=False)   # (B, k, 1)
-        # a_j = a0 + Σ_{c ≤ j} V_c z_c for every j at once (a running sum, O(k n)); prediction j
-        # uses a_j, i.e. only updates 1 … j.
-        A = torch.cumsum(Vt * z, dim=1).add_(self.a.unsqueeze(1))      # (B, k, n)
-        pred = torch.linalg.vecdot(w_predict, A)
-        self.a = A[:, -1].clone()
+        # Prediction j uses a_j = a0 + Σ_{c ≤ j} V_c z_c, i.e. only updates 1 … j: the lower
+        # triangle of Wp V. (A running sum over (B, k, n) is fewer flops but a strided cumsum
+        # that measured 3× slower on CPU.)
+        pred = torch.bmm(w_predict, self.a.unsqueeze(2)).squeeze(2)
+        pred.unsqueeze(2).baddbmm_(torch.tril(torch.bmm(w_predict, Vt.mT)), z)
+        self.a.unsqueeze(2).baddbmm_(Vt.mT, z)
         # P_s·scale·λ⁻ᵏ = λ⁻ᵏ (scale P_s − V Vᵀ)  ⇒  P_s ← P_s − V Vᵀ / scale: read + write of P
         self._P.baddbmm_(Vt.mT, Vt, alpha=-1.0 / scale)
         self._scale = scale * lam ** (-k)
