@@ -140,9 +140,12 @@ def plot_coefficients(ds, path: str) -> str | None:
     plt = _mpl()
     sel0 = case_selections(ds)[0]
     snaps = ds["snapshot"].values
-    fig, axes = plt.subplots(len(names), len(snaps), squeeze=False,
-                             figsize=(2.8 * len(snaps) + 0.8, 2.6 * len(names)),
+    rows, cols = len(names), len(snaps)
+    if cols == 1:  # one snapshot: predictors side by side, like the paper's Fig. 4
+        rows, cols = 1, len(names)
+    fig, grid = plt.subplots(rows, cols, squeeze=False, figsize=(2.8 * cols + 0.8, 2.6 * rows),
                              constrained_layout=True)
+    axes = grid if len(snaps) > 1 else grid.T
     cfg = _config(ds)
     direction = float(cfg.get("atmosphere", {}).get("wind_direction", 0.0))
     for i, name in enumerate(names):
