@@ -33,6 +33,12 @@ Implementation notes (why the code looks the way it does)
   amplitudes (δ |w|² ~ 10⁶). So a float32 filter runs its first ``warmup`` frames (default
   10 n) in float64 and then continues in float32, where each update changes P by a small
   relative amount and float32 is stable (tested over 10⁵ forgetting steps).
+* **Measured** (``benchmarks/bench_rls.py``, 2 shared CPU cores at load ≈ 7, one torch thread,
+  B = 5476 × R, n = 45): frame by frame 61–78 % of the P-copy roofline; blocks of k = 16 at
+  1.5–2.4× the roofline per frame (R = 1: 6.8 ms/frame float32, 9.1 ms float64; R = 6: 40 and
+  76 ms); 14–26× padasip's FilterRLS. The block path is bound by per-matrix overheads of
+  batched small GEMMs / LAPACK calls on CPU, not by P traffic. Two threads on these shared
+  cores were slower than one.
 * **Unexcited directions.** With λ < 1 a regressor entry that is always zero (a neighbour
   outside the grid) has P growing like δ λ^{−t}; it never influences anything, but would
   overflow float32. Pass ``active`` and such entries are held at δ at every fold.
