@@ -258,6 +258,8 @@ PREDICTOR_KINDS: dict[str, dict[str, Field]] = {
     "classical": {
         "train": _pos("a positive training length in seconds", 0.05),
         "rcond": _pos("a positive relative cut-off for the pseudo-inverse", 1e-10),
+        "pool": Field("bool", False, "true (one gain shared by all points of a realisation) "
+                      "or false (a gain per point)"),
     },
     "rls": {
         "forgetting": Field("float", 1.0, "a forgetting factor in (0, 1]", low=0.0, high=1.0,

@@ -116,6 +116,18 @@ def test_classical_is_s1t1_gain():
     assert torch.allclose(p.coefficients[..., 0], gain, rtol=1e-10)
 
 
+def test_classical_pooled_gain_is_shared_per_realisation():
+    g = torch.Generator().manual_seed(8)
+    M = (torch.randn(R, 80, N, N, generator=g, dtype=f64)
+         + 0.5 * torch.randn(R, 1, N, N, generator=g, dtype=f64))
+    p = build_predictor(_cfg("classical", 1, 1, pool=True), _ctx())
+    p.step_block(M)
+    x, y = M[:, 0:50 - D].reshape(R, -1), M[:, D:50].reshape(R, -1)
+    gain = (x * y).sum(1) / (x * x).sum(1)                   # (R,): all points and frames
+    assert torch.allclose(p.coefficients[..., 0], gain[:, None].expand(R, N * N), rtol=1e-10)
+    assert not torch.allclose(gain[0], gain[1])
+
+
 def test_reset_batch_retrains_on_recent_window():
     M = torch.randn(R, 140, N, N, generator=torch.Generator().manual_seed(3), dtype=f64)
     cfg = _cfg("reset_batch", 3, 1, train=0.04, reset_every=0.03, window=0.05)

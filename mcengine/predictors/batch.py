@@ -61,9 +61,10 @@ class BatchPredictor(Predictor):
         Relative eigenvalue cut-off of the pseudo-inverse.
     """
 
-    def __init__(self, name, spatial, temporal, context, train=2.5, rcond=1e-10):
+    def __init__(self, name, spatial, temporal, context, train=2.5, rcond=1e-10, pool=False):
         super().__init__(name, spatial, temporal, context)
         self.train, self.rcond = float(train), float(rcond)
+        self.pool = bool(pool)
         self.train_frames = _frames(self.train, context.dt)
         self._active = self.available.repeat(self.R, 1).to(self.dtype)
         self._reset_state()
@@ -84,6 +85,22 @@ class BatchPredictor(Predictor):
     def _boundaries(self, t0, t1):
         return (self.train_frames,)
 
+    def _pool_moments(self):
+        """Replace each point's moments by the sum over the points of its realisation that
+        share its availability pattern (one filter per realisation and pattern)."""
+        from .analytic import pattern_index
+
+        _, idx = pattern_index(self.available)
+        P = int(idx.max()) + 1
+        n, R, S = self.n_reg, self.R, self.S
+        for name in ("C", "c"):
+            x = getattr(self._moments, name)
+            x = x.reshape(R, S, -1)
+            sums = torch.zeros((R, P, x.shape[-1]), dtype=x.dtype, device=x.device)
+            sums.index_add_(1, idx, x)
+            pooled = sums[:, idx].reshape((R * S,) + ((n, n) if name == "C" else (n,)))
+            setattr(self._moments, name, pooled)
+
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
         yhat = torch.linalg.vecdot(w_predict, self.a.unsqueeze(1))
         if learn and t0 < self.train_frames:
@@ -91,6 +108,8 @@ class BatchPredictor(Predictor):
                 self._moments = _Moments(self.R * self.S, self.n_reg, self.dtype, self.device)
             self._moments.add(w_update, y)
             if t0 + y.shape[1] == self.train_frames:
+                if self.pool:
+                    self._pool_moments()
                 self.a = self._moments.solve(self.rcond, self._active)
                 if self.keep_moments:
                     self.moments = (self._moments.C, self._moments.c)
@@ -106,10 +125,17 @@ class ClassicalPredictor(BatchPredictor):
 
     Always s = 1, Q = 1 (the configured orders are ignored): a pure temporal gain on the latest
     measurement of the point itself.
+
+    With ``pool: false`` (default) every point gets its own gain, Σ m(t−d) m(t) / Σ m(t−d)²
+    over the training frames. Over 50 frames the phase barely moves, so that gain is about
+    φ_i² / (φ_i² + σ_n²): points that happen to sit near φ = 0 during training get gains
+    well below 1 and large errors later. ``pool: true`` shares one gain per realisation (the
+    moments summed over all valid points), like the paper's "closed-loop integrator with some
+    gain"; which one the paper used is not stated.
     """
 
-    def __init__(self, name, spatial, temporal, context, train=0.05, rcond=1e-10):
-        super().__init__(name, 1, 1, context, train=train, rcond=rcond)
+    def __init__(self, name, spatial, temporal, context, train=0.05, rcond=1e-10, pool=False):
+        super().__init__(name, 1, 1, context, train=train, rcond=rcond, pool=pool)
 
 
 @register("reset_batch")
