@@ -46,7 +46,9 @@ def test_interrupted_run_resumes_to_the_same_dataset(tmp_path):
     assert ds is None and len(os.listdir(os.path.join(out, "chunks"))) == 2
     ds, path = run_experiment(cfg, out, components=FakeComponents())
     assert "ran 4 chunk(s)" in open(os.path.join(out, "run.log")).read()
-    assert open_dataset(path).identical(ref)
+    back = open_dataset(path)
+    back.attrs.pop("git_commit"), ref.attrs.pop("git_commit")  # the tree may change meanwhile
+    assert back.identical(ref)
 
 
 def test_changed_config_refuses_to_resume(tmp_path):

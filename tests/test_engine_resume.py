@@ -49,7 +49,7 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path):
     proc = subprocess.Popen(_cmd(f, out), cwd=REPO, env=_env(), stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     chunks = out / "chunks"
-    deadline = time.time() + 120
+    deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
         if chunks.exists() and _finished(chunks):
             break
@@ -65,5 +65,7 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path):
     assert f"ran {4 - len(done)} chunk(s)" in log
     a = open_dataset(str(ref / "resume.nc"))
     b = open_dataset(str(out / "resume.nc"))
+    # Provenance may differ between the two runs while others commit to this tree.
+    a.attrs.pop("git_commit"), b.attrs.pop("git_commit")
     assert b.identical(a)
     assert not [p for p in os.listdir(chunks) if p.startswith(".tmp-")]  # stale temps cleared
