@@ -54,10 +54,14 @@ def _label(sel) -> str:
 
 
 def _colours(ds) -> dict:
+    """The paper's colours by role: s1t1 classical red, batch green, RLS black, ideal blue."""
     out, used, spare = {}, set(), iter(_SPARE * 4)
-    for name, kind in zip(ds["predictor"].values.tolist(),
-                          ds["predictor_kind"].values.tolist()):
-        c = _KIND_COLOURS.get(kind)
+    for name, kind, so, to in zip(ds["predictor"].values.tolist(),
+                                  ds["predictor_kind"].values.tolist(),
+                                  ds["spatial_order"].values.tolist(),
+                                  ds["temporal_order"].values.tolist()):
+        role = "classical" if kind in ("batch", "classical") and so == 1 and to == 1 else kind
+        c = _KIND_COLOURS.get(role)
         if c is None or c in used:
             c = next(spare)
         used.add(c)
@@ -80,8 +84,8 @@ def plot_rms_time(ds, path: str) -> str:
         PNG file to write.
     """
     plt = _mpl()
-    sels = case_selections(ds)
-    dims = sweep_dims(ds)
+    sels = case_selections(ds, night_first=True)   # nights down, L0 across, as Fig. 7
+    dims = list(sels[0]) if sels and sels[0] else []
     if len(dims) == 2:
         nrow, ncol = ds.sizes[dims[0]], ds.sizes[dims[1]]
     else:
@@ -107,6 +111,11 @@ def plot_rms_time(ds, path: str) -> str:
         a = ds.attrs.get("analysis_window_start_s")
         if a is not None:
             ax.axvline(a, color="0.6", lw=0.6, ls=":")
+        # A few frames of RLS start-up transient must not flatten the rest of the curves.
+        vals = (sub["rms_mean"] + sub["rms_std"]).values
+        vals = vals[np.isfinite(vals)]
+        if vals.size:
+            ax.set_ylim(0.0, 1.15 * float(np.percentile(vals, 98)))
         ax.set_ylabel("residual RMS [rad]")
         ax.set_title(_label(sel), fontsize=10)
         ax.tick_params(labelbottom=False)
