@@ -154,7 +154,7 @@ def smoke_doc(doc) -> dict:
         for key in ("train", "reset_every", "window"):
             if p.get(key) is not None:
                 p[key] = _scale(p[key], f, min_t)
-        if p.get("kind") == "ideal":
+        if p.get("kind") in ("ideal", "scheduled"):
             # The oracle's speed table dominates a smoke run's set-up; a coarse one will do.
             p["speed_step"] = max(float(p.get("speed_step", 0.05)), 0.5)
         if p.get("kind") in ("batch", "classical", "reset_batch") and p.get("train") is None:
