@@ -71,11 +71,12 @@ def settling_time(rms, ideal, time, t_jump, window=0.05, tolerance=0.05):
     after = time >= t_jump
     # last bad frame after the jump; settled from the next frame on
     idx = np.where(bad, np.arange(time.size), -1).max(axis=-1)
-    first = int(np.argmax(after)) if after.any() else time.size
-    out = np.where(idx < 0, time[min(first, time.size - 1)] - t_jump,
+    if not after.any():
+        return np.full(idx.shape, np.nan)[()]
+    out = np.where(idx < 0, 0.0,
                    np.where(idx >= time.size - 1, np.inf,
                             time[np.minimum(idx + 1, time.size - 1)] - t_jump))
-    return np.maximum(out, 0.0)
+    return np.maximum(out, 0.0)[()]
 
 
 def regret(rms, ideal, time, window=None):

@@ -311,10 +311,40 @@ def write_summary(ds, path: str) -> str:
             cells.append(f"{m:.3f} ± {b:.3f}")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines.append("")
+    lines += _tracking(ds, names, sels, header, rule)
     lines += _conclusions(ds, preds, sels)
     with open(path, "w", encoding="utf-8") as fh:
         fh.write("\n".join(lines) + "\n")
     return path
+
+
+def _tracking(ds, names, sels, header, rule):
+    """Settling time after a jump and regret, per predictor and case (mcengine.metrics)."""
+    if "regret" not in ds:
+        return []
+    ref = ds.attrs.get("reference_predictor", "")
+    out = []
+    settle = ds["settling_time"].values if "settling_time" in ds else np.array([np.nan])
+    if not np.isnan(settle).all():
+        out += [f"## Settling time after the wind jump [ms] (50 ms-smoothed mean RMS within "
+                f"5 % of `{ref}` for good; ∞: not within the run)", "", header, rule]
+        for name in names:
+            cells = []
+            for sel in sels:
+                v = float((ds.sel(sel) if sel else ds)["settling_time"].sel(predictor=name))
+                cells.append("∞" if np.isinf(v) else f"{v * 1e3:.0f}")
+            out.append(f"| {name} | " + " | ".join(cells) + " |")
+        out.append("")
+    out += [f"## Regret over the window: ∫ (rms² − rms_{ref}²) dt [rad² ms], mean ± 1σ over "
+            "realisations", "", header, rule]
+    for name in names:
+        cells = []
+        for sel in sels:
+            r = (ds.sel(sel) if sel else ds)["regret"].sel(predictor=name) * 1e3
+            cells.append(f"{float(r.mean()):.1f} ± {float(r.std(ddof=0)):.1f}")
+        out.append(f"| {name} | " + " | ".join(cells) + " |")
+    out.append("")
+    return out
 
 
 def _conclusions(ds, preds, sels):

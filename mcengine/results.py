@@ -284,6 +284,8 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
                       "with each class's mean and spread, not the measured TMT series"
                       if cfg.wind.model == "night" else f"wind model '{cfg.wind.model}'"),
     })
+    if cfg.wind.model == "jump":
+        ds.attrs["wind_jump_time_s"] = float(cfg.wind.t_jump)
     return summarise(ds)
 
 
@@ -323,6 +325,13 @@ def summarise(ds: xr.Dataset) -> xr.Dataset:
         ds["ratio_to_ideal"] = ratio.assign_attrs(
             units="1", long_name=f"time-mean RMS over the analysis window divided by that of "
             f"'{ref}' (paper Table 2)")
+        from .metrics import tracking_metrics
+
+        # settling needs the run after the jump; regret is over the analysis window
+        track = tracking_metrics(rms, ref, t_jump=ds.attrs.get("wind_jump_time_s"),
+                                 window=(a, b))
+        ds["settling_time"] = track["settling_time"]
+        ds["regret"] = track["regret"]
     return ds
 
 
