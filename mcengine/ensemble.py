@@ -40,6 +40,9 @@ __all__ = ["plan_chunks", "fingerprint", "smoke_doc", "run_experiment", "output_
 #: What ``--smoke`` shrinks a run to (same code path, seconds instead of minutes).
 SMOKE = {"n": 12, "duration": 0.3, "realisations": 2}
 
+# runtime.threads, dtype and device stay in the fingerprint: torch's reductions and BLAS may
+# round differently with another thread count or device, and a resumed dataset must equal an
+# uninterrupted one bit for bit.
 _EXECUTION_ONLY = (("outputs", "dir"), ("outputs", "figures"), ("runtime", "progress"),
                    ("runtime", "distributed"))
 
