@@ -32,6 +32,7 @@ import tempfile
 
 import numpy as np
 import xarray as xr
+import yaml
 
 __all__ = ["assemble", "summarise", "analysis_window", "write_dataset", "open_dataset",
            "reference_predictor", "PAPER_TABLE2", "versions", "git_commit"]
@@ -327,9 +328,14 @@ def summarise(ds: xr.Dataset) -> xr.Dataset:
             f"'{ref}' (paper Table 2)")
         from .metrics import tracking_metrics
 
+        t_jump = ds.attrs.get("wind_jump_time_s")
+        if t_jump is None and ds.attrs.get("config"):
+            wind = (yaml.safe_load(ds.attrs["config"]) or {}).get("wind", {})
+            if wind.get("model") == "jump":  # datasets written before the attribute existed
+                t_jump = float(wind["t_jump"])
+                ds.attrs["wind_jump_time_s"] = t_jump
         # settling needs the run after the jump; regret is over the analysis window
-        track = tracking_metrics(rms, ref, t_jump=ds.attrs.get("wind_jump_time_s"),
-                                 window=(a, b))
+        track = tracking_metrics(rms, ref, t_jump=t_jump, window=(a, b))
         ds["settling_time"] = track["settling_time"]
         ds["regret"] = track["regret"]
     return ds

@@ -89,6 +89,9 @@ def cmd_report(args) -> int:
         raise InputError(f"report: cannot read '{path}' as a results dataset ({exc})") from None
     if "residual_rms" not in ds or "noise_rms" not in ds:
         raise InputError(f"report: '{path}' is not an mcengine results dataset")
-    paths = make_report(ds, os.path.dirname(os.path.abspath(path)))
+    from .results import summarise
+
+    # summaries are derived from residual_rms: recompute them with this version's code
+    paths = make_report(summarise(ds), os.path.dirname(os.path.abspath(path)))
     print(f"report: wrote {', '.join(paths)}")
     return 0
