@@ -56,17 +56,23 @@ def lomb_scargle(t, y, f) -> np.ndarray:
         CC = np.einsum("ij,ij->i", cos, cos)
         SS = t.size - CC
         CS = np.einsum("ij,ij->i", cos, sin)
-        # rotate by ωτ, tan 2ωτ = 2 CS / (CC − SS), instead of recomputing the sums
-        wt = 0.5 * np.arctan2(2 * CS, CC - SS)
-        c, s = np.cos(wt), np.sin(wt)
-        YC = c * C + s * S
-        YS = c * S - s * C
-        CCt = c * c * CC + 2 * c * s * CS + s * s * SS
-        SSt = s * s * CC - 2 * c * s * CS + c * c * SS
-        with np.errstate(divide="ignore", invalid="ignore"):
-            out[i:i + step] = 0.5 * (YC ** 2 / CCt + np.where(SSt > 1e-12 * t.size,
-                                                               YS ** 2 / SSt, 0.0))
+        out[i:i + step] = _ls_power(C, S, CC, SS, CS, t.size)
     return out
+
+
+def _ls_power(C, S, CC, SS, CS, N):
+    """Lomb–Scargle power from the sums Σy cos, Σy sin, Σcos², Σsin², Σcos·sin.
+
+    Rotates by ωτ, tan 2ωτ = 2 CS / (CC − SS), instead of recomputing the sums.
+    """
+    wt = 0.5 * np.arctan2(2 * CS, CC - SS)
+    c, s = np.cos(wt), np.sin(wt)
+    YC = c * C + s * S
+    YS = c * S - s * C
+    CCt = c * c * CC + 2 * c * s * CS + s * s * SS
+    SSt = s * s * CC - 2 * c * s * CS + c * c * SS
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return 0.5 * (YC ** 2 / CCt + np.where(SSt > 1e-12 * N, YS ** 2 / SSt, 0.0))
 
 
 def _lomb_scargle_grid(t, y, df, K, block=64):
@@ -97,15 +103,7 @@ def _lomb_scargle_grid(t, y, df, K, block=64):
     CC = 0.5 * (N + Z2.real)                          # Σ cos² = (N + Σ cos 2ωt)/2
     SS = N - CC
     CS = 0.5 * Z2.imag
-    wt = 0.5 * np.arctan2(2 * CS, CC - SS)
-    c, s = np.cos(wt), np.sin(wt)
-    YC = c * C + s * S
-    YS = c * S - s * C
-    CCt = c * c * CC + 2 * c * s * CS + s * s * SS
-    SSt = s * s * CC - 2 * c * s * CS + c * c * SS
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = 0.5 * (YC ** 2 / CCt + np.where(SSt > 1e-12 * N, YS ** 2 / SSt, 0.0))
-    return out
+    return _ls_power(C, S, CC, SS, CS, N)
 
 
 @dataclass(frozen=True)
