@@ -17,12 +17,7 @@ C0 = von_karman_variance(R0, L0)
 NOISE = C0 / 50
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_covariances_match_pairwise_definition():

@@ -12,12 +12,7 @@ f64 = torch.float64
 N, R, D = 8, 2, 2
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _ctx(n=N, block=32, aperture="square", **kw):

@@ -9,13 +9,7 @@ from mcengine.predictors import RLS
 f64 = torch.float64
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """These problems are tiny: thread hand-offs on shared cores cost 100× the arithmetic."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _stream(B, T, n, seed=0, corr=0.9, noise=0.1, dtype=f64):
