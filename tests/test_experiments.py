@@ -8,9 +8,9 @@ from mcengine.cli import main
 from mcengine.results import open_dataset
 
 ROOT = os.path.join(os.path.dirname(__file__), os.pardir, "experiments")
-# The runner's own experiments; experiments/beyond/ belongs to (and is tested by) its authors.
+# Every experiment, the beyond-the-paper ones included, is smoke-run in CI.
 FILES = sorted(glob.glob(os.path.join(ROOT, "*.yaml"))
-               + [f for sub in ("paper", "validation")
+               + [f for sub in ("paper", "validation", "beyond")
                   for f in glob.glob(os.path.join(ROOT, sub, "*.yaml"))])
 
 
