@@ -3,6 +3,11 @@
 # seed (ensemble.seed 101; table2 uses 1), so the chosen lambda is not tuned on the reported
 # turbulence. All candidates run on the same turbulence and noise (common random numbers);
 # pick, per kind, the lambda with the lowest ratio_to_ideal averaged over the six cases.
+# Run on a 32 x 32 sub-grid (--set system.n=32), mean ratio to the ideal:
+#   rls 0.995 1.348, 0.999 1.109, 0.9995 1.099 (chosen);
+#   pooled 0.8 1.136, 0.9 1.060, 0.95 1.026, 0.99 1.003 (chosen).
+# With noise dominating the lag error, longer memories win on these slowly varying nights; at
+# a sudden jump the shorter pooled memory (0.95, experiments/beyond/jump.yaml) settles faster.
 name: forgetting_sweep
 description: Forgetting-factor sweep for rls and pooled on held-out synthetic nights
 system:   {n: 74, pitch: 0.5, aperture: square, sampling: point, wavelength: 2.2e-6, loop_rate: 1000.0, delay: 2, noise_ratio: 0.02}

@@ -1,6 +1,8 @@
 # Beyond the paper: the Table 2 cases (same seed, so the same turbulence and noise as
-# experiments/paper/table2.yaml) with the pooled and scheduled predictors added. Their
-# forgetting factors come from experiments/beyond/forgetting_sweep.yaml (held-out nights).
+# experiments/paper/table2.yaml) with the pooled and scheduled predictors added. The
+# forgetting factors of forgetting_tuned (rls, 0.9995) and pooled (0.99) are the best of
+# experiments/beyond/forgetting_sweep.yaml on held-out nights (seed 101, 32 x 32 grid: mean
+# ratio to the ideal 1.099 and 1.003); `forgetting` keeps the paper's 0.999.
 # It contains every predictor of table2.yaml unchanged, so its dataset also gives Table 2;
 # classical_pooled is the s1t1 classical with one gain per realisation (the per-point
 # 50-frame gains scatter with the phase at training time; the paper does not say which).
@@ -15,7 +17,8 @@ predictors:
   - {name: classical_pooled, kind: classical, spatial: 1, temporal: 1, train: 0.05, pool: true}
   - {name: batch,      kind: reset_batch, spatial: 3, temporal: 5, train: 2.5, reset_every: 1.0}
   - {name: forgetting, kind: rls,         spatial: 3, temporal: 5, forgetting: 0.999}
-  - {name: pooled,     kind: pooled,      spatial: 3, temporal: 5, forgetting: 0.95}
+  - {name: forgetting_tuned, kind: rls,   spatial: 3, temporal: 5, forgetting: 0.9995}
+  - {name: pooled,     kind: pooled,      spatial: 3, temporal: 5, forgetting: 0.99}
   - {name: scheduled,  kind: scheduled,   spatial: 3, temporal: 5, forgetting: 0.95}
   - {name: ideal,      kind: ideal,       spatial: 3, temporal: 5}
 outputs:  {dir: outputs/table2_beyond, figures: true}
