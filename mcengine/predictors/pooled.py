@@ -27,6 +27,7 @@ import torch
 from .analytic import pattern_index
 from .base import Predictor, register
 from .ideal import SpeedTable
+from .regressors import own_index
 
 __all__ = ["PooledMoments", "PooledPredictor", "ScheduledPredictor"]
 
@@ -144,6 +145,7 @@ class _PooledBase(Predictor):
         if not 0.0 < forgetting <= 1.0:
             raise ValueError(f"{name}: forgetting must be in (0, 1], got {forgetting}")
         self.patterns, self.point_pattern = pattern_index(self.available)
+        self._own = own_index(self.s)
         self.moments = PooledMoments(self.R, self.point_pattern, self.patterns.shape[0],
                                      self.n_reg, forgetting, self.dtype, self.device)
 
@@ -190,12 +192,6 @@ class _PooledBase(Predictor):
             po = self.point_pattern.index_select(0, others)                  # (S_edge,)
             out[:, others] = torch.einsum("rekn,rken->rek", wp[:, others], A[:, :, po])
         return out.reshape(R * S, k)
-
-    @property
-    def _own(self):
-        from .regressors import own_index
-
-        return own_index(self.s)
 
 
 @register("pooled")
