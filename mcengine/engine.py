@@ -23,7 +23,6 @@ small fakes; the default one wires the real subsystems (``mcengine.turbulence``,
 from __future__ import annotations
 
 import math
-import os
 from typing import Callable, Sequence
 
 import numpy as np

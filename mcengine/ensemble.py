@@ -20,18 +20,16 @@ import glob
 import hashlib
 import json
 import logging
-import math
 import os
 import shutil
 import sys
 import tempfile
 import time
-from typing import Iterable
 
 import numpy as np
 import yaml
 
-from .config import ConfigError, ExperimentConfig, parse_config
+from .config import ExperimentConfig, parse_config
 from .errors import InputError
 
 __all__ = ["plan_chunks", "fingerprint", "smoke_doc", "run_experiment", "output_dir",

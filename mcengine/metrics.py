@@ -66,9 +66,8 @@ def settling_time(rms, ideal, time, t_jump, window=0.05, tolerance=0.05):
     dt = float(np.median(np.diff(time))) if time.size > 1 else 1.0
     w = int(round(window / dt))
     a, b = smooth(rms, w), smooth(ideal, w)
-    bad = ~(a <= (1.0 + tolerance) * b)  # NaN counts as not settled
-    bad &= (time >= t_jump)
     after = time >= t_jump
+    bad = ~(a <= (1.0 + tolerance) * b) & after  # NaN counts as not settled
     # last bad frame after the jump; settled from the next frame on
     idx = np.where(bad, np.arange(time.size), -1).max(axis=-1)
     if not after.any():

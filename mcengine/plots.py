@@ -412,7 +412,7 @@ def plot_turbulence(ds, folder: str) -> list:
 
     plt = _mpl()
     cfg = _config(ds)
-    sysd, atm, wind = cfg["system"], cfg["atmosphere"], cfg["wind"]
+    sysd, atm = cfg["system"], cfg["atmosphere"]
     rate = float(ds.attrs.get("loop_rate_hz", 1000.0))
     duration = min(ds.sizes["time"] / rate, 4.0)
     n, pitch = int(sysd["n"]), float(sysd["pitch"])

@@ -45,7 +45,6 @@ Implementation notes (why the code looks the way it does)
 """
 from __future__ import annotations
 
-import math
 
 import torch
 

@@ -307,7 +307,7 @@ class ARTFIMA:
         if _root_radius(self.phi) >= 1.0:
             raise ValueError(f"phi: expected a stationary AR polynomial, got {self.phi}")
         if self.lam == 0.0 and self.d >= 0.5:
-            raise ValueError(f"lam: expected > 0 when d >= 0.5 (non-stationary), got 0")
+            raise ValueError("lam: expected > 0 when d >= 0.5 (non-stationary), got 0")
 
     # ------------------------------------------------------------------ spectra
     def spectral_shape(self, k) -> np.ndarray:
