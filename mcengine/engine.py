@@ -234,6 +234,8 @@ def run_chunk(cfg, case_index: int, realisations: Sequence[int],
         ``coefficients:<predictor>`` (n_snapshot, n_point, r, n_reg) at the probe points (the
         centre point without probes), and ``coefficient_points`` (n_point, 2).
     """
+    from ._alloc import keep_freed_memory
+    keep_freed_memory()
     threads = torch.get_num_threads()
     torch.set_num_threads(int(cfg.runtime.threads))
     try:
@@ -266,6 +268,13 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
     noise = comp.noise(cfg, sigma, keys, dtype, device)
     preds = comp.predictors(cfg, grid, r0, sigma, R, dtype, device)
     P = len(preds)
+    # Predictors of the same sNtM order see the same frames, hence build the same regressors:
+    # build them once per block (for table2's three s3t5 kinds that was 30 % of the run).
+    # (Only for the package's Predictor classes; any object with step_block(M, wind_speed)
+    # runs as well.)
+    from .predictors import Predictor
+    order = [(p.s, p.Q) if isinstance(p, Predictor) else ("own", i) for i, p in enumerate(preds)]
+    groups = [[i for i, o in enumerate(order) if o == order[j]] for j in range(P)]
 
     rms = torch.full((P, R, T), math.nan, dtype=torch.float64)
     extras: dict = {}
@@ -297,8 +306,17 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
             pm = m.reshape(R, k, n * n).index_select(-1, pidx).reshape(R, k, *pok.shape)
             probe_phase[:, t0:t1] = pp.masked_fill(pnan.to(device), math.nan).cpu().double()
             probe_meas[:, t0:t1] = pm.masked_fill(pnan.to(device), math.nan).cpu().double()
+        shared = {}
         for j, pred in enumerate(preds):
-            y = pred.step_block(m, wind_speed=vk)
+            W = None
+            if len(groups[j]) > 1:
+                if groups[j][0] == j:
+                    shared[j] = pred.regressors(m)
+                W = shared[groups[j][0]]
+                if groups[j][-1] == j:
+                    del shared[groups[j][0]]       # free it as soon as the group is done
+            y = (pred.step_block(m, wind_speed=vk) if W is None
+                 else pred.step_block(m, wind_speed=vk, regressors=W))
             # Predictions for frames t0 .. t1-1+d: the ring's d, then this block's k.
             every = torch.cat([ring[j], y], dim=1)
             ring[j] = every[:, k:]

@@ -167,6 +167,29 @@ def test_step_block_equals_repeated_step(kind, params):
     assert ((c1 - p.coefficients).abs().max() / c1.abs().max()) < 1e-10
 
 
+def test_shared_regressors_give_the_same_predictions():
+    """The engine builds the regressors of one sNtM order once and hands them to every
+    predictor of that order; with retraining boundaries inside the blocks (chunks are cut
+    there) each predictor must still produce exactly what it produces on its own."""
+    T = 70
+    g = torch.Generator().manual_seed(3)
+    M = torch.randn(R, T, N, N, generator=g, dtype=f64).cumsum(1) * 0.2
+    ws = torch.linspace(2.0, 20.0, T, dtype=f64).expand(R, T).contiguous()
+    cfgs = [_cfg("rls", 3, 2, forgetting=0.99),
+            _cfg("reset_batch", 3, 2, train=0.03, reset_every=0.011, window=0.025),
+            _cfg("ideal", 3, 2, speed_step=0.5)]
+    alone = [build_predictor(c, _ctx(block=6)) for c in cfgs]
+    shared = [build_predictor(c, _ctx(block=6)) for c in cfgs]
+    for i in range(0, T, 17):
+        m, v = M[:, i:i + 17], ws[:, i:i + 17]
+        W = shared[0].regressors(m)
+        assert W.shape == (R, N * N, D + m.shape[1], 18)
+        for a, b in zip(alone, shared):
+            assert torch.equal(a.step_block(m, v), b.step_block(m, v, regressors=W))
+    with pytest.raises(ValueError, match="expected regressors"):
+        shared[0].step_block(M[:, :3], ws[:, :3], regressors=W)
+
+
 def test_aperture_mask_zeroes_outside_points():
     ctx = _ctx(n=10, aperture="circular")
     mask = torch.as_tensor(ctx.grid.mask)

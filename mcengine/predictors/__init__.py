@@ -14,8 +14,8 @@ from .base import PREDICTORS, Predictor, PredictorContext, build_predictor, regi
 from .regressors import FrameHistory, availability, own_index, regressor_block, regressor_index
 from .rls import RLS, RLSPredictor
 from .batch import BatchPredictor, ClassicalPredictor, ResetBatchPredictor
-from .analytic import (AnalyticPredictor, analytic_covariances, analytic_predictor,
-                       pattern_index, solve_psd)
+from .analytic import (AnalyticPredictor, PatternClasses, analytic_covariances,
+                       analytic_predictor, pattern_index, solve_psd)
 from .ideal import IdealPredictor, SpeedTable
 from .pooled import PooledMoments, PooledPredictor, ScheduledPredictor
 
@@ -40,6 +40,7 @@ __all__ = [
     "analytic_predictor",
     "solve_psd",
     "pattern_index",
+    "PatternClasses",
     "regressor_block",
     "regressor_index",
     "own_index",

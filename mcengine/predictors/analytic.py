@@ -29,7 +29,7 @@ import torch
 
 from ..turbulence.von_karman import von_karman_covariance, von_karman_variance
 
-__all__ = ["analytic_covariances", "analytic_predictor", "solve_psd"]
+__all__ = ["PatternClasses", "analytic_covariances", "analytic_predictor", "solve_psd"]
 
 
 def _offsets(s, Q):
@@ -173,7 +173,69 @@ def pattern_index(available):
     return patterns, index.to(available.device)
 
 
-from .base import Predictor, register  # noqa: E402  (the kind builds on the functions above)
+class PatternClasses:
+    """Points grouped by availability pattern, for kinds with one coefficient set per class.
+
+    Frozen flow is homogeneous, so a shift-invariant kind (``ideal``, ``pooled``,
+    ``scheduled``) has one coefficient vector per pattern class rather than per point. Most
+    points are interior (the *main* class); the edge classes are small. Applying per-class
+    coefficients therefore reads the regressors once for the main class and only the edge
+    points' again, instead of spreading the coefficients over every point first.
+
+    Parameters
+    ----------
+    point_pattern : Tensor (S,) long
+        Class of every point (as :func:`pattern_index` returns).
+    n_pat : int
+        Number of classes P.
+
+    Attributes
+    ----------
+    main : int
+        The largest class.
+    others : Tensor (S_edge,) long
+        The points not in ``main``, sorted by class (stable).
+    bounds : list of int
+        Class c's points are ``others[bounds[c]:bounds[c + 1]]``.
+    """
+
+    def __init__(self, point_pattern, n_pat):
+        self.point_pattern = point_pattern
+        self.P = int(n_pat)
+        pp = point_pattern.cpu()
+        counts = torch.bincount(pp, minlength=self.P)
+        self.main = int(torch.argmax(counts))
+        others = torch.nonzero(pp != self.main)[:, 0]
+        others = others[torch.argsort(pp[others], stable=True)]
+        self.others = others.to(point_pattern.device)
+        self._others_class = point_pattern.index_select(0, self.others)
+        sizes = torch.bincount(pp[others], minlength=self.P)
+        self.bounds = [0, *torch.cumsum(sizes, 0).tolist()]
+
+    def apply(self, w, A):
+        """Predictions a_{class(p)}(t)ᵀ w_p(t) of every point.
+
+        Parameters
+        ----------
+        w : Tensor (R, S, k, n_reg)
+            Regressors.
+        A : Tensor (R, k, P, n_reg)
+            Coefficients of every class at every frame.
+
+        Returns
+        -------
+        Tensor (R, S, k)
+        """
+        # vecdot (multiply, then sum) measured 1.35× faster than einsum's batched product here
+        out = torch.linalg.vecdot(w, A[:, :, self.main].unsqueeze(1))
+        if self.others.numel():
+            out[:, self.others] = torch.einsum("rekn,rken->rek", w[:, self.others],
+                                               A[:, :, self._others_class])
+        return out
+
+
+# (the kind builds on the functions above)
+from .base import Predictor, apply_coefficients, register  # noqa: E402
 
 
 @register("analytic")
@@ -245,4 +307,4 @@ class AnalyticPredictor(Predictor):
                                  "wind_speed on its first step")
             a, self.residual_variance = self.design(wind_speed[:, 0])
             self.a = a.reshape(self.R * self.S, self.n_reg)
-        return torch.linalg.vecdot(w_predict, self.a.unsqueeze(1))
+        return apply_coefficients(w_predict, self.a)

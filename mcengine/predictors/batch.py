@@ -16,7 +16,7 @@ import math
 import torch
 
 from .analytic import solve_psd
-from .base import Predictor, register
+from .base import Predictor, apply_coefficients, register
 
 __all__ = ["BatchPredictor", "ClassicalPredictor", "ResetBatchPredictor"]
 
@@ -36,6 +36,18 @@ class _Moments:
         """Add pairs: w Tensor (B, k, n), y Tensor (B, k)."""
         self.C.baddbmm_(w.mT, w)
         self.c.add_(torch.bmm(w.mT, y.unsqueeze(2)).squeeze(2))
+
+    def copy(self):
+        out = _Moments.__new__(_Moments)
+        out.C, out.c = self.C.clone(), self.c.clone()
+        return out
+
+    def sub_(self, other):
+        """Subtract another set in place (``other`` None = zero)."""
+        if other is not None:
+            self.C.sub_(other.C)
+            self.c.sub_(other.c)
+        return self
 
     def solve(self, rcond, active):
         """Tensor (B, n): the least-squares coefficients.
@@ -102,7 +114,7 @@ class BatchPredictor(Predictor):
             setattr(self._moments, name, pooled)
 
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
-        yhat = torch.linalg.vecdot(w_predict, self.a.unsqueeze(1))
+        yhat = apply_coefficients(w_predict, self.a)
         if learn and t0 < self.train_frames:
             if self._moments is None:
                 self._moments = _Moments(self.R * self.S, self.n_reg, self.dtype, self.device)
@@ -144,9 +156,16 @@ class ResetBatchPredictor(Predictor):
 
     First model at T_0 = round(train / dt) frames, trained on the pairs of frames
     [T_0 − W, T_0) and used from the prediction at frame T_0 − 1 on; then retrained at T_j = T_0 + j · round(reset_every / dt) on the pairs of
-    [T_j − W, T_j), W = round(window / dt) (``window`` defaults to ``train``). Windows that
-    overlap are accumulated side by side (at most ⌈W / reset⌉ + 1 moment sets live at once), so
-    no history of regressors is stored. Before T_0 the output is the zero-order hold.
+    [T_j − W, T_j), W = round(window / dt) (``window`` defaults to ``train``). Before T_0 the
+    output is the zero-order hold.
+
+    No history of regressors is stored, and overlapping windows do not each accumulate every
+    pair: one running sum since a base frame gets each chunk's pairs once, a copy of it is kept
+    at every pending window's start, and a window's moments are the running sum minus its
+    start's copy. After each training the base moves to the oldest pending start (the copies
+    are re-based by subtraction), so the sums never span more than W + reset and the difference
+    loses no more precision than summing the window directly. At most ⌈W / reset⌉ + 1 moment
+    sets are live; the pair products cost one accumulation per chunk instead of one per window.
 
     Parameters
     ----------
@@ -175,7 +194,8 @@ class ResetBatchPredictor(Predictor):
 
     def _reset_state(self):
         self.a = self.zoh_coefficients()
-        self._acc = {}
+        self._run = None          # _Moments of the pairs since the base frame
+        self._starts = {}         # window j -> _Moments of the run at its start (None: zero)
         self.trainings = 0
 
     def _coefficients(self):
@@ -197,20 +217,43 @@ class ResetBatchPredictor(Predictor):
         return out
 
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
-        yhat = torch.linalg.vecdot(w_predict, self.a.unsqueeze(1))
+        yhat = apply_coefficients(w_predict, self.a)
         if not learn:
             return yhat
         k = y.shape[1]
-        # Windows j with T_j − W ≤ t0 < T_j; the chunk never crosses a window edge.
+        # Windows j with T_j − W ≤ t0 < T_j; the chunk never crosses a window edge. A window
+        # that starts before the first usable pair starts from zero.
         j_lo = max(0, math.floor((t0 - self.T0) / self.Tr) + 1)
         j_hi = math.floor((t0 + self.Tw - self.T0) / self.Tr)
         for j in range(j_lo, j_hi + 1):
-            if j not in self._acc:
-                self._acc[j] = _Moments(self.R * self.S, self.n_reg, self.dtype, self.device)
-            self._acc[j].add(w_update, y)
-        for j in sorted(self._acc):
+            if j not in self._starts:
+                self._starts[j] = None if self._run is None else self._run.copy()
+        if not self._starts:
+            return yhat
+        if self._run is None:
+            self._run = _Moments(self.R * self.S, self.n_reg, self.dtype, self.device)
+        self._run.add(w_update, y)
+        for j in sorted(self._starts):
             if self.retrain_time(j) == t0 + k:
-                self.a = self._acc.pop(j).solve(self.rcond, self._active)
+                start = self._starts.pop(j)
+                window = self._run if start is None else self._run.copy().sub_(start)
+                self.a = window.solve(self.rcond, self._active)
                 self.trainings += 1
                 yhat[:, -1] = torch.linalg.vecdot(w_predict[:, -1], self.a)
+                self._rebase()
         return yhat
+
+    def _rebase(self):
+        """Move the base to the oldest pending window start (or drop the run if none)."""
+        if not self._starts:
+            self._run = None
+            return
+        oldest = min(self._starts)
+        base = self._starts[oldest]
+        if base is None:
+            return
+        self._run.sub_(base)
+        for j in self._starts:
+            if j != oldest:
+                self._starts[j] = None if self._starts[j] is None else self._starts[j].sub_(base)
+        self._starts[oldest] = None

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import torch
 
-from .analytic import analytic_predictor, pattern_index
+from .analytic import PatternClasses, analytic_predictor, pattern_index
 from .base import Predictor, register
 
 __all__ = ["IdealPredictor", "SpeedTable"]
@@ -94,6 +94,7 @@ class IdealPredictor(Predictor):
     def __init__(self, name, spatial, temporal, context, speed_step=0.05, max_speed=25.0):
         super().__init__(name, spatial, temporal, context)
         self.patterns, self.point_pattern = pattern_index(self.available)
+        self.classes = PatternClasses(self.point_pattern, self.patterns.shape[0])
         c = context
         self.table = SpeedTable(self.s, self.Q, c.grid.pitch, c.r0, c.L0, c.dt, self.d,
                                 c.wind_direction, c.noise_variance, self.patterns,
@@ -131,7 +132,8 @@ class IdealPredictor(Predictor):
         if wind_speed is None:
             raise ValueError(f"{self.name}: the ideal (oracle) predictor needs the true wind_speed")
         k = wind_speed.shape[1]
-        A = self.coefficients_at(wind_speed)                         # (R, k, S, n_reg)
-        A = A.transpose(1, 2).reshape(self.R * self.S, k, self.n_reg)
+        v = wind_speed.to(device=self.device, dtype=self.dtype)
+        A = self.table.lookup(v, self._a_table)                      # (R, k, P, n_reg)
         self._last_speed = wind_speed[:, -1]
-        return torch.linalg.vecdot(w_predict, A)
+        wp = w_predict.reshape(self.R, self.S, k, self.n_reg)
+        return self.classes.apply(wp, A).reshape(self.R * self.S, k)

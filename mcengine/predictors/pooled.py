@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import torch
 
-from .analytic import pattern_index
+from .analytic import PatternClasses, pattern_index
 from .base import Predictor, register
 from .ideal import SpeedTable
 from .regressors import own_index
@@ -62,15 +62,10 @@ class PooledMoments:
         self.R, self.P, self.n = int(R), int(n_pat), int(n_reg)
         self.lam = float(forgetting)
         self.dtype, self.device = dtype, device
-        pp = point_pattern.cpu()
-        counts = torch.bincount(pp, minlength=self.P)
+        self.classes = PatternClasses(point_pattern.to(device), self.P)
         #: the largest class (the interior): its sums are all points' minus the others'
-        self.main = int(torch.argmax(counts))
-        others = torch.nonzero(pp != self.main)[:, 0]
-        others = others[torch.argsort(pp[others], stable=True)]
-        self.others = others.to(device)
-        sizes = torch.bincount(pp[others], minlength=self.P)
-        self.bounds = [0, *torch.cumsum(sizes, 0).tolist()]   # class c: others[b[c]:b[c+1]]
+        self.main = self.classes.main
+        self.others, self.bounds = self.classes.others, self.classes.bounds
         self.reset()
 
     def reset(self):
@@ -185,13 +180,7 @@ class _PooledBase(Predictor):
         zoh = torch.zeros((R, self.moments.P, n), dtype=self.dtype, device=self.device)
         zoh[..., self._own] = 1.0
         A = torch.stack([zoh if a is None else a for a in coefs], 1)       # (R, k, P, n)
-        main, others = self.moments.main, self.moments.others
-        # the interior coefficients for every point in one pass, then the edge classes
-        out = torch.einsum("rskn,rkn->rsk", wp, A[:, :, main])
-        if others.numel():
-            po = self.point_pattern.index_select(0, others)                  # (S_edge,)
-            out[:, others] = torch.einsum("rekn,rken->rek", wp[:, others], A[:, :, po])
-        return out.reshape(R * S, k)
+        return self.moments.classes.apply(wp, A).reshape(R * S, k)
 
 
 @register("pooled")
@@ -288,9 +277,9 @@ class ScheduledPredictor(_PooledBase):
         nan = torch.full((self.R,), float("nan"), dtype=self.dtype, device=self.device)
         self._speeds.append(nan if self.speed is None else self.speed)
 
-    def step_block(self, M, wind_speed=None):
+    def step_block(self, M, wind_speed=None, regressors=None):
         self._speeds = []
-        return super().step_block(M, wind_speed)
+        return super().step_block(M, wind_speed, regressors)
 
     def extra_outputs(self):
         """``estimated_speed``: Tensor (R, k), m/s, the estimate in force at each frame of the

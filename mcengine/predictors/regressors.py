@@ -19,8 +19,8 @@ structurally available for each point, so that edge filters can be matched with 
 predictor for their truncated neighbourhood.
 
 The history is a sliding buffer of the last ``Q − 1 + d`` masked frames for all realisations
-and points, and regressors for a block of k frames are produced in one strided copy (no loop
-over points or realisations; the only Python loop is over the Q temporal taps).
+and points, and regressors for a block of k frames are produced by Q·s² whole-frame shifted
+copies and one transpose (no loop over points or realisations).
 """
 from __future__ import annotations
 
@@ -82,12 +82,18 @@ def regressor_block(frames: torch.Tensor, s: int, Q: int) -> torch.Tensor:
     K = T - Q + 1
     h = s // 2
     padded = torch.nn.functional.pad(frames, (h, h, h, h)) if h else frames
-    out = torch.empty((R, n, n, K, Q, s, s), dtype=frames.dtype, device=frames.device)
+    # Tap-major first: every tap is a shifted copy of whole frames (long contiguous rows), then
+    # one transpose to point-major. Writing point-major directly from unfolded views copies
+    # runs of s elements and measured 1.3× slower for s3t5 on 74² points.
+    taps = torch.empty((R, K, Q, s, s, n, n), dtype=frames.dtype, device=frames.device)
     for q in range(Q):
         # Frames j + Q − 1 − q for j = 0 … K − 1: the q-th lag of each output time.
-        view = padded[:, Q - 1 - q:Q - 1 - q + K].unfold(2, s, 1).unfold(3, s, 1)  # (R,K,n,n,s,s)
-        out[:, :, :, :, q] = view.permute(0, 2, 3, 1, 4, 5)
-    return out.reshape(R, n * n, K, Q * s * s)
+        lag = padded[:, Q - 1 - q:Q - 1 - q + K]
+        for a in range(s):
+            for b in range(s):
+                taps[:, :, q, a, b] = lag[:, :, a:a + n, b:b + n]
+    taps = taps.reshape(R, K * Q * s * s, n * n)
+    return taps.transpose(1, 2).contiguous().reshape(R, n * n, K, Q * s * s)
 
 
 def availability(mask, s: int, Q: int) -> torch.Tensor:
@@ -140,19 +146,21 @@ class FrameHistory:
         """Forget all frames (zeros)."""
         self._buf.zero_()
 
-    def extend(self, block: torch.Tensor) -> torch.Tensor:
+    def extend(self, block: torch.Tensor, advance: bool = True) -> torch.Tensor:
         """Append a block of frames and return history + block.
 
         Parameters
         ----------
         block : Tensor (R, k, n, n)
+        advance : bool
+            Keep the newest ``length`` frames as the new history (False: look ahead only).
 
         Returns
         -------
         Tensor (R, length + k, n, n)
-            Time-ordered, masked; the buffer then keeps the newest ``length`` of them.
+            Time-ordered, masked.
         """
         frames = torch.cat([self._buf, block * self.mask], dim=1)
-        if self.length:
+        if self.length and advance:
             self._buf = frames[:, frames.shape[1] - self.length:].clone()
         return frames

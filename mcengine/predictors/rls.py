@@ -249,7 +249,8 @@ class RLS:
         return pred.to(self.dtype)
 
 
-from .base import Predictor, register  # noqa: E402  (the kind builds on the class above)
+# (the kind builds on the class above)
+from .base import Predictor, apply_coefficients, register  # noqa: E402
 
 
 @register("rls")
@@ -287,5 +288,5 @@ class RLSPredictor(Predictor):
 
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
         if not learn:
-            return torch.linalg.vecdot(w_predict, self.rls.coefficients.unsqueeze(1))
+            return apply_coefficients(w_predict, self.rls.coefficients)
         return self.rls.run_block(w_update, y, w_predict)

@@ -1,0 +1,46 @@
+"""Keep freed large blocks in the process heap instead of returning them to the kernel.
+
+glibc serves every allocation above its mmap threshold (at most 32 MB by default) with a fresh
+``mmap`` and gives it back with ``munmap`` on free. The frame loop allocates tensors of
+10–500 MB every block (regressors, P products), so each block page-faults and zero-fills all of
+them again: on the 2-core reference machine that was a third of the paper-scale Table 2 run
+(sys time 20 s of 60 s; benchmarks/bench_table2.py, 134 → 100 ms per frame with this on).
+Raising the mmap and trim thresholds makes freed blocks reusable; the price is that the peak
+resident memory stays reserved until the process exits.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import sys
+
+__all__ = ["keep_freed_memory"]
+
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_LIMIT = 2 ** 31 - 1            # mallopt takes an int
+_done = False
+
+
+def keep_freed_memory() -> bool:
+    """Raise glibc's mmap and trim thresholds for this process (idempotent).
+
+    Returns
+    -------
+    bool
+        True when the allocator accepted the settings; False where there is no glibc
+        (macOS, Windows, musl), in which case nothing changes.
+    """
+    global _done
+    if _done:
+        return True
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    ok = bool(mallopt(_M_MMAP_THRESHOLD, _LIMIT)) and bool(mallopt(_M_TRIM_THRESHOLD, _LIMIT))
+    _done = ok
+    return ok
