@@ -31,17 +31,20 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--full", action="store_true", help="run the whole experiment")
     ap.add_argument("--out", default="outputs/table2-bench")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override, as for mcengine run (e.g. runtime.dtype=float32)")
     args = ap.parse_args(argv)
     if args.full:
         from mcengine.cli import main as cli
         t0 = time.perf_counter()
-        rc = cli(["run", TABLE2, "--out", args.out, "--set", f"runtime.threads={args.threads}"])
+        sets = [x for kv in [f"runtime.threads={args.threads}", *args.set] for x in ("--set", kv)]
+        rc = cli(["run", TABLE2, "--out", args.out, *sets])
         print(f"table2 (paper scale): {time.perf_counter() - t0:.0f} s wall, "
               f"threads={args.threads}, rc={rc}")
         return rc
-    cfg = load_config(TABLE2, [f"runtime.threads={args.threads}"])
+    cfg = load_config(TABLE2, [f"runtime.threads={args.threads}", *args.set])
     full_T = n_frames(cfg.cases()[0].config)
-    short = load_config(TABLE2, [f"runtime.threads={args.threads}",
+    short = load_config(TABLE2, [f"runtime.threads={args.threads}", *args.set,
                                  f"wind.section={args.seconds}"])
     case = short.cases()[0]
     R = int(short.ensemble.realisations)

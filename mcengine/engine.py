@@ -273,7 +273,8 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
     # (Only for the package's Predictor classes; any object with step_block(M, wind_speed)
     # runs as well.)
     from .predictors import Predictor
-    order = [(p.s, p.Q) if isinstance(p, Predictor) else ("own", i) for i, p in enumerate(preds)]
+    order = [(p.s, p.Q) if isinstance(p, Predictor) and p.shares_regressors else ("own", i)
+             for i, p in enumerate(preds)]
     groups = [[i for i, o in enumerate(order) if o == order[j]] for j in range(P)]
 
     rms = torch.full((P, R, T), math.nan, dtype=torch.float64)

@@ -22,7 +22,8 @@ def test_pooled_moments_equal_brute_force_sums():
     w = torch.randn((2, 49, 3, p.n_reg), generator=rng, dtype=torch.float64)
     w = w * p.available[None, :, None, :]
     y = torch.randn((2, 49, 3), generator=rng, dtype=torch.float64)
-    G, g, e = p.moments.frame_sums(w.transpose(1, 2).contiguous(), y.transpose(1, 2).contiguous())
+    G, g, e = p.moments.frame_sums(w.permute(0, 2, 3, 1).contiguous(),
+                                   y.transpose(1, 2).contiguous())
     for cls in range(p.patterns.shape[0]):
         sel = (p.point_pattern == cls)
         wc, yc = w[:, sel], y[:, sel]
@@ -112,3 +113,19 @@ def test_block_equals_frame_by_frame():
         ya = a.step_block(m)
         yb = torch.stack([b.step(m[:, t]) for t in range(T)], 1)
         torch.testing.assert_close(ya, yb, rtol=1e-9, atol=1e-9)
+
+
+def test_frame_sums_from_the_shift_equal_the_full_sums():
+    """Consecutive frames: the all-point sums at lags q, q' >= 1 are last frame's at q - 1,
+    q' - 1, so only s² rows are new per frame (``lead``); the result must not change."""
+    from mcengine.predictors import tap_block
+    n, R, T = 9, 2, 40
+    _, m, _ = stream(n, R, T, 7.0)
+    p = PooledPredictor("p", 3, 3, ctx(n=n, R=R), forgetting=0.9)
+    X = tap_block(m, 3, 3)                                # (R, T - 2, 27, S)
+    y = m.reshape(R, T, -1)[:, 2:]
+    full = p.moments.frame_sums(X, y)
+    parts = [p.moments.frame_sums(X[:, i:i + 7], y[:, i:i + 7], lead=9)
+             for i in range(0, X.shape[1], 7)]
+    for a, b in zip(full, (torch.cat(z, 1) for z in zip(*parts))):
+        torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-10)

@@ -139,3 +139,31 @@ def test_analytic_kind_and_residual_variance():
     q.step(torch.zeros(2, 6, 6, dtype=torch.float64), torch.tensor([10.0, 4.0]))
     assert torch.allclose(q.coefficients[0], p.coefficients[0], rtol=1e-12)
     assert not torch.allclose(q.coefficients[1], p.coefficients[1])
+
+
+def test_solve_psd_is_the_eigen_pseudo_inverse_solution():
+    """The Cholesky fast path must give the pseudo-inverse solution: on well-conditioned
+    matrices, singular ones (a structurally empty tap, rank one) and ones with eigenvalues
+    across the cut, compared with an explicit eigen-decomposition."""
+    from mcengine.predictors import solve_psd
+    g = torch.Generator().manual_seed(0)
+    n = 12
+    X = torch.randn(40, 60, n, generator=g, dtype=torch.float64)
+    C = X.mT @ X
+    C[:5, :, 3] = 0.0
+    C[:5, 3, :] = 0.0
+    v = torch.arange(1.0, n + 1, dtype=torch.float64)
+    C[5:8] = torch.outer(v, v)
+    spread = torch.diag(torch.logspace(0, -14, n, dtype=torch.float64))
+    C[8:12] = X[8:12, :n] @ spread @ X[8:12, :n].mT
+    c = torch.randn(40, n, generator=g, dtype=torch.float64)
+    for rcond in (1e-10, 1e-4):
+        evals, evecs = torch.linalg.eigh(C)
+        keep = evals > rcond * evals[:, -1:]
+        inv = torch.where(keep, 1.0 / torch.where(keep, evals, torch.ones_like(evals)),
+                          torch.zeros_like(evals))
+        ref = (evecs @ (inv * (evecs.mT @ c.unsqueeze(-1)).squeeze(-1)).unsqueeze(-1)).squeeze(-1)
+        got = solve_psd(C, c, rcond)
+        err = (got - ref).norm(dim=-1) / ref.norm(dim=-1)
+        assert float(err.max()) < 1e-8, (rcond, err)
+    assert solve_psd(C.float(), c.float(), 1e-10).dtype == torch.float32

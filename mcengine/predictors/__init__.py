@@ -11,7 +11,8 @@ The low-level batched filter is :class:`RLS`; regressor layout in
 :func:`analytic_covariances` / :func:`analytic_predictor`.
 """
 from .base import PREDICTORS, Predictor, PredictorContext, build_predictor, register
-from .regressors import FrameHistory, availability, own_index, regressor_block, regressor_index
+from .regressors import (FrameHistory, availability, own_index, regressor_block, regressor_index,
+                         tap_block)
 from .rls import RLS, RLSPredictor
 from .batch import BatchPredictor, ClassicalPredictor, ResetBatchPredictor
 from .analytic import (AnalyticPredictor, PatternClasses, analytic_covariances,
@@ -42,6 +43,7 @@ __all__ = [
     "pattern_index",
     "PatternClasses",
     "regressor_block",
+    "tap_block",
     "regressor_index",
     "own_index",
     "availability",

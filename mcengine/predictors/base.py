@@ -142,6 +142,9 @@ class Predictor:
     """
 
     kind = None
+    #: whether the kind consumes the point-major block of :meth:`regressors` (the engine only
+    #: shares it between kinds that do)
+    shares_regressors = True
 
     def __init__(self, name, spatial, temporal, context: PredictorContext):
         if spatial < 1 or spatial % 2 != 1:

@@ -27,7 +27,7 @@ import torch
 from .analytic import PatternClasses, pattern_index
 from .base import Predictor, register
 from .ideal import SpeedTable
-from .regressors import own_index
+from .regressors import own_index, tap_block
 
 __all__ = ["PooledMoments", "PooledPredictor", "ScheduledPredictor"]
 
@@ -74,40 +74,65 @@ class PooledMoments:
         self.rwy = torch.zeros((self.R, self.P, self.n), **z)
         self.ryy = torch.zeros((self.R, self.P), **z)
         self.weight = 0.0
+        self._last_total = None   # the previous frame's all-point sum (for ``lead``)
 
-    def frame_sums(self, w, y):
+    def frame_sums(self, x, y, lead=None):
         """Per-frame sums over each pattern's points.
 
-        One batched GEMM over all points gives the sums of every class together; the few
-        edge classes are summed from their own (small) slices and subtracted to leave the
-        interior.
+        The few edge classes are summed from their own (small) slices; the sums over all
+        points come from one GEMM, and the interior's are those minus the edges'.
 
         Parameters
         ----------
-        w : Tensor (R, k, S, n_reg)
-            Frame-major regressors (contiguous, so the GEMM needs no copy).
+        x : Tensor (R, k, n_reg, S)
+            Tap-major regressors (:func:`~mcengine.predictors.regressors.tap_block`): the
+            sums over points are GEMMs over the contiguous last axis.
         y : Tensor (R, k, S)
+        lead : int, optional
+            s² when the frames continue those of the previous call (a predictor's
+            consecutive chunks): then only the first ``lead`` rows of each frame's all-point
+            sum are new, since entries at lags q, q' ≥ 1 are the previous frame's at q − 1,
+            q' − 1 (the same points, the same frames). That cuts the GEMM by Q. None: compute
+            every entry.
 
         Returns
         -------
         G : Tensor (R, k, P, n_reg, n_reg), g : Tensor (R, k, P, n_reg), e : Tensor (R, k, P)
         """
         R, k = y.shape[:2]
-        wt = w.transpose(-1, -2)                                     # (R, k, n, S) view
-        G = torch.zeros((R, k, self.P, self.n, self.n), dtype=w.dtype, device=w.device)
-        g = torch.zeros((R, k, self.P, self.n), dtype=w.dtype, device=w.device)
-        e = torch.zeros((R, k, self.P), dtype=w.dtype, device=w.device)
+        n = self.n
+        G = torch.zeros((R, k, self.P, n, n), dtype=x.dtype, device=x.device)
+        g = torch.zeros((R, k, self.P, n), dtype=x.dtype, device=x.device)
+        e = torch.zeros((R, k, self.P), dtype=x.dtype, device=x.device)
         if self.others.numel():
-            wo = w.index_select(2, self.others)                     # (R, k, S_edge, n)
+            xo = x.index_select(3, self.others)                     # (R, k, n, S_edge)
             yo = y.index_select(2, self.others)
             for c, (lo, hi) in enumerate(zip(self.bounds[:-1], self.bounds[1:])):
                 if hi > lo:
-                    wc, yc = wo[:, :, lo:hi], yo[:, :, lo:hi]
-                    G[:, :, c] = wc.transpose(-1, -2) @ wc
-                    g[:, :, c] = (yc.unsqueeze(-2) @ wc).squeeze(-2)
+                    xc, yc = xo[..., lo:hi], yo[..., lo:hi]
+                    G[:, :, c] = xc @ xc.mT
+                    g[:, :, c] = (xc @ yc.unsqueeze(-1)).squeeze(-1)
                     e[:, :, c] = (yc * yc).sum(-1)
-        G[:, :, self.main] = wt @ w - G.sum(2)
-        g[:, :, self.main] = (y.unsqueeze(-2) @ w).squeeze(-2) - g.sum(2)
+        if lead is None or lead >= n:
+            total = x @ x.mT
+            g_total = (x @ y.unsqueeze(-1)).squeeze(-1)
+        else:
+            # the new rows and the y-products in one pass over x
+            new = torch.cat([x[:, :, :lead], y.unsqueeze(2)], 2) @ x.mT    # (R, k, lead + 1, n)
+            g_total = new[:, :, lead]
+            total = torch.empty((R, k, n, n), dtype=x.dtype, device=x.device)
+            prev = self._last_total
+            for j in range(k):
+                if prev is None:
+                    total[:, j] = x[:, j] @ x[:, j].mT
+                else:
+                    total[:, j, lead:, lead:] = prev[:, :n - lead, :n - lead]
+                    total[:, j, :lead] = new[:, j, :lead]
+                    total[:, j, lead:, :lead] = new[:, j, :lead, lead:].mT
+                prev = total[:, j]
+            self._last_total = prev.clone()
+        G[:, :, self.main] = total - G.sum(2)
+        g[:, :, self.main] = g_total - g.sum(2)
         e[:, :, self.main] = (y * y).sum(-1) - e.sum(2)
         return G, g, e
 
@@ -135,6 +160,8 @@ def _solve(Rww, rwy, rcond):
 class _PooledBase(Predictor):
     """Shared machinery: pattern classes, pooled moments, per-frame update-then-predict."""
 
+    shares_regressors = False
+
     def __init__(self, name, spatial, temporal, context, forgetting):
         super().__init__(name, spatial, temporal, context)
         if not 0.0 < forgetting <= 1.0:
@@ -160,27 +187,32 @@ class _PooledBase(Predictor):
     def _record(self):
         """Per-frame bookkeeping after the update (nothing by default)."""
 
-    def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
-        k = y.shape[1]
-        R, S, n = self.R, self.S, self.n_reg
+    def _chunk(self, M, wind_speed, W=None):
+        # Tap-major regressors of its own (W, the point-major block other kinds share, would
+        # need transposing back): sums over points and predictions are then plain GEMMs.
+        R, S, n, k, d = self.R, self.S, self.n_reg, M.shape[1], self.d
+        X = tap_block(self._history.extend(M), self.s, self.Q)          # (R, d + k, n, S)
+        learn = self.t >= self.first_update
         if learn:
-            wu = w_update.reshape(R, S, k, n).transpose(1, 2).contiguous()   # (R, k, S, n)
-            G, g, e = self.moments.frame_sums(wu, y.reshape(R, S, k).transpose(1, 2)
-                                              .contiguous())
+            y = (M * self.mask).reshape(R, k, S)
+            G, g, e = self.moments.frame_sums(X[:, :k], y, lead=self.s * self.s)
         coefs = []                        # (R, P, n) in force at each frame, None = ZOH
         for j in range(k):  # frames of one block: each prediction after that frame's update
             if learn:
                 self.moments.add(G[:, j], g[:, j], e[:, j])
-                self._refresh(t0 + j)
+                self._refresh(self.t + j)
             self._record()
             coefs.append(self._a)
-        wp = w_predict.reshape(R, S, k, n)
+        self.t += k
+        xp = X[:, d:]                                                    # (R, k, n, S)
         if all(a is None for a in coefs):
-            return wp[..., self._own].reshape(R * S, k)
-        zoh = torch.zeros((R, self.moments.P, n), dtype=self.dtype, device=self.device)
-        zoh[..., self._own] = 1.0
-        A = torch.stack([zoh if a is None else a for a in coefs], 1)       # (R, k, P, n)
-        return self.moments.classes.apply(wp, A).reshape(R * S, k)
+            out = xp[:, :, self._own]
+        else:
+            zoh = torch.zeros((R, self.moments.P, n), dtype=self.dtype, device=self.device)
+            zoh[..., self._own] = 1.0
+            A = torch.stack([zoh if a is None else a for a in coefs], 1)   # (R, k, P, n)
+            out = self.moments.classes.apply_taps(xp, A)
+        return out.reshape(R, k, self.n, self.n) * self.mask
 
 
 @register("pooled")

@@ -27,7 +27,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["regressor_index", "own_index", "regressor_block", "availability", "FrameHistory"]
+__all__ = ["regressor_index", "own_index", "regressor_block", "tap_block", "availability",
+           "FrameHistory"]
 
 
 def regressor_index(q: int, a: int, b: int, s: int) -> int:
@@ -51,6 +52,42 @@ def own_index(s: int) -> int:
     return regressor_index(0, s // 2, s // 2, s)
 
 
+def tap_block(frames: torch.Tensor, s: int, Q: int) -> torch.Tensor:
+    """Tap-major regressors: for every output frame and tap, the shifted frame over all points.
+
+    Parameters
+    ----------
+    frames : Tensor (R, T, n, n)
+        As for :func:`regressor_block`.
+    s, Q : int
+
+    Returns
+    -------
+    Tensor (R, K, Q·s², S)
+        ``[r, j, i, p]`` is entry i of point p's regressor at frame j (the transpose of
+        :func:`regressor_block`'s last two axes). Sums over points are then GEMMs with a long
+        contiguous inner dimension, which is what shift-invariant (pooled) kinds need.
+    """
+    if s % 2 != 1 or s < 1:
+        raise ValueError(f"spatial order must be odd and >= 1, got {s}")
+    R, T, n, n2 = frames.shape
+    if n != n2:
+        raise ValueError(f"frames must be square, got {tuple(frames.shape)}")
+    if T < Q:
+        raise ValueError(f"need at least Q = {Q} frames, got {T}")
+    K = T - Q + 1
+    h = s // 2
+    padded = torch.nn.functional.pad(frames, (h, h, h, h)) if h else frames
+    taps = torch.empty((R, K, Q, s, s, n, n), dtype=frames.dtype, device=frames.device)
+    for q in range(Q):
+        # Frames j + Q − 1 − q for j = 0 … K − 1: the q-th lag of each output time.
+        lag = padded[:, Q - 1 - q:Q - 1 - q + K]
+        for a in range(s):
+            for b in range(s):
+                taps[:, :, q, a, b] = lag[:, :, a:a + n, b:b + n]
+    return taps.reshape(R, K, Q * s * s, n * n)
+
+
 def regressor_block(frames: torch.Tensor, s: int, Q: int) -> torch.Tensor:
     """Regressors of all points for every frame of a time-ordered stack that has Q − 1 frames of history.
 
@@ -72,28 +109,12 @@ def regressor_block(frames: torch.Tensor, s: int, Q: int) -> torch.Tensor:
         The (R, S, K, ·) layout puts each filter's frames next to each other, as the block
         solvers want them.
     """
-    if s % 2 != 1 or s < 1:
-        raise ValueError(f"spatial order must be odd and >= 1, got {s}")
-    R, T, n, n2 = frames.shape
-    if n != n2:
-        raise ValueError(f"frames must be square, got {tuple(frames.shape)}")
-    if T < Q:
-        raise ValueError(f"need at least Q = {Q} frames, got {T}")
-    K = T - Q + 1
-    h = s // 2
-    padded = torch.nn.functional.pad(frames, (h, h, h, h)) if h else frames
-    # Tap-major first: every tap is a shifted copy of whole frames (long contiguous rows), then
-    # one transpose to point-major. Writing point-major directly from unfolded views copies
-    # runs of s elements and measured 1.3× slower for s3t5 on 74² points.
-    taps = torch.empty((R, K, Q, s, s, n, n), dtype=frames.dtype, device=frames.device)
-    for q in range(Q):
-        # Frames j + Q − 1 − q for j = 0 … K − 1: the q-th lag of each output time.
-        lag = padded[:, Q - 1 - q:Q - 1 - q + K]
-        for a in range(s):
-            for b in range(s):
-                taps[:, :, q, a, b] = lag[:, :, a:a + n, b:b + n]
-    taps = taps.reshape(R, K * Q * s * s, n * n)
-    return taps.transpose(1, 2).contiguous().reshape(R, n * n, K, Q * s * s)
+    taps = tap_block(frames, s, Q)                                  # (R, K, n_reg, S)
+    R, K, n_reg, S = taps.shape
+    # Tap-major first (whole-frame shifted copies, long contiguous rows), then one transpose to
+    # point-major: writing point-major directly from unfolded views copies runs of s elements
+    # and measured 1.3× slower for s3t5 on 74² points.
+    return taps.reshape(R, K * n_reg, S).transpose(1, 2).contiguous().reshape(R, S, K, n_reg)
 
 
 def availability(mask, s: int, Q: int) -> torch.Tensor:

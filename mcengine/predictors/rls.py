@@ -233,9 +233,13 @@ class RLS:
             # huge δ) can round it indefinite. The frame-by-frame path is the same algebra.
             return self.run_frames(w_update, y, w_predict)
         r = y - torch.bmm(w_update, self.a.unsqueeze(2)).squeeze(2)
-        # Vᵀ = L⁻¹ (P0 Wᵀ)ᵀ and z = L⁻¹ r; then a_j = a0 + V[:, :j] z[:j] exactly.
-        Vt = torch.linalg.solve_triangular(L, Ut, upper=False)       # (B, k, n)
-        z = torch.linalg.solve_triangular(L, r.unsqueeze(2), upper=False)   # (B, k, 1)
+        # Vᵀ = L⁻¹ (P0 Wᵀ)ᵀ and z = L⁻¹ r; then a_j = a0 + V[:, :j] z[:j] exactly. One
+        # triangular inverse (k right-hand sides) and two products measured faster than two
+        # triangular solves (n + 1 right-hand sides): the solver's per-matrix overhead dominates.
+        eye = torch.eye(k, dtype=L.dtype, device=self.device).expand(B, k, k)
+        Linv = torch.linalg.solve_triangular(L, eye, upper=False)    # (B, k, k)
+        Vt = torch.bmm(Linv, Ut)                                      # (B, k, n)
+        z = torch.bmm(Linv, r.unsqueeze(2))                           # (B, k, 1)
         # Prediction j uses a_j = a0 + Σ_{c ≤ j} V_c z_c, i.e. only updates 1 … j: the lower
         # triangle of Wp V. (A running sum over (B, k, n) is fewer flops but a strided cumsum
         # that measured 3× slower on CPU.)
