@@ -270,17 +270,25 @@ class PatternClasses:
 
         Parameters
         ----------
-        x : Tensor (R, k, n_reg, S)
+        x : Tensor (R, K, n_reg, S), K ≥ k
+            The coefficients apply to its last k frames (a block's prediction regressors;
+            its first frames are the update regressors). Passing the whole contiguous block
+            lets the product run on it without a copy.
         A : Tensor (R, k, P, n_reg)
 
         Returns
         -------
         Tensor (R, k, S)
         """
-        out = (A[:, :, self.main].unsqueeze(2) @ x).squeeze(2)
+        R, K, n, S = x.shape
+        k = A.shape[1]
+        xf = x.contiguous().reshape(R * K, n, S)
+        a = torch.zeros((R, K, 1, n), dtype=x.dtype, device=x.device)
+        a[:, K - k:, 0] = A[:, :, self.main]
+        out = torch.bmm(a.reshape(R * K, 1, n), xf).reshape(R, K, S)[:, K - k:]
         if self.others.numel():
             out[..., self.others] = torch.einsum("rkne,rken->rke",
-                                                 x.index_select(3, self.others),
+                                                 x[:, K - k:].index_select(3, self.others),
                                                  A[:, :, self._others_class])
         return out
 

@@ -84,9 +84,11 @@ class PooledMoments:
 
         Parameters
         ----------
-        x : Tensor (R, k, n_reg, S)
+        x : Tensor (R, K, n_reg, S), K ≥ k
             Tap-major regressors (:func:`~mcengine.predictors.regressors.tap_block`): the
-            sums over points are GEMMs over the contiguous last axis.
+            sums over points are GEMMs over the contiguous last axis. Only the first k frames
+            are used; passing a whole contiguous block (rather than a slice of it) lets the
+            products run on it without a copy.
         y : Tensor (R, k, S)
         lead : int, optional
             s² when the frames continue those of the previous call (a predictor's
@@ -100,12 +102,16 @@ class PooledMoments:
         G : Tensor (R, k, P, n_reg, n_reg), g : Tensor (R, k, P, n_reg), e : Tensor (R, k, P)
         """
         R, k = y.shape[:2]
-        n = self.n
+        n, K, S = self.n, x.shape[1], x.shape[3]
+        xf = x.contiguous().reshape(R * K, n, S)          # batch (R, K) merged: no copies below
+        yf = torch.zeros((R, K, S, 1), dtype=x.dtype, device=x.device)
+        yf[:, :k, :, 0] = y
+        yf = yf.reshape(R * K, S, 1)
         G = torch.zeros((R, k, self.P, n, n), dtype=x.dtype, device=x.device)
         g = torch.zeros((R, k, self.P, n), dtype=x.dtype, device=x.device)
         e = torch.zeros((R, k, self.P), dtype=x.dtype, device=x.device)
         if self.others.numel():
-            xo = x.index_select(3, self.others)                     # (R, k, n, S_edge)
+            xo = x[:, :k].index_select(3, self.others)              # (R, k, n, S_edge)
             yo = y.index_select(2, self.others)
             for c, (lo, hi) in enumerate(zip(self.bounds[:-1], self.bounds[1:])):
                 if hi > lo:
@@ -114,11 +120,12 @@ class PooledMoments:
                     g[:, :, c] = (xc @ yc.unsqueeze(-1)).squeeze(-1)
                     e[:, :, c] = (yc * yc).sum(-1)
         if lead is None or lead >= n:
-            total = x @ x.mT
-            g_total = (x @ y.unsqueeze(-1)).squeeze(-1)
+            g_total = torch.bmm(xf, yf).reshape(R, K, n)[:, :k]
+            total = torch.bmm(xf, xf.mT).reshape(R, K, n, n)[:, :k]
         else:
             # the new rows and the y-products in one pass over x
-            new = torch.cat([x[:, :, :lead], y.unsqueeze(2)], 2) @ x.mT    # (R, k, lead + 1, n)
+            new = torch.bmm(torch.cat([xf[:, :lead], yf.mT], 1), xf.mT)
+            new = new.reshape(R, K, lead + 1, n)[:, :k]
             g_total = new[:, :, lead]
             total = torch.empty((R, k, n, n), dtype=x.dtype, device=x.device)
             prev = self._last_total
@@ -151,7 +158,9 @@ def _solve(Rww, rwy, rcond):
     dead = diag <= rcond * scale
     A = Rww + torch.diag_embed(torch.where(dead, scale, rcond * scale))
     L, info = torch.linalg.cholesky_ex(A)
-    a = torch.cholesky_solve(rwy.unsqueeze(-1), L).squeeze(-1)
+    # two triangular solves: torch's cholesky_solve measured 8x slower for these small systems
+    z = torch.linalg.solve_triangular(L, rwy.unsqueeze(-1), upper=False)
+    a = torch.linalg.solve_triangular(L.mT, z, upper=True).squeeze(-1)
     if bool((info != 0).any()):  # pragma: no cover - only for pathological input
         a = torch.linalg.lstsq(A, rwy.unsqueeze(-1)).solution.squeeze(-1)
     return a.masked_fill(dead, 0.0)
@@ -195,7 +204,7 @@ class _PooledBase(Predictor):
         learn = self.t >= self.first_update
         if learn:
             y = (M * self.mask).reshape(R, k, S)
-            G, g, e = self.moments.frame_sums(X[:, :k], y, lead=self.s * self.s)
+            G, g, e = self.moments.frame_sums(X, y, lead=self.s * self.s)
         coefs = []                        # (R, P, n) in force at each frame, None = ZOH
         for j in range(k):  # frames of one block: each prediction after that frame's update
             if learn:
@@ -204,14 +213,13 @@ class _PooledBase(Predictor):
             self._record()
             coefs.append(self._a)
         self.t += k
-        xp = X[:, d:]                                                    # (R, k, n, S)
         if all(a is None for a in coefs):
-            out = xp[:, :, self._own]
+            out = X[:, d:, self._own]
         else:
             zoh = torch.zeros((R, self.moments.P, n), dtype=self.dtype, device=self.device)
             zoh[..., self._own] = 1.0
             A = torch.stack([zoh if a is None else a for a in coefs], 1)   # (R, k, P, n)
-            out = self.moments.classes.apply_taps(xp, A)
+            out = self.moments.classes.apply_taps(X, A)                    # last k frames
         return out.reshape(R, k, self.n, self.n) * self.mask
 
 
