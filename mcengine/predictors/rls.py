@@ -33,12 +33,13 @@ Implementation notes (why the code looks the way it does)
   amplitudes (δ |w|² ~ 10⁶). So a float32 filter runs its first ``warmup`` frames (default
   10 n) in float64 and then continues in float32, where each update changes P by a small
   relative amount and float32 is stable (tested over 10⁵ forgetting steps).
-* **Measured** (``benchmarks/bench_rls.py``, 2 shared CPU cores at load ≈ 7, one torch thread,
-  B = 5476 × R, n = 45): frame by frame 61–78 % of the P-copy roofline; blocks of k = 16 at
-  1.5–2.4× the roofline per frame (R = 1: 6.8 ms/frame float32, 9.1 ms float64; R = 6: 40 and
-  76 ms); 14–26× padasip's FilterRLS. The block path is bound by per-matrix overheads of
-  batched small GEMMs / LAPACK calls on CPU, not by P traffic. Two threads on these shared
-  cores were slower than one.
+* **Measured** (``benchmarks/bench_rls.py``, the idle 2-core machine, one torch thread,
+  B = 5476 × R, n = 45): frame by frame 57–66 % of the P-copy roofline; blocks of k = 16 at
+  1.4–1.6× the roofline per frame (R = 1: 4.9 ms/frame float32, 8.8 ms float64; R = 6: 30 and
+  51 ms); 14–26× padasip's FilterRLS (23 µs per filter-frame). An earlier session measured
+  1.5–2.1× on the same machine: the host is shared and these figures move by ±20 %. The block
+  path is bound by per-matrix overheads of batched small GEMMs / LAPACK calls on CPU, not by
+  P traffic; one k × k triangular inverse instead of the two solves measured no faster.
 * **Unexcited directions.** With λ < 1 a regressor entry that is always zero (a neighbour
   outside the grid) has P growing like δ λ^{−t}; it never influences anything, but would
   overflow float32. Pass ``active`` and such entries are held at δ at every fold.
@@ -233,13 +234,9 @@ class RLS:
             # huge δ) can round it indefinite. The frame-by-frame path is the same algebra.
             return self.run_frames(w_update, y, w_predict)
         r = y - torch.bmm(w_update, self.a.unsqueeze(2)).squeeze(2)
-        # Vᵀ = L⁻¹ (P0 Wᵀ)ᵀ and z = L⁻¹ r; then a_j = a0 + V[:, :j] z[:j] exactly. One
-        # triangular inverse (k right-hand sides) and two products measured faster than two
-        # triangular solves (n + 1 right-hand sides): the solver's per-matrix overhead dominates.
-        eye = torch.eye(k, dtype=L.dtype, device=self.device).expand(B, k, k)
-        Linv = torch.linalg.solve_triangular(L, eye, upper=False)    # (B, k, k)
-        Vt = torch.bmm(Linv, Ut)                                      # (B, k, n)
-        z = torch.bmm(Linv, r.unsqueeze(2))                           # (B, k, 1)
+        # Vᵀ = L⁻¹ (P0 Wᵀ)ᵀ and z = L⁻¹ r; then a_j = a0 + V[:, :j] z[:j] exactly.
+        Vt = torch.linalg.solve_triangular(L, Ut, upper=False)       # (B, k, n)
+        z = torch.linalg.solve_triangular(L, r.unsqueeze(2), upper=False)   # (B, k, 1)
         # Prediction j uses a_j = a0 + Σ_{c ≤ j} V_c z_c, i.e. only updates 1 … j: the lower
         # triangle of Wp V. (A running sum over (B, k, n) is fewer flops but a strided cumsum
         # that measured 3× slower on CPU.)
