@@ -13,6 +13,7 @@ import time
 
 import torch
 
+from mcengine._alloc import keep_freed_memory
 from mcengine.predictors import PredictorContext, build_predictor
 from mcengine.config import PredictorConfig
 from mcengine.turbulence import PhaseGrid
@@ -40,6 +41,8 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
+    # as the engine runs (run_chunk): freed large blocks stay in the heap, no page faults
+    keep_freed_memory()
     torch.set_num_threads(args.threads)
     rows = [("rls λ=0.999, frame by frame", "rls", {"forgetting": 0.999}, 1),
             ("rls λ=0.999, block of 10", "rls", {"forgetting": 0.999}, 10),

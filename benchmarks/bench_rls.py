@@ -23,6 +23,7 @@ import time
 import numpy as np
 import torch
 
+from mcengine._alloc import keep_freed_memory
 from mcengine.predictors import RLS
 
 POINTS, N_REG = 74 * 74, 45
@@ -67,6 +68,8 @@ def main(argv=None):
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--realisations", type=int, nargs="+", default=[1, 6])
     args = ap.parse_args(argv)
+    # as the engine runs (run_chunk): freed large blocks stay in the heap, no page faults
+    keep_freed_memory()
     torch.set_num_threads(args.threads)
     dev = torch.device(args.device)
     sync = (lambda: torch.cuda.synchronize()) if dev.type == "cuda" else (lambda: None)

@@ -34,10 +34,11 @@ Implementation notes (why the code looks the way it does)
   10 n) in float64 and then continues in float32, where each update changes P by a small
   relative amount and float32 is stable (tested over 10⁵ forgetting steps).
 * **Measured** (``benchmarks/bench_rls.py``, the idle 2-core machine, one torch thread,
-  B = 5476 × R, n = 45): frame by frame 57–66 % of the P-copy roofline; blocks of k = 16 at
-  1.4–1.6× the roofline per frame (R = 1: 4.9 ms/frame float32, 8.8 ms float64; R = 6: 30 and
-  51 ms); 14–26× padasip's FilterRLS (23 µs per filter-frame). An earlier session measured
-  1.5–2.1× on the same machine: the host is shared and these figures move by ±20 %. The block
+  B = 5476 × R, n = 45, freed blocks kept in the heap as the engine does): frame by frame
+  60–72 % of the P-copy roofline; blocks of k = 16 at 1.9–2.2× the roofline per frame (R = 1:
+  3.2 ms/frame float32, 6.1 ms float64; R = 6: 20 and 36 ms); 21–40× padasip's FilterRLS
+  (23 µs per filter-frame). Without the allocator setting the block path paid page faults on
+  its (B, k, n) temporaries every block (1.4–1.6×). k = 32 measured slower than 16. The block
   path is bound by per-matrix overheads of batched small GEMMs / LAPACK calls on CPU, not by
   P traffic; one k × k triangular inverse instead of the two solves measured no faster.
 * **Unexcited directions.** With λ < 1 a regressor entry that is always zero (a neighbour
