@@ -133,9 +133,8 @@ def solve_psd(C, c, rcond=1e-13):
         trace_inv = torch.linalg.matrix_norm(Linv).square()
         trace = torch.diagonal(C64, dim1=-2, dim2=-1).sum(-1)[ok]
         certified = 1.0 / trace_inv > rcond * trace
-        sol = (Linv.mT @ (Linv @ c64[ok].unsqueeze(-1))).squeeze(-1)
-        a[ok] = torch.where(certified.unsqueeze(-1), sol, a[ok])
-        ok[ok.clone()] = certified
+        a[ok] = (Linv.mT @ (Linv @ c64[ok].unsqueeze(-1))).squeeze(-1)
+        ok[ok.clone()] = certified                     # the uncertified are redone below
     rest = ~ok
     if bool(rest.any()):
         evals, evecs = torch.linalg.eigh(C64[rest])

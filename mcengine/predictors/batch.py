@@ -252,8 +252,9 @@ class ResetBatchPredictor(Predictor):
         base = self._starts[oldest]
         if base is None:
             return
+        # Only the oldest start can be None (zero at the base), so every later one is a copy.
         self._run.sub_(base)
-        for j in self._starts:
+        for j, start in self._starts.items():
             if j != oldest:
-                self._starts[j] = None if self._starts[j] is None else self._starts[j].sub_(base)
+                start.sub_(base)
         self._starts[oldest] = None

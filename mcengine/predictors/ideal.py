@@ -132,8 +132,7 @@ class IdealPredictor(Predictor):
         if wind_speed is None:
             raise ValueError(f"{self.name}: the ideal (oracle) predictor needs the true wind_speed")
         k = wind_speed.shape[1]
-        v = wind_speed.to(device=self.device, dtype=self.dtype)
-        A = self.table.lookup(v, self._a_table)                      # (R, k, P, n_reg)
+        A = self.table.lookup(wind_speed, self._a_table)             # (R, k, P, n_reg)
         self._last_speed = wind_speed[:, -1]
         wp = w_predict.reshape(self.R, self.S, k, self.n_reg)
         return self.classes.apply(wp, A).reshape(self.R * self.S, k)

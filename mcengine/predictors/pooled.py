@@ -63,10 +63,20 @@ class PooledMoments:
         self.lam = float(forgetting)
         self.dtype, self.device = dtype, device
         self.classes = PatternClasses(point_pattern.to(device), self.P)
-        #: the largest class (the interior): its sums are all points' minus the others'
-        self.main = self.classes.main
-        self.others, self.bounds = self.classes.others, self.classes.bounds
         self.reset()
+
+    @property
+    def main(self):
+        """The largest class (the interior): its sums are all points' minus the others'."""
+        return self.classes.main
+
+    @property
+    def others(self):
+        return self.classes.others
+
+    @property
+    def bounds(self):
+        return self.classes.bounds
 
     def reset(self):
         z = dict(dtype=self.dtype, device=self.device)
