@@ -94,8 +94,11 @@ def main(argv=None):
             w = torch.randn(B, k + 1, N_REG, generator=g).to(dev, dtype)
             y = torch.randn(B, k, generator=g).to(dev, dtype)
             rls.run_block(w[:, :k], y, w[:, 1:])           # a realistic (non-diagonal) P
-            P_bytes = rls._P.numel() * rls._P.element_size()
-            dst = torch.empty_like(rls._P)
+            # the roofline copies a contiguous (B, n, n) tensor of P's size (the filter's state
+            # holds a beside P, (B, n, n + 1), which it streams in full)
+            src = rls._P.contiguous()
+            P_bytes = src.numel() * src.element_size()
+            dst = torch.empty_like(src)
 
             def frame():
                 rls.update(w[:, 0], y[:, 0])
@@ -105,12 +108,12 @@ def main(argv=None):
             # processes on shared cores hits the three alike; medians of each.
             t_copy, t_frame, t_block = [], [], []
             for _ in range(args.repeats):
-                t_copy.append(_median_ms(lambda: dst.copy_(rls._P), 1, sync))
+                t_copy.append(_median_ms(lambda: dst.copy_(src), 1, sync))
                 t_frame.append(_median_ms(frame, 1, sync))
                 t_block.append(_median_ms(lambda: rls.run_block(w[:, :k], y, w[:, 1:]), 1,
                                           sync) / k)
             copy, fr, blk = (statistics.median(t) for t in (t_copy, t_frame, t_block))
-            del dst
+            del dst, src
             scaled = pad * B
             peak = _peak_mb()
             rows.append((R, B, dtype, P_bytes, copy, fr, blk, scaled, peak))

@@ -233,7 +233,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "threads": Field("int", 2, "a positive number of CPU threads", low=1),
         "distributed": Field("any", None, "null, {local_workers: N} or {address: ...}",
                              check=_check_distributed, nullable=True),
-        "block": Field("int", 10, "a positive number of frames per block update", low=1),
+        "block": Field("int", 16, "a positive number of frames per block update", low=1),
         "progress": Field("bool", True, "true or false"),
         "smoke": Field("bool", False, "true or false"),
     },

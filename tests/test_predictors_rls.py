@@ -72,6 +72,60 @@ def test_block_equals_frame_by_frame(lam, k):
     assert rel(blk.P, ref.P) < 1e-10
 
 
+def _blocks(rls, wu, yy, wp, k):
+    return torch.cat([rls.run_block(wu[:, i:i + k], yy[:, i:i + k], wp[:, i:i + k])
+                      for i in range(0, wu.shape[1], k)], 1)
+
+
+def test_block_slices_and_threads_do_not_change_a_filter():
+    """The CPU block path cuts the batch into slices run on torch's threads: any slicing and
+    thread count give every filter the same numbers, bit for bit."""
+    B, T, n, k = 300, 64, 45, 16
+    w, y, _ = _stream(B, T + 1, n, seed=7)
+    wu, yy, wp = w[:, :T], y[:, :T], w[:, 1:]
+    old = torch.get_num_threads()
+    runs = []
+    try:
+        for size, threads in [(10 ** 9, 1), (64, 1), (64, 2), (100, 2), (10 ** 9, 2)]:
+            torch.set_num_threads(threads)
+            rls = RLS(B, n, 0.999, 1e3, f64)
+            rls.SLICE = size
+            runs.append((_blocks(rls, wu, yy, wp, k), rls.coefficients, rls.P))
+            assert torch.get_num_threads() == threads      # restored after each block
+    finally:
+        torch.set_num_threads(old)
+    for pred, a, P in runs[1:]:
+        assert torch.equal(pred, runs[0][0])
+        assert torch.equal(a, runs[0][1]) and torch.equal(P, runs[0][2])
+
+
+def test_block_falls_back_frame_by_frame_in_one_slice(monkeypatch):
+    """Where the k × k factorisation fails (forced here in the first slice only) that slice
+    runs frame by frame; the result still equals the frame-by-frame recursion."""
+    import mcengine.predictors.rls as rls_mod
+
+    B, T, n, k = 40, 48, 45, 16
+    w, y, _ = _stream(B, T + 1, n, seed=8)
+    wu, yy, wp = w[:, :T], y[:, :T], w[:, 1:]
+    ref = RLS(B, n, 0.99, 1e3, f64)
+    p_ref = ref.run_frames(wu, yy, wp)
+    real = rls_mod._block_update
+    calls = []
+
+    def first_slice_fails(S, *args):
+        calls.append(S.shape[0])
+        return None if len(calls) % 2 == 1 else real(S, *args)
+
+    monkeypatch.setattr(rls_mod, "_block_update", first_slice_fails)
+    blk = RLS(B, n, 0.99, 1e3, f64)
+    blk.SLICE = 20
+    p_blk = _blocks(blk, wu, yy, wp, k)
+    assert calls == [20, 20] * (T // k)
+    rel = lambda a, b: ((a - b).abs().max() / b.abs().max()).item()
+    assert rel(p_blk, p_ref) < 1e-10
+    assert rel(blk.coefficients, ref.coefficients) < 1e-10 and rel(blk.P, ref.P) < 1e-10
+
+
 def test_predict_and_update_shapes():
     rls = RLS(batch=5, n=45, forgetting=0.999, delta=1e3, dtype=f64)
     w = torch.randn(5, 45, dtype=f64)

@@ -15,8 +15,13 @@ Implementation notes (why the code looks the way it does)
   are 0.53 GB); each frame must read P once (P w) and read + write it once (rank-1 update).
   The division by λ would be a third pass, so P is stored as ``P = scale · P_s`` with a scalar
   ``scale`` that absorbs λ⁻¹; it is folded back into ``P_s`` only every few thousand frames.
-* **Symmetry.** The rank-1 update is written as ``P_s ← P_s − h hᵀ`` with ``h = u · √(scale/den)``,
-  which is bitwise symmetric (h_i h_j = h_j h_i), so float32 P stays symmetric without an extra
+* **Bordered state.** The coefficients ride along P in one symmetric (n + 1) × (n + 1) matrix per
+  filter, S = [[P_s, a], [aᵀ, ·]]: the GEMM that reads P for P w also gives aᵀ w (the a priori
+  prediction), and the update of P moves a too, S ← S − g gᵀ with g = [h, −err c] (frame) or
+  S ← S − scale Yᵀ Y (block). Read separately, a is a column strided across all of P and costs
+  a pass of its own; the row copy keeps reads of a contiguous. The corner is never read.
+* **Symmetry.** The rank-1 update is written as ``S ← S − g gᵀ`` with ``h = u · √(scale/den)``,
+  which is bitwise symmetric (g_i g_j = g_j g_i), so float32 P stays symmetric without an extra
   pass; block updates (a GEMM) are re-symmetrised at every fold.
 * **Blocks.** For k buffered frames with regressors W (k × n) the same result follows from one
   pass over P: with U = P0 Wᵀ, G = W U and Λ = diag(λ¹ … λᵏ) (forgetting folded in as the
@@ -26,21 +31,28 @@ Implementation notes (why the code looks the way it does)
       P_k = λ⁻ᵏ (P0 − (U L⁻ᵀ)(U L⁻ᵀ)ᵀ).
 
   The leading blocks of L are the Cholesky factors of the leading blocks of Λ + G, so all k
-  sequential predictions come from one triangular solve, V = U L⁻ᵀ and z = L⁻¹ r giving
-  a_j = a0 + V[:, :j] z[:j] (see :meth:`RLS.run_block`).
+  sequential predictions come from one L⁻¹ (one GEMM with [W P_s | W a0]), V = U L⁻ᵀ and
+  z = L⁻¹ r giving a_j = a0 + V[:, :j] z[:j] (see :meth:`RLS.run_block`).
+* **Slices and threads.** On CPU the block update walks the batch in slices of
+  :attr:`RLS.SLICE` filters, its temporaries then stay near the cache, and hands the slices
+  to as many Python threads as torch has intra-op threads, each running its operators on one
+  thread. torch's batched Cholesky and triangular solve loop over matrices in the calling
+  thread, so splitting each operator instead left them on one core; side by side the two
+  threads scale 1.9–2.0×. Bit-identical for any slicing and thread count (tested).
 * **float32 start-up.** The first updates shrink P from δ I to about (Σ w wᵀ)⁻¹, many orders
   of magnitude, by subtraction: in float32 that cancellation loses P's definiteness at phase
   amplitudes (δ |w|² ~ 10⁶). So a float32 filter runs its first ``warmup`` frames (default
   10 n) in float64 and then continues in float32, where each update changes P by a small
   relative amount and float32 is stable (tested over 10⁵ forgetting steps).
-* **Measured** (``benchmarks/bench_rls.py``, the idle 2-core machine, one torch thread,
-  B = 5476 × R, n = 45, freed blocks kept in the heap as the engine does): frame by frame
-  60–72 % of the P-copy roofline; blocks of k = 16 at 1.9–2.2× the roofline per frame (R = 1:
-  3.2 ms/frame float32, 6.1 ms float64; R = 6: 20 and 36 ms); 21–40× padasip's FilterRLS
-  (23 µs per filter-frame). Without the allocator setting the block path paid page faults on
-  its (B, k, n) temporaries every block (1.4–1.6×). k = 32 measured slower than 16. The block
-  path is bound by per-matrix overheads of batched small GEMMs / LAPACK calls on CPU, not by
-  P traffic; one k × k triangular inverse instead of the two solves measured no faster.
+* **Measured** (``benchmarks/bench_rls.py``, the 2-core machine, B = 5476 × R, n = 45, freed
+  blocks kept in the heap as the engine does; one torch thread): frame by frame 59–72 % of
+  the P-copy roofline; blocks of k = 16 at 2.6–2.8× the roofline per frame (R = 1: 2.6 ms/frame
+  float32, 4.7 ms float64; R = 6: 15 and 29 ms). Against the previous layout (separate a, one
+  call per operator over the whole batch) the bordered state and slices took the block path
+  from 3.0 to 2.6 ms/frame (R = 1 float32) and from 36 to 29 ms (R = 6 float64) on one thread;
+  on two threads the slices make it 1.6–1.8× faster than one. k = 16 measured best (10 and
+  20–32 slower). What is left is per-matrix overhead of the batched small GEMMs and LAPACK
+  calls (each ≈ 0.3–1 µs per matrix), not P traffic.
 * **Unexcited directions.** With λ < 1 a regressor entry that is always zero (a neighbour
   outside the grid) has P growing like δ λ^{−t}; it never influences anything, but would
   overflow float32. Pass ``active`` and such entries are held at δ at every fold.
@@ -106,13 +118,25 @@ class RLS:
         """Back to a = a(0), P = δ I."""
         B, n = self.batch, self.n
         work = torch.float64 if self.warmup > 0 else self.dtype
-        self.a = (torch.zeros((B, n), dtype=work, device=self.device)
-                  if self._initial is None else self._initial.to(work).clone())
-        self._P = torch.zeros((B, n, n), dtype=work, device=self.device)
+        # The bordered state S = [[P_s, a], [aᵀ, ·]] (module notes).
+        self._S = torch.zeros((B, n + 1, n + 1), dtype=work, device=self.device)
         self._P.diagonal(0, 1, 2).fill_(self.delta)
+        if self._initial is not None:
+            self._S[:, :n, n] = self._initial
+            self._S[:, n, :n] = self._initial
         self._scale = 1.0
         self._since_fold = 0
         self.frames = 0
+
+    @property
+    def _P(self) -> torch.Tensor:
+        """Tensor (B, n, n): the stored (scaled) P_s, a view."""
+        return self._S[:, :self.n, :self.n]
+
+    @property
+    def a(self) -> torch.Tensor:
+        """Tensor (B, n): the coefficients in the working precision, a view of the state."""
+        return self._S[:, self.n, :self.n]
 
     @property
     def coefficients(self) -> torch.Tensor:
@@ -125,13 +149,15 @@ class RLS:
         return self._P * self._scale
 
     def _fold(self, symmetrise):
+        S, P = self._S, self._P
         if self._scale != 1.0:
-            self._P.mul_(self._scale)
+            P.mul_(self._scale)
             self._scale = 1.0
         if symmetrise:
-            self._P = (self._P + self._P.mT).mul_(0.5)
+            S.copy_((S + S.mT).mul_(0.5))
         if self._inactive is not None:
-            self._P.diagonal(0, 1, 2).masked_fill_(self._inactive, self.delta)
+            P.diagonal(0, 1, 2).masked_fill_(self._inactive, self.delta)
+        S[:, self.n, self.n] = 0.0      # the corner collects −Σ (err c)², read by nothing
         self._since_fold = 0
 
     def _after(self, k, symmetrise):
@@ -140,14 +166,13 @@ class RLS:
         if (self._scale > self.FOLD or self._scale < 1.0 / self.FOLD
                 or self._since_fold >= self.FOLD_EVERY):
             self._fold(symmetrise)
-        if self._P.dtype != self.dtype and self.frames >= self.warmup:
+        if self._S.dtype != self.dtype and self.frames >= self.warmup:
             self._fold(True)
-            self._P = self._P.to(self.dtype)
-            self.a = self.a.to(self.dtype)
+            self._S = self._S.to(self.dtype)
 
     def _work(self, *tensors):
         """Inputs in the working precision (float64 during a float32 filter's warm-up)."""
-        return [t.to(self._P.dtype) for t in tensors]
+        return [t.to(self._S.dtype) for t in tensors]
 
     # -- frame by frame --------------------------------------------------------------------
     def predict(self, w: torch.Tensor) -> torch.Tensor:
@@ -161,7 +186,7 @@ class RLS:
         -------
         Tensor (B,)
         """
-        return torch.linalg.vecdot(self.a, w.to(self.a.dtype)).to(self.dtype)
+        return torch.linalg.vecdot(self.a, w.to(self._S.dtype)).to(self.dtype)
 
     def update(self, w: torch.Tensor, y: torch.Tensor) -> None:
         """One RLS step (Eqs. 10–12) with regressor w and target y.
@@ -172,16 +197,8 @@ class RLS:
         y : Tensor (B,)
         """
         w, y = self._work(w, y)
-        lam, scale = self.forgetting, self._scale
-        # P_s w as wᵀ P_s (P_s is symmetric): the row-vector GEMM streams P about 2× faster
-        # than the matrix-vector form on CPU. This is the one read of P.
-        u = torch.bmm(w.unsqueeze(1), self._P).squeeze(1)
-        den = lam + scale * torch.linalg.vecdot(w, u)
-        err = y - torch.linalg.vecdot(self.a, w)
-        self.a.addcmul_(u, (scale * err / den).unsqueeze(1))
-        h = u * torch.sqrt(scale / den).unsqueeze(1)
-        self._P.addcmul_(h.unsqueeze(2), h.unsqueeze(1), value=-1.0)  # the read + write of P
-        self._scale = scale / lam
+        _frame_update(self._S, self._scale, self.forgetting, w, y)
+        self._scale /= self.forgetting
         self._after(1, symmetrise=False)
 
     def run_frames(self, w_update, y, w_predict):
@@ -204,6 +221,10 @@ class RLS:
         return out
 
     # -- block -------------------------------------------------------------------------------
+    #: filters per slice of the block update: its temporaries stay near the cache, and the
+    #: slices are what the CPU threads share out (measured best 1000–1400 at n = 45)
+    SLICE = 1400
+
     def run_block(self, w_update, y, w_predict):
         """k frames in one exact block update; each prediction is made after that frame's update.
 
@@ -220,35 +241,148 @@ class RLS:
         -------
         Tensor (B, k)
             The same as :meth:`run_frames` up to rounding, and the state afterwards equal too.
+
+        Notes
+        -----
+        On CPU the batch is cut into slices of about :attr:`SLICE` filters, run by as many
+        Python threads as torch has intra-op threads, each slice's operators single-threaded
+        (torch's intra-op thread count is set to 1 for the duration and restored after): the
+        slices' small GEMMs and LAPACK calls then run side by side instead of each being split.
+        A filter's arithmetic does not depend on the slicing or the thread count.
         """
         B, k, n = w_update.shape
         w_update, y, w_predict = self._work(w_update, y, w_predict)
         lam, scale = self.forgetting, self._scale
-        # (P0 Wᵀ)ᵀ = W P0 (P symmetric), computed in row form: the one read of P.
-        Ut = torch.bmm(w_update, self._P).mul_(scale)                 # (B, k, n), true scale
-        G = torch.bmm(Ut, w_update.mT)                                # W P0 Wᵀ  (B, k, k)
-        lam_pow = lam ** torch.arange(1, k + 1, dtype=G.dtype, device=self.device)
-        G.diagonal(0, 1, 2).add_(lam_pow)
-        L, info = torch.linalg.cholesky_ex(G)
-        if bool((info != 0).any()):
-            # Λ + G is SPD in exact arithmetic; only float32 with k > n (rank-deficient G at a
-            # huge δ) can round it indefinite. The frame-by-frame path is the same algebra.
-            return self.run_frames(w_update, y, w_predict)
-        r = y - torch.bmm(w_update, self.a.unsqueeze(2)).squeeze(2)
-        # Vᵀ = L⁻¹ (P0 Wᵀ)ᵀ and z = L⁻¹ r; then a_j = a0 + V[:, :j] z[:j] exactly.
-        Vt = torch.linalg.solve_triangular(L, Ut, upper=False)       # (B, k, n)
-        z = torch.linalg.solve_triangular(L, r.unsqueeze(2), upper=False)   # (B, k, 1)
-        # Prediction j uses a_j = a0 + Σ_{c ≤ j} V_c z_c, i.e. only updates 1 … j: the lower
-        # triangle of Wp V. (A running sum over (B, k, n) is fewer flops but a strided cumsum
-        # that measured 3× slower on CPU.)
-        pred = torch.bmm(w_predict, self.a.unsqueeze(2)).squeeze(2)
-        pred.unsqueeze(2).baddbmm_(torch.tril(torch.bmm(w_predict, Vt.mT)), z)
-        self.a.unsqueeze(2).baddbmm_(Vt.mT, z)
-        # P_s·scale·λ⁻ᵏ = λ⁻ᵏ (scale P_s − V Vᵀ)  ⇒  P_s ← P_s − V Vᵀ / scale: read + write of P
-        self._P.baddbmm_(Vt.mT, Vt, alpha=-1.0 / scale)
+        out = torch.empty((B, k), dtype=self._S.dtype, device=self.device)
+
+        def work(sl):
+            S, wu, yy, wp = self._S[sl], w_update[sl], y[sl], w_predict[sl]
+            pred = _block_update(S, scale, lam, wu, yy, wp)
+            if pred is None:
+                # Λ + G is SPD in exact arithmetic; only float32 with k > n (rank-deficient G
+                # at a huge δ) can round it indefinite. Frame by frame is the same algebra.
+                for j in range(k):
+                    _frame_update(S, scale * lam ** -j, lam, wu[:, j], yy[:, j])
+                    out[sl, j] = torch.linalg.vecdot(S[:, n, :n], wp[:, j])
+            else:
+                out[sl] = pred
+
+        _over_slices(work, B, self.SLICE if self.device.type == "cpu" else B)
         self._scale = scale * lam ** (-k)
         self._after(k, symmetrise=True)
-        return pred.to(self.dtype)
+        return out.to(self.dtype)
+
+
+def _frame_update(S, scale, lam, w, y):
+    """One RLS step on the bordered state ``S = [[P_s, a], [aᵀ, ·]]`` in place (P = scale P_s).
+
+    Parameters
+    ----------
+    S : Tensor (B, n + 1, n + 1)
+    scale, lam : float
+    w : Tensor (B, n)
+    y : Tensor (B,)
+    """
+    n = w.shape[1]
+    # [wᵀ P_s, wᵀ a] in one row-vector GEMM over the first n rows (P_s symmetric; the row
+    # form streams P about 2× faster than the matrix-vector form on CPU): the one read of P.
+    g = torch.bmm(w.unsqueeze(1), S[:, :n]).squeeze(1)                 # (B, n + 1)
+    u = g[:, :n]
+    den = lam + scale * torch.linalg.vecdot(w, u)
+    c = torch.sqrt(scale / den)
+    err = y - g[:, n]
+    # With h = u c:  P_s ← P_s − h hᵀ  and  a ← a + u scale err / den = a + h (err c),
+    # i.e. S ← S − g gᵀ with g = [h, −err c]: one symmetric read + write of the state.
+    u.mul_(c.unsqueeze(1))
+    g[:, n] = -err * c
+    S.addcmul_(g.unsqueeze(2), g.unsqueeze(1), value=-1.0)
+
+
+def _block_update(S, scale, lam, w_update, y, w_predict):
+    """k RLS steps in one exact block on the bordered state ``S`` in place (module notes).
+
+    Parameters
+    ----------
+    S : Tensor (B, n + 1, n + 1)
+    scale, lam : float
+    w_update : Tensor (B, k, n)
+    y : Tensor (B, k)
+    w_predict : Tensor (B, k, n)
+
+    Returns
+    -------
+    Tensor (B, k) or None
+        The predictions, each after its frame's update; None (and ``S`` untouched) where the
+        k × k Cholesky factorisation failed for any filter.
+    """
+    B, k, n = w_update.shape
+    # [W P_s | W a0] (P symmetric, row form): the one read of P.
+    X = torch.bmm(w_update, S[:, :n])                                    # (B, k, n + 1)
+    lam_pow = lam ** torch.arange(1, k + 1, dtype=X.dtype, device=X.device)
+    G = torch.baddbmm(torch.diag(lam_pow), X[..., :n], w_update.mT, alpha=scale)  # Λ + W P0 Wᵀ
+    L, info = torch.linalg.cholesky_ex(G)
+    if bool((info != 0).any()):
+        return None
+    M = torch.linalg.solve_triangular(L, torch.eye(k, dtype=X.dtype, device=X.device)
+                                      .expand_as(L), upper=False)       # L⁻¹: one GEMM below
+    pred = torch.bmm(w_predict, S[:, n, :n].unsqueeze(2))                # Wp a0   (B, k, 1)
+    # Last column r / scale with r = y − W a0; then Y = L⁻¹ X = [Vᵀ | z] / scale, where
+    # U = P0 Wᵀ = scale (W P_s)ᵀ, Vᵀ = L⁻¹ Uᵀ and z = L⁻¹ r; a_j = a0 + V[:, :j] z[:j].
+    X[..., n].sub_(y).div_(-scale)
+    Y = torch.bmm(M, X)
+    Yp, yz = Y[..., :n], Y[..., n:]
+    # Prediction j uses only updates 1 … j: the lower triangle of Wp V. (A running sum over
+    # (B, k, n) is fewer flops but a strided cumsum that measured 3× slower on CPU.)
+    C = torch.bmm(w_predict, Yp.mT).mul_(_lower_mask(k, X.dtype, X.device))
+    pred.baddbmm_(C, yz, alpha=scale * scale)
+    # P_s·scale·λ⁻ᵏ = λ⁻ᵏ (scale P_s − V Vᵀ) ⇒ P_s ← P_s − scale Ypᵀ Yp, and a ← a + V z =
+    # a + scale² Ypᵀ yz: with yz ← −scale yz both are S ← S − scale Yᵀ Y, one symmetric
+    # rank-k update of the bordered state, the read + write of P.
+    yz.mul_(-scale)
+    S.baddbmm_(Y.mT, Y, alpha=-scale)
+    return pred.squeeze(2)
+
+
+_MASKS = {}
+
+
+def _lower_mask(k, dtype, device):
+    """Tensor (k, k): ones on and below the diagonal (multiplying by it is faster than tril)."""
+    key = (k, dtype, str(device))
+    if key not in _MASKS:
+        _MASKS[key] = torch.ones((k, k), dtype=dtype, device=device).tril_()
+    return _MASKS[key]
+
+
+_POOL = None
+
+
+def _over_slices(work, B, size):
+    """``work(slice)`` over the batch cut into slices of about ``size``, on torch's CPU threads.
+
+    With T > 1 intra-op threads the slices go to T Python threads (the GIL is released inside
+    operators) while torch's intra-op parallelism is set to 1, and restored afterwards.
+    """
+    global _POOL
+    threads = torch.get_num_threads()
+    parts = max(1, -(-B // max(1, size)))
+    if threads > 1 and parts > 1:
+        parts = -(-parts // threads) * threads     # whole rounds for the threads
+    edges = [B * i // parts for i in range(parts + 1)]
+    slices = [slice(edges[i], edges[i + 1]) for i in range(parts)]
+    if threads == 1 or parts == 1:
+        for sl in slices:
+            work(sl)
+        return
+    if _POOL is None or _POOL._max_workers != threads:
+        from concurrent.futures import ThreadPoolExecutor
+        _POOL = ThreadPoolExecutor(threads, thread_name_prefix="mcengine-rls")
+    torch.set_num_threads(1)
+    try:
+        for f in [_POOL.submit(work, sl) for sl in slices]:
+            f.result()
+    finally:
+        torch.set_num_threads(threads)
 
 
 # (the kind builds on the class above)
