@@ -2,7 +2,8 @@
 
 Both run s3t5 on 74 x 74 points through the same Predictor interface (regressor building
 included), measured side by side in one run: RLS frame by frame (block = 1) and with the
-exact block update (block = 10), pooled solving every frame and every 10 frames, scheduled.
+exact block update (block = 16, the engine's default), pooled solving every frame and every
+10 frames, scheduled.
 Target: pooled <= 1/5 of the per-point forgetting RLS of the same order.
 
 Usage: python benchmarks/bench_pooled.py [--realisations 1 6] [--frames 40] [--repeats 3]
@@ -37,18 +38,20 @@ def per_frame_ms(kind, params, R, block, frames, repeats, dtype=torch.float64):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--realisations", type=int, nargs="+", default=[1, 6])
-    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--frames", type=int, default=48)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     # as the engine runs (run_chunk): freed large blocks stay in the heap, no page faults
     keep_freed_memory()
     torch.set_num_threads(args.threads)
+    block = 16
     rows = [("rls λ=0.999, frame by frame", "rls", {"forgetting": 0.999}, 1),
-            ("rls λ=0.999, block of 10", "rls", {"forgetting": 0.999}, 10),
-            ("pooled, solve every frame", "pooled", {"forgetting": 0.95}, 10),
-            ("pooled, solve every 10 frames", "pooled", {"forgetting": 0.95, "solve_every": 10}, 10),
-            ("scheduled, estimate every frame", "scheduled", {"forgetting": 0.95}, 10)]
+            (f"rls λ=0.999, block of {block}", "rls", {"forgetting": 0.999}, block),
+            ("pooled, solve every frame", "pooled", {"forgetting": 0.95}, block),
+            ("pooled, solve every 10 frames", "pooled", {"forgetting": 0.95, "solve_every": 10},
+             block),
+            ("scheduled, estimate every frame", "scheduled", {"forgetting": 0.95}, block)]
     for R in args.realisations:
         print(f"\nR = {R} (B = {5476 * R} filters for the per-point kinds), s3t5, float64")
         res = {label: per_frame_ms(k, p, R, b, args.frames, args.repeats)

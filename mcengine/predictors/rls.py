@@ -325,32 +325,33 @@ def _block_update(S, scale, lam, w_update, y, w_predict):
         return None
     M = torch.linalg.solve_triangular(L, torch.eye(k, dtype=X.dtype, device=X.device)
                                       .expand_as(L), upper=False)       # L⁻¹: one GEMM below
-    pred = torch.bmm(w_predict, S[:, n, :n].unsqueeze(2))                # Wp a0   (B, k, 1)
-    # Last column r / scale with r = y − W a0; then Y = L⁻¹ X = [Vᵀ | z] / scale, where
-    # U = P0 Wᵀ = scale (W P_s)ᵀ, Vᵀ = L⁻¹ Uᵀ and z = L⁻¹ r; a_j = a0 + V[:, :j] z[:j].
-    X[..., n].sub_(y).div_(-scale)
+    # Row-vector products (1 × n)(n × k) with the transposed operand run ≈ 1.6× faster here
+    # than the matrix-vector form (k × n)(n × 1).
+    pred = torch.bmm(S[:, n:, :n], w_predict.mT)                         # a0ᵀ Wpᵀ  (B, 1, k)
+    # Last column −r = W a0 − y; then Y = L⁻¹ X = [Vᵀ / scale | −z], where U = P0 Wᵀ =
+    # scale (W P_s)ᵀ, Vᵀ = L⁻¹ Uᵀ and z = L⁻¹ r; a_j = a0 + V[:, :j] z[:j].
+    X[..., n].sub_(y)
     Y = torch.bmm(M, X)
-    Yp, yz = Y[..., :n], Y[..., n:]
-    # Prediction j uses only updates 1 … j: the lower triangle of Wp V. (A running sum over
-    # (B, k, n) is fewer flops but a strided cumsum that measured 3× slower on CPU.)
-    C = torch.bmm(w_predict, Yp.mT).mul_(_lower_mask(k, X.dtype, X.device))
-    pred.baddbmm_(C, yz, alpha=scale * scale)
-    # P_s·scale·λ⁻ᵏ = λ⁻ᵏ (scale P_s − V Vᵀ) ⇒ P_s ← P_s − scale Ypᵀ Yp, and a ← a + V z =
-    # a + scale² Ypᵀ yz: with yz ← −scale yz both are S ← S − scale Yᵀ Y, one symmetric
-    # rank-k update of the bordered state, the read + write of P.
-    yz.mul_(-scale)
+    # Prediction j uses only updates 1 … j: with Cᵀ = (Wp V)ᵀ / scale, its upper triangle.
+    # (A running sum over (B, k, n) is fewer flops but a strided cumsum that measured 3×
+    # slower on CPU.)
+    Ct = torch.bmm(Y[..., :n], w_predict.mT).mul_(_upper_mask(k, X.dtype, X.device))
+    pred.baddbmm_(Y[..., n].unsqueeze(1), Ct, alpha=-scale)
+    # P_s·scale·λ⁻ᵏ = λ⁻ᵏ (scale P_s − V Vᵀ) ⇒ P_s ← P_s − V Vᵀ / scale, and a ← a + V z:
+    # both are S ← S − scale Yᵀ Y, one symmetric rank-k update of the bordered state (the
+    # read + write of P).
     S.baddbmm_(Y.mT, Y, alpha=-scale)
-    return pred.squeeze(2)
+    return pred.squeeze(1)
 
 
 _MASKS = {}
 
 
-def _lower_mask(k, dtype, device):
-    """Tensor (k, k): ones on and below the diagonal (multiplying by it is faster than tril)."""
+def _upper_mask(k, dtype, device):
+    """Tensor (k, k): ones on and above the diagonal (multiplying by it is faster than triu)."""
     key = (k, dtype, str(device))
     if key not in _MASKS:
-        _MASKS[key] = torch.ones((k, k), dtype=dtype, device=device).tril_()
+        _MASKS[key] = torch.ones((k, k), dtype=dtype, device=device).triu_()
     return _MASKS[key]
 
 
