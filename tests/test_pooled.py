@@ -5,6 +5,7 @@ import torch
 
 from mcengine.predictors import (PredictorContext, PooledPredictor, ScheduledPredictor,
                                  analytic_predictor, pattern_index, regressor_block)
+from mcengine.predictors.regressors import spatial_taps, tap_points
 from mcengine.turbulence import MeasurementNoise, PhaseGrid, PhaseScreens
 
 R0, L0 = 0.769, 24.0
@@ -19,18 +20,33 @@ def test_pooled_moments_equal_brute_force_sums():
     c = ctx(n=7, R=2)
     p = PooledPredictor("p", 3, 2, c, forgetting=0.9)
     rng = torch.Generator().manual_seed(0)
-    w = torch.randn((2, 49, 3, p.n_reg), generator=rng, dtype=torch.float64)
-    w = w * p.available[None, :, None, :]
+    m = torch.randn((2, 4, 7, 7), generator=rng, dtype=torch.float64)   # Q - 1 + 3 frames
+    w = regressor_block(m, 3, 2)                                         # (R, S, 3, n_reg)
     y = torch.randn((2, 49, 3), generator=rng, dtype=torch.float64)
-    G, g, e = p.moments.frame_sums(w.permute(0, 2, 3, 1).contiguous(),
-                                   y.transpose(1, 2).contiguous())
-    for cls in range(p.patterns.shape[0]):
-        sel = (p.point_pattern == cls)
-        wc, yc = w[:, sel], y[:, sel]
-        torch.testing.assert_close(G[:, :, cls], torch.einsum("rskn,rskm->rknm", wc, wc))
-        torch.testing.assert_close(g[:, :, cls], torch.einsum("rskn,rsk->rkn", wc, yc))
-        torch.testing.assert_close(e[:, :, cls], (yc ** 2).sum(1))
+    for xo in (None, tap_points(m, 3, 2, p.moments.others)):
+        G, g, e = p.moments.frame_sums(spatial_taps(m, 3), y.transpose(1, 2).contiguous(),
+                                       xo=xo)
+        for cls in range(p.patterns.shape[0]):
+            sel = (p.point_pattern == cls)
+            wc, yc = w[:, sel], y[:, sel]
+            torch.testing.assert_close(G[:, :, cls], torch.einsum("rskn,rskm->rknm", wc, wc))
+            torch.testing.assert_close(g[:, :, cls], torch.einsum("rskn,rsk->rkn", wc, yc))
+            torch.testing.assert_close(e[:, :, cls], (yc ** 2).sum(1))
     assert p.patterns.shape[0] == 9  # interior, 4 edges, 4 corners for s = 3
+
+
+def test_pattern_classes_apply_taps_equal_per_point_products():
+    """Per-class coefficients on spatial taps (lags as views) against a_class(p)ᵀ w_p."""
+    c = ctx(n=7, R=2)
+    p = PooledPredictor("p", 3, 2, c, forgetting=0.9)
+    rng = torch.Generator().manual_seed(1)
+    m = torch.randn((2, 6, 7, 7), generator=rng, dtype=torch.float64)   # 5 output frames
+    A = torch.randn((2, 3, p.patterns.shape[0], p.n_reg), generator=rng, dtype=torch.float64)
+    w = regressor_block(m, 3, 2)[:, :, -3:]                              # last 3 (R, S, 3, n)
+    want = torch.einsum("rskn,rksn->rks", w, A[:, :, p.point_pattern])
+    for xo in (None, tap_points(m, 3, 2, p.moments.others)):
+        got = p.moments.classes.apply_taps(spatial_taps(m, 3), A, xo=xo)
+        torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)
 
 
 def stream(n, R, T, v, seed=0, noise=0.3):
@@ -117,15 +133,14 @@ def test_block_equals_frame_by_frame():
 
 def test_frame_sums_from_the_shift_equal_the_full_sums():
     """Consecutive frames: the all-point sums at lags q, q' >= 1 are last frame's at q - 1,
-    q' - 1, so only s² rows are new per frame (``lead``); the result must not change."""
-    from mcengine.predictors import tap_block
+    q' - 1, so only s² rows are new per frame (``consecutive``); the result must not change."""
     n, R, T = 9, 2, 40
     _, m, _ = stream(n, R, T, 7.0)
     p = PooledPredictor("p", 3, 3, ctx(n=n, R=R), forgetting=0.9)
-    X = tap_block(m, 3, 3)                                # (R, T - 2, 27, S)
+    taps = spatial_taps(m, 3)                             # (T, R, 9, S)
     y = m.reshape(R, T, -1)[:, 2:]
-    full = p.moments.frame_sums(X, y)
-    parts = [p.moments.frame_sums(X[:, i:i + 7], y[:, i:i + 7], lead=9)
-             for i in range(0, X.shape[1], 7)]
+    full = p.moments.frame_sums(taps, y)
+    parts = [p.moments.frame_sums(taps[i:i + 9], y[:, i:i + 7], consecutive=True)
+             for i in range(0, T - 2, 7)]
     for a, b in zip(full, (torch.cat(z, 1) for z in zip(*parts))):
         torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-10)

@@ -5,6 +5,7 @@ import torch
 
 from mcengine.predictors import (FrameHistory, availability, own_index, regressor_block,
                                  regressor_index)
+from mcengine.predictors.regressors import tap_points
 
 
 def _manual(frames, s, Q, mask=None):
@@ -33,6 +34,17 @@ def test_block_matches_definition(s, Q):
     frames = torch.randn(2, Q + 3, 6, 6, generator=g, dtype=torch.float64)
     got = regressor_block(frames, s, Q).numpy()
     np.testing.assert_array_equal(got, _manual(frames.numpy(), s, Q))
+
+
+@pytest.mark.parametrize("s,Q", [(1, 1), (3, 5), (5, 2)])
+def test_tap_points_match_definition(s, Q):
+    """The few-point gather (edge classes of the pooled kinds) against the per-point loop."""
+    g = torch.Generator().manual_seed(2)
+    frames = torch.randn(2, Q + 3, 6, 6, generator=g, dtype=torch.float64)
+    points = torch.tensor([0, 5, 6, 14, 30, 35, 1])        # corners, edges, interior, unsorted
+    got = tap_points(frames, s, Q, points).numpy()         # (R, K, n_reg, S_sel)
+    want = _manual(frames.numpy(), s, Q)[:, points.numpy()].transpose(0, 2, 3, 1)
+    np.testing.assert_array_equal(got, want)
 
 
 def test_index_convention_and_wind_neighbour():

@@ -264,30 +264,37 @@ class PatternClasses:
                                                A[:, :, self._others_class])
         return out
 
-    def apply_taps(self, x, A):
-        """:meth:`apply` for tap-major regressors.
+    def apply_taps(self, taps, A, xo=None):
+        """:meth:`apply` for per-frame spatial taps.
 
         Parameters
         ----------
-        x : Tensor (R, K, n_reg, S), K ≥ k
-            The coefficients apply to its last k frames (a block's prediction regressors;
-            its first frames are the update regressors). Passing the whole contiguous block
-            lets the product run on it without a copy.
+        taps : Tensor (T, R, s², S)
+            :func:`~mcengine.predictors.regressors.spatial_taps`; the coefficients apply to
+            the regressors of its last k output frames (lag q of output frame j is frame
+            j + Q − 1 − q), as a block's predictions need.
         A : Tensor (R, k, P, n_reg)
+        xo : Tensor (R, K, n_reg, S_edge), optional
+            The edge points' tap-major regressors (their last k frames are used). Default:
+            gathered from ``taps``.
 
         Returns
         -------
         Tensor (R, k, S)
         """
-        R, K, n, S = x.shape
-        k = A.shape[1]
-        xf = x.contiguous().reshape(R * K, n, S)
-        a = torch.zeros((R, K, 1, n), dtype=x.dtype, device=x.device)
-        a[:, K - k:, 0] = A[:, :, self.main]
-        out = torch.bmm(a.reshape(R * K, 1, n), xf).reshape(R, K, S)[:, K - k:]
+        T, R, s2, S = taps.shape
+        k, n = A.shape[1], A.shape[3]
+        Q = n // s2
+        a = A[:, :, self.main].transpose(0, 1).reshape(k * R, 1, n)
+        out = torch.zeros((k * R, 1, S), dtype=taps.dtype, device=taps.device)
+        for q in range(Q):  # lag q of the last k output frames: frames T − k − q … T − 1 − q
+            out.baddbmm_(a[..., q * s2:(q + 1) * s2], taps[T - k - q:T - q].reshape(k * R, s2, S))
+        out = out.reshape(k, R, S).transpose(0, 1)
         if self.others.numel():
-            out[..., self.others] = torch.einsum("rkne,rken->rke",
-                                                 x[:, K - k:].index_select(3, self.others),
+            from .regressors import _lag_stack
+            xo = (_lag_stack(taps[T - k - Q + 1:].index_select(3, self.others), Q)
+                  if xo is None else xo[:, -k:])
+            out[..., self.others] = torch.einsum("rkne,rken->rke", xo,
                                                  A[:, :, self._others_class])
         return out
 

@@ -27,7 +27,7 @@ import torch
 from .analytic import PatternClasses, pattern_index
 from .base import Predictor, register
 from .ideal import SpeedTable
-from .regressors import own_index, tap_block
+from .regressors import _lag_stack, own_index, spatial_taps, tap_points
 
 __all__ = ["PooledMoments", "PooledPredictor", "ScheduledPredictor"]
 
@@ -86,70 +86,78 @@ class PooledMoments:
         self.weight = 0.0
         self._last_total = None   # the previous frame's all-point sum (for ``lead``)
 
-    def frame_sums(self, x, y, lead=None):
+    def frame_sums(self, taps, y, xo=None, consecutive=False):
         """Per-frame sums over each pattern's points.
 
-        The few edge classes are summed from their own (small) slices; the sums over all
-        points come from one GEMM, and the interior's are those minus the edges'.
+        The few edge classes are summed from their own (small) regressors; the sums over all
+        points come from GEMMs over the points axis, and the interior's are those minus the
+        edges'.
 
         Parameters
         ----------
-        x : Tensor (R, K, n_reg, S), K ≥ k
-            Tap-major regressors (:func:`~mcengine.predictors.regressors.tap_block`): the
-            sums over points are GEMMs over the contiguous last axis. Only the first k frames
-            are used; passing a whole contiguous block (rather than a slice of it) lets the
-            products run on it without a copy.
+        taps : Tensor (T, R, s², S)
+            Per-frame spatial taps (:func:`~mcengine.predictors.regressors.spatial_taps`),
+            T ≥ k + Q − 1: update frame j's regressor has lag q block ``taps[j + Q − 1 − q]``
+            (tap-major regressors would repeat every frame Q times).
         y : Tensor (R, k, S)
-        lead : int, optional
-            s² when the frames continue those of the previous call (a predictor's
-            consecutive chunks): then only the first ``lead`` rows of each frame's all-point
-            sum are new, since entries at lags q, q' ≥ 1 are the previous frame's at q − 1,
-            q' − 1 (the same points, the same frames). That cuts the GEMM by Q. None: compute
-            every entry.
+            The targets.
+        xo : Tensor (R, K, n_reg, S_edge), K ≥ k, optional
+            The edge points' tap-major regressors
+            (:func:`~mcengine.predictors.regressors.tap_points` of ``others``; its first k
+            frames are used). Default: gathered from ``taps``.
+        consecutive : bool
+            The frames continue those of the previous call (a predictor's consecutive chunks):
+            then only the lag-0 rows of each frame's all-point sum are new, since entries at
+            lags q, q' ≥ 1 are the previous frame's at q − 1, q' − 1 (the same points, the
+            same frames). That cuts the GEMMs by Q. False: compute every entry.
 
         Returns
         -------
         G : Tensor (R, k, P, n_reg, n_reg), g : Tensor (R, k, P, n_reg), e : Tensor (R, k, P)
         """
-        R, k = y.shape[:2]
-        n, K, S = self.n, x.shape[1], x.shape[3]
-        xf = x.contiguous().reshape(R * K, n, S)          # batch (R, K) merged: no copies below
-        yf = torch.zeros((R, K, S, 1), dtype=x.dtype, device=x.device)
-        yf[:, :k, :, 0] = y
-        yf = yf.reshape(R * K, S, 1)
-        G = torch.zeros((R, k, self.P, n, n), dtype=x.dtype, device=x.device)
-        g = torch.zeros((R, k, self.P, n), dtype=x.dtype, device=x.device)
-        e = torch.zeros((R, k, self.P), dtype=x.dtype, device=x.device)
+        R, k, S = y.shape
+        s2, n = taps.shape[2], self.n
+        Q = n // s2
+        z = dict(dtype=taps.dtype, device=taps.device)
+        G = torch.zeros((R, k, self.P, n, n), **z)
+        g = torch.zeros((R, k, self.P, n), **z)
+        e = torch.zeros((R, k, self.P), **z)
         if self.others.numel():
-            xo = x[:, :k].index_select(3, self.others)              # (R, k, n, S_edge)
-            yo = y.index_select(2, self.others)
+            if xo is None:
+                xo = _lag_stack(taps.index_select(3, self.others), Q, k)
+            xo, yo = xo[:, :k].transpose(0, 1), y.index_select(2, self.others).transpose(0, 1)
             for c, (lo, hi) in enumerate(zip(self.bounds[:-1], self.bounds[1:])):
                 if hi > lo:
-                    xc, yc = xo[..., lo:hi], yo[..., lo:hi]
-                    G[:, :, c] = xc @ xc.mT
-                    g[:, :, c] = (xc @ yc.unsqueeze(-1)).squeeze(-1)
-                    e[:, :, c] = (yc * yc).sum(-1)
-        if lead is None or lead >= n:
-            g_total = torch.bmm(xf, yf).reshape(R, K, n)[:, :k]
-            total = torch.bmm(xf, xf.mT).reshape(R, K, n, n)[:, :k]
+                    xc, yc = xo[..., lo:hi], yo[..., lo:hi]               # (k, R, n, ·)
+                    G[:, :, c] = (xc @ xc.mT).transpose(0, 1)
+                    g[:, :, c] = (xc @ yc.unsqueeze(-1)).squeeze(-1).transpose(0, 1)
+                    e[:, :, c] = (yc * yc).sum(-1).transpose(0, 1)
+        yt = y.transpose(0, 1).reshape(k * R, 1, S)
+        lag = lambda q: taps[Q - 1 - q:Q - 1 - q + k].reshape(k * R, s2, S)   # views
+        prev = self._last_total if consecutive else None
+        if not consecutive or prev is None:
+            x = torch.cat([lag(q) for q in range(Q)], 1)                  # (k R, n, S)
+            g_total = torch.bmm(yt, x.mT).reshape(k, R, n)
+        if not consecutive:
+            total = torch.bmm(x, x.mT).reshape(k, R, n, n)
         else:
-            # the new rows and the y-products in one pass over x
-            new = torch.bmm(torch.cat([xf[:, :lead], yf.mT], 1), xf.mT)
-            new = new.reshape(R, K, lead + 1, n)[:, :k]
-            g_total = new[:, :, lead]
-            total = torch.empty((R, k, n, n), dtype=x.dtype, device=x.device)
-            prev = self._last_total
+            # The lag-0 rows and the y-products: one (s² + 1)-row GEMM per lag.
+            head = torch.cat([lag(0), yt], 1)                             # (k R, s² + 1, S)
+            new = torch.cat([torch.bmm(head, lag(q).mT) for q in range(Q)], 2)
+            new = new.reshape(k, R, s2 + 1, n)
+            g_total = new[:, :, s2]
+            total = torch.empty((k, R, n, n), **z)
             for j in range(k):
                 if prev is None:
-                    total[:, j] = x[:, j] @ x[:, j].mT
+                    total[j] = torch.bmm(x[j * R:(j + 1) * R], x[j * R:(j + 1) * R].mT)
                 else:
-                    total[:, j, lead:, lead:] = prev[:, :n - lead, :n - lead]
-                    total[:, j, :lead] = new[:, j, :lead]
-                    total[:, j, lead:, :lead] = new[:, j, :lead, lead:].mT
-                prev = total[:, j]
+                    total[j, :, s2:, s2:] = prev[:, :n - s2, :n - s2]
+                    total[j, :, :s2] = new[j, :, :s2]
+                    total[j, :, s2:, :s2] = new[j, :, :s2, s2:].mT
+                prev = total[j]
             self._last_total = prev.clone()
-        G[:, :, self.main] = total - G.sum(2)
-        g[:, :, self.main] = g_total - g.sum(2)
+        G[:, :, self.main] = total.transpose(0, 1) - G.sum(2)
+        g[:, :, self.main] = g_total.transpose(0, 1) - g.sum(2)
         e[:, :, self.main] = (y * y).sum(-1) - e.sum(2)
         return G, g, e
 
@@ -207,14 +215,18 @@ class _PooledBase(Predictor):
         """Per-frame bookkeeping after the update (nothing by default)."""
 
     def _chunk(self, M, wind_speed, W=None):
-        # Tap-major regressors of its own (W, the point-major block other kinds share, would
-        # need transposing back): sums over points and predictions are then plain GEMMs.
-        R, S, n, k, d = self.R, self.S, self.n_reg, M.shape[1], self.d
-        X = tap_block(self._history.extend(M), self.s, self.Q)          # (R, d + k, n, S)
+        # Per-frame spatial taps of its own (W, the point-major block other kinds share, would
+        # need transposing back, and tap-major regressors repeat each frame Q times): sums over
+        # points and predictions are then plain GEMMs over the points axis, lags are views.
+        R, S, n, k = self.R, self.S, self.n_reg, M.shape[1]
+        frames = self._history.extend(M)                                  # (R, T, n, n)
+        taps = spatial_taps(frames, self.s)                               # (T, R, s², S)
+        others = self.moments.others
+        xo = tap_points(frames, self.s, self.Q, others) if others.numel() else None
         learn = self.t >= self.first_update
         if learn:
             y = (M * self.mask).reshape(R, k, S)
-            G, g, e = self.moments.frame_sums(X, y, lead=self.s * self.s)
+            G, g, e = self.moments.frame_sums(taps, y, xo=xo, consecutive=True)
         coefs = []                        # (R, P, n) in force at each frame, None = ZOH
         for j in range(k):  # frames of one block: each prediction after that frame's update
             if learn:
@@ -224,12 +236,12 @@ class _PooledBase(Predictor):
             coefs.append(self._a)
         self.t += k
         if all(a is None for a in coefs):
-            out = X[:, d:, self._own]
+            out = taps[-k:, :, self.s * self.s // 2].transpose(0, 1)      # the newest frames
         else:
             zoh = torch.zeros((R, self.moments.P, n), dtype=self.dtype, device=self.device)
             zoh[..., self._own] = 1.0
             A = torch.stack([zoh if a is None else a for a in coefs], 1)   # (R, k, P, n)
-            out = self.moments.classes.apply_taps(X, A)                    # last k frames
+            out = self.moments.classes.apply_taps(taps, A, xo=xo)          # last k frames
         return out.reshape(R, k, self.n, self.n) * self.mask
 
 

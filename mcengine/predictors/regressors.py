@@ -27,8 +27,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["regressor_index", "own_index", "regressor_block", "tap_block", "availability",
-           "FrameHistory"]
+__all__ = ["regressor_index", "own_index", "regressor_block", "tap_block", "spatial_taps",
+           "tap_points", "availability", "FrameHistory"]
 
 
 def regressor_index(q: int, a: int, b: int, s: int) -> int:
@@ -86,6 +86,80 @@ def tap_block(frames: torch.Tensor, s: int, Q: int) -> torch.Tensor:
             for b in range(s):
                 taps[:, :, q, a, b] = lag[:, :, a:a + n, b:b + n]
     return taps.reshape(R, K, Q * s * s, n * n)
+
+
+def spatial_taps(frames: torch.Tensor, s: int) -> torch.Tensor:
+    """The s² shifted copies of every frame, time-major: lags are then views, not copies.
+
+    Tap-major regressors (:func:`tap_block`) repeat each frame's taps Q times, once per lag;
+    shift-invariant kinds can instead run their products over these per-frame taps, lag q of
+    output frame j being frame j + Q − 1 − q.
+
+    Parameters
+    ----------
+    frames : Tensor (R, T, n, n)
+        As for :func:`regressor_block`.
+    s : int
+        Spatial order (odd).
+
+    Returns
+    -------
+    Tensor (T, R, s², S)
+        ``[t, r, a · s + b, p]`` is the measurement of frame t at row offset a − s//2 and column
+        offset b − s//2 from point p (zero outside the grid). Time leads so that a run of
+        frames merges with the realisations into one batch axis without a copy.
+    """
+    if s % 2 != 1 or s < 1:
+        raise ValueError(f"spatial order must be odd and >= 1, got {s}")
+    R, T, n, _ = frames.shape
+    h = s // 2
+    padded = torch.nn.functional.pad(frames, (h, h, h, h)) if h else frames
+    padded = padded.transpose(0, 1)
+    taps = torch.empty((T, R, s, s, n, n), dtype=frames.dtype, device=frames.device)
+    for a in range(s):
+        for b in range(s):
+            taps[:, :, a, b] = padded[..., a:a + n, b:b + n]
+    return taps.reshape(T, R, s * s, n * n)
+
+
+def tap_points(frames: torch.Tensor, s: int, Q: int, points: torch.Tensor) -> torch.Tensor:
+    """:func:`tap_block` for a few points only (e.g. the edge points of a pattern class).
+
+    Gathers from the padded frames directly, so it costs what the points need rather than a
+    pass over the regressors of every point.
+
+    Parameters
+    ----------
+    frames : Tensor (R, T, n, n)
+    s, Q : int
+    points : Tensor (S_sel,) long
+        Flattened point indices ``i · n + j``.
+
+    Returns
+    -------
+    Tensor (R, K, Q·s², S_sel)
+        Equal to ``tap_block(frames, s, Q)[..., points]``.
+    """
+    R, T, n, _ = frames.shape
+    h, m = s // 2, n + 2 * (s // 2)
+    padded = torch.nn.functional.pad(frames, (h, h, h, h)) if h else frames
+    rows, cols = points.div(n, rounding_mode="floor"), points.remainder(n)
+    off = torch.arange(s, device=points.device)
+    a, b = off.repeat_interleave(s), off.repeat(s)                  # tap i = a · s + b
+    idx = (rows[None] + a[:, None]) * m + cols[None] + b[:, None]    # (s², S_sel)
+    spatial = padded.transpose(0, 1).reshape(T, R, m * m).index_select(2, idx.reshape(-1))
+    return _lag_stack(spatial.reshape(T, R, s * s, points.numel()), Q)
+
+
+def _lag_stack(taps: torch.Tensor, Q: int, K: int = None) -> torch.Tensor:
+    """Per-frame taps (T, R, s², P) -> tap-major regressors (R, K, Q·s², P) of output frames
+    0 … K − 1 (default all, T − Q + 1); lag q of output frame j is frame j + Q − 1 − q."""
+    T, R, s2, P = taps.shape
+    K = T - Q + 1 if K is None else K
+    out = torch.empty((R, K, Q, s2, P), dtype=taps.dtype, device=taps.device)
+    for q in range(Q):
+        out[:, :, q] = taps[Q - 1 - q:Q - 1 - q + K].transpose(0, 1)
+    return out.reshape(R, K, Q * s2, P)
 
 
 def regressor_block(frames: torch.Tensor, s: int, Q: int) -> torch.Tensor:
