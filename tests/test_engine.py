@@ -142,6 +142,24 @@ def test_probe_outside_grid_is_input_error():
         run_chunk(_doc(outputs__probes=[[6, 0]]), 0, [0], components=FakeComponents())
 
 
+@pytest.mark.parametrize("block", [3, 16])
+def test_real_subsystems_do_not_depend_on_the_block(block):
+    """With the real wind, screens, noise and predictors the frame block size changes nothing
+    beyond rounding (9 x 9 frames: 81 values, not a multiple of torch's 16-value sampler)."""
+    doc = {"name": "real", "system": {"n": 9, "delay": 2},
+           "wind": {"model": "night", "night": "2008-05-09", "section": 0.06},
+           "ensemble": {"realisations": 2, "seed": 3},
+           "predictors": [{"name": "classical", "kind": "classical", "train": 0.02},
+                          {"name": "forgetting", "kind": "rls", "spatial": 3, "temporal": 2,
+                           "forgetting": 0.99},
+                          {"name": "pooled", "kind": "pooled", "spatial": 3, "temporal": 2}],
+           "runtime": {"threads": 1, "block": 10}}
+    a = run_chunk(parse_config(doc), 0, [0, 1])
+    doc["runtime"]["block"] = block
+    b = run_chunk(parse_config(doc), 0, [0, 1])
+    np.testing.assert_allclose(b["residual_rms"], a["residual_rms"], rtol=1e-9)
+
+
 def test_real_subsystems_do_not_depend_on_the_chunk():
     """With the real wind, screens, noise and predictors, realisation 2 alone equals
     realisation 2 of a batch of 3, bit for bit."""

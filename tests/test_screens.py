@@ -161,6 +161,16 @@ def test_noise_level_independence_and_reference():
     assert torch.equal(one[0], x[2])
 
 
+def test_noise_does_not_depend_on_how_many_frames_each_call_draws():
+    """The engine asks for one block at a time; a 74² frame (5476 values, not a multiple of
+    16) made torch's sampler consume its generator differently for different block sizes."""
+    keys = [(1, 0, r) for r in range(2)]
+    ref = MeasurementNoise((74, 74), 0.7, keys).sample(40)
+    for sizes in ([16, 16, 8], [7, 3, 1, 29], [1] * 40):
+        noise = MeasurementNoise((74, 74), 0.7, keys)
+        assert torch.equal(torch.cat([noise.sample(k) for k in sizes], 1), ref)
+
+
 def test_pupil_variance_equals_brute_force_double_sum():
     from mcengine.turbulence import von_karman_covariance
 

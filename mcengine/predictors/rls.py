@@ -59,6 +59,7 @@ Implementation notes (why the code looks the way it does)
 """
 from __future__ import annotations
 
+import os
 
 import torch
 
@@ -375,12 +376,13 @@ def _over_slices(work, B, size):
         for sl in slices:
             work(sl)
         return
-    if _POOL is None or _POOL._max_workers != threads:
+    if _POOL is None or _POOL[0] != (os.getpid(), threads):   # a forked child needs its own
         from concurrent.futures import ThreadPoolExecutor
-        _POOL = ThreadPoolExecutor(threads, thread_name_prefix="mcengine-rls")
+        _POOL = ((os.getpid(), threads),
+                 ThreadPoolExecutor(threads, thread_name_prefix="mcengine-rls"))
     torch.set_num_threads(1)
     try:
-        for f in [_POOL.submit(work, sl) for sl in slices]:
+        for f in [_POOL[1].submit(work, sl) for sl in slices]:
             f.result()
     finally:
         torch.set_num_threads(threads)

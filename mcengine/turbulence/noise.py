@@ -61,9 +61,16 @@ class MeasurementNoise:
 
     Notes
     -----
-    The per-realisation loop is over RNG draws only, each a whole block of frames: it is what
+    The per-realisation loop is over RNG draws only, each a whole unit of frames: it is what
     makes realisation r's noise independent of how many realisations share the batch.
+    Draws are made in fixed units of :attr:`UNIT` frames and served from a buffer, so the
+    stream is also independent of how many frames each call asks for (the engine's block):
+    torch's normal sampler consumes its generator differently for different draw sizes
+    unless they are multiples of 16 values (a 74 × 74 frame is not).
     """
+
+    #: frames per generator draw (10: the engine's former block, so earlier results stand)
+    UNIT = 10
 
     def __init__(self, shape, rms, keys, dtype=torch.float64, device="cpu", realisations=None):
         self.shape = tuple(int(s) for s in shape)
@@ -75,6 +82,7 @@ class MeasurementNoise:
         self.keys = realisation_keys(keys, realisations)
         self.dtype, self.device = dtype, torch.device(device)
         self._gens = [torch_generator(*k, stream="noise") for k in self.keys]
+        self._buffer = torch.empty((len(self._gens), 0, *self.shape), dtype=torch.float64)
 
     @property
     def realisations(self) -> int:
@@ -82,7 +90,15 @@ class MeasurementNoise:
 
     def sample(self, k: int = 1):
         """The next k frames of noise, Tensor (R, k, *shape) in rad."""
-        out = torch.empty((len(self._gens), k, *self.shape), dtype=torch.float64)
-        for r, g in enumerate(self._gens):
-            out[r] = torch.randn((k, *self.shape), generator=g, dtype=torch.float64)
+        have = self._buffer.shape[1]
+        if have < k:
+            units = -(-(k - have) // self.UNIT)
+            new = torch.empty((len(self._gens), units * self.UNIT, *self.shape),
+                              dtype=torch.float64)
+            for r, g in enumerate(self._gens):
+                for u in range(units):
+                    new[r, u * self.UNIT:(u + 1) * self.UNIT] = torch.randn(
+                        (self.UNIT, *self.shape), generator=g, dtype=torch.float64)
+            self._buffer = torch.cat([self._buffer, new], 1)
+        out, self._buffer = self._buffer[:, :k], self._buffer[:, k:]
         return (out * self.rms).to(device=self.device, dtype=self.dtype)
