@@ -33,8 +33,8 @@ Implementation notes (why the code looks the way it does)
   The leading blocks of L are the Cholesky factors of the leading blocks of Λ + G, so all k
   sequential predictions come from one L⁻¹ (one GEMM with [W P_s | W a0]), V = U L⁻ᵀ and
   z = L⁻¹ r giving a_j = a0 + V[:, :j] z[:j] (see :meth:`RLS.run_block`).
-* **Slices and threads.** On CPU the block update walks the batch in slices of
-  :attr:`RLS.SLICE` filters, its temporaries then stay near the cache, and hands the slices
+* **Slices and threads.** On CPU the block update walks the batch in slices of about 12 MB of
+  state (:attr:`RLS.SLICE_BYTES`), its temporaries then stay near the cache, and hands the slices
   to as many Python threads as torch has intra-op threads, each running its operators on one
   thread. torch's batched Cholesky and triangular solve loop over matrices in the calling
   thread, so splitting each operator instead left them on one core; side by side the two
@@ -222,9 +222,12 @@ class RLS:
         return out
 
     # -- block -------------------------------------------------------------------------------
-    #: filters per slice of the block update: its temporaries stay near the cache, and the
-    #: slices are what the CPU threads share out (measured best 1000–1400 at n = 45)
-    SLICE = 1400
+    #: filters per slice of the block update (None: as many as hold SLICE_BYTES of state).
+    #: The slice's state and temporaries then stay near the cache, and the slices are what
+    #: the CPU threads share out; measured best at n = 45: ≈ 1400 filters in float32 and
+    #: ≈ 700 in float64 (12 % faster than 1400 there), i.e. about 12 MB of state.
+    SLICE = None
+    SLICE_BYTES = 12 * 2 ** 20
 
     def run_block(self, w_update, y, w_predict):
         """k frames in one exact block update; each prediction is made after that frame's update.
@@ -245,7 +248,7 @@ class RLS:
 
         Notes
         -----
-        On CPU the batch is cut into slices of about :attr:`SLICE` filters, run by as many
+        On CPU the batch is cut into slices (:attr:`SLICE`, :attr:`SLICE_BYTES`), run by as many
         Python threads as torch has intra-op threads, each slice's operators single-threaded
         (torch's intra-op thread count is set to 1 for the duration and restored after): the
         slices' small GEMMs and LAPACK calls then run side by side instead of each being split.
@@ -268,7 +271,8 @@ class RLS:
             else:
                 out[sl] = pred
 
-        _over_slices(work, B, self.SLICE if self.device.type == "cpu" else B)
+        size = self.SLICE or self.SLICE_BYTES // (self._S[0].numel() * self._S.element_size())
+        _over_slices(work, B, size if self.device.type == "cpu" else B)
         self._scale = scale * lam ** (-k)
         self._after(k, symmetrise=True)
         return out.to(self.dtype)
