@@ -44,15 +44,15 @@ Implementation notes (why the code looks the way it does)
   amplitudes (δ |w|² ~ 10⁶). So a float32 filter runs its first ``warmup`` frames (default
   10 n) in float64 and then continues in float32, where each update changes P by a small
   relative amount and float32 is stable (tested over 10⁵ forgetting steps).
-* **Measured** (``benchmarks/bench_rls.py``, the 2-core machine, B = 5476 × R, n = 45, freed
-  blocks kept in the heap as the engine does; one torch thread): frame by frame 59–72 % of
-  the P-copy roofline; blocks of k = 16 at 2.6–2.8× the roofline per frame (R = 1: 2.6 ms/frame
-  float32, 4.7 ms float64; R = 6: 15 and 29 ms). Against the previous layout (separate a, one
-  call per operator over the whole batch) the bordered state and slices took the block path
-  from 3.0 to 2.6 ms/frame (R = 1 float32) and from 36 to 29 ms (R = 6 float64) on one thread;
-  on two threads the slices make it 1.6–1.8× faster than one. k = 16 measured best (10 and
-  20–32 slower). What is left is per-matrix overhead of the batched small GEMMs and LAPACK
-  calls (each ≈ 0.3–1 µs per matrix), not P traffic.
+* **Measured** (``benchmarks/bench_rls.py``, the shared 2-core machine while busy, ranges over
+  three runs; B = 5476 × R, n = 45, freed blocks kept in the heap as the engine does): frame by
+  frame 58–64 % of the P-copy roofline in float32, 69–78 % in float64 (one thread); blocks of
+  k = 16 at 2.4–3.0× the roofline per frame on one thread, 2.4–3.2× on two. Side by side with the
+  previous layout (a separate, one call per operator over the whole batch, two triangular
+  solves) the block update takes 0.80–0.84× the time on one thread and 0.60–0.70× on two.
+  k = 16 measured best (10 and 20–32 slower). What is left is per-matrix cost of the batched
+  small GEMMs (≈ 25 GFlop/s; transposed operands ≈ 1.6× slower) and LAPACK calls (a 16 × 16
+  Cholesky plus inverse ≈ 2–3 µs), not P traffic.
 * **Unexcited directions.** With λ < 1 a regressor entry that is always zero (a neighbour
   outside the grid) has P growing like δ λ^{−t}; it never influences anything, but would
   overflow float32. Pass ``active`` and such entries are held at δ at every fold.
