@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from ..turbulence.von_karman import von_karman_covariance, von_karman_variance
+from .regressors import stack_lags
 
 __all__ = ["PatternClasses", "analytic_covariances", "analytic_predictor", "solve_psd"]
 
@@ -291,8 +292,7 @@ class PatternClasses:
             out.baddbmm_(a[..., q * s2:(q + 1) * s2], taps[T - k - q:T - q].reshape(k * R, s2, S))
         out = out.reshape(k, R, S).transpose(0, 1)
         if self.others.numel():
-            from .regressors import _lag_stack
-            xo = (_lag_stack(taps[T - k - Q + 1:].index_select(3, self.others), Q)
+            xo = (stack_lags(taps[T - k - Q + 1:].index_select(3, self.others), Q)
                   if xo is None else xo[:, -k:])
             out[..., self.others] = torch.einsum("rkne,rken->rke", xo,
                                                  A[:, :, self._others_class])

@@ -27,7 +27,7 @@ import torch
 from .analytic import PatternClasses, pattern_index
 from .base import Predictor, register
 from .ideal import SpeedTable
-from .regressors import _lag_stack, own_index, spatial_taps, tap_points
+from .regressors import own_index, spatial_taps, stack_lags, tap_points
 
 __all__ = ["PooledMoments", "PooledPredictor", "ScheduledPredictor"]
 
@@ -84,7 +84,7 @@ class PooledMoments:
         self.rwy = torch.zeros((self.R, self.P, self.n), **z)
         self.ryy = torch.zeros((self.R, self.P), **z)
         self.weight = 0.0
-        self._last_total = None   # the previous frame's all-point sum (for ``lead``)
+        self._last_total = None   # the previous frame's all-point sum (``consecutive``)
 
     def frame_sums(self, taps, y, xo=None, consecutive=False):
         """Per-frame sums over each pattern's points.
@@ -124,14 +124,14 @@ class PooledMoments:
         e = torch.zeros((R, k, self.P), **z)
         if self.others.numel():
             if xo is None:
-                xo = _lag_stack(taps.index_select(3, self.others), Q, k)
-            xo, yo = xo[:, :k].transpose(0, 1), y.index_select(2, self.others).transpose(0, 1)
+                xo = stack_lags(taps.index_select(3, self.others), Q, k)
+            xo, yo = xo[:, :k], y.index_select(2, self.others)          # (R, k, n, S_edge)
             for c, (lo, hi) in enumerate(zip(self.bounds[:-1], self.bounds[1:])):
                 if hi > lo:
-                    xc, yc = xo[..., lo:hi], yo[..., lo:hi]               # (k, R, n, ·)
-                    G[:, :, c] = (xc @ xc.mT).transpose(0, 1)
-                    g[:, :, c] = (xc @ yc.unsqueeze(-1)).squeeze(-1).transpose(0, 1)
-                    e[:, :, c] = (yc * yc).sum(-1).transpose(0, 1)
+                    xc, yc = xo[..., lo:hi], yo[..., lo:hi]
+                    G[:, :, c] = xc @ xc.mT
+                    g[:, :, c] = (xc @ yc.unsqueeze(-1)).squeeze(-1)
+                    e[:, :, c] = (yc * yc).sum(-1)
         yt = y.transpose(0, 1).reshape(k * R, 1, S)
         lag = lambda q: taps[Q - 1 - q:Q - 1 - q + k].reshape(k * R, s2, S)   # views
         prev = self._last_total if consecutive else None

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 __all__ = ["regressor_index", "own_index", "regressor_block", "tap_block", "spatial_taps",
-           "tap_points", "availability", "FrameHistory"]
+           "stack_lags", "tap_points", "availability", "FrameHistory"]
 
 
 def regressor_index(q: int, a: int, b: int, s: int) -> int:
@@ -148,12 +148,25 @@ def tap_points(frames: torch.Tensor, s: int, Q: int, points: torch.Tensor) -> to
     a, b = off.repeat_interleave(s), off.repeat(s)                  # tap i = a · s + b
     idx = (rows[None] + a[:, None]) * m + cols[None] + b[:, None]    # (s², S_sel)
     spatial = padded.transpose(0, 1).reshape(T, R, m * m).index_select(2, idx.reshape(-1))
-    return _lag_stack(spatial.reshape(T, R, s * s, points.numel()), Q)
+    return stack_lags(spatial.reshape(T, R, s * s, points.numel()), Q)
 
 
-def _lag_stack(taps: torch.Tensor, Q: int, K: int = None) -> torch.Tensor:
-    """Per-frame taps (T, R, s², P) -> tap-major regressors (R, K, Q·s², P) of output frames
-    0 … K − 1 (default all, T − Q + 1); lag q of output frame j is frame j + Q − 1 − q."""
+def stack_lags(taps: torch.Tensor, Q: int, K: int = None) -> torch.Tensor:
+    """Tap-major regressors from per-frame taps (a copy: meant for a few points).
+
+    Parameters
+    ----------
+    taps : Tensor (T, R, s², P)
+        Per-frame spatial taps of P points (:func:`spatial_taps`, or a selection of its points).
+    Q : int
+    K : int, optional
+        Output frames 0 … K − 1; default all, T − Q + 1.
+
+    Returns
+    -------
+    Tensor (R, K, Q·s², P)
+        Lag q of output frame j is frame j + Q − 1 − q.
+    """
     T, R, s2, P = taps.shape
     K = T - Q + 1 if K is None else K
     out = torch.empty((R, K, Q, s2, P), dtype=taps.dtype, device=taps.device)
