@@ -20,7 +20,9 @@ predictor for their truncated neighbourhood.
 
 The history is a sliding buffer of the last ``Q − 1 + d`` masked frames for all realisations
 and points, and regressors for a block of k frames are produced by Q·s² whole-frame shifted
-copies and one transpose (no loop over points or realisations).
+copies and one transpose (no loop over points or realisations). Shift-invariant kinds, whose
+products run over the points axis, use :func:`spatial_taps` instead: each frame's s² shifted
+copies once, the Q lags of a regressor being views of consecutive frames.
 """
 from __future__ import annotations
 
