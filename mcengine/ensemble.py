@@ -8,10 +8,11 @@ numbers.
 
 Resume: each finished chunk is written to ``<out>/chunks/`` atomically; ``<out>/run.json``
 holds the fingerprint of everything that decides the numbers. Running the same configuration
-again skips finished chunks; a different configuration refuses to reuse the folder. Keys that
-only change how the run is executed (``outputs.dir``, ``outputs.figures``,
-``runtime.progress``, ``runtime.distributed``) are left out of the fingerprint, so a serial run
-may be resumed on a cluster and vice versa.
+again skips finished chunks; a different configuration refuses to reuse the folder, and so do
+chunks written by other code (``run.json`` also holds a fingerprint of the package's source and
+the torch version). Keys that only change how the run is executed (``outputs.dir``,
+``outputs.figures``, ``runtime.progress``, ``runtime.distributed``) are left out of the
+fingerprint, so a serial run may be resumed on a cluster and vice versa.
 """
 from __future__ import annotations
 
@@ -27,13 +28,14 @@ import tempfile
 import time
 
 import numpy as np
+import torch
 import yaml
 
 from .config import ExperimentConfig, parse_config
 from .errors import InputError
 
-__all__ = ["plan_chunks", "fingerprint", "smoke_doc", "run_experiment", "output_dir",
-           "load_chunks", "prepare_folder", "SMOKE"]
+__all__ = ["plan_chunks", "fingerprint", "code_fingerprint", "smoke_doc", "run_experiment",
+           "output_dir", "load_chunks", "prepare_folder", "SMOKE"]
 
 #: What ``--smoke`` shrinks a run to (same code path, seconds instead of minutes).
 SMOKE = {"n": 12, "duration": 0.3, "realisations": 2}
@@ -77,6 +79,21 @@ def fingerprint(cfg: ExperimentConfig) -> str:
     """SHA-256 of the configuration keys that decide the numbers (execution keys left out)."""
     text = json.dumps(_numbers_doc(cfg), sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def code_fingerprint() -> str:
+    """SHA-256 of the package's source files and the torch version: the code that made a run.
+
+    A chunk computed by other code (an upgrade, a local change) may differ in the last bits or
+    more, so a resumed dataset would silently mix two versions.
+    """
+    h = hashlib.sha256(torch.__version__.encode())
+    root = os.path.dirname(os.path.abspath(__file__))
+    for path in sorted(glob.glob(os.path.join(root, "**", "*.py"), recursive=True)):
+        h.update(os.path.relpath(path, root).encode())
+        with open(path, "rb") as fh:
+            h.update(fh.read())
+    return h.hexdigest()[:16]
 
 
 def _first_difference(a, b, path=""):
@@ -234,6 +251,12 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> bool:
                     f"{folder}: holds a run of a different configuration"
                     f"{f' (it differs at {where})' if where else ''}; refusing to resume "
                     f"into it — pass --out NEW_FOLDER or delete the folder")
+            if old.get("code") != code_fingerprint() and glob.glob(
+                    os.path.join(folder, "chunks", "*.npz")):
+                raise InputError(
+                    f"{folder}: its chunks were computed by other mcengine code (code "
+                    f"fingerprint {old.get('code')}, this one {code_fingerprint()}); refusing "
+                    f"to mix them — pass --out NEW_FOLDER or delete the folder")
     try:
         os.makedirs(os.path.join(folder, "chunks"), exist_ok=True)
         fd, probe = tempfile.mkstemp(dir=folder)
@@ -247,12 +270,13 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> bool:
     # A killed run may leave a half-written temporary chunk behind; it is never read.
     for stale in glob.glob(os.path.join(folder, "chunks", ".tmp-*")):
         os.unlink(stale)
-    if not os.path.exists(meta):
-        tmp = meta + ".tmp"
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump({"fingerprint": fingerprint(cfg), "config": _numbers_doc(cfg)}, fh,
-                      indent=1, default=str)
-        os.replace(tmp, meta)
+    # Rewritten on every start: the checks above passed, so the chunks to come (and any there
+    # already) are this configuration's and this code's.
+    tmp = meta + ".tmp"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        json.dump({"fingerprint": fingerprint(cfg), "code": code_fingerprint(),
+                   "config": _numbers_doc(cfg)}, fh, indent=1, default=str)
+    os.replace(tmp, meta)
     with open(os.path.join(folder, "config.yaml"), "w", encoding="utf-8") as fh:
         fh.write(cfg.to_yaml())
     return created

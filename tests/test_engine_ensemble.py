@@ -51,6 +51,30 @@ def test_interrupted_run_resumes_to_the_same_dataset(tmp_path):
     assert back.identical(ref)
 
 
+def test_chunks_of_other_code_refuse_to_resume(tmp_path):
+    """A folder whose chunks another version of the code wrote is not mixed into a new run."""
+    import json
+
+    from mcengine.ensemble import code_fingerprint
+    cfg = parse_config(_doc())
+    out = str(tmp_path / "run")
+    run_experiment(cfg, out, components=FakeComponents(), stop_after=1)
+    meta = os.path.join(out, "run.json")
+    info = json.load(open(meta))
+    assert info["code"] == code_fingerprint()
+    info["code"] = "0123456789abcdef"                    # as if written by another version
+    json.dump(info, open(meta, "w"))
+    with pytest.raises(InputError, match=r"run: its chunks were computed by other mcengine "
+                                         r"code \(code fingerprint 0123456789abcdef"):
+        run_experiment(cfg, out, components=FakeComponents())
+    assert len(os.listdir(os.path.join(out, "chunks"))) == 1          # left as they were
+    # with no finished chunk there is nothing to mix: the folder is taken over
+    for f in os.listdir(os.path.join(out, "chunks")):
+        os.remove(os.path.join(out, "chunks", f))
+    ds, _ = run_experiment(cfg, out, components=FakeComponents())
+    assert ds is not None and json.load(open(meta))["code"] == code_fingerprint()
+
+
 def test_changed_config_refuses_to_resume(tmp_path):
     out = str(tmp_path / "run")
     run_experiment(parse_config(_doc()), out, components=FakeComponents(), stop_after=1)
