@@ -95,7 +95,7 @@ def main(argv=None):
             y = torch.randn(B, k, generator=g).to(dev, dtype)
             rls.run_block(w[:, :k], y, w[:, 1:])           # a realistic (non-diagonal) P
             # the roofline copies a contiguous (B, n, n) tensor of P's size (the filter's state
-            # holds a beside P, (B, n, n + 1), which it streams in full)
+            # borders P with a, (B, n + 1, n + 1), and streams all of it)
             src = rls._P.contiguous()
             P_bytes = src.numel() * src.element_size()
             dst = torch.empty_like(src)

@@ -239,6 +239,7 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> bool:
     """
     created = not os.path.exists(folder)
     meta = os.path.join(folder, "run.json")
+    code = code_fingerprint()
     if not created:
         if not os.path.isdir(folder):
             raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
@@ -251,12 +252,11 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> bool:
                     f"{folder}: holds a run of a different configuration"
                     f"{f' (it differs at {where})' if where else ''}; refusing to resume "
                     f"into it — pass --out NEW_FOLDER or delete the folder")
-            if old.get("code") != code_fingerprint() and glob.glob(
-                    os.path.join(folder, "chunks", "*.npz")):
+            if old.get("code") != code and glob.glob(os.path.join(folder, "chunks", "*.npz")):
                 raise InputError(
                     f"{folder}: its chunks were computed by other mcengine code (code "
-                    f"fingerprint {old.get('code')}, this one {code_fingerprint()}); refusing "
-                    f"to mix them — pass --out NEW_FOLDER or delete the folder")
+                    f"fingerprint {old.get('code')}, this one {code}); refusing to mix them "
+                    f"— pass --out NEW_FOLDER or delete the folder")
     try:
         os.makedirs(os.path.join(folder, "chunks"), exist_ok=True)
         fd, probe = tempfile.mkstemp(dir=folder)
@@ -274,7 +274,7 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> bool:
     # already) are this configuration's and this code's.
     tmp = meta + ".tmp"
     with open(tmp, "w", encoding="utf-8") as fh:
-        json.dump({"fingerprint": fingerprint(cfg), "code": code_fingerprint(),
+        json.dump({"fingerprint": fingerprint(cfg), "code": code,
                    "config": _numbers_doc(cfg)}, fh, indent=1, default=str)
     os.replace(tmp, meta)
     with open(os.path.join(folder, "config.yaml"), "w", encoding="utf-8") as fh:

@@ -134,11 +134,9 @@ class PooledMoments:
                     e[:, :, c] = (yc * yc).sum(-1)
         yt = y.transpose(0, 1).reshape(k * R, 1, S)
         lag = lambda q: taps[Q - 1 - q:Q - 1 - q + k].reshape(k * R, s2, S)   # views
-        prev = self._last_total if consecutive else None
-        if not consecutive or prev is None:
+        if not consecutive:
             x = torch.cat([lag(q) for q in range(Q)], 1)                  # (k R, n, S)
             g_total = torch.bmm(yt, x.mT).reshape(k, R, n)
-        if not consecutive:
             total = torch.bmm(x, x.mT).reshape(k, R, n, n)
         else:
             # The lag-0 rows and the y-products: one (s² + 1)-row GEMM per lag.
@@ -147,9 +145,11 @@ class PooledMoments:
             new = new.reshape(k, R, s2 + 1, n)
             g_total = new[:, :, s2]
             total = torch.empty((k, R, n, n), **z)
+            prev = self._last_total
             for j in range(k):
-                if prev is None:
-                    total[j] = torch.bmm(x[j * R:(j + 1) * R], x[j * R:(j + 1) * R].mT)
+                if prev is None:                          # the very first frame: all of it
+                    x0 = torch.cat([lag(q)[:R] for q in range(Q)], 1)     # (R, n, S)
+                    total[j] = torch.bmm(x0, x0.mT)
                 else:
                     total[j, :, s2:, s2:] = prev[:, :n - s2, :n - s2]
                     total[j, :, :s2] = new[j, :, :s2]

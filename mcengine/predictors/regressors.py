@@ -54,6 +54,20 @@ def own_index(s: int) -> int:
     return regressor_index(0, s // 2, s // 2, s)
 
 
+def _padded(frames: torch.Tensor, s: int, Q: int = 1) -> torch.Tensor:
+    """Frames (R, T, n, n) checked and zero-padded by s // 2 on every side (the out-of-grid
+    neighbours are zero)."""
+    if s % 2 != 1 or s < 1:
+        raise ValueError(f"spatial order must be odd and >= 1, got {s}")
+    R, T, n, n2 = frames.shape
+    if n != n2:
+        raise ValueError(f"frames must be square, got {tuple(frames.shape)}")
+    if T < Q:
+        raise ValueError(f"need at least Q = {Q} frames, got {T}")
+    h = s // 2
+    return torch.nn.functional.pad(frames, (h, h, h, h)) if h else frames
+
+
 def tap_block(frames: torch.Tensor, s: int, Q: int) -> torch.Tensor:
     """Tap-major regressors: for every output frame and tap, the shifted frame over all points.
 
@@ -70,16 +84,9 @@ def tap_block(frames: torch.Tensor, s: int, Q: int) -> torch.Tensor:
         :func:`regressor_block`'s last two axes). Sums over points are then GEMMs with a long
         contiguous inner dimension, which is what shift-invariant (pooled) kinds need.
     """
-    if s % 2 != 1 or s < 1:
-        raise ValueError(f"spatial order must be odd and >= 1, got {s}")
-    R, T, n, n2 = frames.shape
-    if n != n2:
-        raise ValueError(f"frames must be square, got {tuple(frames.shape)}")
-    if T < Q:
-        raise ValueError(f"need at least Q = {Q} frames, got {T}")
+    padded = _padded(frames, s, Q)
+    R, T, n, _ = frames.shape
     K = T - Q + 1
-    h = s // 2
-    padded = torch.nn.functional.pad(frames, (h, h, h, h)) if h else frames
     taps = torch.empty((R, K, Q, s, s, n, n), dtype=frames.dtype, device=frames.device)
     for q in range(Q):
         # Frames j + Q − 1 − q for j = 0 … K − 1: the q-th lag of each output time.
@@ -111,12 +118,8 @@ def spatial_taps(frames: torch.Tensor, s: int) -> torch.Tensor:
         offset b − s//2 from point p (zero outside the grid). Time leads so that a run of
         frames merges with the realisations into one batch axis without a copy.
     """
-    if s % 2 != 1 or s < 1:
-        raise ValueError(f"spatial order must be odd and >= 1, got {s}")
+    padded = _padded(frames, s).transpose(0, 1)
     R, T, n, _ = frames.shape
-    h = s // 2
-    padded = torch.nn.functional.pad(frames, (h, h, h, h)) if h else frames
-    padded = padded.transpose(0, 1)
     taps = torch.empty((T, R, s, s, n, n), dtype=frames.dtype, device=frames.device)
     for a in range(s):
         for b in range(s):
@@ -142,9 +145,9 @@ def tap_points(frames: torch.Tensor, s: int, Q: int, points: torch.Tensor) -> to
     Tensor (R, K, Q·s², S_sel)
         Equal to ``tap_block(frames, s, Q)[..., points]``.
     """
+    padded = _padded(frames, s, Q)
     R, T, n, _ = frames.shape
-    h, m = s // 2, n + 2 * (s // 2)
-    padded = torch.nn.functional.pad(frames, (h, h, h, h)) if h else frames
+    m = n + 2 * (s // 2)
     rows, cols = points.div(n, rounding_mode="floor"), points.remainder(n)
     off = torch.arange(s, device=points.device)
     a, b = off.repeat_interleave(s), off.repeat(s)                  # tap i = a · s + b

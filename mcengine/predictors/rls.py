@@ -37,8 +37,8 @@ Implementation notes (why the code looks the way it does)
   state (:attr:`RLS.SLICE_BYTES`), its temporaries then stay near the cache, and hands the slices
   to as many Python threads as torch has intra-op threads, each running its operators on one
   thread. torch's batched Cholesky and triangular solve loop over matrices in the calling
-  thread, so splitting each operator instead left them on one core; side by side the two
-  threads scale 1.9–2.0×. Bit-identical for any slicing and thread count (tested).
+  thread, so splitting each operator instead left them on one core; two threads run the block
+  update 1.6–2.0× faster than one. Bit-identical for any slicing and thread count (tested).
 * **float32 start-up.** The first updates shrink P from δ I to about (Σ w wᵀ)⁻¹, many orders
   of magnitude, by subtraction: in float32 that cancellation loses P's definiteness at phase
   amplitudes (δ |w|² ~ 10⁶). So a float32 filter runs its first ``warmup`` frames (default
