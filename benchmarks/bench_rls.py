@@ -10,6 +10,11 @@ Prints, in one run (medians of repeats):
 (c) the same work through padasip's ``FilterRLS`` on a subset of filters, scaled to B;
 (d) peak resident memory of the process after each configuration, and the state size.
 
+Both CPU kernels of :class:`~mcengine.predictors.RLS` run side by side on the same filters:
+``torch`` (operators: the frame update, and the exact block update with a k × k Cholesky) and
+``compiled`` (the frame recursion with each filter's state in cache, C, built on first use);
+the last lines give their same-run time ratios.
+
 Run: ``python benchmarks/bench_rls.py [--threads N] [--block K] [--repeats N] [--device cuda]``.
 """
 from __future__ import annotations
@@ -25,8 +30,10 @@ import torch
 
 from mcengine._alloc import keep_freed_memory
 from mcengine.predictors import RLS
+from mcengine.predictors.ckernel import kernel_status
 
 POINTS, N_REG = 74 * 74, 45
+KERNELS = ("torch", "compiled")
 
 
 def _median_ms(fn, repeats, sync):
@@ -76,10 +83,11 @@ def main(argv=None):
     lam, k = 0.999, args.block
     print(f"bench_rls: n = {N_REG}, λ = {lam}, block k = {k}, threads = {args.threads}, "
           f"device = {dev}, torch {torch.__version__}, medians of {args.repeats}")
+    print(f"kernels: torch, and compiled = {kernel_status(N_REG, torch.float64)}")
     pad = _padasip_ms_per_filter_frame(lam)
     print(f"(c) padasip FilterRLS: {pad * 1e3:.1f} µs per filter-frame (8 filters × 60 frames, "
           f"float64), scaled below to B filters")
-    hdr = (f"{'R':>2} {'B':>6} {'dtype':>8} {'P MB':>7} | {'copy ms':>8} | {'frame ms':>9} "
+    hdr = (f"{'R':>2} {'B':>6} {'dtype':>8} {'kernel':>8} {'P MB':>7} | {'copy ms':>8} | {'frame ms':>9} "
            f"{'%roof':>6} | {'block ms/fr':>11} {'x roof':>7} | {'padasip ms':>11} "
            f"{'x frame':>8} {'x block':>8} | {'peak MB':>8}")
     print(hdr)
@@ -89,44 +97,55 @@ def main(argv=None):
     for R in args.realisations:
         for dtype in (torch.float32, torch.float64):
             B = POINTS * R
-            # warmup=0: time the steady-state float32 path (not the float64 start-up frames)
-            rls = RLS(B, N_REG, lam, 1e3, dtype, dev, warmup=0)
             w = torch.randn(B, k + 1, N_REG, generator=g).to(dev, dtype)
             y = torch.randn(B, k, generator=g).to(dev, dtype)
-            rls.run_block(w[:, :k], y, w[:, 1:])           # a realistic (non-diagonal) P
+            # warmup=0: time the steady-state float32 path (not the float64 start-up frames)
+            filters = {kern: RLS(B, N_REG, lam, 1e3, dtype, dev, warmup=0, kernel=kern)
+                       for kern in KERNELS}
+            for rls in filters.values():
+                rls.run_block(w[:, :k], y, w[:, 1:])       # a realistic (non-diagonal) P
             # the roofline copies a contiguous (B, n, n) tensor of P's size (the filter's state
             # borders P with a, (B, n + 1, n + 1), and streams all of it)
-            src = rls._P.contiguous()
+            src = filters["torch"]._P.contiguous()
             P_bytes = src.numel() * src.element_size()
             dst = torch.empty_like(src)
 
-            def frame():
+            def frame(rls):
                 rls.update(w[:, 0], y[:, 0])
                 rls.predict(w[:, 1])
 
-            # Interleaved repeats (copy, frame, block, copy, …) so that load from other
-            # processes on shared cores hits the three alike; medians of each.
-            t_copy, t_frame, t_block = [], [], []
+            # Interleaved repeats (copy, then each kernel's frame and block, copy, …) so that
+            # load from other processes on shared cores hits all alike; medians of each.
+            t_copy, t_frame, t_block = [], {kern: [] for kern in filters}, {kern: [] for kern in filters}
             for _ in range(args.repeats):
                 t_copy.append(_median_ms(lambda: dst.copy_(src), 1, sync))
-                t_frame.append(_median_ms(frame, 1, sync))
-                t_block.append(_median_ms(lambda: rls.run_block(w[:, :k], y, w[:, 1:]), 1,
-                                          sync) / k)
-            copy, fr, blk = (statistics.median(t) for t in (t_copy, t_frame, t_block))
+                for kern, rls in filters.items():
+                    t_frame[kern].append(_median_ms(lambda: frame(rls), 1, sync))
+                    t_block[kern].append(_median_ms(
+                        lambda: rls.run_block(w[:, :k], y, w[:, 1:]), 1, sync) / k)
+            copy = statistics.median(t_copy)
             del dst, src
             scaled = pad * B
             peak = _peak_mb()
-            rows.append((R, B, dtype, P_bytes, copy, fr, blk, scaled, peak))
-            print(f"{R:>2} {B:>6} {str(dtype)[6:]:>8} {P_bytes / 2**20:>7.0f} | {copy:>8.2f} | "
-                  f"{fr:>9.2f} {100 * copy / fr:>5.0f}% | {blk:>11.2f} {copy / blk:>7.2f} | "
-                  f"{scaled:>11.0f} {scaled / fr:>8.0f} {scaled / blk:>8.0f} | {peak:>8.0f}",
-                  flush=True)
-            del rls, w, y
+            for kern in filters:
+                fr, blk = statistics.median(t_frame[kern]), statistics.median(t_block[kern])
+                rows.append((R, B, dtype, kern, P_bytes, copy, fr, blk, scaled, peak))
+                print(f"{R:>2} {B:>6} {str(dtype)[6:]:>8} {kern:>8} {P_bytes / 2**20:>7.0f} | "
+                      f"{copy:>8.2f} | {fr:>9.2f} {100 * copy / fr:>5.0f}% | {blk:>11.2f} "
+                      f"{copy / blk:>7.2f} | {scaled:>11.0f} {scaled / fr:>8.0f} "
+                      f"{scaled / blk:>8.0f} | {peak:>8.0f}", flush=True)
+            del filters, w, y
     print("(a) frame ms: update + predict of all B filters; block ms/fr: one exact block of "
           f"k = {k} frames divided by k")
-    print("(b) %roof = copy / frame (target ≥ 60 %; ceiling 67 %); x roof = copy / block-per-frame "
-          "(target ≥ 2)")
+    print("(b) %roof = copy / frame (target ≥ 60 %; torch's ceiling 67 %: it reads P twice, the "
+          "compiled kernel once); x roof = copy / block-per-frame (target ≥ 2)")
     print("(d) peak MB: process peak RSS so far (monotone; configurations run smallest first)")
+    by = {(r[0], r[2], r[3]): r for r in rows}
+    for R, dtype, kern in by:
+        if kern == "compiled":
+            t, c = by[(R, dtype, "torch")], by[(R, dtype, kern)]
+            print(f"compiled / torch, R = {R} {str(dtype)[6:]}: frame {c[6] / t[6]:.2f}, "
+                  f"block {c[7] / t[7]:.2f} of the time")
     return rows
 
 

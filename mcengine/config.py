@@ -234,6 +234,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "distributed": Field("any", None, "null, {local_workers: N} or {address: ...}",
                              check=_check_distributed, nullable=True),
         "block": Field("int", 16, "a positive number of frames per block update", low=1),
+        "kernel": Field("choice", "auto", "one of auto, compiled, torch",
+                        choices=("auto", "compiled", "torch")),
         "progress": Field("bool", True, "true or false"),
         "smoke": Field("bool", False, "true or false"),
     },

@@ -177,7 +177,8 @@ class Components:
         ctx = PredictorContext(grid=grid, realisations=R, delay=s.delay, dt=1.0 / s.loop_rate,
                                r0=r0, L0=cfg.atmosphere.L0, noise_variance=sigma ** 2,
                                wind_direction=cfg.atmosphere.wind_direction, device=device,
-                               dtype=dtype, block=cfg.runtime.block)
+                               dtype=dtype, block=cfg.runtime.block,
+                               kernel=cfg.runtime.kernel)
         return [build_predictor(p, ctx) for p in cfg.predictors]
 
 

@@ -82,14 +82,20 @@ def fingerprint(cfg: ExperimentConfig) -> str:
 
 
 def code_fingerprint() -> str:
-    """SHA-256 of the package's source files and the torch version: the code that made a run.
+    """SHA-256 of the package's source files, the torch version and the C compiler of the RLS
+    kernel: the code that made a run.
 
-    A chunk computed by other code (an upgrade, a local change) may differ in the last bits or
-    more, so a resumed dataset would silently mix two versions.
+    A chunk computed by other code (an upgrade, a local change, the kernel built by another
+    compiler or not at all) may differ in the last bits or more, so a resumed dataset would
+    silently mix two versions.
     """
+    from .predictors.ckernel import compiler_tag
+
     h = hashlib.sha256(torch.__version__.encode())
+    h.update(compiler_tag().encode())
     root = os.path.dirname(os.path.abspath(__file__))
-    for path in sorted(glob.glob(os.path.join(root, "**", "*.py"), recursive=True)):
+    sources = glob.glob(os.path.join(root, "**", "*.py"), recursive=True)
+    for path in sorted(sources + glob.glob(os.path.join(root, "**", "*.c"), recursive=True)):
         h.update(os.path.relpath(path, root).encode())
         with open(path, "rb") as fh:
             h.update(fh.read())

@@ -1,15 +1,26 @@
-"""RLS against exact least-squares algebra; block == frame by frame; float32 stability."""
+"""RLS against exact least-squares algebra; block == frame by frame; float32 stability.
+
+Every algebra test runs both CPU kernels (``kernel``: the torch operators and the compiled
+frame recursion); the block tests take the torch frame-by-frame recursion as the reference.
+"""
 import math
 
 import pytest
 import torch
 
-from mcengine.predictors import RLS
+from mcengine.predictors import RLS, ckernel
 
 f64 = torch.float64
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+@pytest.fixture(params=["torch", "compiled"])
+def kernel(request):
+    if request.param == "compiled" and ckernel._compiler() is None:
+        pytest.skip("no C compiler on this machine: the compiled kernel cannot be built")
+    return request.param
 
 
 def _stream(B, T, n, seed=0, corr=0.9, noise=0.1, dtype=f64):
@@ -23,27 +34,27 @@ def _stream(B, T, n, seed=0, corr=0.9, noise=0.1, dtype=f64):
     return x.to(dtype), y.to(dtype), a
 
 
-def test_lambda_one_large_delta_is_batch_least_squares():
+def test_lambda_one_large_delta_is_batch_least_squares(kernel):
     B, T, n = 8, 400, 12
     w, y, _ = _stream(B, T, n)
-    rls = RLS(B, n, forgetting=1.0, delta=1e6, dtype=f64)
+    rls = RLS(B, n, forgetting=1.0, delta=1e6, dtype=f64, kernel=kernel)
     for t in range(T):
         rls.update(w[:, t], y[:, t])
     a_ls = torch.linalg.lstsq(w, y.unsqueeze(2)).solution.squeeze(2)
     rel = (rls.coefficients - a_ls).norm(dim=1) / a_ls.norm(dim=1)
     assert rel.max() < 1e-6, rel.max()
     # and it is not trivially so: the small-δ prior pulls visibly away from LS
-    soft = RLS(B, n, forgetting=1.0, delta=1e-3, dtype=f64)
+    soft = RLS(B, n, forgetting=1.0, delta=1e-3, dtype=f64, kernel=kernel)
     soft.run_block(w, y, w)
     assert ((soft.coefficients - a_ls).norm(dim=1) / a_ls.norm(dim=1)).min() > 1e-3
 
 
 @pytest.mark.parametrize("lam", [0.99, 0.9])
-def test_forgetting_is_exponentially_weighted_least_squares(lam):
+def test_forgetting_is_exponentially_weighted_least_squares(lam, kernel):
     B, T, n, delta = 6, 300, 10, 10.0
     w, y, _ = _stream(B, T, n, seed=1)
     a0 = torch.randn(B, n, dtype=f64)
-    rls = RLS(B, n, forgetting=lam, delta=delta, dtype=f64, initial=a0)
+    rls = RLS(B, n, forgetting=lam, delta=delta, dtype=f64, initial=a0, kernel=kernel)
     for t in range(T):
         rls.update(w[:, t], y[:, t])
     # argmin λ^T (a − a0)ᵀ(a − a0)/δ + Σ λ^(T−t) (y_t − w_tᵀ a)²  (t = 1 … T)
@@ -57,12 +68,12 @@ def test_forgetting_is_exponentially_weighted_least_squares(lam):
 
 
 @pytest.mark.parametrize("lam,k", [(1.0, 1), (1.0, 7), (0.999, 16), (0.95, 50), (0.98, 64)])
-def test_block_equals_frame_by_frame(lam, k):
+def test_block_equals_frame_by_frame(lam, k, kernel):
     B, T, n = 16, 256, 45
     w, y, _ = _stream(B, T + 1, n, seed=2)
     wu, yy, wp = w[:, :T], y[:, :T], w[:, 1:]
-    ref = RLS(B, n, lam, 1e3, f64)
-    blk = RLS(B, n, lam, 1e3, f64)
+    ref = RLS(B, n, lam, 1e3, f64, kernel="torch")
+    blk = RLS(B, n, lam, 1e3, f64, kernel=kernel)
     p_ref = ref.run_frames(wu, yy, wp)
     p_blk = torch.cat([blk.run_block(wu[:, i:i + k], yy[:, i:i + k], wp[:, i:i + k])
                        for i in range(0, T, k)], 1)
@@ -77,7 +88,7 @@ def _blocks(rls, wu, yy, wp, k):
                       for i in range(0, wu.shape[1], k)], 1)
 
 
-def test_block_slices_and_threads_do_not_change_a_filter():
+def test_block_slices_and_threads_do_not_change_a_filter(kernel):
     """The CPU block path cuts the batch into slices run on torch's threads: any slicing and
     thread count give every filter the same numbers, bit for bit."""
     B, T, n, k = 300, 64, 45, 16
@@ -88,7 +99,7 @@ def test_block_slices_and_threads_do_not_change_a_filter():
     try:
         for size, threads in [(10 ** 9, 1), (64, 1), (64, 2), (100, 2), (10 ** 9, 2)]:
             torch.set_num_threads(threads)
-            rls = RLS(B, n, 0.999, 1e3, f64)
+            rls = RLS(B, n, 0.999, 1e3, f64, kernel=kernel)
             rls.SLICE = size
             runs.append((_blocks(rls, wu, yy, wp, k), rls.coefficients, rls.P))
             assert torch.get_num_threads() == threads      # restored after each block
@@ -107,7 +118,7 @@ def test_block_falls_back_frame_by_frame_in_one_slice(monkeypatch):
     B, T, n, k = 40, 48, 45, 16
     w, y, _ = _stream(B, T + 1, n, seed=8)
     wu, yy, wp = w[:, :T], y[:, :T], w[:, 1:]
-    ref = RLS(B, n, 0.99, 1e3, f64)
+    ref = RLS(B, n, 0.99, 1e3, f64, kernel="torch")
     p_ref = ref.run_frames(wu, yy, wp)
     real = rls_mod._block_update
     calls = []
@@ -117,7 +128,7 @@ def test_block_falls_back_frame_by_frame_in_one_slice(monkeypatch):
         return None if len(calls) % 2 == 1 else real(S, *args)
 
     monkeypatch.setattr(rls_mod, "_block_update", first_slice_fails)
-    blk = RLS(B, n, 0.99, 1e3, f64)
+    blk = RLS(B, n, 0.99, 1e3, f64, kernel="torch")      # the factorisation is torch's
     blk.SLICE = 20
     p_blk = _blocks(blk, wu, yy, wp, k)
     assert calls == [20, 20] * (T // k)
@@ -126,8 +137,8 @@ def test_block_falls_back_frame_by_frame_in_one_slice(monkeypatch):
     assert rel(blk.coefficients, ref.coefficients) < 1e-10 and rel(blk.P, ref.P) < 1e-10
 
 
-def test_predict_and_update_shapes():
-    rls = RLS(batch=5, n=45, forgetting=0.999, delta=1e3, dtype=f64)
+def test_predict_and_update_shapes(kernel):
+    rls = RLS(batch=5, n=45, forgetting=0.999, delta=1e3, dtype=f64, kernel=kernel)
     w = torch.randn(5, 45, dtype=f64)
     assert rls.predict(w).shape == (5,)
     rls.update(w, torch.ones(5, dtype=f64))
@@ -137,13 +148,13 @@ def test_predict_and_update_shapes():
     assert out.shape == (5, 3)
 
 
-def _float32_vs_64(T, k, lam=0.999):
+def _float32_vs_64(T, k, lam=0.999, kernel="auto"):
     B, n = 8, 45
     w, y, _ = _stream(B, T + 1, n, seed=3, corr=0.95, noise=0.3)
     w, y = 5 * w, 5 * y            # phase-like amplitudes (C(0) ≈ 27 rad²): δ |w|² ≈ 10⁶
     res = {}
     for dt in (torch.float32, f64):
-        rls = RLS(B, n, lam, 1e3, dt)
+        rls = RLS(B, n, lam, 1e3, dt, kernel=kernel)
         wu, yy, wp = w[:, :T].to(dt), y[:, :T].to(dt), w[:, 1:].to(dt)
         if k == 1:
             pred = rls.run_frames(wu, yy, wp)
@@ -164,30 +175,30 @@ def _check_spd_and_agreement(res):
     assert abs(r32 / r64 - 1) < 0.01, (r32, r64)
 
 
-def test_float32_stays_spd_block_1e4_steps():
+def test_float32_stays_spd_block_1e4_steps(kernel):
     """Quick version: 10⁴ forgetting steps (λ = 0.99, 100 memory lengths), block path."""
-    _check_spd_and_agreement(_float32_vs_64(10_000, 50, lam=0.99))
+    _check_spd_and_agreement(_float32_vs_64(10_000, 50, lam=0.99, kernel=kernel))
 
 
 @pytest.mark.slow
-def test_float32_stays_spd_block_1e5_steps():
+def test_float32_stays_spd_block_1e5_steps(kernel):
     """10⁵ forgetting steps (λ = 0.999, ~100 memory lengths) through the block path."""
-    _check_spd_and_agreement(_float32_vs_64(100_000, 50))
+    _check_spd_and_agreement(_float32_vs_64(100_000, 50, kernel=kernel))
 
 
 @pytest.mark.slow
-def test_float32_stays_spd_frame_by_frame_1e5_steps():
-    _check_spd_and_agreement(_float32_vs_64(100_000, 1))
+def test_float32_stays_spd_frame_by_frame_1e5_steps(kernel):
+    _check_spd_and_agreement(_float32_vs_64(100_000, 1, kernel=kernel))
 
 
-def test_unexcited_entries_do_not_overflow_float32():
+def test_unexcited_entries_do_not_overflow_float32(kernel):
     """An always-zero regressor entry (edge neighbour) under forgetting stays at δ when marked."""
     B, n, T = 4, 6, 20000
     w, y, _ = _stream(B, T, n, seed=4)
     w[:, :, 0] = 0.0
     active = torch.ones(B, n, dtype=torch.bool)
     active[:, 0] = False
-    rls = RLS(B, n, 0.99, 1e3, torch.float32, active=active)
+    rls = RLS(B, n, 0.99, 1e3, torch.float32, active=active, kernel=kernel)
     for i in range(0, T, 100):
         rls.run_block(w[:, i:i + 100].float(), y[:, i:i + 100].float(), w[:, i:i + 100].float())
     assert torch.isfinite(rls.P).all() and torch.isfinite(rls.coefficients).all()
@@ -195,17 +206,61 @@ def test_unexcited_entries_do_not_overflow_float32():
     assert rls.coefficients[:, 0].abs().max() == 0
 
 
-def test_float32_block_rank_deficient_huge_delta():
+def test_float32_block_rank_deficient_huge_delta(kernel):
     """k > n with δ = 1e7 makes Λ + G nearly singular in float32; result must still equal the
     frame-by-frame float64 recursion (float32 accuracy)."""
     B, n, k, T = 64, 1, 50, 500
     w, y, _ = _stream(B, T + 1, n, seed=5, noise=0.5)
-    ref = RLS(B, n, 0.999, 1e7, f64)
+    ref = RLS(B, n, 0.999, 1e7, f64, kernel="torch")
     p64 = ref.run_frames(w[:, :T], y[:, :T], w[:, 1:])
-    blk = RLS(B, n, 0.999, 1e7, torch.float32)
+    blk = RLS(B, n, 0.999, 1e7, torch.float32, kernel=kernel)
     wf, yf = w.float(), y.float()
     p32 = torch.cat([blk.run_block(wf[:, i:i + k], yf[:, i:i + k], wf[:, i + 1:i + 1 + k])
                      for i in range(0, T, k)], 1)
     assert torch.isfinite(p32).all()
     tail = slice(k, T)
     assert ((p32[:, tail].double() - p64[:, tail]).abs().max() / p64[:, tail].abs().max()) < 1e-4
+
+
+def test_auto_uses_the_compiled_kernel_where_a_compiler_exists():
+    """Guards against a silent fall-back: with a C compiler, "auto" must build and use it."""
+    if ckernel._compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    for dt in (torch.float32, f64):
+        assert RLS(4, 45, dtype=dt).uses_compiled, ckernel.kernel_status(45, dt)
+    assert not RLS(4, 45, kernel="torch").uses_compiled
+
+
+def test_kernel_is_compiled_into_the_cache_once(tmp_path, monkeypatch):
+    if ckernel._compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    monkeypatch.setenv("MCENGINE_CACHE", str(tmp_path))
+    monkeypatch.setattr(ckernel, "_CACHE", {})
+    fn = ckernel.rls_kernel(7, f64)
+    libs = list((tmp_path / "kernels").glob("rls_double_7_*.so"))
+    assert fn is not None and len(libs) == 1
+    assert list((tmp_path / "kernels").glob("*.so")) == libs      # no temporary left behind
+    stamp = libs[0].stat().st_mtime_ns
+    monkeypatch.setattr(ckernel, "_CACHE", {})
+    assert ckernel.rls_kernel(7, f64) is not None
+    assert libs[0].stat().st_mtime_ns == stamp                    # loaded, not rebuilt
+
+
+def test_without_a_working_compiler_auto_falls_back_and_compiled_says_why(tmp_path, monkeypatch):
+    monkeypatch.setenv("MCENGINE_CACHE", str(tmp_path))
+    monkeypatch.setattr(ckernel, "_CACHE", {})
+    monkeypatch.setattr(ckernel, "_ERRORS", {})
+    monkeypatch.setattr(ckernel, "_COMPILER", [("/bin/false", "a compiler that always fails")])
+    B, T, n = 6, 40, 5
+    w, y, _ = _stream(B, T + 1, n, seed=9)
+    with pytest.warns(RuntimeWarning, match="compiled RLS kernel unavailable"):
+        auto = RLS(B, n, 0.99, 1e3, f64)
+        assert not auto.uses_compiled
+    ref = RLS(B, n, 0.99, 1e3, f64, kernel="torch")
+    assert torch.equal(auto.run_block(w[:, :T], y[:, :T], w[:, 1:]),
+                       ref.run_block(w[:, :T], y[:, :T], w[:, 1:]))
+    with pytest.raises(RuntimeError, match="kernel 'compiled'.*failed to compile"):
+        RLS(B, n, 0.99, 1e3, f64, kernel="compiled").update(w[:, 0], y[:, 0])
+    assert list(tmp_path.rglob("*.so")) == []
+    with pytest.raises(ValueError, match="kernel: expected one of auto, compiled, torch"):
+        RLS(B, n, kernel="numba")

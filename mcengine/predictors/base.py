@@ -76,6 +76,8 @@ class PredictorContext:
     dtype : torch.dtype
     block : int
         Largest number of frames processed in one block.
+    kernel : str
+        How RLS filters run on CPU: "auto", "compiled" or "torch" (:class:`~.rls.RLS`).
     """
 
     grid: Any
@@ -89,6 +91,7 @@ class PredictorContext:
     device: Any = "cpu"
     dtype: Any = torch.float64
     block: int = 32
+    kernel: str = "auto"
 
 
 #: kind -> Predictor subclass

@@ -39,6 +39,15 @@ Implementation notes (why the code looks the way it does)
   thread. torch's batched Cholesky and triangular solve loop over matrices in the calling
   thread, so splitting each operator instead left them on one core; two threads run the block
   update 1.6–2.0× faster than one. Bit-identical for any slicing and thread count (tested).
+* **Compiled kernel.** On CPU, :meth:`RLS.update` and :meth:`RLS.run_block` run by default
+  (``kernel="auto"``) the frame recursion compiled from C (:mod:`.ckernel`): one filter at a
+  time, its bordered state copied into a padded buffer that stays in L1 for all k frames, each
+  update S ← S − g gᵀ fused with the product that gives the next frame's g, the next filter's
+  state prefetched meanwhile. S then crosses memory once per block, as in the block update,
+  but without its k × k factorisation and the trips to memory between operators; measured
+  0.25–0.35× the block update's time (``benchmarks/bench_rls.py``). Without a C compiler the
+  torch path below runs (a warning says so); ``kernel="torch"`` asks for it. Same algebra,
+  agreement to rounding (1e-10 in float64, tested both ways).
 * **float32 start-up.** The first updates shrink P from δ I to about (Σ w wᵀ)⁻¹, many orders
   of magnitude, by subtraction: in float32 that cancellation loses P's definiteness at phase
   amplitudes (δ |w|² ~ 10⁶). So a float32 filter runs its first ``warmup`` frames (default
@@ -63,7 +72,12 @@ import os
 
 import torch
 
-__all__ = ["RLS"]
+from .ckernel import kernel_status, rls_kernel
+
+__all__ = ["RLS", "KERNELS"]
+
+#: ways to run the recursion on CPU (see :class:`RLS`)
+KERNELS = ("auto", "compiled", "torch")
 
 
 class RLS:
@@ -89,6 +103,11 @@ class RLS:
     active : Tensor (B, n) bool, optional
         Regressor entries that can be non-zero; the others are kept decoupled at δ (see the
         module notes). Default: all active.
+    kernel : {"auto", "compiled", "torch"}
+        How :meth:`update` and :meth:`run_block` run on CPU: the compiled frame recursion
+        (:mod:`mcengine.predictors.ckernel`; "auto" uses it when a C compiler builds it) or
+        pure torch (the frame update and the exact block update below). The same algebra;
+        results agree to rounding (tested). CUDA always runs torch.
     """
 
     #: fold ``scale`` into P_s when it leaves [1/FOLD, FOLD], or after FOLD_EVERY frames
@@ -96,7 +115,7 @@ class RLS:
     FOLD_EVERY = 4096
 
     def __init__(self, batch, n, forgetting=1.0, delta=1e3, dtype=torch.float64, device=None,
-                 initial=None, active=None, warmup=None):
+                 initial=None, active=None, warmup=None, kernel="auto"):
         if not 0.0 < forgetting <= 1.0:
             raise ValueError(f"forgetting: expected a factor in (0, 1], got {forgetting!r}")
         if not delta > 0:
@@ -112,6 +131,9 @@ class RLS:
         if warmup is None:
             warmup = 10 * self.n if dtype == torch.float32 else 0
         self.warmup = int(warmup)
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel: expected one of {', '.join(KERNELS)}, got {kernel!r}")
+        self.kernel = kernel
         self.reset()
 
     # -- state ---------------------------------------------------------------------------
@@ -175,6 +197,23 @@ class RLS:
         """Inputs in the working precision (float64 during a float32 filter's warm-up)."""
         return [t.to(self._S.dtype) for t in tensors]
 
+    def _compiled(self):
+        """The compiled recursion for the working precision, or None (torch path)."""
+        if self.kernel == "torch" or self.device.type != "cpu":
+            return None
+        fn = rls_kernel(self.n, self._S.dtype)
+        if fn is None and self.kernel == "compiled":
+            raise RuntimeError(f"kernel 'compiled': {kernel_status(self.n, self._S.dtype)}")
+        return fn
+
+    @property
+    def uses_compiled(self) -> bool:
+        """Whether :meth:`update` and :meth:`run_block` run the compiled kernel."""
+        return self._compiled() is not None
+
+    def _slice_size(self):
+        return self.SLICE or self.SLICE_BYTES // (self._S[0].numel() * self._S.element_size())
+
     # -- frame by frame --------------------------------------------------------------------
     def predict(self, w: torch.Tensor) -> torch.Tensor:
         """Prediction aᵀ w.
@@ -198,7 +237,13 @@ class RLS:
         y : Tensor (B,)
         """
         w, y = self._work(w, y)
-        _frame_update(self._S, self._scale, self.forgetting, w, y)
+        fn = self._compiled()
+        if fn is None:
+            _frame_update(self._S, self._scale, self.forgetting, w, y)
+        else:
+            S, lam, scales = self._S, self.forgetting, [self._scale]
+            _over_slices(lambda sl: fn(S[sl], w[sl].unsqueeze(1), y[sl].unsqueeze(1), None,
+                                       scales, lam), self.batch, self._slice_size())
         self._scale /= self.forgetting
         self._after(1, symmetrise=False)
 
@@ -259,20 +304,25 @@ class RLS:
         lam, scale = self.forgetting, self._scale
         out = torch.empty((B, k), dtype=self._S.dtype, device=self.device)
 
+        fn = self._compiled()
+        scales = [scale * lam ** -j for j in range(k)]
+
         def work(sl):
             S, wu, yy, wp = self._S[sl], w_update[sl], y[sl], w_predict[sl]
+            if fn is not None:
+                out[sl] = fn(S, wu, yy, wp, scales, lam)
+                return
             pred = _block_update(S, scale, lam, wu, yy, wp)
             if pred is None:
                 # Λ + G is SPD in exact arithmetic; only float32 with k > n (rank-deficient G
                 # at a huge δ) can round it indefinite. Frame by frame is the same algebra.
                 for j in range(k):
-                    _frame_update(S, scale * lam ** -j, lam, wu[:, j], yy[:, j])
+                    _frame_update(S, scales[j], lam, wu[:, j], yy[:, j])
                     out[sl, j] = torch.linalg.vecdot(S[:, n, :n], wp[:, j])
             else:
                 out[sl] = pred
 
-        size = self.SLICE or self.SLICE_BYTES // (self._S[0].numel() * self._S.element_size())
-        _over_slices(work, B, size if self.device.type == "cpu" else B)
+        _over_slices(work, B, self._slice_size() if self.device.type == "cpu" else B)
         self._scale = scale * lam ** (-k)
         self._after(k, symmetrise=True)
         return out.to(self.dtype)
@@ -421,7 +471,7 @@ class RLSPredictor(Predictor):
         self.forgetting, self.delta = float(forgetting), float(delta)
         self.rls = RLS(self.R * self.S, self.n_reg, self.forgetting, self.delta, self.dtype,
                        self.device, initial=self.zoh_coefficients(),
-                       active=self.available.repeat(self.R, 1))
+                       active=self.available.repeat(self.R, 1), kernel=context.kernel)
 
     def _reset_state(self):
         self.rls.reset()

@@ -1,0 +1,133 @@
+/* k RLS frames per filter with the filter's bordered state held in the L1 cache.
+ *
+ * The same recursion as mcengine.predictors.rls._frame_update (paper Eqs. 10-12 on the bordered
+ * state S = [[P_s, a], [a^T, .]], P = scale P_s), filter after filter: a filter's S is copied
+ * into a row-padded local buffer, all k frames are applied there, and it is copied back. So S
+ * crosses memory once per k frames instead of twice per frame, and each frame's update of S
+ * (S -= g g^T) is fused with the product that gives the next frame's g = [w^T P_s, w^T a].
+ *
+ * Compiled per (regressor count, precision) by mcengine/predictors/ckernel.py with
+ *   -DNREG=n -DREAL=float|double -DSQRT=sqrtf|sqrt
+ * so that rows are a compile-time number of 64-byte vectors the compiler keeps in registers.
+ * Strides are in elements; the last axis of w_update / w_predict is contiguous.
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#if !defined(NREG) || !defined(REAL) || !defined(SQRT)
+#error "compile with -DNREG=n -DREAL=float|double -DSQRT=sqrtf|sqrt"
+#endif
+
+typedef REAL real;
+typedef real vec __attribute__((vector_size(64)));
+
+enum {
+    M = NREG + 1,                       /* bordered row length */
+    VLEN = 64 / sizeof(real),           /* elements per vector */
+    NV = (M + VLEN - 1) / VLEN,         /* vectors per padded row */
+    MP = NV * VLEN,                     /* padded row length */
+};
+
+/* Rows are NV vectors: unrolled, the per-row vectors (g and the accumulators) live in registers. */
+#define ROW _Pragma("GCC unroll 16") for (int v = 0; v < NV; v++)
+
+/* A tree sum: a serial one is a 16-deep chain of dependent adds on every frame's critical path. */
+static inline real hsum(vec x)
+{
+    real t[VLEN];
+    memcpy(t, &x, sizeof t);
+    for (int w = VLEN / 2; w >= 1; w /= 2)
+        for (int q = 0; q < w; q++)
+            t[q] += t[q + w];
+    return t[0];
+}
+
+/* Returns 0, or -1 if the work buffer could not be allocated (nothing is changed then).
+ * w_predict may be NULL (updates only; out is not written). */
+int mce_rls_block(real *restrict S, const real *restrict w_update, const real *restrict y,
+                  const real *restrict w_predict, real *restrict out, long B, long k,
+                  long wu_sb, long wu_sf, long y_sb, long wp_sb, long wp_sf,
+                  const double *restrict scales, double lam)
+{
+    vec *s = aligned_alloc(64, sizeof(vec) * (size_t)(M * NV + NV));
+    if (!s)
+        return -1;
+    /* regressor rows padded with zeros: the dots below run over whole vectors */
+    real *wrow = (real *)(s + M * NV);
+    memset(s, 0, sizeof(vec) * (size_t)(M * NV + NV));
+    const long lines = ((long)sizeof(real) * M * M + 63) / 64, per = (lines + k - 1) / k;
+
+    for (long b = 0; b < B; b++) {
+        real *restrict Sb = S + b * M * M;
+        const real *W = w_update + b * wu_sb, *yb = y + b * y_sb;
+        for (int i = 0; i < M; i++)
+            memcpy(s + i * NV, Sb + (long)i * M, sizeof(real) * M);
+
+        /* g = w_0^T [P_s | a] over the first n rows; two accumulators halve the add chain */
+        vec g[NV], h[NV];
+        ROW { g[v] = (vec){0}; h[v] = (vec){0}; }
+        for (int i = 0; i + 1 < NREG; i += 2)
+            ROW {
+                g[v] += W[i] * s[i * NV + v];
+                h[v] += W[i + 1] * s[(i + 1) * NV + v];
+            }
+        if (NREG % 2)
+            ROW g[v] += W[NREG - 1] * s[(NREG - 1) * NV + v];
+        ROW g[v] += h[v];
+
+        for (long j = 0; j < k; j++) {
+            /* the next filter's state is fetched while this one computes */
+            if (b + 1 < B) {
+                const char *next = (const char *)(Sb + M * M);
+                for (long q = j * per; q < (j + 1) * per && q < lines; q++)
+                    __builtin_prefetch(next + 64 * q, 1, 3);
+            }
+            const real sc = (real)scales[j];
+            memcpy(wrow, W + j * wu_sf, sizeof(real) * NREG);
+            const real wta = g[NREG / VLEN][NREG % VLEN];          /* w^T a: a priori prediction */
+            vec acc = (vec){0};
+            ROW acc += ((const vec *)wrow)[v] * g[v];
+            /* acc also holds wrow[n] * w^T a, and wrow[n] is the zero padding */
+            const real den = (real)lam + sc * hsum(acc);
+            const real c = SQRT(sc / den);
+            const real err = yb[j] - wta;
+            /* g = [h, -err c] with h = c w^T P_s: then S -= g g^T is the whole update */
+            ROW g[v] *= c;
+            g[NREG / VLEN][NREG % VLEN] = -err * c;
+            real gs[MP];
+            memcpy(gs, g, sizeof gs);
+            /* the update, fused with the next frame's g (the last frame computes a spare one) */
+            const real *wn = W + (j + 1 < k ? j + 1 : j) * wu_sf;
+            vec a0[NV], a1[NV];
+            ROW { a0[v] = (vec){0}; a1[v] = (vec){0}; }
+            for (int i = 0; i + 1 < NREG; i += 2)
+                ROW {
+                    const vec r0 = s[i * NV + v] - gs[i] * g[v];
+                    const vec r1 = s[(i + 1) * NV + v] - gs[i + 1] * g[v];
+                    s[i * NV + v] = r0;
+                    s[(i + 1) * NV + v] = r1;
+                    a0[v] += wn[i] * r0;
+                    a1[v] += wn[i + 1] * r1;
+                }
+            if (NREG % 2)
+                ROW {
+                    const vec r0 = s[(NREG - 1) * NV + v] - gs[NREG - 1] * g[v];
+                    s[(NREG - 1) * NV + v] = r0;
+                    a0[v] += wn[NREG - 1] * r0;
+                }
+            ROW s[NREG * NV + v] -= gs[NREG] * g[v];   /* the a row */
+            if (w_predict) {
+                memcpy(wrow, w_predict + b * wp_sb + j * wp_sf, sizeof(real) * NREG);
+                vec p = (vec){0};
+                ROW p += s[NREG * NV + v] * ((const vec *)wrow)[v];
+                out[b * k + j] = hsum(p);
+            }
+            ROW g[v] = a0[v] + a1[v];
+        }
+        for (int i = 0; i < M; i++)
+            memcpy(Sb + (long)i * M, s + i * NV, sizeof(real) * M);
+    }
+    free(s);
+    return 0;
+}
