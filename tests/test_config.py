@@ -45,6 +45,8 @@ def test_defaults_and_frozen():
      "predictors[0].forgeting: unknown key; did you mean 'forgetting'?"),
     ({"system": {"pitch": [0.5, 1.0]}}, "system.pitch: expected a positive number of metres (this key cannot be swept)"),
     ({"sytem": {}}, "sytem: unknown key; did you mean 'system'?"),
+    ({"runtime": {"kernel": "numba"}},
+     "runtime.kernel: expected one of auto, compiled, torch, got 'numba'"),
 ])
 def test_errors_are_one_line_with_key_path(sections, message):
     with pytest.raises(ConfigError) as err:

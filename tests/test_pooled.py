@@ -137,10 +137,10 @@ def test_frame_sums_from_the_shift_equal_the_full_sums():
     n, R, T = 9, 2, 40
     _, m, _ = stream(n, R, T, 7.0)
     p = PooledPredictor("p", 3, 3, ctx(n=n, R=R), forgetting=0.9)
-    taps = spatial_taps(m, 3)                             # (T, R, 9, S)
+    taps = spatial_taps(m, 3)                             # (R, T, 9, S)
     y = m.reshape(R, T, -1)[:, 2:]
     full = p.moments.frame_sums(taps, y)
-    parts = [p.moments.frame_sums(taps[i:i + 9], y[:, i:i + 7], consecutive=True)
+    parts = [p.moments.frame_sums(taps[:, i:i + 9], y[:, i:i + 7], consecutive=True)
              for i in range(0, T - 2, 7)]
     for a, b in zip(full, (torch.cat(z, 1) for z in zip(*parts))):
         torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-10)

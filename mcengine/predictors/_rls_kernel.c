@@ -50,6 +50,8 @@ int mce_rls_block(real *restrict S, const real *restrict w_update, const real *r
                   long wu_sb, long wu_sf, long y_sb, long wp_sb, long wp_sf,
                   const double *restrict scales, double lam)
 {
+    if (B <= 0 || k <= 0)
+        return 0;
     vec *s = aligned_alloc(64, sizeof(vec) * (size_t)(M * NV + NV));
     if (!s)
         return -1;

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from ..turbulence.von_karman import von_karman_covariance, von_karman_variance
-from .regressors import stack_lags
+from .regressors import band_columns, stack_lags
 
 __all__ = ["PatternClasses", "analytic_covariances", "analytic_predictor", "solve_psd"]
 
@@ -270,7 +270,7 @@ class PatternClasses:
 
         Parameters
         ----------
-        taps : Tensor (T, R, s², S)
+        taps : Tensor (R, T, s², S)
             :func:`~mcengine.predictors.regressors.spatial_taps`; the coefficients apply to
             the regressors of its last k output frames (lag q of output frame j is frame
             j + Q − 1 − q), as a block's predictions need.
@@ -283,16 +283,17 @@ class PatternClasses:
         -------
         Tensor (R, k, S)
         """
-        T, R, s2, S = taps.shape
+        R, T, s2, S = taps.shape
         k, n = A.shape[1], A.shape[3]
         Q = n // s2
-        a = A[:, :, self.main].transpose(0, 1).reshape(k * R, 1, n)
-        out = torch.zeros((k * R, 1, S), dtype=taps.dtype, device=taps.device)
-        for q in range(Q):  # lag q of the last k output frames: frames T − k − q … T − 1 − q
-            out.baddbmm_(a[..., q * s2:(q + 1) * s2], taps[T - k - q:T - q].reshape(k * R, s2, S))
-        out = out.reshape(k, R, S).transpose(0, 1)
+        a = A[:, :, self.main]                                             # (R, k, n)
+        # One GEMM against the window of the last k + Q − 1 frames (a view), the coefficients
+        # scattered into their lags' columns: the taps are read once instead of once per lag.
+        C = torch.zeros((R, k, (k + Q - 1) * s2), dtype=taps.dtype, device=taps.device)
+        C.scatter_(2, band_columns(k, Q, s2, taps.device)[None].expand(R, k, n), a)
+        out = torch.bmm(C, taps[:, T - k - Q + 1:].reshape(R, (k + Q - 1) * s2, S))
         if self.others.numel():
-            xo = (stack_lags(taps[T - k - Q + 1:].index_select(3, self.others), Q)
+            xo = (stack_lags(taps[:, T - k - Q + 1:].index_select(3, self.others), Q)
                   if xo is None else xo[:, -k:])
             out[..., self.others] = torch.einsum("rkne,rken->rke", xo,
                                                  A[:, :, self._others_class])

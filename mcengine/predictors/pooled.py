@@ -27,7 +27,7 @@ import torch
 from .analytic import PatternClasses, pattern_index
 from .base import Predictor, register
 from .ideal import SpeedTable
-from .regressors import own_index, spatial_taps, stack_lags, tap_points
+from .regressors import band_columns, own_index, spatial_taps, stack_lags, tap_points
 
 __all__ = ["PooledMoments", "PooledPredictor", "ScheduledPredictor"]
 
@@ -95,9 +95,9 @@ class PooledMoments:
 
         Parameters
         ----------
-        taps : Tensor (T, R, s², S)
+        taps : Tensor (R, T, s², S)
             Per-frame spatial taps (:func:`~mcengine.predictors.regressors.spatial_taps`),
-            T ≥ k + Q − 1: update frame j's regressor has lag q block ``taps[j + Q − 1 − q]``
+            T ≥ k + Q − 1: update frame j's regressor has lag q block ``taps[:, j + Q − 1 − q]``
             (tap-major regressors would repeat every frame Q times).
         y : Tensor (R, k, S)
             The targets.
@@ -132,32 +132,26 @@ class PooledMoments:
                     G[:, :, c] = xc @ xc.mT
                     g[:, :, c] = (xc @ yc.unsqueeze(-1)).squeeze(-1)
                     e[:, :, c] = (yc * yc).sum(-1)
-        yt = y.transpose(0, 1).reshape(k * R, 1, S)
-        lag = lambda q: taps[Q - 1 - q:Q - 1 - q + k].reshape(k * R, s2, S)   # views
         if not consecutive:
-            x = torch.cat([lag(q) for q in range(Q)], 1)                  # (k R, n, S)
-            g_total = torch.bmm(yt, x.mT).reshape(k, R, n)
-            total = torch.bmm(x, x.mT).reshape(k, R, n, n)
+            x = stack_lags(taps, Q, k).reshape(R * k, n, S)               # (R k, n, S)
+            g_total = torch.bmm(y.reshape(R * k, 1, S), x.mT).reshape(R, k, n)
+            total = torch.bmm(x, x.mT).reshape(R, k, n, n)
         else:
-            # The lag-0 rows and the y-products: one (s² + 1)-row GEMM per lag.
-            head = torch.cat([lag(0), yt], 1)                             # (k R, s² + 1, S)
-            new = torch.cat([torch.bmm(head, lag(q).mT) for q in range(Q)], 2)
-            new = new.reshape(k, R, s2 + 1, n)
-            g_total = new[:, :, s2]
-            total = torch.empty((k, R, n, n), **z)
+            rows, g_total = lag0_products(taps, y, Q)
+            total = torch.empty((R, k, n, n), **z)
             prev = self._last_total
             for j in range(k):
                 if prev is None:                          # the very first frame: all of it
-                    x0 = torch.cat([lag(q)[:R] for q in range(Q)], 1)     # (R, n, S)
-                    total[j] = torch.bmm(x0, x0.mT)
+                    x0 = stack_lags(taps[:, :Q], Q, 1)[:, 0]                  # (R, n, S)
+                    total[:, j] = torch.bmm(x0, x0.mT)
                 else:
-                    total[j, :, s2:, s2:] = prev[:, :n - s2, :n - s2]
-                    total[j, :, :s2] = new[j, :, :s2]
-                    total[j, :, s2:, :s2] = new[j, :, :s2, s2:].mT
-                prev = total[j]
+                    total[:, j, s2:, s2:] = prev[:, :n - s2, :n - s2]
+                    total[:, j, :s2] = rows[:, j]
+                    total[:, j, s2:, :s2] = rows[:, j, :, s2:].mT
+                prev = total[:, j]
             self._last_total = prev.clone()
-        G[:, :, self.main] = total.transpose(0, 1) - G.sum(2)
-        g[:, :, self.main] = g_total.transpose(0, 1) - g.sum(2)
+        G[:, :, self.main] = total - G.sum(2)
+        g[:, :, self.main] = g_total - g.sum(2)
         e[:, :, self.main] = (y * y).sum(-1) - e.sum(2)
         return G, g, e
 
@@ -167,6 +161,49 @@ class PooledMoments:
         self.rwy.mul_(self.lam).add_(g)
         self.ryy.mul_(self.lam).add_(e)
         self.weight = self.lam * self.weight + 1.0
+
+
+#: output frames per GEMM of :func:`lag0_products` (more: fewer, larger GEMMs that compute
+#: more products nobody needs; measured best at s3t5)
+GROUP = 4
+
+
+def lag0_products(taps, y, Q):
+    """The lag-0 rows of every update frame's all-point sums, by GEMMs over frame groups.
+
+    Frame j's regressor x_j stacks frames j + Q − 1 … j (:func:`stack_lags`); its new
+    products are its lag-0 taps and its target against all of x_j. For a group of frames
+    these are one GEMM of their lag-0 taps (and one of their targets) against the group's
+    window of frames, both views of ``taps`` (:func:`band_columns`): the taps are read once
+    per group instead of once per lag, at a few times the (cheap) flops.
+
+    Parameters
+    ----------
+    taps : Tensor (R, T, s², S)
+    y : Tensor (R, k, S)
+    Q : int
+
+    Returns
+    -------
+    rows : Tensor (R, k, s², Q·s²)
+        Σ_p x_j[lag 0] x_jᵀ over all points.
+    g : Tensor (R, k, Q·s²)
+        Σ_p y_j x_jᵀ.
+    """
+    R, _, s2, S = taps.shape
+    k, n = y.shape[1], Q * s2
+    rows = torch.empty((R, k, s2, n), dtype=taps.dtype, device=taps.device)
+    g = torch.empty((R, k, n), dtype=taps.dtype, device=taps.device)
+    for j0 in range(0, k, GROUP):
+        gl = min(GROUP, k - j0)
+        cols = band_columns(gl, Q, s2, taps.device)                         # (gl, n)
+        window = taps[:, j0:j0 + gl + Q - 1].reshape(R, (gl + Q - 1) * s2, S).mT
+        head = taps[:, j0 + Q - 1:j0 + Q - 1 + gl].reshape(R, gl * s2, S)
+        prod = torch.bmm(head, window).view(R, gl, s2, -1)
+        rows[:, j0:j0 + gl] = prod.gather(3, cols[None, :, None].expand(R, gl, s2, n))
+        prod = torch.bmm(y[:, j0:j0 + gl], window)
+        g[:, j0:j0 + gl] = prod.gather(2, cols[None].expand(R, gl, n))
+    return rows, g
 
 
 def _solve(Rww, rwy, rcond):
@@ -220,7 +257,7 @@ class _PooledBase(Predictor):
         # points and predictions are then plain GEMMs over the points axis, lags are views.
         R, S, n, k = self.R, self.S, self.n_reg, M.shape[1]
         frames = self._history.extend(M)                                  # (R, T, n, n)
-        taps = spatial_taps(frames, self.s)                               # (T, R, s², S)
+        taps = spatial_taps(frames, self.s)                               # (R, T, s², S)
         others = self.moments.others
         xo = tap_points(frames, self.s, self.Q, others) if others.numel() else None
         learn = self.t >= self.first_update
@@ -236,7 +273,7 @@ class _PooledBase(Predictor):
             coefs.append(self._a)
         self.t += k
         if all(a is None for a in coefs):
-            out = taps[-k:, :, self.s * self.s // 2].transpose(0, 1)      # the newest frames
+            out = taps[:, -k:, self.s * self.s // 2]                     # the newest frames
         else:
             zoh = torch.zeros((R, self.moments.P, n), dtype=self.dtype, device=self.device)
             zoh[..., self._own] = 1.0

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 __all__ = ["regressor_index", "own_index", "regressor_block", "tap_block", "spatial_taps",
-           "stack_lags", "tap_points", "availability", "FrameHistory"]
+           "band_columns", "stack_lags", "tap_points", "availability", "FrameHistory"]
 
 
 def regressor_index(q: int, a: int, b: int, s: int) -> int:
@@ -98,7 +98,7 @@ def tap_block(frames: torch.Tensor, s: int, Q: int) -> torch.Tensor:
 
 
 def spatial_taps(frames: torch.Tensor, s: int) -> torch.Tensor:
-    """The s² shifted copies of every frame, time-major: lags are then views, not copies.
+    """The s² shifted copies of every frame: lags are then views, not copies.
 
     Tap-major regressors (:func:`tap_block`) repeat each frame's taps Q times, once per lag;
     shift-invariant kinds can instead run their products over these per-frame taps, lag q of
@@ -113,18 +113,38 @@ def spatial_taps(frames: torch.Tensor, s: int) -> torch.Tensor:
 
     Returns
     -------
-    Tensor (T, R, s², S)
-        ``[t, r, a · s + b, p]`` is the measurement of frame t at row offset a − s//2 and column
-        offset b − s//2 from point p (zero outside the grid). Time leads so that a run of
-        frames merges with the realisations into one batch axis without a copy.
+    Tensor (R, T, s², S)
+        ``[r, t, a · s + b, p]`` is the measurement of frame t at row offset a − s//2 and column
+        offset b − s//2 from point p (zero outside the grid). Any run of frames of one
+        realisation, ``[r, t0:t1]``, is then one (t1 − t0) s² × S matrix without a copy
+        (:func:`band_columns`).
     """
-    padded = _padded(frames, s).transpose(0, 1)
+    padded = _padded(frames, s)
     R, T, n, _ = frames.shape
-    taps = torch.empty((T, R, s, s, n, n), dtype=frames.dtype, device=frames.device)
+    taps = torch.empty((R, T, s, s, n, n), dtype=frames.dtype, device=frames.device)
     for a in range(s):
         for b in range(s):
             taps[:, :, a, b] = padded[..., a:a + n, b:b + n]
-    return taps.reshape(T, R, s * s, n * n)
+    return taps.reshape(R, T, s * s, n * n)
+
+
+def band_columns(k: int, Q: int, s2: int, device=None) -> torch.Tensor:
+    """Where each regressor entry of k consecutive output frames sits in their frames' taps.
+
+    The regressors of output frames j0 … j0 + k − 1 use the k + Q − 1 frames from j0 − Q + 1
+    on; flattened frame-major (``spatial_taps(...)[r, t0:t1].reshape(-1, S)``), lag q, tap b of
+    local output frame j is row ``(j + Q − 1 − q) · s² + b`` of that window. Products over
+    the points axis then run as one GEMM per group of frames against the window, whose
+    columns these pick out (or scatter coefficients into).
+
+    Returns
+    -------
+    Tensor (k, Q·s²) long
+    """
+    j = torch.arange(k, device=device)[:, None, None]
+    q = torch.arange(Q, device=device)[None, :, None]
+    b = torch.arange(s2, device=device)[None, None, :]
+    return ((j + Q - 1 - q) * s2 + b).reshape(k, Q * s2)
 
 
 def tap_points(frames: torch.Tensor, s: int, Q: int, points: torch.Tensor) -> torch.Tensor:
@@ -152,8 +172,8 @@ def tap_points(frames: torch.Tensor, s: int, Q: int, points: torch.Tensor) -> to
     off = torch.arange(s, device=points.device)
     a, b = off.repeat_interleave(s), off.repeat(s)                  # tap i = a · s + b
     idx = (rows[None] + a[:, None]) * m + cols[None] + b[:, None]    # (s², S_sel)
-    spatial = padded.transpose(0, 1).reshape(T, R, m * m).index_select(2, idx.reshape(-1))
-    return stack_lags(spatial.reshape(T, R, s * s, points.numel()), Q)
+    spatial = padded.reshape(R, T, m * m).index_select(2, idx.reshape(-1))
+    return stack_lags(spatial.reshape(R, T, s * s, points.numel()), Q)
 
 
 def stack_lags(taps: torch.Tensor, Q: int, K: int = None) -> torch.Tensor:
@@ -161,7 +181,7 @@ def stack_lags(taps: torch.Tensor, Q: int, K: int = None) -> torch.Tensor:
 
     Parameters
     ----------
-    taps : Tensor (T, R, s², P)
+    taps : Tensor (R, T, s², P)
         Per-frame spatial taps of P points (:func:`spatial_taps`, or a selection of its points).
     Q : int
     K : int, optional
@@ -172,11 +192,11 @@ def stack_lags(taps: torch.Tensor, Q: int, K: int = None) -> torch.Tensor:
     Tensor (R, K, Q·s², P)
         Lag q of output frame j is frame j + Q − 1 − q.
     """
-    T, R, s2, P = taps.shape
+    R, T, s2, P = taps.shape
     K = T - Q + 1 if K is None else K
     out = torch.empty((R, K, Q, s2, P), dtype=taps.dtype, device=taps.device)
     for q in range(Q):
-        out[:, :, q] = taps[Q - 1 - q:Q - 1 - q + K].transpose(0, 1)
+        out[:, :, q] = taps[:, Q - 1 - q:Q - 1 - q + K]
     return out.reshape(R, K, Q * s2, P)
 
 
