@@ -2,8 +2,9 @@
 
 Both run s3t5 on 74 x 74 points through the same Predictor interface (regressor building
 included), measured side by side in one run: RLS frame by frame (block = 1) and with the
-exact block update (block = 16, the engine's default), pooled solving every frame and every
-10 frames, scheduled.
+exact block update (block = 16, the engine's default; the compiled RLS kernel where a C compiler
+builds it, and the torch block update beside it), pooled solving every frame and every 10
+frames, scheduled.
 Target: pooled <= 1/5 of the per-point forgetting RLS of the same order.
 
 Usage: python benchmarks/bench_pooled.py [--realisations 1 6] [--frames 40] [--repeats 3]
@@ -20,9 +21,9 @@ from mcengine.config import PredictorConfig
 from mcengine.turbulence import PhaseGrid
 
 
-def per_frame_ms(kind, params, R, block, frames, repeats, dtype=torch.float64):
+def per_frame_ms(kind, params, R, block, frames, repeats, dtype=torch.float64, kernel="auto"):
     ctx = PredictorContext(grid=PhaseGrid(n=74), realisations=R, noise_variance=0.53,
-                           block=block, dtype=dtype)
+                           block=block, dtype=dtype, kernel=kernel)
     pred = build_predictor(PredictorConfig("p", kind, 3, 5, params), ctx)
     g = torch.Generator().manual_seed(0)
     M = torch.randn((R, frames, 74, 74), generator=g, dtype=dtype)
@@ -46,16 +47,18 @@ def main():
     keep_freed_memory()
     torch.set_num_threads(args.threads)
     block = 16
-    rows = [("rls λ=0.999, frame by frame", "rls", {"forgetting": 0.999}, 1),
-            (f"rls λ=0.999, block of {block}", "rls", {"forgetting": 0.999}, block),
-            ("pooled, solve every frame", "pooled", {"forgetting": 0.95}, block),
+    rows = [("rls λ=0.999, frame by frame", "rls", {"forgetting": 0.999}, 1, "auto"),
+            (f"rls λ=0.999, block of {block}", "rls", {"forgetting": 0.999}, block, "auto"),
+            (f"rls, block of {block}, torch kernel", "rls", {"forgetting": 0.999}, block,
+             "torch"),
+            ("pooled, solve every frame", "pooled", {"forgetting": 0.95}, block, "auto"),
             ("pooled, solve every 10 frames", "pooled", {"forgetting": 0.95, "solve_every": 10},
-             block),
-            ("scheduled, estimate every frame", "scheduled", {"forgetting": 0.95}, block)]
+             block, "auto"),
+            ("scheduled, estimate every frame", "scheduled", {"forgetting": 0.95}, block, "auto")]
     for R in args.realisations:
         print(f"\nR = {R} (B = {5476 * R} filters for the per-point kinds), s3t5, float64")
-        res = {label: per_frame_ms(k, p, R, b, args.frames, args.repeats)
-               for label, k, p, b in rows}
+        res = {label: per_frame_ms(k, p, R, b, args.frames, args.repeats, kernel=kern)
+               for label, k, p, b, kern in rows}
         base_f, base_b = res[rows[0][0]], res[rows[1][0]]
         print(f"{'predictor':<34}{'ms/frame':>10}{'/ rls frame':>13}{'/ rls block':>13}")
         for label, ms in res.items():

@@ -51,20 +51,24 @@ def _peak_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _padasip_ms_per_filter_frame(lam, filters=8, frames=60):
-    """padasip FilterRLS: one Python object per filter, one adapt() per frame."""
+def _padasip_ms_per_filter_frame(lam, filters=8, frames=60, repeats=5):
+    """padasip FilterRLS: one Python object per filter, one adapt() per frame (median of
+    ``repeats`` timings: a single 10 ms timing on a shared host can be twice too slow)."""
     import padasip as pa
 
     rng = np.random.default_rng(0)
     x = rng.standard_normal((filters, frames, N_REG))
     d = rng.standard_normal((filters, frames))
-    objs = [pa.filters.FilterRLS(N_REG, mu=lam, eps=1e-3, w="zeros") for _ in range(filters)]
-    t = time.perf_counter()
-    for f in range(filters):
-        for j in range(frames):
-            objs[f].adapt(d[f, j], x[f, j])
-            objs[f].predict(x[f, j])
-    return 1e3 * (time.perf_counter() - t) / (filters * frames)
+    times = []
+    for _ in range(repeats):
+        objs = [pa.filters.FilterRLS(N_REG, mu=lam, eps=1e-3, w="zeros") for _ in range(filters)]
+        t = time.perf_counter()
+        for f in range(filters):
+            for j in range(frames):
+                objs[f].adapt(d[f, j], x[f, j])
+                objs[f].predict(x[f, j])
+        times.append(1e3 * (time.perf_counter() - t) / (filters * frames))
+    return statistics.median(times)
 
 
 def main(argv=None):
@@ -86,7 +90,7 @@ def main(argv=None):
     print(f"kernels: torch, and compiled = {kernel_status(N_REG, torch.float64)}")
     pad = _padasip_ms_per_filter_frame(lam)
     print(f"(c) padasip FilterRLS: {pad * 1e3:.1f} µs per filter-frame (8 filters × 60 frames, "
-          f"float64), scaled below to B filters")
+          f"float64, median of 5), scaled below to B filters")
     hdr = (f"{'R':>2} {'B':>6} {'dtype':>8} {'kernel':>8} {'P MB':>7} | {'copy ms':>8} | {'frame ms':>9} "
            f"{'%roof':>6} | {'block ms/fr':>11} {'x roof':>7} | {'padasip ms':>11} "
            f"{'x frame':>8} {'x block':>8} | {'peak MB':>8}")

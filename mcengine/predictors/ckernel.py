@@ -10,9 +10,9 @@ the CPU. Without a working compiler :func:`rls_kernel` returns None and the call
 pure torch path; nothing else in the package needs a compiler.
 
 Why C and not more torch: the block update in torch is a chain of small batched GEMMs and a
-LAPACK Cholesky per filter (≈ 0.5 µs per filter-frame at n = 45 on one core, half of it
-waiting for memory between operators); the kernel does the same recursion at ≈ 0.2 µs
-(``benchmarks/bench_rls.py``).
+LAPACK Cholesky per filter (≈ 0.5 µs per filter-frame at n = 45 in float32 on one core, about
+half of it waiting for memory between operators); the kernel does the same recursion at
+≈ 0.17 µs, 134–138× padasip's ``FilterRLS`` (``benchmarks/bench_rls.py``).
 """
 from __future__ import annotations
 

@@ -45,7 +45,8 @@ Implementation notes (why the code looks the way it does)
   update S ← S − g gᵀ fused with the product that gives the next frame's g, the next filter's
   state prefetched meanwhile. S then crosses memory once per block, as in the block update,
   but without its k × k factorisation and the trips to memory between operators; measured
-  0.25–0.35× the block update's time (``benchmarks/bench_rls.py``). Without a C compiler the
+  0.28–0.39× the torch block update's time, 85–91 % of the P-copy roofline frame by frame
+  (``benchmarks/bench_rls.py``, one thread). Without a C compiler the
   torch path below runs (a warning says so); ``kernel="torch"`` asks for it. Same algebra,
   agreement to rounding (1e-10 in float64, tested both ways).
 * **float32 start-up.** The first updates shrink P from δ I to about (Σ w wᵀ)⁻¹, many orders
@@ -53,15 +54,16 @@ Implementation notes (why the code looks the way it does)
   amplitudes (δ |w|² ~ 10⁶). So a float32 filter runs its first ``warmup`` frames (default
   10 n) in float64 and then continues in float32, where each update changes P by a small
   relative amount and float32 is stable (tested over 10⁵ forgetting steps).
-* **Measured** (``benchmarks/bench_rls.py``, the shared 2-core machine while busy, ranges over
-  three runs; B = 5476 × R, n = 45, freed blocks kept in the heap as the engine does): frame by
+* **Measured, torch path** (``benchmarks/bench_rls.py``, the shared 2-core machine while busy,
+  ranges over three runs; B = 5476 × R, n = 45, freed blocks kept in the heap as the engine does): frame by
   frame 58–64 % of the P-copy roofline in float32, 69–78 % in float64 (one thread); blocks of
   k = 16 at 2.4–3.0× the roofline per frame on one thread, 2.4–3.2× on two. Side by side with the
   previous layout (a separate, one call per operator over the whole batch, two triangular
   solves) the block update takes 0.80–0.84× the time on one thread and 0.60–0.70× on two.
-  k = 16 measured best (10 and 20–32 slower). What is left is per-matrix cost of the batched
-  small GEMMs (≈ 25 GFlop/s; transposed operands ≈ 1.6× slower) and LAPACK calls (a 16 × 16
-  Cholesky plus inverse ≈ 2–3 µs), not P traffic.
+  k = 16 measured best (10 and 20–32 slower). What is left: a 16 × 16 Cholesky plus inverse
+  costs ≈ 1.3 µs per filter in LAPACK, and each operator's temporaries go out to memory
+  between operators (on a slice held in cache the same operators run in about half the time)
+  — which is what the compiled kernel avoids.
 * **Unexcited directions.** With λ < 1 a regressor entry that is always zero (a neighbour
   outside the grid) has P growing like δ λ^{−t}; it never influences anything, but would
   overflow float32. Pass ``active`` and such entries are held at δ at every fold.
