@@ -49,7 +49,10 @@ def cache_dir() -> Path:
     if root:
         return Path(root).expanduser() / "kernels"
     xdg = os.environ.get("XDG_CACHE_HOME")
-    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
+    try:
+        base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
+    except RuntimeError:                 # no home directory: the temporary folder below
+        base = Path(tempfile.gettempdir())
     return base / "mcengine" / "kernels"
 
 
