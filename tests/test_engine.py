@@ -160,6 +160,26 @@ def test_real_subsystems_do_not_depend_on_the_block(block):
     np.testing.assert_allclose(b["residual_rms"], a["residual_rms"], rtol=1e-9)
 
 
+def test_rls_kernel_changes_nothing_beyond_rounding():
+    """runtime.kernel: the compiled RLS recursion and torch's block update give one result."""
+    from mcengine.predictors import ckernel
+
+    if ckernel._compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    doc = {"name": "real", "system": {"n": 9, "delay": 2},
+           "wind": {"model": "night", "night": "2008-05-09", "section": 0.06},
+           "ensemble": {"realisations": 2, "seed": 3},
+           "predictors": [{"name": "rls", "kind": "rls", "spatial": 3, "temporal": 2},
+                          {"name": "forgetting", "kind": "rls", "spatial": 3, "temporal": 2,
+                           "forgetting": 0.99}],
+           "runtime": {"threads": 1, "kernel": "torch"}}
+    a = run_chunk(parse_config(doc), 0, [0, 1])
+    doc["runtime"]["kernel"] = "compiled"
+    b = run_chunk(parse_config(doc), 0, [0, 1])
+    np.testing.assert_allclose(b["residual_rms"], a["residual_rms"], rtol=1e-9)
+    assert not np.array_equal(b["residual_rms"], a["residual_rms"])   # really two paths
+
+
 def test_real_subsystems_do_not_depend_on_the_chunk():
     """With the real wind, screens, noise and predictors, realisation 2 alone equals
     realisation 2 of a batch of 3, bit for bit."""
