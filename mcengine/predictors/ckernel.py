@@ -110,7 +110,8 @@ def _build(n: int, dtype: torch.dtype) -> Path:
         try:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError:
-            folder = Path(tempfile.gettempdir()) / f"mcengine-kernels-{os.getuid()}"
+            uid = getattr(os, "getuid", lambda: "user")()
+            folder = Path(tempfile.gettempdir()) / f"mcengine-kernels-{uid}"
             folder.mkdir(parents=True, exist_ok=True)
             lib = folder / lib.name
             if lib.exists():
@@ -144,8 +145,9 @@ def rls_kernel(n: int, dtype: torch.dtype):
     callable or None
         ``fn(S, w_update, y, w_predict, scales, lam) -> Tensor (B, k) or None``, applying k
         frames in place to ``S`` (B, n + 1, n + 1) contiguous, with ``w_update`` (B, k, n),
-        ``y`` (B, k), ``w_predict`` (B, k, n) or None (no predictions), last axes contiguous,
-        and ``scales`` the k per-frame P scales. The GIL is released while it runs.
+        ``y`` (B, k), ``w_predict`` (B, k, n) or None (no predictions) read along their last
+        axes (other layouts are copied first), and ``scales`` the k per-frame P scales. The GIL
+        is released while it runs.
     """
     key = (int(n), dtype)
     if key in _CACHE:
