@@ -295,8 +295,8 @@ class PatternClasses:
         if self.others.numel():
             xo = (stack_lags(taps[:, T - k - Q + 1:].index_select(3, self.others), Q)
                   if xo is None else xo[:, -k:])
-            out[..., self.others] = torch.einsum("rkne,rken->rke", xo,
-                                                 A[:, :, self._others_class])
+            out[..., self.others] = torch.linalg.vecdot(xo.transpose(2, 3),
+                                                        A[:, :, self._others_class])
         return out
 
 

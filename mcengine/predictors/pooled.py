@@ -119,19 +119,34 @@ class PooledMoments:
         s2, n = taps.shape[2], self.n
         Q = n // s2
         z = dict(dtype=taps.dtype, device=taps.device)
-        G = torch.zeros((R, k, self.P, n, n), **z)
-        g = torch.zeros((R, k, self.P, n), **z)
-        e = torch.zeros((R, k, self.P), **z)
+        G = torch.empty((R, k, self.P, n, n), **z)
+        g = torch.empty((R, k, self.P, n), **z)
+        e = torch.empty((R, k, self.P), **z)
+        # the edge classes' sums, and their total (the interior's are all points' minus it)
+        G_edge = torch.zeros((R, k, n, n), **z)
+        g_edge = torch.zeros((R, k, n), **z)
+        e_edge = torch.zeros((R, k), **z)
         if self.others.numel():
             if xo is None:
                 xo = stack_lags(taps.index_select(3, self.others), Q, k)
-            xo, yo = xo[:, :k], y.index_select(2, self.others)          # (R, k, n, S_edge)
-            for c, (lo, hi) in enumerate(zip(self.bounds[:-1], self.bounds[1:])):
-                if hi > lo:
-                    xc, yc = xo[..., lo:hi], yo[..., lo:hi]
-                    G[:, :, c] = xc @ xc.mT
-                    g[:, :, c] = (xc @ yc.unsqueeze(-1)).squeeze(-1)
-                    e[:, :, c] = (yc * yc).sum(-1)
+            # points-major, so that each class is a block of rows (GEMMs on views, no copies)
+            xo = xo[:, :k].transpose(2, 3).contiguous()                 # (R, k, S_edge, n)
+            yo = y.index_select(2, self.others)                           # (R, k, S_edge)
+        for c, (lo, hi) in enumerate(zip(self.bounds[:-1], self.bounds[1:])):
+            if c == self.main:
+                continue
+            if hi == lo:
+                G[:, :, c], g[:, :, c], e[:, :, c] = 0.0, 0.0, 0.0
+                continue
+            xc, yc = xo[:, :, lo:hi], yo[..., lo:hi]
+            # (a one-point class, a corner, as an outer product: a K = 1 GEMM is slow)
+            G[:, :, c] = (xc.mT @ xc if hi - lo > 1
+                          else xc[:, :, 0, :, None] * xc[:, :, 0, None, :])
+            g[:, :, c] = (yc.unsqueeze(2) @ xc).squeeze(2)
+            e[:, :, c] = (yc * yc).sum(-1)
+            G_edge += G[:, :, c]
+            g_edge += g[:, :, c]
+            e_edge += e[:, :, c]
         if not consecutive:
             x = stack_lags(taps, Q, k).reshape(R * k, n, S)               # (R k, n, S)
             g_total = torch.bmm(y.reshape(R * k, 1, S), x.mT).reshape(R, k, n)
@@ -150,9 +165,9 @@ class PooledMoments:
                     total[:, j, s2:, :s2] = rows[:, j, :, s2:].mT
                 prev = total[:, j]
             self._last_total = prev.clone()
-        G[:, :, self.main] = total - G.sum(2)
-        g[:, :, self.main] = g_total - g.sum(2)
-        e[:, :, self.main] = (y * y).sum(-1) - e.sum(2)
+        G[:, :, self.main] = total - G_edge
+        g[:, :, self.main] = g_total - g_edge
+        e[:, :, self.main] = (y * y).sum(-1) - e_edge
         return G, g, e
 
     def add(self, G, g, e):
