@@ -243,7 +243,8 @@ class RLS:
         if fn is None:
             _frame_update(self._S, self._scale, self.forgetting, w, y)
         else:
-            S, lam, scales = self._S, self.forgetting, [self._scale]
+            S, lam = self._S, self.forgetting
+            scales = torch.tensor([self._scale], dtype=torch.float64)      # once, not per slice
             _over_slices(lambda sl: fn(S[sl], w[sl].unsqueeze(1), y[sl].unsqueeze(1), None,
                                        scales, lam), self.batch, self._slice_size())
         self._scale /= self.forgetting
@@ -308,11 +309,12 @@ class RLS:
 
         fn = self._compiled()
         scales = [scale * lam ** -j for j in range(k)]
+        scales_t = torch.tensor(scales, dtype=torch.float64) if fn is not None else None
 
         def work(sl):
             S, wu, yy, wp = self._S[sl], w_update[sl], y[sl], w_predict[sl]
             if fn is not None:
-                out[sl] = fn(S, wu, yy, wp, scales, lam)
+                out[sl] = fn(S, wu, yy, wp, scales_t, lam)
                 return
             pred = _block_update(S, scale, lam, wu, yy, wp)
             if pred is None:
