@@ -59,6 +59,24 @@ def test_bad_input_exits_2_with_one_line_and_no_folder(case, tmp_path, capsys):
     assert not out.exists()
 
 
+def test_compiled_kernel_without_a_compiler_exits_2_with_one_line(tmp_path, capsys,
+                                                                   monkeypatch):
+    from mcengine.predictors import ckernel
+
+    monkeypatch.setenv("MCENGINE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(ckernel, "_CACHE", {})
+    monkeypatch.setattr(ckernel, "_COMPILER", [("/bin/false", "a compiler that always fails")])
+    f = tmp_path / "exp.yaml"
+    f.write_text(GOOD.replace("progress: false", "progress: false, kernel: compiled"))
+    out = tmp_path / "out"
+    with pytest.warns(RuntimeWarning):
+        rc, err = _run(["run", str(f), "--out", str(out)], capsys)
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1, err
+    assert lines[0].startswith("mcengine: error: runtime.kernel: expected a C compiler"), err
+    assert not out.exists()
+
+
 def test_unwritable_output_folder(tmp_path, capsys):
     f = tmp_path / "exp.yaml"
     f.write_text(GOOD)

@@ -447,6 +447,7 @@ def _over_slices(work, B, size):
 
 
 # (the kind builds on the class above)
+from ..errors import InputError  # noqa: E402
 from .base import Predictor, apply_coefficients, register  # noqa: E402
 
 
@@ -476,6 +477,13 @@ class RLSPredictor(Predictor):
         self.rls = RLS(self.R * self.S, self.n_reg, self.forgetting, self.delta, self.dtype,
                        self.device, initial=self.zoh_coefficients(),
                        active=self.available.repeat(self.R, 1), kernel=context.kernel)
+        if context.kernel == "compiled":
+            # asked for by the configuration: say so now, in the configuration's terms
+            try:
+                self.rls.uses_compiled
+            except RuntimeError as exc:
+                raise InputError(f"runtime.kernel: expected a C compiler that builds the RLS "
+                                 f"kernel for 'compiled' ({exc}); use auto or torch") from None
 
     def _reset_state(self):
         self.rls.reset()
