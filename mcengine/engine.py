@@ -150,7 +150,8 @@ class Components:
                            dtype=dtype)
 
     def screens(self, cfg, grid, r0, keys, T, max_speed, dtype, device):
-        """Phase screens with ``.steps(v (R, k)) -> (R, k, n, n)`` in rad."""
+        """Phase screens with ``.steps(v (R, k)) -> (R, k, n, n)`` in rad; ``max_speed``
+        (R,) m/s bounds each realisation's own speeds."""
         from .turbulence import PhaseScreens
         s, a = cfg.system, cfg.atmosphere
         return PhaseScreens(n=s.n, pitch=s.pitch, r0=r0, L0=a.L0, dt=1.0 / s.loop_rate,
@@ -263,8 +264,11 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
     v = comp.wind(cfg, T, keys, dtype).to(device=device, dtype=dtype)
     if tuple(v.shape) != (R, T):
         raise RuntimeError(f"wind series: expected shape {(R, T)}, got {tuple(v.shape)}")
-    screens = comp.screens(cfg, grid, r0, keys, T, float(v.max()) if v.numel() else 0.0,
-                           dtype, device)
+    # Each realisation's strip is sized from its own speeds only (never the chunk's maximum),
+    # so its screen does not depend on the realisations it shares a chunk with.
+    from .turbulence.screens import speed_bound
+    own_max = v.max(dim=1).values.cpu().double().numpy() if T else np.zeros(R)
+    screens = comp.screens(cfg, grid, r0, keys, T, speed_bound(own_max), dtype, device)
     sigma = comp.noise_rms(cfg, r0, grid)
     noise = comp.noise(cfg, sigma, keys, dtype, device)
     preds = comp.predictors(cfg, grid, r0, sigma, R, dtype, device)

@@ -103,7 +103,7 @@ def test_displacement_is_integral_of_speed_under_jump_and_arbitrary_series():
 def test_outgrowing_the_strip_is_a_clear_error():
     s = small(duration=0.01, max_speed=10.0)
     s.steps(torch.full((2, 10), 10.0))
-    with pytest.raises(RuntimeError, match="beyond the strip"):
+    with pytest.raises(RuntimeError, match="beyond its strip"):
         s.steps(torch.full((2, 20), 10.0))
     with pytest.raises(ValueError, match="wind_direction"):
         small(wind_direction=45.0)

@@ -29,6 +29,13 @@ s_k = Σ_{j<k} (v_j + v_{j+1}) dt / 2, the integral of the linearly interpolated
 paper interpolates measured speeds linearly to the loop rate). A run longer than the strip
 raises an error rather than wrapping; the strip is sized from ``duration`` and ``max_speed``.
 
+Realisation invariance: ``max_speed`` may be given per realisation, and each realisation's
+strip (its FFT length, hence its random field) is sized from its own value only. The engine
+passes each realisation's own highest speed rounded up on a fixed ladder
+(:func:`speed_bound`), so a realisation's screen never depends on which other realisations share
+its chunk, on the ensemble size or on the worker that draws it; the ladder keeps the number of
+distinct strip lengths (one spectrum each) small.
+
 Memory: the strip of R realisations is R · n · (duration · max_speed + n Δ + 2 L0) / h float32
 values: R = 10, n = 74, 30 s at up to 25 m/s, L0 = 24 m is 2.5 GB (float32 is ample: its rounding
 error, 1e-7 of the phase, is far below D at one lattice step). Generation costs one FFT of the
@@ -49,7 +56,7 @@ from scipy import special
 from ..seeding import realisation_keys, torch_generator
 from .von_karman import von_karman_psd_constant
 
-__all__ = ["PhaseScreens", "folded_spectrum", "strip_shape"]
+__all__ = ["PhaseScreens", "folded_spectrum", "strip_shape", "speed_bound"]
 
 _FOLDS = 8  # explicit cross-wind fold terms each side; the rest is a closed-form tail
 
@@ -158,6 +165,31 @@ def strip_shape(n, pitch, L0, resolution, duration, max_speed):
     return C, U, m, start
 
 
+#: Steps per octave of the ladder :func:`speed_bound` rounds up to (at most 9 % longer strips).
+_LADDER = 8
+
+
+def speed_bound(v, floor=0.5):
+    """Round speeds up to the fixed ladder ``floor · 2^(j/8)``: a strip size that depends only
+    on the value itself (realisation invariance) with few distinct sizes per ensemble.
+
+    Parameters
+    ----------
+    v : array_like (R,)
+        Highest speed of each realisation in m/s (>= 0).
+    floor : float
+        Lowest bound in m/s (a static screen still gets a valid strip).
+
+    Returns
+    -------
+    ndarray (R,)
+        Bounds >= max(v, floor), in m/s.
+    """
+    v = np.maximum(np.asarray(v, dtype=float), floor)
+    j = np.ceil(_LADDER * np.log2(v / floor) - 1e-9)
+    return floor * np.exp2(np.maximum(j, 0.0) / _LADDER)
+
+
 @lru_cache(maxsize=2)
 def _amplitude(C, U, h, pitch, r0, L0, sampling):
     """sqrt(S Δku Δkc) on the rfft half plane, float32 Tensor (C, U//2 + 1); cached per geometry."""
@@ -204,8 +236,9 @@ class PhaseScreens:
         Where frames are produced.
     duration : float
         Longest run in seconds; with ``max_speed`` it sizes the strip (default 10 s).
-    max_speed : float
-        Highest wind speed in m/s the run may use (default 25 m/s).
+    max_speed : float or sequence of R floats
+        Highest wind speed in m/s the run may use (default 25 m/s), for all realisations or
+        one per realisation; a realisation's screen depends only on its own value.
     sampling : {'point', 'subaperture'}
         Point samples or subaperture averages.
     backend : {'torch', 'hcipy'}
@@ -234,10 +267,13 @@ class PhaseScreens:
                  wind_direction=0.0, dtype=torch.float64, device="cpu", duration=10.0,
                  max_speed=25.0, sampling="point", backend="torch", resolution=1e-3):
         for name, value in (("pitch", pitch), ("r0", r0), ("L0", L0), ("dt", dt),
-                            ("duration", duration), ("max_speed", max_speed),
-                            ("resolution", resolution)):
+                            ("duration", duration), ("resolution", resolution)):
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
+        speeds = np.broadcast_to(np.asarray(max_speed, dtype=float), (int(realisations),))
+        if not np.all(np.isfinite(speeds) & (speeds >= 0)):
+            raise ValueError(f"max_speed: expected speeds >= 0 m/s (one, or one per "
+                             f"realisation), got {max_speed!r}")
         q = wind_direction / 90.0
         if not math.isclose(q, round(q), abs_tol=1e-9):
             raise ValueError(f"wind_direction: expected a multiple of 90 degrees, got {wind_direction!r}")
@@ -249,30 +285,39 @@ class PhaseScreens:
         self.wind_direction = float(wind_direction)
         self._quadrant = int(round(q)) % 4
         self.dtype, self.device = dtype, torch.device(device)
-        self.duration, self.max_speed, self.sampling = float(duration), float(max_speed), sampling
-        C, U, m, start = strip_shape(self.n, self.pitch, self.L0, resolution, self.duration,
-                                     self.max_speed)
-        self._C, self._U, self._m, self._start = C, U, m, start
+        self.duration, self.sampling = float(duration), sampling
+        self.max_speed = float(speeds.max()) if speeds.size else 0.0
+        shapes = [strip_shape(self.n, self.pitch, self.L0, resolution, self.duration, float(v))
+                  for v in speeds]
+        m = shapes[0][2] if shapes else max(1, int(round(self.pitch / resolution)))
+        self._m = m
         self.resolution = self.pitch / m
-        self._strip = torch.empty((self.realisations, self.n, start + (self.n - 1) * m + 1),
-                                  dtype=torch.float32)
-        amp = _amplitude(C, U, self.resolution, self.pitch, self.r0, self.L0, sampling)
-        for r, key in enumerate(self.keys):
-            self._strip[r] = self._draw(amp, key)
+        starts = [sh[3] for sh in shapes]
+        self._start = torch.as_tensor(starts, dtype=torch.long)
+        length = max(starts, default=2) + (self.n - 1) * m + 1
+        self._strip = torch.zeros((self.realisations, self.n, length), dtype=torch.float32)
+        # One spectrum per distinct strip size; each realisation drawn from its own key.
+        for C, U in sorted({sh[:2] for sh in shapes}):
+            amp = _amplitude(C, U, self.resolution, self.pitch, self.r0, self.L0, sampling)
+            for r, key in enumerate(self.keys):
+                if shapes[r][:2] == (C, U):
+                    used = starts[r] + (self.n - 1) * m + 1
+                    self._strip[r, :, :used] = self._draw(amp, key, U, used)
+            del amp
         self._strip = self._strip.to(self.device)
-        self._base = torch.arange(self.n, device=self.device) * m + start
+        self._base = (torch.arange(self.n)[None, :] * m + self._start[:, None]).to(self.device)
         self.reset()
 
-    def _draw(self, amp, key):
-        """One realisation's strip rows (n, used length) from its own generator."""
+    def _draw(self, amp, key, U, used):
+        """One realisation's strip rows (n, used) from its own generator."""
         g = torch_generator(*key, stream="screen")
         spec = torch.randn(amp.shape, generator=g, dtype=torch.complex64).mul_(amp)
         # Cross-wind transform first, then the along-wind one only for the n rows the grid
         # sees: the same numbers as a full irfft2, at about half the cost.
         rows = torch.fft.ifft(spec, dim=0, norm="forward")[: self.n]
         del spec
-        field = torch.fft.irfft(rows, n=self._U, dim=1, norm="forward")
-        return field[:, : self._strip.shape[-1]]
+        field = torch.fft.irfft(rows, n=U, dim=1, norm="forward")
+        return field[:, :used]
 
     def reset(self):
         """Return every realisation to its starting position (frame 0, s = 0)."""
@@ -311,16 +356,19 @@ class PhaseScreens:
             increments[:, 0] = 0.0  # frame 0 is at s = 0
         s = self.displacement[:, None] + torch.cumsum(increments, dim=1)  # (R, k)
         steps = torch.round(s / self.resolution).to(torch.long)
-        if int(steps.max()) > self._start:
+        over = steps.max(dim=1).values.cpu() > self._start
+        if bool(over.any()):
+            r = int(torch.nonzero(over)[0])
             raise RuntimeError(
-                f"PhaseScreens: the run travelled {float(s.max()):.2f} m, beyond the strip's "
-                f"{self._start * self.resolution:.2f} m (duration {self.duration} s x max_speed "
-                f"{self.max_speed} m/s); create the screens with a larger duration or max_speed")
+                f"PhaseScreens: realisation {r} travelled {float(s[r].max()):.2f} m, beyond its "
+                f"strip's {int(self._start[r]) * self.resolution:.2f} m (duration "
+                f"{self.duration} s x its max_speed); create the screens with a larger duration "
+                f"or max_speed")
         self.displacement = s[:, -1].clone()
         self._last_speed = v[:, -1].clone()
         self.frame += v.shape[1]
         R, k, n = self.realisations, v.shape[1], self.n
-        idx = self._base[None, None, :] - steps[:, :, None]  # (R, k, n) along-wind index
+        idx = self._base[:, None, :] - steps[:, :, None]  # (R, k, n) along-wind index
         idx = idx[:, None, :, :].expand(R, n, k, n).reshape(R, n, k * n)
         rows = torch.gather(self._strip, 2, idx).reshape(R, n, k, n).permute(0, 2, 1, 3)
         return self._orient(rows).to(self.dtype)

@@ -1,0 +1,105 @@
+"""A realisation's numbers depend only on (seed, case, realisation) and the physics: not on the
+chunk it runs in, the ensemble size or the worker (issue: strips sized from the chunk's maximum
+speed changed the random field)."""
+import numpy as np
+import pytest
+import torch
+
+from mcengine.config import parse_config
+from mcengine.ensemble import run_experiment
+from mcengine.turbulence import PhaseScreens
+from mcengine.turbulence.screens import speed_bound
+
+
+def _doc(**ens):
+    return {"name": "inv", "system": {"n": 10, "delay": 2},
+            "atmosphere": {"L0": 24.0},
+            # ARTFIMA speeds differ between realisations, so their maxima (and formerly the
+            # chunk's strip) differ too
+            "wind": {"model": "artfima", "mean": 10.0, "std": 3.0, "duration": 0.08},
+            "ensemble": {"seed": 5, **ens},
+            "predictors": [{"name": "classical", "kind": "classical", "spatial": 1,
+                            "temporal": 1, "train": 0.01},
+                           {"name": "rls", "kind": "rls", "spatial": 3, "temporal": 2,
+                            "forgetting": 0.99},
+                           {"name": "batch", "kind": "batch", "spatial": 3, "temporal": 2,
+                            "train": 0.03}],
+            "outputs": {"probes": [[4, 5]], "figures": False},
+            "runtime": {"progress": False, "threads": 1}}
+
+
+_VARS = ("residual_rms", "wind_speed", "probe_phase", "probe_measurement")
+
+
+def _first_two(ds):
+    return {v: ds[v].sel(realisation=[0, 1]).values for v in _VARS}
+
+
+def _assert_same(a, b, what):
+    for v in _VARS:
+        np.testing.assert_array_equal(a[v], b[v], err_msg=f"{v} differs with {what}")
+
+
+@pytest.mark.slow
+def test_chunking_and_ensemble_size_leave_realisations_unchanged(tmp_path):
+    runs = {}
+    for label, ens in (("chunk 1", {"realisations": 4, "chunk": 1}),
+                       ("chunk 3", {"realisations": 4, "chunk": 3}),
+                       ("chunk null", {"realisations": 4, "chunk": None}),
+                       ("2 realisations", {"realisations": 2}),
+                       ("6 realisations", {"realisations": 6, "chunk": 4})):
+        ds, _ = run_experiment(parse_config(_doc(**ens)), str(tmp_path / label.replace(" ", "_")))
+        runs[label] = _first_two(ds)
+    speeds = runs["chunk 1"]["wind_speed"]
+    assert speeds[0].max() != speeds[1].max()          # the case the old sizing got wrong
+    ref = runs.pop("chunk 1")
+    for label, got in runs.items():
+        _assert_same(ref, got, label)
+
+
+@pytest.mark.slow
+def test_dask_workers_leave_realisations_unchanged(tmp_path):
+    pytest.importorskip("distributed")
+    serial, _ = run_experiment(parse_config(_doc(realisations=3, chunk=2)), str(tmp_path / "s"))
+    doc = _doc(realisations=3, chunk=1)
+    doc["runtime"]["distributed"] = {"local_workers": 2}
+    dist, _ = run_experiment(parse_config(doc), str(tmp_path / "d"))
+    _assert_same(_first_two(serial), _first_two(dist), "two dask workers")
+
+
+def test_screen_depends_only_on_its_own_max_speed():
+    kw = dict(n=8, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, duration=0.05, dtype=torch.float64)
+    keys = [(1, 0, 0), (1, 0, 1), (1, 0, 2)]
+    wide = PhaseScreens(realisations=3, seed=keys, max_speed=[10.0, 20.0, 5.0], **kw)
+    alone = PhaseScreens(realisations=1, seed=keys[:1], max_speed=10.0, **kw)
+    v = torch.full((3, 20), 4.0)
+    np.testing.assert_array_equal(wide.steps(v)[:1].numpy(), alone.steps(v[:1]).numpy())
+    # and realisation 1 alone, with its own bound, equals its place in the chunk
+    one = PhaseScreens(realisations=1, seed=keys[1:2], max_speed=20.0, **kw)
+    wide.reset()
+    np.testing.assert_array_equal(wide.steps(v)[1:2].numpy(), one.steps(v[:1]).numpy())
+
+
+def test_strip_is_checked_per_realisation():
+    s = PhaseScreens(n=6, realisations=2, seed=0, duration=0.01, max_speed=[1.0, 30.0],
+                     dtype=torch.float64)
+    s.steps(torch.tensor([[0.5] * 10, [25.0] * 10]))
+    s.reset()
+    with pytest.raises(RuntimeError, match="realisation 0 travelled"):
+        s.steps(torch.tensor([[25.0] * 10, [25.0] * 10]))
+
+
+def test_static_screen_is_valid():
+    s = PhaseScreens(n=6, realisations=2, seed=0, duration=0.01, max_speed=0.0,
+                     dtype=torch.float64)
+    phi = s.steps(torch.zeros(2, 5))
+    assert torch.all(phi == phi[:, :1])                 # frozen in place
+    assert float(phi.std()) > 0
+
+
+def test_speed_bound_ladder():
+    b = speed_bound([0.0, 0.5, 0.51, 10.0, 10.9, 25.0])
+    assert np.all(b >= np.maximum([0.0, 0.5, 0.51, 10.0, 10.9, 25.0], 0.5))
+    assert np.all(b <= np.maximum([0.0, 0.5, 0.51, 10.0, 10.9, 25.0], 0.5) * 2 ** (1 / 8) + 1e-12)
+    assert b[0] == b[1] == 0.5
+    assert speed_bound([10.0])[0] == speed_bound([10.0])[0]   # a function of the value only
