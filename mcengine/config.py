@@ -176,6 +176,19 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                 else _fail(p, "an angle in degrees that is a multiple of 90", v)),
         "backend": Field("choice", "torch", "one of torch, hcipy", choices=("torch", "hcipy")),
         "resolution": _pos("a positive along-wind screen step in metres", 1e-3),
+        # hcipy pixels per phase-point pitch (backend hcipy only).
+        "oversampling": Field("int", 1, "a positive integer number of hcipy pixels per pitch",
+                              low=1, high=16, sweep=True),
+        # Second-order statistics of the ideal/scheduled tables and the analytic kind: the
+        # von Kármán theory, or measured on the generator itself (auto: theory for the exact
+        # strip, generator for hcipy). See mcengine.predictors.statistics.
+        "statistics": Field("choice", "auto", "one of auto, theory, generator",
+                            choices=("auto", "theory", "generator")),
+        "statistics_step": _pos("a positive speed step in m/s", 1.0),
+        "statistics_frames": Field("int", 250, "an integer number of frames, at least 20",
+                                   low=20),
+        "statistics_realisations": Field("int", 8, "an integer number of realisations, "
+                                         "at least 2", low=2),
     },
     "wind": {
         "model": Field("choice", "constant", "one of constant, jump, artfima, night, measured",

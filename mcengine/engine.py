@@ -154,11 +154,58 @@ class Components:
         (R,) m/s bounds each realisation's own speeds."""
         from .turbulence import PhaseScreens
         s, a = cfg.system, cfg.atmosphere
+        extra = {"oversampling": int(a.oversampling)} if a.backend == "hcipy" else {}
         return PhaseScreens(n=s.n, pitch=s.pitch, r0=r0, L0=a.L0, dt=1.0 / s.loop_rate,
                             realisations=len(keys), seed=keys,
                             wind_direction=a.wind_direction, dtype=dtype, device=device,
                             duration=T / s.loop_rate, max_speed=max_speed,
-                            sampling=s.sampling, backend=a.backend, resolution=a.resolution)
+                            sampling=s.sampling, backend=a.backend, resolution=a.resolution,
+                            **extra)
+
+    def statistics(self, cfg, grid, r0):
+        """Second-order statistics for the table and analytic kinds (None: von Kármán theory).
+
+        ``atmosphere.statistics``: ``generator`` (``auto`` with the hcipy backend) measures the
+        structure function of the configured generator itself, over a speed grid covering every
+        table and design speed, with its own fixed seeds, cached on disk.
+        """
+        a, s = cfg.atmosphere, cfg.system
+        mode = a.statistics
+        if mode == "auto":
+            mode = "generator" if a.backend == "hcipy" else "theory"
+        tabled = [p for p in cfg.predictors if p.kind in ("ideal", "scheduled", "analytic")]
+        if mode == "theory" or not tabled:
+            return None
+        from .predictors.statistics import GeneratorStatistics
+        from .turbulence import PhaseScreens
+        from .turbulence.von_karman import von_karman_variance
+        top = max([float(p.params.get("max_speed", 0.0) or 0.0) for p in tabled]
+                  + [float(p.params.get("speed") or 0.0) for p in tabled])
+        step = float(a.statistics_step)
+        speeds = np.arange(int(np.ceil(top / step - 1e-9)) + 1) * step
+        frames, reals = int(a.statistics_frames), int(a.statistics_realisations)
+        dt = 1.0 / s.loop_rate
+        extra = {"oversampling": int(a.oversampling)} if a.backend == "hcipy" else {}
+        index = {float(v): i for i, v in enumerate(speeds)}
+
+        def make(v, R):
+            keys = [(_STATISTICS_SEED, index[v], r) for r in range(R)]
+            return PhaseScreens(n=s.n, pitch=s.pitch, r0=r0, L0=a.L0, dt=dt, realisations=R,
+                                seed=keys, wind_direction=a.wind_direction,
+                                dtype=torch.float64, duration=(frames + 2) * dt,
+                                max_speed=max(v, 0.5), sampling=s.sampling, backend=a.backend,
+                                resolution=a.resolution, **extra)
+
+        key = {"backend": a.backend, "oversampling": int(a.oversampling), "n": s.n,
+               "pitch": s.pitch, "r0": r0, "L0": a.L0, "dt": dt, "sampling": s.sampling,
+               "direction": a.wind_direction, "resolution": a.resolution,
+               "seed": _STATISTICS_SEED}
+        S = max(p.spatial for p in tabled) - 1
+        L = max(p.temporal for p in tabled) - 1 + s.delay
+        from .predictors.ckernel import cache_dir
+        return GeneratorStatistics.measure(make, speeds, S, L, von_karman_variance(r0, a.L0),
+                                           frames, reals, key=key,
+                                           cache=cache_dir().parent / "statistics")
 
     def noise_rms(self, cfg, r0, grid) -> float:
         """Per-point measurement-noise RMS in rad (noise_ratio × reference, or noise_rms)."""
@@ -171,7 +218,7 @@ class Components:
         n = cfg.system.n
         return MeasurementNoise(shape=(n, n), rms=sigma, keys=keys, dtype=dtype, device=device)
 
-    def predictors(self, cfg, grid, r0, sigma, R, dtype, device):
+    def predictors(self, cfg, grid, r0, sigma, R, dtype, device, statistics=None):
         """One predictor per ``cfg.predictors`` entry, in order."""
         from .predictors import PredictorContext, build_predictor
         s = cfg.system
@@ -179,11 +226,15 @@ class Components:
                                r0=r0, L0=cfg.atmosphere.L0, noise_variance=sigma ** 2,
                                wind_direction=cfg.atmosphere.wind_direction, device=device,
                                dtype=dtype, block=cfg.runtime.block,
-                               kernel=cfg.runtime.kernel)
+                               kernel=cfg.runtime.kernel, statistics=statistics)
         return [build_predictor(p, ctx) for p in cfg.predictors]
 
 
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+#: Seed of the screens measured for generator statistics: fixed, so the measurement (and its
+#: cache) is shared by every experiment on the same generator.
+_STATISTICS_SEED = 2 ** 40 + 17
 
 
 def _probe_index(probes, n):
@@ -271,7 +322,8 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
     screens = comp.screens(cfg, grid, r0, keys, T, speed_bound(own_max), dtype, device)
     sigma = comp.noise_rms(cfg, r0, grid)
     noise = comp.noise(cfg, sigma, keys, dtype, device)
-    preds = comp.predictors(cfg, grid, r0, sigma, R, dtype, device)
+    statistics = comp.statistics(cfg, grid, r0)
+    preds = comp.predictors(cfg, grid, r0, sigma, R, dtype, device, statistics)
     P = len(preds)
     # Predictors of the same sNtM order see the same frames, hence build the same regressors:
     # build them once per block (for table2's three s3t5 kinds that was 30 % of the run).
@@ -339,6 +391,9 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
             progress(k)
 
     out = {
+        "statistics_max_relative_se": np.asarray(
+            statistics.describe()["statistics_max_relative_se"] if statistics is not None
+            else 0.0),
         "residual_rms": rms.numpy(),
         "wind_speed": v.cpu().double().numpy(),
         "noise_rms": np.asarray(float(sigma)),

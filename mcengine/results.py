@@ -123,6 +123,18 @@ def _sweep_coord(sweep):
     return xr.Variable(sweep.name, data, {"units": units, "long_name": long})
 
 
+def _table_statistics(cfg) -> str:
+    """Where the ideal/scheduled/analytic covariances came from (atmosphere.statistics)."""
+    a = cfg.atmosphere
+    mode = a.statistics if a.statistics != "auto" else (
+        "generator" if a.backend == "hcipy" else "theory")
+    if mode == "theory":
+        return "von Karman theory (analytic covariances)"
+    return (f"measured on the {a.backend} generator: structure function at "
+            f"{a.statistics_step:g} m/s steps, {a.statistics_frames} frames x "
+            f"{a.statistics_realisations} realisations per speed")
+
+
 def assemble(cfg, parts: dict) -> xr.Dataset:
     """Build the results dataset from finished chunks.
 
@@ -157,6 +169,7 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
     rms = np.full((C, P, R, T), np.nan)
     wind = np.full((C, R, T), np.nan)
     noise = np.full((C,), np.nan)
+    stat_se = np.full((C,), np.nan)
     extra_names = sorted({k.split(":", 1)[1] for a in parts.values() for k in a
                           if k.startswith("extra:")})
     extras = {e: np.full((C, P, R, T), np.nan) for e in extra_names}
@@ -167,6 +180,7 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
         rms[case][:, ri] = a["residual_rms"]
         wind[case][ri] = a["wind_speed"]
         noise[case] = float(a["noise_rms"])
+        stat_se[case] = float(a.get("statistics_max_relative_se", 0.0))
         for e in extra_names:
             if f"extra:{e}" in a:
                 extras[e][case][:, ri] = a[f"extra:{e}"]
@@ -212,6 +226,10 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
             "units": "m s-1", "long_name": "wind speed"}),
         "noise_rms": xr.Variable(sdims, shaped(noise), {
             "units": "rad", "long_name": "per-point measurement-noise RMS"}),
+        "statistics_max_relative_se": xr.Variable(sdims, shaped(stat_se), {
+            "units": "1", "long_name": "largest relative standard error of the generator "
+            "structure function the ideal/scheduled/analytic tables were built from (0: "
+            "von Karman theory)"}),
     }
     for e, arr in extras.items():
         data[f"extra_{e}"] = xr.Variable(sdims + ("predictor", "realisation", "time"),
@@ -273,6 +291,7 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
                             f"({'C(0), the point variance' if cfg.system.noise_reference == 'point' else 'piston-removed variance over the valid points'})"),
         "noise_reference_kind": ("absolute" if cfg.system.noise_rms is not None
                                  else cfg.system.noise_reference),
+        "table_statistics": _table_statistics(cfg),
         "delay_frames": int(cfg.system.delay),
         "loop_rate_hz": float(rate),
         "first_frames": "the first delay frames have no prediction: residual_rms is NaN",

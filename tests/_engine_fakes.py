@@ -94,7 +94,7 @@ class FakeComponents(Components):
     def noise(self, cfg, sigma, keys, dtype, device):
         return FakeNoise(keys, cfg.system.n, sigma, dtype)
 
-    def predictors(self, cfg, grid, r0, sigma, R, dtype, device):
+    def predictors(self, cfg, grid, r0, sigma, R, dtype, device, statistics=None):
         gains = {"ideal": 0.95, "classical": 1.0, "batch": 0.9, "rls": 0.97, "reset_batch": 0.9}
         return [FakeHold(gains.get(p.kind, 0.8), R, cfg.system.n, p.spatial ** 2 * p.temporal)
                 for p in cfg.predictors]

@@ -30,7 +30,8 @@ import torch
 from ..turbulence.von_karman import von_karman_covariance, von_karman_variance
 from .regressors import band_columns, stack_lags
 
-__all__ = ["PatternClasses", "analytic_covariances", "analytic_predictor", "solve_psd"]
+__all__ = ["PatternClasses", "analytic_covariances", "analytic_predictor", "solve_patterns",
+           "solve_psd"]
 
 
 def _offsets(s, Q):
@@ -171,6 +172,31 @@ def analytic_predictor(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
     """
     C_ww, c_wy, c00 = analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction,
                                            noise_variance)
+    return solve_patterns(C_ww, c_wy, c00, available, rcond)
+
+
+def solve_patterns(C_ww, c_wy, c00, available=None, rcond=1e-13):
+    """LMMSE coefficients and residual variances from covariances, per availability pattern.
+
+    Parameters
+    ----------
+    C_ww : array_like (V, n_reg, n_reg)
+        Regressor covariance with noise, rad².
+    c_wy : array_like (V, n_reg)
+        Regressor-target covariance, rad².
+    c00 : float
+        Target variance, rad².
+    available : array_like (P, n_reg) bool, optional
+        Availability patterns; default one full pattern.
+    rcond : float
+        Cut-off of :func:`solve_psd`.
+
+    Returns
+    -------
+    a : Tensor (V, P, n_reg) float64
+    residual : Tensor (V, P) float64
+        c00 − c_wyᵀ a, rad².
+    """
     C_ww = torch.as_tensor(C_ww, dtype=torch.float64)
     c_wy = torch.as_tensor(c_wy, dtype=torch.float64)
     n_reg = c_wy.shape[-1]
@@ -348,8 +374,14 @@ class AnalyticPredictor(Predictor):
         v = torch.as_tensor(speeds, dtype=torch.float64).reshape(-1).expand(self.R).cpu()
         uniq, inv = torch.unique(v, return_inverse=True)
         c = self.ctx
-        a, res = analytic_predictor(self.s, self.Q, c.grid.pitch, c.r0, c.L0, uniq.numpy(), c.dt,
-                                    self.d, c.wind_direction, c.noise_variance, self.patterns)
+        if c.statistics is None:
+            a, res = analytic_predictor(self.s, self.Q, c.grid.pitch, c.r0, c.L0, uniq.numpy(),
+                                        c.dt, self.d, c.wind_direction, c.noise_variance,
+                                        self.patterns)
+        else:
+            C_ww, c_wy, c00 = c.statistics.covariances(self.s, self.Q, uniq.numpy(), self.d,
+                                                       c.noise_variance)
+            a, res = solve_patterns(C_ww, c_wy, c00, self.patterns)
         a = a.to(self.device, self.dtype)[inv][:, self.point_pattern]
         res = res.to(self.device, self.dtype)[inv][:, self.point_pattern]
         return a, res

@@ -78,6 +78,9 @@ class PredictorContext:
         Largest number of frames processed in one block.
     kernel : str
         How RLS filters run on CPU: "auto", "compiled" or "torch" (:class:`~.rls.RLS`).
+    statistics : object, optional
+        Source of the second-order statistics for table and analytic kinds
+        (:mod:`mcengine.predictors.statistics`); None: the von Kármán theory.
     """
 
     grid: Any
@@ -92,6 +95,7 @@ class PredictorContext:
     dtype: Any = torch.float64
     block: int = 32
     kernel: str = "auto"
+    statistics: Any = None
 
 
 #: kind -> Predictor subclass

@@ -1,7 +1,8 @@
 """The oracle bound: stationary analytic predictors applied at the true current wind speed.
 
 A lookup table of analytic sNtM predictors (:func:`~mcengine.predictors.analytic.analytic_predictor`,
-with noise) is built once over speeds 0, Δv, 2Δv, …, ``max_speed`` for every distinct
+with noise; or from the generator's measured statistics, :mod:`mcengine.predictors.statistics`)
+is built once over speeds 0, Δv, 2Δv, …, ``max_speed`` for every distinct
 regressor-availability pattern (interior points share one; each edge/corner truncation, or each
 aperture-edge shape, has its own), and interpolated linearly in speed at the frame's true speed.
 Speeds outside [0, max_speed] are clamped to the table's ends.
@@ -13,8 +14,9 @@ import math
 import numpy as np
 import torch
 
-from .analytic import PatternClasses, analytic_predictor, pattern_index
+from .analytic import PatternClasses, pattern_index, solve_patterns
 from .base import Predictor, register
+from .statistics import TheoryStatistics
 
 __all__ = ["IdealPredictor", "SpeedTable"]
 
@@ -35,6 +37,9 @@ class SpeedTable:
         Availability patterns.
     speed_step, max_speed : float
         Table step and end, m/s.
+    statistics : TheoryStatistics or GeneratorStatistics, optional
+        Where the covariances come from (:mod:`mcengine.predictors.statistics`); default the
+        von Kármán theory with the arguments above.
 
     Attributes
     ----------
@@ -44,14 +49,16 @@ class SpeedTable:
     """
 
     def __init__(self, s, Q, pitch, r0, L0, dt, delay, direction, noise_variance, patterns,
-                 speed_step=0.05, max_speed=25.0):
+                 speed_step=0.05, max_speed=25.0, statistics=None):
         self.step = float(speed_step)
         V = int(math.floor(max_speed / self.step + 1e-9)) + 1
         self.speeds = np.arange(V) * self.step
         if self.speeds[-1] < max_speed - 1e-9:          # keep max_speed inside the table
             self.speeds = np.append(self.speeds, self.speeds[-1] + self.step)
-        self.a, self.residual = analytic_predictor(s, Q, pitch, r0, L0, self.speeds, dt, delay,
-                                                   direction, noise_variance, patterns)
+        if statistics is None:
+            statistics = TheoryStatistics(pitch, r0, L0, dt, direction)
+        C_ww, c_wy, c00 = statistics.covariances(s, Q, self.speeds, delay, noise_variance)
+        self.a, self.residual = solve_patterns(C_ww, c_wy, c00, patterns)
 
     def lookup(self, v, table=None):
         """Interpolate at speeds v.
@@ -98,7 +105,7 @@ class IdealPredictor(Predictor):
         c = context
         self.table = SpeedTable(self.s, self.Q, c.grid.pitch, c.r0, c.L0, c.dt, self.d,
                                 c.wind_direction, c.noise_variance, self.patterns,
-                                speed_step, max_speed)
+                                speed_step, max_speed, c.statistics)
         self._a_table = self.table.a.to(self.device, self.dtype)
         self._reset_state()
 

@@ -351,7 +351,7 @@ class ScheduledPredictor(_PooledBase):
         c = context
         self.table = SpeedTable(self.s, self.Q, c.grid.pitch, c.r0, c.L0, c.dt, self.d,
                                 c.wind_direction, c.noise_variance, self.patterns,
-                                speed_step, max_speed)
+                                speed_step, max_speed, c.statistics)
         self._table = self.table.a.to(self.device, self.dtype)          # (V, P, n_reg)
         self.estimate_every = int(estimate_every)
         if self.estimate_every < 1:

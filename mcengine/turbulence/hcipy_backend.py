@@ -6,6 +6,28 @@ sub-pixel shift, which has almost no temporal power above v / (2 pixel). At the 
 has only about 0.3 of the true D(2 ms) (physics.md); `benchmarks/bench_screens.py` measures it.
 The velocity is set every frame and the layer evolved by dt, so the displacement is the
 rectangle-rule sum of the speeds.
+
+How it moves, and what that does to D(τ): the layer is a screen on pixels of pitch/oversampling
+that is extended row by row (Assémat-style extrusion) as it moves by whole pixels, and shifted by
+the remaining sub-pixel fraction with an order-5 spline interpolation. The interpolation is a
+low-pass filter at the pixel scale, so the sub-pixel motion of 1–10 ms (0.5–12 cm at 5–12 m/s)
+carries far too little power. Measured here with
+:func:`mcengine.turbulence.statistics.measure_structure` (32 × 32 points, 0.5 m pitch, 12 m/s,
+L0 = 24 m, 3 realisations × 200 frames; ± one standard error):
+
+============  ===============  ===============  ===============  ===============
+oversampling  D(1 ms)/theory   D(2 ms)/theory   D(5 ms)/theory   D(10 ms)/theory
+============  ===============  ===============  ===============  ===============
+1             0.38 ± 0.05      0.39 ± 0.05      0.47 ± 0.05      0.59 ± 0.06
+2             0.33 ± 0.02      0.40 ± 0.03      0.55 ± 0.03      0.71 ± 0.04
+4             0.39 ± 0.005     0.50 ± 0.005     0.71 ± 0.007     0.88 ± 0.01
+============  ===============  ===============  ===============  ===============
+
+(physics.md's 74 × 74 figures, 0.26 / 0.30 / 0.52 at 1 / 2 / 10 ms on the pitch, are within two
+standard errors of the first row at 10 ms and below it at 1–2 ms; the layer's small-scale
+statistics depend on where the sub-pixel phase happens to be, so short samples scatter.) Because
+of this deficit the ideal and analytic predictors are built from this generator's own measured
+statistics by default (``atmosphere.statistics: auto``; :mod:`mcengine.predictors.statistics`).
 """
 from __future__ import annotations
 
