@@ -150,6 +150,13 @@ def smoke_doc(doc) -> dict:
     from .engine import run_duration
 
     doc = copy.deepcopy(_plain(doc))
+    # At most two values of each sweep axis: still a multi-case dataset, in seconds.
+    for sweep in parse_config(doc).sweeps:
+        *parents, last = sweep.path
+        node = doc
+        for key in parents:
+            node = node[key]
+        node[last] = list(node[last])[:2]
     cfg0 = parse_config(doc)
     case0 = cfg0.cases()[0].config
     try:
@@ -198,6 +205,11 @@ def smoke_doc(doc) -> dict:
     ana = doc.setdefault("analysis", {})
     if ana.get("window"):
         ana["window"] = [w * f for w in ana["window"]]
+    atm = doc.setdefault("atmosphere", {})
+    # A generator-statistics measurement at smoke size: few frames, realisations and speeds.
+    atm["statistics_frames"] = min(int(atm.get("statistics_frames", 250)), 30)
+    atm["statistics_realisations"] = 2
+    atm["statistics_step"] = max(float(atm.get("statistics_step", 1.0)), 30.0)
     rt = doc.setdefault("runtime", {})
     rt["smoke"] = True
     # Tiny batched kernels gain nothing from threads, and on a shared CI machine torch's
