@@ -1,14 +1,22 @@
 """The ``mcengine`` command line.
 
 Subcommands: ``validate FILE``, ``run FILE``, ``report DIR``, ``wind fit FILE``,
-``wind simulate``. Bad input prints one line, ``mcengine: error: ...``, and exits with 2.
+``wind simulate``. Bad input prints one line, ``mcengine: error: ...``, and exits with 2; a
+fault during a run (disk full, a lost worker, a cluster that did not start) prints one such
+line naming what failed and what was kept, and exits with 1 (``--debug`` adds the traceback).
+SIGINT and SIGTERM print ``mcengine: interrupted`` and exit with 130; finished checkpoints
+are kept. Warnings print as one line each, ``mcengine: warning: ...``.
 """
 from __future__ import annotations
 
 import argparse
+import errno
+import signal
 import sys
+import traceback
+import warnings
 
-from .errors import InputError
+from .errors import InputError, RunError
 
 __all__ = ["main", "build_parser"]
 
@@ -26,6 +34,8 @@ def _cmd_validate(args):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mcengine", description=__doc__.splitlines()[0])
+    parser.add_argument("--debug", action="store_true",
+                        help="show the traceback behind an error")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("validate", help="check an experiment YAML file")
@@ -45,17 +55,60 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: errors of the file system that are the machine's state, not a bug: one line
+_DISK = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS, errno.EIO)
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    text = str(message).strip().removeprefix("mcengine: ")
+    print(f"mcengine: warning: {text}", file=sys.stderr)
+
+
+def _terminate(signum, frame):
+    raise KeyboardInterrupt          # SIGTERM ends a run the way Ctrl-C does
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    debug = getattr(args, "debug", False)
+    previous = None
     try:
-        return int(args.func(args) or 0)
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    except ValueError:               # not the main thread: leave signals alone
+        pass
+    try:
+        with warnings.catch_warnings():
+            warnings.showwarning = _one_line_warning
+            return int(args.func(args) or 0)
     except InputError as exc:
-        print(f"mcengine: error: {exc}", file=sys.stderr)
+        _report(exc, debug)
         return 2
+    except RunError as exc:
+        _report(exc, debug)
+        return 1
+    except MemoryError as exc:
+        _report(f"out of memory ({exc or 'an allocation failed'}); lower "
+                f"ensemble.chunk or the run's size", debug)
+        return 1
+    except OSError as exc:
+        if exc.errno not in _DISK:
+            raise
+        where = f" writing '{exc.filename}'" if exc.filename else ""
+        _report(f"{exc.strerror}{where}", debug)
+        return 1
     except KeyboardInterrupt:
         print("mcengine: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _report(exc, debug) -> None:
+    if debug and isinstance(exc, BaseException):
+        traceback.print_exception(exc)
+    print(f"mcengine: error: {exc}", file=sys.stderr)
 
 
 if __name__ == "__main__":  # pragma: no cover

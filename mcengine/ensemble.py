@@ -13,29 +13,41 @@ chunks written by other code (``run.json`` also holds a fingerprint of the packa
 the torch version). Keys that only change how the run is executed (``outputs.dir``,
 ``outputs.figures``, ``runtime.progress``, ``runtime.distributed``) are left out of the
 fingerprint, so a serial run may be resumed on a cluster and vice versa.
+
+Each chunk verifies itself (:func:`verify_chunk`): it records the configuration and code
+fingerprints, its case and realisations, the RLS kernel and compiler that computed it and a
+SHA-256 of its arrays. Every existing chunk is checked before anything is computed: an
+unreadable, altered or misnamed chunk is moved to ``chunks/rejected/`` and recomputed (one
+line says so); a chunk of another configuration or other code, with or without ``run.json``,
+makes the run refuse the folder; chunks of another RLS kernel than this run's are set aside
+and recomputed, so a dataset never mixes kernels. One run at a time holds a folder (an
+``flock`` on ``<out>/.lock``); a second one refuses it.
 """
 from __future__ import annotations
 
 import copy
+import errno
 import glob
 import hashlib
 import json
 import logging
 import os
+import re
 import shutil
 import sys
 import tempfile
 import time
+import warnings
 
 import numpy as np
 import torch
 import yaml
 
 from .config import ExperimentConfig, parse_config
-from .errors import InputError
+from .errors import InputError, RunError
 
 __all__ = ["plan_chunks", "fingerprint", "code_fingerprint", "smoke_doc", "run_experiment",
-           "output_dir", "load_chunks", "prepare_folder", "SMOKE"]
+           "output_dir", "load_chunks", "prepare_folder", "verify_chunk", "SMOKE"]
 
 #: What ``--smoke`` shrinks a run to (same code path, seconds instead of minutes).
 SMOKE = {"n": 12, "duration": 0.3, "realisations": 2}
@@ -222,6 +234,156 @@ def _chunk_path(folder, case, reals):
     return os.path.join(folder, "chunks", f"case{case:04d}_r{reals[0]:05d}-{reals[-1]:05d}.npz")
 
 
+#: the npz member holding a chunk's record (JSON); the other members are its arrays
+_RECORD = "__mcengine_chunk__"
+_CHUNK_NAME = re.compile(r"case(\d{4})_r(\d{5})-(\d{5})\.npz$")
+
+
+def _arrays_digest(arrays) -> str:
+    """SHA-256 over the arrays' names, dtypes, shapes and bytes (sorted by name)."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}\0{a.dtype.str}\0{a.shape}\0".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _kernel_summary(used) -> dict:
+    """The chunk record's kernel fields from :func:`ckernel.record_kernels`'s set.
+
+    ``kernel`` is "compiled", "torch" (no compiled code ran: none asked for, none available,
+    or no RLS filter) or "compiled+torch".
+    """
+    from .predictors.ckernel import compiler_tag
+
+    kinds = sorted({k for k, _, _ in used})
+    kernel = "+".join(kinds) if kinds else "torch"
+    return {"kernel": kernel, "compiler": compiler_tag() if "compiled" in kinds else "",
+            "kernels": sorted(f"{k} n={n} {dt}" for k, n, dt in used)}
+
+
+class _BadChunk(Exception):
+    """A chunk that must not be used; ``str`` says why, ``refuse`` whether to stop the run."""
+
+    def __init__(self, why, refuse=False):
+        super().__init__(why)
+        self.refuse = refuse
+
+
+def verify_chunk(path: str, fingerprint_: str, code: str) -> tuple:
+    """Read a chunk and check it against its record, its file name and this run.
+
+    Parameters
+    ----------
+    path : str
+        ``.../chunks/caseCCCC_rAAAAA-BBBBB.npz``.
+    fingerprint_, code : str
+        This run's :func:`fingerprint` and :func:`code_fingerprint`.
+
+    Returns
+    -------
+    (dict, dict)
+        The arrays and the chunk's record.
+
+    Raises
+    ------
+    _BadChunk
+        Unreadable, no record, checksum or name mismatch (``refuse`` False: recompute it), or
+        another configuration or other code (``refuse`` True).
+    """
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}      # reading every member checks its CRC
+    except Exception as exc:  # noqa: BLE001 - zip, zlib, EOF, format errors alike
+        raise _BadChunk(f"unreadable ({type(exc).__name__}: {exc})") from None
+    try:
+        record = json.loads(str(arrays.pop(_RECORD)))
+    except (KeyError, ValueError):
+        raise _BadChunk("has no checkpoint record (not written by this mcengine)") from None
+    if _arrays_digest(arrays) != record.get("checksum"):
+        raise _BadChunk("its arrays do not match their recorded SHA-256 (altered or corrupt)")
+    m = _CHUNK_NAME.search(os.path.basename(path))
+    if m:
+        named = (int(m.group(1)), int(m.group(2)), int(m.group(3)))
+        reals = [int(r) for r in np.atleast_1d(arrays.get("realisations", []))]
+        own = (record.get("case"), reals[0] if reals else None, reals[-1] if reals else None)
+        if own != named or record.get("realisations") != reals:
+            raise _BadChunk(f"holds case {own[0]}, realisations {own[1]}-{own[2]}, not those "
+                            f"its name says")
+    if record.get("fingerprint") != fingerprint_:
+        raise _BadChunk(f"was computed for a different configuration (fingerprint "
+                        f"{record.get('fingerprint')}, this run {fingerprint_})", refuse=True)
+    if record.get("code") != code:
+        raise _BadChunk(f"was computed by other mcengine code (code fingerprint "
+                        f"{record.get('code')}, this one {code})", refuse=True)
+    return arrays, record
+
+
+def _set_aside(path, why) -> None:
+    """Move a bad chunk to ``chunks/rejected/`` (kept for inspection) and say so."""
+    folder = os.path.join(os.path.dirname(path), "rejected")
+    os.makedirs(folder, exist_ok=True)
+    dest = os.path.join(folder, os.path.basename(path))
+    k = 1
+    while os.path.exists(dest):
+        dest = os.path.join(folder, f"{os.path.basename(path)}.{k}")
+        k += 1
+    os.replace(path, dest)
+    warnings.warn(f"mcengine: {path}: {why}; moved to {dest}, recomputing it", RuntimeWarning,
+                  stacklevel=3)
+
+
+def _kernel_now(record, cfg) -> str:
+    """The kernel this process would use for the filters ``record`` lists."""
+    if cfg.runtime.kernel == "torch" or str(cfg.runtime.device) != "cpu":
+        return "torch"
+    from .predictors.ckernel import rls_kernel
+
+    kinds = set()
+    for entry in record.get("kernels", []):
+        _, n, dt = entry.split()
+        fn = rls_kernel(int(n.split("=")[1]), getattr(torch, dt), warn=False)
+        kinds.add("compiled" if fn is not None else "torch")
+    return "+".join(sorted(kinds)) if kinds else "torch"
+
+
+def _check_chunks(cfg, folder) -> dict:
+    """Verify every existing chunk of the plan before anything is computed.
+
+    Bad ones are set aside (:func:`_set_aside`); chunks of another RLS kernel than this
+    run's are set aside too, so the dataset comes from one kernel. Returns the records of
+    the chunks kept, ``{(case, reals): record}``.
+
+    Raises
+    ------
+    InputError
+        A chunk of another configuration or other code: the folder is someone else's run.
+    """
+    fp, code = fingerprint(cfg), code_fingerprint()
+    kept = {}
+    for case, reals in plan_chunks(cfg):
+        path = _chunk_path(folder, case, reals)
+        if not os.path.exists(path):
+            continue
+        try:
+            kept[(case, reals)] = verify_chunk(path, fp, code)[1]
+        except _BadChunk as bad:
+            if bad.refuse:
+                raise InputError(f"{path}: {bad}; refusing to use or overwrite it — pass "
+                                 f"--out NEW_FOLDER, or delete {folder}") from None
+            _set_aside(path, bad)
+    if kept:
+        record = next(iter(kept.values()))
+        now = _kernel_now(record, cfg)
+        other = {key: r for key, r in kept.items() if r.get("kernel") != now}
+        for key, r in other.items():
+            _set_aside(_chunk_path(folder, *key),
+                       f"computed with the {r.get('kernel')} RLS kernel, this run uses {now}")
+            del kept[key]
+    return kept
+
+
 def _atomic_savez(path, arrays):
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=os.path.dirname(path))
     try:
@@ -234,8 +396,51 @@ def _atomic_savez(path, arrays):
         raise
 
 
+def _lock(folder):
+    """Hold ``<folder>/.lock`` (``flock``) for this run; returns the descriptor to close.
+
+    Raises
+    ------
+    InputError
+        Another run holds the folder.
+    """
+    try:
+        import fcntl
+    except ImportError:                  # pragma: no cover - not POSIX: no lock
+        return None
+    fd = os.open(os.path.join(folder, ".lock"), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        try:
+            pid = os.read(fd, 32).decode(errors="replace").strip() or "?"
+        finally:
+            os.close(fd)
+        raise InputError(f"{folder}: another mcengine run (pid {pid}) is using this folder; "
+                         f"wait for it to finish, or pass --out NEW_FOLDER") from None
+    os.ftruncate(fd, 0)
+    os.write(fd, str(os.getpid()).encode())
+    return fd
+
+
+def _unlock(fd):
+    if fd is not None:
+        os.close(fd)                     # closing releases the flock
+
+
+def _remove_stale(folder):
+    """A killed run may leave half-written temporaries (chunks, dataset, run.json); none is
+    ever read, so they go."""
+    for pattern in (os.path.join(folder, "chunks", ".tmp-*"), os.path.join(folder, ".tmp-*"),
+                    os.path.join(folder, "run.json.tmp")):
+        for stale in glob.glob(pattern):
+            os.unlink(stale)
+
+
 def prepare_folder(cfg: ExperimentConfig, folder: str) -> bool:
     """Create (or check for resuming) the run folder; return whether it was created now.
+
+    The caller must hold the folder's lock (:func:`run_experiment` does).
 
     Raises
     ------
@@ -244,68 +449,89 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> bool:
         configuration.
     """
     created = not os.path.exists(folder)
+    if not created and not os.path.isdir(folder):
+        raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
     meta = os.path.join(folder, "run.json")
     code = code_fingerprint()
-    if not created:
-        if not os.path.isdir(folder):
-            raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
-        if os.path.exists(meta):
-            with open(meta, encoding="utf-8") as fh:
-                old = json.load(fh)
-            if old.get("fingerprint") != fingerprint(cfg):
-                where = _first_difference(old.get("config", {}), _numbers_doc(cfg))
-                raise InputError(
-                    f"{folder}: holds a run of a different configuration"
-                    f"{f' (it differs at {where})' if where else ''}; refusing to resume "
-                    f"into it — pass --out NEW_FOLDER or delete the folder")
-            if old.get("code") != code and glob.glob(os.path.join(folder, "chunks", "*.npz")):
-                raise InputError(
-                    f"{folder}: its chunks were computed by other mcengine code (code "
-                    f"fingerprint {old.get('code')}, this one {code}); refusing to mix them "
-                    f"— pass --out NEW_FOLDER or delete the folder")
+    if os.path.exists(meta):
+        with open(meta, encoding="utf-8") as fh:
+            old = json.load(fh)
+        if old.get("fingerprint") != fingerprint(cfg):
+            where = _first_difference(old.get("config", {}), _numbers_doc(cfg))
+            raise InputError(
+                f"{folder}: holds a run of a different configuration"
+                f"{f' (it differs at {where})' if where else ''}; refusing to resume "
+                f"into it — pass --out NEW_FOLDER or delete the folder")
+        if old.get("code") != code and glob.glob(os.path.join(folder, "chunks", "*.npz")):
+            raise InputError(
+                f"{folder}: its chunks were computed by other mcengine code (code "
+                f"fingerprint {old.get('code')}, this one {code}); refusing to mix them "
+                f"— pass --out NEW_FOLDER or delete the folder")
     try:
         os.makedirs(os.path.join(folder, "chunks"), exist_ok=True)
-        fd, probe = tempfile.mkstemp(dir=folder)
-        os.close(fd)
-        os.unlink(probe)
+        _remove_stale(folder)
+        # Rewritten on every start: the checks above passed, so the chunks to come (and any
+        # there already, once _check_chunks has passed them) are this configuration's.
+        tmp = meta + ".tmp"
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump({"fingerprint": fingerprint(cfg), "code": code,
+                       "config": _numbers_doc(cfg)}, fh, indent=1, default=str)
+        os.replace(tmp, meta)
+        with open(os.path.join(folder, "config.yaml"), "w", encoding="utf-8") as fh:
+            fh.write(cfg.to_yaml())
     except OSError as exc:
         if created and os.path.isdir(folder):
             shutil.rmtree(folder, ignore_errors=True)
         raise InputError(f"outputs.dir: cannot write the output folder '{folder}' "
                          f"({exc.strerror or exc})") from None
-    # A killed run may leave a half-written temporary chunk behind; it is never read.
-    for stale in glob.glob(os.path.join(folder, "chunks", ".tmp-*")):
-        os.unlink(stale)
-    # Rewritten on every start: the checks above passed, so the chunks to come (and any there
-    # already) are this configuration's and this code's.
-    tmp = meta + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        json.dump({"fingerprint": fingerprint(cfg), "code": code,
-                   "config": _numbers_doc(cfg)}, fh, indent=1, default=str)
-    os.replace(tmp, meta)
-    with open(os.path.join(folder, "config.yaml"), "w", encoding="utf-8") as fh:
-        fh.write(cfg.to_yaml())
     return created
 
 
 def load_chunks(folder: str, cfg: ExperimentConfig) -> dict:
-    """Finished chunks of ``cfg`` in ``folder``: ``{(case, reals): arrays}``."""
-    out = {}
+    """Finished, verified chunks of ``cfg`` in ``folder``: ``{(case, reals): arrays}``.
+
+    Raises
+    ------
+    RunError
+        A chunk fails :func:`verify_chunk` (it changed after the run's start-up check).
+    """
+    return _load_verified(folder, cfg)[0]
+
+
+def _load_verified(folder, cfg):
+    """(arrays, records) of the finished chunks, each ``{(case, reals): ...}``."""
+    out, records = {}, {}
+    fp, code = fingerprint(cfg), code_fingerprint()
     for case, reals in plan_chunks(cfg):
         path = _chunk_path(folder, case, reals)
         if os.path.exists(path):
-            with np.load(path) as z:
-                out[(case, reals)] = {k: z[k] for k in z.files}
-    return out
+            try:
+                out[(case, reals)], records[(case, reals)] = verify_chunk(path, fp, code)
+            except _BadChunk as bad:
+                raise RunError(f"{path}: {bad}; rerun the same command to recompute it") \
+                    from None
+    return out, records
 
 
 def _chunk_task(doc_yaml: str, case: int, reals: tuple, components=None, progress=None):
-    """Run one chunk from a plain YAML document (picklable for dask workers)."""
+    """Run one chunk from a plain YAML document (picklable for dask workers).
+
+    Returns its arrays plus the record :func:`verify_chunk` checks (``_RECORD``), made where
+    the chunk ran: this process's fingerprints, kernel and compiler.
+    """
     from .engine import run_chunk
+    from .predictors.ckernel import record_kernels
 
     cfg = parse_config(yaml.safe_load(doc_yaml))
     case_cfg = cfg.cases()[case].config
-    return run_chunk(case_cfg, case, reals, components=components, progress=progress)
+    with record_kernels() as used:
+        arrays = dict(run_chunk(case_cfg, case, reals, components=components,
+                                progress=progress))
+    record = {"format": 1, "fingerprint": fingerprint(cfg), "code": code_fingerprint(),
+              "case": int(case), "realisations": [int(r) for r in reals],
+              **_kernel_summary(used), "checksum": _arrays_digest(arrays)}
+    arrays[_RECORD] = np.asarray(json.dumps(record))
+    return arrays
 
 
 def _validate_cases(cfg):
@@ -395,26 +621,73 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
 
     _validate_cases(cfg)
     folder = output_dir(cfg, out)
-    created = prepare_folder(cfg, folder)
+    created = not os.path.exists(folder)
+    if not created and not os.path.isdir(folder):
+        raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
     try:
-        return _run(cfg, folder, components, progress, stop_after, results)
+        os.makedirs(folder, exist_ok=True)
+        lock = _lock(folder)
+    except OSError as exc:
+        if created:
+            shutil.rmtree(folder, ignore_errors=True)
+        raise InputError(f"outputs.dir: cannot write the output folder '{folder}' "
+                         f"({exc.strerror or exc})") from None
+    try:
+        prepare_folder(cfg, folder)
+        kept = _check_chunks(cfg, folder)
+        return _run(cfg, folder, components, progress, stop_after, results, kept)
     except InputError:
         # Bad input found late (e.g. by a subsystem at build time): leave nothing behind.
         if created:
             shutil.rmtree(folder, ignore_errors=True)
         raise
+    finally:
+        _unlock(lock)
 
 
-def _run(cfg, folder, components, progress, stop_after, results):
+def _save_chunk(folder, case, reals, arrays, kernel, n_kept):
+    """Write a finished chunk after checking that it ran on the run's kernel.
+
+    ``kernel`` is a one-element list: the run's kernel, filled by the first chunk if no
+    kept chunk set it. Returns the list.
+
+    Raises
+    ------
+    RunError
+        The chunk ran on another kernel, or it cannot be written (disk full, file too large).
+    """
+    path = _chunk_path(folder, case, reals)
+    record = json.loads(str(arrays[_RECORD]))
+    if not kernel:
+        kernel.append(record["kernel"])
+    if record["kernel"] != kernel[0]:
+        raise RunError(f"{path}: computed with the {record['kernel']} RLS kernel, the run's "
+                       f"other chunks with {kernel[0]}; not saved, {n_kept} finished chunk(s) "
+                       f"kept in {os.path.dirname(path)} — give every worker the same C "
+                       f"compiler (or set runtime.kernel: torch in a new folder)")
+    try:
+        _atomic_savez(path, arrays)
+    except OSError as exc:
+        raise RunError(f"cannot write the checkpoint {path} ({exc.strerror or exc}); "
+                       f"{n_kept} finished chunk(s) kept in {os.path.dirname(path)} — free "
+                       f"space and rerun the same command to resume") from None
+
+
+def _first_line(exc) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def _run(cfg, folder, components, progress, stop_after, results, kept):
     from .engine import n_frames
 
-    todo = [(c, r) for c, r in plan_chunks(cfg)
-            if not os.path.exists(_chunk_path(folder, c, r))]
+    todo = [(c, r) for c, r in plan_chunks(cfg) if (c, r) not in kept]
     cases = cfg.cases()
     frames = {c.index: n_frames(c.config) for c in cases}
     total = sum(frames[c] * len(r) for c, r in todo)
     bar = _Progress(total, cfg.runtime.progress if progress is None else progress, len(cases))
     doc_yaml = yaml.safe_dump(_plain(cfg.raw), sort_keys=False)
+    kernel = [next(iter(kept.values()))["kernel"]] if kept else []
     done = 0
     t_start = time.perf_counter()
     try:
@@ -424,20 +697,34 @@ def _run(cfg, folder, components, progress, stop_after, results):
                 bar.describe(f"case {case + 1}/{len(cases)}")
                 arrays = _chunk_task(doc_yaml, case, reals, components,
                                      progress=lambda k, n=len(reals): bar(k * n))
-                _atomic_savez(_chunk_path(folder, case, reals), arrays)
+                _save_chunk(folder, case, reals, arrays, kernel, len(kept) + done)
                 done += 1
                 if stop_after is not None and done >= stop_after:
                     return None, None
         else:
             from distributed import as_completed
+            from distributed.scheduler import KilledWorker
 
-            client, cluster = _client(dict(dist))
+            try:
+                client, cluster = _client(dict(dist))
+            except Exception as exc:  # noqa: BLE001 - any start-up failure, one line
+                raise RunError(f"runtime.distributed: the dask cluster did not start "
+                               f"({_first_line(exc)}); nothing computed, {len(kept)} finished "
+                               f"chunk(s) kept in {folder}/chunks") from None
             try:
                 futures = {client.submit(_chunk_task, doc_yaml, c, r, components,
                                          pure=False): (c, r) for c, r in todo}
                 for fut in as_completed(futures):
                     case, reals = futures[fut]
-                    _atomic_savez(_chunk_path(folder, case, reals), fut.result())
+                    try:
+                        arrays = fut.result()
+                    except KilledWorker as exc:
+                        raise RunError(
+                            f"a dask worker died running case {case}, realisations "
+                            f"{reals[0]}-{reals[-1]}, more often than the scheduler retries "
+                            f"({_first_line(exc)}); {len(kept) + done} finished chunk(s) kept "
+                            f"in {folder}/chunks — rerun the same command to resume") from None
+                    _save_chunk(folder, case, reals, arrays, kernel, len(kept) + done)
                     bar(frames[case] * len(reals))
                     done += 1
                     if stop_after is not None and done >= stop_after:
@@ -451,11 +738,20 @@ def _run(cfg, folder, components, progress, stop_after, results):
     finally:
         bar.close()
     elapsed = time.perf_counter() - t_start
-    parts = load_chunks(folder, cfg)
+    parts, records = _load_verified(folder, cfg)
     ds = results.assemble(cfg, parts)
+    # One kernel per dataset (_check_chunks, _save_chunk): the one every chunk records.
+    ds.attrs["rls_kernel"] = "; ".join(sorted({r["kernel"] for r in records.values()}))
+    ds.attrs["rls_kernel_compiler"] = "; ".join(sorted({r["compiler"] for r in records.values()
+                                                        if r["compiler"]}))
     # Wall time varies run to run, so it goes to run.log, not into the (reproducible) dataset.
     path = os.path.join(folder, f"{cfg.name}.nc")
-    results.write_dataset(ds, path)
+    try:
+        results.write_dataset(ds, path)
+    except (OSError, RuntimeError) as exc:   # netCDF4 reports a full disk as RuntimeError
+        raise RunError(f"cannot write the dataset {path} ({_first_line(exc)}); all "
+                       f"{len(parts)} chunk(s) kept in {folder}/chunks — free space and rerun "
+                       f"the same command: it assembles them without recomputing") from None
     with open(os.path.join(folder, "run.log"), "a", encoding="utf-8") as fh:
         fh.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} ran {len(todo)} chunk(s) in "
                  f"{elapsed:.1f} s\n")

@@ -34,6 +34,8 @@ import numpy as np
 import xarray as xr
 import yaml
 
+from .errors import InputError
+
 __all__ = ["assemble", "summarise", "analysis_window", "write_dataset", "open_dataset",
            "reference_predictor", "PAPER_TABLE2", "versions", "git_commit"]
 
@@ -351,14 +353,32 @@ def _encoding(ds):
     return enc
 
 
+#: global attribute written as the last step of :func:`write_dataset`
+COMPLETE_ATTR = "mcengine_complete"
+
+
 def write_dataset(ds: xr.Dataset, path: str) -> str:
-    """Write ``ds`` to netCDF-4 atomically: a temporary file in the same folder, then
-    ``os.replace`` — a reader never sees a half-written file."""
+    """Write ``ds`` to netCDF-4 complete or not at all.
+
+    A temporary file in the same folder gets the data, then, as its last write step, the
+    global attribute ``mcengine_complete``; only then is it renamed to ``path``
+    (``os.replace``). A reader never sees a half-written file under ``path``, and a file
+    without the attribute (an interrupted temporary, a copy cut short) is refused by
+    :func:`open_dataset`.
+    """
+    import netCDF4
+
     folder = os.path.dirname(os.path.abspath(path))
+    ds = ds.copy()
+    ds.attrs.pop(COMPLETE_ATTR, None)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".nc", dir=folder)
     os.close(fd)
     try:
         ds.to_netcdf(tmp, engine="netcdf4", encoding=_encoding(ds))
+        with netCDF4.Dataset(tmp, "a") as nc:
+            nc.setncattr(COMPLETE_ATTR, 1)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -368,6 +388,19 @@ def write_dataset(ds: xr.Dataset, path: str) -> str:
 
 
 def open_dataset(path: str) -> xr.Dataset:
-    """Open a results file fully into memory (the file is closed again)."""
+    """Open a results file fully into memory (the file is closed again).
+
+    Raises
+    ------
+    InputError
+        The file is not a complete dataset written by :func:`write_dataset` (no
+        ``mcengine_complete`` attribute).
+    """
     with xr.open_dataset(path, engine="netcdf4") as ds:
-        return ds.load()
+        if COMPLETE_ATTR not in ds.attrs:
+            raise InputError(f"{path}: not a complete mcengine dataset (it lacks the "
+                             f"'{COMPLETE_ATTR}' mark that the last write step sets: the "
+                             f"write was interrupted, or mcengine did not write it)")
+        ds = ds.load()
+    ds.attrs.pop(COMPLETE_ATTR)
+    return ds

@@ -10,7 +10,7 @@ import glob
 import os
 import time
 
-from .errors import InputError
+from .errors import InputError, RunError
 
 __all__ = ["add_commands", "cmd_run", "cmd_report"]
 
@@ -54,7 +54,12 @@ def cmd_run(args) -> int:
     cfg = _load(args)
     ds, path = run_experiment(cfg, args.out or None)
     folder = os.path.dirname(path)
-    paths = make_report(ds, folder)
+    try:
+        paths = make_report(ds, folder)
+    except OSError as exc:
+        raise RunError(f"cannot write the report into {folder} ({exc.strerror or exc}); the "
+                       f"dataset {path} is complete — free space and run 'mcengine report "
+                       f"{folder}'") from None
     print(f"{cfg.name}: wrote {path} and {', '.join(os.path.basename(p) for p in paths)} "
           f"in {time.perf_counter() - t0:.1f} s")
     return 0
@@ -77,6 +82,26 @@ def _find_dataset(target: str) -> str:
     return found[0]
 
 
+#: what summarise() and make_report() read from a dataset
+_REPORT_NEEDS = {"variables": ("residual_rms", "noise_rms", "wind_speed", "time", "realisation",
+                               "predictor", "predictor_kind", "spatial_order",
+                               "temporal_order"),
+                 "attributes": ("experiment", "config", "loop_rate_hz", "delay_frames")}
+
+
+def _check_report_input(ds, path) -> None:
+    """Refuse (one line) a dataset that lacks what the report reads."""
+    have = {"variables": ds.variables, "attributes": ds.attrs}
+    missing = [f"{kind} {', '.join(n for n in names if n not in have[kind])}"
+               for kind, names in _REPORT_NEEDS.items()
+               if any(n not in have[kind] for n in names)]
+    if missing:
+        raise InputError(f"report: '{path}' is not a complete mcengine results dataset (it "
+                         f"lacks the {'; '.join(missing)})")
+    if ds.sizes.get("time", 0) == 0 or ds.sizes.get("realisation", 0) == 0:
+        raise InputError(f"report: '{path}' holds no frames or no realisations")
+
+
 def cmd_report(args) -> int:
     """Rebuild the figures and ``summary.md`` from a dataset."""
     from .plots import make_report
@@ -85,10 +110,11 @@ def cmd_report(args) -> int:
     path = _find_dataset(args.dir)
     try:
         ds = open_dataset(path)
+    except InputError as exc:
+        raise InputError(f"report: {exc}") from None
     except Exception as exc:  # noqa: BLE001 - any unreadable file is bad input here
         raise InputError(f"report: cannot read '{path}' as a results dataset ({exc})") from None
-    if "residual_rms" not in ds or "noise_rms" not in ds:
-        raise InputError(f"report: '{path}' is not an mcengine results dataset")
+    _check_report_input(ds, path)
     from .results import summarise
 
     # summaries are derived from residual_rms: recompute them with this version's code

@@ -16,11 +16,13 @@ half of it waiting for memory between operators); the kernel does the same recur
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
 import os
 import platform
 import shutil
+import stat
 import subprocess
 import tempfile
 import threading
@@ -29,7 +31,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["rls_kernel", "kernel_status", "compiler_tag", "cache_dir"]
+__all__ = ["rls_kernel", "kernel_status", "compiler_tag", "cache_dir", "record_kernels"]
 
 SOURCE = Path(__file__).with_name("_rls_kernel.c")
 FLAGS = ["-O3", "-std=c11", "-ffp-contract=fast", "-fno-math-errno", "-fPIC", "-shared"]
@@ -40,38 +42,161 @@ MAX_N = 1024
 _LOCK = threading.Lock()
 _CACHE: dict = {}          # (n, dtype) -> ctypes function or None
 _ERRORS: dict = {}         # (n, dtype) -> why it is unavailable
-_COMPILER: list = []       # [(path, version line)] once looked up
+_COMPILER: list = []       # [(path, version line) or None] once looked up
+_COMPILER_WHY: list = []   # [why none was found]
+_WARNED: set = set()       # (n, dtype) already warned about
+_RECORD = threading.local()  # .used: the set of record_kernels() in this thread
 
 
 def cache_dir() -> Path:
-    """The folder compiled kernels are kept in (created on demand)."""
+    """The folder compiled kernels are kept in (created on demand, mode 0700).
+
+    ``$MCENGINE_CACHE/kernels``, else ``$XDG_CACHE_HOME/mcengine/kernels`` or
+    ``~/.cache/mcengine/kernels``; with no home directory ``<tmp>/mcengine-<uid>/kernels``,
+    per user, because a folder another user can write is never loaded from
+    (:func:`_check_private`).
+    """
     root = os.environ.get("MCENGINE_CACHE")
     if root:
         return Path(root).expanduser() / "kernels"
     xdg = os.environ.get("XDG_CACHE_HOME")
     try:
         base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
-    except RuntimeError:                 # no home directory: the temporary folder below
-        base = Path(tempfile.gettempdir())
+    except RuntimeError:                 # no home directory: a per-user temporary folder
+        return Path(tempfile.gettempdir()) / f"mcengine-{_uid()}" / "kernels"
     return base / "mcengine" / "kernels"
 
 
+def _uid():
+    return os.getuid() if hasattr(os, "getuid") else None
+
+
+def _unsafe(st, what, owners=None) -> str | None:
+    """Why a file/folder with stat ``st`` must not be trusted for code, or None.
+
+    Trusted: owned by this user (or one of ``owners``) and writable by nobody else.
+    """
+    uid = _uid()
+    if uid is not None and st.st_uid != uid and st.st_uid not in (owners or ()):
+        return f"{what} is owned by uid {st.st_uid}, not by you (uid {uid})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"{what} is writable by {'others' if st.st_mode & stat.S_IWOTH else 'its group'}"
+    return None
+
+
+def _check_private(folder: Path) -> Path:
+    """Create ``folder`` (mode 0700); check that nobody else can write it or its parent.
+
+    The parent may also be root's, or a sticky folder like ``/tmp`` (nobody can rename
+    another's entries there).
+
+    Raises
+    ------
+    RuntimeError
+        Saying which folder is unsafe and what to do; no code is loaded from it.
+    """
+    try:
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        checks = [(folder, os.stat(folder), None), (folder.parent, os.stat(folder.parent), (0,))]
+    except OSError as exc:
+        raise RuntimeError(f"cannot create the kernel cache '{folder}' "
+                           f"({exc.strerror or exc}); set MCENGINE_CACHE") from None
+    for f, st, owners in checks:
+        if f != folder and st.st_mode & stat.S_ISVTX:
+            continue
+        why = _unsafe(st, f"the kernel cache folder '{f}'", owners)
+        if why:
+            raise RuntimeError(f"{why}; refusing to load code from it (chmod 700 it, or set "
+                               f"MCENGINE_CACHE to a folder of your own)")
+    return folder
+
+
+def _digest(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _verified(lib: Path) -> str | None:
+    """None when ``lib`` may be loaded in-process, else why not.
+
+    A library is trusted only if it is a regular file owned by this user, writable by nobody
+    else, and its SHA-256 matches the one written next to it (``<lib>.sha256``) when it was
+    built, so a truncated or altered file is rebuilt instead of crashing the process (a
+    truncated ``.so`` dies with SIGBUS inside ``dlopen``).
+    """
+    try:
+        st = os.lstat(lib)
+    except FileNotFoundError:
+        return "missing"
+    if not stat.S_ISREG(st.st_mode):
+        return f"'{lib}' is not a regular file"
+    why = _unsafe(st, f"'{lib}'")
+    if why:
+        return why
+    side = lib.with_name(lib.name + ".sha256")
+    try:
+        sst = os.lstat(side)
+        if not stat.S_ISREG(sst.st_mode) or _unsafe(sst, "its checksum"):
+            return f"the checksum file of '{lib}' is not a private regular file"
+        recorded = side.read_text().strip()
+    except OSError:
+        return f"'{lib}' has no recorded checksum"
+    if _digest(lib) != recorded:
+        return f"'{lib}' does not match its recorded checksum (truncated or altered)"
+    return None
+
+
+@contextlib.contextmanager
+def _locked(folder: Path):
+    """An exclusive ``flock`` on ``folder/.lock``: processes starting together build once."""
+    try:
+        import fcntl
+    except ImportError:                  # pragma: no cover - not POSIX: no lock
+        yield
+        return
+    fd = os.open(folder / ".lock", os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)                     # closing releases the lock
+
+
 def _compiler():
-    """(path, first line of ``--version``) of the C compiler, or None."""
+    """(path, first line of ``--version``) of the C compiler, or None (see :func:`_no_compiler`).
+
+    ``$CC`` when set — a ``$CC`` that is not a working compiler is reported, never replaced
+    by another compiler — else ``cc``, ``gcc`` or ``clang``.
+    """
     if not _COMPILER:
-        found = None
-        for name in ([os.environ["CC"]] if os.environ.get("CC") else []) + ["cc", "gcc", "clang"]:
+        found, why = None, "no C compiler found (cc, gcc or clang)"
+        cc = os.environ.get("CC", "").strip()
+        names = [cc] if cc else ["cc", "gcc", "clang"]
+        for name in names:
             path = shutil.which(name)
-            if path:
-                try:
-                    ver = subprocess.run([path, "--version"], capture_output=True, text=True,
-                                         timeout=30).stdout.splitlines()[:1]
-                except (OSError, subprocess.SubprocessError):
-                    continue
-                found = (path, ver[0] if ver else "")
-                break
+            if not path:
+                if cc:
+                    why = f"$CC={cc!r} is not an executable compiler"
+                continue
+            try:
+                ver = subprocess.run([path, "--version"], capture_output=True, text=True,
+                                     timeout=30).stdout.splitlines()[:1]
+            except (OSError, subprocess.SubprocessError) as exc:
+                why = f"{path} --version failed ({exc})"
+                continue
+            found = (path, ver[0] if ver else "")
+            break
         _COMPILER.append(found)
+        _COMPILER_WHY.append(why)
     return _COMPILER[0]
+
+
+def _no_compiler() -> str:
+    """Why :func:`_compiler` found none."""
+    return _COMPILER_WHY[0] if _COMPILER_WHY else "no C compiler found"
 
 
 def _cpu_tag() -> str:
@@ -90,55 +215,68 @@ def _cpu_tag() -> str:
 
 
 def _build(n: int, dtype: torch.dtype) -> Path:
-    """Compile (or find in the cache) the kernel for n regressors; returns the library path."""
+    """Compile (or find verified in the cache) the kernel for n regressors; returns its path.
+
+    The cache folder must be private (:func:`_check_private`); a cached library that fails
+    :func:`_verified` is rebuilt (a warning names it). Building runs under the cache's lock
+    with a temporary name, then ``os.replace``, so concurrent processes compile once and
+    never see a half-written library.
+    """
     comp = _compiler()
     if comp is None:
-        raise RuntimeError("no C compiler found ($CC, cc, gcc or clang)")
+        raise RuntimeError(_no_compiler())
     cc, version = comp
     real, sqrt = _TYPES[dtype]
     defines = [f"-DNREG={n}", f"-DREAL={real}", f"-DSQRT={sqrt}"]
     source = SOURCE.read_bytes()
+    folder = _check_private(cache_dir())
     last = ""
     for arch in (["-march=native"], []):          # a compiler without -march=native: generic
         flags = FLAGS + arch + defines
         key = hashlib.sha256(b"\0".join([source, version.encode(), " ".join(flags).encode(),
                                          _cpu_tag().encode()])).hexdigest()[:16]
-        folder = cache_dir()
         lib = folder / f"rls_{real}_{n}_{key}.so"
-        if lib.exists():
+        if _verified(lib) is None:
             return lib
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError:
-            uid = getattr(os, "getuid", lambda: "user")()
-            folder = Path(tempfile.gettempdir()) / f"mcengine-kernels-{uid}"
-            folder.mkdir(parents=True, exist_ok=True)
-            lib = folder / lib.name
-            if lib.exists():
+        with _locked(folder):
+            why = _verified(lib)
+            if why is None:                       # another process built it meanwhile
                 return lib
-        # a temporary name, then rename: concurrent workers never load a half-written file
-        fd, tmp = tempfile.mkstemp(suffix=".so", dir=folder)
-        os.close(fd)
-        try:
-            proc = subprocess.run([cc, *flags, "-o", tmp, str(SOURCE), "-lm"],
-                                  capture_output=True, text=True, timeout=300)
-            if proc.returncode == 0:
-                os.replace(tmp, lib)
-                return lib
-            last = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+            if why != "missing":
+                warnings.warn(f"mcengine: not loading the cached RLS kernel: {why}; "
+                              f"rebuilding it", RuntimeWarning, stacklevel=4)
+            fd, tmp = tempfile.mkstemp(suffix=".so", dir=folder)
+            os.close(fd)
+            try:
+                proc = subprocess.run([cc, *flags, "-o", tmp, str(SOURCE), "-lm"],
+                                      capture_output=True, text=True, timeout=300)
+                if proc.returncode == 0:
+                    os.chmod(tmp, 0o700)
+                    side = lib.with_name(lib.name + ".sha256")
+                    side_tmp = Path(tmp + ".sha256")
+                    side_tmp.write_text(_digest(tmp) + "\n")
+                    os.chmod(side_tmp, 0o600)
+                    os.replace(side_tmp, side)
+                    os.replace(tmp, lib)
+                    return lib
+                last = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
+            finally:
+                for t in (tmp, tmp + ".sha256"):
+                    if os.path.exists(t):
+                        os.unlink(t)
     raise RuntimeError(f"{cc} failed to compile {SOURCE.name}: {last}")
 
 
-def rls_kernel(n: int, dtype: torch.dtype):
+def rls_kernel(n: int, dtype: torch.dtype, warn: bool = True):
     """The compiled block recursion for n regressors in ``dtype``, or None if unavailable.
 
     Parameters
     ----------
     n : int
     dtype : torch.float32 or torch.float64
+    warn : bool
+        Warn (once per (n, dtype)) when the kernel is unavailable; callers that turn the
+        absence into an error pass False, so the user reads one line, not two.
 
     Returns
     -------
@@ -147,36 +285,57 @@ def rls_kernel(n: int, dtype: torch.dtype):
         frames in place to ``S`` (B, n + 1, n + 1) contiguous, with ``w_update`` (B, k, n),
         ``y`` (B, k), ``w_predict`` (B, k, n) or None (no predictions) read along their last
         axes (other layouts are copied first), and ``scales`` the k per-frame P scales. The GIL
-        is released while it runs.
+        is released while it runs. Every call is noted by an active :func:`record_kernels`.
     """
     key = (int(n), dtype)
-    if key in _CACHE:
-        return _CACHE[key]
-    with _LOCK:
-        if key not in _CACHE:
-            fn = None
-            if dtype in _TYPES and 1 <= key[0] <= MAX_N:
-                try:
-                    fn = _wrap(ctypes.CDLL(str(_build(*key))).mce_rls_block, dtype)
-                except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
-                    _ERRORS[key] = str(exc)
-                    warnings.warn(f"mcengine: compiled RLS kernel unavailable ({exc}); "
-                                  f"using the torch block update", RuntimeWarning, stacklevel=3)
-            else:
-                _ERRORS[key] = f"no kernel for n = {n} in {dtype}"
-            _CACHE[key] = fn
-    return _CACHE[key]
+    if key not in _CACHE:
+        with _LOCK:
+            if key not in _CACHE:
+                fn = None
+                if dtype in _TYPES and 1 <= key[0] <= MAX_N:
+                    try:
+                        fn = _wrap(ctypes.CDLL(str(_build(*key))).mce_rls_block, dtype)
+                    except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
+                        _ERRORS[key] = str(exc)
+                else:
+                    _ERRORS[key] = f"no kernel for n = {n} in {dtype}"
+                _CACHE[key] = fn
+    fn = _CACHE[key]
+    if fn is None and warn and key not in _WARNED:
+        _WARNED.add(key)
+        warnings.warn(f"mcengine: compiled RLS kernel unavailable ({_ERRORS.get(key)}); "
+                      f"using the torch block update", RuntimeWarning, stacklevel=2)
+    rec = getattr(_RECORD, "used", None)
+    if rec is not None:
+        rec.add(("compiled" if fn is not None else "torch", key[0], str(dtype).split(".")[-1]))
+    return fn
+
+
+@contextlib.contextmanager
+def record_kernels():
+    """Note, in this thread, every kernel :func:`rls_kernel` hands out.
+
+    Yields a set that fills with ``(kind, n, dtype name)``, ``kind`` "compiled" or "torch"
+    (asked for, unavailable). A filter that never asks (``kernel="torch"``, a GPU) adds
+    nothing: no compiled code ran for it.
+    """
+    prev = getattr(_RECORD, "used", None)
+    _RECORD.used = set()
+    try:
+        yield _RECORD.used
+    finally:
+        _RECORD.used = prev
 
 
 def compiler_tag() -> str:
-    """The compiler the kernels are built with (its ``--version`` line), or "no C compiler"."""
+    """The compiler the kernels are built with (its ``--version`` line), or why there is none."""
     comp = _compiler()
-    return (comp[1] or comp[0]) if comp else "no C compiler"
+    return (comp[1] or comp[0]) if comp else f"no C compiler ({_no_compiler()})"
 
 
 def kernel_status(n: int = 45, dtype: torch.dtype = torch.float64) -> str:
     """One line: whether the compiled kernel is in use for (n, dtype), and if not, why."""
-    if rls_kernel(n, dtype) is not None:
+    if rls_kernel(n, dtype, warn=False) is not None:
         return f"compiled ({compiler_tag()})"
     return f"torch (compiled kernel unavailable: {_ERRORS.get((int(n), dtype), 'unknown')})"
 

@@ -203,7 +203,8 @@ class RLS:
         """The compiled recursion for the working precision, or None (torch path)."""
         if self.kernel == "torch" or self.device.type != "cpu":
             return None
-        fn = rls_kernel(self.n, self._S.dtype)
+        # "compiled" turns the absence into an error: one line, no warning before it
+        fn = rls_kernel(self.n, self._S.dtype, warn=self.kernel == "auto")
         if fn is None and self.kernel == "compiled":
             raise RuntimeError(f"kernel 'compiled': {kernel_status(self.n, self._S.dtype)}")
         return fn
