@@ -293,7 +293,7 @@ def verify_chunk(path: str, fingerprint_: str, code: str) -> tuple:
         another configuration or other code (``refuse`` True).
     """
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}      # reading every member checks its CRC
     except Exception as exc:  # noqa: BLE001 - zip, zlib, EOF, format errors alike
         raise _BadChunk(f"unreadable ({type(exc).__name__}: {exc})") from None
