@@ -98,3 +98,11 @@ class FakeComponents(Components):
         gains = {"ideal": 0.95, "classical": 1.0, "batch": 0.9, "rls": 0.97, "reset_batch": 0.9}
         return [FakeHold(gains.get(p.kind, 0.8), R, cfg.system.n, p.spatial ** 2 * p.temporal)
                 for p in cfg.predictors]
+
+
+class DyingComponents(FakeComponents):
+    """The process running a chunk dies (a dask worker lost, e.g. to the OOM killer)."""
+
+    def grid(self, cfg):
+        import os
+        os._exit(1)
