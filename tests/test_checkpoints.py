@@ -151,3 +151,36 @@ def test_second_run_into_a_held_folder_refuses_and_stale_temporaries_go(referenc
     ds, _ = run_experiment(parse_config(_doc()), out, components=FakeComponents())
     assert not any(os.path.exists(p) for p in stale)
     _same(ds, reference[0])
+
+
+def test_chunks_record_the_kernel_that_ran_and_a_resume_without_it_recomputes(tmp_path,
+                                                                            monkeypatch):
+    """Real RLS filters: the compiled kernel's chunks, resumed where it cannot be loaded (an
+    unsafe cache), are set aside and recomputed with torch: one kernel per dataset."""
+    from mcengine.predictors import ckernel
+
+    if ckernel._compiler() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("MCENGINE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(ckernel, "_CACHE", {})
+    doc = {"name": "rk", "system": {"n": 6, "delay": 2},
+           "wind": {"model": "constant", "speed": 10, "duration": 0.03},
+           "ensemble": {"realisations": 2, "seed": 1, "chunk": 1},
+           "predictors": [{"name": "f", "kind": "rls", "spatial": 1, "temporal": 2,
+                           "forgetting": 0.99}],
+           "runtime": {"progress": False, "threads": 1}}
+    out = str(tmp_path / "run")
+    run_experiment(parse_config(doc), out, stop_after=1)
+    with np.load(_chunk(out, 0)) as z:
+        record = json.loads(str(z["__mcengine_chunk__"]))
+    assert record["kernel"] == "compiled" and record["kernels"] == ["compiled n=2 float64"]
+    assert record["compiler"] == ckernel.compiler_tag()
+    os.chmod(tmp_path / "cache" / "kernels", 0o777)      # now nobody may load from it
+    monkeypatch.setattr(ckernel, "_CACHE", {})
+    monkeypatch.setattr(ckernel, "_WARNED", set())
+    with pytest.warns(RuntimeWarning) as rec:
+        ds, _ = run_experiment(parse_config(doc), out)
+    text = [str(w.message) for w in rec]
+    assert any("r00000-00000.npz: computed with the compiled RLS kernel, this run uses torch"
+               in t for t in text), text
+    assert ds.attrs["rls_kernel"] == "torch" and ds.attrs["rls_kernel_compiler"] == ""
