@@ -14,7 +14,7 @@ the torch version). Keys that only change how the run is executed (``outputs.dir
 ``outputs.figures``, ``runtime.progress``, ``runtime.distributed``) are left out of the
 fingerprint, so a serial run may be resumed on a cluster and vice versa.
 
-Each chunk verifies itself (:func:`verify_chunk`): it records the configuration and code
+Each chunk verifies itself: it records the configuration and code
 fingerprints, its case and realisations, the RLS kernel and compiler that computed it and a
 SHA-256 of its arrays. Every existing chunk is checked before anything is computed: an
 unreadable, altered or misnamed chunk is moved to ``chunks/rejected/`` and recomputed (one
@@ -47,7 +47,7 @@ from .config import ExperimentConfig, parse_config
 from .errors import InputError, RunError
 
 __all__ = ["plan_chunks", "fingerprint", "code_fingerprint", "smoke_doc", "run_experiment",
-           "output_dir", "load_chunks", "prepare_folder", "verify_chunk", "SMOKE"]
+           "output_dir", "load_chunks", "prepare_folder", "SMOKE"]
 
 #: What ``--smoke`` shrinks a run to (same code path, seconds instead of minutes).
 SMOKE = {"n": 12, "duration": 0.3, "realisations": 2}
@@ -271,15 +271,18 @@ class _BadChunk(Exception):
         self.refuse = refuse
 
 
-def verify_chunk(path: str, fingerprint_: str, code: str) -> tuple:
+def _verify_chunk(path: str, config_fp: str, code: str) -> tuple:
     """Read a chunk and check it against its record, its file name and this run.
 
     Parameters
     ----------
     path : str
         ``.../chunks/caseCCCC_rAAAAA-BBBBB.npz``.
-    fingerprint_, code : str
+    config_fp, code : str
         This run's :func:`fingerprint` and :func:`code_fingerprint`.
+
+    The record's own bytes are covered by the zip member's CRC-32, the arrays by the
+    record's SHA-256.
 
     Returns
     -------
@@ -311,9 +314,9 @@ def verify_chunk(path: str, fingerprint_: str, code: str) -> tuple:
         if own != named or record.get("realisations") != reals:
             raise _BadChunk(f"holds case {own[0]}, realisations {own[1]}-{own[2]}, not those "
                             f"its name says")
-    if record.get("fingerprint") != fingerprint_:
+    if record.get("fingerprint") != config_fp:
         raise _BadChunk(f"was computed for a different configuration (fingerprint "
-                        f"{record.get('fingerprint')}, this run {fingerprint_})", refuse=True)
+                        f"{record.get('fingerprint')}, this run {config_fp})", refuse=True)
     if record.get("code") != code:
         raise _BadChunk(f"was computed by other mcengine code (code fingerprint "
                         f"{record.get('code')}, this one {code})", refuse=True)
@@ -367,7 +370,7 @@ def _check_chunks(cfg, folder) -> dict:
         if not os.path.exists(path):
             continue
         try:
-            kept[(case, reals)] = verify_chunk(path, fp, code)[1]
+            kept[(case, reals)] = _verify_chunk(path, fp, code)[1]
         except _BadChunk as bad:
             if bad.refuse:
                 raise InputError(f"{path}: {bad}; refusing to use or overwrite it — pass "
@@ -493,7 +496,7 @@ def load_chunks(folder: str, cfg: ExperimentConfig) -> dict:
     Raises
     ------
     RunError
-        A chunk fails :func:`verify_chunk` (it changed after the run's start-up check).
+        A chunk fails :func:`_verify_chunk` (it changed after the run's start-up check).
     """
     return _load_verified(folder, cfg)[0]
 
@@ -506,7 +509,7 @@ def _load_verified(folder, cfg):
         path = _chunk_path(folder, case, reals)
         if os.path.exists(path):
             try:
-                out[(case, reals)], records[(case, reals)] = verify_chunk(path, fp, code)
+                out[(case, reals)], records[(case, reals)] = _verify_chunk(path, fp, code)
             except _BadChunk as bad:
                 raise RunError(f"{path}: {bad}; rerun the same command to recompute it") \
                     from None
@@ -516,7 +519,7 @@ def _load_verified(folder, cfg):
 def _chunk_task(doc_yaml: str, case: int, reals: tuple, components=None, progress=None):
     """Run one chunk from a plain YAML document (picklable for dask workers).
 
-    Returns its arrays plus the record :func:`verify_chunk` checks (``_RECORD``), made where
+    Returns its arrays plus the record :func:`_verify_chunk` checks (``_RECORD``), made where
     the chunk ran: this process's fingerprints, kernel and compiler.
     """
     from .engine import run_chunk

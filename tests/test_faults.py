@@ -180,3 +180,25 @@ def test_report_refuses_a_dataset_lacking_what_it_reads(dataset, tmp_path, capsy
     rc, err = _report(path, capsys)
     assert rc == 2 and err.count("\n") == 1, err
     assert f"not a complete mcengine results dataset (it lacks the {what})" in err
+
+
+def test_a_checkpoint_that_cannot_be_written_is_one_line(tmp_path, monkeypatch):
+    import errno
+
+    import mcengine.ensemble as ens
+
+    calls = []
+
+    def full(path, arrays):
+        calls.append(path)
+        if len(calls) == 2:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real(path, arrays)
+    real = ens._atomic_savez
+    monkeypatch.setattr(ens, "_atomic_savez", full)
+    out = tmp_path / "run"
+    with pytest.raises(RunError) as err:
+        run_experiment(parse_config(_doc()), str(out), components=FakeComponents())
+    assert str(err.value) == (f"cannot write the checkpoint {calls[1]} (No space left on "
+                              f"device); 1 finished chunk(s) kept in {out}/chunks — free space "
+                              f"and rerun the same command to resume")
