@@ -364,18 +364,21 @@ def _check_chunks(cfg, folder) -> dict:
         A chunk of another configuration or other code: the folder is someone else's run.
     """
     fp, code = fingerprint(cfg), code_fingerprint()
-    kept = {}
+    kept, bad = {}, []
     for case, reals in plan_chunks(cfg):
         path = _chunk_path(folder, case, reals)
         if not os.path.exists(path):
             continue
         try:
             kept[(case, reals)] = _verify_chunk(path, fp, code)[1]
-        except _BadChunk as bad:
-            if bad.refuse:
-                raise InputError(f"{path}: {bad}; refusing to use or overwrite it — pass "
+        except _BadChunk as exc:
+            if exc.refuse:
+                raise InputError(f"{path}: {exc}; refusing to use or overwrite it — pass "
                                  f"--out NEW_FOLDER, or delete {folder}") from None
-            _set_aside(path, bad)
+            bad.append((path, exc))
+    # set aside only once no chunk refuses the folder: a refused folder is left as it was
+    for path, exc in bad:
+        _set_aside(path, exc)
     if kept:
         record = next(iter(kept.values()))
         now = _kernel_now(record, cfg)
@@ -440,10 +443,17 @@ def _remove_stale(folder):
             os.unlink(stale)
 
 
-def prepare_folder(cfg: ExperimentConfig, folder: str) -> bool:
-    """Create (or check for resuming) the run folder; return whether it was created now.
+def prepare_folder(cfg: ExperimentConfig, folder: str) -> dict:
+    """Create (or check for resuming) the run folder; return its usable finished chunks.
 
-    The caller must hold the folder's lock (:func:`run_experiment` does).
+    Checks ``run.json`` and every chunk (:func:`_check_chunks`) before it writes anything
+    but stale temporaries away. The caller must hold the folder's lock
+    (:func:`run_experiment` does).
+
+    Returns
+    -------
+    dict
+        ``{(case, reals): record}`` of the verified chunks kept for this run.
 
     Raises
     ------
@@ -456,9 +466,16 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> bool:
         raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
     meta = os.path.join(folder, "run.json")
     code = code_fingerprint()
+    old = None
     if os.path.exists(meta):
-        with open(meta, encoding="utf-8") as fh:
-            old = json.load(fh)
+        try:
+            with open(meta, encoding="utf-8") as fh:
+                old = json.load(fh)
+        except (OSError, ValueError) as exc:
+            # each chunk carries its own record (_check_chunks), so this loses nothing
+            warnings.warn(f"mcengine: {meta}: unreadable ({exc}); checking the chunks' own "
+                          f"records instead", RuntimeWarning, stacklevel=2)
+    if isinstance(old, dict):
         if old.get("fingerprint") != fingerprint(cfg):
             where = _first_difference(old.get("config", {}), _numbers_doc(cfg))
             raise InputError(
@@ -470,11 +487,12 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> bool:
                 f"{folder}: its chunks were computed by other mcengine code (code "
                 f"fingerprint {old.get('code')}, this one {code}); refusing to mix them "
                 f"— pass --out NEW_FOLDER or delete the folder")
+    kept = _check_chunks(cfg, folder)
     try:
         os.makedirs(os.path.join(folder, "chunks"), exist_ok=True)
         _remove_stale(folder)
         # Rewritten on every start: the checks above passed, so the chunks to come (and any
-        # there already, once _check_chunks has passed them) are this configuration's.
+        # there already) are this configuration's.
         tmp = meta + ".tmp"
         with open(tmp, "w", encoding="utf-8") as fh:
             json.dump({"fingerprint": fingerprint(cfg), "code": code,
@@ -487,7 +505,7 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> bool:
             shutil.rmtree(folder, ignore_errors=True)
         raise InputError(f"outputs.dir: cannot write the output folder '{folder}' "
                          f"({exc.strerror or exc})") from None
-    return created
+    return kept
 
 
 def load_chunks(folder: str, cfg: ExperimentConfig) -> dict:
@@ -636,8 +654,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
         raise InputError(f"outputs.dir: cannot write the output folder '{folder}' "
                          f"({exc.strerror or exc})") from None
     try:
-        prepare_folder(cfg, folder)
-        kept = _check_chunks(cfg, folder)
+        kept = prepare_folder(cfg, folder)
         return _run(cfg, folder, components, progress, stop_after, results, kept)
     except InputError:
         # Bad input found late (e.g. by a subsystem at build time): leave nothing behind.

@@ -94,11 +94,16 @@ def test_chunk_under_another_name_is_not_used(reference, tmp_path):
 def test_foreign_chunks_refuse_the_folder_even_without_run_json(reference, tmp_path):
     out = _copy(reference, tmp_path)
     os.remove(os.path.join(out, "run.json"))
+    open(_chunk(out, 2), "wb").write(b"corrupt")
     before = sorted(os.listdir(os.path.join(out, "chunks")))
+    config = open(os.path.join(out, "config.yaml")).read()
     with pytest.raises(InputError, match=r"r00000-00000\.npz: was computed for a different "
                                          r"configuration .*pass --out NEW_FOLDER"):
         run_experiment(parse_config(_doc(seed=12)), out, components=Refuse())
-    assert sorted(os.listdir(os.path.join(out, "chunks"))) == before     # nothing touched
+    # nothing touched: not the chunks, not the corrupt one, no run.json claiming the folder
+    assert sorted(os.listdir(os.path.join(out, "chunks"))) == before
+    assert not os.path.exists(os.path.join(out, "run.json"))
+    assert open(os.path.join(out, "config.yaml")).read() == config
 
 
 def test_chunk_of_other_code_refuses(reference, tmp_path):
