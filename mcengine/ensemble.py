@@ -341,12 +341,18 @@ def _kernel_now(record, cfg) -> str:
     """The kernel this process would use for the filters ``record`` lists."""
     if cfg.runtime.kernel == "torch" or str(cfg.runtime.device) != "cpu":
         return "torch"
-    from .predictors.ckernel import rls_kernel
+    from .predictors.ckernel import kernel_status, rls_kernel
 
     kinds = set()
     for entry in record.get("kernels", []):
         _, n, dt = entry.split()
-        fn = rls_kernel(int(n.split("=")[1]), getattr(torch, dt), warn=False)
+        n, dtype = int(n.split("=")[1]), getattr(torch, dt)
+        fn = rls_kernel(n, dtype, warn=False)
+        if fn is None and cfg.runtime.kernel == "compiled":
+            # refused before any chunk is set aside: fixing the compiler resumes them
+            raise InputError(f"runtime.kernel: expected a C compiler that builds the RLS "
+                             f"kernel for 'compiled' ({kernel_status(n, dtype)}); use auto "
+                             f"or torch")
         kinds.add("compiled" if fn is not None else "torch")
     return "+".join(sorted(kinds)) if kinds else "torch"
 

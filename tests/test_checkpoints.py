@@ -158,10 +158,13 @@ def test_second_run_into_a_held_folder_refuses_and_stale_temporaries_go(referenc
     _same(ds, reference[0])
 
 
+@pytest.mark.parametrize("kernel", ["auto", "compiled"])
 def test_chunks_record_the_kernel_that_ran_and_a_resume_without_it_recomputes(tmp_path,
-                                                                            monkeypatch):
+                                                                            monkeypatch,
+                                                                            kernel):
     """Real RLS filters: the compiled kernel's chunks, resumed where it cannot be loaded (an
-    unsafe cache), are set aside and recomputed with torch: one kernel per dataset."""
+    unsafe cache), are set aside and recomputed with torch (one kernel per dataset); with
+    ``kernel: compiled`` the resume is refused and the chunks stay."""
     from mcengine.predictors import ckernel
 
     if ckernel._compiler() is None:
@@ -173,7 +176,7 @@ def test_chunks_record_the_kernel_that_ran_and_a_resume_without_it_recomputes(tm
            "ensemble": {"realisations": 2, "seed": 1, "chunk": 1},
            "predictors": [{"name": "f", "kind": "rls", "spatial": 1, "temporal": 2,
                            "forgetting": 0.99}],
-           "runtime": {"progress": False, "threads": 1}}
+           "runtime": {"progress": False, "threads": 1, "kernel": kernel}}
     out = str(tmp_path / "run")
     run_experiment(parse_config(doc), out, stop_after=1)
     with np.load(_chunk(out, 0)) as z:
@@ -183,6 +186,12 @@ def test_chunks_record_the_kernel_that_ran_and_a_resume_without_it_recomputes(tm
     os.chmod(tmp_path / "cache" / "kernels", 0o777)      # now nobody may load from it
     monkeypatch.setattr(ckernel, "_CACHE", {})
     monkeypatch.setattr(ckernel, "_WARNED", set())
+    if kernel == "compiled":
+        with pytest.raises(InputError, match=r"^runtime.kernel: expected a C compiler .*"
+                                             r"writable by others"):
+            run_experiment(parse_config(doc), out)
+        assert os.path.exists(_chunk(out, 0))
+        return
     with pytest.warns(RuntimeWarning) as rec:
         ds, _ = run_experiment(parse_config(doc), out)
     text = [str(w.message) for w in rec]
