@@ -671,19 +671,26 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
         _unlock(lock)
 
 
-def _save_chunk(folder, case, reals, arrays, kernel, n_kept):
-    """Write a finished chunk after checking that it ran on the run's kernel.
+def _save_chunk(folder, case, reals, arrays, kernel, n_kept, code):
+    """Write a finished chunk after checking that it ran this process's code (``code``,
+    :func:`code_fingerprint`) and the run's kernel.
 
-    ``kernel`` is a one-element list: the run's kernel, filled by the first chunk if no
-    kept chunk set it. Returns the list.
+    ``kernel`` is a list holding the run's kernel, or empty until the first chunk (when no
+    kept chunk set it) fills it.
 
     Raises
     ------
     RunError
-        The chunk ran on another kernel, or it cannot be written (disk full, file too large).
+        The chunk ran other code or another kernel, or it cannot be written (disk full, file
+        too large).
     """
     path = _chunk_path(folder, case, reals)
     record = json.loads(str(arrays[_RECORD]))
+    if record["code"] != code:
+        raise RunError(f"{path}: computed by other mcengine code (code fingerprint "
+                       f"{record['code']}, this process {code}: the worker has another "
+                       f"mcengine, torch or C compiler); not saved, {n_kept} finished chunk(s) "
+                       f"kept in {os.path.dirname(path)} — run the same software everywhere")
     if not kernel:
         kernel.append(record["kernel"])
     if record["kernel"] != kernel[0]:
@@ -714,6 +721,7 @@ def _run(cfg, folder, components, progress, stop_after, results, kept):
     bar = _Progress(total, cfg.runtime.progress if progress is None else progress, len(cases))
     doc_yaml = yaml.safe_dump(_plain(cfg.raw), sort_keys=False)
     kernel = [next(iter(kept.values()))["kernel"]] if kept else []
+    code = code_fingerprint()
     done = 0
     t_start = time.perf_counter()
     try:
@@ -723,7 +731,7 @@ def _run(cfg, folder, components, progress, stop_after, results, kept):
                 bar.describe(f"case {case + 1}/{len(cases)}")
                 arrays = _chunk_task(doc_yaml, case, reals, components,
                                      progress=lambda k, n=len(reals): bar(k * n))
-                _save_chunk(folder, case, reals, arrays, kernel, len(kept) + done)
+                _save_chunk(folder, case, reals, arrays, kernel, len(kept) + done, code)
                 done += 1
                 if stop_after is not None and done >= stop_after:
                     return None, None
@@ -750,7 +758,7 @@ def _run(cfg, folder, components, progress, stop_after, results, kept):
                             f"{reals[0]}-{reals[-1]}, more often than the scheduler retries "
                             f"({_first_line(exc)}); {len(kept) + done} finished chunk(s) kept "
                             f"in {folder}/chunks — rerun the same command to resume") from None
-                    _save_chunk(folder, case, reals, arrays, kernel, len(kept) + done)
+                    _save_chunk(folder, case, reals, arrays, kernel, len(kept) + done, code)
                     bar(frames[case] * len(reals))
                     done += 1
                     if stop_after is not None and done >= stop_after:

@@ -198,3 +198,37 @@ def test_chunks_record_the_kernel_that_ran_and_a_resume_without_it_recomputes(tm
     assert any("r00000-00000.npz: computed with the compiled RLS kernel, this run uses torch"
                in t for t in text), text
     assert ds.attrs["rls_kernel"] == "torch" and ds.attrs["rls_kernel_compiler"] == ""
+
+
+def test_a_new_chunk_from_another_kernel_or_code_is_not_saved(tmp_path, monkeypatch):
+    """As when one dask worker lacks the compiler, or runs other code."""
+    import mcengine.ensemble as ens
+    from mcengine.errors import RunError
+
+    real = ens._kernel_summary
+    calls = []
+
+    def flaky(used):
+        calls.append(1)
+        return {**real(used), **({"kernel": "compiled"} if len(calls) == 2 else {})}
+    monkeypatch.setattr(ens, "_kernel_summary", flaky)
+    out = str(tmp_path / "run")
+    with pytest.raises(RunError, match=r"r00001-00001\.npz: computed with the compiled RLS "
+                                       r"kernel, the run's other chunks with torch; not saved, "
+                                       r"1 finished chunk\(s\) kept"):
+        run_experiment(parse_config(_doc()), out, components=FakeComponents())
+    assert sorted(os.listdir(os.path.join(out, "chunks"))) == ["case0000_r00000-00000.npz"]
+    monkeypatch.setattr(ens, "_kernel_summary", real)
+    task = ens._chunk_task
+
+    def other_code(*a, **k):
+        arrays = task(*a, **k)
+        record = json.loads(str(arrays["__mcengine_chunk__"]))
+        arrays["__mcengine_chunk__"] = np.asarray(json.dumps({**record, "code": "0" * 16}))
+        return arrays
+    monkeypatch.setattr(ens, "_chunk_task", other_code)
+    out = str(tmp_path / "other")
+    with pytest.raises(RunError, match=r"r00000-00000\.npz: computed by other mcengine code "
+                                       r"\(code fingerprint 0000000000000000, this process"):
+        run_experiment(parse_config(_doc()), out, components=FakeComponents())
+    assert os.listdir(os.path.join(out, "chunks")) == []
