@@ -7,7 +7,20 @@ with the machine's C compiler (``$CC``, else ``cc``, ``gcc`` or ``clang``) and t
 CPU (``-march=native``), then cached (``$MCENGINE_CACHE``, else ``$XDG_CACHE_HOME/mcengine``
 or ``~/.cache/mcengine``) under a name that hashes the source, the compiler, the flags and
 the CPU. Without a working compiler :func:`rls_kernel` returns None and the caller uses the
-pure torch path; nothing else in the package needs a compiler.
+pure torch path; nothing else in the package needs a compiler. A ``$CC`` that is not a
+working compiler is reported as such, never replaced by another one.
+
+Code is never loaded from a place another user can write: the cache folder is created 0700
+and refused (the kernel is then unavailable, saying why) if it or its parent is another
+user's or group/world-writable; a library is loaded only if it is a regular file of this
+user's, writable by nobody else, whose SHA-256 matches the one recorded when it was built —
+otherwise it is rebuilt (a warning names it), so a truncated library cannot take the process
+down with SIGBUS. Builds run under an ``flock`` on the cache's ``.lock``: N processes starting
+together compile once.
+
+Built on first use rather than at install time: the regressor count is a compile-time
+constant (one library per filter order) and ``-march=native`` must match the CPU that runs it
+(cluster nodes differ), neither known at install; a build takes ≈ 0.2 s.
 
 Why C and not more torch: the block update in torch is a chain of small batched GEMMs and a
 LAPACK Cholesky per filter (≈ 0.5 µs per filter-frame at n = 45 in float32 on one core, about
