@@ -26,7 +26,6 @@ and recomputed, so a dataset never mixes kernels. One run at a time holds a fold
 from __future__ import annotations
 
 import copy
-import errno
 import glob
 import hashlib
 import json
