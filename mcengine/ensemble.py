@@ -407,13 +407,15 @@ def _atomic_savez(path, arrays):
         raise
 
 
-def _lock(folder):
+def _lock(folder, wait=False):
     """Hold ``<folder>/.lock`` (``flock``) for this run; returns the descriptor to close.
+
+    With ``wait``, a folder another run holds is waited for (a line on stderr says so).
 
     Raises
     ------
     InputError
-        Another run holds the folder.
+        Another run holds the folder (and ``wait`` is False).
     """
     try:
         import fcntl
@@ -423,12 +425,19 @@ def _lock(folder):
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
-        try:
-            pid = os.read(fd, 32).decode(errors="replace").strip() or "?"
-        finally:
+        pid = os.read(fd, 32).decode(errors="replace").strip() or "?"
+        if not wait:
             os.close(fd)
-        raise InputError(f"{folder}: another mcengine run (pid {pid}) is using this folder; "
-                         f"wait for it to finish, or pass --out NEW_FOLDER") from None
+            raise InputError(f"{folder}: another mcengine run (pid {pid}) is using this "
+                             f"folder; wait for it to finish (--wait), or pass --out "
+                             f"NEW_FOLDER") from None
+        print(f"mcengine: waiting for the run (pid {pid}) that holds {folder}",
+              file=sys.stderr, flush=True)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except BaseException:
+            os.close(fd)
+            raise
     os.ftruncate(fd, 0)
     os.write(fd, str(os.getpid()).encode())
     return fd
@@ -621,7 +630,8 @@ def _client(dist):
 
 
 def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=None,
-                   progress: bool | None = None, stop_after: int | None = None):
+                   progress: bool | None = None, stop_after: int | None = None,
+                   wait: bool = False):
     """Run (or resume) every chunk of an experiment, then assemble and write its dataset.
 
     Parameters
@@ -636,6 +646,9 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
         Show a progress bar (on a terminal only); default ``runtime.progress``.
     stop_after : int, optional
         Stop after this many newly finished chunks, leaving the run resumable (tests).
+    wait : bool
+        When another run holds the folder, wait for it (then resume from its chunks)
+        instead of refusing.
 
     Returns
     -------
@@ -652,7 +665,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
         raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
     try:
         os.makedirs(folder, exist_ok=True)
-        lock = _lock(folder)
+        lock = _lock(folder, wait)
     except OSError as exc:
         if created:
             shutil.rmtree(folder, ignore_errors=True)

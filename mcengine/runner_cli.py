@@ -26,6 +26,9 @@ def add_commands(subparsers) -> None:
                    help="shrink the run (points, frames, realisations) to seconds")
     p.add_argument("--out", metavar="DIR", help="output folder (default outputs.dir, else "
                                                "outputs/<name>)")
+    p.add_argument("--wait", action="store_true",
+                   help="if another run holds the output folder, wait for it instead of "
+                        "refusing")
     p.set_defaults(func=cmd_run)
     r = subparsers.add_parser("report", help="rebuild figures and summary.md from a dataset")
     r.add_argument("dir", help="a run's output folder (or its .nc file)")
@@ -52,7 +55,7 @@ def cmd_run(args) -> int:
 
     t0 = time.perf_counter()
     cfg = _load(args)
-    ds, path = run_experiment(cfg, args.out or None)
+    ds, path = run_experiment(cfg, args.out or None, wait=getattr(args, "wait", False))
     folder = os.path.dirname(path)
     try:
         paths = make_report(ds, folder)

@@ -150,7 +150,7 @@ def test_second_run_into_a_held_folder_refuses_and_stale_temporaries_go(referenc
         held.flush()
         fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
         with pytest.raises(InputError, match=r"another mcengine run \(pid 4242\) is using "
-                                             r"this folder; wait for it.*--out"):
+                                             r"this folder; wait for it.*--wait.*--out"):
             run_experiment(parse_config(_doc()), out, components=Refuse())
         assert all(os.path.exists(p) for p in stale)      # the refused run touched nothing
     ds, _ = run_experiment(parse_config(_doc()), out, components=FakeComponents())
@@ -232,3 +232,19 @@ def test_a_new_chunk_from_another_kernel_or_code_is_not_saved(tmp_path, monkeypa
                                        r"\(code fingerprint 0000000000000000, this process"):
         run_experiment(parse_config(_doc()), out, components=FakeComponents())
     assert os.listdir(os.path.join(out, "chunks")) == []
+
+
+def test_a_run_asked_to_wait_for_the_folder_waits(reference, tmp_path, capsys):
+    import fcntl
+    import threading
+
+    out = _copy(reference, tmp_path)
+    held = open(os.path.join(out, ".lock"), "w")
+    held.write("4242")
+    held.flush()
+    fcntl.flock(held, fcntl.LOCK_EX)
+    threading.Timer(0.5, held.close).start()           # the other run ends
+    ds, _ = run_experiment(parse_config(_doc()), out, components=FakeComponents(), wait=True)
+    err = capsys.readouterr().err
+    assert err == f"mcengine: waiting for the run (pid 4242) that holds {out}\n"
+    _same(ds, reference[0])
