@@ -227,6 +227,9 @@ def _atomic_savez(path, arrays):
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **arrays)
+        from .results import default_file_mode
+
+        os.chmod(tmp, default_file_mode())  # mkstemp makes 0600; honour the umask
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -104,14 +104,23 @@ def tracking_metrics(residual_rms: xr.DataArray, ideal: str, t_jump=None, window
     Returns
     -------
     Dataset
-        ``settling_time`` (..., predictor) in s and ``regret`` (..., predictor, realisation)
-        in rad² s, with CF attributes.
+        ``settling_time`` (..., predictor) in s, with ``settling_time_sem`` and
+        ``settling_time_ci`` (..., predictor, ci_bound) from a paired bootstrap over
+        realisations when ``t_jump`` is given; ``regret`` (..., predictor, realisation) in
+        rad² s with ``regret_mean``, ``regret_sem`` and the Student-t ``regret_ci``; CF
+        attributes.
     """
+    from .stats import METHOD_BOOTSTRAP, METHOD_MEAN, bootstrap_interval, mean_interval
+
+    residual_rms = residual_rms.transpose(..., "predictor", "realisation", "time")
     ref = residual_rms.sel(predictor=ideal)
     time = residual_rms["time"].values
     reg = xr.apply_ufunc(regret, residual_rms, ref, kwargs={"time": time, "window": window},
                          input_core_dims=[["time"], ["time"]])
     mean = residual_rms.mean("realisation")
+    pdims = mean.dims[:-1]
+    ci = ("ci_bound",)
+    out = {}
     if t_jump is None:
         settle = xr.full_like(mean.isel(time=0, drop=True), np.nan)
     else:
@@ -119,10 +128,32 @@ def tracking_metrics(residual_rms: xr.DataArray, ideal: str, t_jump=None, window
                                 kwargs={"time": time, "t_jump": float(t_jump),
                                         "window": smoothing, "tolerance": tolerance},
                                 input_core_dims=[["time"], ["time"]])
+        ip = list(residual_rms["predictor"].values).index(ideal)
+
+        def stat(x):  # x (B, ..., predictor, realisation, time)
+            m = x.mean(axis=-2)
+            return settling_time(m, m[..., ip:ip + 1, :], time, float(t_jump), smoothing,
+                                 tolerance)
+
+        se, lo, hi = bootstrap_interval(stat, residual_rms.values, axis=-2, batch=10)
+        out["settling_time_sem"] = xr.Variable(pdims, se, {
+            "units": "s", "long_name": "standard error of settling_time",
+            "method": METHOD_BOOTSTRAP})
+        out["settling_time_ci"] = xr.Variable(pdims + ci, np.stack([lo, hi], -1), {
+            "units": "s", "long_name": "95% confidence interval of settling_time (inf: "
+            "never settles)", "method": METHOD_BOOTSTRAP})
     settle.attrs = {"units": "s", "long_name": "settling time after the wind jump",
                     "description": f"until the {smoothing * 1e3:g} ms centred moving average of "
                                    f"the ensemble-mean RMS stays within {tolerance:.0%} of the "
                                    f"'{ideal}' predictor's; inf: never"}
     reg.attrs = {"units": "rad2 s", "long_name": "regret: integrated excess residual variance "
-                 f"over '{ideal}'"}
-    return xr.Dataset({"settling_time": settle, "regret": reg})
+                 f"over '{ideal}', per realisation"}
+    m, se, lo, hi = mean_interval(reg.values)
+    out["regret_mean"] = xr.Variable(pdims, m, {
+        "units": "rad2 s", "long_name": "regret, mean over realisations"})
+    out["regret_sem"] = xr.Variable(pdims, se, {
+        "units": "rad2 s", "long_name": "standard error of regret_mean", "method": METHOD_MEAN})
+    out["regret_ci"] = xr.Variable(pdims + ci, np.stack([lo, hi], -1), {
+        "units": "rad2 s", "long_name": "95% confidence interval of regret_mean",
+        "method": METHOD_MEAN})
+    return xr.Dataset({"settling_time": settle, "regret": reg, **out})

@@ -34,8 +34,11 @@ import numpy as np
 import xarray as xr
 import yaml
 
+from .stats import LEVEL, METHOD_MEAN, METHOD_RATIO, mean_interval, ratio_interval
+
 __all__ = ["assemble", "summarise", "analysis_window", "write_dataset", "open_dataset",
-           "reference_predictor", "PAPER_TABLE2", "versions", "git_commit"]
+           "reference_predictor", "PAPER_TABLE2", "versions", "git_commit", "default_file_mode",
+           "write_netcdf", "cf_file_view", "TIME_UNITS_ON_FILE"]
 
 #: The paper's Table 2: predictor → {(night, L0): ratio to the ideal s3t5}.
 PAPER_TABLE2 = {
@@ -120,7 +123,8 @@ def _sweep_coord(sweep):
         data = np.asarray(values, dtype=object)
     else:
         data = np.asarray(values, dtype=float)
-    return xr.Variable(sweep.name, data, {"units": units, "long_name": long})
+    attrs = {"long_name": long} if data.dtype == object else {"units": units, "long_name": long}
+    return xr.Variable(sweep.name, data, attrs)
 
 
 def assemble(cfg, parts: dict) -> xr.Dataset:
@@ -186,20 +190,21 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
     sdims = tuple(cfg.dims)
     coords = {s.name: _sweep_coord(s) for s in cfg.sweeps}
     coords["predictor"] = xr.Variable("predictor", np.asarray(names, dtype=object),
-                                      {"units": "1", "long_name": "predictor name"})
+                                      {"long_name": "predictor name"})
     coords["predictor_kind"] = xr.Variable(
         "predictor", np.asarray([p.kind for p in cfg.predictors], dtype=object),
-        {"units": "1", "long_name": "predictor kind"})
+        {"long_name": "predictor kind"})
     coords["spatial_order"] = xr.Variable(
-        "predictor", np.asarray([p.spatial for p in cfg.predictors], dtype=np.int64),
+        "predictor", np.asarray([p.spatial for p in cfg.predictors], dtype=np.int32),
         {"units": "1", "long_name": "spatial order s (s x s neighbourhood)"})
     coords["temporal_order"] = xr.Variable(
-        "predictor", np.asarray([p.temporal for p in cfg.predictors], dtype=np.int64),
+        "predictor", np.asarray([p.temporal for p in cfg.predictors], dtype=np.int32),
         {"units": "1", "long_name": "temporal order Q (past frames)"})
-    coords["realisation"] = xr.Variable("realisation", np.arange(R, dtype=np.int64),
+    coords["realisation"] = xr.Variable("realisation", np.arange(R, dtype=np.int32),
                                         {"units": "1", "long_name": "realisation index"})
     coords["time"] = xr.Variable("time", np.arange(T) / rate,
-                                 {"units": "s", "long_name": "time since the start of the run"})
+                                 {"units": "s", "standard_name": "time", "axis": "T",
+                                  "long_name": "time since the start of the run"})
 
     def shaped(x):
         return x.reshape(shape + x.shape[1:])
@@ -220,15 +225,18 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
     if probe:
         side = next(iter(probe.values())).shape[-1]
         half = side // 2
+        coords["probe"] = xr.Variable("probe", np.arange(len(cfg.outputs.probes),
+                                                          dtype=np.int32), {
+            "units": "1", "long_name": "probe index (outputs.probes order)"})
         coords["probe_row"] = xr.Variable("probe", np.asarray(
-            [p[0] for p in cfg.outputs.probes], dtype=np.int64), {
+            [p[0] for p in cfg.outputs.probes], dtype=np.int32), {
             "units": "1", "long_name": "probe point row index"})
         coords["probe_column"] = xr.Variable("probe", np.asarray(
-            [p[1] for p in cfg.outputs.probes], dtype=np.int64), {
+            [p[1] for p in cfg.outputs.probes], dtype=np.int32), {
             "units": "1", "long_name": "probe point column index"})
-        coords["offset_row"] = xr.Variable("offset_row", np.arange(-half, half + 1), {
+        coords["offset_row"] = xr.Variable("offset_row", np.arange(-half, half + 1, dtype=np.int32), {
             "units": "1", "long_name": "row offset from the probe point"})
-        coords["offset_column"] = xr.Variable("offset_column", np.arange(-half, half + 1), {
+        coords["offset_column"] = xr.Variable("offset_column", np.arange(-half, half + 1, dtype=np.int32), {
             "units": "1", "long_name": "column offset from the probe point"})
         pd = sdims + ("realisation", "time", "probe", "offset_row", "offset_column")
         for key, long in (("probe_phase", "true phase around the probe point"),
@@ -241,9 +249,11 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
         times = [f / rate for f in _snap_frames(cfg, T)]
         coords["snapshot"] = xr.Variable("snapshot", np.asarray(times, dtype=float), {
             "units": "s", "long_name": "time of the coefficient snapshot"})
-        coords["point_row"] = xr.Variable("point", pts[:, 0].astype(np.int64), {
+        coords["point"] = xr.Variable("point", np.arange(len(pts), dtype=np.int32), {
+            "units": "1", "long_name": "index of the predicted point whose coefficients are kept"})
+        coords["point_row"] = xr.Variable("point", pts[:, 0].astype(np.int32), {
             "units": "1", "long_name": "row index of the predicted point"})
-        coords["point_column"] = xr.Variable("point", pts[:, 1].astype(np.int64), {
+        coords["point_column"] = xr.Variable("point", pts[:, 1].astype(np.int32), {
             "units": "1", "long_name": "column index of the predicted point"})
         for p, arr in coefs.items():
             rdim = f"regressor_{p}"
@@ -251,7 +261,7 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
                 sdims + ("snapshot", "point", "realisation", rdim), shaped(arr), {
                     "units": "1", "long_name": f"prediction coefficients of '{p}' "
                     "(regressors ordered lag-major, then row-major in the s x s neighbourhood)"})
-            coords[rdim] = xr.Variable(rdim, np.arange(arr.shape[-1], dtype=np.int64), {
+            coords[rdim] = xr.Variable(rdim, np.arange(arr.shape[-1], dtype=np.int32), {
                 "units": "1", "long_name": f"regressor index of '{p}'"})
 
     ds = xr.Dataset(data, coords=coords)
@@ -259,6 +269,11 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
     a, b, rule = analysis_window(cfg, T / rate)
     ds.attrs.update({
         "title": f"mcengine experiment '{cfg.name}'",
+        # Deterministic on purpose (a resumed run must give the identical file); the wall
+        # times are in run.json and run.log.
+        "history": f"mcengine {versions().get('mcengine', '?')}: mcengine run of experiment "
+                   f"'{cfg.name}' (config fingerprint {fingerprint(cfg)})",
+        "source": "mcengine Monte-Carlo simulation",
         "description": cfg.description,
         "Conventions": "CF-1.8",
         "experiment": cfg.name,
@@ -295,37 +310,84 @@ def _snap_frames(cfg, T):
     return snapshot_frames(cfg, T)
 
 
+def _ci_coord():
+    return xr.Variable("ci_bound", np.array([(1 - LEVEL) / 2, (1 + LEVEL) / 2]), {
+        "units": "1", "long_name": "cumulative probability of the confidence bound "
+        f"(two-sided {LEVEL:.0%} interval: lower, upper)"})
+
+
+def _interval_vars(name, dims, est, sem, lo, hi, units, long, method, est_long=None):
+    """``name``, ``name_sem`` and ``name_ci`` (dims + ci_bound) as xarray Variables."""
+    out = {}
+    if est is not None:
+        out[name] = xr.Variable(dims, est, {"units": units, "long_name": est_long or long})
+    out[f"{name}_sem"] = xr.Variable(dims, sem, {
+        "units": units, "long_name": f"standard error of {name} across realisations",
+        "method": method})
+    out[f"{name}_ci"] = xr.Variable(dims + ("ci_bound",), np.stack([lo, hi], axis=-1), {
+        "units": units, "long_name": f"{LEVEL:.0%} confidence interval of {name}",
+        "method": method})
+    return out
+
+
 def summarise(ds: xr.Dataset) -> xr.Dataset:
     """Add (or recompute) the summary variables from ``residual_rms`` and ``wind_speed``.
 
     Uses the attributes ``analysis_window_start_s``/``_end_s`` and ``reference_predictor``.
+    Every statistic over realisations comes with its standard error (``_sem``) and 95 %
+    interval (``_ci``, last dimension ``ci_bound``), computed by :mod:`mcengine.stats`; the
+    variable's ``method`` attribute says how.
     """
     ds = ds.copy()
     rms = ds["residual_rms"]
-    with np.errstate(invalid="ignore"):
+    n_real = rms.count("realisation")
+    with np.errstate(invalid="ignore", divide="ignore"):
         mean = rms.mean("realisation", skipna=True)
-        std = rms.std("realisation", skipna=True, ddof=0)
+        std = rms.std("realisation", skipna=True, ddof=1)
+        sem = std / np.sqrt(n_real)
     ds["rms_mean"] = mean.assign_attrs(units="rad", long_name="residual RMS, mean over "
                                        "realisations")
-    ds["rms_std"] = std.assign_attrs(units="rad", long_name="residual RMS, standard deviation "
-                                     "across realisations (1 sigma band, ddof=0)")
-    ds["wind_speed_mean"] = ds["wind_speed"].mean("realisation").assign_attrs(
-        units="m s-1", long_name="wind speed, mean over realisations")
-    ds["wind_speed_std"] = ds["wind_speed"].std("realisation", ddof=0).assign_attrs(
-        units="m s-1", long_name="wind speed, standard deviation across realisations")
+    ds["rms_std"] = std.assign_attrs(
+        units="rad", long_name="residual RMS, standard deviation across realisations "
+        "(ddof=1): the spread of single realisations")
+    ds["rms_sem"] = sem.assign_attrs(
+        units="rad", long_name="residual RMS, standard error of rms_mean (rms_std / sqrt(n))")
+    with np.errstate(invalid="ignore"):
+        ds["wind_speed_mean"] = ds["wind_speed"].mean("realisation").assign_attrs(
+            units="m s-1", long_name="wind speed, mean over realisations")
+        ds["wind_speed_std"] = ds["wind_speed"].std("realisation", ddof=1).assign_attrs(
+            units="m s-1", long_name="wind speed, standard deviation across realisations "
+            "(ddof=1)")
     a = ds.attrs.get("analysis_window_start_s", 0.0)
     b = ds.attrs.get("analysis_window_end_s", float(ds["time"].max()) + 1.0)
     sel = (ds["time"] >= a - 1e-12) & (ds["time"] <= b + 1e-12)
-    ds["rms_window_mean"] = mean.where(sel).mean("time", skipna=True).assign_attrs(
-        units="rad", long_name="time mean of rms_mean over the analysis window")
+    win = f"time: mean (over the analysis window, {a:g} s to {b:g} s)"
+    per = rms.where(sel).mean("time", skipna=True)
+    ds["rms_window_realisation"] = per.assign_attrs(
+        units="rad", long_name="time mean of residual_rms over the analysis window, per "
+        "realisation", cell_methods=win)
+    pdims = per.dims[:-1]
+    assert per.dims[-1] == "realisation"
+    ds = ds.assign_coords(ci_bound=_ci_coord())
+    m, se, lo, hi = mean_interval(per.values)
+    for k, v in _interval_vars("rms_window_mean", pdims, m, se, lo, hi, "rad",
+                               "time-mean residual RMS over the analysis window, mean over "
+                               "realisations", METHOD_MEAN).items():
+        ds[k] = v
     ds["band_window_mean"] = std.where(sel).mean("time", skipna=True).assign_attrs(
-        units="rad", long_name="time mean of rms_std over the analysis window")
+        units="rad", long_name="time mean of rms_std over the analysis window",
+        cell_methods=win)
     ref = ds.attrs.get("reference_predictor") or ""
     if ref and ref in list(ds["predictor"].values):
-        ratio = ds["rms_window_mean"] / ds["rms_window_mean"].sel(predictor=ref, drop=True)
-        ds["ratio_to_ideal"] = ratio.assign_attrs(
-            units="1", long_name=f"time-mean RMS over the analysis window divided by that of "
-            f"'{ref}' (paper Table 2)")
+        x = per.values
+        y = per.sel(predictor=ref).values[..., None, :]
+        r, se, lo, hi = ratio_interval(x, y)
+        for k, v in _interval_vars(
+                "ratio_to_ideal", pdims, r, se, lo, hi, "1",
+                f"time-mean RMS over the analysis window divided by that of '{ref}', "
+                "ratio of the means over realisations (paper Table 2)",
+                METHOD_RATIO).items():
+            ds[k] = v
         from .metrics import tracking_metrics
 
         t_jump = ds.attrs.get("wind_jump_time_s")
@@ -336,29 +398,80 @@ def summarise(ds: xr.Dataset) -> xr.Dataset:
                 ds.attrs["wind_jump_time_s"] = t_jump
         # settling needs the run after the jump; regret is over the analysis window
         track = tracking_metrics(rms, ref, t_jump=t_jump, window=(a, b))
-        ds["settling_time"] = track["settling_time"]
-        ds["regret"] = track["regret"]
+        for k in track.data_vars:
+            ds[k] = track[k]
     return ds
 
 
 def _encoding(ds):
+    """netCDF encoding that the CF checker accepts: strings as char arrays (a string-valued
+    coordinate is then a CF label variable, and xarray reads it back as strings), no int64,
+    no _FillValue on coordinates."""
     enc = {}
     for name, var in ds.variables.items():
+        e = {}
         if var.dtype.kind == "f":
-            enc[name] = {"zlib": True, "complevel": 1} if var.ndim else {}
-        elif var.dtype == object:
-            enc[name] = {"dtype": str}
+            if var.ndim and name not in ds.coords:
+                e.update(zlib=True, complevel=1)
+            if name in ds.coords:
+                e["_FillValue"] = None
+        elif var.dtype == object or var.dtype.kind == "U":
+            e["dtype"] = "S1"
+        elif var.dtype.kind in "iu" and var.dtype.itemsize == 8:
+            e["dtype"] = "int32"
+        if name in ds.coords and var.dtype.kind in "iu":
+            e["_FillValue"] = None
+        enc[name] = e
     return enc
 
 
-def write_dataset(ds: xr.Dataset, path: str) -> str:
-    """Write ``ds`` to netCDF-4 atomically: a temporary file in the same folder, then
-    ``os.replace`` — a reader never sees a half-written file."""
+def default_file_mode() -> int:
+    """``0o666`` less the process umask: the mode ``open()`` would give a new file
+    (``tempfile.mkstemp`` creates 0600)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+#: CF wants a reference date in a time coordinate's units; ours count from the run's start.
+TIME_UNITS_ON_FILE = "seconds since 1970-01-01 00:00:00"
+_TIME_NOTE = ("the time coordinates count seconds from the start of the run; the reference "
+              "date in their units on file is nominal (CF asks for one); "
+              "mcengine.open_dataset reads them back as plain seconds")
+
+
+def cf_file_view(ds: xr.Dataset) -> xr.Dataset:
+    """``ds`` as it goes on file: time coordinates (standard_name ``time``, units ``s``)
+    get the units :data:`TIME_UNITS_ON_FILE`; :func:`open_dataset` undoes it."""
+    out = ds.copy()
+    for name in out.coords:
+        v = out[name]
+        if v.attrs.get("standard_name") == "time" and v.attrs.get("units") == "s":
+            out[name].attrs["units"] = TIME_UNITS_ON_FILE
+            out.attrs["time_coordinates"] = _TIME_NOTE
+    return out
+
+
+def _from_file_view(ds: xr.Dataset) -> xr.Dataset:
+    if ds.attrs.pop("time_coordinates", None) is None:
+        return ds
+    for name in ds.coords:
+        if ds[name].attrs.get("units") == TIME_UNITS_ON_FILE:
+            ds[name].attrs["units"] = "s"
+    return ds
+
+
+def write_netcdf(ds: xr.Dataset, path: str) -> str:
+    """Write ``ds`` to netCDF-4 atomically and CF-1.8 clean (see :func:`cf_file_view`,
+    ``_encoding``): a temporary file in the same folder given the mode a new file gets
+    under the user's umask, then ``os.replace`` — a reader never sees a half-written file."""
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".nc", dir=folder)
     os.close(fd)
     try:
-        ds.to_netcdf(tmp, engine="netcdf4", encoding=_encoding(ds))
+        view = cf_file_view(ds)
+        view.to_netcdf(tmp, engine="netcdf4", encoding=_encoding(view))
+        os.chmod(tmp, default_file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -367,7 +480,12 @@ def write_dataset(ds: xr.Dataset, path: str) -> str:
     return path
 
 
+def write_dataset(ds: xr.Dataset, path: str) -> str:
+    """Write a results dataset (see :func:`write_netcdf`)."""
+    return write_netcdf(ds, path)
+
+
 def open_dataset(path: str) -> xr.Dataset:
-    """Open a results file fully into memory (the file is closed again)."""
-    with xr.open_dataset(path, engine="netcdf4") as ds:
-        return ds.load()
+    """Open a results file fully into memory (the file is closed again); times in s."""
+    with xr.open_dataset(path, engine="netcdf4", decode_times=False) as ds:
+        return _from_file_view(ds.load())

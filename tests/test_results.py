@@ -49,7 +49,10 @@ def test_layout_and_cf_metadata(ds):
     assert ds["residual_rms"].attrs["units"] == "rad"
     assert ds["wind_speed"].attrs["units"] == "m s-1"
     for name, var in ds.variables.items():
-        assert "units" in var.attrs and "long_name" in var.attrs, name
+        assert "long_name" in var.attrs, name
+        # strings carry no units (CF); every number does
+        assert ("units" in var.attrs) == (var.dtype != object), name
+        assert var.dtype != np.int64, name
     for key in ("config", "seed", "versions", "git_commit", "noise_reference"):
         assert key in ds.attrs
     assert "synthetic" in ds.attrs["wind_note"]
@@ -58,7 +61,8 @@ def test_layout_and_cf_metadata(ds):
 def test_summaries(ds):
     r = ds["residual_rms"]
     np.testing.assert_allclose(ds["rms_mean"], r.mean("realisation"))
-    np.testing.assert_allclose(ds["rms_std"], r.std("realisation"))
+    np.testing.assert_allclose(ds["rms_std"], r.std("realisation", ddof=1))
+    np.testing.assert_allclose(ds["rms_sem"], r.std("realisation", ddof=1) / np.sqrt(3))
     assert ds["ratio_to_ideal"].dims == ("L0", "night", "predictor")
     np.testing.assert_allclose(ds["ratio_to_ideal"].sel(predictor="ideal"), 1.0)
     w = ds["time"] >= 0.01 - 1e-12

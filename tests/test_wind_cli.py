@@ -17,8 +17,9 @@ def test_simulate_writes_labelled_dataset(tmp_path, capsys):
                  str(out), "--seed", "5"]) == 0
     assert "night.nc" in capsys.readouterr().out
     assert not [p for p in os.listdir(tmp_path) if ".tmp" in p]
-    with xr.open_dataset(out, engine="netcdf4") as ds:
-        assert ds.time.attrs["units"] == "s" and ds.speed.attrs["units"] == "m s-1"
+    with xr.open_dataset(out, engine="netcdf4", decode_times=False) as ds:
+        assert ds.time.attrs["units"] == "seconds since 1970-01-01 00:00:00"  # nominal date
+        assert ds.time.attrs["standard_name"] == "time" and ds.speed.attrs["units"] == "m s-1"
         assert ds.speed.attrs["long_name"] == "wind speed"
         assert ds.attrs["night"] == "2007-06-15" and ds.attrs["artfima_d"] == 0.91
         assert "SYNTHETIC" in ds.attrs["comment"]

@@ -101,13 +101,16 @@ def night_dataset(night, hours: float, seed: int = 0):
         "night": p.name, "classification": p.classification, "mean_speed": p.mean,
         "std_speed": p.std, "psd_gain_sigma2": m.sigma2, "seed": int(seed),
         "hours": float(hours), "source": "mcengine wind simulate",
+        "history": f"mcengine wind simulate --night {p.name} --hours {float(hours):g} "
+                   f"--seed {int(seed)}",
     }
     for k, val in m.to_attrs().items():
         attrs[f"artfima_{k}"] = np.asarray(val, float) if isinstance(val, list) else val
     return xr.Dataset(
         {"speed": ("time", np.asarray(v), {"units": "m s-1", "long_name": "wind speed",
                                             "standard_name": "wind_speed"})},
-        coords={"time": ("time", np.asarray(t), {"units": "s",
+        coords={"time": ("time", np.asarray(t), {"units": "s", "standard_name": "time",
+                                                 "axis": "T",
                                                  "long_name": "time since start of night"})},
         attrs=attrs)
 
@@ -121,13 +124,9 @@ def cmd_simulate(args) -> int:
     folder = os.path.dirname(os.path.abspath(out))
     if not os.path.isdir(folder):
         raise InputError(f"--out: expected a file in an existing folder, got {out}")
-    tmp = out + f".tmp{os.getpid()}"
-    try:
-        ds.to_netcdf(tmp, engine="netcdf4")
-        os.replace(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    from ..results import write_netcdf
+
+    write_netcdf(ds, out)  # atomic, CF-1.8 clean, the user's umask
     print(f"{out}: {ds.sizes['time']} samples of {ds.attrs['title']} "
           f"(mean {float(ds.speed.mean()):.3g} m/s, std {float(ds.speed.std()):.3g} m/s)")
     return 0
