@@ -107,7 +107,7 @@ def tracking_metrics(residual_rms: xr.DataArray, ideal: str, t_jump=None, window
         ``settling_time`` (..., predictor) in s, with ``settling_time_sem`` and
         ``settling_time_ci`` (..., predictor, ci_bound) from a paired bootstrap over
         realisations when ``t_jump`` is given; ``regret`` (..., predictor, realisation) in
-        rad² s with ``regret_mean``, ``regret_sem`` and the Student-t ``regret_ci``; CF
+        rad² s with ``regret_mean``, ``regret_mean_sem`` and the Student-t ``regret_mean_ci``; CF
         attributes.
     """
     from .stats import METHOD_BOOTSTRAP, METHOD_MEAN, bootstrap_interval, mean_interval
@@ -151,9 +151,9 @@ def tracking_metrics(residual_rms: xr.DataArray, ideal: str, t_jump=None, window
     m, se, lo, hi = mean_interval(reg.values)
     out["regret_mean"] = xr.Variable(pdims, m, {
         "units": "rad2 s", "long_name": "regret, mean over realisations"})
-    out["regret_sem"] = xr.Variable(pdims, se, {
+    out["regret_mean_sem"] = xr.Variable(pdims, se, {
         "units": "rad2 s", "long_name": "standard error of regret_mean", "method": METHOD_MEAN})
-    out["regret_ci"] = xr.Variable(pdims + ci, np.stack([lo, hi], -1), {
+    out["regret_mean_ci"] = xr.Variable(pdims + ci, np.stack([lo, hi], -1), {
         "units": "rad2 s", "long_name": "95% confidence interval of regret_mean",
         "method": METHOD_MEAN})
     return xr.Dataset({"settling_time": settle, "regret": reg, **out})

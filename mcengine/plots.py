@@ -242,20 +242,62 @@ def paper_value(name, kind, spatial, temporal, forgetting, sel):
     return PAPER_TABLE2[key].get((str(sel["night"]), float(sel["L0"])))
 
 
+def _fmt(v, digits=3):
+    """A number for the summary: ∞ for inf, significant digits otherwise."""
+    v = float(v)
+    if np.isnan(v):
+        return "n/a"
+    if np.isinf(v):
+        return "∞" if v > 0 else "−∞"
+    return f"{v:.{digits}g}" if abs(v) >= 1e-3 or v == 0 else f"{v:.2e}"
+
+
+def _ci(est, ci, digits=3, scale=1.0, decimals=None):
+    """'est [lo, hi]' from an estimate and its 2-element interval, all with the same
+    decimals: enough for two significant digits of the interval's half-width and of the
+    estimate (at most ``digits + 1``), or ``decimals`` when given (tables)."""
+    est = float(est) * scale
+    lo, hi = (float(v) * scale for v in np.asarray(ci, float).ravel())
+    if not all(np.isfinite([est, lo, hi])):
+        return f"{_fmt(est, digits)} [{_fmt(lo, digits)}, {_fmt(hi, digits)}]"
+    want = [abs(x) for x in ((hi - lo) / 2, est) if x > 0]
+    dec = max([1 - int(np.floor(np.log10(x))) for x in want] or [digits])
+    dec = int(np.clip(dec, 0, digits + 1)) if decimals is None else decimals
+    return f"{est:.{dec}f} [{lo:.{dec}f}, {hi:.{dec}f}]"
+
+
+def _scale_note(ds, cfg) -> str | None:
+    """Why the paper's numbers are not directly comparable, or None at the paper's scale."""
+    sysd = cfg.get("system", {})
+    diffs = []
+    if int(sysd.get("n", 74)) != 74:
+        diffs.append(f"a {sysd.get('n')} × {sysd.get('n')} grid instead of 74 × 74")
+    if bool(ds.attrs.get("smoke", 0)):
+        diffs.append("a smoke run (shortened)")
+    if not diffs:
+        return None
+    return ("**Scale differs from the paper's**: this run uses " + " and ".join(diffs)
+            + ", so its ratios are not expected to match the paper's values in brackets.")
+
+
 def write_summary(ds, path: str) -> str:
-    """``summary.md``: ratios to the ideal beside the paper's Table 2, RMS levels and bands."""
+    """``summary.md``: ratios to the ideal with 95 % intervals beside the paper's Table 2,
+    RMS levels, tracking metrics and the paper's conclusions as yes / no / not resolved."""
+    from .stats import LEVEL
+
     cfg = _config(ds)
     preds = {p["name"]: p for p in cfg.get("predictors", [])}
     sels = case_selections(ds, night_first=True)
     names = ds["predictor"].values.tolist()
     smoke = bool(ds.attrs.get("smoke", 0))
+    n_real = ds.sizes["realisation"]
     lines = [f"# {ds.attrs.get('experiment', '')} — summary", ""]
     if ds.attrs.get("description"):
         lines += [ds.attrs["description"], ""]
     if smoke:
         lines += ["**Smoke run** (shrunk grid, frames and realisations): numbers are not "
                   "meaningful, only the pipeline is exercised.", ""]
-    lines += [f"- Realisations per case: {ds.sizes['realisation']}; run length "
+    lines += [f"- Realisations per case: {n_real}; run length "
               f"{ds.sizes['time'] / float(ds.attrs.get('loop_rate_hz', 1)):g} s; delay "
               f"{ds.attrs.get('delay_frames')} frame(s).",
               f"- Noise reference: {ds.attrs.get('noise_reference', '?')}; per-point noise RMS "
@@ -263,11 +305,13 @@ def write_summary(ds, path: str) -> str:
               f"- Analysis window: {ds.attrs.get('analysis_window_start_s', 0):g} – "
               f"{ds.attrs.get('analysis_window_end_s', 0):g} s "
               f"({ds.attrs.get('analysis_window_rule', '')}).",
-              f"- Wind: {ds.attrs.get('wind_note', '')}."]
-    if "synthetic" in ds.attrs.get("wind_note", ""):
-        lines.append("- The nights below are **synthetic** stand-ins labelled by the paper's "
-                     "dates; the paper used the measured TMT series.")
-    lines.append("")
+              f"- Wind: {ds.attrs.get('wind_note', '')}.",
+              f"- Uncertainty: every `value [a, b]` is the mean over the {n_real} realisations "
+              f"with its {LEVEL:.0%} confidence interval (Student t for means, Fieller's "
+              "paired interval for ratios and differences, since all predictors see the same "
+              "realisations; settling times and spreads by a paired bootstrap). It is the "
+              "uncertainty of the ensemble mean, not the spread of single realisations.",
+              ""]
     header = "| predictor | " + " | ".join(_label(s) for s in sels) + " |"
     rule = "|---|" + "---|" * len(sels)
 
@@ -285,40 +329,54 @@ def write_summary(ds, path: str) -> str:
         p = preds.get(name, {})
         return (p.get("kind"), p.get("spatial"), p.get("temporal"), p.get("forgetting"))
 
+    def cell(var, sel, name, decimals=3, scale=1.0):
+        sub = (ds.sel(sel) if sel else ds)
+        return _ci(sub[var].sel(predictor=name), sub[f"{var}_ci"].sel(predictor=name),
+                   scale=scale, decimals=decimals)
+
     if "ratio_to_ideal" in ds:
         ref = ds.attrs.get("reference_predictor", "")
-        lines += [f"## Time-mean RMS over that of `{ref}` (paper Table 2)", "",
-                  "Ours (paper's value in brackets where the paper has one).", "",
-                  header, rule]
+        has_paper = any(paper_value(n, *info(n), {**fixed, **sel}) is not None
+                        for n in names for sel in sels)
+        lines += [f"## Time-mean RMS over that of `{ref}` (paper Table 2)", ""]
+        if has_paper:
+            lines += ["Ours with its 95 % interval; the paper's value in brackets."]
+            note = _scale_note(ds, cfg)
+            if note:
+                lines += ["", note]
+            lines.append("")
+        lines += [header, rule]
         for name in names:
             if name == ref:
                 continue
             cells = []
             for sel in sels:
-                r = float(ds["ratio_to_ideal"].sel(sel).sel(predictor=name)) if sel else \
-                    float(ds["ratio_to_ideal"].sel(predictor=name))
                 pv = paper_value(name, *info(name), {**fixed, **sel})
-                cells.append(f"{r:.2f}" + (f" ({pv:.2f})" if pv is not None else ""))
+                cells.append(cell("ratio_to_ideal", sel, name, 2) +
+                             (f" ({pv:.2f})" if pv is not None else ""))
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
-    lines += ["## Time-mean RMS ± mean 1σ band over the window [rad]", "", header, rule]
+    lines += ["## Time-mean residual RMS over the window [rad], with its 95 % interval", "",
+              header, rule]
     for name in names:
-        cells = []
-        for sel in sels:
-            sub = ds.sel(sel) if sel else ds
-            m = float(sub["rms_window_mean"].sel(predictor=name))
-            b = float(sub["band_window_mean"].sel(predictor=name))
-            cells.append(f"{m:.3f} ± {b:.3f}")
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append(f"| {name} | " + " | ".join(cell("rms_window_mean", sel, name)
+                                                  for sel in sels) + " |")
     lines.append("")
-    lines += _tracking(ds, names, sels, header, rule)
+    lines += ["## Spread of single realisations: time mean of the per-frame standard "
+              "deviation (ddof = 1) [rad]", "", header, rule]
+    for name in names:
+        lines.append(f"| {name} | " + " | ".join(
+            f"{float((ds.sel(sel) if sel else ds)['band_window_mean'].sel(predictor=name)):.3f}"
+            for sel in sels) + " |")
+    lines.append("")
+    lines += _tracking(ds, names, sels, header, rule, cell)
     lines += _conclusions(ds, preds, sels)
     with open(path, "w", encoding="utf-8") as fh:
         fh.write("\n".join(lines) + "\n")
     return path
 
 
-def _tracking(ds, names, sels, header, rule):
+def _tracking(ds, names, sels, header, rule, cell):
     """Settling time after a jump and regret, per predictor and case (mcengine.metrics)."""
     if "regret" not in ds:
         return []
@@ -327,28 +385,42 @@ def _tracking(ds, names, sels, header, rule):
     settle = ds["settling_time"].values if "settling_time" in ds else np.array([np.nan])
     if not np.isnan(settle).all():
         out += [f"## Settling time after the wind jump [ms] (50 ms-smoothed mean RMS within "
-                f"5 % of `{ref}` for good; ∞: not within the run)", "", header, rule]
+                f"5 % of `{ref}` for good; ∞: not within the run), with its 95 % interval "
+                "(paired bootstrap)", "", header, rule]
         for name in names:
-            cells = []
-            for sel in sels:
-                v = float((ds.sel(sel) if sel else ds)["settling_time"].sel(predictor=name))
-                cells.append("∞" if np.isinf(v) else f"{v * 1e3:.0f}")
-            out.append(f"| {name} | " + " | ".join(cells) + " |")
+            out.append(f"| {name} | " + " | ".join(cell("settling_time", sel, name, 0, 1e3)
+                                                    for sel in sels) + " |")
         out.append("")
-    out += [f"## Regret over the window: ∫ (rms² − rms_{ref}²) dt [rad² ms], mean ± 1σ over "
-            "realisations", "", header, rule]
+    units = ds["regret"].attrs.get("units", "rad2 s").replace("rad2", "rad²")
+    out += [f"## Regret over the window: ∫ (rms² − rms_{ref}²) dt [{units}], mean over "
+            "realisations with its 95 % interval", "", header, rule]
     for name in names:
-        cells = []
-        for sel in sels:
-            r = (ds.sel(sel) if sel else ds)["regret"].sel(predictor=name) * 1e3
-            cells.append(f"{float(r.mean()):.1f} ± {float(r.std(ddof=0)):.1f}")
-        out.append(f"| {name} | " + " | ".join(cells) + " |")
+        out.append(f"| {name} | " + " | ".join(cell("regret_mean", sel, name)
+                                                for sel in sels) + " |")
     out.append("")
     return out
 
 
+def _per_case(sels, verdicts, texts):
+    """One headline verdict for all cases and, with several cases, one line per case."""
+    if all(v == "yes" for v in verdicts):
+        head = "yes"
+    elif any(v == "no" for v in verdicts):
+        head = "no"
+    else:
+        head = "not resolved"
+    if len(sels) <= 1:
+        return head, [], texts[0]
+    counts = ", ".join(f"{verdicts.count(k)} {k}" for k in ("yes", "no", "not resolved")
+                       if verdicts.count(k))
+    return head, [f"   - {_label(s)}: {v}, {t}" for s, v, t in zip(sels, verdicts, texts)], \
+        f"{counts} of {len(sels)} cases"
+
+
 def _conclusions(ds, preds, sels):
-    """The paper's conclusions 1, 2 and 4, checked case by case where the roles exist."""
+    """The paper's conclusions 1, 2 and 4 as yes / no / not resolved from 95 % intervals."""
+    from .stats import bootstrap_interval, ratio_interval, verdict
+
     if "ratio_to_ideal" not in ds:
         return []
     kinds = {n: preds.get(n, {}).get("kind") for n in ds["predictor"].values.tolist()}
@@ -359,24 +431,66 @@ def _conclusions(ds, preds, sels):
               and (preds[n].get("forgetting") or 1.0) < 1.0]
     if not lmmse:
         return []
-    out = ["## The paper's conclusions, checked on these cases", ""]
-    r = ds["ratio_to_ideal"]
-    ok1 = bool((r.sel(predictor=lmmse) > 1).all())
-    out.append(f"1. All LMMSE ratios above 1: **{'yes' if ok1 else 'no'}** "
-               f"(min {float(r.sel(predictor=lmmse).min()):.3f}).")
+    out = ["## The paper's conclusions, checked on these cases", "",
+           "yes / no: the 95 % interval lies wholly on one side; not resolved: it straddles "
+           "the threshold (more realisations would decide).", ""]
+    subs = [ds.sel(s) if s else ds for s in sels]
+
+    # 1. every LMMSE ratio above 1: the weakest (lowest lower bound) decides each case
+    v1, t1 = [], []
+    for sub in subs:
+        lo = sub["ratio_to_ideal_ci"].sel(predictor=lmmse).isel(ci_bound=0)
+        worst = lmmse[int(np.argmin(lo.values))]
+        r = sub["ratio_to_ideal"].sel(predictor=worst)
+        ci = sub["ratio_to_ideal_ci"].sel(predictor=worst).values
+        v1.append(verdict(ci[0] - 1, ci[1] - 1))
+        t1.append(f"lowest `{worst}` {_ci(r, ci, 4)}")
+    head, rows, tail = _per_case(sels, v1, t1)
+    out += [f"1. All LMMSE ratios above 1: **{head}** ({tail}).", *rows]
+
+    # 2. forgetting below reset batch: (x_batch − x_forget)/x_ref, paired (Fieller)
     if batch and forget:
-        diff = r.sel(predictor=forget[0]) - r.sel(predictor=batch[0])
-        ok2 = bool((diff < 0).all())
-        n_ok = int((diff < 0).sum())
-        out.append(f"2. Forgetting below reset batch: **{'yes' if ok2 else 'no'}** "
-                   f"({n_ok} of {diff.size} cases).")
+        v2, t2 = [], []
+        for sub in subs:
+            per = sub["rms_window_realisation"]
+            d, _, lo, hi = ratio_interval(per.sel(predictor=batch[0]).values
+                                          - per.sel(predictor=forget[0]).values,
+                                          per.sel(predictor=ref).values)
+            v2.append(verdict(lo, hi))
+            t2.append(("by " if lo > 0 else "difference ") + _ci(d, [lo, hi], 2))
+        head, rows, tail = _per_case(sels, v2, t2)
+        out += [f"2. `{forget[0]}` below `{batch[0]}` (ratio difference): **{head}** "
+                f"({tail}).", *rows]
     out.append("3. s3t5-vs-classical gap smaller than under stationary wind: compare with "
                "`experiments/paper/stationary.yaml` (not decidable from this dataset alone).")
-    band = ds["band_window_mean"]
+
+    # 4. the reference's spread smallest: band(other) − band(ref) > 0 for every other
     if ref:
         others = [n for n in ds["predictor"].values.tolist() if n != ref]
-        ok4 = bool((band.sel(predictor=ref) < band.sel(predictor=others).min("predictor")).all())
-        out.append(f"4. The ideal's spread smallest: **{'yes' if ok4 else 'no'}**.")
+        a = ds.attrs.get("analysis_window_start_s", 0.0)
+        b = ds.attrs.get("analysis_window_end_s", np.inf)
+        t = ds["time"].values
+        win = (t >= a - 1e-12) & (t <= b + 1e-12)
+        names = ds["predictor"].values.tolist()
+        io = [names.index(n) for n in others]
+        ir = names.index(ref)
+
+        def margin(x):  # x (B, predictor, realisation, time) -> (B,) smallest excess
+            with np.errstate(invalid="ignore"):
+                band = np.nanmean(np.nanstd(x[..., win], axis=-2, ddof=1), axis=-1)
+            return (band[..., io] - band[..., ir:ir + 1]).min(axis=-1)
+        v4, t4 = [], []
+        for sub in subs:
+            x = sub["residual_rms"].transpose(..., "predictor", "realisation", "time").values
+            est = float(margin(x[None])[0])
+            _, lo, hi = bootstrap_interval(margin, x, axis=-2, batch=20)
+            v4.append(verdict(lo, hi))
+            t4.append(f"smallest excess of another predictor's spread {_ci(est, [lo, hi], 2)} "
+                      "rad")
+        head, rows, tail = _per_case(sels, v4, t4)
+        small = (f" A bootstrap over {ds.sizes['realisation']} realisations is coarse."
+                 if ds.sizes["realisation"] < 5 else "")
+        out += [f"4. The `{ref}` spread smallest: **{head}** ({tail}).{small}", *rows]
     out.append("")
     return out
 
