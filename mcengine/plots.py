@@ -73,16 +73,46 @@ def _config(ds) -> dict:
     return yaml.safe_load(ds.attrs.get("config", "")) or {}
 
 
+def _robust_top(vals, margin=1.15):
+    """Upper y limit from the 98th percentile: a few start-up spikes must not flatten the rest
+    of the curves (they are marked as off scale instead)."""
+    vals = np.asarray(vals, float)
+    vals = vals[np.isfinite(vals)]
+    return margin * float(np.percentile(vals, 98)) if vals.size else None
+
+
+def _mark_off_scale(ax, t, y, top, colour):
+    """Small triangles on the top edge where ``y`` runs above ``top``; returns whether any."""
+    off = np.isfinite(y) & (y > top)
+    if off.any():
+        idx = np.flatnonzero(off)
+        idx = idx[:: max(1, idx.size // 40)]       # a row of triangles, not a solid bar
+        ax.plot(t[idx], np.full(idx.size, top), ls="none", marker=6, ms=4, color=colour,
+                clip_on=False)
+    return bool(off.any())
+
+
 def plot_rms_time(ds, path: str) -> str:
-    """RMS vs time with 1σ bands per predictor above a wind-speed panel, one cell per case.
+    """Residual RMS against time per predictor, its ratio to the reference, and the wind.
+
+    One cell per case, three panels each: (top) the mean residual RMS over realisations with
+    a band of ±1 standard deviation across realisations (``rms_std``, the spread of single
+    realisations); (middle) the per-realisation ratio to the reference predictor, mean ± 1
+    standard deviation, zoomed so the best predictors' bands are visible; (bottom) the wind
+    speed, mean and ±1 standard deviation across realisations. The y ranges are robust (98th
+    percentile); values above are marked with triangles on the top edge. The grey span is
+    the part of the run outside the analysis window that every time mean uses.
 
     Parameters
     ----------
     ds : xarray.Dataset
-        A results dataset (``rms_mean``, ``rms_std``, ``wind_speed_mean``, …).
+        A results dataset (``residual_rms``, ``rms_mean``, ``rms_std``, ``wind_speed_mean``…).
     path : str
         PNG file to write.
     """
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
     plt = _mpl()
     sels = case_selections(ds, night_first=True)   # nights down, L0 across, as Fig. 7
     dims = list(sels[0]) if sels and sels[0] else []
@@ -91,46 +121,97 @@ def plot_rms_time(ds, path: str) -> str:
     else:
         ncol = min(len(sels), 3)
         nrow = int(np.ceil(len(sels) / ncol))
-    fig = plt.figure(figsize=(5.2 * ncol, 4.2 * nrow), constrained_layout=True)
+    fig = plt.figure(figsize=(max(5.6 * ncol, 9.0), 6.0 * nrow + 1.0), constrained_layout=True)
     outer = fig.add_gridspec(nrow, ncol)
     colours = _colours(ds)
     t = ds["time"].values
+    names = ds["predictor"].values.tolist()
+    ref = ds.attrs.get("reference_predictor") or ""
+    a = ds.attrs.get("analysis_window_start_s")
+    b = ds.attrs.get("analysis_window_end_s")
+    win = np.ones(t.size, bool) if a is None else (t >= a - 1e-12) & (t <= b + 1e-12)
+    any_off = False
+    handles = []
     for i, sel in enumerate(sels):
-        cell = outer[i // ncol, i % ncol].subgridspec(2, 1, height_ratios=(3, 1), hspace=0.05)
+        cell = outer[i // ncol, i % ncol].subgridspec(3, 1, height_ratios=(3, 2, 1),
+                                                      hspace=0.05)
         ax = fig.add_subplot(cell[0])
-        axw = fig.add_subplot(cell[1], sharex=ax)
+        axr = fig.add_subplot(cell[1], sharex=ax)
+        axw = fig.add_subplot(cell[2], sharex=ax)
         sub = ds.sel(sel) if sel else ds
-        for name in ds["predictor"].values.tolist():
+        top = _robust_top((sub["rms_mean"] + sub["rms_std"]).values[..., win])
+        rr = sub["residual_rms"]
+        ratio = rr / rr.sel(predictor=ref) if ref in names else None
+        rtop = None
+        if ratio is not None:
+            others = [n for n in names if n != ref]
+            upper = (ratio.mean("realisation") + ratio.std("realisation", ddof=1)) \
+                .sel(predictor=others).values[..., win]
+            # zoom on the best predictor (lowest time-mean ratio): its band must be visible;
+            # worse ones may run off the top
+            best = int(np.nanargmin(np.nanmean(ratio.mean("realisation").sel(predictor=others)
+                                               .values[..., win], axis=-1)))
+            rtop = max(1.0 + 1.6 * (_robust_top(upper[best], margin=1.0) - 1.0), 1.05)
+        for name in names:
             m = sub["rms_mean"].sel(predictor=name).values
-            s = sub["rms_std"].sel(predictor=name).values
+            sd = sub["rms_std"].sel(predictor=name).values
             kind = str(sub["predictor_kind"].sel(predictor=name).values)
             so = int(sub["spatial_order"].sel(predictor=name).values)
             to = int(sub["temporal_order"].sel(predictor=name).values)
-            ax.plot(t, m, color=colours[name], lw=1.0, label=f"{name} ({kind} s{so}t{to})")
-            ax.fill_between(t, m - s, m + s, color=colours[name], alpha=0.2, lw=0)
-        a = ds.attrs.get("analysis_window_start_s")
-        if a is not None:
-            ax.axvline(a, color="0.6", lw=0.6, ls=":")
-        # A few frames of RLS start-up transient must not flatten the rest of the curves.
-        vals = (sub["rms_mean"] + sub["rms_std"]).values
-        vals = vals[np.isfinite(vals)]
-        if vals.size:
-            ax.set_ylim(0.0, 1.15 * float(np.percentile(vals, 98)))
+            c = colours[name]
+            line, = ax.plot(t, m, color=c, lw=1.0, label=f"{name} ({kind} s{so}t{to})")
+            ax.fill_between(t, m - sd, m + sd, color=c, alpha=0.2, lw=0)
+            if top is not None:
+                any_off |= _mark_off_scale(ax, t, m, top, c)
+            if i == 0:
+                handles.append(line)
+            if ratio is not None and name != ref:
+                rm = ratio.sel(predictor=name).mean("realisation").values
+                rs = ratio.sel(predictor=name).std("realisation", ddof=1).values
+                axr.plot(t, rm, color=c, lw=1.0)
+                axr.fill_between(t, rm - rs, rm + rs, color=c, alpha=0.25, lw=0)
+                if rtop is not None:
+                    any_off |= _mark_off_scale(axr, t, rm, rtop, c)
+        for axis in (ax, axr, axw):
+            if a is not None and a > t[0]:
+                axis.axvspan(t[0], a, color="#efe9d6", lw=0, zorder=0)
+            if b is not None and b < t[-1]:
+                axis.axvspan(b, t[-1], color="#efe9d6", lw=0, zorder=0)
+        if top is not None:
+            ax.set_ylim(0.0, top)
         ax.set_ylabel("residual RMS [rad]")
         ax.set_title(_label(sel), fontsize=10)
         ax.tick_params(labelbottom=False)
-        if i == 0:
-            ax.legend(fontsize=7, loc="upper right")
+        if ratio is not None:
+            axr.axhline(1.0, color=colours.get(ref, "k"), lw=0.8, ls="--")
+            lo = np.nanmin((ratio.mean("realisation") - ratio.std("realisation", ddof=1))
+                           .values[..., win])
+            if rtop is not None and np.isfinite(lo):
+                axr.set_ylim(max(0.0, min(lo, 1.0) - 0.02 * (rtop - 1.0)), rtop)
+            axr.set_ylabel(f"RMS / RMS of {ref}", fontsize=9)
+        else:
+            axr.set_visible(False)
+        axr.tick_params(labelbottom=False)
         wm, ws = sub["wind_speed_mean"].values, sub["wind_speed_std"].values
         axw.plot(t, wm, color="k", lw=0.8)
         axw.fill_between(t, wm - ws, wm + ws, color="0.5", alpha=0.3, lw=0)
         axw.set_ylabel("wind [m/s]")
         axw.set_xlabel("time [s]")
-    note = ds.attrs.get("wind_note", "")
-    fig.suptitle(f"{ds.attrs.get('experiment', '')}: mean over {ds.sizes['realisation']} "
-                 f"realisations, 1σ bands; noise {ds.attrs.get('noise_reference_kind', '?')} "
-                 f"reference" + ("\nnights: synthetic ARTFIMA stand-ins" if "synthetic" in note
-                                 else ""), fontsize=9)
+    R = ds.sizes["realisation"]
+    handles += [Patch(color="0.6", alpha=0.35, label="±1 std. dev. across realisations "
+                      "(spread of single runs)"),
+                Patch(color="#efe9d6", label="outside the analysis window (not in the time means)")]
+    if ref in names:
+        handles.append(Line2D([], [], color=colours.get(ref, "k"), ls="--",
+                              label=f"middle panels: ratio 1 = as good as {ref}"))
+    if any_off:
+        handles.append(Line2D([], [], ls="none", marker=6, color="0.3",
+                              label="off scale (runs above the axis)"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=2 if ncol == 1 else 4,
+               fontsize=8, frameon=False)
+    fig.suptitle(f"{ds.attrs.get('experiment', '')}: how well each predictor follows the "
+                 f"turbulence — residual wavefront error (lower is better), mean of {R} "
+                 "realisations", fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -140,46 +221,79 @@ def plot_coefficients(ds, path: str) -> str | None:
     """Coefficient maps (newest frame, s × s taps) per predictor and snapshot (Fig. 4, left).
 
     Regressors are ordered ``q · s² + a · s + b`` (lag-major, then row-major), so the newest
-    frame's taps are the first s². Averaged over realisations, first case, first point.
-    Returns None when the dataset holds no coefficients.
+    frame's taps are the first s². Averaged over realisations, first case, first kept point.
+    Every predictor is drawn on the largest s × s neighbourhood, taps it does not use in
+    grey, so an s1t1 predictor is one coloured centre cell; one symmetric colour scale per
+    predictor (its colourbar). Returns None when the dataset holds no coefficients.
     """
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
     names = [v[len("coefficients_"):] for v in ds.data_vars if v.startswith("coefficients_")]
     if not names:
         return None
     plt = _mpl()
     sel0 = case_selections(ds)[0]
     snaps = ds["snapshot"].values
+    smax = max(int(ds["spatial_order"].sel(predictor=n).values) for n in names)
+    h = smax // 2
     rows, cols = len(names), len(snaps)
-    if cols == 1:  # one snapshot: predictors side by side, like the paper's Fig. 4
-        rows, cols = 1, len(names)
-    fig, grid = plt.subplots(rows, cols, squeeze=False, figsize=(2.8 * cols + 0.8, 2.6 * rows),
+    fig, grid = plt.subplots(rows, cols, squeeze=False,
+                             figsize=(max(2.9 * cols + 1.2, 7.0), 2.7 * rows + 1.5),
                              constrained_layout=True)
-    axes = grid if len(snaps) > 1 else grid.T
     cfg = _config(ds)
-    direction = float(cfg.get("atmosphere", {}).get("wind_direction", 0.0))
+    direction = float(cfg.get("atmosphere", {}).get("wind_direction", 0.0) or 0.0)
+    pitch = float(cfg.get("system", {}).get("pitch", 0.5))
+    cmap = plt.get_cmap("RdBu_r").copy()
+    cmap.set_bad("0.88")
     for i, name in enumerate(names):
         s = int(ds["spatial_order"].sel(predictor=name).values)
+        kind = str(ds["predictor_kind"].sel(predictor=name).values)
+        to = int(ds["temporal_order"].sel(predictor=name).values)
         coef = ds[f"coefficients_{name}"]
         coef = coef.sel(sel0) if sel0 else coef
+        imgs = []
         for j in range(len(snaps)):
-            ax = axes[i, j]
             c = coef.isel(snapshot=j, point=0).mean("realisation").values[: s * s]
-            img = c.reshape(s, s)
-            lim = max(float(np.nanmax(np.abs(img))), 1e-12)
-            im = ax.imshow(img, cmap="RdBu_r", vmin=-lim, vmax=lim, origin="lower")
-            ax.add_patch(plt.Rectangle((s // 2 - 0.5, s // 2 - 0.5), 1, 1, fill=False,
-                                       ec="red", lw=1.5))
-            for (a, b), val in np.ndenumerate(img):
-                ax.text(b, a, f"{val:.2f}", ha="center", va="center", fontsize=6,
-                        color="white" if abs(val) > 0.6 * lim else "black")
-            ang = np.deg2rad(direction)
-            ax.annotate("", xy=(s - 0.7, -0.2 + 0.3 * np.sin(ang)),
-                        xytext=(s - 0.7 - 0.6 * np.cos(ang), -0.2), annotation_clip=False,
-                        arrowprops=dict(arrowstyle="->", color="k"))
-            ax.set_title(f"{name}, newest frame, t = {snaps[j]:g} s", fontsize=8)
-            ax.set_xticks([])
-            ax.set_yticks([])
-            fig.colorbar(im, ax=ax, shrink=0.7)
+            img = np.full((smax, smax), np.nan)
+            o = (smax - s) // 2
+            img[o:o + s, o:o + s] = c.reshape(s, s)
+            imgs.append(img)
+        lim = max(max(float(np.nanmax(np.abs(im))) for im in imgs), 1e-12)
+        for j, img in enumerate(imgs):
+            ax = grid[i, j]
+            im = ax.imshow(np.ma.masked_invalid(img), cmap=cmap, vmin=-lim, vmax=lim,
+                           origin="lower", extent=(-h - 0.5, h + 0.5, -h - 0.5, h + 0.5))
+            ax.add_patch(plt.Rectangle((-0.5, -0.5), 1, 1, fill=False, ec="red", lw=1.5))
+            for (ra, cb), val in np.ndenumerate(img):
+                if np.isfinite(val):
+                    ax.text(cb - h, ra - h, f"{val:.2f}", ha="center", va="center",
+                            fontsize=7, color="white" if abs(val) > 0.6 * lim else "black")
+            ax.set_title(f"{name} ({kind} s{s}t{to}), t = {snaps[j]:g} s", fontsize=8)
+            ax.set_xticks(range(-h, h + 1))
+            ax.set_yticks(range(-h, h + 1))
+            ax.set_xlabel(f"column offset [× {pitch:g} m]", fontsize=8)
+            if j == 0:
+                ax.set_ylabel(f"row offset [× {pitch:g} m]", fontsize=8)
+        cb = fig.colorbar(im, ax=list(grid[i]), shrink=0.8)
+        cb.set_label("coefficient [1]", fontsize=8)
+    n = cfg.get("system", {}).get("n", "?")
+    pr, pc = (int(ds["point_row"].values[0]), int(ds["point_column"].values[0])) \
+        if "point_row" in ds else ("?", "?")
+    ang = np.deg2rad(direction)
+    handles = [Patch(fc="none", ec="red", lw=1.5, label="the predicted point itself"),
+               Patch(color="0.88", label="tap not used by this predictor"),
+               Line2D([], [], color="k", marker=r"$\rightarrow$" if abs(np.cos(ang)) > 0.5
+                      else r"$\uparrow$", ls="none", ms=12,
+                      label=f"wind direction {direction:g}° (towards +column at 0°)")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=8,
+               frameon=False)
+    fig.suptitle(
+        "Prediction coefficients on the newest available measurement\n(made "
+        f"{ds.attrs.get('delay_frames', 2)} frames before the predicted frame) for the point "
+        f"at row {pr}, column {pc}\nof the {n} × {n} grid (pitch {pitch:g} m); mean over "
+        f"{ds.sizes['realisation']} realisations" + (f"; {_label(sel0)}" if sel0 else ""),
+        fontsize=9)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
