@@ -6,7 +6,9 @@ Subcommands: ``validate FILE``, ``run FILE``, ``report DIR``, ``wind fit FILE``,
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+import warnings
 
 from .errors import InputError
 
@@ -24,11 +26,25 @@ def _cmd_validate(args):
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mcengine", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+DESCRIPTION = ("Monte-Carlo engine for adaptive-optics wavefront prediction under time-variant "
+               "turbulence: run experiment YAML files into labelled netCDF datasets, figures "
+               "and a summary; fit and simulate wind-speed series.")
+EPILOG = ("Bad input prints one line 'mcengine: error: ...' and exits with status 2. "
+          "Start with: mcengine run experiments/quickstart.yaml")
 
-    p = sub.add_parser("validate", help="check an experiment YAML file")
+
+def _version() -> str:
+    from . import __version__
+    return f"mcengine {__version__}"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mcengine", description=DESCRIPTION, epilog=EPILOG)
+    parser.add_argument("--version", action="version", version=_version())
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("validate", help="check an experiment YAML file",
+                       description="Check an experiment YAML file without running it.")
     p.add_argument("file")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key")
     p.set_defaults(func=_cmd_validate)
@@ -45,11 +61,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    """``mcengine: warning: ...`` on stderr: no source line, no file name, no class."""
+    text = " ".join(str(message).split())
+    text = text[len("mcengine: "):] if text.startswith("mcengine: ") else text
+    print(f"mcengine: warning: {text}", file=file or sys.stderr)
+
+
+@contextlib.contextmanager
+def _cli_warnings():
+    """Warnings as one line while a command runs; the previous hook is restored after."""
+    old = warnings.showwarning
+    warnings.showwarning = _one_line_warning
+    try:
+        yield
+    finally:
+        warnings.showwarning = old
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        with _cli_warnings():
+            return int(args.func(args) or 0)
     except InputError as exc:
         print(f"mcengine: error: {exc}", file=sys.stderr)
         return 2

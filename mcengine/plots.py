@@ -69,6 +69,18 @@ def _colours(ds) -> dict:
     return out
 
 
+def _styles(ds) -> dict:
+    """Line style per predictor: the 2nd, 3rd, … predictor of a kind (a forgetting sweep)
+    dashed, dotted, dash-dotted, so near-identical curves stay distinguishable."""
+    seen, out = {}, {}
+    for name, kind in zip(ds["predictor"].values.tolist(),
+                          ds["predictor_kind"].values.tolist()):
+        k = seen.get(kind, 0)
+        seen[kind] = k + 1
+        out[name] = ("-", "--", ":", "-.")[k % 4]
+    return out
+
+
 def _config(ds) -> dict:
     return yaml.safe_load(ds.attrs.get("config", "")) or {}
 
@@ -124,6 +136,7 @@ def plot_rms_time(ds, path: str) -> str:
     fig = plt.figure(figsize=(max(5.6 * ncol, 9.0), 6.0 * nrow + 1.0), constrained_layout=True)
     outer = fig.add_gridspec(nrow, ncol)
     colours = _colours(ds)
+    styles = _styles(ds)
     t = ds["time"].values
     names = ds["predictor"].values.tolist()
     ref = ds.attrs.get("reference_predictor") or ""
@@ -159,7 +172,7 @@ def plot_rms_time(ds, path: str) -> str:
             so = int(sub["spatial_order"].sel(predictor=name).values)
             to = int(sub["temporal_order"].sel(predictor=name).values)
             c = colours[name]
-            line, = ax.plot(t, m, color=c, lw=1.0, label=f"{name} ({kind} s{so}t{to})")
+            line, = ax.plot(t, m, color=c, lw=1.0, ls=styles[name], label=f"{name} ({kind} s{so}t{to})")
             ax.fill_between(t, m - sd, m + sd, color=c, alpha=0.2, lw=0)
             if top is not None:
                 any_off |= _mark_off_scale(ax, t, m, top, c)
@@ -168,7 +181,7 @@ def plot_rms_time(ds, path: str) -> str:
             if ratio is not None and name != ref:
                 rm = ratio.sel(predictor=name).mean("realisation").values
                 rs = ratio.sel(predictor=name).std("realisation", ddof=1).values
-                axr.plot(t, rm, color=c, lw=1.0)
+                axr.plot(t, rm, color=c, lw=1.0, ls=styles[name])
                 axr.fill_between(t, rm - rs, rm + rs, color=c, alpha=0.25, lw=0)
                 if rtop is not None:
                     any_off |= _mark_off_scale(axr, t, rm, rtop, c)

@@ -204,15 +204,16 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
                                         {"units": "1", "long_name": "realisation index"})
     coords["time"] = xr.Variable("time", np.arange(T) / rate,
                                  {"units": "s", "standard_name": "time", "axis": "T",
-                                  "long_name": "time since the start of the run"})
+                                  "long_name": "time since run start"})
 
     def shaped(x):
         return x.reshape(shape + x.shape[1:])
 
     data = {
         "residual_rms": xr.Variable(sdims + ("predictor", "realisation", "time"), shaped(rms), {
-            "units": "rad", "long_name": "piston-removed residual RMS over the valid points "
-            "(phase minus the prediction made delay frames earlier)"}),
+            "units": "rad", "long_name": "residual RMS",
+            "comment": "piston-removed RMS over the valid points of the phase minus the "
+                       "prediction made delay frames earlier"}),
         "wind_speed": xr.Variable(sdims + ("realisation", "time"), shaped(wind), {
             "units": "m s-1", "long_name": "wind speed"}),
         "noise_rms": xr.Variable(sdims, shaped(noise), {
@@ -345,8 +346,8 @@ def summarise(ds: xr.Dataset) -> xr.Dataset:
         mean = rms.mean("realisation", skipna=True)
         std = rms.std("realisation", skipna=True, ddof=1)
         sem = std / np.sqrt(n_real)
-    ds["rms_mean"] = mean.assign_attrs(units="rad", long_name="residual RMS, mean over "
-                                       "realisations")
+    ds["rms_mean"] = mean.assign_attrs(units="rad", long_name="mean residual RMS",
+                                       comment="mean over realisations of residual_rms")
     ds["rms_std"] = std.assign_attrs(
         units="rad", long_name="residual RMS, standard deviation across realisations "
         "(ddof=1): the spread of single realisations")

@@ -84,6 +84,7 @@ def plot_structure_functions(result, path=None):
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     results = [result] if isinstance(result, dict) else list(result)
     first = results[0]
@@ -95,7 +96,7 @@ def plot_structure_functions(result, path=None):
             std = sim.std(0, ddof=1) if sim.shape[0] > 1 else np.zeros_like(mean)
             ax.fill_between(x, mean - std, mean + std, color=f"C{i}", alpha=0.25)
             ax.loglog(x, mean, "o", color=f"C{i}",
-                      label=f"simulated, {res['backend']} (±1σ)")
+                      label=f"simulated, {res['backend']} backend (mean, ±1 std. dev. band)")
     for ax, x, th_of, xlabel, title in (
             (axes[0], first["r"],
              lambda xx: von_karman_structure_function(xx, first["r0"], first["L0"]),
@@ -106,12 +107,20 @@ def plot_structure_functions(result, path=None):
              "time lag τ [ms]", f"temporal D(τ) at {first['speed']:g} m/s")):
         xx = np.geomspace(x.min(), x.max(), 100)
         ax.loglog(xx, th_of(xx), "k-", label="von Kármán theory")
+        # plain-number labels on 1-2-5 ticks only: the default minor labels (2×10⁰, 3×10⁰,
+        # ...) collide on axes spanning about a decade
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+            axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            axis.set_minor_formatter(NullFormatter())
         ax.set_xlabel(xlabel)
-        ax.set_ylabel("D [rad²]")
+        ax.set_ylabel("structure function D [rad²]")
         ax.set_title(title)
         ax.grid(True, which="both", alpha=0.3)
     axes[1].legend(fontsize=8)
-    fig.suptitle(f"r0 = {first['r0']:.3f} m, L0 = {first['L0']:g} m", fontsize=10)
+    fig.suptitle(f"Phase structure functions of the simulated screens against von Kármán theory\n"
+                 f"(r0 = {first['r0']:.3f} m at the science wavelength, L0 = {first['L0']:g} m)",
+                 fontsize=10)
     if path is not None:
         fig.savefig(path, dpi=90)
     return fig

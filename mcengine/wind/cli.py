@@ -1,11 +1,26 @@
 """``mcengine wind fit FILE`` and ``mcengine wind simulate --night ... --hours ... --out ...``."""
 from __future__ import annotations
 
+import argparse
 import os
 
 import numpy as np
 
 from ..errors import InputError
+
+FIT_FORMATS = """\
+file formats:
+  CSV      a header row naming the columns 'time' (seconds, or ISO date-times such as
+           2007-06-15T22:00:00.05) and 'speed' (m/s); 'direction' (degrees) optional.
+           Also accepted: t, time_s, seconds / wind_speed, v, speed_mps / wind_direction,
+           dir. Lines starting with # and blank lines are skipped. Example:
+               time,speed,direction
+               0.00,8.41,212
+               0.05,8.37,213
+  netCDF   a variable 'speed' (or 'wind_speed', m/s) on a coordinate 'time' (seconds or
+           datetimes), 'direction' optional; e.g. the output of 'mcengine wind simulate'.
+Time stamps may be irregular (10-60 Hz) but must increase strictly; no NaN, no negative
+speed. The series must span at least one --segment (600 s by default)."""
 
 __all__ = ["add_commands", "cmd_fit", "cmd_simulate", "night_dataset"]
 
@@ -15,13 +30,26 @@ def add_commands(subparsers) -> None:
     wind = subparsers.add_parser("wind", help="wind-speed models: fit a file, simulate a night")
     sub = wind.add_subparsers(dest="wind_command", required=True)
 
-    p = sub.add_parser("fit", help="fit the ARTFIMA model to a measured CSV/netCDF series")
-    p.add_argument("file")
-    p.add_argument("--out", default=".", help="folder for the PSD figure (default: .)")
-    p.add_argument("--segment", type=float, default=600.0, help="PSD segment length, s")
-    p.add_argument("--fs", type=float, default=20.0, help="model sampling rate, Hz")
-    p.add_argument("--no-filter", action="store_true", help="skip the Butterworth filter")
-    p.add_argument("--cutoff", type=float, default=10.0, help="Butterworth cut-off, Hz")
+    p = sub.add_parser(
+        "fit", help="fit the ARTFIMA model to a measured CSV/netCDF series",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Fit the paper's ARTFIMA wind-speed model (Whittle likelihood on a\n"
+                    "segment-averaged Lomb-Scargle PSD) to a measured series; print the\n"
+                    "parameters with standard errors and write <file stem>_psd_fit.png.",
+        epilog=FIT_FORMATS)
+    p.add_argument("file", help="CSV or netCDF wind file (formats below)")
+    p.add_argument("--out", default=".", metavar="DIR",
+                   help="folder for the PSD figure (default: current folder)")
+    p.add_argument("--segment", type=float, default=600.0, metavar="S",
+                   help="PSD segment length in s (default: 600); the file must span at "
+                        "least one segment, so at least 600 s by default")
+    p.add_argument("--fs", type=float, default=20.0, metavar="HZ",
+                   help="sampling rate of the fitted model in Hz (default: 20); the fit uses "
+                        "frequencies up to fs/2")
+    p.add_argument("--no-filter", action="store_true",
+                   help="skip the Butterworth low-pass filter (default: filter)")
+    p.add_argument("--cutoff", type=float, default=10.0, metavar="HZ",
+                   help="Butterworth cut-off in Hz (default: 10)")
     p.set_defaults(func=cmd_fit)
 
     p = sub.add_parser("simulate", help="write a synthetic night preset as netCDF")
