@@ -312,7 +312,7 @@ def _snap_frames(cfg, T):
 
 
 def _ci_coord():
-    return xr.Variable("ci_bound", np.array([(1 - LEVEL) / 2, (1 + LEVEL) / 2]), {
+    return xr.Variable("ci_bound", np.round([(1 - LEVEL) / 2, (1 + LEVEL) / 2], 9), {
         "units": "1", "long_name": "cumulative probability of the confidence bound "
         f"(two-sided {LEVEL:.0%} interval: lower, upper)"})
 

@@ -96,3 +96,67 @@ def test_run_experiment_writes_and_skips_finished(tmp_path):
     assert path == str(tmp_path / "out" / "res.nc")
     assert open_dataset(path).identical(ds)
     assert len(os.listdir(tmp_path / "out" / "chunks")) == len(plan_chunks(cfg))
+
+
+def test_intervals_are_data(ds):
+    """Means, standard errors and 95 % intervals live in the dataset, labelled, and agree
+    with mcengine.stats on the per-realisation window means."""
+    from mcengine.stats import mean_interval, ratio_interval
+    per = ds["rms_window_realisation"]
+    assert per.dims == ("L0", "night", "predictor", "realisation")
+    assert list(ds["ci_bound"].values) == [0.025, 0.975]
+    m, se, lo, hi = mean_interval(per.values)
+    np.testing.assert_allclose(ds["rms_window_mean"], m)
+    np.testing.assert_allclose(ds["rms_window_mean_sem"], se)
+    np.testing.assert_allclose(ds["rms_window_mean_ci"].isel(ci_bound=0), lo)
+    r, se, lo, hi = ratio_interval(per.values, per.sel(predictor="ideal").values[..., None, :])
+    np.testing.assert_allclose(ds["ratio_to_ideal_ci"].isel(ci_bound=1), hi)
+    assert ds["ratio_to_ideal_ci"].dims == ("L0", "night", "predictor", "ci_bound")
+    assert "Fieller" in ds["ratio_to_ideal_ci"].attrs["method"]
+    assert "Student t" in ds["rms_window_mean_ci"].attrs["method"]
+    assert ds["regret"].attrs["units"] == ds["regret_mean_ci"].attrs["units"] == "rad2 s"
+    c = ds["ratio_to_ideal_ci"]
+    assert bool(((c.isel(ci_bound=0) <= ds["ratio_to_ideal"])
+                 & (ds["ratio_to_ideal"] <= c.isel(ci_bound=1))).all())
+
+
+def _conclusion_ds(forgetting_gap, seed=0):
+    """A dataset whose per-realisation RMS is set by hand: a realisation effect shared by
+    every predictor (common random numbers), forgetting `forgetting_gap` rad below batch."""
+    from mcengine.results import summarise
+    cfg = _cfg(atmosphere={"L0": 24.0}, wind={"model": "night", "night": "2007-06-15",
+                                              "section": 0.03},
+               ensemble={"realisations": 6, "seed": 3, "chunk": 3},
+               predictors=[{"name": "batch", "kind": "reset_batch", "spatial": 3,
+                            "temporal": 5, "train": 0.01, "reset_every": 0.01},
+                           {"name": "forgetting", "kind": "rls", "spatial": 3, "temporal": 5,
+                            "forgetting": 0.99},
+                           {"name": "ideal", "kind": "ideal", "spatial": 3, "temporal": 5}],
+               outputs={})
+    ds = assemble(cfg, _parts(cfg))
+    rng = np.random.default_rng(seed)
+    shared = 0.3 + 0.02 * rng.standard_normal((1, 6, 1))
+    own = 0.002 * rng.standard_normal((3, 6, 30))
+    level = np.array([0.40, 0.40 - forgetting_gap, 0.33])[:, None, None]
+    rr = ds["residual_rms"].copy(data=level + shared + own)
+    return summarise(ds.assign(residual_rms=rr.where(ds["residual_rms"].notnull())))
+
+
+@pytest.mark.parametrize("gap,want", [(0.03, "yes"), (0.0, "not resolved"), (-0.03, "no")])
+def test_summary_states_conclusions_with_intervals(tmp_path, gap, want):
+    import re
+
+    from mcengine.plots import write_summary
+    ds = _conclusion_ds(gap)
+    text = open(write_summary(ds, str(tmp_path / "summary.md")), encoding="utf-8").read()
+    line = next(x for x in text.splitlines() if x.startswith("2. "))
+    m = re.search(r"\*\*(yes|no|not resolved)\*\* \((?:by|difference) (-?[\d.]+) "
+                  r"\[(-?[\d.]+), (-?[\d.]+)\]\)", line)
+    assert m, line
+    assert m.group(1) == want
+    d, lo, hi = map(float, m.group(2, 3, 4))
+    assert lo <= d <= hi
+    assert d == pytest.approx(gap / 0.63, abs=0.01)      # (x_batch − x_forget) / x_ideal
+    assert text.count("synthetic") == 1                  # one note on synthetic nights
+    assert "Scale differs from the paper's" in text      # 6 x 6 grid beside Table 2
+    assert "rad² s" in text and "rad² ms" not in text    # regret: the dataset's unit
