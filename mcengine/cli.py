@@ -61,22 +61,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _one_line_warning(message, category, filename, lineno, file=None, line=None):
-    """``mcengine: warning: ...`` on stderr: no source line, no file name, no class."""
+def _one_line_warning(message, category, filename, lineno, line=None):
+    """``mcengine: warning: ...``: no source line, no file name, no class. A formatwarning
+    hook, so whoever records warnings (``warnings.catch_warnings(record=True)``) still does."""
     text = " ".join(str(message).split())
     text = text[len("mcengine: "):] if text.startswith("mcengine: ") else text
-    print(f"mcengine: warning: {text}", file=file or sys.stderr)
+    return f"mcengine: warning: {text}\n"
 
 
 @contextlib.contextmanager
 def _cli_warnings():
-    """Warnings as one line while a command runs; the previous hook is restored after."""
-    old = warnings.showwarning
-    warnings.showwarning = _one_line_warning
+    """Warnings as one line while a command runs; the previous format is restored after."""
+    old = warnings.formatwarning
+    warnings.formatwarning = _one_line_warning
     try:
         yield
     finally:
-        warnings.showwarning = old
+        warnings.formatwarning = old
 
 
 def main(argv=None) -> int:

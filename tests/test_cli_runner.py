@@ -142,3 +142,22 @@ def test_progress_bar_only_on_a_terminal(monkeypatch):
         bar.close()
         text = stream.getvalue()
         assert ("100/100" in text and "frame" in text) is shown, text
+
+
+def test_version_plain_help_and_one_line_warnings(capsys):
+    import warnings
+
+    from mcengine import __version__
+    from mcengine.cli import _cli_warnings
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert capsys.readouterr().out.strip() == f"mcengine {__version__}"
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "``" not in capsys.readouterr().out             # no raw reStructuredText
+    old = warnings.formatwarning
+    with _cli_warnings():   # what warnings prints to stderr (pytest records them instead)
+        text = warnings.formatwarning("mcengine: compiled kernel unavailable;\n  using torch",
+                                      RuntimeWarning, "x.py", 1, "source line")
+    assert text == "mcengine: warning: compiled kernel unavailable; using torch\n"
+    assert warnings.formatwarning is old

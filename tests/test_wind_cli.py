@@ -98,3 +98,12 @@ def test_simulate_then_fit_round_trip(tmp_path, capsys):
     line = next(s for s in text.splitlines() if s.strip().startswith("d ="))
     d, se = (float(v) for v in line.split("=")[1].split("±"))
     assert abs(d - 0.91) < 4 * se
+
+
+def test_fit_help_documents_formats_and_defaults(capsys):
+    with pytest.raises(SystemExit):
+        main(["wind", "fit", "--help"])
+    out = capsys.readouterr().out
+    for want in ("CSV", "netCDF", "time,speed", "default: 600", "600 s", "default: 20",
+                 "default: 10"):
+        assert want in out, want
