@@ -1,19 +1,22 @@
 """Figures and the summary table, all rebuilt from a results dataset alone.
 
-* ``rms_time.png`` — residual RMS against time with 1σ bands per predictor, above a
-  wind-speed panel (mean and 1σ band), one cell per case (the paper's Figs. 5–8);
+* ``rms_time.png`` — residual RMS against time per predictor (mean, ±1 standard deviation
+  across realisations), its ratio to the reference (zoomed) and the wind speed, one cell per
+  case (the paper's Figs. 5–8);
 * ``coefficients.png`` — coefficient maps of the newest frame's s × s taps for every
   predictor at each snapshot, averaged over realisations (Fig. 4, left);
 * ``wind_psd.png`` — the simulated wind-speed PSD beside the ARTFIMA model's PSD (Fig. 3), when
   ``outputs.wind_psd`` is set;
 * ``turbulence_<case>.png`` — simulated vs theoretical structure functions, when
   ``outputs.turbulence`` is set (``experiments/validation/turbulence.yaml``);
-* ``summary.md`` — the Table-2-style ratios to the ideal predictor, ours beside the paper's.
+* ``summary.md`` — every statistic with its 95 % interval, the Table-2-style ratios to the
+  ideal beside the paper's, and the paper's conclusions as yes / no / not resolved.
 """
 from __future__ import annotations
 
 import itertools
 import os
+import warnings
 
 import numpy as np
 import yaml
@@ -162,9 +165,13 @@ def plot_rms_time(ds, path: str) -> str:
                 .sel(predictor=others).values[..., win]
             # zoom on the best predictor (lowest time-mean ratio): its band must be visible;
             # worse ones may run off the top
-            best = int(np.nanargmin(np.nanmean(ratio.mean("realisation").sel(predictor=others)
-                                               .values[..., win], axis=-1)))
-            rtop = max(1.0 + 1.6 * (_robust_top(upper[best], margin=1.0) - 1.0), 1.05)
+            with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)   # an empty window
+                score = np.nanmean(ratio.mean("realisation").sel(predictor=others)
+                                   .values[..., win], axis=-1)
+            if np.isfinite(score).any():
+                best_top = _robust_top(upper[int(np.nanargmin(score))], margin=1.0)
+                rtop = max(1.0 + 1.6 * (best_top - 1.0), 1.05)
         for name in names:
             m = sub["rms_mean"].sel(predictor=name).values
             sd = sub["rms_std"].sel(predictor=name).values
@@ -257,8 +264,7 @@ def plot_coefficients(ds, path: str) -> str | None:
     cfg = _config(ds)
     direction = float(cfg.get("atmosphere", {}).get("wind_direction", 0.0) or 0.0)
     pitch = float(cfg.get("system", {}).get("pitch", 0.5))
-    cmap = plt.get_cmap("RdBu_r").copy()
-    cmap.set_bad("0.88")
+    cmap = plt.get_cmap("RdBu_r").with_extremes(bad="0.88")
     for i, name in enumerate(names):
         s = int(ds["spatial_order"].sel(predictor=name).values)
         kind = str(ds["predictor_kind"].sel(predictor=name).values)

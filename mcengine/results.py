@@ -8,14 +8,26 @@ Dimensions: the sweep axes (e.g. ``night``, ``L0``, in case order), ``predictor`
     frames (no prediction exists yet).
 ``wind_speed`` (sweeps…, realisation, time), m/s
 ``noise_rms`` (sweeps…), rad — the per-point measurement-noise RMS used.
-``rms_mean``, ``rms_std`` (sweeps…, predictor, time), rad
-    Mean and 1σ band (population standard deviation, ddof = 0) across realisations.
+``rms_mean``, ``rms_std``, ``rms_sem`` (sweeps…, predictor, time), rad
+    Per frame: mean across realisations, the standard deviation (ddof = 1: the spread of
+    single realisations, the figures' band) and the standard error of the mean.
 ``wind_speed_mean``, ``wind_speed_std`` (sweeps…, time), m/s
-``rms_window_mean``, ``band_window_mean`` (sweeps…, predictor), rad
-    Time means over the analysis window of ``rms_mean`` and ``rms_std``.
-``ratio_to_ideal`` (sweeps…, predictor), 1
+``rms_window_realisation`` (sweeps…, predictor, realisation), rad
+    Time mean over the analysis window, per realisation: what every interval starts from.
+``rms_window_mean`` (+ ``_sem``, ``_ci``), ``band_window_mean`` (sweeps…, predictor), rad
+    Mean over realisations of the above, with its standard error and Student-t 95 %
+    interval; the time mean of ``rms_std``.
+``ratio_to_ideal`` (+ ``_sem``, ``_ci``) (sweeps…, predictor), 1
     ``rms_window_mean`` over the reference's (``analysis.reference``, default the first
-    predictor of kind ``ideal``): the paper's Table 2. Present only with a reference.
+    predictor of kind ``ideal``): the paper's Table 2; delta-method standard error and
+    Fieller's paired interval. Present only with a reference, as are ``settling_time``
+    (+ ``_sem``, ``_ci``, bootstrap; s) and ``regret`` (per realisation) with
+    ``regret_mean`` (+ ``_sem``, ``_ci``), rad² s (:mod:`mcengine.metrics`).
+
+Every ``_ci`` variable has a last dimension ``ci_bound`` = (0.025, 0.975) and a ``method``
+attribute; :mod:`mcengine.stats` computes them. On file, strings are char arrays, integers
+int32, and ``time`` carries CF time units with a nominal reference date
+(:func:`cf_file_view`); :func:`open_dataset` gives seconds back.
 
 The analysis window is ``analysis.window`` when given; otherwise it runs from the end of the
 longest *initial* training among the batch-type predictors (``batch``, ``classical``,

@@ -61,10 +61,10 @@ def test_the_check_can_fail(checker, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment,extra", [
     ("quickstart.yaml", []),
-    # two nights (string sweep coordinate) x two outer scales, shortened: same layout as the
-    # full smoke run at a third of its cost
+    # two nights (a string sweep coordinate) at one outer scale: the layout of the full
+    # smoke run at a third of its cost
     ("paper/table2.yaml", ["--set", "wind.night=[2007-06-15, 2006-11-22]",
-                           "--set", "wind.section=0.15"]),
+                           "--set", "atmosphere.L0=24.0"]),
 ])
 def test_experiment_outputs_are_cf_clean(checker, tmp_path, umask_022, experiment, extra):
     out = tmp_path / "out"
