@@ -60,7 +60,8 @@ def psd_fit_figure(est: PSDEstimate, fit: ARTFIMA | None, path, paper: ARTFIMA |
     paper = ARTFIMA() if paper is None else paper
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     ax.loglog(est.f, est.S, color="k", lw=0.8,
-              label=f"estimate ({est.n_segments} × {est.segment:g} s segments)")
+              label=f"estimate (Lomb-Scargle, mean of {est.n_segments} × {est.segment:g} s "
+                    "segments)")
     fmax = min(est.f.max(), paper.fs / 2)
     f = np.logspace(np.log10(est.f.min()), np.log10(fmax), 400)
     if fit is not None:
@@ -69,7 +70,7 @@ def psd_fit_figure(est: PSDEstimate, fit: ARTFIMA | None, path, paper: ARTFIMA |
         se = fit.shape_log_stderr(2 * np.pi * f / fit.fs)
         if np.all(np.isfinite(se)):
             ax.fill_between(f, S * np.exp(-2 * se), S * np.exp(2 * se), color="r", alpha=0.2,
-                            lw=0, label="fit ±2σ")
+                            lw=0, label="fit ±2 standard errors of log PSD")
     band = (est.f <= fmax)
     gain = np.exp(np.mean(np.log(est.S[band]) - np.log(paper.psd(est.f[band]))))
     ax.loglog(f, gain * paper.psd(f), color="tab:blue", ls="--", lw=1.2,
@@ -109,7 +110,7 @@ def presets_figure(path, hours: float = 8.0, seed: int = 0) -> str:
         row[0].set_ylabel("speed [m/s]")
         row[0].set_title(f"{name}: {p.classification} (synthetic)", fontsize=9)
         row[1].hist(v, bins=60, orientation="horizontal", color="0.4")
-        row[1].set_xlabel("samples")
+        row[1].set_xlabel("number of samples")
     axes[-1, 0].set_xlabel("time [h]")
     fig.suptitle("Synthetic stand-ins for Table 1's nights (measured TMT data not available)",
                  fontsize=10)
