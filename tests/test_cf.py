@@ -90,3 +90,17 @@ def test_wind_simulate_output_is_cf_clean(checker, tmp_path, umask_022):
     assert main(["wind", "simulate", "--hours", "0.02", "--out", str(out)]) == 0
     assert checker(out) == []
     assert _mode(out) == umask_022
+
+
+@pytest.mark.slow
+def test_wind_fit_output_is_cf_clean(checker, tmp_path, umask_022):
+    night = tmp_path / "night.nc"
+    assert main(["wind", "simulate", "--hours", "0.2", "--out", str(night)]) == 0
+    assert main(["wind", "fit", str(night), "--out", str(tmp_path / "fit")]) == 0
+    out = tmp_path / "fit" / "night_psd_fit.nc"
+    assert checker(out) == []
+    assert _mode(out) == umask_022
+    import xarray as xr
+    with xr.open_dataset(out) as ds:
+        assert ds["psd_model"].attrs["units"] == ds["psd_estimate"].attrs["units"]
+        assert ds.attrs["fit_d_stderr"] > 0 and ds.sizes["frequency"] > 100

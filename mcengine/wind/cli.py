@@ -22,7 +22,7 @@ file formats:
 Time stamps may be irregular (10-60 Hz) but must increase strictly; no NaN, no negative
 speed. The series must span at least one --segment (600 s by default)."""
 
-__all__ = ["add_commands", "cmd_fit", "cmd_simulate", "night_dataset"]
+__all__ = ["add_commands", "cmd_fit", "cmd_simulate", "night_dataset", "fit_dataset"]
 
 
 def add_commands(subparsers) -> None:
@@ -35,11 +35,12 @@ def add_commands(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Fit the paper's ARTFIMA wind-speed model (Whittle likelihood on a\n"
                     "segment-averaged Lomb-Scargle PSD) to a measured series; print the\n"
-                    "parameters with standard errors and write <file stem>_psd_fit.png.",
+                    "parameters with standard errors and write <file stem>_psd_fit.png and\n"
+                    "<file stem>_psd_fit.nc (the PSDs and parameters, CF-1.8).",
         epilog=FIT_FORMATS)
     p.add_argument("file", help="CSV or netCDF wind file (formats below)")
     p.add_argument("--out", default=".", metavar="DIR",
-                   help="folder for the PSD figure (default: current folder)")
+                   help="folder for the PSD figure and data (default: current folder)")
     p.add_argument("--segment", type=float, default=600.0, metavar="S",
                    help="PSD segment length in s (default: 600); the file must span at "
                         "least one segment, so at least 600 s by default")
@@ -92,7 +93,63 @@ def cmd_fit(args) -> int:
     path = psd_fit_figure(est, fit, os.path.join(args.out, f"{stem}_psd_fit.png"),
                           title=f"{stem}: wind-speed PSD and ARTFIMA fit")
     print(f"figure: {path}")
+    from ..results import write_netcdf
+
+    nc = write_netcdf(fit_dataset(est, fit, args), os.path.join(args.out, f"{stem}_psd_fit.nc"))
+    print(f"data: {nc}")
     return 0
+
+
+def fit_dataset(est, fit, args):
+    """The ``wind fit`` result as a CF-labelled dataset: the segment-averaged PSD estimate and
+    the fitted model's PSD on ``frequency`` (Hz), the parameters with their standard errors as
+    attributes (``fit_<name>``, ``fit_<name>_stderr``).
+
+    Parameters
+    ----------
+    est : PSDEstimate
+    fit : ARTFIMA
+    args : argparse.Namespace
+        The command's options (file, segment, fs, filter), recorded in the attributes.
+
+    Returns
+    -------
+    xarray.Dataset
+    """
+    import xarray as xr
+
+    f = np.asarray(est.f, float)
+    attrs = {
+        "title": f"ARTFIMA fit of the wind-speed series {os.path.basename(args.file)}",
+        "Conventions": "CF-1.8",
+        "source": "mcengine wind fit",
+        "history": f"mcengine wind fit {os.path.basename(args.file)} --segment "
+                   f"{args.segment:g} --fs {args.fs:g}"
+                   + (" --no-filter" if args.no_filter else f" --cutoff {args.cutoff:g}"),
+        "method": "Whittle likelihood on the segment-averaged Lomb-Scargle PSD; standard "
+                  "errors from the inverse Hessian",
+        "n_segments": int(est.n_segments), "segment_s": float(est.segment),
+        "fs_model_hz": float(fit.fs),
+    }
+    names = ["d", "lam", *(f"phi{j + 1}" for j in range(len(fit.phi))),
+             *(f"theta{j + 1}" for j in range(len(fit.theta))), "sigma2"]
+    values = [fit.d, fit.lam, *fit.phi, *fit.theta, fit.sigma2]
+    for name, v in zip(names, values):
+        attrs[f"fit_{name}"] = float(v)
+        if fit.stderr.get(name) is not None:
+            attrs[f"fit_{name}_stderr"] = float(fit.stderr[name])
+    unit = "m2 s-2 Hz-1"
+    band = f <= fit.fs / 2
+    model = np.where(band, fit.psd(np.where(band, f, fit.fs / 4)), np.nan)
+    return xr.Dataset(
+        {"psd_estimate": ("frequency", np.asarray(est.S, float), {
+            "units": unit, "long_name": "wind-speed PSD, segment-averaged Lomb-Scargle "
+            "estimate (one-sided)"}),
+         "psd_model": ("frequency", np.asarray(model, float), {
+             "units": unit, "long_name": "wind-speed PSD of the fitted ARTFIMA model "
+             "(one-sided; NaN above fs/2)"})},
+        coords={"frequency": ("frequency", f, {"units": "Hz", "long_name": "frequency"})},
+        attrs=attrs)
 
 
 def night_dataset(night, hours: float, seed: int = 0):
