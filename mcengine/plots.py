@@ -169,8 +169,9 @@ def plot_rms_time(ds, path: str) -> str:
                 warnings.simplefilter("ignore", RuntimeWarning)   # an empty window
                 score = np.nanmean(ratio.mean("realisation").sel(predictor=others)
                                    .values[..., win], axis=-1)
-            if np.isfinite(score).any():
-                best_top = _robust_top(upper[int(np.nanargmin(score))], margin=1.0)
+            best_top = _robust_top(upper[int(np.nanargmin(score))], margin=1.0) \
+                if np.isfinite(score).any() else None
+            if best_top is not None:
                 rtop = max(1.0 + 1.6 * (best_top - 1.0), 1.05)
         for name in names:
             m = sub["rms_mean"].sel(predictor=name).values
@@ -609,7 +610,8 @@ def _conclusions(ds, preds, sels):
         ir = names.index(ref)
 
         def margin(x):  # x (B, predictor, realisation, time) -> (B,) smallest excess
-            with np.errstate(invalid="ignore"):
+            with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)   # one realisation: NaN
                 band = np.nanmean(np.nanstd(x[..., win], axis=-2, ddof=1), axis=-1)
             return (band[..., io] - band[..., ir:ir + 1]).min(axis=-1)
         v4, t4 = [], []
@@ -630,19 +632,24 @@ def _conclusions(ds, preds, sels):
 
 def make_report(ds, folder: str) -> list:
     """Write every figure that applies and ``summary.md`` into ``folder``; return the paths."""
-    os.makedirs(folder, exist_ok=True)
-    cfg = _config(ds)
-    outs = cfg.get("outputs", {})
-    paths = [write_summary(ds, os.path.join(folder, "summary.md"))]
-    if outs.get("figures", True):
-        paths.append(plot_rms_time(ds, os.path.join(folder, "rms_time.png")))
-        c = plot_coefficients(ds, os.path.join(folder, "coefficients.png"))
-        if c:
-            paths.append(c)
-        if outs.get("wind_psd"):
-            paths.append(plot_wind_psd(ds, os.path.join(folder, "wind_psd.png")))
-        if outs.get("turbulence"):
-            paths += plot_turbulence(ds, folder)
+    # One realisation (or an empty window) gives NaN spreads and intervals, which the
+    # figures and the summary show as missing: numpy's warnings about it say nothing more.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Degrees of freedom|Mean of empty slice|All-NaN",
+                                RuntimeWarning)
+        os.makedirs(folder, exist_ok=True)
+        cfg = _config(ds)
+        outs = cfg.get("outputs", {})
+        paths = [write_summary(ds, os.path.join(folder, "summary.md"))]
+        if outs.get("figures", True):
+            paths.append(plot_rms_time(ds, os.path.join(folder, "rms_time.png")))
+            c = plot_coefficients(ds, os.path.join(folder, "coefficients.png"))
+            if c:
+                paths.append(c)
+            if outs.get("wind_psd"):
+                paths.append(plot_wind_psd(ds, os.path.join(folder, "wind_psd.png")))
+            if outs.get("turbulence"):
+                paths += plot_turbulence(ds, folder)
     return paths
 
 
