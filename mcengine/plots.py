@@ -578,7 +578,7 @@ def _conclusions(ds, preds, sels):
         r = sub["ratio_to_ideal"].sel(predictor=worst)
         ci = sub["ratio_to_ideal_ci"].sel(predictor=worst).values
         v1.append(verdict(ci[0] - 1, ci[1] - 1))
-        t1.append(f"lowest `{worst}` {_ci(r, ci, 4)}")
+        t1.append(f"weakest `{worst}` {_ci(r, ci, 4)}")
     head, rows, tail = _per_case(sels, v1, t1)
     out += [f"1. All LMMSE ratios above 1: **{head}** ({tail}).", *rows]
 
