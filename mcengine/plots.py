@@ -136,7 +136,8 @@ def plot_rms_time(ds, path: str) -> str:
     else:
         ncol = min(len(sels), 3)
         nrow = int(np.ceil(len(sels) / ncol))
-    fig = plt.figure(figsize=(max(5.6 * ncol, 9.0), 6.0 * nrow + 1.0), constrained_layout=True)
+    tall = 6.0 if (ds.attrs.get("reference_predictor") or "") in ds["predictor"].values else 4.4
+    fig = plt.figure(figsize=(max(5.6 * ncol, 9.0), tall * nrow + 1.0), constrained_layout=True)
     outer = fig.add_gridspec(nrow, ncol)
     colours = _colours(ds)
     styles = _styles(ds)
@@ -149,11 +150,14 @@ def plot_rms_time(ds, path: str) -> str:
     any_off = False
     handles = []
     for i, sel in enumerate(sels):
-        cell = outer[i // ncol, i % ncol].subgridspec(3, 1, height_ratios=(3, 2, 1),
-                                                      hspace=0.05)
+        # without a reference there is no ratio panel
+        has_ref = ref in names
+        cell = outer[i // ncol, i % ncol].subgridspec(
+            3 if has_ref else 2, 1, height_ratios=(3, 2, 1) if has_ref else (3, 1),
+            hspace=0.05)
         ax = fig.add_subplot(cell[0])
-        axr = fig.add_subplot(cell[1], sharex=ax)
-        axw = fig.add_subplot(cell[2], sharex=ax)
+        axr = fig.add_subplot(cell[1], sharex=ax) if has_ref else None
+        axw = fig.add_subplot(cell[-1], sharex=ax)
         sub = ds.sel(sel) if sel else ds
         top = _robust_top((sub["rms_mean"] + sub["rms_std"]).values[..., win])
         rr = sub["residual_rms"]
@@ -193,7 +197,7 @@ def plot_rms_time(ds, path: str) -> str:
                 axr.fill_between(t, rm - rs, rm + rs, color=c, alpha=0.25, lw=0)
                 if rtop is not None:
                     any_off |= _mark_off_scale(axr, t, rm, rtop, c)
-        for axis in (ax, axr, axw):
+        for axis in (x for x in (ax, axr, axw) if x is not None):
             if a is not None and a > t[0]:
                 axis.axvspan(t[0], a, color="#efe9d6", lw=0, zorder=0)
             if b is not None and b < t[-1]:
@@ -210,9 +214,7 @@ def plot_rms_time(ds, path: str) -> str:
             if rtop is not None and np.isfinite(lo):
                 axr.set_ylim(max(0.0, min(lo, 1.0) - 0.02 * (rtop - 1.0)), rtop)
             axr.set_ylabel(f"RMS / RMS of {ref}", fontsize=9)
-        else:
-            axr.set_visible(False)
-        axr.tick_params(labelbottom=False)
+            axr.tick_params(labelbottom=False)
         wm, ws = sub["wind_speed_mean"].values, sub["wind_speed_std"].values
         axw.plot(t, wm, color="k", lw=0.8)
         axw.fill_between(t, wm - ws, wm + ws, color="0.5", alpha=0.3, lw=0)
