@@ -10,6 +10,7 @@ are kept. Warnings print as one line each, ``mcengine: warning: ...``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import signal
 import sys
@@ -32,13 +33,27 @@ def _cmd_validate(args):
     return 0
 
 
+DESCRIPTION = ("Monte-Carlo engine for adaptive-optics wavefront prediction under time-variant "
+               "turbulence: run experiment YAML files into labelled netCDF datasets, figures "
+               "and a summary; fit and simulate wind-speed series.")
+EPILOG = ("Bad input prints one line 'mcengine: error: ...' and exits with status 2. "
+          "Start with: mcengine run experiments/quickstart.yaml")
+
+
+def _version() -> str:
+    from . import __version__
+    return f"mcengine {__version__}"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mcengine", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="mcengine", description=DESCRIPTION, epilog=EPILOG)
+    parser.add_argument("--version", action="version", version=_version())
     parser.add_argument("--debug", action="store_true",
                         help="show the traceback behind an error")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("validate", help="check an experiment YAML file")
+    p = sub.add_parser("validate", help="check an experiment YAML file",
+                       description="Check an experiment YAML file without running it.")
     p.add_argument("file")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key")
     p.set_defaults(func=_cmd_validate)
@@ -59,9 +74,23 @@ def build_parser() -> argparse.ArgumentParser:
 _DISK = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS, errno.EIO)
 
 
-def _one_line_warning(message, category, filename, lineno, file=None, line=None):
-    text = str(message).strip().removeprefix("mcengine: ")
-    print(f"mcengine: warning: {text}", file=sys.stderr)
+def _one_line_warning(message, category, filename, lineno, line=None):
+    """``mcengine: warning: ...``: no source line, no file name, no class. A formatwarning
+    hook, so whoever records warnings (``warnings.catch_warnings(record=True)``) still does."""
+    text = " ".join(str(message).split())
+    text = text[len("mcengine: "):] if text.startswith("mcengine: ") else text
+    return f"mcengine: warning: {text}\n"
+
+
+@contextlib.contextmanager
+def _cli_warnings():
+    """Warnings as one line while a command runs; the previous format is restored after."""
+    old = warnings.formatwarning
+    warnings.formatwarning = _one_line_warning
+    try:
+        yield
+    finally:
+        warnings.formatwarning = old
 
 
 def _terminate(signum, frame):
@@ -78,8 +107,7 @@ def main(argv=None) -> int:
     except ValueError:               # not the main thread: leave signals alone
         pass
     try:
-        with warnings.catch_warnings():
-            warnings.showwarning = _one_line_warning
+        with _cli_warnings():
             return int(args.func(args) or 0)
     except InputError as exc:
         _report(exc, debug)

@@ -1,19 +1,22 @@
 """Figures and the summary table, all rebuilt from a results dataset alone.
 
-* ``rms_time.png`` — residual RMS against time with 1σ bands per predictor, above a
-  wind-speed panel (mean and 1σ band), one cell per case (the paper's Figs. 5–8);
+* ``rms_time.png`` — residual RMS against time per predictor (mean, ±1 standard deviation
+  across realisations), its ratio to the reference (zoomed) and the wind speed, one cell per
+  case (the paper's Figs. 5–8);
 * ``coefficients.png`` — coefficient maps of the newest frame's s × s taps for every
   predictor at each snapshot, averaged over realisations (Fig. 4, left);
 * ``wind_psd.png`` — the simulated wind-speed PSD beside the ARTFIMA model's PSD (Fig. 3), when
   ``outputs.wind_psd`` is set;
 * ``turbulence_<case>.png`` — simulated vs theoretical structure functions, when
   ``outputs.turbulence`` is set (``experiments/validation/turbulence.yaml``);
-* ``summary.md`` — the Table-2-style ratios to the ideal predictor, ours beside the paper's.
+* ``summary.md`` — every statistic with its 95 % interval, the Table-2-style ratios to the
+  ideal beside the paper's, and the paper's conclusions as yes / no / not resolved.
 """
 from __future__ import annotations
 
 import itertools
 import os
+import warnings
 
 import numpy as np
 import yaml
@@ -69,20 +72,62 @@ def _colours(ds) -> dict:
     return out
 
 
+def _styles(ds) -> dict:
+    """Line style per predictor: the 2nd, 3rd, … predictor of a kind (a forgetting sweep)
+    dashed, dotted, dash-dotted, so near-identical curves stay distinguishable."""
+    seen, out = {}, {}
+    for name, kind in zip(ds["predictor"].values.tolist(),
+                          ds["predictor_kind"].values.tolist()):
+        k = seen.get(kind, 0)
+        seen[kind] = k + 1
+        out[name] = ("-", "--", ":", "-.")[k % 4]
+    return out
+
+
 def _config(ds) -> dict:
     return yaml.safe_load(ds.attrs.get("config", "")) or {}
 
 
+def _robust_top(vals, margin=1.15):
+    """Upper y limit from the 98th percentile: a few start-up spikes must not flatten the rest
+    of the curves (they are marked as off scale instead)."""
+    vals = np.asarray(vals, float)
+    vals = vals[np.isfinite(vals)]
+    return margin * float(np.percentile(vals, 98)) if vals.size else None
+
+
+def _mark_off_scale(ax, t, y, top, colour):
+    """Small triangles on the top edge where ``y`` runs above ``top``; returns whether any."""
+    off = np.isfinite(y) & (y > top)
+    if off.any():
+        idx = np.flatnonzero(off)
+        idx = idx[:: max(1, idx.size // 40)]       # a row of triangles, not a solid bar
+        ax.plot(t[idx], np.full(idx.size, top), ls="none", marker=6, ms=4, color=colour,
+                clip_on=False)
+    return bool(off.any())
+
+
 def plot_rms_time(ds, path: str) -> str:
-    """RMS vs time with 1σ bands per predictor above a wind-speed panel, one cell per case.
+    """Residual RMS against time per predictor, its ratio to the reference, and the wind.
+
+    One cell per case, three panels each: (top) the mean residual RMS over realisations with
+    a band of ±1 standard deviation across realisations (``rms_std``, the spread of single
+    realisations); (middle) the per-realisation ratio to the reference predictor, mean ± 1
+    standard deviation, zoomed so the best predictors' bands are visible; (bottom) the wind
+    speed, mean and ±1 standard deviation across realisations. The y ranges are robust (98th
+    percentile); values above are marked with triangles on the top edge. The grey span is
+    the part of the run outside the analysis window that every time mean uses.
 
     Parameters
     ----------
     ds : xarray.Dataset
-        A results dataset (``rms_mean``, ``rms_std``, ``wind_speed_mean``, …).
+        A results dataset (``residual_rms``, ``rms_mean``, ``rms_std``, ``wind_speed_mean``…).
     path : str
         PNG file to write.
     """
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
     plt = _mpl()
     sels = case_selections(ds, night_first=True)   # nights down, L0 across, as Fig. 7
     dims = list(sels[0]) if sels and sels[0] else []
@@ -91,46 +136,105 @@ def plot_rms_time(ds, path: str) -> str:
     else:
         ncol = min(len(sels), 3)
         nrow = int(np.ceil(len(sels) / ncol))
-    fig = plt.figure(figsize=(5.2 * ncol, 4.2 * nrow), constrained_layout=True)
+    tall = 6.0 if (ds.attrs.get("reference_predictor") or "") in ds["predictor"].values else 4.4
+    fig = plt.figure(figsize=(max(5.6 * ncol, 9.0), tall * nrow + 1.0), constrained_layout=True)
     outer = fig.add_gridspec(nrow, ncol)
     colours = _colours(ds)
+    styles = _styles(ds)
     t = ds["time"].values
+    names = ds["predictor"].values.tolist()
+    ref = ds.attrs.get("reference_predictor") or ""
+    a = ds.attrs.get("analysis_window_start_s")
+    b = ds.attrs.get("analysis_window_end_s")
+    win = np.ones(t.size, bool) if a is None else (t >= a - 1e-12) & (t <= b + 1e-12)
+    any_off = False
+    handles = []
     for i, sel in enumerate(sels):
-        cell = outer[i // ncol, i % ncol].subgridspec(2, 1, height_ratios=(3, 1), hspace=0.05)
+        # without a reference there is no ratio panel
+        has_ref = ref in names
+        cell = outer[i // ncol, i % ncol].subgridspec(
+            3 if has_ref else 2, 1, height_ratios=(3, 2, 1) if has_ref else (3, 1),
+            hspace=0.05)
         ax = fig.add_subplot(cell[0])
-        axw = fig.add_subplot(cell[1], sharex=ax)
+        axr = fig.add_subplot(cell[1], sharex=ax) if has_ref else None
+        axw = fig.add_subplot(cell[-1], sharex=ax)
         sub = ds.sel(sel) if sel else ds
-        for name in ds["predictor"].values.tolist():
+        top = _robust_top((sub["rms_mean"] + sub["rms_std"]).values[..., win])
+        rr = sub["residual_rms"]
+        ratio = rr / rr.sel(predictor=ref) if ref in names else None
+        rtop = None
+        if ratio is not None:
+            others = [n for n in names if n != ref]
+            upper = (ratio.mean("realisation") + ratio.std("realisation", ddof=1)) \
+                .sel(predictor=others).values[..., win]
+            # zoom on the best predictor (lowest time-mean ratio): its band must be visible;
+            # worse ones may run off the top
+            with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)   # an empty window
+                score = np.nanmean(ratio.mean("realisation").sel(predictor=others)
+                                   .values[..., win], axis=-1)
+            best_top = _robust_top(upper[int(np.nanargmin(score))], margin=1.0) \
+                if np.isfinite(score).any() else None
+            if best_top is not None:
+                rtop = max(1.0 + 1.6 * (best_top - 1.0), 1.05)
+        for name in names:
             m = sub["rms_mean"].sel(predictor=name).values
-            s = sub["rms_std"].sel(predictor=name).values
+            sd = sub["rms_std"].sel(predictor=name).values
             kind = str(sub["predictor_kind"].sel(predictor=name).values)
             so = int(sub["spatial_order"].sel(predictor=name).values)
             to = int(sub["temporal_order"].sel(predictor=name).values)
-            ax.plot(t, m, color=colours[name], lw=1.0, label=f"{name} ({kind} s{so}t{to})")
-            ax.fill_between(t, m - s, m + s, color=colours[name], alpha=0.2, lw=0)
-        a = ds.attrs.get("analysis_window_start_s")
-        if a is not None:
-            ax.axvline(a, color="0.6", lw=0.6, ls=":")
-        # A few frames of RLS start-up transient must not flatten the rest of the curves.
-        vals = (sub["rms_mean"] + sub["rms_std"]).values
-        vals = vals[np.isfinite(vals)]
-        if vals.size:
-            ax.set_ylim(0.0, 1.15 * float(np.percentile(vals, 98)))
+            c = colours[name]
+            line, = ax.plot(t, m, color=c, lw=1.0, ls=styles[name], label=f"{name} ({kind} s{so}t{to})")
+            ax.fill_between(t, m - sd, m + sd, color=c, alpha=0.2, lw=0)
+            if top is not None:
+                any_off |= _mark_off_scale(ax, t, m, top, c)
+            if i == 0:
+                handles.append(line)
+            if ratio is not None and name != ref:
+                rm = ratio.sel(predictor=name).mean("realisation").values
+                rs = ratio.sel(predictor=name).std("realisation", ddof=1).values
+                axr.plot(t, rm, color=c, lw=1.0, ls=styles[name])
+                axr.fill_between(t, rm - rs, rm + rs, color=c, alpha=0.25, lw=0)
+                if rtop is not None:
+                    any_off |= _mark_off_scale(axr, t, rm, rtop, c)
+        for axis in (x for x in (ax, axr, axw) if x is not None):
+            if a is not None and a > t[0]:
+                axis.axvspan(t[0], a, color="#efe9d6", lw=0, zorder=0)
+            if b is not None and b < t[-1]:
+                axis.axvspan(b, t[-1], color="#efe9d6", lw=0, zorder=0)
+        if top is not None:
+            ax.set_ylim(0.0, top)
         ax.set_ylabel("residual RMS [rad]")
         ax.set_title(_label(sel), fontsize=10)
         ax.tick_params(labelbottom=False)
-        if i == 0:
-            ax.legend(fontsize=7, loc="upper right")
+        if ratio is not None:
+            axr.axhline(1.0, color=colours.get(ref, "k"), lw=0.8, ls="--")
+            lo = np.nanmin((ratio.mean("realisation") - ratio.std("realisation", ddof=1))
+                           .values[..., win])
+            if rtop is not None and np.isfinite(lo):
+                axr.set_ylim(max(0.0, min(lo, 1.0) - 0.02 * (rtop - 1.0)), rtop)
+            axr.set_ylabel(f"RMS / RMS of {ref}", fontsize=9)
+            axr.tick_params(labelbottom=False)
         wm, ws = sub["wind_speed_mean"].values, sub["wind_speed_std"].values
         axw.plot(t, wm, color="k", lw=0.8)
         axw.fill_between(t, wm - ws, wm + ws, color="0.5", alpha=0.3, lw=0)
         axw.set_ylabel("wind [m/s]")
         axw.set_xlabel("time [s]")
-    note = ds.attrs.get("wind_note", "")
-    fig.suptitle(f"{ds.attrs.get('experiment', '')}: mean over {ds.sizes['realisation']} "
-                 f"realisations, 1σ bands; noise {ds.attrs.get('noise_reference_kind', '?')} "
-                 f"reference" + ("\nnights: synthetic ARTFIMA stand-ins" if "synthetic" in note
-                                 else ""), fontsize=9)
+    R = ds.sizes["realisation"]
+    handles += [Patch(color="0.6", alpha=0.35, label="±1 std. dev. across realisations "
+                      "(spread of single runs)"),
+                Patch(color="#efe9d6", label="outside the analysis window (not in the time means)")]
+    if ref in names:
+        handles.append(Line2D([], [], color=colours.get(ref, "k"), ls="--",
+                              label=f"middle panels: ratio 1 = as good as {ref}"))
+    if any_off:
+        handles.append(Line2D([], [], ls="none", marker=6, color="0.3",
+                              label="off scale (runs above the axis)"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=2 if ncol == 1 else 4,
+               fontsize=8, frameon=False)
+    fig.suptitle(f"{ds.attrs.get('experiment', '')}: how well each predictor follows the "
+                 f"turbulence — residual wavefront error (lower is better), mean of {R} "
+                 "realisations", fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -140,46 +244,78 @@ def plot_coefficients(ds, path: str) -> str | None:
     """Coefficient maps (newest frame, s × s taps) per predictor and snapshot (Fig. 4, left).
 
     Regressors are ordered ``q · s² + a · s + b`` (lag-major, then row-major), so the newest
-    frame's taps are the first s². Averaged over realisations, first case, first point.
-    Returns None when the dataset holds no coefficients.
+    frame's taps are the first s². Averaged over realisations, first case, first kept point.
+    Every predictor is drawn on the largest s × s neighbourhood, taps it does not use in
+    grey, so an s1t1 predictor is one coloured centre cell; one symmetric colour scale per
+    predictor (its colourbar). Returns None when the dataset holds no coefficients.
     """
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
     names = [v[len("coefficients_"):] for v in ds.data_vars if v.startswith("coefficients_")]
     if not names:
         return None
     plt = _mpl()
     sel0 = case_selections(ds)[0]
     snaps = ds["snapshot"].values
+    smax = max(int(ds["spatial_order"].sel(predictor=n).values) for n in names)
+    h = smax // 2
     rows, cols = len(names), len(snaps)
-    if cols == 1:  # one snapshot: predictors side by side, like the paper's Fig. 4
-        rows, cols = 1, len(names)
-    fig, grid = plt.subplots(rows, cols, squeeze=False, figsize=(2.8 * cols + 0.8, 2.6 * rows),
+    fig, grid = plt.subplots(rows, cols, squeeze=False,
+                             figsize=(max(2.9 * cols + 1.2, 7.0), 2.7 * rows + 1.5),
                              constrained_layout=True)
-    axes = grid if len(snaps) > 1 else grid.T
     cfg = _config(ds)
-    direction = float(cfg.get("atmosphere", {}).get("wind_direction", 0.0))
+    direction = float(cfg.get("atmosphere", {}).get("wind_direction", 0.0) or 0.0)
+    pitch = float(cfg.get("system", {}).get("pitch", 0.5))
+    cmap = plt.get_cmap("RdBu_r").with_extremes(bad="0.88")
     for i, name in enumerate(names):
         s = int(ds["spatial_order"].sel(predictor=name).values)
+        kind = str(ds["predictor_kind"].sel(predictor=name).values)
+        to = int(ds["temporal_order"].sel(predictor=name).values)
         coef = ds[f"coefficients_{name}"]
         coef = coef.sel(sel0) if sel0 else coef
+        imgs = []
         for j in range(len(snaps)):
-            ax = axes[i, j]
             c = coef.isel(snapshot=j, point=0).mean("realisation").values[: s * s]
-            img = c.reshape(s, s)
-            lim = max(float(np.nanmax(np.abs(img))), 1e-12)
-            im = ax.imshow(img, cmap="RdBu_r", vmin=-lim, vmax=lim, origin="lower")
-            ax.add_patch(plt.Rectangle((s // 2 - 0.5, s // 2 - 0.5), 1, 1, fill=False,
-                                       ec="red", lw=1.5))
-            for (a, b), val in np.ndenumerate(img):
-                ax.text(b, a, f"{val:.2f}", ha="center", va="center", fontsize=6,
-                        color="white" if abs(val) > 0.6 * lim else "black")
-            ang = np.deg2rad(direction)
-            ax.annotate("", xy=(s - 0.7, -0.2 + 0.3 * np.sin(ang)),
-                        xytext=(s - 0.7 - 0.6 * np.cos(ang), -0.2), annotation_clip=False,
-                        arrowprops=dict(arrowstyle="->", color="k"))
-            ax.set_title(f"{name}, newest frame, t = {snaps[j]:g} s", fontsize=8)
-            ax.set_xticks([])
-            ax.set_yticks([])
-            fig.colorbar(im, ax=ax, shrink=0.7)
+            img = np.full((smax, smax), np.nan)
+            o = (smax - s) // 2
+            img[o:o + s, o:o + s] = c.reshape(s, s)
+            imgs.append(img)
+        lim = max(max(float(np.nanmax(np.abs(im))) for im in imgs), 1e-12)
+        for j, img in enumerate(imgs):
+            ax = grid[i, j]
+            im = ax.imshow(np.ma.masked_invalid(img), cmap=cmap, vmin=-lim, vmax=lim,
+                           origin="lower", extent=(-h - 0.5, h + 0.5, -h - 0.5, h + 0.5))
+            ax.add_patch(plt.Rectangle((-0.5, -0.5), 1, 1, fill=False, ec="red", lw=1.5))
+            for (ra, cb), val in np.ndenumerate(img):
+                if np.isfinite(val):
+                    ax.text(cb - h, ra - h, f"{val:.2f}", ha="center", va="center",
+                            fontsize=7, color="white" if abs(val) > 0.6 * lim else "black")
+            ax.set_title(f"{name} ({kind} s{s}t{to}), t = {snaps[j]:g} s", fontsize=8)
+            ax.set_xticks(range(-h, h + 1))
+            ax.set_yticks(range(-h, h + 1))
+            ax.set_xlabel(f"column offset [× {pitch:g} m]", fontsize=8)
+            if j == 0:
+                ax.set_ylabel(f"row offset [× {pitch:g} m]", fontsize=8)
+        cb = fig.colorbar(im, ax=list(grid[i]), shrink=0.8)
+        cb.set_label("coefficient [1]", fontsize=8)
+    n = cfg.get("system", {}).get("n", "?")
+    pr, pc = (int(ds["point_row"].values[0]), int(ds["point_column"].values[0])) \
+        if "point_row" in ds else ("?", "?")
+    ang = np.deg2rad(direction)
+    handles = [Patch(fc="none", ec="red", lw=1.5, label="the predicted point itself"),
+               Patch(color="0.88", label="tap not used by this predictor"),
+               Line2D([], [], color="k", marker=r"$\rightarrow$" if abs(np.cos(ang)) > 0.5
+                      else r"$\uparrow$", ls="none", ms=12,
+                      label=f"wind direction {direction:g}° (towards +column at 0°)")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=8,
+               frameon=False)
+    fig.suptitle(
+        "Prediction coefficients on the newest available measurement\n(made "
+        f"{ds.attrs.get('delay_frames', 2)} frames before the predicted frame) for the point "
+        f"at row {pr}, column {pc}\nof the {n} × {n} grid (pitch {pitch:g} m); mean over "
+        f"{ds.sizes['realisation']} realisations" + (f"; {_label(sel0)}" if sel0 else ""),
+        fontsize=9)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -242,20 +378,62 @@ def paper_value(name, kind, spatial, temporal, forgetting, sel):
     return PAPER_TABLE2[key].get((str(sel["night"]), float(sel["L0"])))
 
 
+def _fmt(v, digits=3):
+    """A number for the summary: ∞ for inf, significant digits otherwise."""
+    v = float(v)
+    if np.isnan(v):
+        return "n/a"
+    if np.isinf(v):
+        return "∞" if v > 0 else "−∞"
+    return f"{v:.{digits}g}" if abs(v) >= 1e-3 or v == 0 else f"{v:.2e}"
+
+
+def _ci(est, ci, digits=3, scale=1.0, decimals=None):
+    """'est [lo, hi]' from an estimate and its 2-element interval, all with the same
+    decimals: enough for two significant digits of the interval's half-width and of the
+    estimate (at most ``digits + 1``), or ``decimals`` when given (tables)."""
+    est = float(est) * scale
+    lo, hi = (float(v) * scale for v in np.asarray(ci, float).ravel())
+    if not all(np.isfinite([est, lo, hi])):
+        return f"{_fmt(est, digits)} [{_fmt(lo, digits)}, {_fmt(hi, digits)}]"
+    want = [abs(x) for x in ((hi - lo) / 2, est) if x > 0]
+    dec = max([1 - int(np.floor(np.log10(x))) for x in want] or [digits])
+    dec = int(np.clip(dec, 0, digits + 1)) if decimals is None else decimals
+    return f"{est:.{dec}f} [{lo:.{dec}f}, {hi:.{dec}f}]"
+
+
+def _scale_note(ds, cfg) -> str | None:
+    """Why the paper's numbers are not directly comparable, or None at the paper's scale."""
+    sysd = cfg.get("system", {})
+    diffs = []
+    if int(sysd.get("n", 74)) != 74:
+        diffs.append(f"a {sysd.get('n')} × {sysd.get('n')} grid instead of 74 × 74")
+    if bool(ds.attrs.get("smoke", 0)):
+        diffs.append("a smoke run (shortened)")
+    if not diffs:
+        return None
+    return ("**Scale differs from the paper's**: this run uses " + " and ".join(diffs)
+            + ", so its ratios are not expected to match the paper's values in brackets.")
+
+
 def write_summary(ds, path: str) -> str:
-    """``summary.md``: ratios to the ideal beside the paper's Table 2, RMS levels and bands."""
+    """``summary.md``: ratios to the ideal with 95 % intervals beside the paper's Table 2,
+    RMS levels, tracking metrics and the paper's conclusions as yes / no / not resolved."""
+    from .stats import LEVEL
+
     cfg = _config(ds)
     preds = {p["name"]: p for p in cfg.get("predictors", [])}
     sels = case_selections(ds, night_first=True)
     names = ds["predictor"].values.tolist()
     smoke = bool(ds.attrs.get("smoke", 0))
+    n_real = ds.sizes["realisation"]
     lines = [f"# {ds.attrs.get('experiment', '')} — summary", ""]
     if ds.attrs.get("description"):
         lines += [ds.attrs["description"], ""]
     if smoke:
         lines += ["**Smoke run** (shrunk grid, frames and realisations): numbers are not "
                   "meaningful, only the pipeline is exercised.", ""]
-    lines += [f"- Realisations per case: {ds.sizes['realisation']}; run length "
+    lines += [f"- Realisations per case: {n_real}; run length "
               f"{ds.sizes['time'] / float(ds.attrs.get('loop_rate_hz', 1)):g} s; delay "
               f"{ds.attrs.get('delay_frames')} frame(s).",
               f"- Noise reference: {ds.attrs.get('noise_reference', '?')}; per-point noise RMS "
@@ -263,11 +441,13 @@ def write_summary(ds, path: str) -> str:
               f"- Analysis window: {ds.attrs.get('analysis_window_start_s', 0):g} – "
               f"{ds.attrs.get('analysis_window_end_s', 0):g} s "
               f"({ds.attrs.get('analysis_window_rule', '')}).",
-              f"- Wind: {ds.attrs.get('wind_note', '')}."]
-    if "synthetic" in ds.attrs.get("wind_note", ""):
-        lines.append("- The nights below are **synthetic** stand-ins labelled by the paper's "
-                     "dates; the paper used the measured TMT series.")
-    lines.append("")
+              f"- Wind: {ds.attrs.get('wind_note', '')}.",
+              f"- Uncertainty: every `value [a, b]` is the mean over the {n_real} realisations "
+              f"with its {LEVEL:.0%} confidence interval (Student t for means, Fieller's "
+              "paired interval for ratios and differences, since all predictors see the same "
+              "realisations; settling times and spreads by a paired bootstrap). It is the "
+              "uncertainty of the ensemble mean, not the spread of single realisations.",
+              ""]
     header = "| predictor | " + " | ".join(_label(s) for s in sels) + " |"
     rule = "|---|" + "---|" * len(sels)
 
@@ -285,40 +465,54 @@ def write_summary(ds, path: str) -> str:
         p = preds.get(name, {})
         return (p.get("kind"), p.get("spatial"), p.get("temporal"), p.get("forgetting"))
 
+    def cell(var, sel, name, decimals=3, scale=1.0):
+        sub = (ds.sel(sel) if sel else ds)
+        return _ci(sub[var].sel(predictor=name), sub[f"{var}_ci"].sel(predictor=name),
+                   scale=scale, decimals=decimals)
+
     if "ratio_to_ideal" in ds:
         ref = ds.attrs.get("reference_predictor", "")
-        lines += [f"## Time-mean RMS over that of `{ref}` (paper Table 2)", "",
-                  "Ours (paper's value in brackets where the paper has one).", "",
-                  header, rule]
+        has_paper = any(paper_value(n, *info(n), {**fixed, **sel}) is not None
+                        for n in names for sel in sels)
+        lines += [f"## Time-mean RMS over that of `{ref}` (paper Table 2)", ""]
+        if has_paper:
+            lines += ["Ours with its 95 % interval; the paper's value in brackets."]
+            note = _scale_note(ds, cfg)
+            if note:
+                lines += ["", note]
+            lines.append("")
+        lines += [header, rule]
         for name in names:
             if name == ref:
                 continue
             cells = []
             for sel in sels:
-                r = float(ds["ratio_to_ideal"].sel(sel).sel(predictor=name)) if sel else \
-                    float(ds["ratio_to_ideal"].sel(predictor=name))
                 pv = paper_value(name, *info(name), {**fixed, **sel})
-                cells.append(f"{r:.2f}" + (f" ({pv:.2f})" if pv is not None else ""))
+                cells.append(cell("ratio_to_ideal", sel, name, 2) +
+                             (f" ({pv:.2f})" if pv is not None else ""))
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
-    lines += ["## Time-mean RMS ± mean 1σ band over the window [rad]", "", header, rule]
+    lines += ["## Time-mean residual RMS over the window [rad], with its 95 % interval", "",
+              header, rule]
     for name in names:
-        cells = []
-        for sel in sels:
-            sub = ds.sel(sel) if sel else ds
-            m = float(sub["rms_window_mean"].sel(predictor=name))
-            b = float(sub["band_window_mean"].sel(predictor=name))
-            cells.append(f"{m:.3f} ± {b:.3f}")
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append(f"| {name} | " + " | ".join(cell("rms_window_mean", sel, name)
+                                                  for sel in sels) + " |")
     lines.append("")
-    lines += _tracking(ds, names, sels, header, rule)
+    lines += ["## Spread of single realisations: time mean of the per-frame standard "
+              "deviation (ddof = 1) [rad]", "", header, rule]
+    for name in names:
+        lines.append(f"| {name} | " + " | ".join(
+            f"{float((ds.sel(sel) if sel else ds)['band_window_mean'].sel(predictor=name)):.3f}"
+            for sel in sels) + " |")
+    lines.append("")
+    lines += _tracking(ds, names, sels, header, rule, cell)
     lines += _conclusions(ds, preds, sels)
     with open(path, "w", encoding="utf-8") as fh:
         fh.write("\n".join(lines) + "\n")
     return path
 
 
-def _tracking(ds, names, sels, header, rule):
+def _tracking(ds, names, sels, header, rule, cell):
     """Settling time after a jump and regret, per predictor and case (mcengine.metrics)."""
     if "regret" not in ds:
         return []
@@ -327,28 +521,42 @@ def _tracking(ds, names, sels, header, rule):
     settle = ds["settling_time"].values if "settling_time" in ds else np.array([np.nan])
     if not np.isnan(settle).all():
         out += [f"## Settling time after the wind jump [ms] (50 ms-smoothed mean RMS within "
-                f"5 % of `{ref}` for good; ∞: not within the run)", "", header, rule]
+                f"5 % of `{ref}` for good; ∞: not within the run), with its 95 % interval "
+                "(paired bootstrap)", "", header, rule]
         for name in names:
-            cells = []
-            for sel in sels:
-                v = float((ds.sel(sel) if sel else ds)["settling_time"].sel(predictor=name))
-                cells.append("∞" if np.isinf(v) else f"{v * 1e3:.0f}")
-            out.append(f"| {name} | " + " | ".join(cells) + " |")
+            out.append(f"| {name} | " + " | ".join(cell("settling_time", sel, name, 0, 1e3)
+                                                    for sel in sels) + " |")
         out.append("")
-    out += [f"## Regret over the window: ∫ (rms² − rms_{ref}²) dt [rad² ms], mean ± 1σ over "
-            "realisations", "", header, rule]
+    units = ds["regret"].attrs.get("units", "rad2 s").replace("rad2", "rad²")
+    out += [f"## Regret over the window: ∫ (rms² − rms_{ref}²) dt [{units}], mean over "
+            "realisations with its 95 % interval", "", header, rule]
     for name in names:
-        cells = []
-        for sel in sels:
-            r = (ds.sel(sel) if sel else ds)["regret"].sel(predictor=name) * 1e3
-            cells.append(f"{float(r.mean()):.1f} ± {float(r.std(ddof=0)):.1f}")
-        out.append(f"| {name} | " + " | ".join(cells) + " |")
+        out.append(f"| {name} | " + " | ".join(cell("regret_mean", sel, name)
+                                                for sel in sels) + " |")
     out.append("")
     return out
 
 
+def _per_case(sels, verdicts, texts):
+    """One headline verdict for all cases and, with several cases, one line per case."""
+    if all(v == "yes" for v in verdicts):
+        head = "yes"
+    elif any(v == "no" for v in verdicts):
+        head = "no"
+    else:
+        head = "not resolved"
+    if len(sels) <= 1:
+        return head, [], texts[0]
+    counts = ", ".join(f"{verdicts.count(k)} {k}" for k in ("yes", "no", "not resolved")
+                       if verdicts.count(k))
+    return head, [f"   - {_label(s)}: {v}, {t}" for s, v, t in zip(sels, verdicts, texts)], \
+        f"{counts} of {len(sels)} cases"
+
+
 def _conclusions(ds, preds, sels):
-    """The paper's conclusions 1, 2 and 4, checked case by case where the roles exist."""
+    """The paper's conclusions 1, 2 and 4 as yes / no / not resolved from 95 % intervals."""
+    from .stats import bootstrap_interval, ratio_interval, verdict
+
     if "ratio_to_ideal" not in ds:
         return []
     kinds = {n: preds.get(n, {}).get("kind") for n in ds["predictor"].values.tolist()}
@@ -359,43 +567,91 @@ def _conclusions(ds, preds, sels):
               and (preds[n].get("forgetting") or 1.0) < 1.0]
     if not lmmse:
         return []
-    out = ["## The paper's conclusions, checked on these cases", ""]
-    r = ds["ratio_to_ideal"]
-    ok1 = bool((r.sel(predictor=lmmse) > 1).all())
-    out.append(f"1. All LMMSE ratios above 1: **{'yes' if ok1 else 'no'}** "
-               f"(min {float(r.sel(predictor=lmmse).min()):.3f}).")
+    out = ["## The paper's conclusions, checked on these cases", "",
+           "yes / no: the 95 % interval lies wholly on one side; not resolved: it straddles "
+           "the threshold (more realisations would decide).", ""]
+    subs = [ds.sel(s) if s else ds for s in sels]
+
+    # 1. every LMMSE ratio above 1: the weakest (lowest lower bound) decides each case
+    v1, t1 = [], []
+    for sub in subs:
+        lo = sub["ratio_to_ideal_ci"].sel(predictor=lmmse).isel(ci_bound=0)
+        worst = lmmse[int(np.argmin(lo.values))]
+        r = sub["ratio_to_ideal"].sel(predictor=worst)
+        ci = sub["ratio_to_ideal_ci"].sel(predictor=worst).values
+        v1.append(verdict(ci[0] - 1, ci[1] - 1))
+        t1.append(f"weakest `{worst}` {_ci(r, ci, 4)}")
+    head, rows, tail = _per_case(sels, v1, t1)
+    out += [f"1. All LMMSE ratios above 1: **{head}** ({tail}).", *rows]
+
+    # 2. forgetting below reset batch: (x_batch − x_forget)/x_ref, paired (Fieller)
     if batch and forget:
-        diff = r.sel(predictor=forget[0]) - r.sel(predictor=batch[0])
-        ok2 = bool((diff < 0).all())
-        n_ok = int((diff < 0).sum())
-        out.append(f"2. Forgetting below reset batch: **{'yes' if ok2 else 'no'}** "
-                   f"({n_ok} of {diff.size} cases).")
+        v2, t2 = [], []
+        for sub in subs:
+            per = sub["rms_window_realisation"]
+            d, _, lo, hi = ratio_interval(per.sel(predictor=batch[0]).values
+                                          - per.sel(predictor=forget[0]).values,
+                                          per.sel(predictor=ref).values)
+            v2.append(verdict(lo, hi))
+            t2.append(("by " if lo > 0 else "difference ") + _ci(d, [lo, hi], 2))
+        head, rows, tail = _per_case(sels, v2, t2)
+        out += [f"2. `{forget[0]}` below `{batch[0]}` (ratio difference): **{head}** "
+                f"({tail}).", *rows]
     out.append("3. s3t5-vs-classical gap smaller than under stationary wind: compare with "
                "`experiments/paper/stationary.yaml` (not decidable from this dataset alone).")
-    band = ds["band_window_mean"]
+
+    # 4. the reference's spread smallest: band(other) − band(ref) > 0 for every other
     if ref:
         others = [n for n in ds["predictor"].values.tolist() if n != ref]
-        ok4 = bool((band.sel(predictor=ref) < band.sel(predictor=others).min("predictor")).all())
-        out.append(f"4. The ideal's spread smallest: **{'yes' if ok4 else 'no'}**.")
+        a = ds.attrs.get("analysis_window_start_s", 0.0)
+        b = ds.attrs.get("analysis_window_end_s", np.inf)
+        t = ds["time"].values
+        win = (t >= a - 1e-12) & (t <= b + 1e-12)
+        names = ds["predictor"].values.tolist()
+        io = [names.index(n) for n in others]
+        ir = names.index(ref)
+
+        def margin(x):  # x (B, predictor, realisation, time) -> (B,) smallest excess
+            with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)   # one realisation: NaN
+                band = np.nanmean(np.nanstd(x[..., win], axis=-2, ddof=1), axis=-1)
+            return (band[..., io] - band[..., ir:ir + 1]).min(axis=-1)
+        v4, t4 = [], []
+        for sub in subs:
+            x = sub["residual_rms"].transpose(..., "predictor", "realisation", "time").values
+            est = float(margin(x[None])[0])
+            _, lo, hi = bootstrap_interval(margin, x, axis=-2, batch=20)
+            v4.append(verdict(lo, hi))
+            t4.append(f"smallest excess of another predictor's spread {_ci(est, [lo, hi], 2)} "
+                      "rad")
+        head, rows, tail = _per_case(sels, v4, t4)
+        small = (f" A bootstrap over {ds.sizes['realisation']} realisations is coarse."
+                 if ds.sizes["realisation"] < 5 else "")
+        out += [f"4. The `{ref}` spread smallest: **{head}** ({tail}).{small}", *rows]
     out.append("")
     return out
 
 
 def make_report(ds, folder: str) -> list:
     """Write every figure that applies and ``summary.md`` into ``folder``; return the paths."""
-    os.makedirs(folder, exist_ok=True)
-    cfg = _config(ds)
-    outs = cfg.get("outputs", {})
-    paths = [write_summary(ds, os.path.join(folder, "summary.md"))]
-    if outs.get("figures", True):
-        paths.append(plot_rms_time(ds, os.path.join(folder, "rms_time.png")))
-        c = plot_coefficients(ds, os.path.join(folder, "coefficients.png"))
-        if c:
-            paths.append(c)
-        if outs.get("wind_psd"):
-            paths.append(plot_wind_psd(ds, os.path.join(folder, "wind_psd.png")))
-        if outs.get("turbulence"):
-            paths += plot_turbulence(ds, folder)
+    # One realisation (or an empty window) gives NaN spreads and intervals, which the
+    # figures and the summary show as missing: numpy's warnings about it say nothing more.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Degrees of freedom|Mean of empty slice|All-NaN",
+                                RuntimeWarning)
+        os.makedirs(folder, exist_ok=True)
+        cfg = _config(ds)
+        outs = cfg.get("outputs", {})
+        paths = [write_summary(ds, os.path.join(folder, "summary.md"))]
+        if outs.get("figures", True):
+            paths.append(plot_rms_time(ds, os.path.join(folder, "rms_time.png")))
+            c = plot_coefficients(ds, os.path.join(folder, "coefficients.png"))
+            if c:
+                paths.append(c)
+            if outs.get("wind_psd"):
+                paths.append(plot_wind_psd(ds, os.path.join(folder, "wind_psd.png")))
+            if outs.get("turbulence"):
+                paths += plot_turbulence(ds, folder)
     return paths
 
 

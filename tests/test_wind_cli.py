@@ -17,8 +17,9 @@ def test_simulate_writes_labelled_dataset(tmp_path, capsys):
                  str(out), "--seed", "5"]) == 0
     assert "night.nc" in capsys.readouterr().out
     assert not [p for p in os.listdir(tmp_path) if ".tmp" in p]
-    with xr.open_dataset(out, engine="netcdf4") as ds:
-        assert ds.time.attrs["units"] == "s" and ds.speed.attrs["units"] == "m s-1"
+    with xr.open_dataset(out, engine="netcdf4", decode_times=False) as ds:
+        assert ds.time.attrs["units"] == "seconds since 1970-01-01 00:00:00"  # nominal date
+        assert ds.time.attrs["standard_name"] == "time" and ds.speed.attrs["units"] == "m s-1"
         assert ds.speed.attrs["long_name"] == "wind speed"
         assert ds.attrs["night"] == "2007-06-15" and ds.attrs["artfima_d"] == 0.91
         assert "SYNTHETIC" in ds.attrs["comment"]
@@ -97,3 +98,12 @@ def test_simulate_then_fit_round_trip(tmp_path, capsys):
     line = next(s for s in text.splitlines() if s.strip().startswith("d ="))
     d, se = (float(v) for v in line.split("=")[1].split("±"))
     assert abs(d - 0.91) < 4 * se
+
+
+def test_fit_help_documents_formats_and_defaults(capsys):
+    with pytest.raises(SystemExit):
+        main(["wind", "fit", "--help"])
+    out = capsys.readouterr().out
+    for want in ("CSV", "netCDF", "time,speed", "default: 600", "600 s", "default: 20",
+                 "default: 10"):
+        assert want in out, want
