@@ -1,13 +1,15 @@
 """mcengine: Monte-Carlo engine for data-driven wavefront prediction under time-variant turbulence.
 
-The public API is small; everything else is reachable through the subpackages
+The public API is small (:func:`run` takes an experiment and predictors from Python and
+returns the results Dataset; plugins subclass :class:`Predictor`, see ``docs/predictors.md``); everything else is reachable through the subpackages
 (:mod:`mcengine.turbulence`, :mod:`mcengine.wind`, :mod:`mcengine.predictors`).
 """
+from .api import run
 from .config import ConfigError, ExperimentConfig, load_config, parse_config
 from .ensemble import run_experiment
 from .errors import InputError
 from .metrics import tracking_metrics
-from .predictors import PREDICTORS, RLS, PredictorContext, build_predictor
+from .predictors import PREDICTORS, RLS, Field, Predictor, PredictorContext, build_predictor
 from .results import open_dataset, write_dataset
 from .turbulence import (MeasurementNoise, PhaseGrid, PhaseScreens, von_karman_covariance,
                          von_karman_structure_function)
@@ -16,6 +18,9 @@ from .wind import ARTFIMA, wind_series
 __version__ = "0.1.0"
 
 __all__ = [
+    "run",
+    "Predictor",
+    "Field",
     "load_config",
     "parse_config",
     "ExperimentConfig",

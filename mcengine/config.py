@@ -244,14 +244,17 @@ SCHEMA: dict[str, dict[str, Field]] = {
 #: Keys every predictor entry has.
 PREDICTOR_COMMON: dict[str, Field] = {
     "name": Field("str", _MISSING, "a predictor name"),
-    "kind": Field("str", _MISSING, "a predictor kind"),
+    "kind": Field("str", _MISSING, "a predictor kind: a built-in name, 'module:Class' or an "
+                  "installed plugin's name"),
     "spatial": Field("int", 3, "an odd spatial order s >= 1",
                      check=lambda v, p: v if v >= 1 and v % 2 == 1
                      else _fail(p, "an odd spatial order s >= 1", v)),
     "temporal": Field("int", 1, "a temporal order Q >= 1", low=1),
 }
 
-#: Predictor kind -> its own parameters (beside PREDICTOR_COMMON).
+#: Built-in predictor kind -> its own parameters (beside PREDICTOR_COMMON). Plugins declare
+#: theirs in the same form, as their class's ``parameters`` (``docs/predictors.md``); a kind
+#: is resolved by :func:`mcengine.predictors.resolve_kind`.
 PREDICTOR_KINDS: dict[str, dict[str, Field]] = {
     "batch": {
         "train": _pos("a positive training length in seconds", 2.5),
@@ -562,7 +565,32 @@ def _section(name, doc, sweeps):
     return out
 
 
-def _predictors(doc, sweeps):
+def _kind_class(kind, path, entry, search_dir):
+    """The class of a predictor entry's kind and its canonical kind name.
+
+    Built-in classes named by their ``module:Class`` path get their registered name (so
+    ``mcengine.predictors.rls:RLSPredictor`` *is* ``rls``: same checks, results and
+    fingerprint); plugins keep the string they were named by.
+    """
+    from .predictors.base import PluginError, is_plugin, resolve_kind
+
+    if not isinstance(kind, str) or not kind:
+        _fail(f"{path}.kind", f"one of {', '.join(PREDICTOR_KINDS)} or a 'module:Class' path",
+              kind)
+    try:
+        cls = resolve_kind(kind, search_dir)
+    except PluginError as exc:
+        name = entry.get("name")
+        who = f" (predictor {name!r})" if isinstance(name, str) else ""
+        raise ConfigError(f"{path}.kind: {exc}{who}") from None
+    if not is_plugin(cls) and cls.kind in PREDICTOR_KINDS:
+        return cls, cls.kind
+    return cls, kind
+
+
+def _predictors(doc, sweeps, search_dir=None):
+    from .predictors.base import declared_parameters, is_plugin
+
     if doc is None or (isinstance(doc, (list, tuple)) and len(doc) == 0):
         raise ConfigError("predictors: expected a non-empty list of predictors, got []"
                           if doc is not None else
@@ -577,25 +605,18 @@ def _predictors(doc, sweeps):
         kind = entry.get("kind", _MISSING)
         if kind is _MISSING:
             raise ConfigError(f"{path}.kind: required key is missing "
-                              f"(one of {', '.join(PREDICTOR_KINDS)})")
-        if not isinstance(kind, str) or kind not in PREDICTOR_KINDS:
-            near = difflib.get_close_matches(str(kind), list(PREDICTOR_KINDS), n=1, cutoff=0.5)
-            hint = f"; did you mean '{near[0]}'?" if near else ""
-            raise ConfigError(f"{path}.kind: expected one of {', '.join(PREDICTOR_KINDS)}, "
-                              f"got {_fmt(kind)}{hint}")
-        spec = {**PREDICTOR_COMMON, **PREDICTOR_KINDS[kind]}
-        for key in entry:
-            if key not in spec:
-                _unknown(path, key, spec)
-        values = {}
-        for key, f in spec.items():
-            if key in entry:
-                values[key] = _value(f, entry[key], f"{path}.{key}", sweeps,
-                                     ("predictors", i, key))
-            elif f.default is _MISSING:
-                raise ConfigError(f"{path}.{key}: required key is missing ({f.expected})")
-            else:
-                values[key] = f.default
+                              f"(one of {', '.join(PREDICTOR_KINDS)} or a 'module:Class' path)")
+        cls, kind = _kind_class(kind, path, entry, search_dir)
+        spec = {**PREDICTOR_COMMON, **declared_parameters(cls)}
+        try:
+            values = _entry_values(entry, spec, path, sweeps, i)
+        except ConfigError as exc:
+            if not is_plugin(cls):
+                raise
+            name = entry.get("name")
+            who = f"predictor {name!r}, " if isinstance(name, str) else ""
+            raise ConfigError(f"{exc} ({who}kind {kind})") from None
+        values["kind"] = kind
         name = values["name"]
         if not re.fullmatch(r"[A-Za-z0-9_.+-]+", name):
             _fail(f"{path}.name", "a name of letters, digits, '_', '-', '.', '+'", name)
@@ -607,6 +628,23 @@ def _predictors(doc, sweeps):
         out.append(PredictorConfig(name, kind, values["spatial"], values["temporal"],
                                    MappingProxyType(params)))
     return tuple(out), raw
+
+
+def _entry_values(entry, spec, path, sweeps, i):
+    """Validate one predictor entry against its keys' Fields; defaults filled in."""
+    for key in entry:
+        if key not in spec:
+            _unknown(path, key, spec)
+    values = {}
+    for key, f in spec.items():
+        if key in entry:
+            values[key] = _value(f, entry[key], f"{path}.{key}", sweeps,
+                                 ("predictors", i, key))
+        elif f.default is _MISSING:
+            raise ConfigError(f"{path}.{key}: required key is missing ({f.expected})")
+        else:
+            values[key] = f.default
+    return values
 
 
 def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
@@ -644,7 +682,10 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
         _fail("description", "a string", description)
     sweeps_raw: list = []
     sections = {s: _section(s, doc.get(s), sweeps_raw) for s in SCHEMA}
-    predictors, preds_raw = _predictors(doc.get("predictors"), sweeps_raw)
+    # a plugin named 'module:Class' may be a module.py beside the experiment file
+    search_dir = (os.path.dirname(os.path.abspath(source))
+                  if source and not source.startswith("<") else None)
+    predictors, preds_raw = _predictors(doc.get("predictors"), sweeps_raw, search_dir)
     sys_doc = doc.get("system") or {}
     if sections["system"]["noise_rms"] is not None and "noise_ratio" in sys_doc:
         raise ConfigError("system.noise_rms: expected either noise_rms or noise_ratio, "

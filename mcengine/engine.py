@@ -170,15 +170,16 @@ class Components:
         n = cfg.system.n
         return MeasurementNoise(shape=(n, n), rms=sigma, keys=keys, dtype=dtype, device=device)
 
-    def predictors(self, cfg, grid, r0, sigma, R, dtype, device):
-        """One predictor per ``cfg.predictors`` entry, in order."""
+    def predictors(self, cfg, grid, r0, sigma, R, dtype, device, keys=None):
+        """One predictor per ``cfg.predictors`` entry, in order (``keys``: the realisations'
+        seed keys, for the predictors' own generators)."""
         from .predictors import PredictorContext, build_predictor
         s = cfg.system
         ctx = PredictorContext(grid=grid, realisations=R, delay=s.delay, dt=1.0 / s.loop_rate,
                                r0=r0, L0=cfg.atmosphere.L0, noise_variance=sigma ** 2,
                                wind_direction=cfg.atmosphere.wind_direction, device=device,
                                dtype=dtype, block=cfg.runtime.block,
-                               kernel=cfg.runtime.kernel)
+                               kernel=cfg.runtime.kernel, keys=keys)
         return [build_predictor(p, ctx) for p in cfg.predictors]
 
 
@@ -195,6 +196,60 @@ def _probe_index(probes, n):
     ok = (rr >= 0) & (rr < n) & (cc >= 0) & (cc < n)
     flat = np.clip(rr, 0, n - 1) * n + np.clip(cc, 0, n - 1)
     return torch.as_tensor(flat.reshape(-1)), torch.as_tensor(ok)
+
+
+def _who(pred, entry) -> str:
+    return f"predictor {entry.name!r} ({entry.kind})"
+
+
+def _plugin(pred) -> bool:
+    from .predictors.base import is_plugin
+    return is_plugin(type(pred))
+
+
+def _guarded(pred, entry, what, t0, t1, call):
+    """``call()``; a plugin's exception becomes one line naming it (built-ins' propagate: a
+    traceback is what a bug in mcengine needs)."""
+    from .predictors.base import PluginError
+
+    if not _plugin(pred):
+        return call()
+    try:
+        return call()
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - reported as one line naming the plugin
+        text = str(exc).strip().splitlines()
+        detail = f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+        raise PluginError(f"{_who(pred, entry)}: {what} raised {detail} at frames "
+                          f"{t0}-{t1 - 1}") from None
+
+
+def _check_prediction(pred, entry, y, shape, dtype, device, t0):
+    """The contract on a block's predictions: a finite Tensor of ``shape`` (R, k, n, n); cast
+    to the run's dtype and device."""
+    from .predictors.base import PluginError
+
+    if not isinstance(y, torch.Tensor):
+        raise PluginError(f"{_who(pred, entry)}: step_block returned {type(y).__name__}, "
+                          f"expected a Tensor of shape {shape} (R, k, n, n)")
+    if tuple(y.shape) != tuple(shape):
+        raise PluginError(f"{_who(pred, entry)}: step_block returned shape {tuple(y.shape)}, "
+                          f"expected {tuple(shape)} (R, k, n, n) at frames {t0}-"
+                          f"{t0 + shape[1] - 1}")
+    if not (y.is_floating_point()):
+        raise PluginError(f"{_who(pred, entry)}: step_block returned dtype {y.dtype}, "
+                          f"expected a floating-point Tensor")
+    y = y.to(device=device, dtype=dtype)
+    finite = torch.isfinite(y)
+    if not bool(finite.all()):
+        r, f = (int(i) for i in (~finite).reshape(shape[0], shape[1], -1).any(-1)
+                .nonzero()[0])
+        what = "NaN" if bool(torch.isnan(y[r, f]).any()) else "inf"
+        raise PluginError(f"{_who(pred, entry)}: step_block returned {what} for frame "
+                          f"{t0 + f} (realisation index {r} of the chunk); expected finite "
+                          f"predictions")
+    return y
 
 
 def check_probes(cfg):
@@ -267,8 +322,13 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
                            dtype, device)
     sigma = comp.noise_rms(cfg, r0, grid)
     noise = comp.noise(cfg, sigma, keys, dtype, device)
-    preds = comp.predictors(cfg, grid, r0, sigma, R, dtype, device)
+    import inspect
+    # keys only where the factory takes them (Components subclasses written before it did)
+    extra = ({"keys": keys} if "keys" in inspect.signature(comp.predictors).parameters
+             else {})
+    preds = comp.predictors(cfg, grid, r0, sigma, R, dtype, device, **extra)
     P = len(preds)
+    entries = list(cfg.predictors)
     # Predictors of the same sNtM order see the same frames, hence build the same regressors:
     # build them once per block (for table2's three s3t5 kinds that was 30 % of the run).
     # (Only for the package's Predictor classes; any object with step_block(M, wind_speed)
@@ -317,19 +377,26 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
                 W = shared[groups[j][0]]
                 if groups[j][-1] == j:
                     del shared[groups[j][0]]       # free it as soon as the group is done
-            y = (pred.step_block(m, wind_speed=vk) if W is None
-                 else pred.step_block(m, wind_speed=vk, regressors=W))
+            y = _guarded(pred, entries[j], "step_block", t0, t1,
+                         (lambda: pred.step_block(m, wind_speed=vk)) if W is None
+                         else (lambda: pred.step_block(m, wind_speed=vk, regressors=W)))
+            y = _check_prediction(pred, entries[j], y, (R, k, n, n), dtype, device, t0)
             # Predictions for frames t0 .. t1-1+d: the ring's d, then this block's k.
             every = torch.cat([ring[j], y], dim=1)
             ring[j] = every[:, k:]
             rms[j, :, t0:t1] = piston_removed_rms(phi - every[:, :k], index).cpu().double()
-            for name, val in (pred.extra_outputs() or {}).items():
+            for name, val in (_guarded(pred, entries[j], "extra_outputs", t0, t1,
+                                       pred.extra_outputs) or {}).items():
                 arr = extras.setdefault(name, torch.full((P, R, T), math.nan,
                                                          dtype=torch.float64))
-                arr[j, :, t0:t1] = torch.as_tensor(val).reshape(R, k).cpu().double()
+                arr[j, :, t0:t1] = _guarded(
+                    pred, entries[j], f"extra output {name!r} (expected R x k = {R} x {k} "
+                    "values)", t0, t1,
+                    lambda: torch.as_tensor(val).reshape(R, k).cpu().double())
             for i, f in enumerate(snaps):
                 if f == t1 - 1:
-                    c = pred.coefficients
+                    c = _guarded(pred, entries[j], "coefficients", t0, t1,
+                                 lambda: pred.coefficients)
                     coefs[j][i] = c[:, snap_points].permute(1, 0, 2).cpu().double().numpy()
         if progress is not None:
             progress(k)

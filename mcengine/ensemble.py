@@ -34,7 +34,7 @@ import yaml
 from .config import ExperimentConfig, parse_config
 from .errors import InputError
 
-__all__ = ["plan_chunks", "fingerprint", "code_fingerprint", "smoke_doc", "run_experiment",
+__all__ = ["plan_chunks", "fingerprint", "code_fingerprint", "plugin_identities", "smoke_doc", "run_experiment",
            "output_dir", "load_chunks", "prepare_folder", "SMOKE"]
 
 #: What ``--smoke`` shrinks a run to (same code path, seconds instead of minutes).
@@ -72,7 +72,26 @@ def _numbers_doc(cfg) -> dict:
     doc = copy.deepcopy(_plain(cfg.raw))
     for sec, key in _EXECUTION_ONLY:
         doc.get(sec, {}).pop(key, None)
+    plugins = plugin_identities(cfg)
+    if plugins:     # only then: runs without plugins keep their fingerprints
+        doc["plugins"] = plugins
     return doc
+
+
+def plugin_identities(cfg: ExperimentConfig) -> dict:
+    """Predictor name -> ``{class, version, source}`` of every plugin (non-mcengine) kind.
+
+    Part of the fingerprint: the package's own source is in :func:`code_fingerprint`, a
+    plugin's is not, so editing or upgrading a plugin refuses a resume like a changed key.
+    """
+    from .predictors.base import is_plugin, plugin_identity, resolve_kind
+
+    out = {}
+    for p in cfg.predictors:
+        cls = resolve_kind(p.kind)
+        if is_plugin(cls):
+            out[p.name] = plugin_identity(cls)
+    return out
 
 
 def fingerprint(cfg: ExperimentConfig) -> str:
@@ -398,10 +417,15 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
     created = prepare_folder(cfg, folder)
     try:
         return _run(cfg, folder, components, progress, stop_after, results)
-    except InputError:
-        # Bad input found late (e.g. by a subsystem at build time): leave nothing behind.
-        if created:
+    except InputError as exc:
+        # Bad input found late (e.g. by a subsystem at build time): leave nothing behind —
+        # unless chunks finished before it (a plugin failing later on): those stay resumable.
+        kept = glob.glob(os.path.join(folder, "chunks", "*.npz"))
+        if created and not kept:
             shutil.rmtree(folder, ignore_errors=True)
+        if kept:
+            raise type(exc)(f"{exc}; {len(kept)} finished chunk(s) kept in '{folder}' "
+                            "(run again to resume)") from None
         raise
 
 

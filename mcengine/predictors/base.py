@@ -19,16 +19,31 @@ rounding.
 """
 from __future__ import annotations
 
+import hashlib
+import importlib
+import importlib.metadata
+import importlib.util
+import inspect
+import os
+import sys
+import zlib
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
+from ..config import Field
+from ..errors import InputError
 from .regressors import FrameHistory, availability, own_index, regressor_block
 
 __all__ = ["PredictorContext", "Predictor", "PREDICTORS", "register", "build_predictor",
-           "apply_coefficients"]
+           "apply_coefficients", "Field", "PluginError", "ENTRY_POINT_GROUP", "resolve_kind",
+           "declared_parameters", "register_class", "is_plugin", "plugin_identity",
+           "entry_point_kinds"]
+
+#: The entry-point group through which installed packages register predictor kinds by name.
+ENTRY_POINT_GROUP = "mcengine.predictors"
 
 
 def apply_coefficients(w: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
@@ -92,6 +107,9 @@ class PredictorContext:
     dtype: Any = torch.float64
     block: int = 32
     kernel: str = "auto"
+    #: the realisations' seed keys ``(experiment seed, case, realisation)``, R of them
+    #: (:meth:`Predictor.generators`); None outside an ensemble run
+    keys: Any = None
 
 
 #: kind -> Predictor subclass
@@ -107,6 +125,196 @@ def register(kind):
     return deco
 
 
+class PluginError(InputError):
+    """A predictor plugin that cannot be imported, built or run, in one line naming it."""
+
+
+#: classes handed over from Python (``mcengine.run(predictors=[MyClass])``): kind -> class.
+#: Looked up before anything is imported, so a class defined in a notebook cell or a function
+#: is found under its ``module:qualname`` without being importable.
+_CLASSES: dict = {}
+
+
+def register_class(cls) -> str:
+    """Make a class usable as a kind in this process; return its kind, ``'module:qualname'``.
+
+    Built-in classes return their registered kind name (``rls``) instead.
+    """
+    if not isinstance(cls, type):
+        raise PluginError(f"expected a predictor class, got {cls!r}")
+    if PREDICTORS.get(getattr(cls, "kind", None)) is cls:
+        return cls.kind
+    kind = f"{cls.__module__}:{cls.__qualname__}"
+    _CLASSES[kind] = cls
+    return kind
+
+
+def entry_point_kinds() -> dict:
+    """Kinds registered by installed packages: name -> ``importlib.metadata.EntryPoint``."""
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def _first_line(exc) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def _import_module(module, search_dir):
+    """``import module``; failing that, load ``<search_dir>/<module>.py`` (a file beside the
+    YAML) under that name."""
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        top = module.split(".")[0]
+        if exc.name not in (module, top) or search_dir is None:
+            raise
+        path = os.path.join(search_dir, *module.split(".")) + ".py"
+        if not os.path.isfile(path):
+            raise
+        spec = importlib.util.spec_from_file_location(module, path)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[module] = mod
+        try:
+            spec.loader.exec_module(mod)
+        except BaseException:
+            del sys.modules[module]
+            raise
+        return mod
+
+
+def _check_class(cls, what):
+    if not isinstance(cls, type):
+        raise PluginError(f"expected {what} to be a class, got {type(cls).__name__} {cls!r}")
+    if not (issubclass(cls, Predictor) or callable(getattr(cls, "step_block", None))):
+        raise PluginError(f"expected {what} to be a mcengine.predictors.Predictor subclass or "
+                          f"a class with step_block(M, wind_speed), got {cls.__name__}")
+    params = declared_parameters(cls)
+    if not isinstance(params, dict) or not all(isinstance(f, Field) for f in params.values()):
+        raise PluginError(f"expected {what}.parameters to be a dict of "
+                          f"mcengine.predictors.Field, got {params!r}")
+    common = {"name", "kind", "spatial", "temporal"} & set(params)
+    if common:
+        raise PluginError(f"expected {what}.parameters to leave out the common keys, got "
+                          f"{', '.join(sorted(common))}")
+    return cls
+
+
+def resolve_kind(kind: str, search_dir: str | None = None):
+    """The class behind a predictor kind.
+
+    Parameters
+    ----------
+    kind : str
+        A registered name (``rls``), a ``'module:Class'`` path (``module`` importable, or a
+        ``module.py`` in ``search_dir``), or the name of an entry point in the group
+        ``mcengine.predictors`` of an installed package.
+    search_dir : str, optional
+        Where files named by ``module:Class`` may lie (the experiment file's folder).
+
+    Returns
+    -------
+    type
+
+    Raises
+    ------
+    PluginError
+        One line (without the key path) saying what could not be found or imported.
+    """
+    if kind in PREDICTORS:
+        return PREDICTORS[kind]
+    if kind in _CLASSES:
+        return _CLASSES[kind]
+    if ":" in kind:
+        module, _, qualname = kind.partition(":")
+        if not module or not qualname:
+            raise PluginError(f"expected 'module:Class', got {kind!r}")
+        try:
+            obj = _import_module(module, search_dir)
+        except Exception as exc:  # noqa: BLE001 - any failure of user code is its own line
+            raise PluginError(f"cannot import module {module!r} of {kind!r} "
+                              f"({_first_line(exc)})") from None
+        for part in qualname.split("."):
+            nxt = getattr(obj, part, None)
+            if nxt is None:
+                names = [n for n in dir(obj) if not n.startswith("_")]
+                import difflib
+                near = difflib.get_close_matches(part, names, n=1, cutoff=0.5)
+                hint = f"; did you mean '{module}:{near[0]}'?" if near else ""
+                raise PluginError(f"module {module!r} has no class {qualname!r}{hint}")
+            obj = nxt
+        return _check_class(obj, kind)
+    eps = entry_point_kinds()
+    if kind in eps:
+        try:
+            cls = eps[kind].load()
+        except Exception as exc:  # noqa: BLE001
+            raise PluginError(f"cannot load the plugin {kind!r} registered as "
+                              f"{eps[kind].value!r} ({_first_line(exc)})") from None
+        return _check_class(cls, f"plugin {kind!r} ({eps[kind].value})")
+    import difflib
+    known = sorted(PREDICTORS) + sorted(eps)
+    near = difflib.get_close_matches(kind, known, n=1, cutoff=0.5)
+    hint = f"; did you mean '{near[0]}'?" if near else ""
+    raise PluginError(f"expected one of {', '.join(known)}, a 'module:Class' path or an "
+                      f"installed plugin's name, got {kind!r}{hint}")
+
+
+def declared_parameters(cls) -> dict:
+    """The parameters a predictor class declares: name -> :class:`~mcengine.config.Field`.
+
+    The nearest class in the MRO that declares ``parameters`` decides; the built-in kinds'
+    declarations are :data:`mcengine.config.PREDICTOR_KINDS` (so ``rls`` and its
+    ``module:Class`` path validate alike, and a subclass of a built-in inherits its keys).
+    """
+    from ..config import PREDICTOR_KINDS
+
+    for klass in cls.__mro__:
+        if "parameters" in vars(klass):
+            return vars(klass)["parameters"]
+        kind = vars(klass).get("kind")
+        if kind in PREDICTOR_KINDS and PREDICTORS.get(kind) is klass:
+            return PREDICTOR_KINDS[kind]
+    return {}
+
+
+def is_plugin(cls) -> bool:
+    """Whether a class comes from outside the mcengine package."""
+    return not (cls.__module__ == "mcengine" or cls.__module__.startswith("mcengine."))
+
+
+def plugin_identity(cls) -> dict:
+    """What identifies a plugin's code for the resume fingerprint.
+
+    Returns
+    -------
+    dict
+        ``class`` ('module:qualname'), ``version`` (the class's ``version``, else its module's
+        ``__version__``, else its distribution's version, else null) and ``source`` (SHA-256
+        prefix of the module file, or of the class's source when there is no file).
+    """
+    module = sys.modules.get(cls.__module__)
+    version = getattr(cls, "version", None) or getattr(module, "__version__", None)
+    if version is None:
+        top = cls.__module__.split(".")[0]
+        try:
+            dists = importlib.metadata.packages_distributions().get(top) or []
+            version = importlib.metadata.version(dists[0]) if dists else None
+        except Exception:  # noqa: BLE001 - no metadata: no version
+            version = None
+    h = hashlib.sha256()
+    try:
+        with open(inspect.getsourcefile(cls), "rb") as fh:
+            h.update(fh.read())
+    except (TypeError, OSError):
+        try:
+            h.update(inspect.getsource(cls).encode())
+        except (TypeError, OSError):
+            h.update(cls.__qualname__.encode())   # no source anywhere: the name is all
+    return {"class": f"{cls.__module__}:{cls.__qualname__}",
+            "version": None if version is None else str(version),
+            "source": h.hexdigest()[:16]}
+
+
 def build_predictor(cfg, context: PredictorContext) -> "Predictor":
     """Build the predictor a :class:`~mcengine.config.PredictorConfig` describes.
 
@@ -119,13 +327,26 @@ def build_predictor(cfg, context: PredictorContext) -> "Predictor":
     Returns
     -------
     Predictor
+
+    Raises
+    ------
+    PluginError
+        When a plugin's kind cannot be resolved or its constructor raises: one line naming
+        the predictor.
     """
     try:
-        cls = PREDICTORS[cfg.kind]
-    except KeyError:
-        raise ValueError(f"predictor {cfg.name!r}: unknown kind {cfg.kind!r}; "
-                         f"known: {', '.join(sorted(PREDICTORS))}") from None
-    return cls(cfg.name, cfg.spatial, cfg.temporal, context, **dict(cfg.params))
+        cls = resolve_kind(cfg.kind)
+    except PluginError as exc:
+        raise PluginError(f"predictor {cfg.name!r}: {exc}") from None
+    if not is_plugin(cls):
+        return cls(cfg.name, cfg.spatial, cfg.temporal, context, **dict(cfg.params))
+    try:
+        return cls(cfg.name, cfg.spatial, cfg.temporal, context, **dict(cfg.params))
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a plugin's failure, reported in one line
+        raise PluginError(f"predictor {cfg.name!r} ({cfg.kind}): failed to build "
+                          f"({_first_line(exc)})") from None
 
 
 class Predictor:
@@ -140,14 +361,19 @@ class Predictor:
         Q.
     context : PredictorContext
 
-    Subclasses implement :meth:`_process` and, if they change behaviour at given frames,
-    :meth:`_boundaries`.
+    Subclasses implement :meth:`process`, :meth:`reset_state` and
+    :meth:`current_coefficients` and, if they change behaviour at given frames,
+    :meth:`boundaries` (the protocol: ``docs/predictors.md``). The built-in kinds implement
+    the same hooks under underscore names, which the public ones call by default.
     """
 
     kind = None
     #: whether the kind consumes the point-major block of :meth:`regressors` (the engine only
     #: shares it between kinds that do)
     shares_regressors = True
+    #: the kind's own configuration keys, name -> :class:`~mcengine.config.Field` (plugins; the
+    #: built-ins' are :data:`mcengine.config.PREDICTOR_KINDS`, see :func:`declared_parameters`)
+    parameters: dict = {}
 
     def __init__(self, name, spatial, temporal, context: PredictorContext):
         if spatial < 1 or spatial % 2 != 1:
@@ -179,7 +405,64 @@ class Predictor:
         """Forget everything learned and all past frames; back to frame 0."""
         self._history.reset()
         self.t = 0
+        self.reset_state()
+
+    # The plugin hooks. The built-ins implement the underscore names (kept so their modules
+    # need not change); a plugin overrides the public ones.
+    def reset_state(self):
+        """Forget what was learned (called by :meth:`reset`; frames are forgotten by the base)."""
         self._reset_state()
+
+    def current_coefficients(self) -> torch.Tensor:
+        """Tensor (R·S, n_reg): the coefficients of the latest prediction, realisation-major."""
+        return self._coefficients()
+
+    def process(self, w_update, y, w_predict, learn, t0, wind_speed):
+        """Update (if ``learn``) and predict a chunk of uniform behaviour; see :meth:`_process`."""
+        return self._process(w_update, y, w_predict, learn, t0, wind_speed)
+
+    def boundaries(self, t0, t1):
+        """Frame indices in (t0, t1) at which the kind's behaviour changes; see
+        :meth:`_boundaries`."""
+        return self._boundaries(t0, t1)
+
+    def generators(self, device=None) -> list:
+        """One seeded ``torch.Generator`` per realisation of this chunk, R of them.
+
+        Seeded from the realisation's key and the predictor's name, so its draws do not
+        depend on chunking or on the other predictors; draw realisation by realisation (row
+        r from ``generators()[r]``) to keep that. Without keys (a predictor built outside an
+        ensemble run) realisation r is keyed ``(0, 0, r)``.
+        """
+        from ..seeding import torch_generator
+
+        keys = self.ctx.keys or [(0, 0, r) for r in range(self.R)]
+        tag = zlib.crc32(self.name.encode())
+        return [torch_generator(*k, tag, stream="predictor",
+                                device=device or self.device) for k in keys]
+
+    @classmethod
+    def memory_bytes(cls, points: int, realisations: int, n_reg: int, itemsize: int,
+                     params=None) -> int:
+        """Bytes of state one predictor of this kind holds (for the run plan).
+
+        Parameters
+        ----------
+        points : int
+            S, phase points per realisation.
+        realisations : int
+            R, realisations run at once.
+        n_reg : int
+            Q·s², regressors per point.
+        itemsize : int
+            Bytes per value (8 for float64).
+        params : Mapping, optional
+            The kind's validated parameters.
+
+        The default counts the coefficients (R·S·n_reg); kinds with larger state (moment or
+        P matrices, R·S·n_reg²) override it.
+        """
+        return int(points) * int(realisations) * int(n_reg) * int(itemsize)
 
     def _reset_state(self):
         raise NotImplementedError
@@ -194,7 +477,7 @@ class Predictor:
     @property
     def coefficients(self) -> torch.Tensor:
         """Tensor (R, S, n_reg): the coefficients used for the latest prediction."""
-        return self._coefficients().reshape(self.R, self.S, self.n_reg)
+        return self.current_coefficients().reshape(self.R, self.S, self.n_reg)
 
     def _coefficients(self):
         raise NotImplementedError
@@ -273,7 +556,7 @@ class Predictor:
                 wind_speed = wind_speed.expand(self.R, k)
             wind_speed = wind_speed.reshape(self.R, k)
         cuts = {0, k}
-        for b in (self.first_update, *self._boundaries(self.t, self.t + k)):
+        for b in (self.first_update, *self.boundaries(self.t, self.t + k)):
             if self.t < b < self.t + k:
                 cuts.add(b - self.t)
         if regressors is not None and tuple(regressors.shape) != (R, self.S, self.d + k,
@@ -309,7 +592,7 @@ class Predictor:
         y = (M * self.mask).reshape(self.R, k, self.S).transpose(1, 2).reshape(B, k)
         learn = self.t >= self.first_update
         t0 = self.t
-        yhat = self._process(w_update, y, w_predict, learn, t0, wind_speed)   # (B, k)
+        yhat = self.process(w_update, y, w_predict, learn, t0, wind_speed)   # (B, k)
         self.t += k
         out = yhat.reshape(self.R, self.S, k).transpose(1, 2).reshape(self.R, k, self.n, self.n)
         return out * self.mask

@@ -1,0 +1,156 @@
+"""``mcengine.run``: an experiment (file, dict or configuration) plus predictors from Python →
+the results Dataset, in memory unless an output folder is asked for.
+
+A notebook iterates on a predictor like this::
+
+    class Hold(mcengine.Predictor): ...            # the protocol: docs/predictors.md
+
+    ds = mcengine.run("experiments/quickstart.yaml", predictors=[Hold],
+                      set=["system.n=12", "wind.duration=0.5"])
+    ds.ratio_to_ideal.sel(predictor="Hold")
+
+The predictors given are appended to the experiment's own and validated by the same rules as
+YAML entries (unknown keys, ranges, one-line errors); the run is the same code path as
+``mcengine run`` (same seeds, so the same numbers as the command line for the same
+configuration).
+"""
+from __future__ import annotations
+
+import copy
+import os
+from collections.abc import Mapping
+
+__all__ = ["run", "experiment_document"]
+
+
+def _plain(obj):
+    if isinstance(obj, Mapping):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def experiment_document(experiment, overrides=()) -> tuple:
+    """The raw document and source name of an experiment given in any accepted form.
+
+    Parameters
+    ----------
+    experiment : str, os.PathLike, Mapping, ExperimentConfig or a run plan
+        A YAML file, a document as ``yaml.safe_load`` gives it, a validated configuration, or
+        anything with a ``config`` attribute holding one (the run plan).
+    overrides : sequence of str
+        ``key.path=value`` items, as ``--set`` takes them.
+
+    Returns
+    -------
+    (dict, str)
+    """
+    from .config import ConfigError, ExperimentConfig, apply_overrides, load_config
+
+    if hasattr(experiment, "config") and isinstance(experiment.config, ExperimentConfig):
+        experiment = experiment.config
+    if isinstance(experiment, (str, os.PathLike)):
+        cfg = load_config(experiment, overrides)
+        return _plain(cfg.raw), cfg.source
+    if isinstance(experiment, ExperimentConfig):
+        return apply_overrides(_plain(experiment.raw), overrides), experiment.source
+    if isinstance(experiment, Mapping):
+        return apply_overrides(copy.deepcopy(_plain(experiment)), overrides), "<dict>"
+    raise ConfigError(f"experiment: expected a YAML path, a mapping or an ExperimentConfig, "
+                      f"got {type(experiment).__name__}")
+
+
+def _entry(item, i):
+    """A predictor given from Python as a YAML-style entry (classes registered as kinds)."""
+    from .config import ConfigError, PredictorConfig
+    from .predictors.base import register_class
+
+    if isinstance(item, type):
+        return {"name": getattr(item, "default_name", None) or item.__name__,
+                "kind": register_class(item)}
+    if isinstance(item, PredictorConfig):
+        return {"name": item.name, "kind": item.kind, "spatial": item.spatial,
+                "temporal": item.temporal, **dict(item.params)}
+    if isinstance(item, Mapping):
+        entry = dict(item)
+        kind = entry.get("kind")
+        if isinstance(kind, type):
+            entry["kind"] = register_class(kind)
+            entry.setdefault("name", getattr(kind, "default_name", None) or kind.__name__)
+        return entry
+    raise ConfigError(f"predictors[{i}] (from Python): expected a predictor class, a mapping "
+                      f"with name and kind (a class or a kind name) or a PredictorConfig, got "
+                      f"{type(item).__name__} {item!r}")
+
+
+def run(experiment, predictors=(), out=None, *, set=(), smoke=False, components=None,
+        progress=False, report=True):
+    """Run an experiment with extra predictors and return its results.
+
+    Parameters
+    ----------
+    experiment : str, os.PathLike, Mapping, ExperimentConfig or run plan
+        See :func:`experiment_document`.
+    predictors : sequence
+        Added after the experiment's own: predictor classes (named by their
+        ``default_name`` or class name, default orders and parameters) or configured
+        entries — mappings like YAML's, ``{"name": "eof", "kind": EOFPredictor,
+        "spatial": 5, "temporal": 4, "ridge": 1e-2}``, where ``kind`` may be a class.
+    out : str or os.PathLike, optional
+        Folder to write the dataset (and, with ``report``, the figures and summary) into,
+        resumable as ``mcengine run``'s. None (default): nothing is written; the run is
+        in-process, serial, whatever ``runtime.distributed`` says.
+    set : sequence of str
+        ``key.path=value`` overrides, applied before the predictors are added.
+    smoke : bool
+        Shrink the run as ``--smoke`` does.
+    components : mcengine.engine.Components, optional
+        Physics factory (tests).
+    progress : bool
+        Progress bar (written runs, on a terminal).
+    report : bool
+        With ``out``: also write the figures and ``summary.md``.
+
+    Returns
+    -------
+    xarray.Dataset
+        As :func:`mcengine.results.assemble` builds it (``residual_rms``, ``ratio_to_ideal``,
+        ...), loaded in memory.
+
+    Raises
+    ------
+    mcengine.InputError
+        One line, for invalid configuration or a failing plugin (finished chunks of a written
+        run stay resumable).
+    """
+    from .config import ConfigError, parse_config
+    from .engine import run_chunk
+    from .ensemble import _validate_cases, plan_chunks, run_experiment, smoke_doc
+    from .predictors.base import _CLASSES
+    from . import results
+
+    doc, source = experiment_document(experiment, set)
+    extra = [_entry(p, i) for i, p in enumerate(predictors)]
+    if extra:
+        doc["predictors"] = list(doc.get("predictors") or []) + extra
+    if smoke:
+        doc = smoke_doc(doc)
+    cfg = parse_config(doc, source)
+    if out is None:
+        _validate_cases(cfg)
+        cases = cfg.cases()
+        parts = {(c, r): run_chunk(cases[c].config, c, r, components=components)
+                 for c, r in plan_chunks(cfg)}
+        return results.assemble(cfg, parts)
+    local = [p.name for p in cfg.predictors if p.kind in _CLASSES]
+    if local and cfg.runtime.distributed is not None:
+        raise ConfigError(f"runtime.distributed: expected null for predictors passed as Python "
+                          f"classes ({', '.join(local)}: workers cannot import them), got "
+                          f"{dict(cfg.runtime.distributed)}; name them by 'module:Class' in "
+                          f"the YAML instead")
+    ds, path = run_experiment(cfg, os.fspath(out), components=components, progress=progress)
+    if report:
+        from .plots import make_report
+        make_report(ds, os.path.dirname(path))
+    return ds.load()
