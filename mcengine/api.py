@@ -134,9 +134,9 @@ def run(experiment, predictors=(), out=None, *, set=(), smoke=False, components=
     extra = [_entry(p, i) for i, p in enumerate(predictors)]
     if extra:
         doc["predictors"] = list(doc.get("predictors") or []) + extra
-    if smoke:
-        doc = smoke_doc(doc)
     cfg = parse_config(doc, source)
+    if smoke:
+        cfg = parse_config(smoke_doc(cfg.raw), source)
     if out is None:
         _validate_cases(cfg)
         cases = cfg.cases()

@@ -216,8 +216,10 @@ def _guarded(pred, entry, what, t0, t1, call):
         return call()
     try:
         return call()
-    except InputError:
-        raise
+    except InputError as exc:
+        if str(exc).startswith("predictor '"):
+            raise
+        raise type(exc)(f"{_who(pred, entry)}: {exc}") from None
     except Exception as exc:  # noqa: BLE001 - reported as one line naming the plugin
         text = str(exc).strip().splitlines()
         detail = f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__

@@ -193,8 +193,12 @@ def smoke_doc(doc) -> dict:
             wind[key] = _scale(wind[key], f)
     if wind.get("model") == "jump" and "t_jump" not in wind:
         wind["t_jump"] = 2.5 * f
+    from .predictors.base import resolve_kind
+
     for p in doc.get("predictors", []):
-        for key in ("train", "reset_every", "window"):
+        # plugins name their time-like keys in ``time_parameters`` (docs/predictors.md)
+        timed = tuple(getattr(resolve_kind(p["kind"]), "time_parameters", ()))
+        for key in ("train", "reset_every", "window") + timed:
             if p.get(key) is not None:
                 p[key] = _scale(p[key], f, min_t)
         if p.get("kind") in ("ideal", "scheduled"):

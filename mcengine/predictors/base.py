@@ -593,6 +593,10 @@ class Predictor:
         learn = self.t >= self.first_update
         t0 = self.t
         yhat = self.process(w_update, y, w_predict, learn, t0, wind_speed)   # (B, k)
+        if not isinstance(yhat, torch.Tensor) or tuple(yhat.shape) != (B, k):
+            got = tuple(yhat.shape) if isinstance(yhat, torch.Tensor) else type(yhat).__name__
+            raise PluginError(f"process returned {got}, expected shape ({B}, {k}) (B = R·S "
+                              f"filters, k frames) at frames {t0}-{t0 + k - 1}")
         self.t += k
         out = yhat.reshape(self.R, self.S, k).transpose(1, 2).reshape(self.R, k, self.n, self.n)
         return out * self.mask
