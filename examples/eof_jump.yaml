@@ -11,12 +11,12 @@ predictors:
   - {name: classical,  kind: classical,   spatial: 1, temporal: 1, train: 0.05}
   - {name: batch,      kind: reset_batch, spatial: 3, temporal: 5, train: 1.0, reset_every: 1.0}
   - {name: recursive,  kind: rls,         spatial: 3, temporal: 5, forgetting: 1.0}
-  - {name: forgetting, kind: rls,         spatial: 3, temporal: 5, forgetting: 0.999}
+  - {name: forgetting, kind: rls,         spatial: 3, temporal: 5, forgetting: 0.999, every: 20}
   - {name: pooled,     kind: pooled,      spatial: 3, temporal: 5, forgetting: 0.95}
   - {name: scheduled,  kind: scheduled,   spatial: 3, temporal: 5, forgetting: 0.95}
   - {name: eof,        kind: "eof_predictor:EOFPredictor", spatial: 3, temporal: 5, history: 1.0, retrain: 0.25, ridge: 1.0e-3}
   - {name: eof_short,  kind: "eof_predictor:EOFPredictor", spatial: 3, temporal: 5, history: 0.25, retrain: 0.05, ridge: 1.0e-3}
-  - {name: fls,        kind: "minimal_predictor:ForgettingLS", spatial: 3, temporal: 5, forgetting: 0.999}
+  - {name: fls,        kind: "minimal_predictor:ForgettingLS", spatial: 3, temporal: 5, forgetting: 0.999, every: 20}
   - {name: ideal,      kind: ideal,       spatial: 3, temporal: 5}
 outputs:  {dir: outputs/eof_jump, figures: true}
 runtime:  {device: cpu, dtype: float64, threads: 2, distributed: null}

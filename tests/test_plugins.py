@@ -308,24 +308,25 @@ def test_minimal_example_is_at_most_40_lines_and_learns(examples_path):
 
 
 @pytest.mark.slow
-def test_eof_equals_batch_lmmse_and_approaches_the_analytic_optimum(examples_path):
-    """EOF with one solve and no ridge is the batch LMMSE (same normal equations); with a
-    2 s history on stationary turbulence it gets within 10 % of the analytic optimum's gain
-    over the zero-order hold (measured 1.057 x the ideal's RMS, the ZOH at 1.63 x)."""
+def test_eof_equals_reset_batch_lmmse_and_approaches_the_analytic_optimum(examples_path):
+    """EOF without ridge solves the normal equations of the reset batch LMMSE on the same
+    windows (history = train = window, retrain = reset_every), so the two agree to rounding;
+    with a 2 s history on stationary turbulence it gets within 10 % of the analytic optimum's
+    RMS, while the zero-order hold is 1.5-1.8 x above it (measured: EOF 1.050 x, ZOH 1.631 x)."""
     doc = _doc({"name": "zoh", "kind": "analytic", "spatial": 1, "speed": 0.0},
-               {"name": "batch", "kind": "batch", "spatial": 3, "temporal": 2, "train": 2.0},
+               {"name": "batch", "kind": "reset_batch", "spatial": 3, "temporal": 2,
+                "train": 2.0, "reset_every": 0.3},
                {"name": "eof", "kind": "eof_predictor:EOFPredictor", "spatial": 3,
-                "temporal": 2, "history": 2.0, "retrain": 10.0, "ridge": 1e-9},
+                "temporal": 2, "history": 2.0, "retrain": 0.3, "ridge": 1e-12},
                wind__duration=2.6, ensemble__realisations=3, ensemble__seed=3,
                analysis__window=[2.0, 2.6])
     ds = mcengine.run(doc)
     r = ds.residual_rms.sel(time=slice(2.0, None))
     eof, batch = r.sel(predictor="eof"), r.sel(predictor="batch")
-    assert float(abs(eof - batch).max() / batch.mean()) < 1e-6
+    assert float(abs(eof - batch).max() / batch.mean()) < 1e-8     # measured 1.2e-11
     ratio = {p: float(ds.ratio_to_ideal.sel(predictor=p)) for p in ("zoh", "eof")}
     assert 1.5 < ratio["zoh"] < 1.8                       # the analytic margin to be won
-    gain_eof, gain_ideal = 1 / ratio["eof"], 1.0            # RMS relative to the optimum
-    assert 0.99 * gain_eof <= gain_ideal <= gain_eof / 0.90
+    assert 0.99 < ratio["eof"] < 1.10
 
 
 def test_eof_does_not_depend_on_the_block_size_and_retrains(examples_path):

@@ -81,6 +81,12 @@ class BatchPredictor(Predictor):
         self._active = self.available.repeat(self.R, 1).to(self.dtype)
         self._reset_state()
 
+    @classmethod
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None):
+        """Coefficients plus the training moments C (B, n, n) and c (B, n)."""
+        B = int(points) * int(realisations)
+        return B * (n_reg * n_reg + 2 * n_reg) * int(itemsize)
+
     #: keep the training moments after solving (``moments``: C (B, n, n), c (B, n)); off by
     #: default since for 74² points they are as large as the RLS P matrices
     keep_moments = False
@@ -191,6 +197,15 @@ class ResetBatchPredictor(Predictor):
         self.Tw = _frames(self.window, context.dt)
         self._active = self.available.repeat(self.R, 1).to(self.dtype)
         self._reset_state()
+
+    @classmethod
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None):
+        """Coefficients plus at most ⌈W / reset⌉ + 1 live moment sets (C, c)."""
+        p = dict(params or {})
+        window = p.get("window") or p.get("train", 2.5)
+        sets = math.ceil(float(window) / float(p.get("reset_every", 1.0))) + 1
+        B = int(points) * int(realisations)
+        return B * n_reg * int(itemsize) + sets * B * (n_reg * n_reg + n_reg) * int(itemsize)
 
     def _reset_state(self):
         self.a = self.zoh_coefficients()

@@ -485,6 +485,11 @@ class RLSPredictor(Predictor):
                 raise InputError(f"runtime.kernel: expected a C compiler that builds the RLS "
                                  f"kernel for 'compiled' ({exc}); use auto or torch") from None
 
+    @classmethod
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None):
+        """The bordered state [[P, a], [aᵀ, ·]] of every filter: B (n_reg + 1)² values."""
+        return int(points) * int(realisations) * (int(n_reg) + 1) ** 2 * int(itemsize)
+
     def _reset_state(self):
         self.rls.reset()
 
