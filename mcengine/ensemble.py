@@ -322,11 +322,13 @@ def load_chunks(folder: str, cfg: ExperimentConfig) -> dict:
     return out
 
 
-def _chunk_task(doc_yaml: str, case: int, reals: tuple, components=None, progress=None):
-    """Run one chunk from a plain YAML document (picklable for dask workers)."""
+def _chunk_task(doc_yaml: str, case: int, reals: tuple, components=None, progress=None,
+                source: str = "<dict>"):
+    """Run one chunk from a plain YAML document (picklable for dask workers); ``source``, the
+    experiment file, lets a worker find plugin modules beside it."""
     from .engine import run_chunk
 
-    cfg = parse_config(yaml.safe_load(doc_yaml))
+    cfg = parse_config(yaml.safe_load(doc_yaml), source)
     case_cfg = cfg.cases()[case].config
     return run_chunk(case_cfg, case, reals, components=components, progress=progress)
 
@@ -451,7 +453,8 @@ def _run(cfg, folder, components, progress, stop_after, results):
             for case, reals in todo:
                 bar.describe(f"case {case + 1}/{len(cases)}")
                 arrays = _chunk_task(doc_yaml, case, reals, components,
-                                     progress=lambda k, n=len(reals): bar(k * n))
+                                     progress=lambda k, n=len(reals): bar(k * n),
+                                     source=cfg.source)
                 _atomic_savez(_chunk_path(folder, case, reals), arrays)
                 done += 1
                 if stop_after is not None and done >= stop_after:
@@ -462,7 +465,8 @@ def _run(cfg, folder, components, progress, stop_after, results):
             client, cluster = _client(dict(dist))
             try:
                 futures = {client.submit(_chunk_task, doc_yaml, c, r, components,
-                                         pure=False): (c, r) for c, r in todo}
+                                         source=cfg.source, pure=False): (c, r)
+                           for c, r in todo}
                 for fut in as_completed(futures):
                     case, reals = futures[fut]
                     _atomic_savez(_chunk_path(folder, case, reals), fut.result())
