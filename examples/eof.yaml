@@ -12,7 +12,7 @@ ensemble: {realisations: 2, seed: 1}
 predictors:
   - {name: classical,  kind: batch,       spatial: 1, temporal: 1, train: 0.05}
   - {name: batch,      kind: reset_batch, spatial: 3, temporal: 5, train: 2.5, reset_every: 1.0}
-  - {name: forgetting, kind: rls,         spatial: 3, temporal: 5, forgetting: 0.999, every: 20}
+  - {name: forgetting, kind: rls,         spatial: 3, temporal: 5, forgetting: 0.999}
   # EOF on the paper's s3t5 history, and on a wider s5t3 one (75 taps); 1 s of history, new model every 0.25 s
   - {name: eof,        kind: "eof_predictor:EOFPredictor", spatial: 3, temporal: 5, history: 1.0, retrain: 0.25, ridge: 1.0e-3}
   - {name: eof_wide,   kind: "eof_predictor:EOFPredictor", spatial: 5, temporal: 3, history: 1.0, retrain: 0.25, ridge: 1.0e-3}

@@ -11,7 +11,7 @@ predictors:
   - {name: classical,  kind: classical,   spatial: 1, temporal: 1, train: 0.05}
   - {name: batch,      kind: reset_batch, spatial: 3, temporal: 5, train: 1.0, reset_every: 1.0}
   - {name: recursive,  kind: rls,         spatial: 3, temporal: 5, forgetting: 1.0}
-  - {name: forgetting, kind: rls,         spatial: 3, temporal: 5, forgetting: 0.999, every: 20}
+  - {name: forgetting, kind: rls,         spatial: 3, temporal: 5, forgetting: 0.999}
   - {name: pooled,     kind: pooled,      spatial: 3, temporal: 5, forgetting: 0.95}
   - {name: scheduled,  kind: scheduled,   spatial: 3, temporal: 5, forgetting: 0.95}
   - {name: eof,        kind: "eof_predictor:EOFPredictor", spatial: 3, temporal: 5, history: 1.0, retrain: 0.25, ridge: 1.0e-3}
