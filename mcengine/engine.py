@@ -22,6 +22,7 @@ small fakes; the default one wires the real subsystems (``mcengine.turbulence``,
 """
 from __future__ import annotations
 
+import inspect
 import math
 from typing import Callable, Sequence
 
@@ -324,7 +325,6 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
                            dtype, device)
     sigma = comp.noise_rms(cfg, r0, grid)
     noise = comp.noise(cfg, sigma, keys, dtype, device)
-    import inspect
     # keys only where the factory takes them (Components subclasses written before it did)
     extra = ({"keys": keys} if "keys" in inspect.signature(comp.predictors).parameters
              else {})

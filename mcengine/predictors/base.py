@@ -16,9 +16,14 @@ regressor.
 end of training, retraining) and into chunks of at most ``context.block`` frames, and otherwise
 processes the whole chunk at once; ``step`` is ``step_block`` with k = 1, so the two agree up to
 rounding.
+
+Plugins (``docs/predictors.md``): :func:`resolve_kind` finds the class behind a kind — a
+registered name, a ``module:Class`` path, or an entry point of :data:`ENTRY_POINT_GROUP`;
+:func:`declared_parameters` gives its keys as :class:`~mcengine.config.Field` declarations.
 """
 from __future__ import annotations
 
+import difflib
 import hashlib
 import importlib
 import importlib.metadata
@@ -237,7 +242,6 @@ def resolve_kind(kind: str, search_dir: str | None = None):
             nxt = getattr(obj, part, None)
             if nxt is None:
                 names = [n for n in dir(obj) if not n.startswith("_")]
-                import difflib
                 near = difflib.get_close_matches(part, names, n=1, cutoff=0.5)
                 hint = f"; did you mean '{module}:{near[0]}'?" if near else ""
                 raise PluginError(f"module {module!r} has no class {qualname!r}{hint}")
@@ -251,7 +255,6 @@ def resolve_kind(kind: str, search_dir: str | None = None):
             raise PluginError(f"cannot load the plugin {kind!r} registered as "
                               f"{eps[kind].value!r} ({_first_line(exc)})") from None
         return _check_class(cls, f"plugin {kind!r} ({eps[kind].value})")
-    import difflib
     known = sorted(PREDICTORS) + sorted(eps)
     near = difflib.get_close_matches(kind, known, n=1, cutoff=0.5)
     hint = f"; did you mean '{near[0]}'?" if near else ""
