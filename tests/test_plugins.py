@@ -16,12 +16,15 @@ from mcengine.ensemble import fingerprint, plugin_identities
 ROOT = os.path.join(os.path.dirname(__file__), os.pardir)
 EXAMPLES = os.path.abspath(os.path.join(ROOT, "examples"))
 
-# A tiny stationary case: 8 x 8 points, 10 m/s, 0.4 s (the ideal's table at 0.5 m/s steps).
+# A tiny stationary case: 8 x 8 points, 10 m/s, 0.4 s. Its "ideal" is the analytic LMMSE at
+# the true (constant) speed, which is what the ideal kind looks up, without building a table.
 TINY = {"name": "tiny", "system": {"n": 8, "noise_ratio": 0.02},
         "wind": {"model": "constant", "speed": 10.0, "duration": 0.4},
         "ensemble": {"realisations": 2, "seed": 5},
-        "predictors": [{"name": "ideal", "kind": "ideal", "spatial": 3, "temporal": 2,
-                        "speed_step": 0.5, "max_speed": 12.0}],
+        "predictors": [{"name": "ideal", "kind": "analytic", "spatial": 3, "temporal": 2,
+                        "speed": 10.0}],
+        "analysis": {"reference": "ideal"},
+        "outputs": {"figures": False},
         "runtime": {"threads": 1, "progress": False}}
 
 PLUGIN = '''
@@ -104,7 +107,7 @@ def test_module_class_beside_the_yaml_runs_with_validated_parameters(plugin_dir,
     out = plugin_dir / "out"
     assert main(["run", path, "--out", str(out)]) == 0
     ds = mcengine.open_dataset(str(out / "tiny.nc"))
-    assert list(ds.predictor_kind.values) == ["ideal", "plugmod:Gain"]
+    assert list(ds.predictor_kind.values) == ["analytic", "plugmod:Gain"]
     # a half-gain hold leaves half the phase: its residual RMS is well above the ideal's
     r = ds.rms_window_mean.values
     assert r[1] > 2 * r[0]
@@ -178,7 +181,7 @@ def test_module_class_path_of_rls_is_bit_identical_to_kind_rls():
                             **rls}))
     a, b = (ds.residual_rms.sel(predictor=p).values for p in "ab")
     assert np.isfinite(a[:, 2:]).all() and np.array_equal(a, b, equal_nan=True)
-    assert list(ds.predictor_kind.values) == ["ideal", "rls", "rls"]
+    assert list(ds.predictor_kind.values) == ["analytic", "rls", "rls"]
     # one configuration, spelled two ways
     one = parse_config(_doc({"name": "a", "kind": "rls"}))
     two = parse_config(_doc({"name": "a", "kind": "mcengine.predictors.rls:RLSPredictor"}))
