@@ -1,8 +1,9 @@
 # The EOF predictor (examples/eof_predictor.py, Guyon & Males 2017) and the minimal plugin
 # (examples/minimal_predictor.py) beside the paper's predictors on Table 2's cases, scaled down
 # for a laptop: 16 x 16 points (not 74 x 74), 2 realisations, 5 s sections. The plugins are
-# named 'module:Class'; the modules are found beside this file. About 1.5 min on two cores:
-#   mcengine run examples/eof.yaml
+# named 'module:Class'; the modules are found beside this file. Measured: 61-204 s per case on
+# one thread of the shared 2-core machine (busy), about 12 min in all:
+#   mcengine run examples/eof.yaml --set runtime.threads=1
 name: eof
 description: EOF and minimal plugins beside the paper's predictors, Table 2 cases on 16 x 16 points
 system:   {n: 16, pitch: 0.5, aperture: square, sampling: point, wavelength: 2.2e-6, loop_rate: 1000.0, delay: 2, noise_ratio: 0.02}

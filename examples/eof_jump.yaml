@@ -1,6 +1,7 @@
 # The EOF and minimal plugins at the paper's 7 m/s wind jump (5 -> 12 m/s at 2.5 s), beside the
 # predictors of experiments/beyond/jump.yaml, on 16 x 16 points (not 74 x 74), 2 realisations.
-#   mcengine run examples/eof_jump.yaml
+# 86 s on one thread of the shared 2-core machine:
+#   mcengine run examples/eof_jump.yaml --set runtime.threads=1
 name: eof_jump
 description: EOF and minimal plugins at a 7 m/s wind jump, 16 x 16 points
 system:   {n: 16, pitch: 0.5, aperture: square, sampling: point, wavelength: 2.2e-6, loop_rate: 1000.0, delay: 2, noise_ratio: 0.02}
