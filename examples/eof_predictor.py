@@ -1,11 +1,13 @@
 """Empirical Orthogonal Functions (EOF) predictor — an mcengine plugin written against the
 public API only (``mcengine.predictors.Predictor``, ``Field``, ``apply_coefficients``).
 
-Guyon & Males (2017, arXiv:1707.00570), cited by van Kooten et al. as a data-driven predictor:
-the prediction of each measurement d frames ahead is a linear filter on a wide
+Guyon & Males (2017), "Adaptive optics predictive control with empirical orthogonal functions
+(EOFs)", cited by van Kooten et al., who note that their batch LMMSE "is very similar to the
+Empirical Orthogonal Function approach with a slightly different implementation for the matrix
+inversion": the prediction of each measurement d frames ahead is a linear filter on a wide
 spatio-temporal history of measurements, the filter being the *regularised batch least-squares*
-solution over a recent training history, recomputed periodically. In their notation, with the
-history vectors h(t) as the columns of H and the targets as the row p,
+solution over a recent training history, recomputed periodically. With the history vectors
+h(t) as the columns of H and the targets as the row p,
 
     F = p Hᵀ (H Hᵀ + α I)⁻¹,
 
@@ -27,6 +29,10 @@ Regularisation: α = ``ridge`` × the mean diagonal of H Hᵀ over the point's a
 
 Moments are accumulated in float64 whatever the run's dtype: a sum over thousands of frames
 in float32 would lose the digits the solve needs.
+
+With ``ridge`` → 0 this is the built-in ``reset_batch`` with ``train = window = history`` and
+``reset_every = retrain`` (the tests hold the two to 1e-8); what the example shows is that an
+outside predictor with its own schedule, keys and regularisation runs through the public API.
 """
 from __future__ import annotations
 
