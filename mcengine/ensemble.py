@@ -45,8 +45,8 @@ import yaml
 from .config import ExperimentConfig, parse_config
 from .errors import InputError, RunError
 
-__all__ = ["plan_chunks", "fingerprint", "code_fingerprint", "smoke_doc", "run_experiment",
-           "output_dir", "load_chunks", "prepare_folder", "SMOKE"]
+__all__ = ["plan_chunks", "fingerprint", "code_fingerprint", "plugin_identities", "smoke_doc",
+           "run_experiment", "output_dir", "load_chunks", "prepare_folder", "SMOKE"]
 
 #: What ``--smoke`` shrinks a run to (same code path, seconds instead of minutes).
 SMOKE = {"n": 12, "duration": 0.3, "realisations": 2}
@@ -83,7 +83,26 @@ def _numbers_doc(cfg) -> dict:
     doc = copy.deepcopy(_plain(cfg.raw))
     for sec, key in _EXECUTION_ONLY:
         doc.get(sec, {}).pop(key, None)
+    plugins = plugin_identities(cfg)
+    if plugins:     # only then: runs without plugins keep their fingerprints
+        doc["plugins"] = plugins
     return doc
+
+
+def plugin_identities(cfg: ExperimentConfig) -> dict:
+    """Predictor name -> ``{class, version, source}`` of every plugin (non-mcengine) kind.
+
+    Part of the fingerprint: the package's own source is in :func:`code_fingerprint`, a
+    plugin's is not, so editing or upgrading a plugin refuses a resume like a changed key.
+    """
+    from .predictors.base import is_plugin, plugin_identity, resolve_kind
+
+    out = {}
+    for p in cfg.predictors:
+        cls = resolve_kind(p.kind)
+        if is_plugin(cls):
+            out[p.name] = plugin_identity(cls)
+    return out
 
 
 def fingerprint(cfg: ExperimentConfig) -> str:
@@ -192,8 +211,12 @@ def smoke_doc(doc) -> dict:
             wind[key] = _scale(wind[key], f)
     if wind.get("model") == "jump" and "t_jump" not in wind:
         wind["t_jump"] = 2.5 * f
+    from .predictors.base import resolve_kind
+
     for p in doc.get("predictors", []):
-        for key in ("train", "reset_every", "window"):
+        # plugins name their time-like keys in ``time_parameters`` (docs/predictors.md)
+        timed = tuple(getattr(resolve_kind(p["kind"]), "time_parameters", ()))
+        for key in ("train", "reset_every", "window") + timed:
             if p.get(key) is not None:
                 p[key] = _scale(p[key], f, min_t)
         if p.get("kind") in ("ideal", "scheduled"):
@@ -563,8 +586,10 @@ def _load_verified(folder, cfg):
     return out, records
 
 
-def _chunk_task(doc_yaml: str, case: int, reals: tuple, components=None, progress=None):
-    """Run one chunk from a plain YAML document (picklable for dask workers).
+def _chunk_task(doc_yaml: str, case: int, reals: tuple, components=None, progress=None,
+                source: str = "<dict>"):
+    """Run one chunk from a plain YAML document (picklable for dask workers); ``source``, the
+    experiment file, lets a worker find plugin modules beside it.
 
     Returns its arrays plus the record :func:`_verify_chunk` checks (``_RECORD``), made where
     the chunk ran: this process's fingerprints, kernel and compiler.
@@ -572,7 +597,7 @@ def _chunk_task(doc_yaml: str, case: int, reals: tuple, components=None, progres
     from .engine import run_chunk
     from .predictors.ckernel import record_kernels
 
-    cfg = parse_config(yaml.safe_load(doc_yaml))
+    cfg = parse_config(yaml.safe_load(doc_yaml), source)
     case_cfg = cfg.cases()[case].config
     with record_kernels() as used:
         arrays = dict(run_chunk(case_cfg, case, reals, components=components,
@@ -687,13 +712,25 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
         raise InputError(f"outputs.dir: cannot write the output folder '{folder}' "
                          f"({exc.strerror or exc})") from None
     try:
-        kept = prepare_folder(cfg, folder)
-        return _run(cfg, folder, components, progress, stop_after, results, kept)
-    except InputError:
-        # Bad input found late (e.g. by a subsystem at build time): leave nothing behind.
-        if created:
-            shutil.rmtree(folder, ignore_errors=True)
-        raise
+        try:
+            kept = prepare_folder(cfg, folder)
+        except InputError:
+            if created:
+                shutil.rmtree(folder, ignore_errors=True)
+            raise
+        try:
+            return _run(cfg, folder, components, progress, stop_after, results, kept)
+        except InputError as exc:
+            # Bad input found late (e.g. by a subsystem at build time): leave nothing behind —
+            # unless chunks finished before it (a plugin failing later on): they stay
+            # resumable.
+            done = glob.glob(os.path.join(folder, "chunks", "*.npz"))
+            if created and not done:
+                shutil.rmtree(folder, ignore_errors=True)
+            if done:
+                raise type(exc)(f"{exc}; {len(done)} finished chunk(s) kept in '{folder}' "
+                                "(run again to resume)") from None
+            raise
     finally:
         _unlock(lock)
 
@@ -757,7 +794,8 @@ def _run(cfg, folder, components, progress, stop_after, results, kept):
             for case, reals in todo:
                 bar.describe(f"case {case + 1}/{len(cases)}")
                 arrays = _chunk_task(doc_yaml, case, reals, components,
-                                     progress=lambda k, n=len(reals): bar(k * n))
+                                     progress=lambda k, n=len(reals): bar(k * n),
+                                     source=cfg.source)
                 _save_chunk(folder, case, reals, arrays, kernel, len(kept) + done, code)
                 done += 1
                 if stop_after is not None and done >= stop_after:
@@ -774,7 +812,8 @@ def _run(cfg, folder, components, progress, stop_after, results, kept):
                                f"chunk(s) kept in {folder}/chunks") from None
             try:
                 futures = {client.submit(_chunk_task, doc_yaml, c, r, components,
-                                         pure=False): (c, r) for c, r in todo}
+                                         source=cfg.source, pure=False): (c, r)
+                           for c, r in todo}
                 for fut in as_completed(futures):
                     case, reals = futures[fut]
                     try:
