@@ -40,6 +40,7 @@ import importlib
 import json
 import os
 import subprocess
+import sys
 import tempfile
 
 import numpy as np
@@ -83,10 +84,16 @@ _BATCH_KINDS = ("batch", "classical", "reset_batch")
 
 def versions() -> dict:
     """Versions of mcengine and the packages that decide the numbers."""
+    from importlib import metadata
+
     out = {}
     for mod in ("mcengine", "torch", "numpy", "scipy", "xarray", "netCDF4", "hcipy", "dask"):
         try:
-            out[mod] = str(importlib.import_module(mod).__version__)
+            # An imported module knows its version; asking the installed metadata instead
+            # avoids importing hcipy (seconds) just to read a string.
+            loaded = sys.modules.get(mod)
+            out[mod] = str(loaded.__version__ if loaded is not None
+                           else metadata.version(mod))
         except Exception:  # noqa: BLE001 - a missing optional package is just not listed
             pass
     return out
