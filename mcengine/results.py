@@ -36,7 +36,6 @@ frame when there are none, to the end of the run. The window used is in the attr
 """
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import subprocess
