@@ -94,10 +94,11 @@ def _stationary_gap(ds, sub, classical, forget):
     return math.sqrt(res[0] / res[1])
 
 
-def _spread_margin(sub, ideal, win):
-    """Bootstrap interval of the smallest excess of another predictor's band over the ideal's."""
+def _spread_margin(sub, ideal, others, win):
+    """Bootstrap interval of the smallest excess of another predictor's band over the ideal's
+    (``others``: the setting's predictors)."""
     names = sub["predictor"].values.tolist()
-    io = [i for i, n in enumerate(names) if n != ideal]
+    io = [names.index(n) for n in others]
     ir = names.index(ideal)
 
     def margin(x):  # (B, predictor, realisation, time) -> (B,)
@@ -178,7 +179,7 @@ def reconcile_rows(ds, label: str = "") -> list:
                                               per.sel(predictor=forget[0]).values)
             stat = _stationary_gap(ds, sub, classical, forget[0])
             v[3].append(verdict(stat - float(ghi), stat - float(glo)))
-            _, lo4, hi4 = _spread_margin(sub, ideal, win)
+            _, lo4, hi4 = _spread_margin(sub, ideal, [classical, batch[0], forget[0]], win)
             v[4].append(verdict(lo4, hi4))
         name = ", ".join(f"{k} {val:g}" if isinstance(val, float) else f"{k} {val}"
                          for k, val in sel.items())
