@@ -43,11 +43,41 @@ __all__ = [
     "load_config",
     "parse_config",
     "apply_overrides",
+    "resolve_paths",
+    "yaml_load",
+    "PATH_KEYS",
 ]
 
 
 class ConfigError(InputError):
     """A configuration problem, worded as one line: ``key.path: expected ..., got ...``."""
+
+
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2 numbers: ``1e9``, ``4e-4``, ``.5`` are floats.
+
+    PyYAML follows YAML 1.1, whose float pattern needs a dot and a signed exponent, so
+    ``1e9`` would be the string ``'1e9'``.
+    """
+
+
+_Loader.yaml_implicit_resolvers = {k: list(v) for k, v in
+                                   yaml.SafeLoader.yaml_implicit_resolvers.items()}
+for _first in list(_Loader.yaml_implicit_resolvers):
+    _Loader.yaml_implicit_resolvers[_first] = [
+        (tag, rx) for tag, rx in _Loader.yaml_implicit_resolvers[_first]
+        if tag != "tag:yaml.org,2002:float"]
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:\.[0-9]+|[0-9][0-9_]*(?:\.[0-9_]*)?)(?:[eE][-+]?[0-9]+)?
+                |[-+]?\.(?:inf|Inf|INF)
+                |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
+
+
+def yaml_load(text):
+    """Parse YAML text with YAML 1.2 numbers (see :class:`_Loader`)."""
+    return yaml.load(text, Loader=_Loader)
 
 
 _MISSING = object()
@@ -238,6 +268,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
                         choices=("auto", "compiled", "torch")),
         "progress": Field("bool", True, "true or false"),
         "smoke": Field("bool", False, "true or false"),
+        # Memory one chunk may use, GiB; null: half of this machine's RAM (mcengine.plan)
+        "memory": _pos("a positive memory budget in GiB", None, nullable=True),
     },
 }
 
@@ -276,7 +308,10 @@ PREDICTOR_KINDS: dict[str, dict[str, Field]] = {
     },
     "ideal": {
         "speed_step": _pos("a positive table step in m/s", 0.05),
-        "max_speed": _pos("a positive table end in m/s", 25.0),
+        # null: the experiment's highest wind speed (mcengine.plan); a set value below it is
+        # refused, since the table would clamp faster winds to its end
+        "max_speed": _pos("a positive table end in m/s, or null for the highest wind speed",
+                          None, nullable=True),
     },
     "analytic": {
         "speed": _nonneg("a non-negative design speed in m/s", None, nullable=True),
@@ -293,7 +328,8 @@ PREDICTOR_KINDS: dict[str, dict[str, Field]] = {
         "estimate_every": Field("int", 1, "a positive number of frames between estimates",
                                 low=1),
         "speed_step": _pos("a positive table step in m/s", 0.05),
-        "max_speed": _pos("a positive table end in m/s", 25.0),
+        "max_speed": _pos("a positive table end in m/s, or null for the highest wind speed",
+                          None, nullable=True),
     },
 }
 
@@ -674,27 +710,37 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
 
 
 def _parse_override(item):
+    """``key.path=value`` -> (path parts, value); list indices as ``[2]`` or ``.2``."""
     if "=" not in item:
-        raise ConfigError(f"--set: expected key.path=value, got {item!r}")
+        raise ConfigError(f"--set: expected key.path=value (e.g. predictors.2.forgetting=0.99 "
+                          f"or predictors[2].forgetting=0.99), got {item!r}")
     key, text = item.split("=", 1)
     parts = []
     for token in key.strip().split("."):
+        if token.isdigit() and parts:
+            parts.append(int(token))
+            continue
         m = re.fullmatch(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)", token)
         if not m:
-            raise ConfigError(f"--set: expected key.path=value, got {item!r}")
+            raise ConfigError(f"--set {item}: expected a key path of names and list indices "
+                              f"(predictors.2.forgetting or predictors[2].forgetting), "
+                              f"got {key.strip()!r}")
         parts.append(m.group(1))
         parts.extend(int(i) for i in re.findall(r"\[(\d+)\]", m.group(2)))
     try:
-        value = yaml.safe_load(text)
-    except yaml.YAMLError:
-        value = text
+        value = yaml_load(text)
+    except yaml.YAMLError as exc:
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"--set {item}: expected a YAML value after '=', got invalid YAML "
+                          f"{text!r} ({problem})") from None
     return parts, value
 
 
 def apply_overrides(doc, overrides):
     """Apply ``key.path=value`` overrides (values parsed as YAML) to a raw document copy.
 
-    ``predictors[1].forgetting=0.99`` indexes lists; ``atmosphere.L0=[24, 80]`` makes a sweep.
+    ``predictors[1].forgetting=0.99`` and ``predictors.1.forgetting=0.99`` index lists;
+    ``atmosphere.L0=[24, 80]`` makes a sweep. Values follow YAML 1.2 (``1e9`` is a float).
     """
     doc = copy.deepcopy(dict(doc)) if doc is not None else {}
     for item in overrides:
@@ -722,8 +768,34 @@ def apply_overrides(doc, overrides):
     return doc
 
 
+#: Keys holding input file paths; relative ones in a YAML file resolve against its folder.
+PATH_KEYS = (("wind", "file"),)
+
+
+def resolve_paths(doc, folder):
+    """A copy of ``doc`` with the relative input paths (:data:`PATH_KEYS`) joined to ``folder``.
+
+    Output locations (``outputs.dir``) stay relative to the current folder, like ``--out``.
+    """
+    if not isinstance(doc, Mapping):
+        return doc
+    doc = copy.deepcopy(dict(doc))
+    for sec, key in PATH_KEYS:
+        node = doc.get(sec)
+        if isinstance(node, Mapping) and isinstance(node.get(key), str):
+            value = os.path.expanduser(node[key])
+            if value and not os.path.isabs(value):
+                node = dict(node)
+                node[key] = os.path.normpath(os.path.join(folder, value))
+                doc[sec] = node
+    return doc
+
+
 def load_config(path, overrides=()) -> ExperimentConfig:
     """Read, override and validate an experiment YAML file.
+
+    Relative input paths in the file (``wind.file``) are relative to the file's folder;
+    relative paths given in ``overrides`` to the current folder.
 
     Parameters
     ----------
@@ -745,7 +817,7 @@ def load_config(path, overrides=()) -> ExperimentConfig:
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read experiment file ({exc.strerror or exc})") from None
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -753,6 +825,9 @@ def load_config(path, overrides=()) -> ExperimentConfig:
         raise ConfigError(f"{path}: invalid YAML{where}: {problem}") from None
     if doc is None:
         raise ConfigError(f"{path}: expected a YAML mapping of sections, got an empty file")
+    doc = resolve_paths(doc, os.path.dirname(os.path.abspath(path)))
+    # after resolving: a path given with --set is relative to the current folder, as on any
+    # command line
     doc = apply_overrides(doc, overrides)
     try:
         return parse_config(doc, source=path)

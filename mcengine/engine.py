@@ -5,7 +5,7 @@ frames in blocks of ``runtime.block``; nothing keeps the phase history. All pred
 same phase and the same noise (common random numbers), so their differences are not Monte-Carlo
 noise.
 
-Timing (``../shared/reference/physics.md``): at frame ``t`` the measurement is
+Timing (``docs/physics.md``): at frame ``t`` the measurement is
 ``m(t) = φ(t) + n(t)``; a predictor's output at ``t`` is its prediction ``ŷ(t+d)`` of the phase
 ``d`` frames later, built from ``m(t), m(t−1), …``. The residual scored at frame ``t`` is
 ``e(t) = φ(t) − ŷ(t)``, where ``ŷ(t)`` was produced at frame ``t − d``; the last ``d``
@@ -40,8 +40,9 @@ PROBE_HALF = 1
 def run_duration(wind) -> float:
     """Run length in seconds for a wind section.
 
-    ``wind.duration`` when set; for the ``night`` and ``measured`` models the section length
-    (``wind.section``) otherwise. The wind subsystem's own helper, when it has one, decides.
+    What :func:`mcengine.wind.wind_duration` says (``wind.duration``, or the section length
+    for ``night`` and ``measured``); a ``jump`` without a duration runs twice its jump time
+    (the paper's layout: as long after the jump as before it).
 
     Parameters
     ----------
@@ -53,21 +54,13 @@ def run_duration(wind) -> float:
     float
         Seconds.
     """
-    try:
-        from .wind import wind_duration as helper
-    except ImportError:  # pragma: no cover - wind subsystem absent
-        helper = None
-    if helper is not None:
-        value = helper(wind)
-        if value is not None:
-            return float(value)
-    if wind.duration is not None:
-        return float(wind.duration)
-    if wind.model in ("night", "measured"):
-        return float(wind.section)
-    if wind.model == "jump":
-        # A jump run needs some time after the jump; twice the jump time is the paper's layout.
-        return float(2.0 * wind.t_jump) if wind.t_jump > 0 else 5.0
+    from .wind import wind_duration
+
+    value = wind_duration(wind)
+    if value is not None:
+        return float(value)
+    if wind.model == "jump" and wind.t_jump > 0:
+        return float(2.0 * wind.t_jump)
     raise InputError(f"wind.duration: expected a positive run length in seconds for model "
                      f"'{wind.model}', got null")
 
@@ -183,6 +176,9 @@ class Components:
 
 
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
+#: Strip-sizing speed for a wind that never moves, m/s (any positive value gives the same
+#: frames: the screen stays at s = 0).
+_STILL_WIND = 1e-3
 
 
 def _probe_index(probes, n):
@@ -235,8 +231,9 @@ def run_chunk(cfg, case_index: int, realisations: Sequence[int],
         ``coefficients:<predictor>`` (n_snapshot, n_point, r, n_reg) at the probe points (the
         centre point without probes), and ``coefficient_points`` (n_point, 2).
     """
-    from ._alloc import keep_freed_memory
-    keep_freed_memory()
+    # Threads are part of the numbers (BLAS reductions may round differently), so the chunk
+    # runs with runtime.threads and gives the caller's setting back; the allocator tuning of
+    # mcengine._alloc is process-wide and left to the entry points (CLI, dask workers).
     threads = torch.get_num_threads()
     torch.set_num_threads(int(cfg.runtime.threads))
     try:
@@ -263,10 +260,18 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
     v = comp.wind(cfg, T, keys, dtype).to(device=device, dtype=dtype)
     if tuple(v.shape) != (R, T):
         raise RuntimeError(f"wind series: expected shape {(R, T)}, got {tuple(v.shape)}")
-    screens = comp.screens(cfg, grid, r0, keys, T, float(v.max()) if v.numel() else 0.0,
+    # a still wind (0 m/s) is a static screen; the strip still needs a positive length
+    screens = comp.screens(cfg, grid, r0, keys, T,
+                           max(float(v.max()) if v.numel() else 0.0, _STILL_WIND),
                            dtype, device)
     sigma = comp.noise_rms(cfg, r0, grid)
     noise = comp.noise(cfg, sigma, keys, dtype, device)
+    if any(p.kind in ("ideal", "scheduled") and p.params.get("max_speed") is None
+           for p in cfg.predictors):
+        # called directly with an unresolved table end (the ensemble passes the plan's
+        # resolved case): cover this chunk's winds
+        from .plan import resolve_tables
+        cfg = resolve_tables(cfg, float(v.max()) if v.numel() else 0.0)
     preds = comp.predictors(cfg, grid, r0, sigma, R, dtype, device)
     P = len(preds)
     # Predictors of the same sNtM order see the same frames, hence build the same regressors:

@@ -2,7 +2,8 @@
 
 A case is one point of the sweep product (``ExperimentConfig.cases()``); each case runs
 ``ensemble.realisations`` realisations, split into chunks of ``ensemble.chunk`` (default: the
-whole case in one chunk). Realisation ``r`` of case ``c`` is seeded by
+largest chunk whose estimated peak memory fits ``runtime.memory``; see :mod:`mcengine.plan`,
+which resolves and checks everything before a folder is made). Realisation ``r`` of case ``c`` is seeded by
 ``(ensemble.seed, c, r)``, so neither chunking nor the worker that runs a chunk changes its
 numbers.
 
@@ -44,7 +45,7 @@ SMOKE = {"n": 12, "duration": 0.3, "realisations": 2}
 # round differently with another thread count or device, and a resumed dataset must equal an
 # uninterrupted one bit for bit.
 _EXECUTION_ONLY = (("outputs", "dir"), ("outputs", "figures"), ("runtime", "progress"),
-                   ("runtime", "distributed"))
+                   ("runtime", "distributed"), ("runtime", "memory"))
 
 
 def _plain(obj):
@@ -55,6 +56,22 @@ def _plain(obj):
     return obj
 
 
+_PLANS: dict = {}
+
+
+def _plan(cfg: ExperimentConfig):
+    """The run plan of ``cfg`` (:func:`mcengine.plan.build_plan`), built once per
+    configuration in this process: chunking, resume and assembly must see the same chunks."""
+    from .plan import build_plan
+
+    key = (cfg.source, json.dumps(_plain(cfg.raw), sort_keys=True, default=str))
+    if key not in _PLANS:
+        if len(_PLANS) >= 8:
+            _PLANS.pop(next(iter(_PLANS)))
+        _PLANS[key] = build_plan(cfg)
+    return _PLANS[key]
+
+
 def plan_chunks(cfg: ExperimentConfig) -> list:
     """The work items: ``(case index, realisation indices)`` for every case and chunk.
 
@@ -62,10 +79,7 @@ def plan_chunks(cfg: ExperimentConfig) -> list:
     -------
     list of (int, tuple of int)
     """
-    R = int(cfg.ensemble.realisations)
-    size = int(cfg.ensemble.chunk or R)
-    return [(case.index, tuple(range(a, min(a + size, R))))
-            for case in cfg.cases() for a in range(0, R, size)]
+    return _plan(cfg).chunks
 
 
 def _numbers_doc(cfg) -> dict:
@@ -208,13 +222,14 @@ def smoke_doc(doc) -> dict:
 
 
 def output_dir(cfg: ExperimentConfig, out: str | None = None) -> str:
-    """The run's folder: ``out``, else ``outputs.dir``, else ``outputs/<name>``
-    (``outputs/<name>-smoke`` for smoke runs, so they never collide with a full run)."""
+    """The run's folder: ``out``, else ``outputs.dir``, else ``outputs/<name>``; a smoke run
+    without ``out`` appends ``-smoke`` (``<outputs.dir>-smoke``, ``outputs/<name>-smoke``), so
+    it never collides with a full run."""
     if out:
         return os.fspath(out)
-    if cfg.outputs.dir and not cfg.runtime.smoke:
-        return cfg.outputs.dir
     suffix = "-smoke" if cfg.runtime.smoke else ""
+    if cfg.outputs.dir:
+        return os.path.normpath(cfg.outputs.dir) + suffix
     return os.path.join("outputs", f"{cfg.name}{suffix}")
 
 
@@ -304,48 +319,58 @@ def _chunk_task(doc_yaml: str, case: int, reals: tuple, components=None, progres
     from .engine import run_chunk
 
     cfg = parse_config(yaml.safe_load(doc_yaml))
-    case_cfg = cfg.cases()[case].config
+    # the plan's resolved case is scalar; a document with sweeps holds every case
+    case_cfg = cfg.cases()[case].config if cfg.sweeps else cfg
     return run_chunk(case_cfg, case, reals, components=components, progress=progress)
 
 
 def _validate_cases(cfg):
-    """Cheap checks of every case before any folder is made (exit 2, nothing left behind)."""
-    from .engine import check_probes, n_frames
+    """Every check of the run plan, before any folder is made (exit 2, nothing left behind).
 
-    for case in cfg.cases():
-        c = case.config
-        check_probes(c)
-        n_frames(c)
-        if c.wind.model == "measured" and not os.path.exists(c.wind.file):
-            raise InputError(f"wind.file: expected an existing CSV or netCDF wind file, "
-                             f"got '{c.wind.file}' (no such file)")
-    ref = cfg.analysis.reference
-    if ref is not None and ref not in [p.name for p in cfg.predictors]:
-        raise InputError(f"analysis.reference: expected the name of a configured predictor "
-                         f"({', '.join(p.name for p in cfg.predictors)}), got {ref!r}")
-    validate = None
-    try:
-        from . import predictors as _pred
-        validate = getattr(_pred, "validate_config", None)
-    except ImportError:  # pragma: no cover
-        pass
-    if validate is not None:
-        validate(cfg)
+    Returns
+    -------
+    mcengine.plan.RunPlan
+    """
+    return _plan(cfg)
 
 
 class _Progress:
-    """A tqdm bar over frames of all chunks, quiet when stderr is not a terminal."""
+    """Progress over frames of all chunks: a tqdm bar on a terminal, else a line with the ETA
+    every :attr:`EVERY` seconds on stderr and in ``log`` (run.log)."""
 
-    def __init__(self, total, enabled, n_cases):
+    EVERY = 5.0
+
+    def __init__(self, total, enabled, n_cases, log=None):
         self.bar = None
+        self.total, self.done, self.log = int(total), 0, log
+        self.enabled = bool(enabled)
+        self.t0 = self.last = time.perf_counter()
         if enabled and sys.stderr.isatty():
             from tqdm import tqdm
             self.bar = tqdm(total=total, unit="frame", unit_scale=True,
                             desc=f"{n_cases} case(s)")
 
     def __call__(self, k):
+        self.done += int(k)
         if self.bar is not None:
             self.bar.update(k)
+            return
+        now = time.perf_counter()
+        if now - self.last >= self.EVERY and self.total:
+            self.last = now
+            self.line(now)
+
+    def line(self, now=None):
+        elapsed = (now or time.perf_counter()) - self.t0
+        frac = self.done / self.total if self.total else 1.0
+        eta = elapsed * (1.0 - frac) / frac if frac > 0 else float("nan")
+        text = (f"mcengine: {100 * frac:.0f} % ({self.done}/{self.total} realisation-frames), "
+                f"{elapsed:.0f} s elapsed, ETA {eta:.0f} s")
+        if self.enabled:
+            print(text, file=sys.stderr, flush=True)
+        if self.log:
+            with open(self.log, "a", encoding="utf-8") as fh:
+                fh.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} {text}\n")
 
     def describe(self, text):
         if self.bar is not None:
@@ -356,16 +381,26 @@ class _Progress:
             self.bar.close()
 
 
+def _worker_start():
+    """Process-wide settings of a worker process (the entry point's job, as in the CLI)."""
+    from ._alloc import keep_freed_memory
+
+    return keep_freed_memory()
+
+
 def _client(dist):
     from distributed import Client, LocalCluster
 
     if "address" in dist:
-        return Client(dist["address"]), None
-    cluster = LocalCluster(n_workers=int(dist["local_workers"]),
-                           threads_per_worker=int(dist.get("threads_per_worker", 1)),
-                           processes=True, dashboard_address=":0",
-                           silence_logs=logging.ERROR)
-    return Client(cluster), cluster
+        client, cluster = Client(dist["address"]), None
+    else:
+        cluster = LocalCluster(n_workers=int(dist["local_workers"]),
+                               threads_per_worker=int(dist.get("threads_per_worker", 1)),
+                               processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+        client = Client(cluster)
+    client.run(_worker_start)
+    return client, cluster
 
 
 def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=None,
@@ -392,12 +427,23 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
         ``stop_after`` interrupted the run.
     """
     from . import results
+    from .plan import print_warnings
 
-    _validate_cases(cfg)
+    plan = _validate_cases(cfg)
+    show = cfg.runtime.progress if progress is None else progress
+    print_warnings(plan)
+    if show:
+        print(f"mcengine: {plan.describe().splitlines()[-1].strip()}", file=sys.stderr)
     folder = output_dir(cfg, out)
-    created = prepare_folder(cfg, folder)
     try:
-        return _run(cfg, folder, components, progress, stop_after, results)
+        created = prepare_folder(cfg, folder)
+    except InputError as exc:
+        text = str(exc)
+        if out and text.startswith("outputs.dir:"):      # say what the user typed
+            raise InputError("--out:" + text[len("outputs.dir:"):]) from None
+        raise
+    try:
+        return _run(cfg, folder, components, progress, stop_after, results, plan)
     except InputError:
         # Bad input found late (e.g. by a subsystem at build time): leave nothing behind.
         if created:
@@ -405,16 +451,16 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
         raise
 
 
-def _run(cfg, folder, components, progress, stop_after, results):
-    from .engine import n_frames
-
-    todo = [(c, r) for c, r in plan_chunks(cfg)
+def _run(cfg, folder, components, progress, stop_after, results, plan):
+    todo = [(c, r) for c, r in plan.chunks
             if not os.path.exists(_chunk_path(folder, c, r))]
-    cases = cfg.cases()
-    frames = {c.index: n_frames(c.config) for c in cases}
+    cases = plan.cases
+    frames = {c.index: c.frames for c in cases}
     total = sum(frames[c] * len(r) for c, r in todo)
-    bar = _Progress(total, cfg.runtime.progress if progress is None else progress, len(cases))
-    doc_yaml = yaml.safe_dump(_plain(cfg.raw), sort_keys=False)
+    bar = _Progress(total, cfg.runtime.progress if progress is None else progress, len(cases),
+                    log=os.path.join(folder, "run.log"))
+    # each case runs from the plan's resolved scalar document (table ends filled in)
+    docs = {c.index: c.doc for c in cases}
     done = 0
     t_start = time.perf_counter()
     try:
@@ -422,7 +468,7 @@ def _run(cfg, folder, components, progress, stop_after, results):
         if dist is None or not todo:
             for case, reals in todo:
                 bar.describe(f"case {case + 1}/{len(cases)}")
-                arrays = _chunk_task(doc_yaml, case, reals, components,
+                arrays = _chunk_task(docs[case], case, reals, components,
                                      progress=lambda k, n=len(reals): bar(k * n))
                 _atomic_savez(_chunk_path(folder, case, reals), arrays)
                 done += 1
@@ -433,7 +479,7 @@ def _run(cfg, folder, components, progress, stop_after, results):
 
             client, cluster = _client(dict(dist))
             try:
-                futures = {client.submit(_chunk_task, doc_yaml, c, r, components,
+                futures = {client.submit(_chunk_task, docs[c], c, r, components,
                                          pure=False): (c, r) for c, r in todo}
                 for fut in as_completed(futures):
                     case, reals = futures[fut]
@@ -453,6 +499,8 @@ def _run(cfg, folder, components, progress, stop_after, results):
     elapsed = time.perf_counter() - t_start
     parts = load_chunks(folder, cfg)
     ds = results.assemble(cfg, parts)
+    # what the plan warned about travels with the numbers
+    ds.attrs["warnings"] = "\n".join(plan.warnings)
     # Wall time varies run to run, so it goes to run.log, not into the (reproducible) dataset.
     path = os.path.join(folder, f"{cfg.name}.nc")
     results.write_dataset(ds, path)

@@ -27,8 +27,7 @@ _SPARE = ["tab:orange", "tab:cyan", "tab:brown", "tab:pink", "tab:olive", "tab:g
 
 
 def _mpl():
-    import matplotlib
-    matplotlib.use("Agg")
+    # the backend is the caller's (the CLI picks Agg); a library call leaves it alone
     import matplotlib.pyplot as plt
     return plt
 

@@ -12,7 +12,7 @@ import time
 
 from .errors import InputError
 
-__all__ = ["add_commands", "cmd_run", "cmd_report"]
+__all__ = ["add_commands", "cmd_run", "cmd_report", "load_plan"]
 
 
 def add_commands(subparsers) -> None:
@@ -45,12 +45,22 @@ def _load(args):
     return cfg
 
 
+def load_plan(args):
+    """``(cfg, plan)`` for ``validate``/``plan``/``run`` arguments (file, --set, --smoke)."""
+    from .ensemble import _validate_cases
+
+    cfg = _load(args)
+    return cfg, _validate_cases(cfg)
+
+
 def cmd_run(args) -> int:
     """Run an experiment; print where the dataset, figures and summary went."""
+    from ._alloc import keep_freed_memory
     from .ensemble import run_experiment
     from .plots import make_report
 
     t0 = time.perf_counter()
+    keep_freed_memory()
     cfg = _load(args)
     ds, path = run_experiment(cfg, args.out or None)
     folder = os.path.dirname(path)

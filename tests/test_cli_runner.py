@@ -69,11 +69,11 @@ def test_compiled_kernel_without_a_compiler_exits_2_with_one_line(tmp_path, caps
     f = tmp_path / "exp.yaml"
     f.write_text(GOOD.replace("progress: false", "progress: false, kernel: compiled"))
     out = tmp_path / "out"
-    with pytest.warns(RuntimeWarning):
-        rc, err = _run(["run", str(f), "--out", str(out)], capsys)
-    lines = err.strip().splitlines()
-    assert rc == 2 and len(lines) == 1, err
-    assert lines[0].startswith("mcengine: error: runtime.kernel: expected a C compiler"), err
+    for argv in (["validate", str(f)], ["run", str(f), "--out", str(out)]):
+        rc, err = _run(argv, capsys)   # one line: no second, warning line
+        lines = err.strip().splitlines()
+        assert rc == 2 and len(lines) == 1, err
+        assert lines[0].startswith("mcengine: error: runtime.kernel: expected a C compiler"), err
     assert not out.exists()
 
 

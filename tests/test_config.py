@@ -94,7 +94,7 @@ def test_noise_rms_and_ratio_are_exclusive():
 
 def test_validate_cli_exit_codes(tmp_path, capsys):
     good = tmp_path / "good.yaml"
-    good.write_text("name: g\natmosphere: {L0: [24, 80]}\npredictors:\n  - {name: a, kind: rls}\n")
+    good.write_text("name: g\natmosphere: {L0: [24, 80]}\nwind: {duration: 1.0}\npredictors:\n  - {name: a, kind: rls}\n")
     assert main(["validate", str(good)]) == 0
     assert "2 case(s)" in capsys.readouterr().out
     bad = tmp_path / "bad.yaml"

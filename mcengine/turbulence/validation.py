@@ -80,10 +80,7 @@ def plot_structure_functions(result, path=None):
     -------
     matplotlib.figure.Figure
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the backend is the caller's (the CLI picks Agg)
 
     results = [result] if isinstance(result, dict) else list(result)
     first = results[0]

@@ -16,10 +16,7 @@ __all__ = ["psd_fit_figure", "presets_figure"]
 
 
 def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the backend is the caller's (the CLI picks Agg)
 
     return plt
 

@@ -1,0 +1,627 @@
+"""The run plan: everything an experiment will do, resolved and checked before anything runs.
+
+:func:`build_plan` turns a validated :class:`~mcengine.config.ExperimentConfig` into a frozen
+:class:`RunPlan`: per case (:class:`CasePlan`) the duration and frame count, the analysis
+window, the snapshot frames, the realisation chunks with their seed keys, every predictor's
+resolved parameters, the resolved wind file, the speed range its lookup tables need, the noise
+σ_n and an estimate of each chunk's peak memory and of the wall time. ``mcengine validate``,
+``mcengine plan`` and ``mcengine run`` all build it, so whatever ``run`` would refuse,
+``validate`` refuses too (:class:`~mcengine.errors.InputError`, one line).
+
+Resolution rules (the defaults themselves live in :data:`mcengine.config.SCHEMA`):
+
+* ``max_speed: null`` of the table kinds (``ideal``, ``scheduled``) becomes the larger of
+  :data:`TABLE_SPEED` and the case's highest wind speed rounded up to the table step; a
+  ``max_speed`` set below the highest wind speed is refused (the table would clamp the faster
+  winds to its end and every ratio to the ideal would be wrong).
+* The highest wind speed is exact: the maximum of the series every realisation will run with
+  (:func:`mcengine.wind.wind_series` on the plan's seed keys; the same numbers the run uses).
+* ``ensemble.chunk: null`` chooses the largest chunk whose estimated peak fits
+  ``runtime.memory`` (default :func:`default_memory`, half the machine's RAM), shared between
+  local dask workers; if one realisation does not fit, the plan is refused up front.
+
+Memory model (bytes, b = 4 or 8 for float32/float64, S = n², k = ``runtime.block``,
+regressor count n_reg = Q s²; docs/physics.md, "the exact strip"): the screen strip
+R · n · (duration · v_max + n Δ + 2 L0)/h float32 values plus the FFT of one realisation's
+periodic strip at a time; per realisation the frame block, the largest regressor block
+S (d + k) n_reg b (twice: built and reshaped), each RLS state S (n_reg + 1)² b, each batch
+moment S (n_reg² + n_reg) · 8 and its solve, the lookup tables and the per-frame records;
+plus the interpreter with torch (:data:`BASE_BYTES`). The estimate was calibrated against the
+resident peak of small runs (``tests/test_plan.py``); it is meant to be within a factor 1.5
+for chunks of more than a few hundred MB, and is an over-estimate for tiny ones.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+import warnings as _warnings
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Mapping
+
+from .config import ExperimentConfig, PredictorConfig, parse_config
+from .errors import InputError
+
+__all__ = ["RunPlan", "CasePlan", "Chunk", "Resources", "build_plan", "default_memory",
+           "highest_speed", "estimate_memory", "TABLE_SPEED", "TABLE_KINDS", "FAST_WIND",
+           "format_bytes", "print_warnings", "resolve_tables"]
+
+#: Smallest table end for ``max_speed: null`` (m/s): the tables end here unless the wind is
+#: faster, so experiments below it keep the table they always had.
+TABLE_SPEED = 25.0
+#: Predictor kinds that interpolate a speed table.
+TABLE_KINDS = ("ideal", "scheduled")
+#: Wind speeds above this (m/s) are outside what ground-layer turbulence does: a warning.
+FAST_WIND = 50.0
+#: Resident memory of the interpreter with torch, numpy and scipy loaded, bytes.
+BASE_BYTES = 400 * 2 ** 20
+#: Seconds per unit of the time model (see :func:`_seconds`), measured on the 2-core
+#: reference machine with the compiled RLS kernel; an order-of-magnitude figure.
+_SEC_PER_POINT_FRAME = 0.9e-8
+_SEC_PER_FLOP = 0.5e-10
+
+_BATCH_KINDS = ("batch", "classical", "reset_batch")
+_DTYPE_BYTES = {"float64": 8, "float32": 4}
+
+
+def format_bytes(x: float) -> str:
+    """``1536 → '1.5 KiB'`` (binary units)."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if abs(x) < 1024 or unit == "TiB":
+            return f"{x:.0f} {unit}" if unit == "B" else f"{x:.1f} {unit}"
+        x /= 1024.0
+    return f"{x:.1f} TiB"  # pragma: no cover
+
+
+def default_memory() -> int:
+    """Half of this machine's physical RAM, bytes (what ``runtime.memory: null`` allows).
+
+    The total rather than the currently free memory, so the chunking (and with it the names
+    of a resumable run's chunk files) is the same every time the experiment runs here.
+    """
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # pragma: no cover - not POSIX
+        total = 8 * 2 ** 30
+    return int(total // 2)
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One work item: ``case``, its ``realisations`` and their seed ``keys``
+    ``(ensemble.seed, case, realisation)``."""
+
+    case: int
+    realisations: tuple
+    keys: tuple
+
+
+@dataclass(frozen=True)
+class Resources:
+    """Estimated peak memory of one chunk and the wall time of a case.
+
+    Attributes
+    ----------
+    per_realisation, fixed : int
+        Bytes: a chunk of r realisations peaks near ``fixed + r · per_realisation``.
+    parts : Mapping
+        Per-realisation bytes by item (``strip``, ``regressors``, ``rls``, ...).
+    chunk_peak : int
+        Bytes of the largest chunk of the case.
+    seconds : float
+        Estimated wall time of the case, all chunks one after the other.
+    """
+
+    per_realisation: int
+    fixed: int
+    parts: Mapping
+    chunk_peak: int
+    seconds: float
+
+    def peak(self, r: int) -> int:
+        """Bytes of a chunk of ``r`` realisations."""
+        return int(self.fixed + r * self.per_realisation)
+
+
+@dataclass(frozen=True)
+class CasePlan:
+    """One case of the sweep product, resolved.
+
+    Attributes
+    ----------
+    index : int
+    coords : Mapping
+        {sweep axis name: value}.
+    config : ExperimentConfig
+        The scalar configuration the engine runs: table ends resolved (``doc`` is its YAML).
+    duration : float
+        s.
+    frames : int
+        T = round(duration · loop_rate).
+    window : tuple (start, end, rule)
+        Analysis window in s and the rule that chose it; never empty.
+    snapshot_frames : tuple of int
+    chunks : tuple of Chunk
+    predictors : tuple of PredictorConfig
+        Every predictor's resolved parameters.
+    wind_file : str or None
+        Absolute path of the measured wind file.
+    max_speed : float
+        Highest wind speed of any realisation, m/s.
+    tables : Mapping
+        Table kinds' name -> (0, table end, step) in m/s.
+    noise_rms : float
+        σ_n per point, rad.
+    phase_variance : float
+        C(0), the phase variance at a point, rad².
+    resources : Resources
+    """
+
+    index: int
+    coords: Mapping
+    config: ExperimentConfig
+    duration: float
+    frames: int
+    window: tuple
+    snapshot_frames: tuple
+    chunks: tuple
+    predictors: tuple
+    wind_file: str | None
+    max_speed: float
+    tables: Mapping
+    noise_rms: float
+    phase_variance: float
+    resources: Resources
+    doc: str = field(repr=False, default="")
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """The whole experiment: its cases, chunks, budget and warnings.
+
+    Attributes
+    ----------
+    config : ExperimentConfig
+        The validated experiment (sweeps kept).
+    cases : tuple of CasePlan
+    memory : int
+        The budget chunks were sized to, bytes.
+    memory_rule : str
+        Where ``memory`` came from.
+    workers : int
+        Chunks that run at once (local dask workers; 1 in-process).
+    assembly : int
+        Estimated peak bytes of assembling and writing the dataset.
+    warnings : tuple of str
+        One line each (``wind.speed: 200 m/s is above ...``); recorded in the dataset.
+    """
+
+    config: ExperimentConfig
+    cases: tuple
+    memory: int
+    memory_rule: str
+    workers: int
+    assembly: int
+    warnings: tuple
+
+    @property
+    def chunks(self) -> list:
+        """``(case index, realisation tuple)`` of every chunk, in run order."""
+        return [(c.case, c.realisations) for case in self.cases for c in case.chunks]
+
+    @property
+    def peak(self) -> int:
+        """Estimated peak bytes of the run (the largest chunk times the chunks at once, or
+        the assembly)."""
+        chunk = max(c.resources.chunk_peak for c in self.cases)
+        return max(chunk * self.workers, self.assembly)
+
+    @property
+    def seconds(self) -> float:
+        """Estimated wall time, s."""
+        return sum(c.resources.seconds for c in self.cases) / max(1, self.workers)
+
+    def describe(self) -> str:
+        """Human-readable lines: cases, frames, chunks, peak memory and wall time."""
+        cfg = self.config
+        lines = [f"{cfg.name}: {len(self.cases)} case(s), {len(self.chunks)} chunk(s), "
+                 f"{len(cfg.predictors)} predictor(s) "
+                 f"({', '.join(p.name for p in cfg.predictors)})"]
+        for c in self.cases:
+            where = ", ".join(f"{k}={v}" for k, v in c.coords.items()) or "single case"
+            sizes = sorted({len(ch.realisations) for ch in c.chunks})
+            lines.append(
+                f"  case {c.index} ({where}): {c.duration:g} s = {c.frames} frames, window "
+                f"{c.window[0]:g}-{c.window[1]:g} s ({c.window[2]}), "
+                f"{sum(len(ch.realisations) for ch in c.chunks)} realisation(s) in "
+                f"{len(c.chunks)} chunk(s) of {'/'.join(map(str, sizes))}, "
+                f"v_max {c.max_speed:.3g} m/s, sigma_n {c.noise_rms:.3g} rad, "
+                f"chunk peak ~{format_bytes(c.resources.chunk_peak)}, "
+                f"~{_fmt_seconds(c.resources.seconds)}")
+        lines.append(f"  estimated peak memory ~{format_bytes(self.peak)} (budget "
+                     f"{format_bytes(self.memory)}, {self.memory_rule}; assembly "
+                     f"~{format_bytes(self.assembly)}), wall time ~{_fmt_seconds(self.seconds)}")
+        return "\n".join(lines)
+
+    def case(self, index: int) -> CasePlan:
+        return self.cases[index]
+
+
+def _fmt_seconds(s: float) -> str:
+    if s < 90:
+        return f"{s:.0f} s"
+    if s < 5400:
+        return f"{s / 60:.0f} min"
+    return f"{s / 3600:.1f} h"
+
+
+# -- pieces --------------------------------------------------------------------------------
+
+def _check_structure(cfg: ExperimentConfig) -> None:
+    """Checks that need no numbers: reference, probes, plugin validators."""
+    ref = cfg.analysis.reference
+    if ref is not None and ref not in [p.name for p in cfg.predictors]:
+        raise InputError(f"analysis.reference: expected the name of a configured predictor "
+                         f"({', '.join(p.name for p in cfg.predictors)}), got {ref!r}")
+    try:
+        from . import predictors as _pred
+        validate = getattr(_pred, "validate_config", None)
+    except ImportError:  # pragma: no cover
+        validate = None
+    if validate is not None:
+        validate(cfg)
+
+
+def _check_kernel(cfg: ExperimentConfig) -> None:
+    """``runtime.kernel: compiled`` must be able to build every RLS predictor's kernel."""
+    rt = cfg.runtime
+    if rt.kernel != "compiled" or rt.device != "cpu":
+        return
+    sizes = sorted({p.temporal * p.spatial ** 2 for p in cfg.predictors if p.kind == "rls"})
+    if not sizes:
+        return
+    import torch
+
+    from .predictors import ckernel
+
+    dtype = {"float64": torch.float64, "float32": torch.float32}[rt.dtype]
+    for n in sizes:
+        with _warnings.catch_warnings():
+            # the refusal below is the one line; the kernel's own warning would be a second
+            _warnings.simplefilter("ignore", RuntimeWarning)
+            ok = ckernel.rls_kernel(n, dtype) is not None
+            status = "" if ok else ckernel.kernel_status(n, dtype)
+        if not ok:
+            raise InputError(f"runtime.kernel: expected a C compiler that builds the RLS "
+                             f"kernel for 'compiled' ({status}); use auto or torch")
+
+
+def highest_speed(case_cfg: ExperimentConfig, frames: int, keys) -> float:
+    """The highest wind speed any of ``keys`` runs with, m/s (exact: the run's own series).
+
+    Parameters
+    ----------
+    case_cfg : ExperimentConfig
+        A scalar case.
+    frames : int
+        T.
+    keys : sequence of (seed, case, realisation)
+    """
+    wind = case_cfg.wind
+    if wind.model == "constant":
+        return float(wind.speed)
+    if wind.model == "jump":
+        last = (frames - 1) / case_cfg.system.loop_rate    # frame k is at k / loop_rate
+        return float(max(wind.v0, wind.v1)) if last >= wind.t_jump - 1e-12 else float(wind.v0)
+    import torch
+
+    from .wind import wind_series
+
+    # bounded temporaries: a few realisations' series at a time
+    step = max(1, int(4_000_000 // max(frames, 1)))
+    top = 0.0
+    for lo in range(0, len(keys), step):
+        v = wind_series(wind, loop_rate=case_cfg.system.loop_rate, n_frames=frames,
+                        keys=keys[lo:lo + step], dtype=torch.float64)
+        top = max(top, float(v.max()))
+    return top
+
+
+def _table_end(highest: float, step: float) -> float:
+    return max(TABLE_SPEED, step * math.ceil(highest / step - 1e-9), step)
+
+
+def _resolve_predictors(cfg: ExperimentConfig, highest: float, case_index: int):
+    """Resolved predictor entries (table ends) and the tables' ranges; refuses short tables."""
+    out, tables = [], {}
+    for i, p in enumerate(cfg.predictors):
+        params = dict(p.params)
+        if p.kind in TABLE_KINDS:
+            step = float(params["speed_step"])
+            end = params.get("max_speed")
+            if end is None:
+                end = _table_end(highest, step)
+            elif end < highest - 1e-9:
+                where = f" in case {case_index}" if cfg.sweeps or case_index else ""
+                raise InputError(
+                    f"predictors[{i}].max_speed: expected a table end of at least the "
+                    f"highest wind speed{where}, {highest:.4g} m/s (or null to follow it), "
+                    f"got {end:g}")
+            params["max_speed"] = float(end)
+            tables[p.name] = (0.0, float(end), step)
+        out.append(PredictorConfig(p.name, p.kind, p.spatial, p.temporal,
+                                   MappingProxyType(params)))
+    return tuple(out), MappingProxyType(tables)
+
+
+def resolve_tables(case_cfg: ExperimentConfig, highest: float,
+                   case_index: int = 0) -> ExperimentConfig:
+    """``case_cfg`` with the table kinds' ``max_speed: null`` resolved for winds up to
+    ``highest`` m/s (refused when a set one stops below it)."""
+    preds, _ = _resolve_predictors(case_cfg, highest, case_index)
+    return parse_config(_resolved_doc(case_cfg, preds), case_cfg.source)
+
+
+def _resolved_doc(case_cfg: ExperimentConfig, predictors) -> dict:
+    from .config import _plain
+
+    doc = _plain(case_cfg.raw)
+    for entry, p in zip(doc["predictors"], predictors):
+        entry.update(dict(p.params))
+    return doc
+
+
+def _window(case_cfg: ExperimentConfig, duration: float):
+    from .results import analysis_window
+
+    a, b, rule = analysis_window(case_cfg, duration)
+    if b - a > 0.5 / case_cfg.system.loop_rate:
+        return (float(a), float(b), rule)
+    if case_cfg.analysis.window is not None:
+        w = list(case_cfg.analysis.window)
+        raise InputError(f"analysis.window: expected a window that overlaps the run of "
+                         f"{duration:g} s, got {w}")
+    trains = [(i, p) for i, p in enumerate(case_cfg.predictors)
+              if p.kind in _BATCH_KINDS and p.params.get("train") is not None]
+    if trains:
+        i, p = max(trains, key=lambda ip: ip[1].params["train"])
+        raise InputError(f"predictors[{i}].train: expected a training shorter than the run "
+                         f"({duration:g} s), so that the analysis window after it is not "
+                         f"empty, got {p.params['train']:g}")
+    raise InputError(f"wind.duration: expected a run longer than the first prediction "
+                     f"({a:g} s), got {duration:g}")  # pragma: no cover - n_frames refuses
+
+
+def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
+                    predictors) -> tuple:
+    """Estimated ``(fixed, per_realisation, parts)`` bytes of a chunk of one case.
+
+    See the module docstring for the model; ``parts`` maps item -> per-realisation bytes.
+    """
+    from .turbulence.screens import strip_shape
+
+    s, a, rt = case_cfg.system, case_cfg.atmosphere, case_cfg.runtime
+    b = _DTYPE_BYTES[rt.dtype]
+    n, S, d = int(s.n), int(s.n) ** 2, int(s.delay)
+    k = max(1, min(int(rt.block), frames))
+    T = frames
+    duration = frames / s.loop_rate
+    C, U, m, start = strip_shape(n, s.pitch, a.L0, a.resolution, duration, max(max_speed, 1e-3))
+    half = U // 2 + 1
+    parts = {"strip": n * (start + (n - 1) * m + 1) * 4}
+    # one realisation's periodic strip at a time: amplitude (cached), spectrum, rows, field
+    fixed = BASE_BYTES + C * half * 4 + C * half * 8 + n * half * 8 + n * U * 4
+    P = len(predictors)
+    parts["wind"] = T * (b + 8) * 2
+    parts["frames"] = (4 + P) * k * S * b + P * d * S * b + 2 * k * S * 8
+    regs = [p.temporal * p.spatial ** 2 for p in predictors]
+    parts["regressors"] = 2 * S * (d + k) * max(regs) * b
+    state = 0
+    for p, nr in zip(predictors, regs):
+        pat = p.spatial ** 2          # availability classes of a square grid (≤ s²)
+        if p.kind == "rls":
+            state += S * (nr + 1) ** 2 * b           # the bordered state (P and a)
+        elif p.kind in _BATCH_KINDS:
+            pool = p.kind == "classical" and p.params.get("pool")
+            # the moments and the eigen-solve's copies of them at the end of a training
+            state += (1 if pool else S) * (nr * nr + nr) * 8 * 4
+        elif p.kind in ("pooled", "scheduled"):
+            state += (k + 2) * pat * nr * nr * b
+        if p.kind in TABLE_KINDS:
+            end, step = float(p.params["max_speed"]), float(p.params["speed_step"])
+            fixed += int(end / step + 2) * pat * nr * 8 * 2
+            state += 2 * k * pat * nr * b
+        if p.kind == "analytic":
+            fixed += S * nr * b
+        state += S * nr * b                           # coefficients
+    parts["predictors"] = state
+    parts["records"] = T * 8 * _records(case_cfg, predictors)
+    return int(fixed), int(sum(parts.values())), MappingProxyType(
+        {k_: int(v) for k_, v in parts.items()})
+
+
+def _records(case_cfg: ExperimentConfig, predictors) -> int:
+    """float64 values kept per realisation and frame: residual RMS and extras (P each), the
+    wind, the probe neighbourhoods."""
+    P = len(predictors)
+    extras = P if any(p.kind == "scheduled" for p in predictors) else 0
+    return P + extras + 1 + 2 * len(case_cfg.outputs.probes) * 9
+
+
+def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors) -> float:
+    """Wall-time model: point-frames times a per-kind cost (regressors, updates, solves)."""
+    S = case_cfg.system.n ** 2
+    work = _SEC_PER_POINT_FRAME * 10
+    for p in predictors:
+        nr = p.temporal * p.spatial ** 2
+        if p.kind == "rls":
+            flops = 4 * nr * nr
+        elif p.kind in _BATCH_KINDS:
+            flops = 2 * nr * nr
+        elif p.kind in ("pooled", "scheduled"):
+            flops = 6 * nr * nr   # moments of every point and a solve per frame
+        else:
+            flops = 2 * nr
+        work += _SEC_PER_POINT_FRAME * 3 + flops * _SEC_PER_FLOP
+    return float(R * frames * S * work)
+
+
+def _memory_budget(cfg: ExperimentConfig, memory):
+    if memory is not None:
+        return int(memory), "given"
+    if cfg.runtime.memory is not None:
+        return int(cfg.runtime.memory * 2 ** 30), "runtime.memory"
+    return default_memory(), "half of this machine's RAM; set runtime.memory to change it"
+
+
+def _workers(cfg: ExperimentConfig) -> int:
+    dist = cfg.runtime.distributed
+    if dist is None or "local_workers" not in dist:
+        return 1
+    return int(dist["local_workers"])
+
+
+def _noise(case_cfg: ExperimentConfig):
+    from .engine import Components
+
+    comp = Components()
+    r0 = comp.r0(case_cfg)
+    grid = comp.grid(case_cfg)
+    from .turbulence.von_karman import von_karman_variance
+
+    return comp.noise_rms(case_cfg, r0, grid), float(von_karman_variance(r0, case_cfg.atmosphere.L0))
+
+
+def _warn_speed(cfg, c):
+    if c.max_speed > FAST_WIND:
+        where = f" (case {c.index})" if cfg.sweeps else ""
+        return (f"wind: the highest speed{where} is {c.max_speed:.4g} m/s, above "
+                f"{FAST_WIND:g} m/s, faster than ground-layer winds")
+    return None
+
+
+def _warn_noise(cfg, c):
+    if c.noise_rms ** 2 > c.phase_variance:
+        where = f" (case {c.index})" if cfg.sweeps else ""
+        key = "system.noise_rms" if cfg.system.noise_rms is not None else "system.noise_ratio"
+        return (f"{key}: the noise variance{where} {c.noise_rms ** 2:.4g} rad^2 is above the "
+                f"phase variance C(0) = {c.phase_variance:.4g} rad^2; the measurements are "
+                f"mostly noise")
+    return None
+
+
+# -- the plan ------------------------------------------------------------------------------
+
+def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
+    """Resolve and check an experiment; size its chunks to the memory budget.
+
+    Parameters
+    ----------
+    cfg : ExperimentConfig
+        The validated experiment (sweeps kept).
+    memory : int, optional
+        Budget in bytes; default ``runtime.memory``, else :func:`default_memory`.
+
+    Returns
+    -------
+    RunPlan
+
+    Raises
+    ------
+    InputError
+        One line for anything the run would refuse: a missing wind file, a probe outside the
+        grid, a run too short for its delay or its training, a table that stops below the
+        wind, a compiled kernel without a compiler, a realisation that does not fit in memory.
+    """
+    from .engine import check_probes, n_frames, snapshot_frames
+
+    _check_structure(cfg)
+    budget, rule = _memory_budget(cfg, memory)
+    workers = _workers(cfg)
+    per_worker = budget // workers
+    R = int(cfg.ensemble.realisations)
+    seed = int(cfg.ensemble.seed)
+    cases = []
+    staged = []
+    for case in cfg.cases():
+        c = case.config
+        check_probes(c)
+        T = n_frames(c)
+        duration = T / c.system.loop_rate
+        window = _window(c, duration)
+        wind_file = None
+        if c.wind.model == "measured":
+            wind_file = os.path.abspath(c.wind.file)
+            if not os.path.isfile(wind_file):
+                raise InputError(f"wind.file: expected an existing CSV or netCDF wind file, "
+                                 f"got '{c.wind.file}' (no such file; a relative path in a "
+                                 f"YAML file is relative to that file's folder)")
+        keys = [(seed, case.index, r) for r in range(R)]
+        top = highest_speed(c, T, keys)
+        preds, tables = _resolve_predictors(c, top, case.index)
+        fixed, per_real, parts = estimate_memory(c, T, top, preds)
+        if c.ensemble.chunk is not None:
+            size = min(int(c.ensemble.chunk), R)
+            if fixed + size * per_real > per_worker:
+                raise InputError(
+                    f"ensemble.chunk: expected a chunk that fits runtime.memory "
+                    f"({format_bytes(per_worker)} per worker, {rule}), got {size} "
+                    f"realisation(s) needing ~{format_bytes(fixed + size * per_real)}; "
+                    f"use a smaller chunk or null")
+        else:
+            size = int((per_worker - fixed) // max(per_real, 1))
+            if size < 1:
+                big = ", ".join(f"{k_} {format_bytes(v)}" for k_, v in
+                                sorted(parts.items(), key=lambda kv: -kv[1])[:3])
+                raise InputError(
+                    f"runtime.memory: expected room for one realisation of case {case.index} "
+                    f"(~{format_bytes(fixed + per_real)}: {big}, fixed "
+                    f"{format_bytes(fixed)}), got {format_bytes(per_worker)}"
+                    f"{' per worker' if workers > 1 else ''} ({rule}); shrink system.n or "
+                    f"wind.duration, or raise runtime.memory")
+            size = min(size, R)
+            if workers > 1:             # keep every worker busy
+                size = min(size, -(-R // workers))
+        chunks = tuple(Chunk(case.index, tuple(range(a_, min(a_ + size, R))),
+                             tuple(keys[a_:min(a_ + size, R)]))
+                       for a_ in range(0, R, size))
+        res = Resources(per_realisation=per_real, fixed=fixed, parts=parts,
+                        chunk_peak=int(fixed + size * per_real),
+                        seconds=_seconds(c, T, R, preds))
+        staged.append((case, c, T, duration, window, wind_file, top, preds, tables, chunks,
+                       res))
+    # the dataset's per-frame records are held twice while it is assembled and written
+    # (the loaded chunks and the dataset's arrays)
+    assembly = BASE_BYTES + 2 * sum(_records(st[1], st[7]) * R * st[2] * 8 for st in staged)
+    if assembly > budget:
+        raise InputError(f"ensemble.realisations: expected an experiment whose dataset fits "
+                         f"runtime.memory ({format_bytes(budget)}, {rule}), got {R} "
+                         f"realisation(s) needing ~{format_bytes(assembly)} to assemble; use "
+                         f"fewer realisations or a shorter wind.duration")
+    _check_kernel(cfg)
+    import yaml
+
+    warn = []
+    for case, c, T, duration, window, wind_file, top, preds, tables, chunks, res in staged:
+        sigma, var = _noise(c)
+        resolved = _resolved_doc(c, preds)
+        run_cfg = parse_config(resolved, cfg.source)
+        cp = CasePlan(index=case.index, coords=case.coords, config=run_cfg,
+                      duration=duration, frames=T, window=window,
+                      snapshot_frames=tuple(snapshot_frames(c, T)), chunks=chunks,
+                      predictors=preds, wind_file=wind_file, max_speed=top, tables=tables,
+                      noise_rms=float(sigma), phase_variance=var, resources=res,
+                      doc=yaml.safe_dump(resolved, sort_keys=False))
+        cases.append(cp)
+        for w in (_warn_speed(cfg, cp), _warn_noise(cfg, cp)):
+            if w and w not in warn:
+                warn.append(w)
+    return RunPlan(config=cfg, cases=tuple(cases), memory=budget, memory_rule=rule,
+                   workers=workers, assembly=int(assembly), warnings=tuple(warn))
+
+
+def print_warnings(plan: RunPlan, file=None) -> None:
+    """Print the plan's warnings, one ``mcengine: warning: ...`` line each."""
+    for w in plan.warnings:
+        print(f"mcengine: warning: {w}", file=file or sys.stderr)
