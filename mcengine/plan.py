@@ -11,7 +11,7 @@ resolved parameters, the resolved wind file, the speed range its lookup tables n
 Resolution rules (the defaults themselves live in :data:`mcengine.config.SCHEMA`):
 
 * ``max_speed: null`` of the table kinds (``ideal``, ``scheduled``) becomes the larger of
-  :data:`TABLE_SPEED` and the case's highest wind speed rounded up to the table step; a
+  :data:`mcengine.predictors.ideal.DEFAULT_MAX_SPEED` (25 m/s) and the case's highest wind speed rounded up to the table step; a
   ``max_speed`` set below the highest wind speed is refused (the table would clamp the faster
   winds to its end and every ratio to the ideal would be wrong).
 * The highest wind speed is exact: the maximum of the series every realisation will run with
@@ -44,12 +44,9 @@ from .config import ExperimentConfig, PredictorConfig, parse_config
 from .errors import InputError
 
 __all__ = ["RunPlan", "CasePlan", "Chunk", "Resources", "build_plan", "default_memory",
-           "highest_speed", "estimate_memory", "TABLE_SPEED", "TABLE_KINDS", "FAST_WIND",
+           "highest_speed", "estimate_memory", "TABLE_KINDS", "FAST_WIND",
            "format_bytes", "print_warnings", "resolve_tables"]
 
-#: Smallest table end for ``max_speed: null`` (m/s): the tables end here unless the wind is
-#: faster, so experiments below it keep the table they always had.
-TABLE_SPEED = 25.0
 #: Predictor kinds that interpolate a speed table.
 TABLE_KINDS = ("ideal", "scheduled")
 #: Wind speeds above this (m/s) are outside what ground-layer turbulence does: a warning.
@@ -329,7 +326,12 @@ def highest_speed(case_cfg: ExperimentConfig, frames: int, keys) -> float:
 
 
 def _table_end(highest: float, step: float) -> float:
-    return max(TABLE_SPEED, step * math.ceil(highest / step - 1e-9), step)
+    """The table end for ``max_speed: null``: the default end
+    (:data:`~mcengine.predictors.ideal.DEFAULT_MAX_SPEED`) unless the wind is faster, so
+    experiments below it keep the table they always had."""
+    from .predictors.ideal import DEFAULT_MAX_SPEED
+
+    return max(DEFAULT_MAX_SPEED, step * math.ceil(highest / step - 1e-9), step)
 
 
 def _resolve_predictors(cfg: ExperimentConfig, highest: float, case_index: int):

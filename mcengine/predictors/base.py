@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..config import SCHEMA
 from .regressors import FrameHistory, availability, own_index, regressor_block
 
 __all__ = ["PredictorContext", "Predictor", "PREDICTORS", "register", "build_predictor",
@@ -75,7 +76,7 @@ class PredictorContext:
     device : torch.device or str
     dtype : torch.dtype
     block : int
-        Largest number of frames processed in one block.
+        Largest number of frames processed in one block (default ``runtime.block``'s).
     kernel : str
         How RLS filters run on CPU: "auto", "compiled" or "torch" (:class:`~.rls.RLS`).
     """
@@ -90,8 +91,8 @@ class PredictorContext:
     wind_direction: float = 0.0
     device: Any = "cpu"
     dtype: Any = torch.float64
-    block: int = 32
-    kernel: str = "auto"
+    block: int = SCHEMA["runtime"]["block"].default
+    kernel: str = SCHEMA["runtime"]["kernel"].default
 
 
 #: kind -> Predictor subclass

@@ -4,7 +4,9 @@ A lookup table of analytic sNtM predictors (:func:`~mcengine.predictors.analytic
 with noise) is built once over speeds 0, Δv, 2Δv, …, ``max_speed`` for every distinct
 regressor-availability pattern (interior points share one; each edge/corner truncation, or each
 aperture-edge shape, has its own), and interpolated linearly in speed at the frame's true speed.
-Speeds outside [0, max_speed] are clamped to the table's ends.
+Speeds outside [0, max_speed] are clamped to the table's ends, so an experiment's table must
+reach its highest wind speed: :mod:`mcengine.plan` resolves ``max_speed: null`` to cover it and
+refuses a set one that stops short.
 """
 from __future__ import annotations
 
@@ -16,7 +18,10 @@ import torch
 from .analytic import PatternClasses, analytic_predictor, pattern_index
 from .base import Predictor, register
 
-__all__ = ["IdealPredictor", "SpeedTable"]
+__all__ = ["IdealPredictor", "SpeedTable", "DEFAULT_MAX_SPEED"]
+
+#: Table end (m/s) when none is given: the paper's wind speeds stay below it.
+DEFAULT_MAX_SPEED = 25.0
 
 
 class SpeedTable:
@@ -34,7 +39,7 @@ class SpeedTable:
     patterns : Tensor (P, n_reg) bool
         Availability patterns.
     speed_step, max_speed : float
-        Table step and end, m/s.
+        Table step and end, m/s; ``max_speed`` None is :data:`DEFAULT_MAX_SPEED`.
 
     Attributes
     ----------
@@ -44,8 +49,9 @@ class SpeedTable:
     """
 
     def __init__(self, s, Q, pitch, r0, L0, dt, delay, direction, noise_variance, patterns,
-                 speed_step=0.05, max_speed=25.0):
+                 speed_step=0.05, max_speed=None):
         self.step = float(speed_step)
+        max_speed = DEFAULT_MAX_SPEED if max_speed is None else float(max_speed)
         V = int(math.floor(max_speed / self.step + 1e-9)) + 1
         self.speeds = np.arange(V) * self.step
         if self.speeds[-1] < max_speed - 1e-9:          # keep max_speed inside the table
@@ -91,7 +97,7 @@ class IdealPredictor(Predictor):
         Table grid, m/s.
     """
 
-    def __init__(self, name, spatial, temporal, context, speed_step=0.05, max_speed=25.0):
+    def __init__(self, name, spatial, temporal, context, speed_step=0.05, max_speed=None):
         super().__init__(name, spatial, temporal, context)
         self.patterns, self.point_pattern = pattern_index(self.available)
         self.classes = PatternClasses(self.point_pattern, self.patterns.shape[0])

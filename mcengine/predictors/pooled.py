@@ -346,7 +346,7 @@ class ScheduledPredictor(_PooledBase):
     """
 
     def __init__(self, name, spatial, temporal, context, forgetting=0.95, estimate_every=1,
-                 speed_step=0.05, max_speed=25.0):
+                 speed_step=0.05, max_speed=None):
         super().__init__(name, spatial, temporal, context, forgetting)
         c = context
         self.table = SpeedTable(self.s, self.Q, c.grid.pitch, c.r0, c.L0, c.dt, self.d,

@@ -11,7 +11,7 @@ spectral density on [−π, π] is σ²/(2π) Φ(k); the one-sided PSD in physic
 S(f) = (2σ²/fs) Φ(2πf/fs), which integrates over [0, fs/2] to γ(0).
 
 The known flaws of the R package are deliberately not copied (see
-``shared/reference/physics.md``): no 0.99 cap on e^(−2λ), no truncation of the autocovariance
+``docs/physics.md``): no 0.99 cap on e^(−2λ), no truncation of the autocovariance
 at 2·max(128, maxlag) lags, and the simulator scales by σ, not σ².
 """
 from __future__ import annotations
@@ -286,12 +286,12 @@ class ARTFIMA:
         Covariance of a fit's (d, lam, phi..., theta..., sigma2), from the Whittle Hessian.
     """
 
-    d: float = 0.91
-    lam: float = 0.016
-    phi: tuple = (0.999,)
-    theta: tuple = (1.0047,)
-    sigma2: float = 1.0
-    fs: float = 20.0
+    d: float = PAPER_PARAMETERS["d"]
+    lam: float = PAPER_PARAMETERS["lam"]
+    phi: tuple = PAPER_PARAMETERS["phi"]
+    theta: tuple = PAPER_PARAMETERS["theta"]
+    sigma2: float = PAPER_PARAMETERS["sigma2"]
+    fs: float = PAPER_PARAMETERS["fs"]
     stderr: dict = field(default_factory=dict, compare=False, repr=False)
     cov: np.ndarray | None = field(default=None, compare=False, repr=False)
 
@@ -662,7 +662,8 @@ def _whittle_fit(k, I, w, fs, p, q, start, noninvertible):
     if start is not None:
         starts.append(pack(start.d, start.lam, start.phi, start.theta))
     if p == 1 and q == 1:
-        starts.append(pack(0.91, 0.016, (0.999,), (1.0047,)))          # the paper's fit
+        pp = PAPER_PARAMETERS                                           # the paper's fit
+        starts.append(pack(pp["d"], pp["lam"], pp["phi"], pp["theta"]))
         starts.append(pack(0.8, 0.02, (0.99,), (0.95,)))
     starts.append(pack(0.5, 0.05, np.full(p, 0.5 / max(p, 1)) if p else (),
                        np.full(q, 0.3 / max(q, 1)) if q else ()))

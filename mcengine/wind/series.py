@@ -41,6 +41,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import torch
 
+from ..config import SCHEMA
 from ..errors import InputError
 from ..seeding import numpy_generator
 from .artfima import ARTFIMA
@@ -54,10 +55,8 @@ __all__ = ["wind_series", "wind_duration", "simulate_night", "section_start", "n
 #: shares its random stream with a realisation's.
 NIGHT_KEY = 1 << 40
 
-_DEFAULTS = dict(model="constant", duration=None, speed=12.0, v0=5.0, v1=12.0, t_jump=2.5,
-                 mean=10.0, std=2.0, d=0.91, lam=0.016, phi=(0.999,), theta=(1.0047,),
-                 fs=20.0, night="2007-06-15", section=5.0, separation=600.0, file=None,
-                 filter=True, hours=8.0, filter_cutoff=10.0, filter_order=4)
+# a partial section (a plain dict) takes the schema's defaults: they live there only
+_DEFAULTS = {key: f.default for key, f in SCHEMA["wind"].items()}
 
 
 def _get(wind, key):
