@@ -61,7 +61,7 @@ def test_fig4_pattern_s5t1_10ms():
 
 
 def test_s1t1_over_s3t5_ratio_matches_physics_reference():
-    """physics.md: analytic stationary RMS ratio s1t1/s3t5 ≈ 2.1 at L0 = 24 m, 12 m/s."""
+    """docs/physics.md: analytic stationary RMS ratio s1t1/s3t5 ≈ 2.1 at L0 = 24 m, 12 m/s."""
     _, r11 = analytic_predictor(1, 1, 0.5, R0, L0, [12.0], DT, D, 0.0, NOISE)
     _, r35 = analytic_predictor(3, 5, 0.5, R0, L0, [12.0], DT, D, 0.0, NOISE)
     ratio = math.sqrt(r11.item() / r35.item())

@@ -171,7 +171,7 @@ def test_fig4_pattern_from_simulation(run):
 def test_analytic_residual_variance_matches_simulation(run):
     """The analytic predictor's stated residual variance C(0) − c_wyᵀa against the measured
     mean-square error of the true phase on the same frozen-flow stream (interior points):
-    within 5 %, for s1t1 and s3t5; their RMS ratio ≈ 2.1 (physics.md)."""
+    within 5 %, for s1t1 and s3t5; their RMS ratio ≈ 2.1 (docs/physics.md)."""
     _, analytic, resid = run
     for k, p in analytic.items():
         centre = (N // 2) * N + N // 2

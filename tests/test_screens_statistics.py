@@ -96,7 +96,7 @@ def test_regressor_covariances(temporal_sample):
                         1 + dx:phi.shape[3] - 1 + dx]
                 d_emp = ((y - w) ** 2).mean(dim=(1, 2, 3)).numpy()
                 # φ(x, t+2) = φ0(x − s(t+2)), φ(x+δ, t−k) = φ0(x + δ − s(t−k)): they are
-                # |δ + (s(t+2) − s(t−k)) ê| apart (physics.md, with δ = x_j − x_i)
+                # |δ + (s(t+2) − s(t−k)) ê| apart (docs/physics.md, with δ = x_j − x_i)
                 sep = np.hypot(dx * 0.5 + v * 1e-3 * (2 + k), dy * 0.5)
                 cov_emp = c0 - d_emp.mean() / 2
                 assert abs(cov_emp - von_karman_covariance(sep, R0, 24.0)) < 0.03 * c0
@@ -120,7 +120,7 @@ def analytic_temporal_gain(v, lags=10, delay=2, dt=1e-3, L0=24.0):
 def test_temporal_predictor_gain_matches_theory(temporal_sample):
     v, phi = temporal_sample
     if v != 12.0:
-        pytest.skip("physics.md quotes 1.44x at 12 m/s")
+        pytest.skip("docs/physics.md quotes 1.44x at 12 m/s")
     gain = analytic_temporal_gain(v)
     assert gain == pytest.approx(1.44, abs=0.02)
     Q, d = 10, 2

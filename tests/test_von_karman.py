@@ -11,7 +11,7 @@ R0, L0 = 0.769, 24.0
 
 
 def test_variance_value_and_limit():
-    # physics.md: C(0) ≈ 26.7 rad² for r0 = 0.769 m, L0 = 24 m
+    # docs/physics.md: C(0) ≈ 26.7 rad² for r0 = 0.769 m, L0 = 24 m
     assert von_karman_variance(R0, L0) == pytest.approx(26.70, abs=0.01)
     c = von_karman_covariance(np.array([0.0, 1e-7, 1e-4]), R0, L0)
     assert c[0] == pytest.approx(von_karman_variance(R0, L0), rel=1e-12)

@@ -1,7 +1,7 @@
 """Analytic (theoretical-covariance) LMMSE predictors under frozen flow, with measurement noise.
 
 For a regressor of measurements m = φ + n at (x_i, t − q_i) and the target φ(x_0, t + d), frozen
-flow φ(x, t) = φ0(x − s(t) ê) at constant speed v gives (physics.md)
+flow φ(x, t) = φ0(x − s(t) ê) at constant speed v gives (docs/physics.md)
 
     cov(w_i, w_j) = C(|x_i − x_j + v·dt·(q_i − q_j) ê|) + σ_n² δ_ij,
     cov(w_i, y)   = C(|x_i − x_0 + v·dt·(q_i + d) ê|),

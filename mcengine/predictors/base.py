@@ -1,6 +1,6 @@
 """The common predictor interface, its build context and the name → class registry.
 
-Timing convention (physics.md): at frame t a predictor receives m(t), builds w(t) from
+Timing convention (docs/physics.md): at frame t a predictor receives m(t), builds w(t) from
 m(t), …, m(t − Q + 1) and returns ŷ(t + d) = aᵀ w(t). Learning kinds use only the pairs
 (w(t − d), m(t)); a pair is used once w(t − d) is complete, i.e. from frame t = d + Q − 1 on
 (earlier regressors would reach into the zero history before the first frame). At every frame the

@@ -3,7 +3,7 @@
 A reference for benchmarks and fidelity comparisons, not for results: the layer lives on a
 pixel grid (the phase-point pitch divided by ``oversampling``) and moves by an order-5 spline
 sub-pixel shift, which has almost no temporal power above v / (2 pixel). At the 0.5 m pitch it
-has only about 0.3 of the true D(2 ms) (physics.md); `benchmarks/bench_screens.py` measures it.
+has only about 0.3 of the true D(2 ms) (docs/physics.md); `benchmarks/bench_screens.py` measures it.
 The velocity is set every frame and the layer evolved by dt, so the displacement is the
 rectangle-rule sum of the speeds.
 """

@@ -18,7 +18,7 @@ def noise_reference_variance(reference: str, r0: float, L0: float, grid) -> floa
     ``'point'`` is C(0), the phase variance at a point; ``'pupil'`` the expected
     piston-removed variance over the grid's valid points (:meth:`PhaseGrid.pupil_variance`).
     The paper's "50 times smaller than the full wavefront phase variance" fits either
-    (physics.md), so every dataset records which one was used.
+    (docs/physics.md), so every dataset records which one was used.
     """
     if reference == "point":
         return von_karman_variance(r0, L0)

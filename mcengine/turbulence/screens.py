@@ -8,7 +8,7 @@ rows (or columns), spaced by the pitch Δ. So each realisation draws one *strip*
 lattice that is **fine along the wind** (step ``resolution`` h, 1 mm by default) and **at the
 pitch across it**, long enough for the whole run. A frame is a gather from the strip at the
 lattice step nearest to the travelled distance s(t) — a whole-step shift, with no interpolation
-that would remove small-scale power (physics.md: the pitfall that decides the paper's
+that would remove small-scale power (docs/physics.md: the pitfall that decides the paper's
 conclusions). The displacement error is at most h/2 = 0.5 mm, exactly the same for every point.
 
 The strip is a Gaussian random field with the **exact point-sampled statistics of the lattice**:
