@@ -34,7 +34,7 @@ _G = special.gamma
 _K = (24.0 / 5.0 * _G(6.0 / 5.0)) ** (5.0 / 6.0)
 _COV_PREFACTOR = _G(11.0 / 6.0) / (2.0 ** (5.0 / 6.0) * np.pi ** (8.0 / 3.0)) * _K
 # lim_{x->0} x^(5/6) K_(5/6)(x) = 2^(-1/6) Γ(5/6); this makes C(0) the r -> 0 limit of C(r)
-# (the paper's Eq. 13 misses the Γ(5/6); physics.md).
+# (the paper's Eq. 13 misses the Γ(5/6); docs/physics.md).
 _SMALL_X_LIMIT = 2.0 ** (-1.0 / 6.0) * _G(5.0 / 6.0)
 # Exact form of the 0.0229 in W(κ) = 0.0229 r0^(-5/3) (κ² + L0^-2)^(-11/6), κ in cycles/m.
 von_karman_psd_constant = _G(11.0 / 6.0) ** 2 / (2.0 * np.pi ** (11.0 / 3.0)) * _K
