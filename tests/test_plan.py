@@ -1,0 +1,288 @@
+"""The run plan (mcengine.plan): every accepted experiment runs correctly or is refused up front
+with one line and no folder; validate refuses what run refuses; chunks fit the memory budget;
+guard rails warn and record; library calls leave process-wide settings alone."""
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from mcengine.cli import main
+from mcengine.config import load_config, parse_config
+from mcengine.plan import build_plan
+
+TINY = """\
+name: tiny
+system: {n: 8, delay: 2}
+wind: {model: constant, speed: 10.0, duration: 0.05}
+ensemble: {realisations: 2, seed: 3}
+predictors:
+  - {name: classical, kind: classical, spatial: 1, temporal: 1, train: 0.01}
+  - {name: ideal, kind: ideal, spatial: 3, temporal: 1, speed_step: 0.5}
+runtime: {threads: 1, progress: false}
+"""
+
+
+def _cli(argv, capsys):
+    rc = main(argv)
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+def _write(tmp_path, text, name="exp.yaml"):
+    f = tmp_path / name
+    f.write_text(text)
+    return f
+
+
+def _refused_everywhere(f, tmp_path, capsys, needle, extra=()):
+    """validate, plan and run all exit 2 with the same single line; run leaves no folder."""
+    out = tmp_path / "out"
+    lines = set()
+    for argv in (["validate", str(f)], ["plan", str(f)], ["run", str(f), "--out", str(out)]):
+        rc, _, err = _cli(argv + list(extra), capsys)
+        got = err.strip().splitlines()
+        assert rc == 2 and len(got) == 1 and got[0].startswith("mcengine: error: "), err
+        assert needle in got[0], got[0]
+        lines.add(got[0])
+    assert len(lines) == 1, lines
+    assert not out.exists()
+
+
+def test_still_wind_is_a_static_screen(tmp_path, capsys):
+    """0 m/s, no noise: the phase never changes, so the zero-order hold, the trained
+    classical and the ideal (the analytic predictor at 0 m/s: own tap 1) all predict it
+    exactly; residuals are 0 to rounding from the first predicted frame on."""
+    f = _write(tmp_path, TINY.replace("speed: 10.0", "speed: 0")
+               .replace("delay: 2}", "delay: 2, noise_ratio: 0.0}"))
+    out = tmp_path / "out"
+    rc, _, err = _cli(["run", str(f), "--out", str(out)], capsys)
+    assert rc == 0, err
+    from mcengine import open_dataset
+
+    ds = open_dataset(str(out / "tiny.nc"))
+    rms = ds["residual_rms"].values                    # (P, R, T)
+    assert np.isnan(rms[..., :2]).all()                # the first d frames have no prediction
+    assert np.nanmax(np.abs(rms[..., 2:])) < 1e-6, np.nanmax(rms[..., 2:])
+    assert float(ds["wind_speed"].max()) == 0.0
+
+
+def test_huge_grid_is_refused_up_front_in_one_line(tmp_path, capsys):
+    f = _write(tmp_path, TINY.replace("n: 8", "n: 20000"))
+    t0 = time.perf_counter()
+    _refused_everywhere(f, tmp_path, capsys, "runtime.memory: expected room for one realisation")
+    assert time.perf_counter() - t0 < 60
+
+
+def test_big_ensemble_is_chunked_to_the_budget():
+    """74 x 74, 1000 realisations, 60 s: chunks of the size that fits, every realisation once,
+    in order, each keyed (seed, case, r); only planned, not run."""
+    doc = {"name": "big", "system": {"n": 74},
+           "wind": {"model": "constant", "speed": 12.0, "duration": 60.0},
+           "ensemble": {"realisations": 1000, "seed": 5},
+           "predictors": [{"name": "b", "kind": "batch", "spatial": 3, "temporal": 5},
+                          {"name": "f", "kind": "rls", "spatial": 3, "temporal": 5,
+                           "forgetting": 0.999},
+                          {"name": "i", "kind": "ideal", "spatial": 3, "temporal": 5}],
+           "runtime": {"memory": 8.0}}
+    plan = build_plan(parse_config(doc))
+    budget = 8 * 2 ** 30
+    (case,) = plan.cases
+    assert plan.memory == budget and case.frames == 60000
+    assert 10 < len(case.chunks) < 1000
+    assert case.resources.chunk_peak <= budget
+    # the largest chunk that fits: one more realisation would not
+    size = len(case.chunks[0].realisations)
+    assert case.resources.peak(size + 1) > budget
+    reals = [r for c in case.chunks for r in c.realisations]
+    assert reals == list(range(1000))
+    assert all(k == (5, 0, r) for c in case.chunks for r, k in zip(c.realisations, c.keys))
+    # the strip alone: n (duration v_max + n pitch + 2 L0) / h float32 values per realisation
+    strip = 74 * (60 * 12 + 74 * 0.5 + 48) / 1e-3 * 4
+    assert 0.9 < case.resources.parts["strip"] / strip < 1.1
+    assert "estimated peak memory" in plan.describe()
+
+
+def test_explicit_chunk_that_does_not_fit_is_refused():
+    doc = {"name": "big", "system": {"n": 74},
+           "wind": {"model": "constant", "speed": 12.0, "duration": 60.0},
+           "ensemble": {"realisations": 100, "chunk": 100},
+           "predictors": [{"name": "f", "kind": "rls", "spatial": 3, "temporal": 5}],
+           "runtime": {"memory": 8.0}}
+    with pytest.raises(Exception, match=r"^ensemble.chunk: expected a chunk that fits"):
+        build_plan(parse_config(doc))
+
+
+def test_fast_wind_extends_the_table_warns_and_records_it(tmp_path, capsys):
+    """200 m/s: the ideal's table follows the wind (null max_speed), the run warns about the
+    speed and the noise, and the dataset records both; the ideal stays the ideal (ratio 1)."""
+    f = _write(tmp_path, TINY.replace("speed: 10.0", "speed: 200.0")
+               .replace("delay: 2}", "delay: 2, noise_ratio: 1.0e9}"))
+    plan = build_plan(load_config(f))
+    assert plan.cases[0].max_speed == 200.0
+    assert plan.cases[0].tables["ideal"][1] >= 200.0
+    assert plan.cases[0].config.predictors[1].params["max_speed"] >= 200.0
+    out = tmp_path / "out"
+    rc, _, err = _cli(["run", str(f), "--out", str(out)], capsys)
+    assert rc == 0, err
+    warn = [x for x in err.splitlines() if x.startswith("mcengine: warning: ")]
+    assert len(warn) == 2 and "200 m/s" in warn[0] and "noise variance" in warn[1], err
+    from mcengine import open_dataset
+
+    ds = open_dataset(str(out / "tiny.nc"))
+    assert ds.attrs["warnings"].splitlines() == [w[len("mcengine: warning: "):] for w in warn]
+
+
+def test_short_table_is_refused(tmp_path, capsys):
+    f = _write(tmp_path, TINY.replace("speed: 10.0", "speed: 30.0")
+               .replace("speed_step: 0.5}", "speed_step: 0.5, max_speed: 25}"))
+    _refused_everywhere(f, tmp_path, capsys, "predictors[1].max_speed: expected a table end of "
+                                             "at least the highest wind speed, 30 m/s")
+
+
+def test_highest_speed_of_a_stochastic_wind_is_the_series_maximum():
+    doc = {"name": "a", "system": {"n": 8},
+           "wind": {"model": "artfima", "mean": 10.0, "std": 3.0, "duration": 0.2},
+           "ensemble": {"realisations": 3, "seed": 2},
+           "predictors": [{"name": "i", "kind": "ideal", "spatial": 1, "temporal": 1}]}
+    cfg = parse_config(doc)
+    plan = build_plan(cfg)
+    from mcengine.wind import wind_series
+
+    v = wind_series(cfg.wind, loop_rate=1000.0, n_frames=200,
+                    keys=[(2, 0, r) for r in range(3)])
+    assert plan.cases[0].max_speed == pytest.approx(float(v.max()), rel=0, abs=1e-12)
+
+
+@pytest.mark.parametrize("change,needle", [
+    (("train: 0.01", "train: 0.08"), "predictors[0].train: expected a training shorter than "
+                                     "the run (0.05 s)"),
+    (("runtime:", "analysis: {window: [0.06, 0.1]}\nruntime:"),
+     "analysis.window: expected a window that overlaps the run"),
+])
+def test_empty_analysis_window_is_refused(change, needle, tmp_path, capsys):
+    f = _write(tmp_path, TINY.replace(*change))
+    _refused_everywhere(f, tmp_path, capsys, needle)
+
+
+def test_relative_wind_file_is_relative_to_the_yaml(tmp_path, capsys, monkeypatch):
+    """From another folder holding a different wind.csv, the YAML's own file is used; when it
+    is missing, validate refuses exactly as run does."""
+    exp, elsewhere = tmp_path / "exp", tmp_path / "elsewhere"
+    exp.mkdir()
+    elsewhere.mkdir()
+    t = np.arange(0, 2.0, 0.05)
+    for folder, speed in ((exp, 7.0), (elsewhere, 19.0)):
+        (folder / "wind.csv").write_text("time,speed\n" + "\n".join(
+            f"{a:.3f},{speed}" for a in t) + "\n")
+    text = TINY.replace("{model: constant, speed: 10.0, duration: 0.05}",
+                        "{model: measured, file: wind.csv, section: 0.05, separation: 0.1, filter: false}")
+    f = _write(exp, text)
+    monkeypatch.chdir(elsewhere)
+    cfg = load_config(f)
+    assert cfg.wind.file == str(exp / "wind.csv")
+    assert build_plan(cfg).cases[0].max_speed == pytest.approx(7.0)
+    (exp / "wind.csv").unlink()
+    _refused_everywhere(f, tmp_path, capsys, "wind.file: expected an existing CSV or netCDF")
+
+
+def test_plan_command_prints_cases_frames_chunks_memory_and_time(tmp_path, capsys):
+    f = _write(tmp_path, TINY + "atmosphere: {L0: [24, 80]}\n")
+    rc, out, err = _cli(["plan", str(f)], capsys)
+    assert rc == 0, err
+    assert "2 case(s)" in out and "case 1 (L0=80.0)" in out and "50 frames" in out
+    assert "chunk(s) of 2" in out and "estimated peak memory" in out and "wall time" in out
+    rc, out, _ = _cli(["validate", str(f)], capsys)
+    assert rc == 0 and "valid (2 case(s)" in out and "peak" in out
+
+
+def test_out_is_named_when_the_user_typed_it(tmp_path, capsys):
+    f = _write(tmp_path, TINY)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    rc, _, err = _cli(["run", str(f), "--out", str(blocker)], capsys)
+    assert rc == 2 and err.startswith("mcengine: error: --out: expected a folder"), err
+
+
+def test_smoke_honours_out_and_outputs_dir():
+    from mcengine.ensemble import output_dir
+
+    cfg = parse_config({"name": "s", "outputs": {"dir": "results/s"}, "runtime": {"smoke": True},
+                        "predictors": [{"name": "p", "kind": "rls"}]})
+    assert output_dir(cfg, "mine") == "mine"
+    assert output_dir(cfg) == os.path.normpath("results/s") + "-smoke"
+    plain = parse_config({"name": "s", "predictors": [{"name": "p", "kind": "rls"}]})
+    assert output_dir(plain) == os.path.join("outputs", "s")
+
+
+def test_run_experiment_leaves_threads_and_matplotlib_backend_alone(tmp_path):
+    """A notebook's settings survive a run and its report: torch's thread count (the chunk
+    runs with runtime.threads and gives it back) and matplotlib's backend (pdf here: any
+    backend but the Agg the CLI picks)."""
+    import matplotlib
+    import yaml
+
+    from mcengine import run_experiment
+    from mcengine.plots import make_report
+
+    cfg = parse_config({**yaml.safe_load(TINY), "runtime": {"threads": 1, "progress": False}})
+    threads, backend = torch.get_num_threads(), matplotlib.get_backend()
+    torch.set_num_threads(threads + 1)
+    matplotlib.use("pdf")
+    try:
+        ds, _ = run_experiment(cfg, str(tmp_path / "out"))
+        make_report(ds, str(tmp_path / "out"))
+        assert torch.get_num_threads() == threads + 1
+        assert matplotlib.get_backend() == "pdf"
+    finally:
+        torch.set_num_threads(threads)
+        matplotlib.use(backend)
+
+
+def test_progress_lines_with_eta_without_a_terminal(tmp_path, capsys, monkeypatch):
+    from mcengine import ensemble, run_experiment
+
+    monkeypatch.setattr(ensemble._Progress, "EVERY", 0.0)
+    import yaml
+
+    cfg = parse_config({**yaml.safe_load(TINY), "runtime": {"threads": 1, "progress": True}})
+    run_experiment(cfg, str(tmp_path / "out"))
+    err = capsys.readouterr().err
+    assert "mcengine: estimated peak memory" in err
+    assert any("ETA" in line for line in err.splitlines()), err
+    log = (tmp_path / "out" / "run.log").read_text()
+    assert "ETA" in log and "ran 1 chunk(s)" in log
+
+
+_MEASURE = """
+import resource, sys
+from mcengine._alloc import keep_freed_memory
+from mcengine.config import parse_config
+from mcengine.engine import run_chunk
+from mcengine.plan import build_plan
+keep_freed_memory()
+doc = {"name": "m", "system": {"n": 48},
+       "wind": {"model": "constant", "speed": 10.0, "duration": 0.06},
+       "ensemble": {"realisations": 3},
+       "predictors": [{"name": "b", "kind": "batch", "spatial": 3, "temporal": 5, "train": 0.03},
+                      {"name": "f", "kind": "rls", "spatial": 3, "temporal": 5}],
+       "runtime": {"threads": 1, "progress": False, "kernel": "torch"}}
+case = build_plan(parse_config(doc)).cases[0]
+run_chunk(case.config, 0, (0, 1, 2))
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, case.resources.chunk_peak)
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="ru_maxrss in KiB on Linux")
+def test_memory_estimate_against_a_measured_chunk(repo_root):
+    """The estimate of a 48 x 48 s3t5 batch + RLS chunk against the resident peak of a fresh
+    process running it (interpreter included): within a factor 0.8-1.5."""
+    proc = subprocess.run([sys.executable, "-c", _MEASURE], cwd=repo_root, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    measured, estimate = map(int, proc.stdout.split())
+    assert 0.8 < estimate / measured < 1.5, (measured, estimate)
