@@ -270,6 +270,15 @@ def _check_structure(cfg: ExperimentConfig) -> None:
         validate(cfg)
 
 
+def _check_device(cfg: ExperimentConfig) -> None:
+    if cfg.runtime.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise InputError("runtime.device: expected a device torch can use here (torch "
+                             "finds no CUDA device), got 'cuda'")
+
+
 def _check_kernel(cfg: ExperimentConfig) -> None:
     """``runtime.kernel: compiled`` must be able to build every RLS predictor's kernel."""
     rt = cfg.runtime
@@ -539,6 +548,7 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
     from .engine import check_probes, n_frames, snapshot_frames
 
     _check_structure(cfg)
+    _check_device(cfg)
     budget, rule = _memory_budget(cfg, memory)
     workers = _workers(cfg)
     per_worker = budget // workers

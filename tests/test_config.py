@@ -119,3 +119,58 @@ def test_every_shipped_experiment_validates(repo_root):
     assert files
     for f in files:
         load_config(f)
+
+
+def test_yaml_1_2_numbers(tmp_path):
+    """1e9 and 4e-4 are floats (YAML 1.2), not the strings YAML 1.1 makes of them."""
+    f = tmp_path / "e.yaml"
+    f.write_text("name: e\nsystem: {noise_ratio: 4e-4, noise_reference: point}\n"
+                 "wind: {duration: 1e-1}\npredictors:\n"
+                 "  - {name: a, kind: batch, rcond: 1e-9, train: 5E-2}\n")
+    cfg = load_config(f)
+    assert cfg.system.noise_ratio == 4e-4 and cfg.wind.duration == 0.1
+    assert cfg.predictors[0].params["rcond"] == 1e-9 and cfg.predictors[0].params["train"] == 0.05
+    assert load_config(f, ["system.noise_ratio=1e9"]).system.noise_ratio == 1e9
+    # integers, dates and words keep their YAML meaning
+    assert load_config(f, ["system.n=12"]).system.n == 12
+    assert load_config(f, ["wind.model=night", "wind.night=2008-05-09"]).wind.night == "2008-05-09"
+
+
+def test_set_indexes_lists_both_ways():
+    doc = {"name": "t", "predictors": [{"name": "a", "kind": "rls"}, {"name": "b", "kind": "rls"},
+                                       {"name": "c", "kind": "rls"}]}
+    dotted = apply_overrides(doc, ["predictors.2.forgetting=0.99"])
+    bracket = apply_overrides(doc, ["predictors[2].forgetting=0.99"])
+    assert dotted == bracket and dotted["predictors"][2]["forgetting"] == 0.99
+    assert parse_config(dotted).predictors[2].forgetting == 0.99
+    with pytest.raises(ConfigError, match=r"index \[3\] is out of range"):
+        apply_overrides(doc, ["predictors.3.forgetting=0.99"])
+
+
+@pytest.mark.parametrize("item,message", [
+    ("atmosphere.L0=[24, 80", "--set atmosphere.L0=[24, 80: expected a YAML value after '=', "
+                              "got invalid YAML '[24, 80'"),
+    ("wind.speed={a: 1", "got invalid YAML '{a: 1'"),
+    ("no_equals_sign", "--set: expected key.path=value (e.g. predictors.2.forgetting=0.99"),
+    ("predictors.x-y.a=1", "expected a key path of names and list indices"),
+])
+def test_set_errors_say_what_is_wrong(item, message):
+    with pytest.raises(ConfigError) as err:
+        apply_overrides({"name": "t"}, [item])
+    assert str(err.value).startswith(message) or message in str(err.value), str(err.value)
+
+
+def test_relative_paths_resolve_against_the_yaml_folder(tmp_path, monkeypatch):
+    folder = tmp_path / "exp"
+    folder.mkdir()
+    f = folder / "e.yaml"
+    f.write_text("name: e\nwind: {model: measured, file: data/wind.csv}\n"
+                 "outputs: {dir: out/e}\npredictors:\n  - {name: a, kind: rls}\n")
+    monkeypatch.chdir(tmp_path)
+    cfg = load_config(f)
+    assert cfg.wind.file == str(folder / "data" / "wind.csv")
+    assert cfg.outputs.dir == "out/e"              # outputs stay relative to the current folder
+    # a path typed on the command line is relative to the current folder
+    assert load_config(f, ["wind.file=here.csv"]).wind.file == "here.csv"
+    absolute = str(tmp_path / "abs.csv")
+    assert load_config(f, [f"wind.file={absolute}"]).wind.file == absolute
