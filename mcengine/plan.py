@@ -26,9 +26,18 @@ R · n · (duration · v_max + n Δ + 2 L0)/h float32 values plus the FFT of one
 periodic strip at a time; per realisation the frame block, the largest regressor block
 S (d + k) n_reg b (twice: built and reshaped), each RLS state S (n_reg + 1)² b, each batch
 moment S (n_reg² + n_reg) · 8 and its solve, the lookup tables and the per-frame records;
-plus the interpreter with torch (:data:`BASE_BYTES`). The estimate was calibrated against the
-resident peak of small runs (``tests/test_plan.py``); it is meant to be within a factor 1.5
-for chunks of more than a few hundred MB, and is an over-estimate for tiny ones.
+plus the interpreter with torch (:data:`BASE_BYTES`). Against the resident peak (ru_maxrss,
+allocator tuned as the CLI does) of single chunks on the 2-core reference machine it came out
+at −5 % to +15 %: 1600 MiB estimated / 1641 measured (74², R = 2, s1t1 classical + s3t5 batch,
+RLS and ideal), 1239 / 1294 (74², R = 4, s3t5 RLS), 1201 / 1195 (48², R = 3, batch + RLS,
+torch kernel; ``tests/test_plan.py`` checks this one), 574 / 503 (24², tiny). A process running
+many cases in a row holds more (freed blocks are kept): paper-scale ``table2.yaml`` peaked at
+6.5 GB against 4.4 GiB estimated per chunk.
+
+The wall-time model (point-frames × a per-kind cost) is calibrated on the quiet-host paper-scale
+runs in the README: ``table2.yaml`` 13 min estimated / 13.5 min measured, ``table2_beyond.yaml``
+28 / 43 min; on a loaded host it can be several times short. The progress lines' ETA, measured
+as the run goes, is the better figure.
 """
 from __future__ import annotations
 

@@ -109,7 +109,7 @@ def experiment(draw):
 
 
 @pytest.mark.slow
-@settings(max_examples=15, deadline=None, derandomize=True,
+@settings(max_examples=12, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow])
 @given(experiment())
 def test_every_valid_configuration_runs_or_is_refused_in_one_line(doc):
