@@ -238,6 +238,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
     "ensemble": {
         "realisations": Field("int", 6, "a positive integer", low=1),
         "seed": Field("int", 0, "a non-negative integer", low=0),
+        # null: as many realisations per chunk as fit runtime.memory (mcengine.plan)
         "chunk": Field("int", None, "a positive number of realisations per task", low=1,
                        nullable=True),
     },

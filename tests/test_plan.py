@@ -286,3 +286,15 @@ def test_memory_estimate_against_a_measured_chunk(repo_root):
     assert proc.returncode == 0, proc.stderr
     measured, estimate = map(int, proc.stdout.split())
     assert 0.8 < estimate / measured < 1.5, (measured, estimate)
+
+
+def test_every_shipped_experiment_plans(repo_root):
+    """validate = run for what the repository ships: every experiment builds its plan (a fixed
+    64 GiB budget, so the answer does not depend on this machine)."""
+    import glob
+
+    files = glob.glob(os.path.join(repo_root, "experiments", "**", "*.yaml"), recursive=True)
+    assert files
+    for f in files:
+        plan = build_plan(load_config(f), memory=64 * 2 ** 30)
+        assert plan.chunks and not plan.warnings, (f, plan.warnings)
