@@ -17,7 +17,9 @@ import copy
 import dataclasses
 import datetime as _dt
 import difflib
+import hashlib
 import itertools
+import json
 import math
 import os
 import re
@@ -46,6 +48,9 @@ __all__ = [
     "resolve_paths",
     "yaml_load",
     "PATH_KEYS",
+    "EXECUTION_ONLY",
+    "numbers_doc",
+    "fingerprint",
 ]
 
 
@@ -561,6 +566,28 @@ class ExperimentConfig:
                 coords[sweep.name] = value
             out.append(Case(index, MappingProxyType(coords), parse_config(doc, self.source)))
         return out
+
+
+#: Keys that only change how a run is executed, not its numbers: left out of the fingerprint,
+#: so a serial run may be resumed on a cluster and vice versa. runtime.threads, dtype and
+#: device stay in: torch's reductions and BLAS may round differently with another thread
+#: count or device, and a resumed dataset must equal an uninterrupted one bit for bit.
+EXECUTION_ONLY = (("outputs", "dir"), ("outputs", "figures"), ("runtime", "progress"),
+                  ("runtime", "distributed"), ("runtime", "memory"))
+
+
+def numbers_doc(cfg: "ExperimentConfig") -> dict:
+    """The validated document without the :data:`EXECUTION_ONLY` keys."""
+    doc = copy.deepcopy(_plain(cfg.raw))
+    for sec, key in EXECUTION_ONLY:
+        doc.get(sec, {}).pop(key, None)
+    return doc
+
+
+def fingerprint(cfg: "ExperimentConfig") -> str:
+    """SHA-256 of the configuration keys that decide the numbers (execution keys left out)."""
+    text = json.dumps(numbers_doc(cfg), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def _plain(obj):

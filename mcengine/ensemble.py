@@ -32,7 +32,9 @@ import numpy as np
 import torch
 import yaml
 
-from .config import ExperimentConfig, parse_config
+# the fingerprint lives with the configuration (results uses it too); re-exported here
+from .config import ExperimentConfig, fingerprint, parse_config
+from .config import numbers_doc as _numbers_doc
 from .errors import InputError
 
 __all__ = ["plan_chunks", "fingerprint", "code_fingerprint", "smoke_doc", "run_experiment",
@@ -41,11 +43,6 @@ __all__ = ["plan_chunks", "fingerprint", "code_fingerprint", "smoke_doc", "run_e
 #: What ``--smoke`` shrinks a run to (same code path, seconds instead of minutes).
 SMOKE = {"n": 12, "duration": 0.3, "realisations": 2}
 
-# runtime.threads, dtype and device stay in the fingerprint: torch's reductions and BLAS may
-# round differently with another thread count or device, and a resumed dataset must equal an
-# uninterrupted one bit for bit.
-_EXECUTION_ONLY = (("outputs", "dir"), ("outputs", "figures"), ("runtime", "progress"),
-                   ("runtime", "distributed"), ("runtime", "memory"))
 
 
 def _plain(obj):
@@ -80,19 +77,6 @@ def plan_chunks(cfg: ExperimentConfig) -> list:
     list of (int, tuple of int)
     """
     return _plan(cfg).chunks
-
-
-def _numbers_doc(cfg) -> dict:
-    doc = copy.deepcopy(_plain(cfg.raw))
-    for sec, key in _EXECUTION_ONLY:
-        doc.get(sec, {}).pop(key, None)
-    return doc
-
-
-def fingerprint(cfg: ExperimentConfig) -> str:
-    """SHA-256 of the configuration keys that decide the numbers (execution keys left out)."""
-    text = json.dumps(_numbers_doc(cfg), sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def code_fingerprint() -> str:

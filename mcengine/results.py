@@ -139,18 +139,20 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
     xarray.Dataset
         See the module docstring.
     """
-    from .ensemble import fingerprint, plan_chunks
+    from .config import fingerprint
 
-    plan = plan_chunks(cfg)
-    missing = [k for k in plan if k not in parts]
-    if missing:
-        raise RuntimeError(f"assemble: {len(missing)} chunk(s) missing, e.g. {missing[0]}")
     shape = tuple(len(s.values) for s in cfg.sweeps)
     C = int(np.prod(shape)) if shape else 1
     R = int(cfg.ensemble.realisations)
+    # any chunking will do, as long as every realisation of every case is there
+    have = {(case, r) for case, reals in parts for r in reals}
+    missing = [(c, r) for c in range(C) for r in range(R) if (c, r) not in have]
+    if missing:
+        raise RuntimeError(f"assemble: {len(missing)} realisation(s) missing, e.g. (case, "
+                           f"realisation) {missing[0]}")
     names = [p.name for p in cfg.predictors]
     P = len(names)
-    first = parts[plan[0]]
+    first = next(iter(parts.values()))
     T = first["residual_rms"].shape[-1]
     rate = float(cfg.system.loop_rate)
 
