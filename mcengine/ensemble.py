@@ -37,7 +37,7 @@ from .config import ExperimentConfig, fingerprint, parse_config
 from .config import numbers_doc as _numbers_doc
 from .errors import InputError
 
-__all__ = ["plan_chunks", "fingerprint", "code_fingerprint", "smoke_doc", "run_experiment",
+__all__ = ["run_plan", "plan_chunks", "fingerprint", "code_fingerprint", "smoke_doc", "run_experiment",
            "output_dir", "load_chunks", "prepare_folder", "SMOKE"]
 
 #: What ``--smoke`` shrinks a run to (same code path, seconds instead of minutes).
@@ -56,9 +56,15 @@ def _plain(obj):
 _PLANS: dict = {}
 
 
-def _plan(cfg: ExperimentConfig):
+def run_plan(cfg: ExperimentConfig):
     """The run plan of ``cfg`` (:func:`mcengine.plan.build_plan`), built once per
-    configuration in this process: chunking, resume and assembly must see the same chunks."""
+    configuration in this process: validation, chunking and resume see the same chunks.
+
+    Raises
+    ------
+    InputError
+        Anything the run would refuse (one line).
+    """
     from .plan import build_plan
 
     key = (cfg.source, json.dumps(_plain(cfg.raw), sort_keys=True, default=str))
@@ -76,7 +82,7 @@ def plan_chunks(cfg: ExperimentConfig) -> list:
     -------
     list of (int, tuple of int)
     """
-    return _plan(cfg).chunks
+    return run_plan(cfg).chunks
 
 
 def code_fingerprint() -> str:
@@ -315,7 +321,7 @@ def _validate_cases(cfg):
     -------
     mcengine.plan.RunPlan
     """
-    return _plan(cfg)
+    return run_plan(cfg)
 
 
 class _Progress:

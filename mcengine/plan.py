@@ -49,6 +49,8 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Mapping
 
+import yaml
+
 from .config import ExperimentConfig, PredictorConfig, parse_config
 from .errors import InputError
 
@@ -249,9 +251,6 @@ class RunPlan:
                      f"{format_bytes(self.memory)}, {self.memory_rule}; assembly "
                      f"~{format_bytes(self.assembly)}), wall time ~{_fmt_seconds(self.seconds)}")
         return "\n".join(lines)
-
-    def case(self, index: int) -> CasePlan:
-        return self.cases[index]
 
 
 def _fmt_seconds(s: float) -> str:
@@ -621,8 +620,6 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
                          f"realisation(s) needing ~{format_bytes(assembly)} to assemble; use "
                          f"fewer realisations or a shorter wind.duration")
     _check_kernel(cfg)
-    import yaml
-
     warn = []
     for case, c, T, duration, window, wind_file, top, preds, tables, chunks, res in staged:
         sigma, var = _noise(c)

@@ -47,10 +47,10 @@ def _load(args):
 
 def load_plan(args):
     """``(cfg, plan)`` for ``validate``/``plan``/``run`` arguments (file, --set, --smoke)."""
-    from .ensemble import _validate_cases
+    from .ensemble import run_plan
 
     cfg = _load(args)
-    return cfg, _validate_cases(cfg)
+    return cfg, run_plan(cfg)
 
 
 def cmd_run(args) -> int:
