@@ -39,7 +39,8 @@ SECTIONS = {
         "noise_reference": _choice("system", "noise_reference"),
     },
     "atmosphere": {
-        "L0": st.sampled_from([8.0, 24.0, 80.0]),
+        # (80 m works too, but its strip's FFT alone takes a GB: the suite's memory budget)
+        "L0": st.sampled_from([8.0, 24.0]),
         "wind_direction": st.sampled_from([0.0, 90.0, 180.0, 270.0]),
     },
     "ensemble": {
