@@ -14,6 +14,15 @@ chunks written by other code (``run.json`` also holds a fingerprint of the packa
 the torch version). Keys that only change how the run is executed (``outputs.dir``,
 ``outputs.figures``, ``runtime.progress``, ``runtime.distributed``) are left out of the
 fingerprint, so a serial run may be resumed on a cluster and vice versa.
+
+Each chunk verifies itself: it records the configuration and code
+fingerprints, its case and realisations, the RLS kernel and compiler that computed it and a
+SHA-256 of its arrays. Every existing chunk is checked before anything is computed: an
+unreadable, altered or misnamed chunk is moved to ``chunks/rejected/`` and recomputed (one
+line says so); a chunk of another configuration or other code, with or without ``run.json``,
+makes the run refuse the folder; chunks of another RLS kernel than this run's are set aside
+and recomputed, so a dataset never mixes kernels. One run at a time holds a folder (an
+``flock`` on ``<out>/.lock``); a second one refuses it.
 """
 from __future__ import annotations
 
@@ -23,10 +32,12 @@ import hashlib
 import json
 import logging
 import os
+import re
 import shutil
 import sys
 import tempfile
 import time
+import warnings
 
 import numpy as np
 import torch
@@ -35,7 +46,7 @@ import yaml
 # the fingerprint lives with the configuration (results uses it too); re-exported here
 from .config import ExperimentConfig, fingerprint, parse_config
 from .config import numbers_doc as _numbers_doc
-from .errors import InputError
+from .errors import InputError, RunError
 
 __all__ = ["run_plan", "plan_chunks", "fingerprint", "code_fingerprint", "smoke_doc", "run_experiment",
            "output_dir", "load_chunks", "prepare_folder", "SMOKE"]
@@ -154,6 +165,13 @@ def smoke_doc(doc) -> dict:
     from .engine import run_duration
 
     doc = copy.deepcopy(_plain(doc))
+    # At most two values of each sweep axis: still a multi-case dataset, in seconds.
+    for sweep in parse_config(doc).sweeps:
+        *parents, last = sweep.path
+        node = doc
+        for key in parents:
+            node = node[key]
+        node[last] = list(node[last])[:2]
     cfg0 = parse_config(doc)
     case0 = cfg0.cases()[0].config
     try:
@@ -202,6 +220,11 @@ def smoke_doc(doc) -> dict:
     ana = doc.setdefault("analysis", {})
     if ana.get("window"):
         ana["window"] = [w * f for w in ana["window"]]
+    atm = doc.setdefault("atmosphere", {})
+    # A generator-statistics measurement at smoke size: few frames, realisations and speeds.
+    atm["statistics_frames"] = min(int(atm.get("statistics_frames", 250)), 30)
+    atm["statistics_realisations"] = 2
+    atm["statistics_step"] = max(float(atm.get("statistics_step", 1.0)), 30.0)
     rt = doc.setdefault("runtime", {})
     rt["smoke"] = True
     # Tiny batched kernels gain nothing from threads, and on a shared CI machine torch's
@@ -227,6 +250,168 @@ def _chunk_path(folder, case, reals):
     return os.path.join(folder, "chunks", f"case{case:04d}_r{reals[0]:05d}-{reals[-1]:05d}.npz")
 
 
+#: the npz member holding a chunk's record (JSON); the other members are its arrays
+_RECORD = "__mcengine_chunk__"
+_CHUNK_NAME = re.compile(r"case(\d{4})_r(\d{5})-(\d{5})\.npz$")
+
+
+def _arrays_digest(arrays) -> str:
+    """SHA-256 over the arrays' names, dtypes, shapes and bytes (sorted by name)."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}\0{a.dtype.str}\0{a.shape}\0".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _kernel_summary(used) -> dict:
+    """The chunk record's kernel fields from :func:`ckernel.record_kernels`'s set.
+
+    ``kernel`` is "compiled", "torch" (no compiled code ran: none asked for, none available,
+    or no RLS filter) or "compiled+torch".
+    """
+    from .predictors.ckernel import compiler_tag
+
+    kinds = sorted({k for k, _, _ in used})
+    kernel = "+".join(kinds) if kinds else "torch"
+    return {"kernel": kernel, "compiler": compiler_tag() if "compiled" in kinds else "",
+            "kernels": sorted(f"{k} n={n} {dt}" for k, n, dt in used)}
+
+
+class _BadChunk(Exception):
+    """A chunk that must not be used; ``str`` says why, ``refuse`` whether to stop the run."""
+
+    def __init__(self, why, refuse=False):
+        super().__init__(why)
+        self.refuse = refuse
+
+
+def _verify_chunk(path: str, config_fp: str, code: str) -> tuple:
+    """Read a chunk and check it against its record, its file name and this run.
+
+    Parameters
+    ----------
+    path : str
+        ``.../chunks/caseCCCC_rAAAAA-BBBBB.npz``.
+    config_fp, code : str
+        This run's :func:`fingerprint` and :func:`code_fingerprint`.
+
+    The record's own bytes are covered by the zip member's CRC-32, the arrays by the
+    record's SHA-256.
+
+    Returns
+    -------
+    (dict, dict)
+        The arrays and the chunk's record.
+
+    Raises
+    ------
+    _BadChunk
+        Unreadable, no record, checksum or name mismatch (``refuse`` False: recompute it), or
+        another configuration or other code (``refuse`` True).
+    """
+    try:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}      # reading every member checks its CRC
+    except Exception as exc:  # noqa: BLE001 - zip, zlib, EOF, format errors alike
+        raise _BadChunk(f"unreadable ({type(exc).__name__}: {exc})") from None
+    try:
+        record = json.loads(str(arrays.pop(_RECORD)))
+    except (KeyError, ValueError):
+        raise _BadChunk("has no checkpoint record (not written by this mcengine)") from None
+    if _arrays_digest(arrays) != record.get("checksum"):
+        raise _BadChunk("its arrays do not match their recorded SHA-256 (altered or corrupt)")
+    m = _CHUNK_NAME.search(os.path.basename(path))
+    if m:
+        named = (int(m.group(1)), int(m.group(2)), int(m.group(3)))
+        reals = [int(r) for r in np.atleast_1d(arrays.get("realisations", []))]
+        own = (record.get("case"), reals[0] if reals else None, reals[-1] if reals else None)
+        if own != named or record.get("realisations") != reals:
+            raise _BadChunk(f"holds case {own[0]}, realisations {own[1]}-{own[2]}, not those "
+                            f"its name says")
+    if record.get("fingerprint") != config_fp:
+        raise _BadChunk(f"was computed for a different configuration (fingerprint "
+                        f"{record.get('fingerprint')}, this run {config_fp})", refuse=True)
+    if record.get("code") != code:
+        raise _BadChunk(f"was computed by other mcengine code (code fingerprint "
+                        f"{record.get('code')}, this one {code})", refuse=True)
+    return arrays, record
+
+
+def _set_aside(path, why) -> None:
+    """Move a bad chunk to ``chunks/rejected/`` (kept for inspection) and say so."""
+    folder = os.path.join(os.path.dirname(path), "rejected")
+    os.makedirs(folder, exist_ok=True)
+    dest = os.path.join(folder, os.path.basename(path))
+    k = 1
+    while os.path.exists(dest):
+        dest = os.path.join(folder, f"{os.path.basename(path)}.{k}")
+        k += 1
+    os.replace(path, dest)
+    warnings.warn(f"mcengine: {path}: {why}; moved to {dest}, recomputing it", RuntimeWarning,
+                  stacklevel=3)
+
+
+def _kernel_now(record, cfg) -> str:
+    """The kernel this process would use for the filters ``record`` lists."""
+    if cfg.runtime.kernel == "torch" or str(cfg.runtime.device) != "cpu":
+        return "torch"
+    from .predictors.ckernel import kernel_status, rls_kernel
+
+    kinds = set()
+    for entry in record.get("kernels", []):
+        _, n, dt = entry.split()
+        n, dtype = int(n.split("=")[1]), getattr(torch, dt)
+        fn = rls_kernel(n, dtype, warn=False)
+        if fn is None and cfg.runtime.kernel == "compiled":
+            # refused before any chunk is set aside: fixing the compiler resumes them
+            raise InputError(f"runtime.kernel: expected a C compiler that builds the RLS "
+                             f"kernel for 'compiled' ({kernel_status(n, dtype)}); use auto "
+                             f"or torch")
+        kinds.add("compiled" if fn is not None else "torch")
+    return "+".join(sorted(kinds)) if kinds else "torch"
+
+
+def _check_chunks(cfg, folder) -> dict:
+    """Verify every existing chunk of the plan before anything is computed.
+
+    Bad ones are set aside (:func:`_set_aside`); chunks of another RLS kernel than this
+    run's are set aside too, so the dataset comes from one kernel. Returns the records of
+    the chunks kept, ``{(case, reals): record}``.
+
+    Raises
+    ------
+    InputError
+        A chunk of another configuration or other code: the folder is someone else's run.
+    """
+    fp, code = fingerprint(cfg), code_fingerprint()
+    kept, bad = {}, []
+    for case, reals in plan_chunks(cfg):
+        path = _chunk_path(folder, case, reals)
+        if not os.path.exists(path):
+            continue
+        try:
+            kept[(case, reals)] = _verify_chunk(path, fp, code)[1]
+        except _BadChunk as exc:
+            if exc.refuse:
+                raise InputError(f"{path}: {exc}; refusing to use or overwrite it — pass "
+                                 f"--out NEW_FOLDER, or delete {folder}") from None
+            bad.append((path, exc))
+    # set aside only once no chunk refuses the folder: a refused folder is left as it was
+    for path, exc in bad:
+        _set_aside(path, exc)
+    if kept:
+        record = next(iter(kept.values()))
+        now = _kernel_now(record, cfg)
+        other = {key: r for key, r in kept.items() if r.get("kernel") != now}
+        for key, r in other.items():
+            _set_aside(_chunk_path(folder, *key),
+                       f"computed with the {r.get('kernel')} RLS kernel, this run uses {now}")
+            del kept[key]
+    return kept
+
+
 def _atomic_savez(path, arrays):
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=os.path.dirname(path))
     try:
@@ -239,8 +424,67 @@ def _atomic_savez(path, arrays):
         raise
 
 
-def prepare_folder(cfg: ExperimentConfig, folder: str) -> bool:
-    """Create (or check for resuming) the run folder; return whether it was created now.
+def _lock(folder, wait=False):
+    """Hold ``<folder>/.lock`` (``flock``) for this run; returns the descriptor to close.
+
+    With ``wait``, a folder another run holds is waited for (a line on stderr says so).
+
+    Raises
+    ------
+    InputError
+        Another run holds the folder (and ``wait`` is False).
+    """
+    try:
+        import fcntl
+    except ImportError:                  # pragma: no cover - not POSIX: no lock
+        return None
+    fd = os.open(os.path.join(folder, ".lock"), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        pid = os.read(fd, 32).decode(errors="replace").strip() or "?"
+        if not wait:
+            os.close(fd)
+            raise InputError(f"{folder}: another mcengine run (pid {pid}) is using this "
+                             f"folder; wait for it to finish (--wait), or pass --out "
+                             f"NEW_FOLDER") from None
+        print(f"mcengine: waiting for the run (pid {pid}) that holds {folder}",
+              file=sys.stderr, flush=True)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except BaseException:
+            os.close(fd)
+            raise
+    os.ftruncate(fd, 0)
+    os.write(fd, str(os.getpid()).encode())
+    return fd
+
+
+def _unlock(fd):
+    if fd is not None:
+        os.close(fd)                     # closing releases the flock
+
+
+def _remove_stale(folder):
+    """A killed run may leave half-written temporaries (chunks, dataset, run.json); none is
+    ever read, so they go."""
+    for pattern in (os.path.join(folder, "chunks", ".tmp-*"), os.path.join(folder, ".tmp-*"),
+                    os.path.join(folder, "run.json.tmp")):
+        for stale in glob.glob(pattern):
+            os.unlink(stale)
+
+
+def prepare_folder(cfg: ExperimentConfig, folder: str) -> dict:
+    """Create (or check for resuming) the run folder; return its usable finished chunks.
+
+    Checks ``run.json`` and every chunk (:func:`_check_chunks`) before it writes anything
+    but stale temporaries away. The caller must hold the folder's lock
+    (:func:`run_experiment` does).
+
+    Returns
+    -------
+    dict
+        ``{(case, reals): record}`` of the verified chunks kept for this run.
 
     Raises
     ------
@@ -249,69 +493,102 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> bool:
         configuration.
     """
     created = not os.path.exists(folder)
+    if not created and not os.path.isdir(folder):
+        raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
     meta = os.path.join(folder, "run.json")
     code = code_fingerprint()
-    if not created:
-        if not os.path.isdir(folder):
-            raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
-        if os.path.exists(meta):
+    old = None
+    if os.path.exists(meta):
+        try:
             with open(meta, encoding="utf-8") as fh:
                 old = json.load(fh)
-            if old.get("fingerprint") != fingerprint(cfg):
-                where = _first_difference(old.get("config", {}), _numbers_doc(cfg))
-                raise InputError(
-                    f"{folder}: holds a run of a different configuration"
-                    f"{f' (it differs at {where})' if where else ''}; refusing to resume "
-                    f"into it — pass --out NEW_FOLDER or delete the folder")
-            if old.get("code") != code and glob.glob(os.path.join(folder, "chunks", "*.npz")):
-                raise InputError(
-                    f"{folder}: its chunks were computed by other mcengine code (code "
-                    f"fingerprint {old.get('code')}, this one {code}); refusing to mix them "
-                    f"— pass --out NEW_FOLDER or delete the folder")
+        except (OSError, ValueError) as exc:
+            # each chunk carries its own record (_check_chunks), so this loses nothing
+            warnings.warn(f"mcengine: {meta}: unreadable ({exc}); checking the chunks' own "
+                          f"records instead", RuntimeWarning, stacklevel=2)
+    if isinstance(old, dict):
+        if old.get("fingerprint") != fingerprint(cfg):
+            where = _first_difference(old.get("config", {}), _numbers_doc(cfg))
+            raise InputError(
+                f"{folder}: holds a run of a different configuration"
+                f"{f' (it differs at {where})' if where else ''}; refusing to resume "
+                f"into it — pass --out NEW_FOLDER or delete the folder")
+        if old.get("code") != code and glob.glob(os.path.join(folder, "chunks", "*.npz")):
+            raise InputError(
+                f"{folder}: its chunks were computed by other mcengine code (code "
+                f"fingerprint {old.get('code')}, this one {code}); refusing to mix them "
+                f"— pass --out NEW_FOLDER or delete the folder")
+    kept = _check_chunks(cfg, folder)
     try:
         os.makedirs(os.path.join(folder, "chunks"), exist_ok=True)
-        fd, probe = tempfile.mkstemp(dir=folder)
-        os.close(fd)
-        os.unlink(probe)
+        _remove_stale(folder)
+        # Rewritten on every start: the checks above passed, so the chunks to come (and any
+        # there already) are this configuration's.
+        tmp = meta + ".tmp"
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump({"fingerprint": fingerprint(cfg), "code": code,
+                       "config": _numbers_doc(cfg)}, fh, indent=1, default=str)
+        os.replace(tmp, meta)
+        with open(os.path.join(folder, "config.yaml"), "w", encoding="utf-8") as fh:
+            fh.write(cfg.to_yaml())
     except OSError as exc:
         if created and os.path.isdir(folder):
             shutil.rmtree(folder, ignore_errors=True)
         raise InputError(f"outputs.dir: cannot write the output folder '{folder}' "
                          f"({exc.strerror or exc})") from None
-    # A killed run may leave a half-written temporary chunk behind; it is never read.
-    for stale in glob.glob(os.path.join(folder, "chunks", ".tmp-*")):
-        os.unlink(stale)
-    # Rewritten on every start: the checks above passed, so the chunks to come (and any there
-    # already) are this configuration's and this code's.
-    tmp = meta + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        json.dump({"fingerprint": fingerprint(cfg), "code": code,
-                   "config": _numbers_doc(cfg)}, fh, indent=1, default=str)
-    os.replace(tmp, meta)
-    with open(os.path.join(folder, "config.yaml"), "w", encoding="utf-8") as fh:
-        fh.write(cfg.to_yaml())
-    return created
+    return kept
 
 
 def load_chunks(folder: str, cfg: ExperimentConfig) -> dict:
-    """Finished chunks of ``cfg`` in ``folder``: ``{(case, reals): arrays}``."""
-    out = {}
+    """Finished, verified chunks of ``cfg`` in ``folder``: ``{(case, reals): arrays}``.
+
+    Raises
+    ------
+    RunError
+        A chunk fails :func:`_verify_chunk` (it changed after the run's start-up check).
+    """
+    return _load_verified(folder, cfg)[0]
+
+
+def _load_verified(folder, cfg):
+    """(arrays, records) of the finished chunks, each ``{(case, reals): ...}``."""
+    out, records = {}, {}
+    fp, code = fingerprint(cfg), code_fingerprint()
     for case, reals in plan_chunks(cfg):
         path = _chunk_path(folder, case, reals)
         if os.path.exists(path):
-            with np.load(path) as z:
-                out[(case, reals)] = {k: z[k] for k in z.files}
-    return out
+            try:
+                out[(case, reals)], records[(case, reals)] = _verify_chunk(path, fp, code)
+            except _BadChunk as bad:
+                raise RunError(f"{path}: {bad}; rerun the same command to recompute it") \
+                    from None
+    return out, records
 
 
-def _chunk_task(doc_yaml: str, case: int, reals: tuple, components=None, progress=None):
-    """Run one chunk from a plain YAML document (picklable for dask workers)."""
+def _chunk_task(doc_yaml: str, case: int, reals: tuple, components=None, progress=None,
+                case_doc: str | None = None):
+    """Run one chunk from a plain YAML document (picklable for dask workers).
+
+    Returns its arrays plus the record :func:`_verify_chunk` checks (``_RECORD``), made where
+    the chunk ran: this process's fingerprints, kernel and compiler.
+    """
     from .engine import run_chunk
+    from .predictors.ckernel import record_kernels
 
     cfg = parse_config(yaml.safe_load(doc_yaml))
-    # the plan's resolved case is scalar; a document with sweeps holds every case
-    case_cfg = cfg.cases()[case].config if cfg.sweeps else cfg
-    return run_chunk(case_cfg, case, reals, components=components, progress=progress)
+    cfg = parse_config(yaml.safe_load(doc_yaml))
+    # the plan's resolved scalar case (table ends filled in) when given; the record keeps the
+    # experiment's fingerprint
+    case_cfg = (parse_config(yaml.safe_load(case_doc)) if case_doc is not None
+                else cfg.cases()[case].config)
+    with record_kernels() as used:
+        arrays = dict(run_chunk(case_cfg, case, reals, components=components,
+                                progress=progress))
+    record = {"format": 1, "fingerprint": fingerprint(cfg), "code": code_fingerprint(),
+              "case": int(case), "realisations": [int(r) for r in reals],
+              **_kernel_summary(used), "checksum": _arrays_digest(arrays)}
+    arrays[_RECORD] = np.asarray(json.dumps(record))
+    return arrays
 
 
 def _validate_cases(cfg):
@@ -394,7 +671,8 @@ def _client(dist):
 
 
 def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=None,
-                   progress: bool | None = None, stop_after: int | None = None):
+                   progress: bool | None = None, stop_after: int | None = None,
+                   wait: bool = False):
     """Run (or resume) every chunk of an experiment, then assemble and write its dataset.
 
     Parameters
@@ -409,6 +687,9 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
         Show a progress bar (on a terminal only); default ``runtime.progress``.
     stop_after : int, optional
         Stop after this many newly finished chunks, leaving the run resumable (tests).
+    wait : bool
+        When another run holds the folder, wait for it (then resume from its chunks)
+        instead of refusing.
 
     Returns
     -------
@@ -426,31 +707,91 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
         print(f"mcengine: {plan.describe().splitlines()[-1].strip()}", file=sys.stderr)
     folder = output_dir(cfg, out)
     try:
-        created = prepare_folder(cfg, folder)
+        created = not os.path.exists(folder)
+        if not created and not os.path.isdir(folder):
+            raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
+        try:
+            os.makedirs(folder, exist_ok=True)
+            lock = _lock(folder, wait)
+        except OSError as exc:
+            if created:
+                shutil.rmtree(folder, ignore_errors=True)
+            raise InputError(f"outputs.dir: cannot write the output folder '{folder}' "
+                             f"({exc.strerror or exc})") from None
     except InputError as exc:
-        text = str(exc)
-        if out and text.startswith("outputs.dir:"):      # say what the user typed
-            raise InputError("--out:" + text[len("outputs.dir:"):]) from None
-        raise
+        raise _as_typed(exc, out) from None
     try:
-        return _run(cfg, folder, components, progress, stop_after, results, plan)
-    except InputError:
+        kept = prepare_folder(cfg, folder)
+        return _run(cfg, folder, components, progress, stop_after, results, kept, plan)
+    except InputError as exc:
         # Bad input found late (e.g. by a subsystem at build time): leave nothing behind.
         if created:
             shutil.rmtree(folder, ignore_errors=True)
-        raise
+        raise _as_typed(exc, out) from None
+    finally:
+        _unlock(lock)
 
 
-def _run(cfg, folder, components, progress, stop_after, results, plan):
-    todo = [(c, r) for c, r in plan.chunks
-            if not os.path.exists(_chunk_path(folder, c, r))]
+def _save_chunk(folder, case, reals, arrays, kernel, n_kept, code):
+    """Write a finished chunk after checking that it ran this process's code (``code``,
+    :func:`code_fingerprint`) and the run's kernel.
+
+    ``kernel`` is a list holding the run's kernel, or empty until the first chunk (when no
+    kept chunk set it) fills it.
+
+    Raises
+    ------
+    RunError
+        The chunk ran other code or another kernel, or it cannot be written (disk full, file
+        too large).
+    """
+    path = _chunk_path(folder, case, reals)
+    record = json.loads(str(arrays[_RECORD]))
+    if record["code"] != code:
+        raise RunError(f"{path}: computed by other mcengine code (code fingerprint "
+                       f"{record['code']}, this process {code}: the worker has another "
+                       f"mcengine, torch or C compiler); not saved, {n_kept} finished chunk(s) "
+                       f"kept in {os.path.dirname(path)} — run the same software everywhere")
+    if not kernel:
+        kernel.append(record["kernel"])
+    if record["kernel"] != kernel[0]:
+        raise RunError(f"{path}: computed with the {record['kernel']} RLS kernel, the run's "
+                       f"other chunks with {kernel[0]}; not saved, {n_kept} finished chunk(s) "
+                       f"kept in {os.path.dirname(path)} — give every worker the same C "
+                       f"compiler (or set runtime.kernel: torch in a new folder)")
+    try:
+        _atomic_savez(path, arrays)
+    except OSError as exc:
+        raise RunError(f"cannot write the checkpoint {path} ({exc.strerror or exc}); "
+                       f"{n_kept} finished chunk(s) kept in {os.path.dirname(path)} — free "
+                       f"space and rerun the same command to resume") from None
+
+
+def _as_typed(exc: InputError, out) -> InputError:
+    """``exc`` worded with ``--out`` when the user typed it (the folder came from there)."""
+    text = str(exc)
+    if out and text.startswith("outputs.dir:"):
+        return InputError("--out:" + text[len("outputs.dir:"):])
+    return exc
+
+
+def _first_line(exc) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def _run(cfg, folder, components, progress, stop_after, results, kept, plan):
+    todo = [(c, r) for c, r in plan.chunks if (c, r) not in kept]
     cases = plan.cases
     frames = {c.index: c.frames for c in cases}
     total = sum(frames[c] * len(r) for c, r in todo)
     bar = _Progress(total, cfg.runtime.progress if progress is None else progress, len(cases),
                     log=os.path.join(folder, "run.log"))
+    doc_yaml = yaml.safe_dump(_plain(cfg.raw), sort_keys=False)
     # each case runs from the plan's resolved scalar document (table ends filled in)
     docs = {c.index: c.doc for c in cases}
+    kernel = [next(iter(kept.values()))["kernel"]] if kept else []
+    code = code_fingerprint()
     done = 0
     t_start = time.perf_counter()
     try:
@@ -458,22 +799,38 @@ def _run(cfg, folder, components, progress, stop_after, results, plan):
         if dist is None or not todo:
             for case, reals in todo:
                 bar.describe(f"case {case + 1}/{len(cases)}")
-                arrays = _chunk_task(docs[case], case, reals, components,
-                                     progress=lambda k, n=len(reals): bar(k * n))
-                _atomic_savez(_chunk_path(folder, case, reals), arrays)
+                arrays = _chunk_task(doc_yaml, case, reals, components,
+                                     progress=lambda k, n=len(reals): bar(k * n),
+                                     case_doc=docs[case])
+                _save_chunk(folder, case, reals, arrays, kernel, len(kept) + done, code)
                 done += 1
                 if stop_after is not None and done >= stop_after:
                     return None, None
         else:
             from distributed import as_completed
+            from distributed.scheduler import KilledWorker
 
-            client, cluster = _client(dict(dist))
             try:
-                futures = {client.submit(_chunk_task, docs[c], c, r, components,
-                                         pure=False): (c, r) for c, r in todo}
+                client, cluster = _client(dict(dist))
+            except Exception as exc:  # noqa: BLE001 - any start-up failure, one line
+                raise RunError(f"runtime.distributed: the dask cluster did not start "
+                               f"({_first_line(exc)}); nothing computed, {len(kept)} finished "
+                               f"chunk(s) kept in {folder}/chunks") from None
+            try:
+                futures = {client.submit(_chunk_task, doc_yaml, c, r, components,
+                                         pure=False, case_doc=docs[c]): (c, r)
+                           for c, r in todo}
                 for fut in as_completed(futures):
                     case, reals = futures[fut]
-                    _atomic_savez(_chunk_path(folder, case, reals), fut.result())
+                    try:
+                        arrays = fut.result()
+                    except KilledWorker as exc:
+                        raise RunError(
+                            f"a dask worker died running case {case}, realisations "
+                            f"{reals[0]}-{reals[-1]}, more often than the scheduler retries "
+                            f"({_first_line(exc)}); {len(kept) + done} finished chunk(s) kept "
+                            f"in {folder}/chunks — rerun the same command to resume") from None
+                    _save_chunk(folder, case, reals, arrays, kernel, len(kept) + done, code)
                     bar(frames[case] * len(reals))
                     done += 1
                     if stop_after is not None and done >= stop_after:
@@ -487,13 +844,22 @@ def _run(cfg, folder, components, progress, stop_after, results, plan):
     finally:
         bar.close()
     elapsed = time.perf_counter() - t_start
-    parts = load_chunks(folder, cfg)
+    parts, records = _load_verified(folder, cfg)
     ds = results.assemble(cfg, parts)
+    # One kernel per dataset (_check_chunks, _save_chunk): the one every chunk records.
+    ds.attrs["rls_kernel"] = "; ".join(sorted({r["kernel"] for r in records.values()}))
+    ds.attrs["rls_kernel_compiler"] = "; ".join(sorted({r["compiler"] for r in records.values()
+                                                        if r["compiler"]}))
     # what the plan warned about travels with the numbers
     ds.attrs["warnings"] = "\n".join(plan.warnings)
     # Wall time varies run to run, so it goes to run.log, not into the (reproducible) dataset.
     path = os.path.join(folder, f"{cfg.name}.nc")
-    results.write_dataset(ds, path)
+    try:
+        results.write_dataset(ds, path)
+    except (OSError, RuntimeError) as exc:   # netCDF4 reports a full disk as RuntimeError
+        raise RunError(f"cannot write the dataset {path} ({_first_line(exc)}); all "
+                       f"{len(parts)} chunk(s) kept in {folder}/chunks — free space and rerun "
+                       f"the same command: it assembles them without recomputing") from None
     with open(os.path.join(folder, "run.log"), "a", encoding="utf-8") as fh:
         fh.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} ran {len(todo)} chunk(s) in "
                  f"{elapsed:.1f} s\n")

@@ -418,7 +418,7 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
 
     See the module docstring for the model; ``parts`` maps item -> per-realisation bytes.
     """
-    from .turbulence.screens import strip_shape
+    from .turbulence.screens import speed_bound, strip_shape
 
     s, a, rt = case_cfg.system, case_cfg.atmosphere, case_cfg.runtime
     b = _DTYPE_BYTES[rt.dtype]
@@ -426,7 +426,9 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
     k = max(1, min(int(rt.block), frames))
     T = frames
     duration = frames / s.loop_rate
-    C, U, m, start = strip_shape(n, s.pitch, a.L0, a.resolution, duration, max(max_speed, 1e-3))
+    # the strip of the fastest realisation (its speed rounded up the screens' ladder)
+    v_strip = float(speed_bound([max_speed])[0])
+    C, U, m, start = strip_shape(n, s.pitch, a.L0, a.resolution, duration, v_strip)
     half = U // 2 + 1
     parts = {"strip": n * (start + (n - 1) * m + 1) * 4}
     # one realisation's periodic strip at a time: amplitude (cached), spectrum, rows, field

@@ -34,6 +34,8 @@ import numpy as np
 import xarray as xr
 import yaml
 
+from .errors import InputError
+
 __all__ = ["assemble", "summarise", "analysis_window", "write_dataset", "open_dataset",
            "reference_predictor", "PAPER_TABLE2", "versions", "git_commit"]
 
@@ -123,6 +125,18 @@ def _sweep_coord(sweep):
     return xr.Variable(sweep.name, data, {"units": units, "long_name": long})
 
 
+def _table_statistics(cfg) -> str:
+    """Where the ideal/scheduled/analytic covariances came from (atmosphere.statistics)."""
+    a = cfg.atmosphere
+    mode = a.statistics if a.statistics != "auto" else (
+        "generator" if a.backend == "hcipy" else "theory")
+    if mode == "theory":
+        return "von Karman theory (analytic covariances)"
+    return (f"measured on the {a.backend} generator: structure function at "
+            f"{a.statistics_step:g} m/s steps, {a.statistics_frames} frames x "
+            f"{a.statistics_realisations} realisations per speed")
+
+
 def assemble(cfg, parts: dict) -> xr.Dataset:
     """Build the results dataset from finished chunks.
 
@@ -159,6 +173,7 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
     rms = np.full((C, P, R, T), np.nan)
     wind = np.full((C, R, T), np.nan)
     noise = np.full((C,), np.nan)
+    stat_se = np.full((C,), np.nan)
     extra_names = sorted({k.split(":", 1)[1] for a in parts.values() for k in a
                           if k.startswith("extra:")})
     extras = {e: np.full((C, P, R, T), np.nan) for e in extra_names}
@@ -169,6 +184,7 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
         rms[case][:, ri] = a["residual_rms"]
         wind[case][ri] = a["wind_speed"]
         noise[case] = float(a["noise_rms"])
+        stat_se[case] = float(a.get("statistics_max_relative_se", 0.0))
         for e in extra_names:
             if f"extra:{e}" in a:
                 extras[e][case][:, ri] = a[f"extra:{e}"]
@@ -214,6 +230,10 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
             "units": "m s-1", "long_name": "wind speed"}),
         "noise_rms": xr.Variable(sdims, shaped(noise), {
             "units": "rad", "long_name": "per-point measurement-noise RMS"}),
+        "statistics_max_relative_se": xr.Variable(sdims, shaped(stat_se), {
+            "units": "1", "long_name": "largest relative standard error of the generator "
+            "structure function the ideal/scheduled/analytic tables were built from (0: "
+            "von Karman theory)"}),
     }
     for e, arr in extras.items():
         data[f"extra_{e}"] = xr.Variable(sdims + ("predictor", "realisation", "time"),
@@ -275,6 +295,7 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
                             f"({'C(0), the point variance' if cfg.system.noise_reference == 'point' else 'piston-removed variance over the valid points'})"),
         "noise_reference_kind": ("absolute" if cfg.system.noise_rms is not None
                                  else cfg.system.noise_reference),
+        "table_statistics": _table_statistics(cfg),
         "delay_frames": int(cfg.system.delay),
         "loop_rate_hz": float(rate),
         "first_frames": "the first delay frames have no prediction: residual_rms is NaN",
@@ -353,14 +374,32 @@ def _encoding(ds):
     return enc
 
 
+#: global attribute written as the last step of :func:`write_dataset`
+COMPLETE_ATTR = "mcengine_complete"
+
+
 def write_dataset(ds: xr.Dataset, path: str) -> str:
-    """Write ``ds`` to netCDF-4 atomically: a temporary file in the same folder, then
-    ``os.replace`` — a reader never sees a half-written file."""
+    """Write ``ds`` to netCDF-4 complete or not at all.
+
+    A temporary file in the same folder gets the data, then, as its last write step, the
+    global attribute ``mcengine_complete``; only then is it renamed to ``path``
+    (``os.replace``). A reader never sees a half-written file under ``path``, and a file
+    without the attribute (an interrupted temporary, a copy cut short) is refused by
+    :func:`open_dataset`.
+    """
+    import netCDF4
+
     folder = os.path.dirname(os.path.abspath(path))
+    ds = ds.copy()
+    ds.attrs.pop(COMPLETE_ATTR, None)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".nc", dir=folder)
     os.close(fd)
     try:
         ds.to_netcdf(tmp, engine="netcdf4", encoding=_encoding(ds))
+        with netCDF4.Dataset(tmp, "a") as nc:
+            nc.setncattr(COMPLETE_ATTR, 1)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -370,6 +409,19 @@ def write_dataset(ds: xr.Dataset, path: str) -> str:
 
 
 def open_dataset(path: str) -> xr.Dataset:
-    """Open a results file fully into memory (the file is closed again)."""
+    """Open a results file fully into memory (the file is closed again).
+
+    Raises
+    ------
+    InputError
+        The file is not a complete dataset written by :func:`write_dataset` (no
+        ``mcengine_complete`` attribute).
+    """
     with xr.open_dataset(path, engine="netcdf4") as ds:
-        return ds.load()
+        if COMPLETE_ATTR not in ds.attrs:
+            raise InputError(f"{path}: not a complete mcengine dataset (it lacks the "
+                             f"'{COMPLETE_ATTR}' mark that the last write step sets: the "
+                             f"write was interrupted, or mcengine did not write it)")
+        ds = ds.load()
+    ds.attrs.pop(COMPLETE_ATTR)
+    return ds

@@ -79,6 +79,9 @@ class PredictorContext:
         Largest number of frames processed in one block (default ``runtime.block``'s).
     kernel : str
         How RLS filters run on CPU: "auto", "compiled" or "torch" (:class:`~.rls.RLS`).
+    statistics : object, optional
+        Source of the second-order statistics for table and analytic kinds
+        (:mod:`mcengine.predictors.statistics`); None: the von Kármán theory.
     """
 
     grid: Any
@@ -93,6 +96,7 @@ class PredictorContext:
     dtype: Any = torch.float64
     block: int = SCHEMA["runtime"]["block"].default
     kernel: str = SCHEMA["runtime"]["kernel"].default
+    statistics: Any = None
 
 
 #: kind -> Predictor subclass
