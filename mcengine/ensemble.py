@@ -2,7 +2,8 @@
 
 A case is one point of the sweep product (``ExperimentConfig.cases()``); each case runs
 ``ensemble.realisations`` realisations, split into chunks of ``ensemble.chunk`` (default: the
-whole case in one chunk). Realisation ``r`` of case ``c`` is seeded by
+largest chunk whose estimated peak memory fits ``runtime.memory``; see :mod:`mcengine.plan`,
+which resolves and checks everything before a folder is made). Realisation ``r`` of case ``c`` is seeded by
 ``(ensemble.seed, c, r)``, so neither chunking nor the worker that runs a chunk changes its
 numbers.
 
@@ -42,20 +43,18 @@ import numpy as np
 import torch
 import yaml
 
-from .config import ExperimentConfig, parse_config
+# the fingerprint lives with the configuration (results uses it too); re-exported here
+from .config import ExperimentConfig, fingerprint, parse_config
+from .config import numbers_doc as _numbers_doc
+from .predictors.base import plugin_identities
 from .errors import InputError, RunError
 
-__all__ = ["plan_chunks", "fingerprint", "code_fingerprint", "plugin_identities", "smoke_doc",
-           "run_experiment", "output_dir", "load_chunks", "prepare_folder", "SMOKE"]
+__all__ = ["run_plan", "plan_chunks", "fingerprint", "code_fingerprint", "plugin_identities",
+           "smoke_doc", "run_experiment", "output_dir", "load_chunks", "prepare_folder", "SMOKE"]
 
 #: What ``--smoke`` shrinks a run to (same code path, seconds instead of minutes).
 SMOKE = {"n": 12, "duration": 0.3, "realisations": 2}
 
-# runtime.threads, dtype and device stay in the fingerprint: torch's reductions and BLAS may
-# round differently with another thread count or device, and a resumed dataset must equal an
-# uninterrupted one bit for bit.
-_EXECUTION_ONLY = (("outputs", "dir"), ("outputs", "figures"), ("runtime", "progress"),
-                   ("runtime", "distributed"))
 
 
 def _plain(obj):
@@ -66,6 +65,28 @@ def _plain(obj):
     return obj
 
 
+_PLANS: dict = {}
+
+
+def run_plan(cfg: ExperimentConfig):
+    """The run plan of ``cfg`` (:func:`mcengine.plan.build_plan`), built once per
+    configuration in this process: validation, chunking and resume see the same chunks.
+
+    Raises
+    ------
+    InputError
+        Anything the run would refuse (one line).
+    """
+    from .plan import build_plan
+
+    key = (cfg.source, json.dumps(_plain(cfg.raw), sort_keys=True, default=str))
+    if key not in _PLANS:
+        if len(_PLANS) >= 8:
+            _PLANS.pop(next(iter(_PLANS)))
+        _PLANS[key] = build_plan(cfg)
+    return _PLANS[key]
+
+
 def plan_chunks(cfg: ExperimentConfig) -> list:
     """The work items: ``(case index, realisation indices)`` for every case and chunk.
 
@@ -73,42 +94,7 @@ def plan_chunks(cfg: ExperimentConfig) -> list:
     -------
     list of (int, tuple of int)
     """
-    R = int(cfg.ensemble.realisations)
-    size = int(cfg.ensemble.chunk or R)
-    return [(case.index, tuple(range(a, min(a + size, R))))
-            for case in cfg.cases() for a in range(0, R, size)]
-
-
-def _numbers_doc(cfg) -> dict:
-    doc = copy.deepcopy(_plain(cfg.raw))
-    for sec, key in _EXECUTION_ONLY:
-        doc.get(sec, {}).pop(key, None)
-    plugins = plugin_identities(cfg)
-    if plugins:     # only then: runs without plugins keep their fingerprints
-        doc["plugins"] = plugins
-    return doc
-
-
-def plugin_identities(cfg: ExperimentConfig) -> dict:
-    """Predictor name -> ``{class, version, source}`` of every plugin (non-mcengine) kind.
-
-    Part of the fingerprint: the package's own source is in :func:`code_fingerprint`, a
-    plugin's is not, so editing or upgrading a plugin refuses a resume like a changed key.
-    """
-    from .predictors.base import is_plugin, plugin_identity, resolve_kind
-
-    out = {}
-    for p in cfg.predictors:
-        cls = resolve_kind(p.kind)
-        if is_plugin(cls):
-            out[p.name] = plugin_identity(cls)
-    return out
-
-
-def fingerprint(cfg: ExperimentConfig) -> str:
-    """SHA-256 of the configuration keys that decide the numbers (execution keys left out)."""
-    text = json.dumps(_numbers_doc(cfg), sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    return run_plan(cfg).chunks
 
 
 def code_fingerprint() -> str:
@@ -254,13 +240,14 @@ def smoke_doc(doc) -> dict:
 
 
 def output_dir(cfg: ExperimentConfig, out: str | None = None) -> str:
-    """The run's folder: ``out``, else ``outputs.dir``, else ``outputs/<name>``
-    (``outputs/<name>-smoke`` for smoke runs, so they never collide with a full run)."""
+    """The run's folder: ``out``, else ``outputs.dir``, else ``outputs/<name>``; a smoke run
+    without ``out`` appends ``-smoke`` (``<outputs.dir>-smoke``, ``outputs/<name>-smoke``), so
+    it never collides with a full run."""
     if out:
         return os.fspath(out)
-    if cfg.outputs.dir and not cfg.runtime.smoke:
-        return cfg.outputs.dir
     suffix = "-smoke" if cfg.runtime.smoke else ""
+    if cfg.outputs.dir:
+        return os.path.normpath(cfg.outputs.dir) + suffix
     return os.path.join("outputs", f"{cfg.name}{suffix}")
 
 
@@ -587,7 +574,7 @@ def _load_verified(folder, cfg):
 
 
 def _chunk_task(doc_yaml: str, case: int, reals: tuple, components=None, progress=None,
-                source: str = "<dict>"):
+                source: str = "<dict>", case_doc: str | None = None):
     """Run one chunk from a plain YAML document (picklable for dask workers); ``source``, the
     experiment file, lets a worker find plugin modules beside it.
 
@@ -598,7 +585,10 @@ def _chunk_task(doc_yaml: str, case: int, reals: tuple, components=None, progres
     from .predictors.ckernel import record_kernels
 
     cfg = parse_config(yaml.safe_load(doc_yaml), source)
-    case_cfg = cfg.cases()[case].config
+    # the plan's resolved scalar case (table ends filled in) when given; the record keeps the
+    # experiment's fingerprint
+    case_cfg = (parse_config(yaml.safe_load(case_doc), source) if case_doc is not None
+                else cfg.cases()[case].config)
     with record_kernels() as used:
         arrays = dict(run_chunk(case_cfg, case, reals, components=components,
                                 progress=progress))
@@ -610,43 +600,52 @@ def _chunk_task(doc_yaml: str, case: int, reals: tuple, components=None, progres
 
 
 def _validate_cases(cfg):
-    """Cheap checks of every case before any folder is made (exit 2, nothing left behind)."""
-    from .engine import check_probes, n_frames
+    """Every check of the run plan, before any folder is made (exit 2, nothing left behind).
 
-    for case in cfg.cases():
-        c = case.config
-        check_probes(c)
-        n_frames(c)
-        if c.wind.model == "measured" and not os.path.exists(c.wind.file):
-            raise InputError(f"wind.file: expected an existing CSV or netCDF wind file, "
-                             f"got '{c.wind.file}' (no such file)")
-    ref = cfg.analysis.reference
-    if ref is not None and ref not in [p.name for p in cfg.predictors]:
-        raise InputError(f"analysis.reference: expected the name of a configured predictor "
-                         f"({', '.join(p.name for p in cfg.predictors)}), got {ref!r}")
-    validate = None
-    try:
-        from . import predictors as _pred
-        validate = getattr(_pred, "validate_config", None)
-    except ImportError:  # pragma: no cover
-        pass
-    if validate is not None:
-        validate(cfg)
+    Returns
+    -------
+    mcengine.plan.RunPlan
+    """
+    return run_plan(cfg)
 
 
 class _Progress:
-    """A tqdm bar over frames of all chunks, quiet when stderr is not a terminal."""
+    """Progress over frames of all chunks: a tqdm bar on a terminal, else a line with the ETA
+    every :attr:`EVERY` seconds on stderr and in ``log`` (run.log)."""
 
-    def __init__(self, total, enabled, n_cases):
+    EVERY = 5.0
+
+    def __init__(self, total, enabled, n_cases, log=None):
         self.bar = None
+        self.total, self.done, self.log = int(total), 0, log
+        self.enabled = bool(enabled)
+        self.t0 = self.last = time.perf_counter()
         if enabled and sys.stderr.isatty():
             from tqdm import tqdm
             self.bar = tqdm(total=total, unit="frame", unit_scale=True,
                             desc=f"{n_cases} case(s)")
 
     def __call__(self, k):
+        self.done += int(k)
         if self.bar is not None:
             self.bar.update(k)
+            return
+        now = time.perf_counter()
+        if now - self.last >= self.EVERY and self.total:
+            self.last = now
+            self.line(now)
+
+    def line(self, now=None):
+        elapsed = (now or time.perf_counter()) - self.t0
+        frac = self.done / self.total if self.total else 1.0
+        eta = elapsed * (1.0 - frac) / frac if frac > 0 else float("nan")
+        text = (f"mcengine: {100 * frac:.0f} % ({self.done}/{self.total} realisation-frames), "
+                f"{elapsed:.0f} s elapsed, ETA {eta:.0f} s")
+        if self.enabled:
+            print(text, file=sys.stderr, flush=True)
+        if self.log:
+            with open(self.log, "a", encoding="utf-8") as fh:
+                fh.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} {text}\n")
 
     def describe(self, text):
         if self.bar is not None:
@@ -657,16 +656,26 @@ class _Progress:
             self.bar.close()
 
 
+def _worker_start():
+    """Process-wide settings of a worker process (the entry point's job, as in the CLI)."""
+    from ._alloc import keep_freed_memory
+
+    return keep_freed_memory()
+
+
 def _client(dist):
     from distributed import Client, LocalCluster
 
     if "address" in dist:
-        return Client(dist["address"]), None
-    cluster = LocalCluster(n_workers=int(dist["local_workers"]),
-                           threads_per_worker=int(dist.get("threads_per_worker", 1)),
-                           processes=True, dashboard_address=":0",
-                           silence_logs=logging.ERROR)
-    return Client(cluster), cluster
+        client, cluster = Client(dist["address"]), None
+    else:
+        cluster = LocalCluster(n_workers=int(dist["local_workers"]),
+                               threads_per_worker=int(dist.get("threads_per_worker", 1)),
+                               processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+        client = Client(cluster)
+    client.run(_worker_start)
+    return client, cluster
 
 
 def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=None,
@@ -697,29 +706,37 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
         ``stop_after`` interrupted the run.
     """
     from . import results
+    from .plan import print_warnings
 
-    _validate_cases(cfg)
+    plan = _validate_cases(cfg)
+    show = cfg.runtime.progress if progress is None else progress
+    print_warnings(plan)
+    if show:
+        print(f"mcengine: {plan.describe().splitlines()[-1].strip()}", file=sys.stderr)
     folder = output_dir(cfg, out)
-    created = not os.path.exists(folder)
-    if not created and not os.path.isdir(folder):
-        raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
     try:
-        os.makedirs(folder, exist_ok=True)
-        lock = _lock(folder, wait)
-    except OSError as exc:
-        if created:
-            shutil.rmtree(folder, ignore_errors=True)
-        raise InputError(f"outputs.dir: cannot write the output folder '{folder}' "
-                         f"({exc.strerror or exc})") from None
+        created = not os.path.exists(folder)
+        if not created and not os.path.isdir(folder):
+            raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
+        try:
+            os.makedirs(folder, exist_ok=True)
+            lock = _lock(folder, wait)
+        except OSError as exc:
+            if created:
+                shutil.rmtree(folder, ignore_errors=True)
+            raise InputError(f"outputs.dir: cannot write the output folder '{folder}' "
+                             f"({exc.strerror or exc})") from None
+    except InputError as exc:
+        raise _as_typed(exc, out) from None
     try:
         try:
             kept = prepare_folder(cfg, folder)
-        except InputError:
+        except InputError as exc:
             if created:
                 shutil.rmtree(folder, ignore_errors=True)
-            raise
+            raise _as_typed(exc, out) from None
         try:
-            return _run(cfg, folder, components, progress, stop_after, results, kept)
+            return _run(cfg, folder, components, progress, stop_after, results, kept, plan)
         except InputError as exc:
             # Bad input found late (e.g. by a subsystem at build time): leave nothing behind —
             # unless chunks finished before it (a plugin failing later on): they stay
@@ -727,10 +744,11 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
             done = glob.glob(os.path.join(folder, "chunks", "*.npz"))
             if created and not done:
                 shutil.rmtree(folder, ignore_errors=True)
+            exc = _as_typed(exc, out)
             if done:
                 raise type(exc)(f"{exc}; {len(done)} finished chunk(s) kept in '{folder}' "
                                 "(run again to resume)") from None
-            raise
+            raise exc from None
     finally:
         _unlock(lock)
 
@@ -770,20 +788,29 @@ def _save_chunk(folder, case, reals, arrays, kernel, n_kept, code):
                        f"space and rerun the same command to resume") from None
 
 
+def _as_typed(exc: InputError, out) -> InputError:
+    """``exc`` worded with ``--out`` when the user typed it (the folder came from there)."""
+    text = str(exc)
+    if out and text.startswith("outputs.dir:"):
+        return InputError("--out:" + text[len("outputs.dir:"):])
+    return exc
+
+
 def _first_line(exc) -> str:
     text = str(exc).strip().splitlines()
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
-def _run(cfg, folder, components, progress, stop_after, results, kept):
-    from .engine import n_frames
-
-    todo = [(c, r) for c, r in plan_chunks(cfg) if (c, r) not in kept]
-    cases = cfg.cases()
-    frames = {c.index: n_frames(c.config) for c in cases}
+def _run(cfg, folder, components, progress, stop_after, results, kept, plan):
+    todo = [(c, r) for c, r in plan.chunks if (c, r) not in kept]
+    cases = plan.cases
+    frames = {c.index: c.frames for c in cases}
     total = sum(frames[c] * len(r) for c, r in todo)
-    bar = _Progress(total, cfg.runtime.progress if progress is None else progress, len(cases))
+    bar = _Progress(total, cfg.runtime.progress if progress is None else progress, len(cases),
+                    log=os.path.join(folder, "run.log"))
     doc_yaml = yaml.safe_dump(_plain(cfg.raw), sort_keys=False)
+    # each case runs from the plan's resolved scalar document (table ends filled in)
+    docs = {c.index: c.doc for c in cases}
     kernel = [next(iter(kept.values()))["kernel"]] if kept else []
     code = code_fingerprint()
     done = 0
@@ -795,7 +822,7 @@ def _run(cfg, folder, components, progress, stop_after, results, kept):
                 bar.describe(f"case {case + 1}/{len(cases)}")
                 arrays = _chunk_task(doc_yaml, case, reals, components,
                                      progress=lambda k, n=len(reals): bar(k * n),
-                                     source=cfg.source)
+                                     source=cfg.source, case_doc=docs[case])
                 _save_chunk(folder, case, reals, arrays, kernel, len(kept) + done, code)
                 done += 1
                 if stop_after is not None and done >= stop_after:
@@ -812,7 +839,8 @@ def _run(cfg, folder, components, progress, stop_after, results, kept):
                                f"chunk(s) kept in {folder}/chunks") from None
             try:
                 futures = {client.submit(_chunk_task, doc_yaml, c, r, components,
-                                         source=cfg.source, pure=False): (c, r)
+                                         source=cfg.source, pure=False,
+                                         case_doc=docs[c]): (c, r)
                            for c, r in todo}
                 for fut in as_completed(futures):
                     case, reals = futures[fut]
@@ -844,6 +872,8 @@ def _run(cfg, folder, components, progress, stop_after, results, kept):
     ds.attrs["rls_kernel"] = "; ".join(sorted({r["kernel"] for r in records.values()}))
     ds.attrs["rls_kernel_compiler"] = "; ".join(sorted({r["compiler"] for r in records.values()
                                                         if r["compiler"]}))
+    # what the plan warned about travels with the numbers
+    ds.attrs["warnings"] = "\n".join(plan.warnings)
     # Wall time varies run to run, so it goes to run.log, not into the (reproducible) dataset.
     path = os.path.join(folder, f"{cfg.name}.nc")
     try:

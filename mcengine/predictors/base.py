@@ -1,6 +1,6 @@
 """The common predictor interface, its build context and the name → class registry.
 
-Timing convention (physics.md): at frame t a predictor receives m(t), builds w(t) from
+Timing convention (docs/physics.md): at frame t a predictor receives m(t), builds w(t) from
 m(t), …, m(t − Q + 1) and returns ŷ(t + d) = aᵀ w(t). Learning kinds use only the pairs
 (w(t − d), m(t)); a pair is used once w(t − d) is complete, i.e. from frame t = d + Q − 1 on
 (earlier regressors would reach into the zero history before the first frame). At every frame the
@@ -38,14 +38,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..config import Field
+from ..config import SCHEMA, Field
 from ..errors import InputError
 from .regressors import FrameHistory, availability, own_index, regressor_block
 
 __all__ = ["PredictorContext", "Predictor", "PREDICTORS", "register", "build_predictor",
            "apply_coefficients", "Field", "PluginError", "ENTRY_POINT_GROUP", "resolve_kind",
            "declared_parameters", "register_class", "is_plugin", "plugin_identity",
-           "entry_point_kinds"]
+           "entry_point_kinds", "plugin_identities"]
 
 #: The entry-point group through which installed packages register predictor kinds by name.
 ENTRY_POINT_GROUP = "mcengine.predictors"
@@ -95,7 +95,7 @@ class PredictorContext:
     device : torch.device or str
     dtype : torch.dtype
     block : int
-        Largest number of frames processed in one block.
+        Largest number of frames processed in one block (default ``runtime.block``'s).
     kernel : str
         How RLS filters run on CPU: "auto", "compiled" or "torch" (:class:`~.rls.RLS`).
     statistics : object, optional
@@ -113,8 +113,8 @@ class PredictorContext:
     wind_direction: float = 0.0
     device: Any = "cpu"
     dtype: Any = torch.float64
-    block: int = 32
-    kernel: str = "auto"
+    block: int = SCHEMA["runtime"]["block"].default
+    kernel: str = SCHEMA["runtime"]["kernel"].default
     statistics: Any = None
     #: the realisations' seed keys ``(experiment seed, case, realisation)``, R of them
     #: (:meth:`Predictor.generators`); None outside an ensemble run
@@ -633,3 +633,18 @@ class Predictor:
 
     def __repr__(self):
         return f"{type(self).__name__}(name={self.name!r}, s={self.s}, Q={self.Q})"
+
+
+def plugin_identities(cfg) -> dict:
+    """Predictor name -> ``{class, version, source}`` of every plugin (non-mcengine) kind.
+
+    Part of the fingerprint (:func:`mcengine.config.numbers_doc`): the package's own source is
+    in :func:`mcengine.ensemble.code_fingerprint`, a plugin's is not, so editing or upgrading a plugin refuses a
+    resume like a changed key.
+    """
+    out = {}
+    for p in cfg.predictors:
+        cls = resolve_kind(p.kind)
+        if is_plugin(cls):
+            out[p.name] = plugin_identity(cls)
+    return out
