@@ -106,7 +106,9 @@ def test_outgrowing_the_strip_is_a_clear_error():
     with pytest.raises(RuntimeError, match="beyond its strip"):
         s.steps(torch.full((2, 20), 10.0))
     with pytest.raises(ValueError, match="wind_direction"):
-        small(wind_direction=45.0)
+        small(wind_direction=45.0, method="strip")
+    with pytest.raises(ValueError, match="method='spectral'"):
+        small().steps(torch.full((2, 3), 5.0), wind_direction=torch.full((2, 3), 10.0))
     with pytest.raises(ValueError, match="wind_speed"):
         small().steps(torch.full((2, 3), -1.0))
 

@@ -41,8 +41,11 @@ values: R = 10, n = 74, 30 s at up to 25 m/s, L0 = 24 m is 2.5 GB (float32 is am
 error, 1e-7 of the phase, is far below D at one lattice step). Generation costs one FFT of the
 strip per realisation; frames are then a gather, a few microseconds per realisation-frame.
 
-The strip covers wind directions that are multiples of 90°; other angles would need tracks
-that are not on a lattice and are rejected with a clear error.
+The strip covers wind directions that are multiples of 90° and a constant direction. Any other
+angle, a direction that changes in time, or ``method='spectral'`` gives a
+:class:`~mcengine.turbulence.spectral.SpectralScreens` (a stratified spectral sum, exact in
+displacement for any path; its docstring states what is exact and what its mode count
+controls). Axis-aligned constant-direction screens stay on the strip, bit for bit.
 """
 from __future__ import annotations
 
@@ -132,6 +135,12 @@ def folded_spectrum(ku, kc, r0, L0, h, pitch, sampling="point"):
                   + _tail(a2, np.abs(KC - (folds + 0.5) / pitch))) * pitch
         S[:, near] = T + s1[near]
     return A * S
+
+
+def _axis_aligned(theta):
+    """Whether an angle in degrees is a multiple of 90."""
+    q = float(theta) / 90.0
+    return math.isclose(q, round(q), abs_tol=1e-9)
 
 
 def _fast_len(n):
@@ -241,6 +250,11 @@ class PhaseScreens:
         one per realisation; a realisation's screen depends only on its own value.
     sampling : {'point', 'subaperture'}
         Point samples or subaperture averages.
+    method : {'auto', 'strip', 'spectral'}
+        ``auto``: the strip for multiples of 90°, the spectral sum for any other angle. Screens
+        whose direction will change (``steps(..., wind_direction=...)``) need ``spectral``.
+    modes_per_octave, k_max
+        Mode grid of the spectral sum (:class:`~mcengine.turbulence.spectral.SpectralScreens`).
     backend : {'torch', 'hcipy'}
         ``'hcipy'`` returns :class:`~mcengine.turbulence.hcipy_backend.HcipyScreens`, hcipy's
         infinite layer behind this interface (a reference; less faithful on this grid).
@@ -254,18 +268,26 @@ class PhaseScreens:
     >>> phi = screens.step(torch.full((8,), 12.0))  # Tensor (8, 74, 74), rad  # doctest: +SKIP
     """
 
-    def __new__(cls, *args, backend="torch", **kwargs):
+    def __new__(cls, *args, backend="torch", method="auto", **kwargs):
         if backend == "hcipy":
             from .hcipy_backend import HcipyScreens
 
             return HcipyScreens(*args, **kwargs)
         if backend != "torch":
             raise ValueError(f"backend: expected one of torch, hcipy, got {backend!r}")
+        if method not in ("auto", "strip", "spectral"):
+            raise ValueError(f"method: expected one of auto, strip, spectral, got {method!r}")
+        theta = kwargs.get("wind_direction", args[7] if len(args) > 7 else 0.0)
+        if method == "spectral" or (method == "auto" and not _axis_aligned(theta)):
+            from .spectral import SpectralScreens
+
+            return SpectralScreens(*args, **kwargs)
         return super().__new__(cls)
 
     def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
                  wind_direction=0.0, dtype=torch.float64, device="cpu", duration=10.0,
-                 max_speed=25.0, sampling="point", backend="torch", resolution=1e-3):
+                 max_speed=25.0, sampling="point", backend="torch", resolution=1e-3,
+                 method="auto", modes_per_octave=4, k_max=2000.0):
         for name, value in (("pitch", pitch), ("r0", r0), ("L0", L0), ("dt", dt),
                             ("duration", duration), ("resolution", resolution)):
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
@@ -274,9 +296,10 @@ class PhaseScreens:
         if not np.all(np.isfinite(speeds) & (speeds >= 0)):
             raise ValueError(f"max_speed: expected speeds >= 0 m/s (one, or one per "
                              f"realisation), got {max_speed!r}")
+        if not _axis_aligned(wind_direction):
+            raise ValueError(f"wind_direction: expected a multiple of 90 degrees for the strip "
+                             f"(method 'spectral' takes any angle), got {wind_direction!r}")
         q = wind_direction / 90.0
-        if not math.isclose(q, round(q), abs_tol=1e-9):
-            raise ValueError(f"wind_direction: expected a multiple of 90 degrees, got {wind_direction!r}")
         if sampling not in ("point", "subaperture"):
             raise ValueError(f"sampling: expected one of point, subaperture, got {sampling!r}")
         self.n, self.pitch, self.r0, self.L0, self.dt = int(n), float(pitch), float(r0), float(L0), float(dt)
@@ -330,13 +353,16 @@ class PhaseScreens:
         """Time of the next frame, seconds."""
         return self.frame * self.dt
 
-    def steps(self, wind_speed):
+    def steps(self, wind_speed, wind_direction=None):
         """Advance k frames.
 
         Parameters
         ----------
         wind_speed : Tensor (R, k)
             Speed in m/s for each realisation and frame (>= 0).
+        wind_direction : Tensor (R, k) or None
+            Degrees; the strip follows only its own constant direction (anything else is an
+            error: use ``method='spectral'``).
 
         Returns
         -------
@@ -344,6 +370,15 @@ class PhaseScreens:
             Phase in rad at the phase points, frames t..t+k-1.
         """
         v = torch.as_tensor(wind_speed, dtype=torch.float64, device=self.device)
+        if wind_direction is not None:
+            th = torch.as_tensor(wind_direction, dtype=torch.float64)
+            off = torch.remainder(th - self.wind_direction + 180.0, 360.0) - 180.0
+            if th.shape != v.shape or bool((off.abs() > 1e-9).any()):
+                raise ValueError(f"wind_direction: expected the strip's constant "
+                                 f"{self.wind_direction:g} degrees in shape {tuple(v.shape)} "
+                                 f"(a changing direction needs method='spectral'), got "
+                                 f"{tuple(th.shape)} values from {float(th.min()):g} to "
+                                 f"{float(th.max()):g}")
         if v.ndim != 2 or v.shape[0] != self.realisations:
             raise ValueError(f"wind_speed: expected a Tensor (R={self.realisations}, k), "
                              f"got shape {tuple(v.shape)}")
@@ -385,13 +420,15 @@ class PhaseScreens:
             out = a.transpose(-1, -2).flip(-2)
         return out.contiguous()
 
-    def step(self, wind_speed):
+    def step(self, wind_speed, wind_direction=None):
         """Advance one frame.
 
         Parameters
         ----------
         wind_speed : Tensor (R,)
             Speed in m/s for this frame.
+        wind_direction : Tensor (R,) or None
+            Degrees (as :meth:`steps`).
 
         Returns
         -------
@@ -399,4 +436,6 @@ class PhaseScreens:
             Phase in rad.
         """
         v = torch.as_tensor(wind_speed, dtype=torch.float64, device=self.device).reshape(-1, 1)
-        return self.steps(v)[:, 0]
+        th = None if wind_direction is None else \
+            torch.as_tensor(wind_direction, dtype=torch.float64).reshape(-1, 1)
+        return self.steps(v, th)[:, 0]

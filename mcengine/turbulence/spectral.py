@@ -1,0 +1,287 @@
+"""Frozen-flow screens as a stratified spectral sum: any wind direction, any path, layers.
+
+Method
+------
+Each realisation's frozen screen is a sum of Fourier modes on a **tensor-product grid of
+wavevectors** covering the square |kx|, |ky| <= ``k_max`` (cycles/m):
+
+    φ0(x) = Re Σ_{a,b} Z_ab exp(2πi (kx_a x + ky_b y)),   E|Z_ab|² = 2 W(kx_a, ky_b) |I_a| |J_b|
+
+where the axis is cut into cells I_a (and J_b, the same cuts): a central cell of width
+1/(4 L0), linear cells of 1/(4 L0) up to about 1/L0, then ``modes_per_octave`` log-spaced
+cells per octave up to ``k_max``. Per realisation, kx_a is drawn uniformly in I_a and ky_b
+in J_b (so the mode is uniform in its cell) and Z_ab is complex Gaussian. Averaged over the
+jitter, E[W(k) |cell|] cos(2πk·r) is exactly ∫_cell W cos(2πk·r) dk, so the **covariance of
+the ensemble is exactly** ∫_{square} W(k) cos(2π k·r) dk = C(r) minus the power outside the
+square (above ``k_max`` = 2000 m⁻¹: 5e-4 of D at a 5 mm shift, less at larger ones). Given its
+wavevectors a realisation is a Gaussian field; how closely *one* realisation's spatial and
+temporal statistics follow C(r) is set by the mode count (``modes_per_octave``): the tests
+measure the per-realisation spread.
+
+Frozen flow is exact for **any path**: the frame at displacement c is φ0(x − c), i.e. the
+phase ramp exp(−2πi k·c) on every mode. The ramp is separable in kx and ky, so with
+Ex_c[a, j] = exp(2πi kx_a (x_j − cx)) and Ey_c[b, i] = exp(2πi ky_b (y_i − cy)) a frame is
+two GEMMs, φ = Re(Ey_cᵀ Z Ex_c): no interpolation, no lattice along any direction, so wind
+direction, turns and sub-millimetre shifts cost nothing extra and lose no power (the pitfall
+of physics.md). The ramp's phase is reduced modulo one cycle in float64 before the complex64
+GEMMs (k x reaches 10⁶ cycles over a long run); float32 rounding adds ~1e-5 rad to a frame.
+
+The path is c_k = Σ_{j<k} (v_j + v_{j+1}) dt / 2 with v = s (cos θ, sin θ), the integral of
+the linearly interpolated velocity vector (θ in degrees from +x (columns) toward +y (rows)).
+``sampling='subaperture'`` multiplies each mode by sinc(Δ kx) sinc(Δ ky), the exact box
+average of a plane wave.
+
+Memory and cost
+---------------
+With K = 2 N + 1 modes per axis (N positive cells, :func:`axis_cells`; N = 57 at L0 = 24 m,
+4 per octave, k_max = 2000 m⁻¹), the state is R K² complex64 (8 R K² bytes: 0.1 MB per
+realisation), and a block of k frames needs about 8 R k (3 K n + 2 n²) bytes of temporaries
+(:func:`spectral_memory`). A frame costs 8 (K² n + K n²) real flops per realisation
+(4.6 Mflop at 74 × 74). Nothing depends on the run length or speed: no strip, no wrap.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from ..seeding import realisation_keys, torch_generator
+from .von_karman import von_karman_psd_constant
+
+__all__ = ["SpectralScreens", "axis_cells", "spectral_memory", "wind_path"]
+
+
+def axis_cells(L0, k_max=2000.0, modes_per_octave=4):
+    """Cell edges of one wavevector axis, cycles/m.
+
+    Parameters
+    ----------
+    L0 : float
+        Outer scale, m (sets the linear cells near 0: 1/(4 L0) wide up to ~1/L0).
+    k_max : float
+        Highest frequency, cycles/m.
+    modes_per_octave : int
+        Log-spaced cells per octave above 1/L0.
+
+    Returns
+    -------
+    ndarray (K + 1,)
+        Increasing edges, symmetric about 0, K = 2 N + 1 cells (one centred on 0).
+    """
+    if not (isinstance(modes_per_octave, (int, np.integer)) and modes_per_octave >= 1):
+        raise ValueError(f"modes_per_octave: expected a positive integer, got {modes_per_octave!r}")
+    d = 0.25 / L0
+    pos = list((np.arange(5) + 0.5) * d)                      # 0.5 d .. 4.5 d ≈ 1.1 / L0
+    ratio = 2.0 ** (1.0 / modes_per_octave)
+    while pos[-1] < k_max:
+        pos.append(pos[-1] * ratio)
+    pos = np.asarray(pos)
+    return np.concatenate([-pos[::-1], pos])
+
+
+def spectral_memory(n, L0, realisations, block=16, k_max=2000.0, modes_per_octave=4, layers=1):
+    """Bytes held by :class:`SpectralScreens` (state plus one block's temporaries).
+
+    ``8 L R K² + 8 R k (3 K n + 2 n²)`` with K = len(axis_cells) − 1.
+    """
+    K = axis_cells(L0, k_max, modes_per_octave).size - 1
+    R, k = int(realisations), int(block)
+    return int(8 * layers * R * K * K + 8 * R * k * (3 * K * n + 2 * n * n))
+
+
+def wind_path(c0, v_prev, speed, direction, dt, first):
+    """Trapezoid path of a velocity given as speed and direction.
+
+    Parameters
+    ----------
+    c0 : Tensor (R, 2) float64
+        Displacement (x, y) of the previous frame, m.
+    v_prev : Tensor (R, 2) float64 or None
+        Velocity of the previous frame, m/s (None: first call).
+    speed, direction : Tensor (R, k) float64
+        m/s and degrees.
+    dt : float
+        Frame interval, s.
+    first : bool
+        Whether frame 0 of this call is the run's first (it sits at c = 0).
+
+    Returns
+    -------
+    c : Tensor (R, k, 2)
+        Displacements of the k frames.
+    v_last : Tensor (R, 2)
+        Velocity of the last frame.
+    """
+    th = torch.deg2rad(direction)
+    v = torch.stack([speed * torch.cos(th), speed * torch.sin(th)], dim=-1)   # (R, k, 2)
+    prev = v[:, :1] if v_prev is None else v_prev[:, None]
+    both = torch.cat([prev, v], dim=1)
+    inc = 0.5 * (both[:, 1:] + both[:, :-1]) * dt
+    if first:
+        inc[:, 0] = 0.0
+    return c0[:, None] + torch.cumsum(inc, dim=1), v[:, -1].clone()
+
+
+def check_wind(v, direction, R, default):
+    """Validate speeds (R, k) and directions (R, k) or None; returns float64 tensors."""
+    v = torch.as_tensor(v, dtype=torch.float64)
+    if v.ndim != 2 or v.shape[0] != R:
+        raise ValueError(f"wind_speed: expected a Tensor (R={R}, k), got shape {tuple(v.shape)}")
+    if torch.any(v < 0) or not torch.all(torch.isfinite(v)):
+        raise ValueError("wind_speed: expected finite speeds >= 0 m/s")
+    if direction is None:
+        th = torch.full_like(v, float(default))
+    else:
+        th = torch.as_tensor(direction, dtype=torch.float64, device=v.device)
+        if th.shape != v.shape:
+            raise ValueError(f"wind_direction: expected a Tensor of the speeds' shape "
+                             f"{tuple(v.shape)} (degrees), got shape {tuple(th.shape)}")
+        if not torch.all(torch.isfinite(th)):
+            raise ValueError("wind_direction: expected finite angles in degrees")
+    return v, th
+
+
+class SpectralScreens:
+    """R independent frozen-flow screens following any wind path (module docstring).
+
+    Parameters
+    ----------
+    n, pitch, r0, L0, dt, realisations, seed, wind_direction, dtype, device, sampling
+        As :class:`~mcengine.turbulence.screens.PhaseScreens` (any angle, degrees).
+    duration, max_speed, resolution, backend
+        Accepted for the common interface; unused (the sum has no strip to size).
+    modes_per_octave : int
+        Log-spaced cells per octave per axis (accuracy of one realisation's statistics).
+    k_max : float
+        Highest wavevector component, cycles/m.
+    stream : str
+        Seed stream (layers use their own key, not a second stream).
+
+    Attributes
+    ----------
+    kx, ky : Tensor (R, K) float64
+        Each realisation's jittered wavevector components, cycles/m.
+    modes : int
+        K² modes per realisation.
+    """
+
+    def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
+                 wind_direction=0.0, dtype=torch.float64, device="cpu", duration=None,
+                 max_speed=None, sampling="point", backend="torch", resolution=None,
+                 modes_per_octave=4, k_max=2000.0):
+        for name, value in (("pitch", pitch), ("r0", r0), ("L0", L0), ("dt", dt),
+                            ("k_max", k_max)):
+            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+                raise ValueError(f"{name}: expected a positive number, got {value!r}")
+        if not (isinstance(wind_direction, (int, float)) and math.isfinite(wind_direction)):
+            raise ValueError(f"wind_direction: expected an angle in degrees, got {wind_direction!r}")
+        if sampling not in ("point", "subaperture"):
+            raise ValueError(f"sampling: expected one of point, subaperture, got {sampling!r}")
+        self.n, self.pitch, self.r0, self.L0, self.dt = int(n), float(pitch), float(r0), float(L0), float(dt)
+        self.realisations = R = int(realisations)
+        self.keys = realisation_keys(seed, R)
+        self.wind_direction = float(wind_direction)
+        self.dtype, self.device = dtype, torch.device(device)
+        self.sampling = sampling
+        self.modes_per_octave, self.k_max = int(modes_per_octave), float(k_max)
+        edges = axis_cells(self.L0, self.k_max, self.modes_per_octave)
+        lo, width = edges[:-1], np.diff(edges)
+        K = lo.size
+        self.modes = K * K
+        A = von_karman_psd_constant * self.r0 ** (-5.0 / 3.0)
+        kx = np.empty((R, K))
+        ky = np.empty((R, K))
+        Z = torch.empty((R, K, K), dtype=torch.complex64)
+        for r, key in enumerate(self.keys):
+            g = torch_generator(*key, stream="screen")
+            u = torch.rand((2, K), generator=g, dtype=torch.float64).numpy()
+            kx[r] = lo + u[0] * width
+            ky[r] = lo + u[1] * width
+            var = A * (kx[r][None, :] ** 2 + ky[r][:, None] ** 2 + self.L0 ** -2) ** (-11.0 / 6.0) \
+                * width[None, :] * width[:, None]                       # (Ky, Kx)
+            if sampling == "subaperture":
+                var = var * (np.sinc(self.pitch * kx[r])[None, :]
+                             * np.sinc(self.pitch * ky[r])[:, None]) ** 2
+            z = torch.randn((K, K), generator=g, dtype=torch.complex64)
+            Z[r] = z * torch.from_numpy(np.sqrt(2.0 * var).astype(np.float32))
+        self.kx = torch.from_numpy(kx).to(self.device)
+        self.ky = torch.from_numpy(ky).to(self.device)
+        self._Z = Z.to(self.device)
+        x = (torch.arange(self.n, dtype=torch.float64) - (self.n - 1) / 2.0) * self.pitch
+        one = torch.ones((), dtype=torch.float32)
+        # fixed plane-wave bases exp(2πi k x_j) of each realisation; frames only add ramps
+        self._Ex = torch.polar(one, (2 * math.pi * torch.frac(torch.from_numpy(kx)[:, :, None]
+                               * x)).to(torch.float32)).to(self.device)        # (R, Kx, cols)
+        self._EyT = torch.polar(one, (2 * math.pi * torch.frac(torch.from_numpy(ky)[:, None, :]
+                                * x[:, None])).to(torch.float32)).to(self.device)  # (R, rows, Ky)
+        self.reset()
+
+    def reset(self):
+        """Return every realisation to frame 0, c = 0."""
+        self.frame = 0
+        self.displacement = torch.zeros((self.realisations, 2), dtype=torch.float64,
+                                        device=self.device)
+        self._last_velocity = None
+
+    @property
+    def time(self) -> float:
+        """Time of the next frame, seconds."""
+        return self.frame * self.dt
+
+    def frames_at(self, c):
+        """Frames at given displacements.
+
+        Parameters
+        ----------
+        c : Tensor (R, k, 2) float64
+            Displacements (x, y) in metres.
+
+        Returns
+        -------
+        Tensor (R, k, n, n)
+            φ0(x − c) at the phase points, rad.
+        """
+        R, k, K, n = c.shape[0], c.shape[1], self.kx.shape[1], self.n
+        two_pi = 2.0 * math.pi
+        one = torch.ones((), dtype=torch.float32, device=self.device)
+        # the ramps exp(−2πi k·c), phase reduced modulo one cycle in float64 (k·c reaches 1e6)
+        rx = torch.polar(one, (-two_pi * torch.frac(self.kx[:, None, :] * c[..., 0:1]))
+                         .to(torch.float32))                              # (R, k, Kx)
+        ry = torch.polar(one, (-two_pi * torch.frac(self.ky[:, None, :] * c[..., 1:2]))
+                         .to(torch.float32))                              # (R, k, Ky)
+        Zc = self._Z[:, None] * ry[..., :, None] * rx[..., None, :]       # (R, k, Ky, Kx)
+        M = torch.bmm(Zc.reshape(R, k * K, K), self._Ex)                  # (R, k Ky, cols)
+        M = M.reshape(R, k, K, n).permute(0, 2, 1, 3).reshape(R, K, k * n)
+        out = torch.bmm(self._EyT, M).real                                # (R, rows, k cols)
+        return out.reshape(R, n, k, n).permute(0, 2, 1, 3).to(self.dtype)
+
+    def steps(self, wind_speed, wind_direction=None):
+        """Advance k frames along the path of the given velocities.
+
+        Parameters
+        ----------
+        wind_speed : Tensor (R, k)
+            m/s (>= 0).
+        wind_direction : Tensor (R, k) or None
+            Degrees from +x toward +y; None: the constructor's ``wind_direction``.
+
+        Returns
+        -------
+        Tensor (R, k, n, n)
+            Phase in rad.
+        """
+        v, th = check_wind(wind_speed, wind_direction, self.realisations, self.wind_direction)
+        v, th = v.to(self.device), th.to(self.device)
+        c, self._last_velocity = wind_path(self.displacement, self._last_velocity, v, th,
+                                           self.dt, first=self.frame == 0)
+        self.displacement = c[:, -1].clone()
+        self.frame += v.shape[1]
+        return self.frames_at(c)
+
+    def step(self, wind_speed, wind_direction=None):
+        """Advance one frame: ``wind_speed`` (R,), ``wind_direction`` (R,) or None -> (R, n, n)."""
+        v = torch.as_tensor(wind_speed, dtype=torch.float64).reshape(-1, 1)
+        th = None if wind_direction is None else \
+            torch.as_tensor(wind_direction, dtype=torch.float64).reshape(-1, 1)
+        return self.steps(v, th)[:, 0]
