@@ -35,7 +35,7 @@ Memory and cost
 ---------------
 With K = 2 N + 1 modes per axis (N positive cells, :func:`axis_cells`; N = 57 at L0 = 24 m,
 4 per octave, k_max = 2000 m⁻¹), the state is R K² complex64 (8 R K² bytes: 0.1 MB per
-realisation), and a block of k frames needs about 8 R k (3 K n + 2 n²) bytes of temporaries
+realisation), and a block of k frames needs about 8 R k (4 K n + 2 n²) bytes of temporaries
 (:func:`spectral_memory`). A frame costs 8 (K² n + K n²) real flops per realisation
 (4.6 Mflop at 74 × 74). Nothing depends on the run length or speed: no strip, no wrap.
 """
@@ -83,11 +83,11 @@ def axis_cells(L0, k_max=2000.0, modes_per_octave=4):
 def spectral_memory(n, L0, realisations, block=16, k_max=2000.0, modes_per_octave=4, layers=1):
     """Bytes held by :class:`SpectralScreens` (state plus one block's temporaries).
 
-    ``8 L R K² + 8 R k (3 K n + 2 n²)`` with K = len(axis_cells) − 1.
+    ``8 L R K² + 8 R k (4 K n + 2 n²)`` with K = len(axis_cells) − 1.
     """
     K = axis_cells(L0, k_max, modes_per_octave).size - 1
     R, k = int(realisations), int(block)
-    return int(8 * layers * R * K * K + 8 * R * k * (3 * K * n + 2 * n * n))
+    return int(8 * layers * R * K * K + 8 * R * k * (4 * K * n + 2 * n * n))
 
 
 def wind_path(c0, v_prev, speed, direction, dt, first):
@@ -250,9 +250,10 @@ class SpectralScreens:
                          .to(torch.float32))                              # (R, k, Kx)
         ry = torch.polar(one, (-two_pi * torch.frac(self.ky[:, None, :] * c[..., 1:2]))
                          .to(torch.float32))                              # (R, k, Ky)
-        Zc = self._Z[:, None] * ry[..., :, None] * rx[..., None, :]       # (R, k, Ky, Kx)
-        M = torch.bmm(Zc.reshape(R, k * K, K), self._Ex)                  # (R, k Ky, cols)
-        M = M.reshape(R, k, K, n).permute(0, 2, 1, 3).reshape(R, K, k * n)
+        # ramps folded into the bases (2 K n per frame), then one GEMM of each kind per block
+        Ex = (self._Ex[:, :, None, :] * rx.transpose(1, 2)[..., None]).reshape(R, K, k * n)
+        M = torch.bmm(self._Z, Ex).reshape(R, K, k, n)                    # (R, Ky, k, cols)
+        M = (M * ry.transpose(1, 2)[..., None]).reshape(R, K, k * n)
         out = torch.bmm(self._EyT, M).real                                # (R, rows, k cols)
         return out.reshape(R, n, k, n).permute(0, 2, 1, 3).to(self.dtype)
 

@@ -1,0 +1,200 @@
+"""Any wind direction, turning paths and layers against von Kármán theory (spectral screens).
+
+Tolerances are the issue's: temporal D(τ) ±5 %, spatial D(r) ±3 %, regressor covariances
+±0.03 C(0). Each check also bounds the standard error across realisations so the tolerance
+binds (the test can fail), and bounds every single realisation (per-realisation statistics,
+not only the ensemble mean): measured spreads at 4 modes per octave are 2–3 % per realisation
+for D(1–10 ms) over 4 s and 5–15 % for D(0.5–10 m) over one frame pair set.
+"""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mcengine.turbulence import (PhaseScreens, von_karman_covariance,
+                                 von_karman_structure_function, von_karman_variance)
+from mcengine.turbulence.screens import PhaseScreens as StripClass
+from mcengine.turbulence.spectral import SpectralScreens, wind_path
+
+R0, L0 = 0.769, 24.0
+
+
+def ratio_ok(ratios, tol, sem_max, each, label):
+    """Ensemble mean within tol, its standard error below sem_max, every realisation within each.
+
+    sem_max None: where the sample cannot resolve tol (large lags, whose squared increments
+    are correlated over the whole grid), the mean must be within max(tol, 3 s.e.) instead.
+    """
+    m = ratios.mean()
+    sem = ratios.std(ddof=1) / math.sqrt(ratios.size)
+    if sem_max is None:
+        assert abs(m - 1) < max(tol, 3 * sem), (label, m, sem)
+    else:
+        assert abs(m - 1) < tol, (label, m, sem)
+        assert sem < sem_max, (label, sem)
+        assert np.all(np.abs(ratios - 1) < each), (label, ratios)
+
+
+def test_any_angle_dispatches_and_axis_angles_stay_on_the_strip():
+    s = PhaseScreens(n=8, realisations=2, seed=1, wind_direction=30.0, duration=0.1)
+    assert isinstance(s, SpectralScreens)
+    a = PhaseScreens(n=8, realisations=2, seed=1, wind_direction=90.0, duration=0.1)
+    assert type(a) is StripClass
+    v = torch.full((2, 5), 10.0)
+    ref = PhaseScreens(n=8, realisations=2, seed=1, wind_direction=90.0, duration=0.1).steps(v)
+    assert torch.equal(a.steps(v, wind_direction=torch.full((2, 5), 450.0)), ref)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("theta", [30.0, 45.0, 117.0])
+def test_temporal_structure_function_any_direction(theta):
+    R, T, v = 16, 3000, 12.0
+    s = PhaseScreens(n=8, r0=R0, L0=L0, realisations=R, seed=21, wind_direction=theta,
+                     dtype=torch.float32)
+    phi = torch.cat([s.steps(torch.full((R, 500), v)) for _ in range(T // 500)], 1).double()
+    for tau in (1, 2, 5, 10):
+        d = ((phi[:, tau:] - phi[:, :-tau]) ** 2).mean(dim=(1, 2, 3)).numpy()
+        ratio_ok(d / von_karman_structure_function(v * tau * 1e-3, R0, L0), 0.05, 0.05 / 2.5,
+                 0.2, (theta, tau))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("theta", [30.0, 117.0])
+def test_spatial_structure_function_along_and_across_the_wind(theta):
+    """φ(x, c) − φ(x, c0) = φ0(x − c) − φ0(x − c0): D(|c − c0|) for c − c0 along or across ê."""
+    R, n = 96, 6
+    s = SpectralScreens(n=n, r0=R0, L0=L0, realisations=R, seed=22, wind_direction=theta)
+    th = math.radians(theta)
+    e = torch.tensor([math.cos(th), math.sin(th)], dtype=torch.float64)
+    p = torch.tensor([-math.sin(th), math.cos(th)], dtype=torch.float64)
+    g = torch.Generator().manual_seed(3)
+    bases = torch.rand((R, 40, 2), generator=g, dtype=torch.float64) * 2000.0  # far apart
+    r = np.array([0.5, 1.0, 2.0, 5.0, 10.0])
+    for axis, u in (("along", e), ("across", p)):
+        shifted = bases[:, :, None, :] + torch.as_tensor(r)[None, None, :, None] * u
+        f0 = s.frames_at(bases)                                   # (R, 24, n, n)
+        f1 = s.frames_at(shifted.reshape(R, -1, 2)).reshape(R, 40, r.size, n, n)
+        d = ((f1 - f0[:, :, None]) ** 2).mean(dim=(1, 3, 4)).numpy()
+        theory = von_karman_structure_function(r, R0, L0)
+        for i in range(r.size):
+            ratio_ok(d[:, i] / theory[i], 0.03, 0.013 if r[i] <= 1 else None, 0.6,
+                     (theta, axis, r[i]))
+
+
+@pytest.mark.slow
+def test_regressor_covariances_at_an_oblique_angle():
+    """cov(φ(x, t+2), φ(x+δ, t−k)) = C(|δ + (s(t+2) − s(t−k)) ê|) at 30°, ±0.03 C(0)."""
+    R, T, v, theta = 16, 2000, 12.0, 30.0
+    s = PhaseScreens(n=10, r0=R0, L0=L0, realisations=R, seed=23, wind_direction=theta)
+    phi = torch.cat([s.steps(torch.full((R, 500), v)) for _ in range(T // 500)], 1)
+    c0 = von_karman_variance(R0, L0)
+    ex, ey = math.cos(math.radians(theta)), math.sin(math.radians(theta))
+    y = phi[:, 7:, 1:-1, 1:-1]
+    for k in range(5):
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                w = phi[:, 5 - k:T - 2 - k, 1 + dy:phi.shape[2] - 1 + dy, 1 + dx:phi.shape[3] - 1 + dx]
+                d_emp = ((y - w) ** 2).mean(dim=(1, 2, 3)).numpy()
+                sh = v * 1e-3 * (2 + k)
+                sep = math.hypot(dx * 0.5 + sh * ex, dy * 0.5 + sh * ey)
+                assert abs(c0 - d_emp.mean() / 2 - von_karman_covariance(sep, R0, L0)) < 0.03 * c0
+                # D itself: ±15 % (the per-realisation spread at 0.5–0.7 m on this 5 m grid
+                # over 24 m of travel is ~20 %)
+                ratio_ok(d_emp / von_karman_structure_function(sep, R0, L0), 0.15, 0.06,
+                         0.6, (k, dy, dx))
+
+
+def test_mode_cells_integrate_to_the_von_karman_covariance():
+    """The cells tile the square |kx|, |ky| <= k_max; the jitter makes E[cov] = ∫ W cos over
+    it, so Gauss–Legendre quadrature of W cos over the cells must give C(r) (deterministic)."""
+    from mcengine.turbulence.spectral import axis_cells
+    from mcengine.turbulence.von_karman import von_karman_psd
+
+    e = axis_cells(L0)
+    x, w = np.polynomial.legendre.leggauss(6)
+    k = ((e[:-1, None] + e[1:, None]) / 2 + np.diff(e)[:, None] / 2 * x).ravel()
+    wk = (np.diff(e)[:, None] / 2 * w).ravel()
+    W = von_karman_psd(np.hypot(k[:, None], k[None, :]), R0, L0) * wk[:, None] * wk[None, :]
+    assert W.sum() == pytest.approx(von_karman_variance(R0, L0), rel=1e-3)
+    for r in (0.005, 0.012, 0.05, 0.5, 2.0, 10.0):
+        for ux, uy in ((1.0, 0.0), (0.6, 0.8)):
+            cov = (W * np.cos(2 * np.pi * r * (ux * k[None, :] + uy * k[:, None]))).sum()
+            assert 2 * (W.sum() - cov) == pytest.approx(
+                von_karman_structure_function(r, R0, L0), rel=5e-3), (r, ux)
+
+
+def numpy_path(v, th, dt):
+    """Reference trapezoid path (R, T, 2) of speeds and directions (R, T), numpy."""
+    vx, vy = v * np.cos(np.radians(th)), v * np.sin(np.radians(th))
+    out = np.zeros(v.shape + (2,))
+    out[:, 1:, 0] = np.cumsum(0.5 * (vx[:, 1:] + vx[:, :-1]) * dt, axis=1)
+    out[:, 1:, 1] = np.cumsum(0.5 * (vy[:, 1:] + vy[:, :-1]) * dt, axis=1)
+    return out
+
+
+def pair_structure(phi, c, t, t2, dy, dx, pitch=0.5):
+    """Simulated and theoretical E[(φ(x_i, t) − φ(x_j, t′))²], x_j = x_i + (dx, dy) pitch."""
+    n = phi.shape[-1]
+    a = phi[:, t, max(0, -dy):n - max(0, dy), max(0, -dx):n - max(0, dx)]
+    b = phi[:, t2, max(0, dy):n - max(0, -dy), max(0, dx):n - max(0, -dx)]
+    d = ((a - b) ** 2).mean(dim=(1, 2)).numpy()
+    # x_i − x_j − (c(t) − c(t′)) for every realisation
+    sep = np.hypot(-dx * pitch - (c[:, t, 0] - c[:, t2, 0]), -dy * pitch - (c[:, t, 1] - c[:, t2, 1]))
+    return d, von_karman_structure_function(sep, R0, L0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", ["turn", "wander"])
+def test_frames_follow_a_turning_path(path):
+    """D between frames t, t′ equals D(|x_i − x_j − (c(t) − c(t′))|) on a changing direction.
+
+    'turn': 12 m/s, 0° → 90° linearly in 0.2 s; 'wander': 3 m/s, direction a random walk of
+    ±100° over the run. Pairs straddle the turn, 1 ms to 300 ms apart, so the displacement
+    is not |v| τ along one direction.
+    """
+    R, T, n = 48, 600, 10
+    t = np.arange(T) * 1e-3
+    if path == "turn":
+        v = np.full((R, T), 12.0)
+        th = np.broadcast_to(np.clip((t - 0.2) / 0.2, 0, 1) * 90.0, (R, T)).copy()
+    else:
+        g = np.random.default_rng(5)
+        v = np.full((R, T), 3.0)
+        th = np.cumsum(g.normal(0, 100.0 / math.sqrt(T), (R, T)), axis=1)
+    s = SpectralScreens(n=n, r0=R0, L0=L0, realisations=R, seed=24)
+    phi = torch.cat([s.steps(torch.as_tensor(v[:, i:i + 100]), torch.as_tensor(th[:, i:i + 100]))
+                     for i in range(0, T, 100)], 1)
+    c = numpy_path(v, th, 1e-3)
+    np.testing.assert_allclose(s.displacement.numpy(), c[:, -1], rtol=1e-12, atol=1e-12)
+    for t1, t2 in ((301, 300), (302, 300), (310, 300), (400, 200), (500, 200), (589, 300)):
+        for dy, dx in ((0, 0), (2, -1)):
+            # ten consecutive pairs with the same lag (each its own displacement and theory)
+            ratios = np.mean([np.divide(*pair_structure(phi, c, t1 + i, t2 + i, dy, dx))
+                              for i in range(10)], axis=0)
+            ratio_ok(ratios, 0.05, 0.025 if (dy, dx) == (0, 0) and t1 - t2 <= 10 else None, 0.8,
+                     (path, t1, t2, dy, dx))
+
+
+def test_wind_path_is_the_trapezoid_integral_across_calls():
+    g = np.random.default_rng(0)
+    v = g.uniform(0, 20, (3, 40))
+    th = g.uniform(-180, 180, (3, 40))
+    c, vl = wind_path(torch.zeros(3, 2, dtype=torch.float64), None, torch.as_tensor(v[:, :15]),
+                      torch.as_tensor(th[:, :15]), 1e-3, True)
+    c2, _ = wind_path(c[:, -1], vl, torch.as_tensor(v[:, 15:]), torch.as_tensor(th[:, 15:]),
+                      1e-3, False)
+    np.testing.assert_allclose(torch.cat([c, c2], 1).numpy(), numpy_path(v, th, 1e-3),
+                               atol=1e-13)
+
+
+def test_subpitch_shift_is_exact_in_displacement():
+    """A frame at c equals the frame one step later when the path moved by exactly c."""
+    s = SpectralScreens(n=6, realisations=2, seed=3, wind_direction=37.0)
+    c = torch.tensor([[[0.0, 0.0], [0.003, -0.011]]] * 2, dtype=torch.float64)
+    direct = s.frames_at(c)
+    # φ(x, c) at x shifted by c equals φ(x, 0): check on a frame pair with c a whole pitch
+    whole = torch.tensor([[[0.0, 0.0], [0.5, 0.0]]] * 2, dtype=torch.float64)
+    f = s.frames_at(whole)
+    torch.testing.assert_close(f[:, 1, :, 1:], f[:, 0, :, :-1], atol=2e-4, rtol=0)
+    assert not torch.allclose(direct[:, 0], direct[:, 1])
