@@ -198,3 +198,45 @@ def test_subpitch_shift_is_exact_in_displacement():
     f = s.frames_at(whole)
     torch.testing.assert_close(f[:, 1, :, 1:], f[:, 0, :, :-1], atol=2e-4, rtol=0)
     assert not torch.allclose(direct[:, 0], direct[:, 1])
+
+
+def test_layers_fractions_and_one_layer_equals_phase_screens():
+    from mcengine.turbulence import LayeredScreens
+
+    with pytest.raises(ValueError, match="summing to 1"):
+        LayeredScreens(n=6, realisations=1, fractions=(0.5, 0.4), duration=0.05)
+    one = LayeredScreens(n=6, realisations=2, seed=4, fractions=(1.0,), duration=0.05,
+                         max_speed=10.0)
+    ref = PhaseScreens(n=6, realisations=2, seed=4, duration=0.05, max_speed=10.0)
+    v = torch.full((2, 1, 7), 10.0)
+    assert torch.equal(one.steps(v), ref.steps(v[:, 0]))
+    two = LayeredScreens(n=6, realisations=2, seed=4, fractions=(0.7, 0.3), duration=0.05)
+    np.testing.assert_allclose(two.r0s, [0.769 * 0.7 ** -0.6, 0.769 * 0.3 ** -0.6])
+
+
+@pytest.mark.slow
+def test_layered_structure_function_is_the_sum_over_layers():
+    """Two layers (0.7 at 12 m/s, 30°, L0 24 m; 0.3 at 5 m/s turning 60° → 150°, L0 40 m):
+    D_total(τ) = Σₗ D(|cₗ(t) − cₗ(t−τ)|; r0ₗ, L0ₗ) at 1–10 ms, and the spatial D(0.5 m) sum."""
+    from mcengine.turbulence import LayeredScreens
+
+    R, T, n = 16, 2000, 8
+    f = (0.7, 0.3)
+    s = LayeredScreens(n=n, r0=R0, L0=(24.0, 40.0), realisations=R, seed=25, fractions=f,
+                       wind_direction=(30.0, 60.0), method=("auto", "spectral"))
+    v = torch.tensor([12.0, 5.0], dtype=torch.float64)[None, :, None].expand(R, 2, T)
+    th = torch.stack([torch.full((T,), 30.0, dtype=torch.float64),
+                      torch.linspace(60.0, 150.0, T, dtype=torch.float64)])[None].expand(R, 2, T)
+    phi = torch.cat([s.steps(v[..., i:i + 500], th[..., i:i + 500]) for i in range(0, T, 500)], 1)
+    r0s = R0 * np.asarray(f) ** -0.6
+    c1 = numpy_path(v[:, 1].numpy(), th[:, 1].numpy(), 1e-3)[0]
+    for tau in (1, 2, 5, 10):
+        d = ((phi[:, tau:] - phi[:, :-tau]) ** 2).mean(dim=(1, 2, 3)).numpy()
+        shift1 = np.linalg.norm(c1[tau:] - c1[:-tau], axis=1).mean()
+        theory = (von_karman_structure_function(12.0 * tau * 1e-3, r0s[0], 24.0)
+                  + von_karman_structure_function(shift1, r0s[1], 40.0))
+        ratio_ok(d / theory, 0.05, 0.025, 0.3, ("layers", tau))
+    d = ((phi[..., 1:] - phi[..., :-1]) ** 2).mean(dim=(1, 2, 3)).numpy()
+    theory = (von_karman_structure_function(0.5, r0s[0], 24.0)
+              + von_karman_structure_function(0.5, r0s[1], 40.0))
+    ratio_ok(d / theory, 0.05, None, 0.5, ("layers", "0.5 m"))

@@ -1,7 +1,9 @@
 """Turbulence: von Kármán theory, the phase-point grid, time-variant screens and noise."""
 from .grid import PhaseGrid
 from .noise import MeasurementNoise, noise_rms
+from .layers import LayeredScreens
 from .screens import PhaseScreens
+from .spectral import SpectralScreens
 from .von_karman import (
     r0_at_wavelength,
     von_karman_covariance,
@@ -12,6 +14,8 @@ from .von_karman import (
 
 __all__ = [
     "PhaseScreens",
+    "SpectralScreens",
+    "LayeredScreens",
     "PhaseGrid",
     "MeasurementNoise",
     "noise_rms",

@@ -1,0 +1,131 @@
+"""Layered frozen flow: independent von Kármán layers, each with its own wind path.
+
+Layer l carries the Cn² fraction fₗ (Σ fₗ = 1), so r0ₗ = r0 · fₗ^(−3/5) and, with the
+layers independent, C_total = Σₗ C(·; r0ₗ, L0ₗ) and D_total = Σₗ D(·; r0ₗ, L0ₗ), each with
+its own displacement cₗ(t) − cₗ(t′) (physics.md, "Wind vectors and layers"). Each layer is a
+:class:`~mcengine.turbulence.screens.PhaseScreens` (the strip when its direction is a constant
+multiple of 90°, else the spectral sum) with what that class makes exact; memory is the sum
+of the layers'. Layer 0 of realisation key k draws from k itself, layer l > 0 from (*k, l),
+so a one-layer LayeredScreens equals PhaseScreens.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from ..seeding import realisation_keys
+from .screens import PhaseScreens
+
+__all__ = ["LayeredScreens", "check_fractions"]
+
+
+def check_fractions(fractions, path="atmosphere.layers"):
+    """Validated Cn² fractions: a non-empty list of positive numbers summing to 1 (±1e-6)."""
+    f = np.asarray(fractions, dtype=float).reshape(-1)
+    if f.size == 0 or not np.all(np.isfinite(f)) or np.any(f <= 0):
+        raise ValueError(f"{path}: expected positive Cn2 fractions, got {list(fractions)!r}")
+    if abs(f.sum() - 1.0) > 1e-6:
+        raise ValueError(f"{path}: expected Cn2 fractions summing to 1, got "
+                         f"{[float(x) for x in f]} (sum {f.sum():g})")
+    return f
+
+
+class LayeredScreens:
+    """R realisations of L independent frozen-flow layers summed at the phase points.
+
+    Parameters
+    ----------
+    n, pitch, r0, L0, dt, realisations, seed, dtype, device, duration, sampling, resolution
+        As :class:`PhaseScreens`; ``r0`` is the total. ``L0`` a float or one per layer.
+    fractions : sequence of L floats
+        Cn² fractions, summing to 1.
+    max_speed : float, (R,) or (R, L)
+        Highest speed of each layer (sizes the strips).
+    wind_direction : float or sequence of L floats
+        Each layer's (initial) direction, degrees.
+    method : {'auto', 'strip', 'spectral'} or sequence of L
+        Per layer; a layer whose direction changes needs ``'spectral'``.
+    modes_per_octave, k_max
+        Spectral layers' mode grid.
+
+    Attributes
+    ----------
+    layers : list of L screens
+    r0s : ndarray (L,)
+        r0ₗ = r0 fₗ^(−3/5).
+    """
+
+    def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
+                 fractions=(1.0,), dtype=torch.float64, device="cpu", duration=10.0,
+                 max_speed=25.0, sampling="point", wind_direction=0.0, method="auto",
+                 modes_per_octave=4, k_max=2000.0, resolution=1e-3):
+        f = check_fractions(fractions, "fractions")
+        L = f.size
+        R = int(realisations)
+        keys = realisation_keys(seed, R)
+        L0s = np.broadcast_to(np.asarray(L0, dtype=float), (L,))
+        dirs = np.broadcast_to(np.asarray(wind_direction, dtype=float), (L,))
+        methods = [method] * L if isinstance(method, str) else list(method)
+        if len(methods) != L:
+            raise ValueError(f"method: expected one per layer ({L}), got {method!r}")
+        vmax = np.asarray(max_speed, dtype=float)
+        vmax = np.broadcast_to(vmax[:, None] if vmax.ndim == 1 else vmax, (R, L))
+        self.r0s = r0 * f ** (-3.0 / 5.0)
+        self.fractions, self.realisations, self.n, self.dt = f, R, int(n), float(dt)
+        self.layers = []
+        for l in range(L):
+            lk = keys if l == 0 else [(*k, l) for k in keys]
+            self.layers.append(PhaseScreens(
+                n=n, pitch=pitch, r0=float(self.r0s[l]), L0=float(L0s[l]), dt=dt,
+                realisations=R, seed=lk, wind_direction=float(dirs[l]), dtype=dtype,
+                device=device, duration=duration, max_speed=vmax[:, l], sampling=sampling,
+                method=methods[l], modes_per_octave=modes_per_octave, k_max=k_max,
+                resolution=resolution))
+        self.frame = 0
+
+    def reset(self):
+        """Every layer back to frame 0."""
+        for s in self.layers:
+            s.reset()
+        self.frame = 0
+
+    def steps(self, wind_speed, wind_direction=None):
+        """Advance k frames.
+
+        Parameters
+        ----------
+        wind_speed : Tensor (R, L, k)
+            Each layer's speed, m/s.
+        wind_direction : Tensor (R, L, k) or None
+            Each layer's direction, degrees; None: each layer's constant direction.
+
+        Returns
+        -------
+        Tensor (R, k, n, n)
+            Sum of the layers' phase, rad.
+        """
+        v = torch.as_tensor(wind_speed, dtype=torch.float64)
+        L = len(self.layers)
+        if v.ndim != 3 or v.shape[:2] != (self.realisations, L):
+            raise ValueError(f"wind_speed: expected a Tensor (R={self.realisations}, L={L}, k), "
+                             f"got shape {tuple(v.shape)}")
+        th = None if wind_direction is None else torch.as_tensor(wind_direction,
+                                                                 dtype=torch.float64)
+        if th is not None and th.shape != v.shape:
+            raise ValueError(f"wind_direction: expected a Tensor (R, L, k) = {tuple(v.shape)}, "
+                             f"got shape {tuple(th.shape)}")
+        out = None
+        for l, s in enumerate(self.layers):
+            phi = s.steps(v[:, l], None if th is None else th[:, l])
+            out = phi if out is None else out.add_(phi)
+        self.frame += v.shape[2]
+        return out
+
+    def step(self, wind_speed, wind_direction=None):
+        """One frame: ``wind_speed`` (R, L), ``wind_direction`` (R, L) or None -> (R, n, n)."""
+        v = torch.as_tensor(wind_speed, dtype=torch.float64)[..., None]
+        th = None if wind_direction is None else \
+            torch.as_tensor(wind_direction, dtype=torch.float64)[..., None]
+        return self.steps(v, th)[:, 0]
