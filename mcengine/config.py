@@ -145,6 +145,47 @@ def _check_window(value, path):
     return (float(value[0]), float(value[1]))
 
 
+def _check_layers(value, path):
+    """``atmosphere.layers``: a list of {fraction, L0?, wind: {...}} with fractions summing to 1."""
+    if value is None or (isinstance(value, (list, tuple)) and len(value) == 0):
+        return ()
+    if not isinstance(value, (list, tuple)):
+        _fail(path, "a list of {fraction, L0, wind} layers", value)
+    out = []
+    for i, layer in enumerate(value):
+        where = f"{path}[{i}]"
+        if not isinstance(layer, Mapping):
+            _fail(where, "a mapping {fraction, L0, wind}", layer)
+        for k in layer:
+            if k not in ("fraction", "L0", "wind"):
+                _unknown(where, k, ("fraction", "L0", "wind"))
+        if "fraction" not in layer:
+            _fail(f"{where}.fraction", "a Cn2 fraction in (0, 1]", None)
+        frac = _scalar(Field("float", _MISSING, "a Cn2 fraction in (0, 1]", low=0.0, high=1.0,
+                             low_open=True), layer["fraction"], f"{where}.fraction")
+        L0 = layer.get("L0")
+        if L0 is not None:
+            L0 = _scalar(_pos("a positive number of metres"), L0, f"{where}.L0")
+        wind = layer.get("wind") or {}
+        if not isinstance(wind, Mapping):
+            _fail(f"{where}.wind", "a mapping of wind keys", wind)
+        fields = SCHEMA["wind"]
+        data = {}
+        for k, v in wind.items():
+            if k not in fields:
+                _unknown(f"{where}.wind", k, fields)
+            data[k] = _scalar(fields[k], v, f"{where}.wind.{k}")
+        for k, f in fields.items():
+            if k not in data:
+                data[k] = f.default
+        out.append(MappingProxyType({"fraction": frac, "L0": L0,
+                                     "wind": Section("wind", data)}))
+    total = sum(l["fraction"] for l in out)
+    if abs(total - 1.0) > 1e-6:
+        _fail(path, "Cn2 fractions summing to 1", [l["fraction"] for l in out])
+    return tuple(out)
+
+
 #: The schema: section -> key -> Field. Later work adds keys here, never elsewhere.
 SCHEMA: dict[str, dict[str, Field]] = {
     "system": {
@@ -170,10 +211,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "r0": _pos("a positive number of metres", 0.13, sweep=True),
         "r0_wavelength": _pos("a positive wavelength in metres", 5e-7),
         "L0": _pos("a positive number of metres", 24.0, sweep=True),
-        "wind_direction": Field("float", 0.0, "an angle in degrees that is a multiple of 90",
-                                check=lambda v, p: v if math.isclose(v % 90.0, 0.0, abs_tol=1e-9)
-                                or math.isclose(v % 90.0, 90.0, abs_tol=1e-9)
-                                else _fail(p, "an angle in degrees that is a multiple of 90", v)),
+        # Any angle: multiples of 90 with a constant direction run on the exact strip, others
+        # on the spectral sum (mcengine.turbulence.spectral).
+        "wind_direction": Field("float", 0.0, "an angle in degrees"),
+        # Layers: [{fraction, L0?, wind: {...}}]; empty = one layer with the case's wind.
+        "layers": Field("any", (), "a list of {fraction, L0, wind} layers", check=_check_layers),
+        # Spectral-sum accuracy (oblique, turning or layered runs).
+        "modes_per_octave": Field("int", 4, "a positive number of modes per octave", low=1),
         "backend": Field("choice", "torch", "one of torch, hcipy", choices=("torch", "hcipy")),
         "resolution": _pos("a positive along-wind screen step in metres", 1e-3),
     },
@@ -204,6 +248,16 @@ SCHEMA: dict[str, dict[str, Field]] = {
         # Butterworth low-pass for measured files (removes the anemometer's 20 Hz artefact).
         "filter_cutoff": _pos("a positive cut-off frequency in Hz", 10.0),
         "filter_order": Field("int", 4, "a filter order between 1 and 12", low=1, high=12),
+        # Direction (mcengine.wind.direction); null direction = atmosphere.wind_direction.
+        "direction_model": Field("choice", "constant",
+                                 "one of constant, turn, wander, night, measured",
+                                 choices=("constant", "turn", "wander", "night", "measured")),
+        "direction": Field("float", None, "an angle in degrees", nullable=True),
+        "direction_end": Field("float", 90.0, "an angle in degrees"),
+        "t_turn": _nonneg("a non-negative time in seconds", 1.0),
+        "turn_time": _nonneg("a non-negative turn duration in seconds", 0.2),
+        "direction_std": _nonneg("a non-negative standard deviation in degrees", 50.0),
+        "direction_tau": _pos("a positive correlation time in seconds", 10.0),
     },
     "ensemble": {
         "realisations": Field("int", 6, "a positive integer", low=1),

@@ -150,15 +150,55 @@ class Components:
                            dtype=dtype)
 
     def screens(self, cfg, grid, r0, keys, T, max_speed, dtype, device):
-        """Phase screens with ``.steps(v (R, k)) -> (R, k, n, n)`` in rad; ``max_speed``
-        (R,) m/s bounds each realisation's own speeds."""
-        from .turbulence import PhaseScreens
+        """Phase screens with ``.steps(v (R, k)[, θ (R, k)]) -> (R, k, n, n)`` in rad;
+        ``max_speed`` (R,) m/s bounds each realisation's own speeds. With
+        ``atmosphere.layers`` a :class:`~mcengine.turbulence.LayeredScreens` whose ``steps``
+        takes (R, L, k) speeds and directions and ``max_speed`` (R, L)."""
+        from .turbulence import LayeredScreens, PhaseScreens
         s, a = cfg.system, cfg.atmosphere
-        return PhaseScreens(n=s.n, pitch=s.pitch, r0=r0, L0=a.L0, dt=1.0 / s.loop_rate,
-                            realisations=len(keys), seed=keys,
-                            wind_direction=a.wind_direction, dtype=dtype, device=device,
-                            duration=T / s.loop_rate, max_speed=max_speed,
-                            sampling=s.sampling, backend=a.backend, resolution=a.resolution)
+        layers = tuple(getattr(a, "layers", ()) or ())
+        common = dict(n=s.n, pitch=s.pitch, r0=r0, dt=1.0 / s.loop_rate,
+                      realisations=len(keys), seed=keys, dtype=dtype, device=device,
+                      duration=T / s.loop_rate, max_speed=max_speed, sampling=s.sampling,
+                      resolution=a.resolution,
+                      modes_per_octave=int(getattr(a, "modes_per_octave", 4)))
+        if layers:
+            winds = [l["wind"] for l in layers]
+            return LayeredScreens(
+                L0=[a.L0 if l["L0"] is None else l["L0"] for l in layers],
+                fractions=[l["fraction"] for l in layers],
+                wind_direction=[start_direction(w, a) for w in winds],
+                method=["auto" if _constant_direction(w) else "spectral" for w in winds],
+                **common)
+        return PhaseScreens(L0=a.L0, wind_direction=start_direction(cfg.wind, a),
+                            backend=a.backend,
+                            method="auto" if _constant_direction(cfg.wind) else "spectral",
+                            **common)
+
+    def wind_direction(self, cfg, T, keys, dtype):
+        """Wind direction, Tensor (R, T) degrees, or None for a constant direction."""
+        from .wind import direction_series
+        return direction_series(cfg.wind, cfg.atmosphere.wind_direction, cfg.system.loop_rate,
+                                T, keys, dtype)
+
+    def layer_winds(self, cfg, T, keys, dtype):
+        """Each layer's speed and direction, Tensors (R, L, T) (m/s, degrees).
+
+        Layer l > 0 draws its wind with the experiment seed offset by l · 1000003, so layers'
+        stochastic winds are independent (night and measured sections stay realisation r's).
+        """
+        from .wind import direction_series, wind_series
+        speeds, dirs = [], []
+        for l, layer in enumerate(cfg.atmosphere.layers):
+            lk = [(k[0] + 1000003 * l, *k[1:]) for k in keys]
+            w = layer["wind"]
+            v = wind_series(w, loop_rate=cfg.system.loop_rate, n_frames=T, keys=lk, dtype=dtype)
+            th = direction_series(w, cfg.atmosphere.wind_direction, cfg.system.loop_rate, T, lk,
+                                  dtype)
+            speeds.append(v)
+            dirs.append(torch.full_like(v, start_direction(w, cfg.atmosphere)) if th is None
+                        else th)
+        return torch.stack(speeds, 1), torch.stack(dirs, 1)
 
     def noise_rms(self, cfg, r0, grid) -> float:
         """Per-point measurement-noise RMS in rad (noise_ratio × reference, or noise_rms)."""
@@ -177,13 +217,29 @@ class Components:
         s = cfg.system
         ctx = PredictorContext(grid=grid, realisations=R, delay=s.delay, dt=1.0 / s.loop_rate,
                                r0=r0, L0=cfg.atmosphere.L0, noise_variance=sigma ** 2,
-                               wind_direction=cfg.atmosphere.wind_direction, device=device,
+                               wind_direction=start_direction(cfg.wind, cfg.atmosphere), device=device,
                                dtype=dtype, block=cfg.runtime.block,
                                kernel=cfg.runtime.kernel)
         return [build_predictor(p, ctx) for p in cfg.predictors]
 
 
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+
+def _constant_direction(wind) -> bool:
+    """Whether a wind section keeps one direction (the strip can serve axis angles)."""
+    model = getattr(wind, "direction_model", "constant") or "constant"
+    if model == "night":
+        from .wind.direction import NIGHT_DIRECTION
+        from .wind.presets import night_preset
+        return night_preset(wind.night).name not in NIGHT_DIRECTION
+    return model == "constant"
+
+
+def start_direction(wind, atmosphere) -> float:
+    """A wind section's initial direction: ``wind.direction``, else ``atmosphere.wind_direction``."""
+    theta = getattr(wind, "direction", None)
+    return float(atmosphere.wind_direction if theta is None else theta)
 
 
 def _probe_index(probes, n):
@@ -261,13 +317,24 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
     index = None if mask.all() else torch.as_tensor(np.flatnonzero(mask.reshape(-1)),
                                                     device=device)
     r0 = comp.r0(cfg)
-    v = comp.wind(cfg, T, keys, dtype).to(device=device, dtype=dtype)
-    if tuple(v.shape) != (R, T):
-        raise RuntimeError(f"wind series: expected shape {(R, T)}, got {tuple(v.shape)}")
     # Each realisation's strip is sized from its own speeds only (never the chunk's maximum),
     # so its screen does not depend on the realisations it shares a chunk with.
     from .turbulence.screens import speed_bound
-    own_max = v.max(dim=1).values.cpu().double().numpy() if T else np.zeros(R)
+    layered = bool(getattr(cfg.atmosphere, "layers", ()))
+    theta = None
+    if layered:
+        # the predictors see layer 0's speed (the "wind speed" of a layered case)
+        vl, theta = comp.layer_winds(cfg, T, keys, dtype)
+        vl, theta = vl.to(device=device, dtype=dtype), theta.to(device=device, dtype=dtype)
+        v = vl[:, 0]
+        own_max = vl.max(dim=2).values.cpu().double().numpy()
+    else:
+        v = comp.wind(cfg, T, keys, dtype).to(device=device, dtype=dtype)
+        if tuple(v.shape) != (R, T):
+            raise RuntimeError(f"wind series: expected shape {(R, T)}, got {tuple(v.shape)}")
+        if hasattr(comp, "wind_direction"):
+            theta = comp.wind_direction(cfg, T, keys, dtype)
+        own_max = v.max(dim=1).values.cpu().double().numpy() if T else np.zeros(R)
     screens = comp.screens(cfg, grid, r0, keys, T, speed_bound(own_max), dtype, device)
     sigma = comp.noise_rms(cfg, r0, grid)
     noise = comp.noise(cfg, sigma, keys, dtype, device)
@@ -305,7 +372,12 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
     for t0, t1 in frame_blocks(T, int(rt.block), snaps):
         k = t1 - t0
         vk = v[:, t0:t1]
-        phi = screens.steps(vk)
+        if layered:
+            phi = screens.steps(vl[:, :, t0:t1], theta[:, :, t0:t1])
+        elif theta is not None:
+            phi = screens.steps(vk, theta[:, t0:t1].to(device))
+        else:
+            phi = screens.steps(vk)
         m = phi + noise.sample(k)
         if probes:
             pp = phi.reshape(R, k, n * n).index_select(-1, pidx).reshape(R, k, *pok.shape)

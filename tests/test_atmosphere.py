@@ -240,3 +240,57 @@ def test_layered_structure_function_is_the_sum_over_layers():
     theory = (von_karman_structure_function(0.5, r0s[0], 24.0)
               + von_karman_structure_function(0.5, r0s[1], 40.0))
     ratio_ok(d / theory, 0.05, None, 0.5, ("layers", "0.5 m"))
+
+
+def fixed_predictor_mse(phi, m, a, s, Q, d):
+    """Mean over interior points and frames of (φ(t+d) − aᵀ w(t))², w from m (R, T, n, n)."""
+    R, T, n, _ = m.shape
+    h = s // 2
+    pred = torch.zeros((R, T - d - Q + 1, n - 2 * h, n - 2 * h), dtype=phi.dtype)
+    i = 0
+    for q in range(Q):
+        for r in range(s):
+            for c in range(s):
+                pred += a[i] * m[:, Q - 1 - q:T - d - q, r:n - 2 * h + r, c:n - 2 * h + c]
+                i += 1
+    y = phi[:, Q - 1 + d:, h:n - h, h:n - h]
+    return ((y - pred) ** 2).mean(dim=(1, 2, 3)).numpy()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["oblique", "layers"])
+def test_analytic_covariance_predicts_the_simulated_error_of_any_fixed_predictor(case):
+    """For any fixed linear predictor a, E(φ(t+d) − aᵀw)² = C(0) − 2 aᵀc_wy + aᵀC_ww a. On a
+    30° stream (or two layers: 0.6 at 12 m/s 30°, 0.4 at 6 m/s 117°), the optimum of the right
+    model and of a wrong one (one layer toward 210°) must score as the model says (±5 %;
+    the wrong one's error, larger and noisier, within max(5 %, 3 s.e.))."""
+    from mcengine.predictors.analytic import analytic_covariances, analytic_predictor
+    from mcengine.turbulence import LayeredScreens
+
+    R, T, n, s_, Q, d = 8, 1500, 8, 3, 3, 2
+    c0 = von_karman_variance(R0, L0)
+    noise = c0 / 1000
+    if case == "oblique":
+        scr = PhaseScreens(n=n, r0=R0, L0=L0, realisations=R, seed=30, wind_direction=30.0)
+        phi = torch.cat([scr.steps(torch.full((R, 500), 12.0)) for _ in range(T // 500)], 1)
+        model = dict(speeds=[12.0], direction=30.0)
+    else:
+        scr = LayeredScreens(n=n, r0=R0, L0=L0, realisations=R, seed=31, fractions=(0.6, 0.4),
+                             wind_direction=(30.0, 117.0))
+        v = torch.tensor([12.0, 6.0], dtype=torch.float64)[None, :, None].expand(R, 2, 500)
+        phi = torch.cat([scr.steps(v) for _ in range(T // 500)], 1)
+        model = dict(speeds=[[12.0, 6.0]], direction=[30.0, 117.0], fractions=(0.6, 0.4))
+    g = torch.Generator().manual_seed(9)
+    m = phi + math.sqrt(noise) * torch.randn(phi.shape, generator=g, dtype=phi.dtype)
+    args = (s_, Q, 0.5, R0, L0)
+    C, c, c00 = analytic_covariances(*args, dt=1e-3, delay=d, noise_variance=noise, **model)
+    right, _ = analytic_predictor(*args, dt=1e-3, delay=d, noise_variance=noise, **model)
+    wrong, _ = analytic_predictor(*args, speeds=[12.0], dt=1e-3, delay=d, direction=210.0,
+                                  noise_variance=noise)
+    predicted = {}
+    for name, a in (("right", right[0, 0].numpy()), ("wrong", wrong[0, 0].numpy())):
+        want = c00 - 2 * a @ c[0] + a @ C[0] @ a
+        got = fixed_predictor_mse(phi, m, torch.as_tensor(a), s_, Q, d)
+        ratio_ok(got / want, 0.05, 0.02 if name == "right" else None, 0.3, (case, name))
+        predicted[name] = want
+    assert predicted["wrong"] > 1.3 * predicted["right"]   # the test can tell the models apart

@@ -40,7 +40,7 @@ def _offsets(s, Q):
 
 
 def analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
-                         noise_variance=0.0):
+                         noise_variance=0.0, fractions=None):
     """Theoretical C_ww (with noise) and c_wy of an sNtM predictor for a list of wind speeds.
 
     Parameters
@@ -51,17 +51,21 @@ def analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
     pitch : float
         Point spacing, m.
     r0, L0 : float
-        Fried parameter at the sensing wavelength and outer scale, m.
-    speeds : array_like (V,)
+        Fried parameter at the sensing wavelength (the total) and outer scale, m; with
+        ``fractions``, ``L0`` may be one per layer (L,).
+    speeds : array_like (V,), or (V, L) / (L,) with ``fractions``
         Wind speeds, m/s.
     dt : float
         Frame interval, s.
     delay : int
         Prediction horizon d in frames.
-    direction : float
-        Wind direction θ in degrees (0: toward +x, along axis 1).
+    direction : float, array_like (V,), or (V, L) / (L,) with ``fractions``
+        Wind direction θ in degrees (0: toward +x, along axis 1), any angle.
     noise_variance : float
         σ_n², rad² per measurement (white in space and time).
+    fractions : array_like (L,), optional
+        Cn² fractions of independent frozen-flow layers: C = Σₗ C(|δ + vₗ dt Δq êₗ|; r0ₗ, L0ₗ)
+        with r0ₗ = r0 fₗ^(−3/5) (physics.md, "Wind vectors and layers").
 
     Returns
     -------
@@ -70,10 +74,24 @@ def analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
     c00 : float
         C(0), the phase variance.
     """
+    if fractions is not None:
+        f = np.asarray(fractions, dtype=float).reshape(-1)
+        L = f.size
+        v = np.asarray(speeds, dtype=float)
+        v = v[None, :] if v.ndim == 1 else v                       # (L,): one combination
+        if v.ndim != 2 or v.shape[1] != L:
+            raise ValueError(f"speeds: expected (V, L={L}) layer speeds, got shape {v.shape}")
+        th = np.broadcast_to(np.asarray(direction, dtype=float), v.shape)
+        L0s = np.broadcast_to(np.asarray(L0, dtype=float), (L,))
+        parts = [analytic_covariances(s, Q, pitch, r0 * f[l] ** -0.6, float(L0s[l]), v[:, l], dt,
+                                      delay, th[:, l], 0.0) for l in range(L)]
+        C_ww = sum(p[0] for p in parts) + noise_variance * np.eye(parts[0][0].shape[-1])[None]
+        return C_ww, sum(p[1] for p in parts), float(sum(p[2] for p in parts))
     speeds = np.atleast_1d(np.asarray(speeds, dtype=float))
     q, a, b = _offsets(s, Q)
-    th = math.radians(direction)
-    ex, ey = math.cos(th), math.sin(th)
+    th = np.radians(np.asarray(direction, dtype=float))
+    th = th if th.ndim == 0 else th.reshape(-1, 1)                 # () or (V, 1)
+    ex, ey = np.cos(th), np.sin(th)
     shift = speeds[:, None] * dt                                   # (V, 1): metres per frame
     # Cross-covariance with the target: separation x_i − x_0 + v dt (q_i + d) ê.
     dx = b[None] * pitch + shift * (q[None] + delay) * ex
@@ -149,13 +167,13 @@ def solve_psd(C, c, rcond=1e-13):
 
 
 def analytic_predictor(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
-                       noise_variance=0.0, available=None, rcond=1e-13):
+                       noise_variance=0.0, available=None, rcond=1e-13, fractions=None):
     """Optimal stationary sNtM predictors and their residual variances.
 
     Parameters
     ----------
-    s, Q, pitch, r0, L0, speeds, dt, delay, direction, noise_variance
-        As in :func:`analytic_covariances`.
+    s, Q, pitch, r0, L0, speeds, dt, delay, direction, noise_variance, fractions
+        As in :func:`analytic_covariances` (``fractions``: layered frozen flow).
     available : array_like (P, n_reg) bool, optional
         Availability patterns (e.g. the distinct rows of
         :func:`~mcengine.predictors.regressors.availability`); default one full pattern.
@@ -170,7 +188,7 @@ def analytic_predictor(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
         Predicted residual variance of the true phase, C(0) − c_wyᵀ a, rad².
     """
     C_ww, c_wy, c00 = analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction,
-                                           noise_variance)
+                                           noise_variance, fractions)
     C_ww = torch.as_tensor(C_ww, dtype=torch.float64)
     c_wy = torch.as_tensor(c_wy, dtype=torch.float64)
     n_reg = c_wy.shape[-1]

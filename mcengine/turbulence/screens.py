@@ -272,6 +272,8 @@ class PhaseScreens:
         if backend == "hcipy":
             from .hcipy_backend import HcipyScreens
 
+            kwargs.pop("modes_per_octave", None)
+            kwargs.pop("k_max", None)
             return HcipyScreens(*args, **kwargs)
         if backend != "torch":
             raise ValueError(f"backend: expected one of torch, hcipy, got {backend!r}")

@@ -8,6 +8,7 @@
 * :func:`wind_series` — the (R, T) speed tensor the engine consumes.
 """
 from .artfima import ARTFIMA, PAPER_PARAMETERS, EmbeddingError, arma_acvf, tempered_acvf
+from .direction import DIRECTION_MODELS, direction_series
 from .measured import (CLASS_RULES, WindRecord, butterworth_filter, butterworth_response,
                        classify, read_wind_file)
 from .presets import NIGHT_PRESETS, NightPreset, night_preset
@@ -24,5 +25,5 @@ __all__ = [
     "WindRecord", "read_wind_file", "butterworth_filter", "butterworth_response", "classify",
     "CLASS_RULES",
     "wind_series", "wind_duration", "wind_model", "simulate_night", "section_start",
-    "n_sections",
+    "n_sections", "direction_series", "DIRECTION_MODELS",
 ]
