@@ -6,7 +6,12 @@ Prints, in one run, ms per realisation-frame and D(2 ms)/theory at 12 m/s, L0 = 
   * hcipy at 74 x 74 pixels (0.5 m, the phase-point pitch) and at 4x oversampling (296 x 296).
 Target: mcengine >= 20x hcipy's 74 x 74 throughput while D(2 ms)/theory stays at 1.
 
-Usage: python benchmarks/bench_screens.py [--frames 5000] [--repeats 3]
+``--atmosphere`` adds the rows of issue 15 in the same run (ms per realisation-frame, 74 x 74,
+R = 10, frames in blocks of 16 as the engine streams them): one layer at 0 deg (strip) and at
+30 deg (spectral sum), three layers with different directions, a turning wind, and hcipy's
+MultiLayerAtmosphere with three InfiniteAtmosphericLayers (74 x 74 pixels) for comparison.
+
+Usage: python benchmarks/bench_screens.py [--frames 5000] [--repeats 3] [--atmosphere]
 """
 import argparse
 import statistics
@@ -54,13 +59,96 @@ def bench_hcipy(frames, repeats, oversampling, R=2):
     return statistics.median(times), ratio
 
 
+def bench_atmosphere(frames, repeats, R=10, block=16):
+    """Rows of issue 15: (label, ms per realisation-frame, D(2 ms)/theory or None)."""
+    from mcengine.turbulence import LayeredScreens
+
+    rows = []
+    fr = (0.5, 0.3, 0.2)
+    layered_theory = sum(von_karman_structure_function(v * 2e-3, R0 * f ** -0.6, L0)
+                         for f, v in zip(fr, (12.0, 8.0, 20.0)))
+
+    def timed(make, step, theory):
+        best, ratio = [], None
+        for _ in range(repeats):
+            s = make()
+            out = []
+            t0 = time.perf_counter()
+            for i in range(0, frames, block):
+                out.append(step(s, i)[:, :, ::4, ::4].clone())
+            best.append((time.perf_counter() - t0) / (frames * R) * 1e3)
+            phi = torch.cat(out, 1)
+            ratio = float(((phi[:, 2:] - phi[:, :-2]) ** 2).mean()) / theory
+        return statistics.median(best), ratio
+
+    d12 = von_karman_structure_function(2 * V * 1e-3, R0, L0)
+    const = torch.full((R, block), V)
+    for label, theta in (("1 layer, 0 deg (strip)", 0.0), ("1 layer, 30 deg (spectral)", 30.0)):
+        rows.append((label, *timed(
+            lambda: PhaseScreens(n=74, r0=R0, L0=L0, realisations=R, seed=0, wind_direction=theta,
+                                 duration=frames / 1000, max_speed=V, dtype=torch.float32),
+            lambda s, i: s.steps(const), d12)))
+    turn = torch.clamp(torch.arange(frames, dtype=torch.float64) / frames, 0, 1) * 90.0
+    rows.append(("1 layer, turning 0->90 deg (spectral)", *timed(
+        lambda: PhaseScreens(n=74, r0=R0, L0=L0, realisations=R, seed=0, method="spectral",
+                             dtype=torch.float32),
+        lambda s, i: s.steps(const, turn[None, i:i + block].expand(R, block)), d12)))
+    v3 = torch.tensor([12.0, 8.0, 20.0])[None, :, None].expand(R, 3, block)
+    rows.append(("3 layers, 10/60/135 deg (spectral)", *timed(
+        lambda: LayeredScreens(n=74, r0=R0, L0=L0, realisations=R, seed=0, fractions=fr,
+                               wind_direction=(10.0, 60.0, 135.0), dtype=torch.float32),
+        lambda s, i: s.steps(v3), layered_theory)))
+    rows.append(("hcipy MultiLayerAtmosphere, 3 layers 74x74", *bench_hcipy_layers(
+        max(20, frames // 25), repeats, fr, layered_theory)))
+    return rows
+
+
+def bench_hcipy_layers(frames, repeats, fractions, theory, R=1):
+    """hcipy's MultiLayerAtmosphere (3 infinite layers, 74 x 74 pixels at 0.5 m), phase_for."""
+    import hcipy
+    import numpy as np
+
+    grid = hcipy.make_pupil_grid(74, 74 * 0.5)
+    wl = 500e-9
+    cn2 = hcipy.Cn_squared_from_fried_parameter(R0, wl)
+    vel = [(12.0, 10.0), (8.0, 60.0), (20.0, 135.0)]
+    times, ratio = [], None
+    for _ in range(repeats):
+        layers = [hcipy.InfiniteAtmosphericLayer(
+            grid, f * cn2, L0, velocity=v * np.array([np.cos(np.radians(a)), np.sin(np.radians(a))]))
+            for f, (v, a) in zip(fractions, vel)]
+        atm = hcipy.MultiLayerAtmosphere(layers)
+        out = []
+        t0 = time.perf_counter()
+        for k in range(frames):
+            atm.evolve_until(k * 1e-3)
+            out.append(np.asarray(atm.phase_for(wl)).reshape(74, 74)[::4, ::4].copy())
+        times.append((time.perf_counter() - t0) / frames * 1e3)
+        phi = torch.as_tensor(np.stack(out))
+        ratio = float(((phi[2:] - phi[:-2]) ** 2).mean()) / theory
+    return statistics.median(times), ratio
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=5000)
     ap.add_argument("--hcipy-frames", type=int, default=200)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--atmosphere", action="store_true", help="issue 15 rows (layers, angles)")
+    ap.add_argument("--only-atmosphere", action="store_true", help="just those rows")
     args = ap.parse_args()
     torch.set_num_threads(2)
+    if args.atmosphere or args.only_atmosphere:
+        rows = bench_atmosphere(args.frames, args.repeats)
+        print(f"{'atmosphere (R=10 mcengine, 74x74)':<44}{'ms/realisation-frame':>22}"
+              f"{'D(2 ms)/theory':>16}")
+        for label, ms, ratio in rows:
+            print(f"{label:<44}{ms:>22.4f}{ratio:>16.3f}")
+        base, hc = rows[0][1], rows[-1][1]
+        for label, ms, _ in rows[1:-1]:
+            print(f"{label}: {ms / base:.1f}x the strip, {hc / ms:.1f}x faster than hcipy 3 layers")
+        if args.only_atmosphere:
+            return
     mc_frame, mc_amort, mc_ratio = bench_mcengine(args.frames, args.repeats)
     h1, h1_ratio = bench_hcipy(args.hcipy_frames, args.repeats, 1)
     h4, h4_ratio = bench_hcipy(max(20, args.hcipy_frames // 8), max(1, args.repeats - 1), 4)

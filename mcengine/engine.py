@@ -393,6 +393,16 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
                 W = shared[groups[j][0]]
                 if groups[j][-1] == j:
                     del shared[groups[j][0]]       # free it as soon as the group is done
+            if (layered or theta is not None) and hasattr(pred, "observe_wind"):
+                # the oracle follows the true wind vector (each layer's, when layered)
+                if layered:
+                    lay = cfg.atmosphere.layers
+                    pred.observe_wind(vl[:, :, t0:t1], theta[:, :, t0:t1],
+                                      [l["fraction"] for l in lay],
+                                      [cfg.atmosphere.L0 if l["L0"] is None else l["L0"]
+                                       for l in lay])
+                else:
+                    pred.observe_wind(vk, theta[:, t0:t1])
             y = (pred.step_block(m, wind_speed=vk) if W is None
                  else pred.step_block(m, wind_speed=vk, regressors=W))
             # Predictions for frames t0 .. t1-1+d: the ring's d, then this block's k.

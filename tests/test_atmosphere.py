@@ -294,3 +294,34 @@ def test_analytic_covariance_predicts_the_simulated_error_of_any_fixed_predictor
         ratio_ok(got / want, 0.05, 0.02 if name == "right" else None, 0.3, (case, name))
         predicted[name] = want
     assert predicted["wrong"] > 1.3 * predicted["right"]   # the test can tell the models apart
+
+
+def test_ideal_follows_the_observed_wind_vector_and_layers():
+    """observe_wind: every frame's coefficients are the analytic optimum at that frame's true
+    velocity (a turning direction), or of the layered covariance (two layers)."""
+    from mcengine.config import PredictorConfig
+    from mcengine.predictors import PredictorContext, build_predictor
+    from mcengine.predictors.analytic import analytic_predictor, pattern_index
+    from mcengine.turbulence import PhaseGrid
+
+    ctx = PredictorContext(grid=PhaseGrid(n=6, pitch=0.5), realisations=2, delay=2, dt=1e-3,
+                           r0=R0, L0=L0, noise_variance=0.1, block=4)
+    p = build_predictor(PredictorConfig("ideal", "ideal", 3, 2, {}), ctx)
+    M = torch.zeros((2, 6, 6, 6), dtype=torch.float64)
+    v = torch.full((2, 6), 9.0, dtype=torch.float64)
+    th = torch.linspace(0, 150, 12, dtype=torch.float64).reshape(2, 6)
+    p.observe_wind(v, th)
+    p.step_block(M, wind_speed=v)
+    pats, index = pattern_index(p.available)
+    a, _ = analytic_predictor(3, 2, 0.5, R0, L0, [9.0], 1e-3, 2, float(th[1, -1]), 0.1, pats)
+    centre = 3 * 6 + 3
+    torch.testing.assert_close(p.coefficients[1, centre], a[0, index[centre]], rtol=1e-10, atol=1e-12)
+    # layers: (R, L, k) winds with fractions and outer scales
+    vl = torch.tensor([12.0, 5.0], dtype=torch.float64)[None, :, None].expand(2, 2, 6)
+    tl = torch.tensor([30.0, 117.0], dtype=torch.float64)[None, :, None].expand(2, 2, 6)
+    p.observe_wind(vl, tl, (0.6, 0.4), (24.0, 40.0))
+    p.step_block(M, wind_speed=vl[:, 0])
+    a2, _ = analytic_predictor(3, 2, 0.5, R0, (24.0, 40.0), [[12.0, 5.0]], 1e-3, 2,
+                               [30.0, 117.0], 0.1, pats, fractions=(0.6, 0.4))
+    torch.testing.assert_close(p.coefficients[0, centre], a2[0, index[centre]], rtol=1e-10, atol=1e-12)
+    assert not torch.allclose(a2[0, index[centre]], a[0, index[centre]])

@@ -5,6 +5,12 @@ with noise) is built once over speeds 0, Δv, 2Δv, …, ``max_speed`` for every
 regressor-availability pattern (interior points share one; each edge/corner truncation, or each
 aperture-edge shape, has its own), and interpolated linearly in speed at the frame's true speed.
 Speeds outside [0, max_speed] are clamped to the table's ends.
+
+A direction that changes, or layers: when the engine reports the true wind of the block with
+:meth:`IdealPredictor.observe_wind` (each layer's speed and direction, the Cn² fractions and
+outer scales), the oracle instead designs the analytic predictor of the layered covariance at
+every frame's true velocities (one batched solve per block: R · k designs per pattern, exact,
+no table).
 """
 from __future__ import annotations
 
@@ -105,6 +111,42 @@ class IdealPredictor(Predictor):
     def _reset_state(self):
         self._last = None
         self._last_speed = None
+        self._wind = None
+        self._last_a = None
+
+    def observe_wind(self, speed, direction, fractions=None, L0=None):
+        """The true wind of the next block (called by the engine before ``step_block``).
+
+        Parameters
+        ----------
+        speed, direction : Tensor (R, k) or (R, L, k)
+            m/s and degrees; (R, L, k) with ``fractions`` (L,) Cn² fractions and ``L0`` (L,).
+        """
+        v = torch.as_tensor(speed, dtype=torch.float64).cpu()
+        self._wind = (self.t, v.shape[-1], v, torch.as_tensor(direction, dtype=torch.float64).cpu(),
+                      fractions, L0)
+
+    def _observed(self, t0, k):
+        """Whether observe_wind covered frames t0 .. t0 + k − 1."""
+        return self._wind is not None and self._wind[0] <= t0 and t0 + k <= self._wind[0] + self._wind[1]
+
+    def _design_block(self, t0, k):
+        """Coefficients (R, k, P, n_reg) at every frame's true layer velocities."""
+        from .analytic import analytic_predictor
+        start, _, v, th, fractions, L0 = self._wind
+        v, th = v[..., t0 - start:t0 - start + k], th[..., t0 - start:t0 - start + k]
+        c = self.ctx
+        if fractions is None:
+            R, k = v.shape
+            sp, di = v.reshape(-1).numpy(), th.reshape(-1).numpy()
+            L0 = c.L0
+        else:
+            R, _, k = v.shape
+            sp = v.permute(0, 2, 1).reshape(R * k, -1).numpy()
+            di = th.permute(0, 2, 1).reshape(R * k, -1).numpy()
+        a, _ = analytic_predictor(self.s, self.Q, c.grid.pitch, c.r0, L0, sp, c.dt, self.d,
+                                  di, c.noise_variance, self.patterns, fractions=fractions)
+        return a.reshape(R, k, *a.shape[1:]).to(self.device, self.dtype)
 
     def coefficients_at(self, v):
         """Coefficients of every point at per-realisation speeds.
@@ -121,6 +163,8 @@ class IdealPredictor(Predictor):
         return self.table.lookup(v, self._a_table)[..., self.point_pattern, :]
 
     def _coefficients(self):
+        if self._last_a is not None:
+            return self._last_a[..., self.point_pattern, :].reshape(self.R * self.S, self.n_reg)
         if self._last_speed is None:
             return self.zoh_coefficients()
         return self.coefficients_at(self._last_speed).reshape(self.R * self.S, self.n_reg)
@@ -132,7 +176,12 @@ class IdealPredictor(Predictor):
         if wind_speed is None:
             raise ValueError(f"{self.name}: the ideal (oracle) predictor needs the true wind_speed")
         k = wind_speed.shape[1]
-        A = self.table.lookup(wind_speed, self._a_table)             # (R, k, P, n_reg)
+        if self._observed(t0, k):
+            A = self._design_block(t0, k)                             # (R, k, P, n_reg)
+            self._last_a = A[:, -1]
+        else:
+            A = self.table.lookup(wind_speed, self._a_table)          # (R, k, P, n_reg)
+            self._last_a = None
         self._last_speed = wind_speed[:, -1]
         wp = w_predict.reshape(self.R, self.S, k, self.n_reg)
         return self.classes.apply(wp, A).reshape(self.R * self.S, k)
