@@ -251,7 +251,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         # Direction (mcengine.wind.direction); null direction = atmosphere.wind_direction.
         "direction_model": Field("choice", "constant",
                                  "one of constant, turn, wander, night, measured",
-                                 choices=("constant", "turn", "wander", "night", "measured")),
+                                 choices=("constant", "turn", "wander", "night", "measured"),
+                                 sweep=True),
         "direction": Field("float", None, "an angle in degrees", nullable=True),
         "direction_end": Field("float", 90.0, "an angle in degrees"),
         "t_turn": _nonneg("a non-negative time in seconds", 1.0),

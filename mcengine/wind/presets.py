@@ -9,12 +9,15 @@ PSD gain chosen from the paper's text:
 * ``2008-05-09`` — *realistic frozen flow*: mean 12 m/s, std 2 m/s, σ² = 4/γ ≈ 0.11.
   "Fast (> 8 m/s), medium variance"; 12 m/s is also the paper's stationary speed.
 * ``2006-11-22`` — *varying wind direction*: mean 3 m/s, std 1 m/s, σ² = 1/γ ≈ 0.028.
-  "Slow (< 5 m/s)"; its defining feature, the ± 100° direction swings, is not simulated.
+  "Slow (< 5 m/s)"; its defining feature, the ± 100° direction swings, is simulated when
+  ``wind.direction_model: night`` (an Ornstein–Uhlenbeck wander, σ = 50°, τ = 10 s;
+  :mod:`mcengine.wind.direction`); the default ``constant`` keeps the paper's speed-only runs.
 
 (γ = γ(0) of the unit-σ² paper model, ≈ 36.1.) The gains span a factor 16, matching "the gain of
 the nightly PSD does vary by one order of magnitude". The PSD *shape* is the same for all
-three, as the paper reports. Directions are not simulated (the paper ignores them too);
-``direction_spread`` only records Table 1 for :func:`~mcengine.wind.measured.classify`.
+three, as the paper reports. The paper ignores directions; ``direction_spread`` records
+Table 1 for :func:`~mcengine.wind.measured.classify`, and only the varying-direction night has
+a direction model (the other two classes' "small variance" has no number to simulate).
 
 Speeds are kept non-negative by reflection, v = |mean + x| (a speed is a magnitude); for the
 varying-speed night about 0.6 % of samples are reflected, which raises the mean by ≈ 0.016 m/s.
