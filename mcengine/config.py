@@ -709,6 +709,13 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     if wind["model"] == "measured" and wind["file"] is None:
         raise ConfigError("wind.file: expected a path to a CSV or netCDF wind file for "
                           "model 'measured', got null")
+    atm = sections["atmosphere"]
+    moving = [wind["direction_model"]] if not isinstance(wind["direction_model"], tuple) \
+        else list(wind["direction_model"])
+    moving += [l["wind"]["direction_model"] for l in (atm["layers"] or ())]
+    if atm["backend"] != "torch" and (atm["layers"] or any(m != "constant" for m in moving)):
+        raise ConfigError(f"atmosphere.backend: expected torch for layers or a changing wind "
+                          f"direction, got {atm['backend']!r}")
     raw = {"name": name, "description": description, **sections, "predictors": preds_raw}
     # Sweep axes are named by their last key; clashes fall back to the dotted path.
     names = [str(p[-1]) for p, _ in sweeps_raw]

@@ -37,6 +37,8 @@ def test_defaults_and_frozen():
     ({"atmosphere": {"wind_direction": "north"}}, "atmosphere.wind_direction: expected an angle"),
     ({"atmosphere": {"layers": [{"fraction": 0.5}]}}, "atmosphere.layers: expected Cn2 fractions summing to 1"),
     ({"wind": {"direction_model": "spin"}}, "wind.direction_model: expected one of constant"),
+    ({"atmosphere": {"backend": "hcipy"}, "wind": {"direction_model": "turn"}},
+     "atmosphere.backend: expected torch for layers"),
     ({"ensemble": {"realisations": 0}}, "ensemble.realisations: expected a positive integer, got 0"),
     ({"predictors": []}, "predictors: expected a non-empty list of predictors"),
     ({"predictors": [{"name": "a", "kind": "rsl"}]}, "did you mean 'rls'?"),

@@ -33,11 +33,20 @@ average of a plane wave.
 
 Memory and cost
 ---------------
-With K = 2 N + 1 modes per axis (N positive cells, :func:`axis_cells`; N = 57 at L0 = 24 m,
-4 per octave, k_max = 2000 m⁻¹), the state is R K² complex64 (8 R K² bytes: 0.1 MB per
-realisation), and a block of k frames needs about 8 R k (4 K n + 2 n²) bytes of temporaries
-(:func:`spectral_memory`). A frame costs 8 (K² n + K n²) real flops per realisation
-(4.6 Mflop at 74 × 74). Nothing depends on the run length or speed: no strip, no wrap.
+With K modes per axis (:func:`axis_cells`; K = 133 at L0 = 24 m, 4 per octave, k_max =
+2000 m⁻¹: 17 689 modes), the state is R K² complex64 plus the bases, 8 R (K² + 2 K n) bytes
+(0.22 MB per realisation at 74 × 74), and a block of k frames needs about
+8 R k (4 K n + 2 n²) bytes of temporaries (:func:`spectral_memory` gives the total, per layer
+for the state). A frame costs 8 (K² n + K n²) real flops per realisation (16 Mflop at
+74 × 74). Nothing depends on the run length or the speed: no strip, no wrap, any path.
+
+What is exact and what is a parameter
+-------------------------------------
+Exact: the frozen-flow geometry for any path (a frame is φ0(x − c) to float64 phase
+precision), the ensemble covariance ∫_{|kx|,|ky| <= k_max} W cos(2πk·r) dk (unbiased
+jitter), subaperture averaging. Set by parameters: the power above ``k_max`` that is left out,
+and how closely one realisation's statistics follow the ensemble (``modes_per_octave``; the
+ensemble mean does not depend on it).
 """
 from __future__ import annotations
 
@@ -83,11 +92,12 @@ def axis_cells(L0, k_max=2000.0, modes_per_octave=4):
 def spectral_memory(n, L0, realisations, block=16, k_max=2000.0, modes_per_octave=4, layers=1):
     """Bytes held by :class:`SpectralScreens` (state plus one block's temporaries).
 
-    ``8 L R K² + 8 R k (4 K n + 2 n²)`` with K = len(axis_cells) − 1.
+    ``8 L R (K² + 2 K n) + 8 R k (4 K n + 2 n²)`` with K = len(axis_cells) − 1 (L layers hold
+    their state; one block's temporaries are live at a time).
     """
     K = axis_cells(L0, k_max, modes_per_octave).size - 1
     R, k = int(realisations), int(block)
-    return int(8 * layers * R * K * K + 8 * R * k * (4 * K * n + 2 * n * n))
+    return int(8 * layers * R * (K * K + 2 * K * n) + 8 * R * k * (4 * K * n + 2 * n * n))
 
 
 def wind_path(c0, v_prev, speed, direction, dt, first):
