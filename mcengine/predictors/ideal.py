@@ -9,8 +9,9 @@ Speeds outside [0, max_speed] are clamped to the table's ends.
 A direction that changes, or layers: when the engine reports the true wind of the block with
 :meth:`IdealPredictor.observe_wind` (each layer's speed and direction, the Cn² fractions and
 outer scales), the oracle instead designs the analytic predictor of the layered covariance at
-every frame's true velocities (one batched solve per block: R · k designs per pattern, exact,
-no table).
+every frame's true velocities, rounded to the speed table's step and ``DIRECTION_STEP``
+degrees and cached (each distinct rounded velocity solved once per run; no interpolation).
+At 1° the shift over the 2-frame horizon and 5 lags moves by under 2 mm at 20 m/s.
 """
 from __future__ import annotations
 
@@ -22,7 +23,10 @@ import torch
 from .analytic import PatternClasses, analytic_predictor, pattern_index
 from .base import Predictor, register
 
-__all__ = ["IdealPredictor", "SpeedTable"]
+__all__ = ["IdealPredictor", "SpeedTable", "DIRECTION_STEP"]
+
+#: Direction rounding (degrees) of the oracle's per-frame designs under a changing direction.
+DIRECTION_STEP = 1.0
 
 
 class SpeedTable:
@@ -113,6 +117,7 @@ class IdealPredictor(Predictor):
         self._last_speed = None
         self._wind = None
         self._last_a = None
+        self._designs = {}     # rounded velocities -> coefficients (P, n_reg), kept across runs
 
     def observe_wind(self, speed, direction, fractions=None, L0=None):
         """The true wind of the next block (called by the engine before ``step_block``).
@@ -144,8 +149,25 @@ class IdealPredictor(Predictor):
             R, _, k = v.shape
             sp = v.permute(0, 2, 1).reshape(R * k, -1).numpy()
             di = th.permute(0, 2, 1).reshape(R * k, -1).numpy()
-        a, _ = analytic_predictor(self.s, self.Q, c.grid.pitch, c.r0, L0, sp, c.dt, self.d,
-                                  di, c.noise_variance, self.patterns, fractions=fractions)
+        # Designs at the velocity rounded to the speed table's step and DIRECTION_STEP, each
+        # distinct one solved once (a night revisits the same few thousand velocities).
+        sp = np.round(np.asarray(sp) / self.table.step) * self.table.step
+        di = np.round(np.asarray(di) / DIRECTION_STEP) * DIRECTION_STEP
+        rows = np.concatenate([sp.reshape(sp.shape[0], -1), di.reshape(di.shape[0], -1)], 1)
+        uniq, inv = np.unique(rows, axis=0, return_inverse=True)
+        cache = self._designs
+        new = [i for i, row in enumerate(map(tuple, uniq)) if row not in cache]
+        if new:
+            half = rows.shape[1] // 2
+            us, ud = uniq[new, :half], uniq[new, half:]
+            if fractions is None:
+                us, ud = us[:, 0], ud[:, 0]
+            a, _ = analytic_predictor(self.s, self.Q, c.grid.pitch, c.r0, L0, us, c.dt,
+                                      self.d, ud, c.noise_variance, self.patterns,
+                                      fractions=fractions)
+            for j, i in enumerate(new):
+                cache[tuple(uniq[i])] = a[j]
+        a = torch.stack([cache[tuple(row)] for row in uniq])[torch.as_tensor(inv.reshape(-1))]
         return a.reshape(R, k, *a.shape[1:]).to(self.device, self.dtype)
 
     def coefficients_at(self, v):
