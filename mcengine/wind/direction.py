@@ -109,15 +109,19 @@ def direction_series(wind, start: float, loop_rate: float, n_frames: int,
             raise InputError(f"{path}: expected a direction column for wind.direction_model "
                              f"measured, got none")
         section, sep = float(_get(wind, "section")), float(_get(wind, "separation"))
-        unwrapped = np.degrees(np.unwrap(np.radians(rec.direction)))
+        ok = np.isfinite(rec.direction)          # gaps are bridged linearly, like the speed's
+        if ok.sum() < 2:
+            raise InputError(f"{path}: expected at least two finite directions, got {int(ok.sum())}")
+        tdir = rec.t[ok]
+        unwrapped = np.degrees(np.unwrap(np.radians(rec.direction[ok])))
         x = np.empty((R, T))
         for i, key in enumerate(keys):
             r = key[-1]
             if r >= n_sections(rec.t[-1] - rec.t[0], section, sep):
                 raise InputError(f"{path}: expected a record with at least {r + 1} section(s) "
                                  f"of {section:g} s, got {rec.t[-1] - rec.t[0]:g} s")
-            x[i] = np.interp(rec.t[0] + section_start(r, section, sep) + t, rec.t, unwrapped)
+            x[i] = np.interp(rec.t[0] + section_start(r, section, sep) + t, tdir, unwrapped)
     else:
         raise InputError(f"wind.direction_model: expected one of {', '.join(DIRECTION_MODELS)}, "
                          f"got {model!r}")
-    return torch.as_tensor(np.ascontiguousarray(x), device=device).to(dtype)
+    return torch.as_tensor(np.array(x, dtype=float), device=device).to(dtype)
