@@ -325,3 +325,13 @@ def test_ideal_follows_the_observed_wind_vector_and_layers():
                                [30.0, 117.0], 0.1, pats, fractions=(0.6, 0.4))
     torch.testing.assert_close(p.coefficients[0, centre], a2[0, index[centre]], rtol=1e-10, atol=1e-12)
     assert not torch.allclose(a2[0, index[centre]], a[0, index[centre]])
+
+
+def test_spectral_realisation_does_not_depend_on_its_batch():
+    keys = [(5, 0, r) for r in range(3)]
+    v = torch.linspace(2.0, 20.0, 3)[:, None].expand(3, 20).double()
+    th = torch.linspace(0, 200, 60).reshape(3, 20).double()
+    big = SpectralScreens(n=8, realisations=3, seed=keys, wind_direction=10.0).steps(v, th)
+    one = SpectralScreens(n=8, realisations=1, seed=keys[2:], wind_direction=10.0).steps(
+        v[2:], th[2:])
+    assert torch.equal(big[2], one[0])
