@@ -98,6 +98,8 @@ def bench_atmosphere(frames, repeats, R=10, block=16):
         lambda: LayeredScreens(n=74, r0=R0, L0=L0, realisations=R, seed=0, fractions=fr,
                                wind_direction=(10.0, 60.0, 135.0), dtype=torch.float32),
         lambda s, i: s.steps(v3), layered_theory)))
+    rows.append(("hcipy layer 74x74, 1 layer 0 deg", *bench_hcipy(max(20, frames // 25), repeats,
+                                                                 1)))
     rows.append(("hcipy MultiLayerAtmosphere, 3 layers 74x74", *bench_hcipy_layers(
         max(20, frames // 25), repeats, fr, layered_theory)))
     return rows
@@ -144,9 +146,12 @@ def main():
               f"{'D(2 ms)/theory':>16}")
         for label, ms, ratio in rows:
             print(f"{label:<44}{ms:>22.4f}{ratio:>16.3f}")
-        base, hc = rows[0][1], rows[-1][1]
-        for label, ms, _ in rows[1:-1]:
-            print(f"{label}: {ms / base:.1f}x the strip, {hc / ms:.1f}x faster than hcipy 3 layers")
+        base, hc1, hc3 = rows[0][1], rows[-2][1], rows[-1][1]
+        for label, ms, _ in rows[1:-2]:
+            layers = 3 if label.startswith("3 layers") else 1
+            print(f"{label}: {ms / base / layers:.1f}x the strip per layer, "
+                  f"{(hc3 if layers == 3 else hc1) / ms:.1f}x faster than hcipy's "
+                  f"{layers}-layer atmosphere")
         if args.only_atmosphere:
             return
     mc_frame, mc_amort, mc_ratio = bench_mcengine(args.frames, args.repeats)
