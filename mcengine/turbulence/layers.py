@@ -37,8 +37,10 @@ class LayeredScreens:
 
     Parameters
     ----------
-    n, pitch, r0, L0, dt, realisations, seed, dtype, device, duration, sampling, resolution
+    n, pitch, r0, L0, dt, realisations, seed, dtype, duration, device, sampling, resolution
         As :class:`PhaseScreens`; ``r0`` is the total. ``L0`` a float or one per layer.
+        (Positional order: n, pitch, r0, L0, dt, realisations, seed, fractions, dtype,
+        duration, max_speed.)
     fractions : sequence of L floats
         Cn² fractions, summing to 1.
     max_speed : float, (R,) or (R, L)
@@ -58,8 +60,8 @@ class LayeredScreens:
     """
 
     def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
-                 fractions=(1.0,), dtype=torch.float64, device="cpu", duration=10.0,
-                 max_speed=25.0, sampling="point", wind_direction=0.0, method="auto",
+                 fractions=(1.0,), dtype=torch.float64, duration=10.0, max_speed=25.0,
+                 device="cpu", sampling="point", wind_direction=0.0, method="auto",
                  modes_per_octave=4, k_max=2000.0, resolution=1e-3):
         f = check_fractions(fractions, "fractions")
         L = f.size
