@@ -189,15 +189,25 @@ def test_wind_path_is_the_trapezoid_integral_across_calls():
 
 
 def test_subpitch_shift_is_exact_in_displacement():
-    """A frame at c equals the frame one step later when the path moved by exactly c."""
+    """A frame at any displacement c (sub-millimetre, or hundreds of metres away) is the mode
+    sum φ0(x − c) evaluated directly in complex128 (float32 GEMM rounding: < 2e-4 rad), and a
+    whole-pitch shift moves the frame by one column."""
     s = SpectralScreens(n=6, realisations=2, seed=3, wind_direction=37.0)
-    c = torch.tensor([[[0.0, 0.0], [0.003, -0.011]]] * 2, dtype=torch.float64)
-    direct = s.frames_at(c)
-    # φ(x, c) at x shifted by c equals φ(x, 0): check on a frame pair with c a whole pitch
+    c = torch.tensor([[[0.0, 0.0], [0.0004, -0.0011], [0.03, 0.02], [312.5, -87.25]]] * 2,
+                     dtype=torch.float64)
+    got = s.frames_at(c).double().numpy()
+    x = (np.arange(6) - 2.5) * 0.5
+    Z = s._Z.numpy().astype(np.complex128)
+    for r in range(2):
+        for t in range(c.shape[1]):
+            ex = np.exp(2j * np.pi * s.kx[r].numpy()[:, None] * (x[None, :] - float(c[r, t, 0])))
+            ey = np.exp(2j * np.pi * s.ky[r].numpy()[:, None] * (x[None, :] - float(c[r, t, 1])))
+            want = (ey.T @ Z[r] @ ex).real
+            np.testing.assert_allclose(got[r, t], want, atol=2e-4, rtol=0)
     whole = torch.tensor([[[0.0, 0.0], [0.5, 0.0]]] * 2, dtype=torch.float64)
     f = s.frames_at(whole)
     torch.testing.assert_close(f[:, 1, :, 1:], f[:, 0, :, :-1], atol=2e-4, rtol=0)
-    assert not torch.allclose(direct[:, 0], direct[:, 1])
+    assert not torch.allclose(f[:, 0], f[:, 1])
 
 
 def test_layers_fractions_and_one_layer_equals_phase_screens():

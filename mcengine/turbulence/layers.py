@@ -10,7 +10,6 @@ so a one-layer LayeredScreens equals PhaseScreens.
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import torch
