@@ -8,6 +8,13 @@ aperture-edge shape, has its own), and interpolated linearly in speed at the fra
 Speeds outside [0, max_speed] are clamped to the table's ends, so an experiment's table must
 reach its highest wind speed: :mod:`mcengine.plan` resolves ``max_speed: null`` to cover it and
 refuses a set one that stops short.
+
+A direction that changes, or layers: when the engine reports the true wind of the block with
+:meth:`IdealPredictor.observe_wind` (each layer's speed and direction, the Cn² fractions and
+outer scales), the oracle instead designs the analytic predictor of the layered covariance at
+every frame's true velocities, rounded to the speed table's step and ``DIRECTION_STEP``
+degrees and cached (each distinct rounded velocity solved once per run; no interpolation).
+At 1° the shift over the 2-frame horizon and 5 lags moves by under 2 mm at 20 m/s.
 """
 from __future__ import annotations
 
@@ -20,10 +27,13 @@ from .analytic import PatternClasses, pattern_index, solve_patterns
 from .base import Predictor, register
 from .statistics import TheoryStatistics
 
-__all__ = ["IdealPredictor", "SpeedTable", "DEFAULT_MAX_SPEED"]
+__all__ = ["IdealPredictor", "SpeedTable", "DEFAULT_MAX_SPEED", "DIRECTION_STEP"]
 
 #: Table end (m/s) when none is given: the paper's wind speeds stay below it.
 DEFAULT_MAX_SPEED = 25.0
+
+#: Direction rounding (degrees) of the oracle's per-frame designs under a changing direction.
+DIRECTION_STEP = 1.0
 
 
 class SpeedTable:
@@ -118,6 +128,60 @@ class IdealPredictor(Predictor):
     def _reset_state(self):
         self._last = None
         self._last_speed = None
+        self._wind = None
+        self._last_a = None
+        self._designs = {}     # rounded velocities -> coefficients (P, n_reg), kept across runs
+
+    def observe_wind(self, speed, direction, fractions=None, L0=None):
+        """The true wind of the next block (called by the engine before ``step_block``).
+
+        Parameters
+        ----------
+        speed, direction : Tensor (R, k) or (R, L, k)
+            m/s and degrees; (R, L, k) with ``fractions`` (L,) Cn² fractions and ``L0`` (L,).
+        """
+        v = torch.as_tensor(speed, dtype=torch.float64).cpu()
+        self._wind = (self.t, v.shape[-1], v, torch.as_tensor(direction, dtype=torch.float64).cpu(),
+                      fractions, L0)
+
+    def _observed(self, t0, k):
+        """Whether observe_wind covered frames t0 .. t0 + k − 1."""
+        return self._wind is not None and self._wind[0] <= t0 and t0 + k <= self._wind[0] + self._wind[1]
+
+    def _design_block(self, t0, k):
+        """Coefficients (R, k, P, n_reg) at every frame's true layer velocities."""
+        from .analytic import analytic_predictor
+        start, _, v, th, fractions, L0 = self._wind
+        v, th = v[..., t0 - start:t0 - start + k], th[..., t0 - start:t0 - start + k]
+        c = self.ctx
+        if fractions is None:
+            R, k = v.shape
+            sp, di = v.reshape(-1).numpy(), th.reshape(-1).numpy()
+            L0 = c.L0
+        else:
+            R, _, k = v.shape
+            sp = v.permute(0, 2, 1).reshape(R * k, -1).numpy()
+            di = th.permute(0, 2, 1).reshape(R * k, -1).numpy()
+        # Designs at the velocity rounded to the speed table's step and DIRECTION_STEP, each
+        # distinct one solved once (a night revisits the same few thousand velocities).
+        sp = np.round(np.asarray(sp) / self.table.step) * self.table.step
+        di = np.round(np.asarray(di) / DIRECTION_STEP) * DIRECTION_STEP
+        rows = np.concatenate([sp.reshape(sp.shape[0], -1), di.reshape(di.shape[0], -1)], 1)
+        uniq, inv = np.unique(rows, axis=0, return_inverse=True)
+        cache = self._designs
+        new = [i for i, row in enumerate(map(tuple, uniq)) if row not in cache]
+        if new:
+            half = rows.shape[1] // 2
+            us, ud = uniq[new, :half], uniq[new, half:]
+            if fractions is None:
+                us, ud = us[:, 0], ud[:, 0]
+            a, _ = analytic_predictor(self.s, self.Q, c.grid.pitch, c.r0, L0, us, c.dt,
+                                      self.d, ud, c.noise_variance, self.patterns,
+                                      fractions=fractions)
+            for j, i in enumerate(new):
+                cache[tuple(uniq[i])] = a[j]
+        a = torch.stack([cache[tuple(row)] for row in uniq])[torch.as_tensor(inv.reshape(-1))]
+        return a.reshape(R, k, *a.shape[1:]).to(self.device, self.dtype)
 
     def coefficients_at(self, v):
         """Coefficients of every point at per-realisation speeds.
@@ -134,6 +198,8 @@ class IdealPredictor(Predictor):
         return self.table.lookup(v, self._a_table)[..., self.point_pattern, :]
 
     def _coefficients(self):
+        if self._last_a is not None:
+            return self._last_a[..., self.point_pattern, :].reshape(self.R * self.S, self.n_reg)
         if self._last_speed is None:
             return self.zoh_coefficients()
         return self.coefficients_at(self._last_speed).reshape(self.R * self.S, self.n_reg)
@@ -145,7 +211,12 @@ class IdealPredictor(Predictor):
         if wind_speed is None:
             raise ValueError(f"{self.name}: the ideal (oracle) predictor needs the true wind_speed")
         k = wind_speed.shape[1]
-        A = self.table.lookup(wind_speed, self._a_table)             # (R, k, P, n_reg)
+        if self._observed(t0, k):
+            A = self._design_block(t0, k)                             # (R, k, P, n_reg)
+            self._last_a = A[:, -1]
+        else:
+            A = self.table.lookup(wind_speed, self._a_table)          # (R, k, P, n_reg)
+            self._last_a = None
         self._last_speed = wind_speed[:, -1]
         wp = w_predict.reshape(self.R, self.S, k, self.n_reg)
         return self.classes.apply(wp, A).reshape(self.R * self.S, k)
