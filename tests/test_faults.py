@@ -39,7 +39,9 @@ def _cli(f, out, **kw):
 
 def _finished(out):
     chunks = out / "chunks"
-    return sorted(p for p in os.listdir(chunks) if p.endswith(".npz")) if chunks.exists() else []
+    # a chunk being written is a .tmp-*.npz until it is renamed: not finished yet
+    return (sorted(p for p in os.listdir(chunks) if p.endswith(".npz")
+                   and not p.startswith(".tmp-")) if chunks.exists() else [])
 
 
 def _doc(**runtime):
