@@ -426,13 +426,31 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
     k = max(1, min(int(rt.block), frames))
     T = frames
     duration = frames / s.loop_rate
-    # the strip of the fastest realisation (its speed rounded up the screens' ladder)
-    v_strip = float(speed_bound([max_speed])[0])
-    C, U, m, start = strip_shape(n, s.pitch, a.L0, a.resolution, duration, v_strip)
-    half = U // 2 + 1
-    parts = {"strip": n * (start + (n - 1) * m + 1) * 4}
-    # one realisation's periodic strip at a time: amplitude (cached), spectrum, rows, field
-    fixed = BASE_BYTES + C * half * 4 + C * half * 8 + n * half * 8 + n * U * 4
+    from .engine import _constant_direction, start_direction
+    from .turbulence.spectral import spectral_memory
+
+    # Which screens the engine builds (Components.screens): the exact strip for a constant
+    # direction along a grid axis, else the spectral sum, per layer.
+    layers = tuple(getattr(a, "layers", ()) or ())
+    sections = ([(l["wind"], a.L0 if l["L0"] is None else l["L0"]) for l in layers]
+                or [(case_cfg.wind, a.L0)])
+    parts = {"strip": 0}
+    fixed = BASE_BYTES
+    for wind, L0 in sections:
+        axis = math.isclose(start_direction(wind, a) % 90.0, 0.0, abs_tol=1e-9) or \
+            math.isclose(start_direction(wind, a) % 90.0, 90.0, abs_tol=1e-9)
+        if a.backend == "hcipy" or (axis and _constant_direction(wind)):
+            # the strip of the fastest realisation (its speed rounded up the screens' ladder)
+            v_strip = float(speed_bound([max_speed])[0])
+            C, U, m, start = strip_shape(n, s.pitch, L0, a.resolution, duration, v_strip)
+            half = U // 2 + 1
+            parts["strip"] += n * (start + (n - 1) * m + 1) * 4
+            # one realisation's periodic strip at a time: amplitude (cached), spectrum, rows,
+            # field
+            fixed += C * half * 4 + C * half * 8 + n * half * 8 + n * U * 4
+        else:
+            parts["strip"] += spectral_memory(n, L0, 1, block=k,
+                                              modes_per_octave=int(a.modes_per_octave))
     P = len(predictors)
     parts["wind"] = T * (b + 8) * 2
     parts["frames"] = (4 + P) * k * S * b + P * d * S * b + 2 * k * S * 8

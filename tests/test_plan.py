@@ -298,3 +298,17 @@ def test_every_shipped_experiment_plans(repo_root):
     for f in files:
         plan = build_plan(load_config(f), memory=64 * 2 ** 30)
         assert plan.chunks and not plan.warnings, (f, plan.warnings)
+
+
+def test_spectral_screens_memory_is_in_the_plan():
+    """An oblique wind runs on the spectral sum: the plan counts its state, not a strip."""
+    from mcengine.turbulence.spectral import spectral_memory
+
+    doc = {"name": "o", "system": {"n": 24}, "atmosphere": {"wind_direction": 30.0},
+           "wind": {"model": "constant", "speed": 10.0, "duration": 0.1},
+           "predictors": [{"name": "i", "kind": "ideal", "spatial": 3, "temporal": 2}]}
+    parts = build_plan(parse_config(doc)).cases[0].resources.parts
+    assert parts["strip"] == spectral_memory(24, 24.0, 1, block=16)
+    doc["atmosphere"]["wind_direction"] = 90.0
+    strip = build_plan(parse_config(doc)).cases[0].resources.parts["strip"]
+    assert strip != parts["strip"] and strip > 24 * 24 * 100
