@@ -137,7 +137,7 @@ def reconcile_rows(ds, label: str = "") -> list:
         ``setting`` (str), ``entries`` {(role, night, L0): (ratio, lower, upper, paper)},
         ``distance`` (float), ``conclusions`` {1..4: str}, ``cases`` (int).
     """
-    if "ratio_to_ideal" not in ds or "night" not in ds.dims or "L0" not in ds.dims:
+    if "ratio_to_ideal" not in ds or "night" not in ds.sizes or "L0" not in ds.sizes:
         raise ValueError("reconcile: expected a dataset with night and L0 sweeps and a "
                          "reference predictor (ratio_to_ideal)")
     s1t1, batch, forget, ideal = _roles(ds)
@@ -256,11 +256,11 @@ def write_reconciliation(datasets, folder: str, labels=None) -> list:
         plt = _mpl()
         M = np.array([[math.log(r["entries"][k][0] / r["entries"][k][3]) for k in keys]
                       for r in rows])
-        fig, ax = plt.subplots(figsize=(11, 0.32 * len(rows) + 2.6), constrained_layout=True)
+        fig, ax = plt.subplots(figsize=(12, 0.3 * len(rows) + 3.0), constrained_layout=True)
         lim = max(0.1, float(np.nanmax(np.abs(M))))
         im = ax.imshow(M, cmap="RdBu_r", vmin=-lim, vmax=lim, aspect="auto")
-        ax.set_xticks(range(len(keys)), [f"{k[0]}\n{k[1][5:]} L0 {k[2]:g}" for k in keys],
-                      fontsize=6.5)
+        ax.set_xticks(range(len(keys)), [f"{k[0]}  {k[1][5:]}  {k[2]:g} m" for k in keys],
+                      fontsize=7, rotation=90)
         ax.set_yticks(range(len(rows)), [f"{r['setting']}  (d = {r['distance']:.2f})"
                                          for r in rows], fontsize=7)
         ax.set_xlabel("Table 2 entry (predictor, night month-day, outer scale in m)")
