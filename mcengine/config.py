@@ -239,7 +239,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "noise_ratio": _nonneg("a non-negative fraction of the reference variance", 0.02,
                                sweep=True),
         "noise_reference": Field("choice", "point", "one of point, pupil",
-                                 choices=("point", "pupil")),
+                                 choices=("point", "pupil"), sweep=True),
         "noise_rms": _nonneg("a non-negative noise RMS in rad", None, nullable=True),
     },
     "atmosphere": {
