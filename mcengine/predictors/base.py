@@ -604,6 +604,9 @@ class Predictor:
             got = tuple(yhat.shape) if isinstance(yhat, torch.Tensor) else type(yhat).__name__
             raise PluginError(f"process returned {got}, expected shape ({B}, {k}) (B = R·S "
                               f"filters, k frames) at frames {t0}-{t0 + k - 1}")
+        if not yhat.is_floating_point():     # the mask product below would hide a truncation
+            raise PluginError(f"process returned dtype {yhat.dtype}, expected a floating-point "
+                              f"Tensor at frames {t0}-{t0 + k - 1}")
         self.t += k
         out = yhat.reshape(self.R, self.S, k).transpose(1, 2).reshape(self.R, k, self.n, self.n)
         return out * self.mask
