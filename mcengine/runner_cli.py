@@ -72,8 +72,9 @@ def _find_dataset(target: str) -> str:
     if os.path.isfile(target) and target.endswith(".nc"):
         return target
     if not os.path.isdir(target):
+        why = "not a .nc file" if os.path.exists(target) else "no such folder"
         raise InputError(f"report: expected a run folder or a .nc file, got '{target}' "
-                         "(no such folder)")
+                         f"({why})")
     found = [p for p in sorted(glob.glob(os.path.join(target, "*.nc")))
              if not os.path.basename(p).startswith(".tmp-")]
     if not found:

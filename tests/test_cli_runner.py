@@ -99,6 +99,9 @@ def test_missing_file_and_bad_report(tmp_path, capsys):
     assert rc == 2 and "cannot read experiment file" in err
     rc, err = _run(["report", str(tmp_path / "nowhere")], capsys)
     assert rc == 2 and "no such folder" in err
+    (tmp_path / "exp.yaml").write_text("name: x\n")         # exists, but is no dataset
+    rc, err = _run(["report", str(tmp_path / "exp.yaml")], capsys)
+    assert rc == 2 and "(not a .nc file)" in err
     (tmp_path / "empty").mkdir()
     rc, err = _run(["report", str(tmp_path / "empty")], capsys)
     assert rc == 2 and "found none" in err
