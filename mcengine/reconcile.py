@@ -255,11 +255,11 @@ def write_reconciliation(datasets, folder: str, labels=None) -> list:
         plt = _mpl()
         M = np.array([[math.log(r["entries"][k][0] / r["entries"][k][3]) for k in keys]
                       for r in rows])
-        fig, ax = plt.subplots(figsize=(11, 0.32 * len(rows) + 2.6), constrained_layout=True)
+        fig, ax = plt.subplots(figsize=(11, 0.32 * len(rows) + 3.2), constrained_layout=True)
         lim = max(0.1, float(np.nanmax(np.abs(M))))
         im = ax.imshow(M, cmap="RdBu_r", vmin=-lim, vmax=lim, aspect="auto")
         ax.set_xticks(range(len(keys)), [f"{k[0]}\n{k[1][5:]} L0 {k[2]:g}" for k in keys],
-                      fontsize=6.5)
+                      fontsize=6.5, rotation=90)     # 12-18 entries: level labels overlap
         ax.set_yticks(range(len(rows)), [f"{r['setting']}  (d = {r['distance']:.2f})"
                                          for r in rows], fontsize=7)
         ax.set_xlabel("Table 2 entry (predictor, night month-day, outer scale in m)")
