@@ -620,6 +620,11 @@ def _validate_cases(cfg):
         if c.wind.model == "measured" and not os.path.exists(c.wind.file):
             raise InputError(f"wind.file: expected an existing CSV or netCDF wind file, "
                              f"got '{c.wind.file}' (no such file)")
+        # the exact strip has no pixels per pitch: a value there would be silently ignored
+        if c.atmosphere.backend != "hcipy" and c.atmosphere.oversampling != 1:
+            raise InputError(f"atmosphere.oversampling: expected 1 with backend "
+                             f"{c.atmosphere.backend!r} (it sets hcipy's pixels per pitch), "
+                             f"got {c.atmosphere.oversampling}")
     ref = cfg.analysis.reference
     if ref is not None and ref not in [p.name for p in cfg.predictors]:
         raise InputError(f"analysis.reference: expected the name of a configured predictor "

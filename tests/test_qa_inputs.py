@@ -1,0 +1,25 @@
+"""Inputs a hostile user tried (QA pass): each is refused in one line before anything is written."""
+import yaml
+
+from mcengine.cli import main
+
+TINY = {"name": "tiny", "system": {"n": 8, "noise_ratio": 0.02},
+        "atmosphere": {"r0": 0.13, "L0": 24.0},
+        "wind": {"model": "constant", "speed": 10.0, "duration": 0.1},
+        "ensemble": {"realisations": 1, "seed": 1},
+        "predictors": [{"name": "zoh", "kind": "classical", "spatial": 1, "temporal": 1,
+                        "train": 0.05}],
+        "outputs": {"figures": False}, "runtime": {"threads": 1, "progress": False}}
+
+
+def test_oversampling_without_hcipy_is_refused_not_ignored(tmp_path, capsys):
+    doc = dict(TINY, atmosphere={"r0": 0.13, "L0": 24.0, "backend": "torch",
+                                 "oversampling": 2})
+    path = tmp_path / "exp.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("mcengine: error: atmosphere.oversampling: expected 1 with backend 'torch' "
+                   "(it sets hcipy's pixels per pitch), got 2")
+    assert not out.exists()
