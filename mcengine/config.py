@@ -807,6 +807,8 @@ def load_config(path, overrides=()) -> ExperimentConfig:
         raise ConfigError(f"{path}: invalid YAML{where}: {problem}") from None
     if doc is None:
         raise ConfigError(f"{path}: expected a YAML mapping of sections, got an empty file")
+    if not isinstance(doc, dict):        # apply_overrides below would fail with a traceback
+        raise ConfigError(f"{path}: expected a YAML mapping of sections, got {_fmt(doc)}")
     doc = apply_overrides(doc, overrides)
     try:
         return parse_config(doc, source=path)

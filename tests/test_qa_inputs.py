@@ -23,3 +23,13 @@ def test_oversampling_without_hcipy_is_refused_not_ignored(tmp_path, capsys):
     assert err == ("mcengine: error: atmosphere.oversampling: expected 1 with backend 'torch' "
                    "(it sets hcipy's pixels per pitch), got 2")
     assert not out.exists()
+
+
+def test_a_yaml_list_or_scalar_is_one_line_not_a_traceback(tmp_path, capsys):
+    for text, got in [("- 1\n- 2\n", "[1, 2]"), ("hello\n", "'hello'")]:
+        path = tmp_path / "exp.yaml"
+        path.write_text(text)
+        assert main(["run", str(path)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.endswith(f"exp.yaml: expected a YAML mapping of sections, got {got}"), err
+        assert len(err.splitlines()) == 1
