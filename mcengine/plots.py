@@ -501,9 +501,10 @@ def write_summary(ds, path: str) -> str:
     lines += ["## Spread of single realisations: time mean of the per-frame standard "
               "deviation (ddof = 1) [rad]", "", header, rule]
     for name in names:
+        spread = [float((ds.sel(sel) if sel else ds)["band_window_mean"].sel(predictor=name))
+                  for sel in sels]               # NaN with one realisation: n/a, as elsewhere
         lines.append(f"| {name} | " + " | ".join(
-            f"{float((ds.sel(sel) if sel else ds)['band_window_mean'].sel(predictor=name)):.3f}"
-            for sel in sels) + " |")
+            f"{v:.3f}" if np.isfinite(v) else _fmt(v) for v in spread) + " |")
     lines.append("")
     lines += _tracking(ds, names, sels, header, rule, cell)
     lines += _conclusions(ds, preds, sels)
