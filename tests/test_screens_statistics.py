@@ -35,7 +35,9 @@ def spatial_sample(request):
     R, duration, v = 6, 12.0, 25.0
     s = PhaseScreens(n=64, r0=R0, L0=L0, realisations=R, seed=11, duration=duration,
                      max_speed=v, dtype=torch.float32)
-    frames = [s.steps(torch.full((R, 40), v))[:, ::40] for _ in range(int(duration * 1000) // 40)]
+    # clone: a strided view would keep each 40-frame block alive (0.35 GB of peak memory)
+    frames = [s.steps(torch.full((R, 40), v))[:, ::40].clone()
+              for _ in range(int(duration * 1000) // 40)]
     return L0, torch.cat(frames, 1).double()  # one frame per metre of travel
 
 
@@ -125,11 +127,28 @@ def test_temporal_predictor_gain_matches_theory(temporal_sample):
     assert gain == pytest.approx(1.44, abs=0.02)
     Q, d = 10, 2
     T = phi.shape[1]
-    y = phi[:, Q - 1 + d:].reshape(-1)
-    W = torch.stack([phi[:, Q - 1 - q:T - d - q].reshape(-1) for q in range(Q)], 1)
-    a = torch.linalg.lstsq(W, y[:, None]).solution
-    resid = float(((y - (W @ a)[:, 0]) ** 2).mean())
-    zoh = float(((y - W[:, 0]) ** 2).mean())
+    # Least squares by its normal equations, one realisation's regressors at a time: the
+    # stacked regressor matrix of all of them (37 M x 10 in float64) and lstsq's copy of it
+    # took the suite's peak memory to 8.5 GB. The Gram matrix is N times the regressor
+    # covariance (condition ~1e7, see analytic_temporal_gain), which float64 solves to ~1e-9.
+    y = phi[:, Q - 1 + d:]
+    X = [phi[:, Q - 1 - q:T - d - q] for q in range(Q)]          # views (R, T', n, n)
+
+    def regressors(r):                                           # (T' n², Q), y (T' n²,)
+        return torch.stack([x[r].reshape(-1) for x in X], 1), y[r].reshape(-1)
+
+    G = torch.zeros(Q, Q, dtype=phi.dtype)
+    b = torch.zeros(Q, dtype=phi.dtype)
+    for r in range(phi.shape[0]):
+        W, yr = regressors(r)
+        G += W.T @ W
+        b += W.T @ yr
+    a = torch.linalg.solve(G, b)
+    resid = zoh = 0.0
+    for r in range(phi.shape[0]):
+        W, yr = regressors(r)
+        resid += float(((yr - W @ a) ** 2).sum()) / y.numel()
+        zoh += float(((yr - W[:, 0]) ** 2).sum()) / y.numel()
     assert zoh / resid == pytest.approx(gain, rel=0.05)
 
 
