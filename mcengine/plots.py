@@ -235,7 +235,7 @@ def plot_rms_time(ds, path: str) -> str:
     fig.suptitle(f"{ds.attrs.get('experiment', '')}: how well each predictor follows the "
                  f"turbulence — residual wavefront error (lower is better), mean of {R} "
                  "realisations", fontsize=10)
-    fig.savefig(path, dpi=110)
+    _replace_into(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
     return path
 
@@ -316,7 +316,7 @@ def plot_coefficients(ds, path: str) -> str | None:
         f"at row {pr}, column {pc}\nof the {n} × {n} grid (pitch {pitch:g} m); mean over "
         f"{ds.sizes['realisation']} realisations" + (f"; {_label(sel0)}" if sel0 else ""),
         fontsize=9)
-    fig.savefig(path, dpi=110)
+    _replace_into(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
     return path
 
@@ -351,7 +351,7 @@ def plot_wind_psd(ds, path: str) -> str:
     ax.set_ylabel("PSD [(m/s)² / Hz]")
     ax.set_title(f"{ds.attrs.get('experiment', '')}: wind-speed PSD", fontsize=9)
     ax.legend(fontsize=8)
-    fig.savefig(path, dpi=110)
+    _replace_into(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
     return path
 
@@ -377,6 +377,19 @@ def paper_value(name, kind, spatial, temporal, forgetting, sel):
         return None
     return PAPER_TABLE2[key].get((str(sel["night"]), float(sel["L0"])))
 
+
+
+def _replace_into(path, write):
+    """``write(tmp)`` a temporary beside ``path``, then rename it into place: a report that is
+    interrupted leaves the previous file or none, never half of one."""
+    tmp = os.path.join(os.path.dirname(path) or ".", ".tmp-" + os.path.basename(path))
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 def _fmt(v, digits=3):
     """A number for the summary: ∞ for inf, significant digits otherwise."""
@@ -508,8 +521,11 @@ def write_summary(ds, path: str) -> str:
     lines.append("")
     lines += _tracking(ds, names, sels, header, rule, cell)
     lines += _conclusions(ds, preds, sels)
-    with open(path, "w", encoding="utf-8") as fh:
-        fh.write("\n".join(lines) + "\n")
+    def write(tmp):
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write("\n".join(lines) + "\n")
+
+    _replace_into(path, write)
     return path
 
 

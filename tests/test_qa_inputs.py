@@ -33,3 +33,24 @@ def test_a_yaml_list_or_scalar_is_one_line_not_a_traceback(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert err.endswith(f"exp.yaml: expected a YAML mapping of sections, got {got}"), err
         assert len(err.splitlines()) == 1
+
+
+def test_an_interrupted_report_file_leaves_the_previous_one(tmp_path):
+    from mcengine.plots import _replace_into
+
+    path = tmp_path / "summary.md"
+    path.write_text("old\n")
+
+    def write(tmp):
+        with open(tmp, "w") as fh:
+            fh.write("half")
+        raise KeyboardInterrupt
+
+    try:
+        _replace_into(str(path), write)
+    except KeyboardInterrupt:
+        pass
+    assert path.read_text() == "old\n" and sorted(p.name for p in tmp_path.iterdir()) == [
+        "summary.md"]
+    _replace_into(str(path), lambda tmp: open(tmp, "w").write("new\n"))
+    assert path.read_text() == "new\n"
