@@ -625,6 +625,13 @@ def _validate_cases(cfg):
             raise InputError(f"atmosphere.oversampling: expected 1 with backend "
                              f"{c.atmosphere.backend!r} (it sets hcipy's pixels per pitch), "
                              f"got {c.atmosphere.oversampling}")
+    dist = cfg.runtime.distributed or {}
+    if cfg.runtime.device == "cuda" and not dist.get("address"):   # remote workers may have one
+        import torch
+
+        if not torch.cuda.is_available():
+            raise InputError(f"runtime.device: expected cpu (torch {torch.__version__} sees no "
+                             f"CUDA device here), got 'cuda'")
     ref = cfg.analysis.reference
     if ref is not None and ref not in [p.name for p in cfg.predictors]:
         raise InputError(f"analysis.reference: expected the name of a configured predictor "

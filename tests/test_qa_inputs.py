@@ -54,3 +54,19 @@ def test_an_interrupted_report_file_leaves_the_previous_one(tmp_path):
         "summary.md"]
     _replace_into(str(path), lambda tmp: open(tmp, "w").write("new\n"))
     assert path.read_text() == "new\n"
+
+
+def test_cuda_without_a_cuda_device_is_refused_before_anything_starts(tmp_path, capsys):
+    import pytest
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a CUDA device")
+    path = tmp_path / "exp.yaml"
+    path.write_text(yaml.safe_dump(dict(TINY, runtime={"threads": 1, "device": "cuda"})))
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out)]) == 2   # was an AssertionError traceback
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("mcengine: error: runtime.device: expected cpu (torch ") and \
+        err.endswith("sees no CUDA device here), got 'cuda'")
+    assert not out.exists()
