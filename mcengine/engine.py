@@ -274,7 +274,8 @@ def _guarded(pred, entry, what, t0, t1, call):
         if str(exc).startswith("predictor '"):
             raise
         raise type(exc)(f"{_who(pred, entry)}: {exc}") from None
-    except Exception as exc:  # noqa: BLE001 - reported as one line naming the plugin
+    # SystemExit too: a plugin's sys.exit() otherwise ended the run silently, mid-chunk
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 - one line naming the plugin
         text = str(exc).strip().splitlines()
         detail = f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
         raise PluginError(f"{_who(pred, entry)}: {what} raised {detail} at frames "

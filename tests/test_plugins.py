@@ -36,8 +36,9 @@ class Gain(Predictor):
     """y = gain * zero-order hold; misbehaves on request (tests)."""
     version = "0.3"
     parameters = {"gain": Field("float", 1.0, "a gain in [0, 2]", low=0.0, high=2.0),
-                  "fault": Field("choice", "none", "one of none, shape, nan, raise, inf, dtype",
-                                 choices=("none", "shape", "nan", "raise", "inf", "dtype"))}
+                  "fault": Field("choice", "none", "one of none, shape, nan, raise, inf, dtype, exit",
+                                 choices=("none", "shape", "nan", "raise", "inf", "dtype",
+                                          "exit"))}
 
     def __init__(self, name, spatial, temporal, context, gain=1.0, fault="none"):
         super().__init__(name, spatial, temporal, context)
@@ -66,6 +67,8 @@ class Gain(Predictor):
                 raise ZeroDivisionError("division by zero")
             if self.fault == "dtype":
                 return out.long()
+            if self.fault == "exit":
+                raise SystemExit(3)
         return out
 '''
 
@@ -153,6 +156,7 @@ def test_plugin_module_that_fails_to_import_is_one_line(tmp_path, capsys, monkey
     # an integer result was once truncated silently (the mask product made it float again)
     ("dtype", "process returned dtype torch.int64, expected a floating-point Tensor at frames "
               "16-31"),
+    ("exit", "step_block raised SystemExit: 3 at frames 16-31"),   # once a silent exit 3
 ])
 def test_misbehaving_plugin_stops_with_one_line_and_keeps_finished_chunks(
         plugin_dir, capsys, monkeypatch, fault, message):
