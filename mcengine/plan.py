@@ -276,6 +276,12 @@ def _check_structure(cfg: ExperimentConfig) -> None:
         validate = None
     if validate is not None:
         validate(cfg)
+    for case in cfg.cases():
+        a = case.config.atmosphere
+        # the exact strip has no pixels per pitch: a value there would be silently ignored
+        if a.backend != "hcipy" and a.oversampling != 1:
+            raise InputError(f"atmosphere.oversampling: expected 1 with backend {a.backend!r} "
+                             f"(it sets hcipy's pixels per pitch), got {a.oversampling}")
 
 
 def _check_device(cfg: ExperimentConfig) -> None:

@@ -234,7 +234,7 @@ def plot_rms_time(ds, path: str) -> str:
     fig.suptitle(f"{ds.attrs.get('experiment', '')}: how well each predictor follows the "
                  f"turbulence — residual wavefront error (lower is better), mean of {R} "
                  "realisations", fontsize=10)
-    fig.savefig(path, dpi=110)
+    _replace_into(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
     return path
 
@@ -315,7 +315,7 @@ def plot_coefficients(ds, path: str) -> str | None:
         f"at row {pr}, column {pc}\nof the {n} × {n} grid (pitch {pitch:g} m); mean over "
         f"{ds.sizes['realisation']} realisations" + (f"; {_label(sel0)}" if sel0 else ""),
         fontsize=9)
-    fig.savefig(path, dpi=110)
+    _replace_into(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
     return path
 
@@ -350,7 +350,7 @@ def plot_wind_psd(ds, path: str) -> str:
     ax.set_ylabel("PSD [(m/s)² / Hz]")
     ax.set_title(f"{ds.attrs.get('experiment', '')}: wind-speed PSD", fontsize=9)
     ax.legend(fontsize=8)
-    fig.savefig(path, dpi=110)
+    _replace_into(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
     return path
 
@@ -376,6 +376,19 @@ def paper_value(name, kind, spatial, temporal, forgetting, sel):
         return None
     return PAPER_TABLE2[key].get((str(sel["night"]), float(sel["L0"])))
 
+
+
+def _replace_into(path, write):
+    """``write(tmp)`` a temporary beside ``path``, then rename it into place: a report that is
+    interrupted leaves the previous file or none, never half of one."""
+    tmp = os.path.join(os.path.dirname(path) or ".", ".tmp-" + os.path.basename(path))
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 def _fmt(v, digits=3):
     """A number for the summary: ∞ for inf, significant digits otherwise."""
@@ -500,14 +513,18 @@ def write_summary(ds, path: str) -> str:
     lines += ["## Spread of single realisations: time mean of the per-frame standard "
               "deviation (ddof = 1) [rad]", "", header, rule]
     for name in names:
+        spread = [float((ds.sel(sel) if sel else ds)["band_window_mean"].sel(predictor=name))
+                  for sel in sels]               # NaN with one realisation: n/a, as elsewhere
         lines.append(f"| {name} | " + " | ".join(
-            f"{float((ds.sel(sel) if sel else ds)['band_window_mean'].sel(predictor=name)):.3f}"
-            for sel in sels) + " |")
+            f"{v:.3f}" if np.isfinite(v) else _fmt(v) for v in spread) + " |")
     lines.append("")
     lines += _tracking(ds, names, sels, header, rule, cell)
     lines += _conclusions(ds, preds, sels)
-    with open(path, "w", encoding="utf-8") as fh:
-        fh.write("\n".join(lines) + "\n")
+    def write(tmp):
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write("\n".join(lines) + "\n")
+
+    _replace_into(path, write)
     return path
 
 

@@ -1,0 +1,72 @@
+"""Inputs a hostile user tried (QA pass): each is refused in one line before anything is written."""
+import yaml
+
+from mcengine.cli import main
+
+TINY = {"name": "tiny", "system": {"n": 8, "noise_ratio": 0.02},
+        "atmosphere": {"r0": 0.13, "L0": 24.0},
+        "wind": {"model": "constant", "speed": 10.0, "duration": 0.1},
+        "ensemble": {"realisations": 1, "seed": 1},
+        "predictors": [{"name": "zoh", "kind": "classical", "spatial": 1, "temporal": 1,
+                        "train": 0.05}],
+        "outputs": {"figures": False}, "runtime": {"threads": 1, "progress": False}}
+
+
+def test_oversampling_without_hcipy_is_refused_not_ignored(tmp_path, capsys):
+    doc = dict(TINY, atmosphere={"r0": 0.13, "L0": 24.0, "backend": "torch",
+                                 "oversampling": 2})
+    path = tmp_path / "exp.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("mcengine: error: atmosphere.oversampling: expected 1 with backend 'torch' "
+                   "(it sets hcipy's pixels per pitch), got 2")
+    assert not out.exists()
+
+
+def test_a_yaml_list_or_scalar_is_one_line_not_a_traceback(tmp_path, capsys):
+    for text, got in [("- 1\n- 2\n", "[1, 2]"), ("hello\n", "'hello'")]:
+        path = tmp_path / "exp.yaml"
+        path.write_text(text)
+        assert main(["run", str(path)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.endswith(f"exp.yaml: expected a YAML mapping of sections, got {got}"), err
+        assert len(err.splitlines()) == 1
+
+
+def test_an_interrupted_report_file_leaves_the_previous_one(tmp_path):
+    from mcengine.plots import _replace_into
+
+    path = tmp_path / "summary.md"
+    path.write_text("old\n")
+
+    def write(tmp):
+        with open(tmp, "w") as fh:
+            fh.write("half")
+        raise KeyboardInterrupt
+
+    try:
+        _replace_into(str(path), write)
+    except KeyboardInterrupt:
+        pass
+    assert path.read_text() == "old\n" and sorted(p.name for p in tmp_path.iterdir()) == [
+        "summary.md"]
+    _replace_into(str(path), lambda tmp: open(tmp, "w").write("new\n"))
+    assert path.read_text() == "new\n"
+
+
+def test_cuda_without_a_cuda_device_is_refused_before_anything_starts(tmp_path, capsys):
+    import pytest
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a CUDA device")
+    path = tmp_path / "exp.yaml"
+    path.write_text(yaml.safe_dump(dict(TINY, runtime={"threads": 1, "device": "cuda"})))
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out)]) == 2   # was an AssertionError traceback
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("mcengine: error: runtime.device: expected cpu (torch ") and \
+        err.endswith("sees no CUDA device here), got 'cuda'")
+    assert not out.exists()
