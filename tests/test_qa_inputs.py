@@ -67,6 +67,6 @@ def test_cuda_without_a_cuda_device_is_refused_before_anything_starts(tmp_path, 
     out = tmp_path / "out"
     assert main(["run", str(path), "--out", str(out)]) == 2   # was an AssertionError traceback
     err = capsys.readouterr().err.strip()
-    assert err.startswith("mcengine: error: runtime.device: expected cpu (torch ") and \
-        err.endswith("sees no CUDA device here), got 'cuda'")
+    assert err == ("mcengine: error: runtime.device: expected a device torch can use here "
+                   "(torch finds no CUDA device), got 'cuda'")
     assert not out.exists()
