@@ -20,15 +20,9 @@ import copy
 import os
 from collections.abc import Mapping
 
+from .config import _plain
+
 __all__ = ["run", "experiment_document"]
-
-
-def _plain(obj):
-    if isinstance(obj, Mapping):
-        return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    return obj
 
 
 def experiment_document(experiment, overrides=()) -> tuple:

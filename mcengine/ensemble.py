@@ -44,7 +44,7 @@ import torch
 import yaml
 
 # the fingerprint lives with the configuration (results uses it too); re-exported here
-from .config import ExperimentConfig, fingerprint, parse_config
+from .config import ExperimentConfig, _plain, fingerprint, parse_config
 from .config import numbers_doc as _numbers_doc
 from .predictors.base import plugin_identities
 from .errors import InputError, RunError
@@ -55,14 +55,6 @@ __all__ = ["run_plan", "plan_chunks", "fingerprint", "code_fingerprint", "plugin
 #: What ``--smoke`` shrinks a run to (same code path, seconds instead of minutes).
 SMOKE = {"n": 12, "duration": 0.3, "realisations": 2}
 
-
-
-def _plain(obj):
-    if isinstance(obj, dict) or hasattr(obj, "items"):
-        return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    return obj
 
 
 _PLANS: dict = {}
