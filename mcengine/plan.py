@@ -26,7 +26,7 @@ R · n · (duration · v_max + n Δ + 2 L0)/h float32 values plus the FFT of one
 periodic strip at a time; per realisation the frame block, the largest regressor block
 S (d + k) n_reg b (twice: built and reshaped), each RLS state S (n_reg + 1)² b, each batch
 moment S (n_reg² + n_reg) · 8 and its solve, the lookup tables and the per-frame records;
-plus the interpreter with torch (:data:`BASE_BYTES`). Against the resident peak (ru_maxrss,
+plus the interpreter with torch (:data:`BASE_BYTES`). Against the resident peak (VmHWM,
 allocator tuned as the CLI does) of single chunks on the 2-core reference machine it came out
 at −5 % to +15 %: 1600 MiB estimated / 1641 measured (74², R = 2, s1t1 classical + s3t5 batch,
 RLS and ideal), 1239 / 1294 (74², R = 4, s3t5 RLS), 1201 / 1195 (48², R = 3, batch + RLS,

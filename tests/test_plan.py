@@ -257,8 +257,12 @@ def test_progress_lines_with_eta_without_a_terminal(tmp_path, capsys, monkeypatc
     assert "ETA" in log and "ran 1 chunk(s)" in log
 
 
+# The peak is VmHWM (the high-water mark of this process's own address space), not
+# ru_maxrss: Linux carries the parent's high-water mark into the child's ru_maxrss across
+# fork/vfork + exec, so under a pytest process that had grown to 2.4 GB the "fresh" child
+# reported 2.4 GB for a 1.3 GB chunk.
 _MEASURE = """
-import resource, sys
+import sys
 from mcengine._alloc import keep_freed_memory
 from mcengine.config import parse_config
 from mcengine.engine import run_chunk
@@ -272,12 +276,13 @@ doc = {"name": "m", "system": {"n": 48},
        "runtime": {"threads": 1, "progress": False, "kernel": "torch"}}
 case = build_plan(parse_config(doc)).cases[0]
 run_chunk(case.config, 0, (0, 1, 2))
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, case.resources.chunk_peak)
+hwm = next(int(ln.split()[1]) for ln in open("/proc/self/status") if ln.startswith("VmHWM:"))
+print(hwm * 1024, case.resources.chunk_peak)
 """
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="ru_maxrss in KiB on Linux")
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="VmHWM is in Linux /proc only")
 def test_memory_estimate_against_a_measured_chunk(repo_root):
     """The estimate of a 48 x 48 s3t5 batch + RLS chunk against the resident peak of a fresh
     process running it (interpreter included): within a factor 0.8-1.5."""
