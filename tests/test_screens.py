@@ -25,18 +25,25 @@ def test_lattice_spectrum_gives_exact_structure_function(L0):
     ku = np.fft.rfftfreq(U, d=h)
     kc = np.fft.fftfreq(C, d=pitch)
     S = folded_spectrum(ku, kc, R0, L0, h, pitch) / (U * h * C * pitch)
-    cov = np.fft.irfft2(S, s=(C, U), norm="forward")
+    # irfft2 = inverse DFT across (kc → c), then irfft along; only rows c = 0..4, 10, 20 are
+    # tested, so the across transform is done for those rows alone (two real products): the
+    # same numbers as the full (C, U) field without its 1 GB of temporaries at L0 = 80 m.
+    rows = np.array([0, 1, 2, 3, 4, 10, 20])
+    arg = 2 * np.pi * np.outer(rows, np.arange(C)) / C
+    half = (np.cos(arg) @ S) + 1j * (np.sin(arg) @ S)
+    del S
+    cov = dict(zip(rows.tolist(), np.fft.irfft(half, n=U, axis=1, norm="forward")))
     along = np.array([1, 2, 5, 12, 24, 100, 500, 1000, 2000, 5000, 10000])  # lattice steps
-    d_along = 2 * (cov[0, 0] - cov[0, along])
+    d_along = 2 * (cov[0][0] - cov[0][along])
     np.testing.assert_allclose(d_along, von_karman_structure_function(along * h, R0, L0),
                                rtol=3e-3)
     across = np.array([1, 2, 4, 10, 20])
-    d_across = 2 * (cov[0, 0] - cov[across, 0])
+    d_across = 2 * (cov[0][0] - np.array([cov[a][0] for a in across]))
     np.testing.assert_allclose(d_across, von_karman_structure_function(across * pitch, R0, L0),
                                rtol=3e-3)
-    diag = 2 * (cov[0, 0] - cov[3, 2000])  # (1.5 m across, 2 m along)
+    diag = 2 * (cov[0][0] - cov[3][2000])  # (1.5 m across, 2 m along)
     assert diag == pytest.approx(von_karman_structure_function(2.5, R0, L0), rel=3e-3)
-    assert cov[0, 0] == pytest.approx(von_karman_variance(R0, L0), rel=1e-3)
+    assert cov[0][0] == pytest.approx(von_karman_variance(R0, L0), rel=1e-3)
 
 
 def small(**kw):
