@@ -1,10 +1,36 @@
+import ctypes
+import ctypes.util
+import gc
 import os
 
 import pytest
 import torch
 
+import mcengine._alloc
+
 # The suite runs on 2 shared cores; keep torch from oversubscribing them.
 torch.set_num_threads(int(os.environ.get("MCENGINE_TEST_THREADS", "2")))
+
+# Tests call the CLI's ``run`` in this process; its allocator tuning (keep every freed block,
+# mcengine._alloc) belongs to a process that runs one experiment and exits. Applied to the
+# pytest process it kept each test's peak heap for every later test: 8.85 GB resident for the
+# whole suite. Subprocesses the tests start (the CLI, dask workers) still apply it.
+mcengine._alloc.keep_freed_memory = lambda: False
+
+try:
+    _LIBC = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+except OSError:          # no C library by that name (not Linux)
+    _LIBC = None
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _return_freed_memory():
+    """After each test file: drop its cycles and hand glibc's free heap back to the kernel, so
+    one file's peak does not stay resident under the next."""
+    yield
+    gc.collect()
+    if _LIBC is not None and hasattr(_LIBC, "malloc_trim"):
+        _LIBC.malloc_trim(0)
 
 
 @pytest.fixture
