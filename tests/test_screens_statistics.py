@@ -125,11 +125,18 @@ def test_temporal_predictor_gain_matches_theory(temporal_sample):
     assert gain == pytest.approx(1.44, abs=0.02)
     Q, d = 10, 2
     T = phi.shape[1]
-    y = phi[:, Q - 1 + d:].reshape(-1)
-    W = torch.stack([phi[:, Q - 1 - q:T - d - q].reshape(-1) for q in range(Q)], 1)
-    a = torch.linalg.lstsq(W, y[:, None]).solution
-    resid = float(((y - (W @ a)[:, 0]) ** 2).mean())
-    zoh = float(((y - W[:, 0]) ** 2).mean())
+    # The least-squares fit of y on its Q lagged copies, from their (Q, Q) Gram matrix in
+    # float64: the same solution as lstsq on the (37 M, Q) regressor matrix, whose copies
+    # (W, lstsq's workspace, W @ a) took 4.5 GB; the residual is still summed point by point.
+    y = phi[:, Q - 1 + d:].double()
+    lag = [phi[:, Q - 1 - q:T - d - q] for q in range(Q)]          # (R, T', n, n) views
+    G = torch.tensor([[float((lag[q].double() * lag[p]).sum()) for p in range(Q)]
+                      for q in range(Q)], dtype=torch.float64)
+    b = torch.tensor([float((lag[q].double() * y).sum()) for q in range(Q)], dtype=torch.float64)
+    a = torch.linalg.solve(G, b)
+    fit = sum(float(a[q]) * lag[q].double() for q in range(Q))
+    resid = float(((y - fit) ** 2).mean())
+    zoh = float(((y - lag[0]) ** 2).mean())
     assert zoh / resid == pytest.approx(gain, rel=0.05)
 
 
