@@ -35,7 +35,9 @@ def spatial_sample(request):
     R, duration, v = 6, 12.0, 25.0
     s = PhaseScreens(n=64, r0=R0, L0=L0, realisations=R, seed=11, duration=duration,
                      max_speed=v, dtype=torch.float32)
-    frames = [s.steps(torch.full((R, 40), v))[:, ::40] for _ in range(int(duration * 1000) // 40)]
+    # clone: a [:, ::40] view would keep all 40 frames of each call alive (1.2 GB in all)
+    frames = [s.steps(torch.full((R, 40), v))[:, ::40].clone()
+              for _ in range(int(duration * 1000) // 40)]
     return L0, torch.cat(frames, 1).double()  # one frame per metre of travel
 
 
