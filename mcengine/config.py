@@ -688,18 +688,7 @@ def _section(name, doc, sweeps):
         doc = {}
     if not isinstance(doc, Mapping):
         _fail(name, "a mapping of keys", doc)
-    for key in doc:
-        if key not in spec:
-            _unknown(name, key, spec)
-    out = {}
-    for key, f in spec.items():
-        if key in doc:
-            out[key] = _value(f, doc[key], f"{name}.{key}", sweeps, (name, key))
-        elif f.default is _MISSING:
-            raise ConfigError(f"{name}.{key}: required key is missing ({f.expected})")
-        else:
-            out[key] = f.default
-    return out
+    return _entry_values(doc, spec, name, sweeps, (name,))
 
 
 def _kind_class(kind, path, entry, search_dir):
@@ -746,7 +735,7 @@ def _predictors(doc, sweeps, search_dir=None):
         cls, kind = _kind_class(kind, path, entry, search_dir)
         spec = {**PREDICTOR_COMMON, **declared_parameters(cls)}
         try:
-            values = _entry_values(entry, spec, path, sweeps, i)
+            values = _entry_values(entry, spec, path, sweeps, ("predictors", i))
         except ConfigError as exc:
             if not is_plugin(cls):
                 raise
@@ -767,16 +756,19 @@ def _predictors(doc, sweeps, search_dir=None):
     return tuple(out), raw
 
 
-def _entry_values(entry, spec, path, sweeps, i):
-    """Validate one predictor entry against its keys' Fields; defaults filled in."""
+def _entry_values(entry, spec, path, sweeps, where):
+    """Validate a section or predictor entry against its keys' Fields; defaults filled in.
+
+    ``path`` prefixes error messages (``system``, ``predictors[2]``); ``where`` prefixes the
+    sweep paths (``("system",)``, ``("predictors", 2)``).
+    """
     for key in entry:
         if key not in spec:
             _unknown(path, key, spec)
     values = {}
     for key, f in spec.items():
         if key in entry:
-            values[key] = _value(f, entry[key], f"{path}.{key}", sweeps,
-                                 ("predictors", i, key))
+            values[key] = _value(f, entry[key], f"{path}.{key}", sweeps, (*where, key))
         elif f.default is _MISSING:
             raise ConfigError(f"{path}.{key}: required key is missing ({f.expected})")
         else:
