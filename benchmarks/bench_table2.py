@@ -18,8 +18,9 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir))
 
-from mcengine.config import load_config, parse_config  # noqa: E402
-from mcengine.engine import n_frames, run_chunk  # noqa: E402
+from mcengine.config import load_config  # noqa: E402
+from mcengine.engine import run_chunk  # noqa: E402
+from mcengine.plan import build_plan  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 TABLE2 = os.path.join(HERE, os.pardir, "experiments", "paper", "table2.yaml")
@@ -42,17 +43,18 @@ def main(argv=None):
         print(f"table2 (paper scale): {time.perf_counter() - t0:.0f} s wall, "
               f"threads={args.threads}, rc={rc}")
         return rc
-    cfg = load_config(TABLE2, [f"runtime.threads={args.threads}", *args.set])
-    full_T = n_frames(cfg.cases()[0].config)
-    short = load_config(TABLE2, [f"runtime.threads={args.threads}", *args.set,
-                                 f"wind.section={args.seconds}"])
-    case = short.cases()[0]
-    R = int(short.ensemble.realisations)
-    frames = []
+    full = build_plan(load_config(TABLE2, [f"runtime.threads={args.threads}", *args.set]))
+    full_T = full.cases[0].frames
+    short = build_plan(load_config(TABLE2, [f"runtime.threads={args.threads}", *args.set,
+                                            f"wind.section={args.seconds}",
+                                            # trainings outlast a short section: score it all
+                                            f"analysis.window=[0, {args.seconds}]"]))
+    case = short.cases[0]
+    R = int(short.config.ensemble.realisations)
 
     t0 = time.perf_counter()
     marks = []
-    run_chunk(case.config, case.index, list(range(R)),
+    run_chunk(case, list(range(R)),
               progress=lambda k: marks.append((time.perf_counter(), k)))
     total = time.perf_counter() - t0
     T = sum(k for _, k in marks)
@@ -60,7 +62,7 @@ def main(argv=None):
     loop = marks[-1][0] - marks[0][0]
     per_frame = loop / max(T - marks[0][1], 1)
     setup = total - per_frame * T
-    n_cases = len(cfg.cases())
+    n_cases = len(full.cases)
     est = n_cases * (setup + per_frame * full_T)
     print(f"one case, {R} realisations, 74x74, {T} frames: {total:.1f} s "
           f"(set-up ~{setup:.1f} s, {1e3 * per_frame:.1f} ms/frame = "

@@ -120,7 +120,8 @@ def run(experiment, predictors=(), out=None, *, set=(), smoke=False, components=
     """
     from .config import ConfigError, parse_config
     from .engine import run_chunk
-    from .ensemble import _validate_cases, plan_chunks, run_experiment, smoke_doc
+    from .ensemble import run_experiment, smoke_doc
+    from .plan import build_plan
     from .predictors.base import _CLASSES
     from . import results
 
@@ -131,19 +132,18 @@ def run(experiment, predictors=(), out=None, *, set=(), smoke=False, components=
     cfg = parse_config(doc, source)
     if smoke:
         cfg = parse_config(smoke_doc(cfg.raw), source)
+    plan = build_plan(cfg)
     if out is None:
-        _validate_cases(cfg)
-        cases = cfg.cases()
-        parts = {(c, r): run_chunk(cases[c].config, c, r, components=components)
-                 for c, r in plan_chunks(cfg)}
-        return results.assemble(cfg, parts)
+        parts = {(c, r): run_chunk(plan.cases[c], r, components=components)
+                 for c, r in plan.chunks}
+        return results.assemble(plan, parts)
     local = [p.name for p in cfg.predictors if p.kind in _CLASSES]
     if local and cfg.runtime.distributed is not None:
         raise ConfigError(f"runtime.distributed: expected null for predictors passed as Python "
                           f"classes ({', '.join(local)}: workers cannot import them), got "
                           f"{dict(cfg.runtime.distributed)}; name them by 'module:Class' in "
                           f"the YAML instead")
-    ds, path = run_experiment(cfg, os.fspath(out), components=components, progress=progress)
+    ds, path = run_experiment(plan, os.fspath(out), components=components, progress=progress)
     if report:
         from .plots import make_report
         make_report(ds, os.path.dirname(path))

@@ -24,7 +24,6 @@ import math
 import os
 import re
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import Any, Callable, Mapping
 
 import yaml
@@ -39,7 +38,17 @@ __all__ = [
     "PREDICTOR_KINDS",
     "ExperimentConfig",
     "PredictorConfig",
-    "Section",
+    "SystemSection",
+    "AtmosphereSection",
+    "WindSection",
+    "EnsembleSection",
+    "AnalysisSection",
+    "OutputsSection",
+    "RuntimeSection",
+    "SECTION_TYPES",
+    "Layer",
+    "FrozenMap",
+    "section_value",
     "Case",
     "Sweep",
     "load_config",
@@ -86,6 +95,37 @@ def yaml_load(text):
 
 
 _MISSING = object()
+
+
+class FrozenMap(Mapping):
+    """An immutable, hashable, picklable mapping (``MappingProxyType`` does not pickle, and a
+    run plan travels to dask workers)."""
+
+    __slots__ = ("_data",)
+
+    def __init__(self, data=()):
+        object.__setattr__(self, "_data", dict(data))
+
+    def __getitem__(self, key):
+        return self._data[key]
+
+    def __iter__(self):
+        return iter(self._data)
+
+    def __len__(self):
+        return len(self._data)
+
+    def __setattr__(self, key, value):
+        raise dataclasses.FrozenInstanceError("FrozenMap is immutable")
+
+    def __reduce__(self):
+        return (FrozenMap, (self._data,))
+
+    def __hash__(self):
+        return hash(tuple(sorted((str(k), repr(v)) for k, v in self._data.items())))
+
+    def __repr__(self):
+        return f"FrozenMap({self._data!r})"
 
 
 @dataclass(frozen=True)
@@ -167,7 +207,7 @@ def _check_distributed(value, path):
         n = out["threads_per_worker"]
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             _fail(f"{path}.threads_per_worker", "a positive integer", n)
-    return MappingProxyType(out)
+    return FrozenMap(out)
 
 
 def _check_window(value, path):
@@ -213,11 +253,10 @@ def _check_layers(value, path):
         for k, f in fields.items():
             if k not in data:
                 data[k] = f.default
-        out.append(MappingProxyType({"fraction": frac, "L0": L0,
-                                     "wind": Section("wind", data)}))
-    total = sum(l["fraction"] for l in out)
+        out.append(Layer(fraction=frac, L0=L0, wind=WindSection(**data)))
+    total = sum(l.fraction for l in out)
     if abs(total - 1.0) > 1e-6:
-        _fail(path, "Cn2 fractions summing to 1", [l["fraction"] for l in out])
+        _fail(path, "Cn2 fractions summing to 1", [l.fraction for l in out])
     return tuple(out)
 
 
@@ -505,38 +544,76 @@ def _value(f: Field, value, path, sweeps, sweep_path):
     return _scalar(f, value, path)
 
 
-class Section(Mapping):
-    """A frozen, attribute-accessible mapping of one section's validated values."""
+_ANNOTATIONS = {"int": "int", "float": "float", "str": "str", "bool": "bool", "choice": "str",
+                "floats": "tuple", "pairs": "tuple", "date": "str", "any": "Any"}
 
-    __slots__ = ("_name", "_data")
 
-    def __init__(self, name, data):
-        object.__setattr__(self, "_name", name)
-        object.__setattr__(self, "_data", dict(data))
+def _section_type(section: str, class_name: str, summary: str):
+    """A frozen dataclass with one field per key of ``SCHEMA[section]``, no defaults of its
+    own (the validator fills them from the schema, the one place they live)."""
+    spec = SCHEMA[section]
+    lines = [summary, "", "Attributes", "----------"]
+    for key, f in spec.items():
+        default = "" if f.default is _MISSING else f" (default {f.default!r})"
+        lines += [f"{key} : {_ANNOTATIONS[f.kind]}{' or None' if f.nullable else ''}",
+                  f"    {f.expected}{default}."]
+    cls = dataclasses.make_dataclass(
+        class_name, [(key, _ANNOTATIONS[f.kind]) for key, f in spec.items()], frozen=True,
+        namespace={"__doc__": "\n".join(lines), "__section__": section,
+                   # hashed by the values' repr: a few values are lists of pairs or mappings
+                   "__hash__": lambda self: hash((section, repr(self)))})
+    cls.__module__ = __name__
+    return cls
 
-    def __getattr__(self, key):
-        try:
-            return self._data[key]
-        except KeyError:
-            raise AttributeError(f"{self._name} has no key {key!r}") from None
 
-    def __setattr__(self, key, value):
-        raise dataclasses.FrozenInstanceError(f"{self._name} is frozen")
+SystemSection = _section_type("system", "SystemSection",
+                              "The validated ``system`` section: grid, timing and noise.")
+AtmosphereSection = _section_type("atmosphere", "AtmosphereSection",
+                                  "The validated ``atmosphere`` section: turbulence and its "
+                                  "generator.")
+WindSection = _section_type("wind", "WindSection",
+                            "The validated ``wind`` section: the speed and direction model.")
+EnsembleSection = _section_type("ensemble", "EnsembleSection",
+                                "The validated ``ensemble`` section: realisations, seed, chunk.")
+AnalysisSection = _section_type("analysis", "AnalysisSection",
+                                "The validated ``analysis`` section: window and reference.")
+OutputsSection = _section_type("outputs", "OutputsSection",
+                               "The validated ``outputs`` section: folder, probes, snapshots.")
+RuntimeSection = _section_type("runtime", "RuntimeSection",
+                               "The validated ``runtime`` section: device, dtype, threads, "
+                               "kernel, memory.")
+#: section name -> its typed class
+SECTION_TYPES = {"system": SystemSection, "atmosphere": AtmosphereSection,
+                 "wind": WindSection, "ensemble": EnsembleSection,
+                 "analysis": AnalysisSection, "outputs": OutputsSection,
+                 "runtime": RuntimeSection}
 
-    def __getitem__(self, key):
-        return self._data[key]
 
-    def __iter__(self):
-        return iter(self._data)
+def section_value(section, name: str, key: str):
+    """``key`` of a ``name`` section: a typed section's attribute, or a plain mapping's value
+    with the schema's default for what it leaves out (a partial section written by hand)."""
+    if isinstance(section, Mapping):
+        return section[key] if key in section else SCHEMA[name][key].default
+    return getattr(section, key)
 
-    def __len__(self):
-        return len(self._data)
 
-    def __repr__(self):
-        return f"Section({self._name}, {self._data!r})"
+@dataclass(frozen=True)
+class Layer:
+    """One entry of ``atmosphere.layers``.
 
-    def __hash__(self):
-        return hash((self._name, tuple(sorted((k, repr(v)) for k, v in self._data.items()))))
+    Attributes
+    ----------
+    fraction : float
+        Its share of Cn² (the layers' sum to 1).
+    L0 : float or None
+        Outer scale, m; None: ``atmosphere.L0``.
+    wind : WindSection
+        The layer's own wind (speed and direction models).
+    """
+
+    fraction: float
+    L0: float | None
+    wind: "WindSection"
 
 
 @dataclass(frozen=True)
@@ -556,13 +633,7 @@ class PredictorConfig:
     kind: str
     spatial: int
     temporal: int
-    params: Mapping = field(default_factory=lambda: MappingProxyType({}))
-
-    def __getattr__(self, key):
-        try:
-            return self.__dict__["params"][key]
-        except KeyError:
-            raise AttributeError(key) from None
+    params: Mapping = field(default_factory=FrozenMap)
 
 
 @dataclass(frozen=True)
@@ -590,7 +661,13 @@ class ExperimentConfig:
     Attributes
     ----------
     name, description : str
-    system, atmosphere, wind, ensemble, analysis, outputs, runtime : Section
+    system : SystemSection
+    atmosphere : AtmosphereSection
+    wind : WindSection
+    ensemble : EnsembleSection
+    analysis : AnalysisSection
+    outputs : OutputsSection
+    runtime : RuntimeSection
     predictors : tuple of PredictorConfig
     sweeps : tuple of Sweep
         Empty for a single-case (scalar) configuration.
@@ -603,13 +680,13 @@ class ExperimentConfig:
 
     name: str
     description: str
-    system: Section
-    atmosphere: Section
-    wind: Section
-    ensemble: Section
-    analysis: Section
-    outputs: Section
-    runtime: Section
+    system: SystemSection
+    atmosphere: AtmosphereSection
+    wind: WindSection
+    ensemble: EnsembleSection
+    analysis: AnalysisSection
+    outputs: OutputsSection
+    runtime: RuntimeSection
     predictors: tuple
     sweeps: tuple
     raw: Mapping
@@ -627,7 +704,7 @@ class ExperimentConfig:
     def cases(self) -> list:
         """The cartesian product of the sweep axes, each as a scalar :class:`Case`."""
         if not self.sweeps:
-            return [Case(0, MappingProxyType({}), self)]
+            return [Case(0, FrozenMap(), self)]
         out = []
         for index, combo in enumerate(itertools.product(*(s.values for s in self.sweeps))):
             doc = copy.deepcopy(_plain(self.raw))
@@ -635,7 +712,7 @@ class ExperimentConfig:
             for sweep, value in zip(self.sweeps, combo):
                 _set_path(doc, sweep.path, value)
                 coords[sweep.name] = value
-            out.append(Case(index, MappingProxyType(coords), parse_config(doc, self.source)))
+            out.append(Case(index, FrozenMap(coords), parse_config(doc, self.source)))
         return out
 
 
@@ -667,7 +744,9 @@ def fingerprint(cfg: "ExperimentConfig") -> str:
 
 
 def _plain(obj):
-    """Turn Sections, MappingProxies and tuples into plain dicts/lists for YAML."""
+    """Turn sections, layers, frozen mappings and tuples into plain dicts/lists for YAML."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
     if isinstance(obj, Mapping):
         return {k: _plain(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -752,7 +831,7 @@ def _predictors(doc, sweeps, search_dir=None):
         raw.append(values)
         params = {k: v for k, v in values.items() if k not in PREDICTOR_COMMON}
         out.append(PredictorConfig(name, kind, values["spatial"], values["temporal"],
-                                   MappingProxyType(params)))
+                                   FrozenMap(params)))
     return tuple(out), raw
 
 
@@ -812,9 +891,10 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     sweeps_raw: list = []
     sections = {s: _section(s, doc.get(s), sweeps_raw) for s in SCHEMA}
     # a plugin named 'module:Class' may be a module.py beside the experiment file
-    search_dir = (os.path.dirname(os.path.abspath(source))
-                  if source and not source.startswith("<") else None)
-    predictors, preds_raw = _predictors(doc.get("predictors"), sweeps_raw, search_dir)
+    from .predictors.base import plugin_search_dir
+
+    predictors, preds_raw = _predictors(doc.get("predictors"), sweeps_raw,
+                                        plugin_search_dir(source))
     sys_doc = doc.get("system") or {}
     if sections["system"]["noise_rms"] is not None and "noise_ratio" in sys_doc:
         raise ConfigError("system.noise_rms: expected either noise_rms or noise_ratio, "
@@ -827,7 +907,7 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     atm = sections["atmosphere"]
     moving = [wind["direction_model"]] if not isinstance(wind["direction_model"], tuple) \
         else list(wind["direction_model"])
-    moving += [l["wind"]["direction_model"] for l in (atm["layers"] or ())]
+    moving += [l.wind.direction_model for l in (atm["layers"] or ())]
     if atm["backend"] != "torch" and (atm["layers"] or any(m != "constant" for m in moving)):
         raise ConfigError(f"atmosphere.backend: expected torch for layers or a changing wind "
                           f"direction, got {atm['backend']!r}")
@@ -845,9 +925,9 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
         sweeps.append(Sweep(tuple(path), label, tuple(values)))
     return ExperimentConfig(
         name=name, description=description,
-        **{s: Section(s, v) for s, v in sections.items()},
+        **{s: SECTION_TYPES[s](**v) for s, v in sections.items()},
         predictors=predictors, sweeps=tuple(sweeps),
-        raw=MappingProxyType(raw), source=source)
+        raw=FrozenMap(raw), source=source)
 
 
 def _parse_override(item):

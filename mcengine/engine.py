@@ -22,7 +22,6 @@ small fakes; the default one wires the real subsystems (``mcengine.turbulence``,
 """
 from __future__ import annotations
 
-import inspect
 import math
 from typing import Callable, Sequence
 
@@ -31,54 +30,10 @@ import torch
 
 from .errors import InputError
 
-__all__ = ["Components", "run_chunk", "run_duration", "n_frames", "piston_removed_rms",
-           "frame_blocks", "snapshot_frames", "PROBE_HALF"]
+__all__ = ["Components", "run_chunk", "piston_removed_rms", "frame_blocks", "PROBE_HALF"]
 
 #: Probes record the (2·PROBE_HALF+1)² neighbourhood around each probe point.
 PROBE_HALF = 1
-
-
-def run_duration(wind) -> float:
-    """Run length in seconds for a wind section.
-
-    What :func:`mcengine.wind.wind_duration` says (``wind.duration``, or the section length
-    for ``night`` and ``measured``); a ``jump`` without a duration runs twice its jump time
-    (the paper's layout: as long after the jump as before it).
-
-    Parameters
-    ----------
-    wind : Section
-        The validated ``wind`` section of one case.
-
-    Returns
-    -------
-    float
-        Seconds.
-    """
-    from .wind import wind_duration
-
-    value = wind_duration(wind)
-    if value is not None:
-        return float(value)
-    if wind.model == "jump" and wind.t_jump > 0:
-        return float(2.0 * wind.t_jump)
-    raise InputError(f"wind.duration: expected a positive run length in seconds for model "
-                     f"'{wind.model}', got null")
-
-
-def n_frames(cfg) -> int:
-    """Number of frames of one case: ``round(duration · loop_rate)``, at least ``delay + 1``."""
-    T = int(round(run_duration(cfg.wind) * cfg.system.loop_rate))
-    if T <= cfg.system.delay:
-        raise InputError(f"wind.duration: expected a run longer than the delay of "
-                         f"{cfg.system.delay} frame(s), got {T} frame(s)")
-    return T
-
-
-def snapshot_frames(cfg, T: int) -> list:
-    """Frame indices of ``outputs.snapshots`` (seconds → nearest frame, clipped to the run)."""
-    rate = cfg.system.loop_rate
-    return [min(max(int(round(s * rate)), 0), T - 1) for s in cfg.outputs.snapshots]
 
 
 def frame_blocks(T: int, block: int, cuts: Sequence[int] = ()) -> list:
@@ -120,93 +75,93 @@ def piston_removed_rms(e: torch.Tensor, index: torch.Tensor | None) -> torch.Ten
 class Components:
     """Factory of the physics pieces the frame loop uses; override methods in tests.
 
-    Every method receives the scalar case configuration ``cfg`` (an ``ExperimentConfig``)
-    and the realisation keys ``keys`` — a list of ``(experiment seed, case, realisation)``
-    tuples — so each realisation's streams are independent of chunking.
+    Every method receives the case's plan ``case`` (:class:`mcengine.plan.CasePlan`: its
+    typed scalar configuration is ``case.config``) and, where a stream is drawn, the
+    realisation keys ``keys`` — ``(experiment seed, case, realisation)`` tuples — so each
+    realisation's streams are independent of chunking.
     """
 
-    def grid(self, cfg):
-        """The phase-point grid (``.mask`` (n, n) bool, ``.valid_count``)."""
-        from .turbulence import PhaseGrid
-        s = cfg.system
-        return PhaseGrid(s.n, s.pitch, s.aperture, s.diameter, s.obstruction, s.sampling)
+    def grid(self, case):
+        """The phase-point grid (``.mask`` (n, n) bool, ``.valid_count``): the plan's."""
+        return case.grid
 
-    def r0(self, cfg) -> float:
-        """Fried parameter in metres at the sensing wavelength."""
-        from .turbulence import r0_at_wavelength
-        a = cfg.atmosphere
-        return r0_at_wavelength(a.r0, cfg.system.wavelength, a.r0_wavelength)
+    def r0(self, case) -> float:
+        """Fried parameter in metres at the sensing wavelength: the plan's."""
+        return case.r0
 
-    def wind(self, cfg, T, keys, dtype):
+    def wind(self, case, T, keys, dtype):
         """Wind speed, Tensor (R, T) in m/s, one value per frame."""
         from .wind import wind_series
+        cfg = case.config
         return wind_series(cfg.wind, loop_rate=cfg.system.loop_rate, n_frames=T, keys=keys,
                            dtype=dtype)
 
-    def screens(self, cfg, grid, r0, keys, T, max_speed, dtype, device):
+    def screens(self, case, grid, r0, keys, T, max_speed, dtype, device):
         """Phase screens with ``.steps(v (R, k)[, θ (R, k)]) -> (R, k, n, n)`` in rad;
         ``max_speed`` (R,) m/s bounds each realisation's own speeds. With
         ``atmosphere.layers`` a :class:`~mcengine.turbulence.LayeredScreens` whose ``steps``
         takes (R, L, k) speeds and directions and ``max_speed`` (R, L)."""
         from .turbulence import LayeredScreens, PhaseScreens
-        s, a = cfg.system, cfg.atmosphere
-        layers = tuple(getattr(a, "layers", ()) or ())
+        from .wind import constant_direction, start_direction
+        s, a = case.config.system, case.config.atmosphere
         common = dict(n=s.n, pitch=s.pitch, r0=r0, dt=1.0 / s.loop_rate,
                       realisations=len(keys), seed=keys, dtype=dtype, device=device,
                       duration=T / s.loop_rate, max_speed=max_speed, sampling=s.sampling,
-                      resolution=a.resolution,
-                      modes_per_octave=int(getattr(a, "modes_per_octave", 4)))
-        if layers:
-            winds = [l["wind"] for l in layers]
+                      resolution=a.resolution, modes_per_octave=int(a.modes_per_octave))
+        if a.layers:
             return LayeredScreens(
-                L0=[a.L0 if l["L0"] is None else l["L0"] for l in layers],
-                fractions=[l["fraction"] for l in layers],
-                wind_direction=[start_direction(w, a) for w in winds],
-                method=["auto" if _constant_direction(w) else "spectral" for w in winds],
+                L0=[a.L0 if l.L0 is None else l.L0 for l in a.layers],
+                fractions=[l.fraction for l in a.layers],
+                wind_direction=[start_direction(l.wind, a.wind_direction) for l in a.layers],
+                method=["auto" if constant_direction(l.wind) else "spectral"
+                        for l in a.layers],
                 **common)
         extra = {"oversampling": int(a.oversampling)} if a.backend == "hcipy" else {}
-        return PhaseScreens(L0=a.L0, wind_direction=start_direction(cfg.wind, a),
+        wind = case.config.wind
+        return PhaseScreens(L0=a.L0, wind_direction=start_direction(wind, a.wind_direction),
                             backend=a.backend,
-                            method="auto" if _constant_direction(cfg.wind) else "spectral",
+                            method="auto" if constant_direction(wind) else "spectral",
                             **common, **extra)
 
-    def wind_direction(self, cfg, T, keys, dtype):
+    def wind_direction(self, case, T, keys, dtype):
         """Wind direction, Tensor (R, T) degrees, or None for a constant direction."""
         from .wind import direction_series
+        cfg = case.config
         return direction_series(cfg.wind, cfg.atmosphere.wind_direction, cfg.system.loop_rate,
                                 T, keys, dtype)
 
-    def layer_winds(self, cfg, T, keys, dtype):
+    def layer_winds(self, case, T, keys, dtype):
         """Each layer's speed and direction, Tensors (R, L, T) (m/s, degrees).
 
         Layer l > 0 draws its wind with the experiment seed offset by l · 1000003, so layers'
         stochastic winds are independent (night and measured sections stay realisation r's).
         """
-        from .wind import direction_series, wind_series
+        from .wind import direction_series, start_direction, wind_series
+        cfg = case.config
+        rate, default = cfg.system.loop_rate, cfg.atmosphere.wind_direction
         speeds, dirs = [], []
         for l, layer in enumerate(cfg.atmosphere.layers):
             lk = [(k[0] + 1000003 * l, *k[1:]) for k in keys]
-            w = layer["wind"]
-            v = wind_series(w, loop_rate=cfg.system.loop_rate, n_frames=T, keys=lk, dtype=dtype)
-            th = direction_series(w, cfg.atmosphere.wind_direction, cfg.system.loop_rate, T, lk,
-                                  dtype)
+            v = wind_series(layer.wind, loop_rate=rate, n_frames=T, keys=lk, dtype=dtype)
+            th = direction_series(layer.wind, default, rate, T, lk, dtype)
             speeds.append(v)
-            dirs.append(torch.full_like(v, start_direction(w, cfg.atmosphere)) if th is None
+            dirs.append(torch.full_like(v, start_direction(layer.wind, default)) if th is None
                         else th)
         return torch.stack(speeds, 1), torch.stack(dirs, 1)
 
-    def statistics(self, cfg, grid, r0):
+    def statistics(self, case, grid, r0):
         """Second-order statistics for the table and analytic kinds (None: von Kármán theory).
 
         ``atmosphere.statistics``: ``generator`` (``auto`` with the hcipy backend) measures the
         structure function of the configured generator itself, over a speed grid covering every
         table and design speed, with its own fixed seeds, cached on disk.
         """
+        cfg = case.config
         a, s = cfg.atmosphere, cfg.system
         mode = a.statistics
         if mode == "auto":
             mode = "generator" if a.backend == "hcipy" else "theory"
-        tabled = [p for p in cfg.predictors if p.kind in ("ideal", "scheduled", "analytic")]
+        tabled = [p for p in case.predictors if p.kind in ("ideal", "scheduled", "analytic")]
         if mode == "theory" or not tabled:
             return None
         from .predictors.statistics import GeneratorStatistics
@@ -240,29 +195,29 @@ class Components:
                                            frames, reals, key=key,
                                            cache=cache_dir().parent / "statistics")
 
-    def noise_rms(self, cfg, r0, grid) -> float:
-        """Per-point measurement-noise RMS in rad (noise_ratio × reference, or noise_rms)."""
-        from .turbulence import noise_rms
-        return float(noise_rms(cfg.system, r0, cfg.atmosphere.L0, grid))
-
-    def noise(self, cfg, sigma, keys, dtype, device):
+    def noise(self, case, sigma, keys, dtype, device):
         """Measurement noise with ``.sample(k) -> (R, k, n, n)``, its own seeded stream."""
         from .turbulence import MeasurementNoise
-        n = cfg.system.n
+        n = case.config.system.n
         return MeasurementNoise(shape=(n, n), rms=sigma, keys=keys, dtype=dtype, device=device)
 
-    def predictors(self, cfg, grid, r0, sigma, R, dtype, device, statistics=None, keys=None):
-        """One predictor per ``cfg.predictors`` entry, in order (``statistics``: the table
+    def predictors(self, case, grid, r0, sigma, R, dtype, device, statistics=None, keys=None):
+        """One predictor per ``case.predictors`` entry, in order (``statistics``: the table
         kinds' covariance source, :meth:`statistics`; ``keys``: the realisations' seed keys,
         for the predictors' own generators)."""
         from .predictors import PredictorContext, build_predictor
-        s = cfg.system
+        from .predictors.base import plugin_search_dir
+        from .wind import start_direction
+        cfg = case.config
+        s, rt = cfg.system, cfg.runtime
         ctx = PredictorContext(grid=grid, realisations=R, delay=s.delay, dt=1.0 / s.loop_rate,
                                r0=r0, L0=cfg.atmosphere.L0, noise_variance=sigma ** 2,
-                               wind_direction=start_direction(cfg.wind, cfg.atmosphere), device=device,
-                               dtype=dtype, block=cfg.runtime.block,
-                               kernel=cfg.runtime.kernel, statistics=statistics, keys=keys)
-        return [build_predictor(p, ctx) for p in cfg.predictors]
+                               wind_direction=start_direction(cfg.wind,
+                                                              cfg.atmosphere.wind_direction),
+                               device=device, dtype=dtype, block=rt.block, kernel=rt.kernel,
+                               statistics=statistics, keys=keys)
+        where = plugin_search_dir(cfg.source)
+        return [build_predictor(p, ctx, where) for p in case.predictors]
 
 
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
@@ -270,22 +225,6 @@ _DTYPES = {"float64": torch.float64, "float32": torch.float32}
 #: Seed of the screens measured for generator statistics: fixed, so the measurement (and its
 #: cache) is shared by every experiment on the same generator.
 _STATISTICS_SEED = 2 ** 40 + 17
-
-
-def _constant_direction(wind) -> bool:
-    """Whether a wind section keeps one direction (the strip can serve axis angles)."""
-    model = getattr(wind, "direction_model", "constant") or "constant"
-    if model == "night":
-        from .wind.direction import NIGHT_DIRECTION
-        from .wind.presets import night_preset
-        return night_preset(wind.night).name not in NIGHT_DIRECTION
-    return model == "constant"
-
-
-def start_direction(wind, atmosphere) -> float:
-    """A wind section's initial direction: ``wind.direction``, else ``atmosphere.wind_direction``."""
-    theta = getattr(wind, "direction", None)
-    return float(atmosphere.wind_direction if theta is None else theta)
 
 
 def _probe_index(probes, n):
@@ -357,29 +296,18 @@ def _check_prediction(pred, entry, y, shape, dtype, device, t0):
     return y
 
 
-def check_probes(cfg):
-    """Raise :class:`InputError` when a probe point lies outside the n × n grid."""
-    n = cfg.system.n
-    for i, (r, c) in enumerate(cfg.outputs.probes):
-        if r >= n or c >= n:
-            raise InputError(f"outputs.probes[{i}]: expected a [row, column] inside the "
-                             f"{n} x {n} grid, got {[r, c]}")
-
-
-def run_chunk(cfg, case_index: int, realisations: Sequence[int],
-              components: Components | None = None,
+def run_chunk(case, realisations: Sequence[int], components: Components | None = None,
               progress: Callable[[int], None] | None = None) -> dict:
     """Simulate a chunk of realisations of one case.
 
     Parameters
     ----------
-    cfg : ExperimentConfig
-        The case's scalar configuration (``Case.config``).
-    case_index : int
-        The case's index; part of every realisation's seed key.
+    case : mcengine.plan.CasePlan
+        The case as the run plan resolved it (``build_plan(cfg).cases[i]``): its typed
+        configuration, frames, snapshot frames, resolved predictors, grid, r0 and σ_n.
     realisations : sequence of int
         Realisation indices of this chunk (r of them); realisation ``i`` is keyed
-        ``(ensemble.seed, case_index, i)`` and does not depend on the chunk it runs in.
+        ``(case.seed, case.index, i)`` and does not depend on the chunk it runs in.
     components : Components, optional
         Physics factory; the real subsystems by default.
     progress : callable, optional
@@ -399,64 +327,52 @@ def run_chunk(cfg, case_index: int, realisations: Sequence[int],
     # runs with runtime.threads and gives the caller's setting back; the allocator tuning of
     # mcengine._alloc is process-wide and left to the entry points (CLI, dask workers).
     threads = torch.get_num_threads()
-    torch.set_num_threads(int(cfg.runtime.threads))
+    torch.set_num_threads(int(case.config.runtime.threads))
     try:
-        return _run_chunk(cfg, case_index, realisations, components, progress)
+        return _run_chunk(case, realisations, components or Components(), progress)
     finally:
         torch.set_num_threads(threads)  # leave the caller's setting as it was
 
 
-def _run_chunk(cfg, case_index, realisations, components, progress):
-    comp = components or Components()
+def _run_chunk(case, realisations, comp, progress):
+    cfg = case.config
     rt, s = cfg.runtime, cfg.system
     dtype, device = _DTYPES[rt.dtype], torch.device(rt.device)
-    check_probes(cfg)
-    keys = [(int(cfg.ensemble.seed), int(case_index), int(r)) for r in realisations]
+    keys = case.keys(realisations)
     R, n, d = len(keys), s.n, s.delay
-    T = n_frames(cfg)
+    T = case.frames
 
-    grid = comp.grid(cfg)
+    grid = comp.grid(case)
     mask = np.asarray(grid.mask, dtype=bool)
     # Indexing costs a copy per block; skip it when every point is valid (the paper's square).
     index = None if mask.all() else torch.as_tensor(np.flatnonzero(mask.reshape(-1)),
                                                     device=device)
-    r0 = comp.r0(cfg)
+    r0 = comp.r0(case)
     # Each realisation's strip is sized from its own speeds only (never the chunk's maximum),
     # so its screen does not depend on the realisations it shares a chunk with.
     from .turbulence.screens import speed_bound
-    layered = bool(getattr(cfg.atmosphere, "layers", ()))
+    layers = cfg.atmosphere.layers
     theta = None
-    if layered:
+    if layers:
         # the predictors see layer 0's speed (the "wind speed" of a layered case)
-        vl, theta = comp.layer_winds(cfg, T, keys, dtype)
+        vl, theta = comp.layer_winds(case, T, keys, dtype)
         vl, theta = vl.to(device=device, dtype=dtype), theta.to(device=device, dtype=dtype)
         v = vl[:, 0]
         own_max = vl.max(dim=2).values.cpu().double().numpy()
     else:
-        v = comp.wind(cfg, T, keys, dtype).to(device=device, dtype=dtype)
+        v = comp.wind(case, T, keys, dtype).to(device=device, dtype=dtype)
         if tuple(v.shape) != (R, T):
             raise RuntimeError(f"wind series: expected shape {(R, T)}, got {tuple(v.shape)}")
-        if hasattr(comp, "wind_direction"):
-            theta = comp.wind_direction(cfg, T, keys, dtype)
+        theta = comp.wind_direction(case, T, keys, dtype)
         own_max = v.max(dim=1).values.cpu().double().numpy() if T else np.zeros(R)
-    screens = comp.screens(cfg, grid, r0, keys, T, speed_bound(own_max), dtype, device)
-    sigma = comp.noise_rms(cfg, r0, grid)
-    noise = comp.noise(cfg, sigma, keys, dtype, device)
-    if any(p.kind in ("ideal", "scheduled") and p.params.get("max_speed") is None
-           for p in cfg.predictors):
-        # called directly with an unresolved table end (the ensemble passes the plan's
-        # resolved case): cover this chunk's winds
-        from .plan import resolve_tables
-        cfg = resolve_tables(cfg, float(v.max()) if v.numel() else 0.0)
-    # statistics and keys only where the factory takes them (Components subclasses written
-    # before it did)
-    accepts = inspect.signature(comp.predictors).parameters
-    extra = {name: value for name, value in (("statistics", comp.statistics(cfg, grid, r0)),
-                                             ("keys", keys)) if name in accepts}
-    statistics = extra.get("statistics")
-    preds = comp.predictors(cfg, grid, r0, sigma, R, dtype, device, **extra)
+    screens = comp.screens(case, grid, r0, keys, T, speed_bound(own_max), dtype, device)
+    sigma = case.noise_rms
+    noise = comp.noise(case, sigma, keys, dtype, device)
+    statistics = comp.statistics(case, grid, r0)
+    preds = comp.predictors(case, grid, r0, sigma, R, dtype, device, statistics=statistics,
+                            keys=keys)
     P = len(preds)
-    entries = list(cfg.predictors)
+    entries = list(case.predictors)
     # Predictors of the same sNtM order see the same frames, hence build the same regressors:
     # build them once per block (for table2's three s3t5 kinds that was 30 % of the run).
     # (Only for the package's Predictor classes; any object with step_block(M, wind_speed)
@@ -480,7 +396,7 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
         probe_phase = torch.full(shape, math.nan, dtype=torch.float64)
         probe_meas = torch.full(shape, math.nan, dtype=torch.float64)
         pnan = ~pok
-    snaps = snapshot_frames(cfg, T)
+    snaps = list(case.snapshot_frames)
     # Coefficients are kept at the probe points, or at the centre point when there are none.
     points = list(probes) or [(n // 2, n // 2)]
     snap_points = [r * n + c for r, c in points]
@@ -489,7 +405,7 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
     for t0, t1 in frame_blocks(T, int(rt.block), snaps):
         k = t1 - t0
         vk = v[:, t0:t1]
-        if layered:
+        if layers:
             phi = screens.steps(vl[:, :, t0:t1], theta[:, :, t0:t1])
         elif theta is not None:
             phi = screens.steps(vk, theta[:, t0:t1].to(device))
@@ -510,14 +426,13 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
                 W = shared[groups[j][0]]
                 if groups[j][-1] == j:
                     del shared[groups[j][0]]       # free it as soon as the group is done
-            if (layered or theta is not None) and hasattr(pred, "observe_wind"):
+            if theta is not None and hasattr(pred, "observe_wind"):
                 # the oracle follows the true wind vector (each layer's, when layered)
-                if layered:
-                    lay = cfg.atmosphere.layers
+                if layers:
                     pred.observe_wind(vl[:, :, t0:t1], theta[:, :, t0:t1],
-                                      [l["fraction"] for l in lay],
-                                      [cfg.atmosphere.L0 if l["L0"] is None else l["L0"]
-                                       for l in lay])
+                                      [l.fraction for l in layers],
+                                      [cfg.atmosphere.L0 if l.L0 is None else l.L0
+                                       for l in layers])
                 else:
                     pred.observe_wind(vk, theta[:, t0:t1])
             y = _guarded(pred, entries[j], "step_block", t0, t1,
@@ -559,7 +474,7 @@ def _run_chunk(cfg, case_index, realisations, components, progress):
         out["probe_phase"] = probe_phase.numpy()
         out["probe_measurement"] = probe_meas.numpy()
     if snaps:
-        for j, p in enumerate(cfg.predictors):
+        for j, p in enumerate(case.predictors):
             out[f"coefficients:{p.name}"] = np.stack(coefs[j])
         out["coefficient_points"] = np.asarray(points, dtype=np.int64).reshape(-1, 2)
     return out

@@ -41,7 +41,6 @@ import warnings
 
 import numpy as np
 import torch
-import yaml
 
 # the fingerprint lives with the configuration (results uses it too); re-exported here
 from .config import ExperimentConfig, _plain, fingerprint, parse_config
@@ -49,44 +48,20 @@ from .config import numbers_doc as _numbers_doc
 from .predictors.base import plugin_identities
 from .errors import InputError, RunError
 
-__all__ = ["run_plan", "plan_chunks", "fingerprint", "code_fingerprint", "plugin_identities",
-           "smoke_doc", "run_experiment", "output_dir", "load_chunks", "prepare_folder", "SMOKE"]
+__all__ = ["run_experiment", "smoke_doc", "output_dir",
+           "prepare_folder", "load_chunks", "code_fingerprint", "fingerprint",
+           "plugin_identities", "SMOKE"]
 
 #: What ``--smoke`` shrinks a run to (same code path, seconds instead of minutes).
 SMOKE = {"n": 12, "duration": 0.3, "realisations": 2}
 
 
 
-_PLANS: dict = {}
+def _as_plan(experiment):
+    """A :class:`~mcengine.plan.RunPlan` as given, or the plan of an ``ExperimentConfig``."""
+    from .plan import RunPlan, build_plan
 
-
-def run_plan(cfg: ExperimentConfig):
-    """The run plan of ``cfg`` (:func:`mcengine.plan.build_plan`), built once per
-    configuration in this process: validation, chunking and resume see the same chunks.
-
-    Raises
-    ------
-    InputError
-        Anything the run would refuse (one line).
-    """
-    from .plan import build_plan
-
-    key = (cfg.source, json.dumps(_plain(cfg.raw), sort_keys=True, default=str))
-    if key not in _PLANS:
-        if len(_PLANS) >= 8:
-            _PLANS.pop(next(iter(_PLANS)))
-        _PLANS[key] = build_plan(cfg)
-    return _PLANS[key]
-
-
-def plan_chunks(cfg: ExperimentConfig) -> list:
-    """The work items: ``(case index, realisation indices)`` for every case and chunk.
-
-    Returns
-    -------
-    list of (int, tuple of int)
-    """
-    return run_plan(cfg).chunks
+    return experiment if isinstance(experiment, RunPlan) else build_plan(experiment)
 
 
 def code_fingerprint() -> str:
@@ -155,7 +130,7 @@ def smoke_doc(doc) -> dict:
     dict
         A new document; validate it with :func:`mcengine.config.parse_config`.
     """
-    from .engine import run_duration
+    from .plan import run_duration
 
     doc = copy.deepcopy(_plain(doc))
     # At most two values of each sweep axis: still a multi-case dataset, in seconds.
@@ -350,9 +325,10 @@ def _set_aside(path, why) -> None:
                   stacklevel=3)
 
 
-def _kernel_now(record, cfg) -> str:
-    """The kernel this process would use for the filters ``record`` lists."""
-    if cfg.runtime.kernel == "torch" or str(cfg.runtime.device) != "cpu":
+def _kernel_now(record, runtime) -> str:
+    """The kernel this process would use for the filters ``record`` lists (``runtime``: the
+    experiment's runtime section)."""
+    if runtime.kernel == "torch" or str(runtime.device) != "cpu":
         return "torch"
     from .predictors.ckernel import kernel_status, rls_kernel
 
@@ -361,7 +337,7 @@ def _kernel_now(record, cfg) -> str:
         _, n, dt = entry.split()
         n, dtype = int(n.split("=")[1]), getattr(torch, dt)
         fn = rls_kernel(n, dtype, warn=False)
-        if fn is None and cfg.runtime.kernel == "compiled":
+        if fn is None and runtime.kernel == "compiled":
             # refused before any chunk is set aside: fixing the compiler resumes them
             raise InputError(f"runtime.kernel: expected a C compiler that builds the RLS "
                              f"kernel for 'compiled' ({kernel_status(n, dtype)}); use auto "
@@ -370,7 +346,7 @@ def _kernel_now(record, cfg) -> str:
     return "+".join(sorted(kinds)) if kinds else "torch"
 
 
-def _check_chunks(cfg, folder) -> dict:
+def _check_chunks(plan, folder) -> dict:
     """Verify every existing chunk of the plan before anything is computed.
 
     Bad ones are set aside (:func:`_set_aside`); chunks of another RLS kernel than this
@@ -382,9 +358,9 @@ def _check_chunks(cfg, folder) -> dict:
     InputError
         A chunk of another configuration or other code: the folder is someone else's run.
     """
-    fp, code = fingerprint(cfg), code_fingerprint()
+    fp, code = plan.fingerprint, code_fingerprint()
     kept, bad = {}, []
-    for case, reals in plan_chunks(cfg):
+    for case, reals in plan.chunks:
         path = _chunk_path(folder, case, reals)
         if not os.path.exists(path):
             continue
@@ -400,7 +376,7 @@ def _check_chunks(cfg, folder) -> dict:
         _set_aside(path, exc)
     if kept:
         record = next(iter(kept.values()))
-        now = _kernel_now(record, cfg)
+        now = _kernel_now(record, plan.config.runtime)
         other = {key: r for key, r in kept.items() if r.get("kernel") != now}
         for key, r in other.items():
             _set_aside(_chunk_path(folder, *key),
@@ -474,8 +450,10 @@ def _remove_stale(folder):
             os.unlink(stale)
 
 
-def prepare_folder(cfg: ExperimentConfig, folder: str) -> dict:
+def prepare_folder(plan, folder: str) -> dict:
     """Create (or check for resuming) the run folder; return its usable finished chunks.
+
+    ``plan`` is the :class:`~mcengine.plan.RunPlan` (an ``ExperimentConfig`` is planned).
 
     Checks ``run.json`` and every chunk (:func:`_check_chunks`) before it writes anything
     but stale temporaries away. The caller must hold the folder's lock
@@ -492,6 +470,8 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> dict:
         When the folder cannot be created or written, or holds a run of another
         configuration.
     """
+    plan = _as_plan(plan)
+    cfg = plan.config
     created = not os.path.exists(folder)
     if not created and not os.path.isdir(folder):
         raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
@@ -507,7 +487,7 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> dict:
             warnings.warn(f"mcengine: {meta}: unreadable ({exc}); checking the chunks' own "
                           f"records instead", RuntimeWarning, stacklevel=2)
     if isinstance(old, dict):
-        if old.get("fingerprint") != fingerprint(cfg):
+        if old.get("fingerprint") != plan.fingerprint:
             where = _first_difference(old.get("config", {}), _numbers_doc(cfg))
             raise InputError(
                 f"{folder}: holds a run of a different configuration"
@@ -518,7 +498,7 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> dict:
                 f"{folder}: its chunks were computed by other mcengine code (code "
                 f"fingerprint {old.get('code')}, this one {code}); refusing to mix them "
                 f"— pass --out NEW_FOLDER or delete the folder")
-    kept = _check_chunks(cfg, folder)
+    kept = _check_chunks(plan, folder)
     try:
         os.makedirs(os.path.join(folder, "chunks"), exist_ok=True)
         _remove_stale(folder)
@@ -526,7 +506,7 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> dict:
         # there already) are this configuration's.
         tmp = meta + ".tmp"
         with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump({"fingerprint": fingerprint(cfg), "code": code,
+            json.dump({"fingerprint": plan.fingerprint, "code": code,
                        "config": _numbers_doc(cfg)}, fh, indent=1, default=str)
         os.replace(tmp, meta)
         with open(os.path.join(folder, "config.yaml"), "w", encoding="utf-8") as fh:
@@ -539,22 +519,23 @@ def prepare_folder(cfg: ExperimentConfig, folder: str) -> dict:
     return kept
 
 
-def load_chunks(folder: str, cfg: ExperimentConfig) -> dict:
-    """Finished, verified chunks of ``cfg`` in ``folder``: ``{(case, reals): arrays}``.
+def load_chunks(folder: str, plan) -> dict:
+    """Finished, verified chunks of ``plan`` (a RunPlan or an ExperimentConfig) in ``folder``:
+    ``{(case, reals): arrays}``.
 
     Raises
     ------
     RunError
         A chunk fails :func:`_verify_chunk` (it changed after the run's start-up check).
     """
-    return _load_verified(folder, cfg)[0]
+    return _load_verified(folder, _as_plan(plan))[0]
 
 
-def _load_verified(folder, cfg):
+def _load_verified(folder, plan):
     """(arrays, records) of the finished chunks, each ``{(case, reals): ...}``."""
     out, records = {}, {}
-    fp, code = fingerprint(cfg), code_fingerprint()
-    for case, reals in plan_chunks(cfg):
+    fp, code = plan.fingerprint, code_fingerprint()
+    for case, reals in plan.chunks:
         path = _chunk_path(folder, case, reals)
         if os.path.exists(path):
             try:
@@ -565,40 +546,23 @@ def _load_verified(folder, cfg):
     return out, records
 
 
-def _chunk_task(doc_yaml: str, case: int, reals: tuple, components=None, progress=None,
-                source: str = "<dict>", case_doc: str | None = None):
-    """Run one chunk from a plain YAML document (picklable for dask workers); ``source``, the
-    experiment file, lets a worker find plugin modules beside it.
+def _chunk_task(case, reals: tuple, fingerprint: str, components=None, progress=None):
+    """Run one chunk of a case's plan (:class:`~mcengine.plan.CasePlan`, picklable for dask
+    workers) under the experiment's ``fingerprint``.
 
     Returns its arrays plus the record :func:`_verify_chunk` checks (``_RECORD``), made where
-    the chunk ran: this process's fingerprints, kernel and compiler.
+    the chunk ran: this process's code fingerprint, kernel and compiler.
     """
     from .engine import run_chunk
     from .predictors.ckernel import record_kernels
 
-    cfg = parse_config(yaml.safe_load(doc_yaml), source)
-    # the plan's resolved scalar case (table ends filled in) when given; the record keeps the
-    # experiment's fingerprint
-    case_cfg = (parse_config(yaml.safe_load(case_doc), source) if case_doc is not None
-                else cfg.cases()[case].config)
     with record_kernels() as used:
-        arrays = dict(run_chunk(case_cfg, case, reals, components=components,
-                                progress=progress))
-    record = {"format": 1, "fingerprint": fingerprint(cfg), "code": code_fingerprint(),
-              "case": int(case), "realisations": [int(r) for r in reals],
+        arrays = dict(run_chunk(case, reals, components=components, progress=progress))
+    record = {"format": 1, "fingerprint": fingerprint, "code": code_fingerprint(),
+              "case": int(case.index), "realisations": [int(r) for r in reals],
               **_kernel_summary(used), "checksum": _arrays_digest(arrays)}
     arrays[_RECORD] = np.asarray(json.dumps(record))
     return arrays
-
-
-def _validate_cases(cfg):
-    """Every check of the run plan, before any folder is made (exit 2, nothing left behind).
-
-    Returns
-    -------
-    mcengine.plan.RunPlan
-    """
-    return run_plan(cfg)
 
 
 class _Progress:
@@ -670,15 +634,16 @@ def _client(dist):
     return client, cluster
 
 
-def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=None,
+def run_experiment(plan, out: str | None = None, components=None,
                    progress: bool | None = None, stop_after: int | None = None,
                    wait: bool = False):
     """Run (or resume) every chunk of an experiment, then assemble and write its dataset.
 
     Parameters
     ----------
-    cfg : ExperimentConfig
-        The validated experiment (sweeps kept).
+    plan : mcengine.plan.RunPlan or ExperimentConfig
+        The run plan (:func:`mcengine.plan.build_plan`); a validated experiment is planned
+        here, which refuses, before any folder is made, whatever the run would refuse.
     out : str, optional
         Output folder; see :func:`output_dir`.
     components : mcengine.engine.Components, optional
@@ -700,7 +665,8 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
     from . import results
     from .plan import print_warnings
 
-    plan = _validate_cases(cfg)
+    plan = _as_plan(plan)
+    cfg = plan.config
     show = cfg.runtime.progress if progress is None else progress
     print_warnings(plan)
     if show:
@@ -722,13 +688,13 @@ def run_experiment(cfg: ExperimentConfig, out: str | None = None, components=Non
         raise _as_typed(exc, out) from None
     try:
         try:
-            kept = prepare_folder(cfg, folder)
+            kept = prepare_folder(plan, folder)
         except InputError as exc:
             if created:
                 shutil.rmtree(folder, ignore_errors=True)
             raise _as_typed(exc, out) from None
         try:
-            return _run(cfg, folder, components, progress, stop_after, results, kept, plan)
+            return _run(plan, folder, components, progress, stop_after, results, kept)
         except InputError as exc:
             # Bad input found late (e.g. by a subsystem at build time): leave nothing behind —
             # unless chunks finished before it (a plugin failing later on): they stay
@@ -793,16 +759,14 @@ def _first_line(exc) -> str:
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
-def _run(cfg, folder, components, progress, stop_after, results, kept, plan):
+def _run(plan, folder, components, progress, stop_after, results, kept):
+    cfg = plan.config
     todo = [(c, r) for c, r in plan.chunks if (c, r) not in kept]
     cases = plan.cases
     frames = {c.index: c.frames for c in cases}
     total = sum(frames[c] * len(r) for c, r in todo)
     bar = _Progress(total, cfg.runtime.progress if progress is None else progress, len(cases),
                     log=os.path.join(folder, "run.log"))
-    doc_yaml = yaml.safe_dump(_plain(cfg.raw), sort_keys=False)
-    # each case runs from the plan's resolved scalar document (table ends filled in)
-    docs = {c.index: c.doc for c in cases}
     kernel = [next(iter(kept.values()))["kernel"]] if kept else []
     code = code_fingerprint()
     done = 0
@@ -812,9 +776,8 @@ def _run(cfg, folder, components, progress, stop_after, results, kept, plan):
         if dist is None or not todo:
             for case, reals in todo:
                 bar.describe(f"case {case + 1}/{len(cases)}")
-                arrays = _chunk_task(doc_yaml, case, reals, components,
-                                     progress=lambda k, n=len(reals): bar(k * n),
-                                     source=cfg.source, case_doc=docs[case])
+                arrays = _chunk_task(cases[case], reals, plan.fingerprint, components,
+                                     progress=lambda k, n=len(reals): bar(k * n))
                 _save_chunk(folder, case, reals, arrays, kernel, len(kept) + done, code)
                 done += 1
                 if stop_after is not None and done >= stop_after:
@@ -830,9 +793,8 @@ def _run(cfg, folder, components, progress, stop_after, results, kept, plan):
                                f"({_first_line(exc)}); nothing computed, {len(kept)} finished "
                                f"chunk(s) kept in {folder}/chunks") from None
             try:
-                futures = {client.submit(_chunk_task, doc_yaml, c, r, components,
-                                         source=cfg.source, pure=False,
-                                         case_doc=docs[c]): (c, r)
+                futures = {client.submit(_chunk_task, cases[c], r, plan.fingerprint,
+                                         components, pure=False): (c, r)
                            for c, r in todo}
                 for fut in as_completed(futures):
                     case, reals = futures[fut]
@@ -858,8 +820,8 @@ def _run(cfg, folder, components, progress, stop_after, results, kept, plan):
     finally:
         bar.close()
     elapsed = time.perf_counter() - t_start
-    parts, records = _load_verified(folder, cfg)
-    ds = results.assemble(cfg, parts)
+    parts, records = _load_verified(folder, plan)
+    ds = results.assemble(plan, parts)
     # One kernel per dataset (_check_chunks, _save_chunk): the one every chunk records.
     ds.attrs["rls_kernel"] = "; ".join(sorted({r["kernel"] for r in records.values()}))
     ds.attrs["rls_kernel_compiler"] = "; ".join(sorted({r["compiler"] for r in records.values()

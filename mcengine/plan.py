@@ -46,17 +46,23 @@ import os
 import sys
 import warnings as _warnings
 from dataclasses import dataclass, field
-from types import MappingProxyType
-from typing import Mapping
+from typing import Any, Mapping
 
 import yaml
 
-from .config import ExperimentConfig, PredictorConfig, parse_config
+from .config import ExperimentConfig, FrozenMap, PredictorConfig, fingerprint, parse_config
 from .errors import InputError
 
-__all__ = ["RunPlan", "CasePlan", "Chunk", "Resources", "build_plan", "default_memory",
-           "highest_speed", "estimate_memory", "TABLE_KINDS", "FAST_WIND",
-           "format_bytes", "print_warnings", "resolve_tables"]
+__all__ = [
+    # the plan
+    "RunPlan", "CasePlan", "Chunk", "Resources", "build_plan", "print_warnings",
+    # what a case's numbers follow from (used by build_plan; public for notebooks)
+    "run_duration", "n_frames", "snapshot_frames", "analysis_window", "reference_predictor",
+    "check_probes", "highest_speed",
+    # resources
+    "estimate_memory", "default_memory", "format_bytes",
+    "TABLE_KINDS", "FAST_WIND",
+]
 
 #: Predictor kinds that interpolate a speed table.
 TABLE_KINDS = ("ideal", "scheduled")
@@ -134,7 +140,7 @@ class Resources:
 
 @dataclass(frozen=True)
 class CasePlan:
-    """One case of the sweep product, resolved.
+    """One case of the sweep product, resolved: what :func:`mcengine.engine.run_chunk` runs.
 
     Attributes
     ----------
@@ -142,7 +148,10 @@ class CasePlan:
     coords : Mapping
         {sweep axis name: value}.
     config : ExperimentConfig
-        The scalar configuration the engine runs: table ends resolved (``doc`` is its YAML).
+        The scalar configuration of the case: typed sections, predictors with their table
+        ends resolved (``doc`` is its YAML).
+    seed : int
+        ``ensemble.seed``; realisation r of this case is keyed ``(seed, index, r)``.
     duration : float
         s.
     frames : int
@@ -152,13 +161,19 @@ class CasePlan:
     snapshot_frames : tuple of int
     chunks : tuple of Chunk
     predictors : tuple of PredictorConfig
-        Every predictor's resolved parameters.
+        Every predictor's resolved parameters (``config.predictors``).
+    reference : str or None
+        The predictor ratios divide by.
     wind_file : str or None
         Absolute path of the measured wind file.
     max_speed : float
         Highest wind speed of any realisation, m/s.
     tables : Mapping
         Table kinds' name -> (0, table end, step) in m/s.
+    grid : mcengine.turbulence.PhaseGrid
+        The phase points and their aperture mask.
+    r0 : float
+        Fried parameter at the sensing wavelength, m.
     noise_rms : float
         σ_n per point, rad.
     phase_variance : float
@@ -169,19 +184,27 @@ class CasePlan:
     index: int
     coords: Mapping
     config: ExperimentConfig
+    seed: int
     duration: float
     frames: int
     window: tuple
     snapshot_frames: tuple
     chunks: tuple
     predictors: tuple
+    reference: str | None
     wind_file: str | None
     max_speed: float
     tables: Mapping
+    grid: Any
+    r0: float
     noise_rms: float
     phase_variance: float
     resources: Resources
     doc: str = field(repr=False, default="")
+
+    def keys(self, realisations) -> list:
+        """Seed keys ``(seed, case, r)`` of ``realisations``."""
+        return [(int(self.seed), int(self.index), int(r)) for r in realisations]
 
 
 @dataclass(frozen=True)
@@ -192,7 +215,13 @@ class RunPlan:
     ----------
     config : ExperimentConfig
         The validated experiment (sweeps kept).
+    fingerprint : str
+        :func:`mcengine.config.fingerprint` of ``config``: what every chunk records.
     cases : tuple of CasePlan
+    window : tuple (start, end, rule)
+        The analysis window (the same in every case: they share the time axis).
+    reference : str or None
+        The predictor ratios divide by (``analysis.reference``, else the first ``ideal``).
     memory : int
         The budget chunks were sized to, bytes.
     memory_rule : str
@@ -206,7 +235,10 @@ class RunPlan:
     """
 
     config: ExperimentConfig
+    fingerprint: str
     cases: tuple
+    window: tuple
+    reference: str | None
     memory: int
     memory_rule: str
     workers: int
@@ -259,6 +291,74 @@ def _fmt_seconds(s: float) -> str:
     if s < 5400:
         return f"{s / 60:.0f} min"
     return f"{s / 3600:.1f} h"
+
+
+# -- what a case's numbers follow from -------------------------------------------------------
+
+def run_duration(wind) -> float:
+    """Run length in s of a wind section (:func:`mcengine.wind.wind_duration`; refused when
+    nothing sets it)."""
+    from .wind import wind_duration
+
+    value = wind_duration(wind)
+    if value is None:
+        raise InputError(f"wind.duration: expected a positive run length in seconds for model "
+                         f"'{wind.model}', got null")
+    return float(value)
+
+
+def n_frames(cfg: ExperimentConfig) -> int:
+    """Frames of a scalar case: ``round(duration · loop_rate)``, at least ``delay + 1``."""
+    T = int(round(run_duration(cfg.wind) * cfg.system.loop_rate))
+    if T <= cfg.system.delay:
+        raise InputError(f"wind.duration: expected a run longer than the delay of "
+                         f"{cfg.system.delay} frame(s), got {T} frame(s)")
+    return T
+
+
+def snapshot_frames(cfg: ExperimentConfig, T: int) -> list:
+    """Frame indices of ``outputs.snapshots`` (seconds → nearest frame, clipped to the run)."""
+    rate = cfg.system.loop_rate
+    return [min(max(int(round(s * rate)), 0), T - 1) for s in cfg.outputs.snapshots]
+
+
+def check_probes(cfg: ExperimentConfig) -> None:
+    """Refuse a probe point outside the n × n grid (:class:`InputError`)."""
+    n = cfg.system.n
+    for i, (r, c) in enumerate(cfg.outputs.probes):
+        if r >= n or c >= n:
+            raise InputError(f"outputs.probes[{i}]: expected a [row, column] inside the "
+                             f"{n} x {n} grid, got {[r, c]}")
+
+
+def reference_predictor(cfg: ExperimentConfig) -> str | None:
+    """Name of the predictor ratios divide by: ``analysis.reference`` or the first ideal."""
+    if cfg.analysis.reference:
+        return cfg.analysis.reference
+    for p in cfg.predictors:
+        if p.kind == "ideal":
+            return p.name
+    return None
+
+
+def analysis_window(cfg: ExperimentConfig, duration: float) -> tuple:
+    """The analysis window ``(start, end, rule)`` in s.
+
+    ``analysis.window`` when given; otherwise from the end of the longest *initial* training
+    among the batch-type predictors (``batch``, ``classical``, ``reset_batch``: their
+    ``train``), so that every predictor is online, or from the first predicted frame when
+    there are none, to the end of the run.
+    """
+    if cfg.analysis.window is not None:
+        a, b = cfg.analysis.window
+        return float(a), float(min(b, duration)), "analysis.window"
+    trains = [float(p.params["train"]) for p in cfg.predictors
+              if p.kind in _BATCH_KINDS and p.params.get("train") is not None]
+    first = cfg.system.delay / cfg.system.loop_rate
+    if trains:
+        return max(max(trains), first), float(duration), \
+            "after the longest initial batch training"
+    return first, float(duration), "from the first predicted frame"
 
 
 # -- pieces --------------------------------------------------------------------------------
@@ -376,16 +476,8 @@ def _resolve_predictors(cfg: ExperimentConfig, highest: float, case_index: int):
             params["max_speed"] = float(end)
             tables[p.name] = (0.0, float(end), step)
         out.append(PredictorConfig(p.name, p.kind, p.spatial, p.temporal,
-                                   MappingProxyType(params)))
-    return tuple(out), MappingProxyType(tables)
-
-
-def resolve_tables(case_cfg: ExperimentConfig, highest: float,
-                   case_index: int = 0) -> ExperimentConfig:
-    """``case_cfg`` with the table kinds' ``max_speed: null`` resolved for winds up to
-    ``highest`` m/s (refused when a set one stops below it)."""
-    preds, _ = _resolve_predictors(case_cfg, highest, case_index)
-    return parse_config(_resolved_doc(case_cfg, preds), case_cfg.source)
+                                   FrozenMap(params)))
+    return tuple(out), FrozenMap(tables)
 
 
 def _resolved_doc(case_cfg: ExperimentConfig, predictors) -> dict:
@@ -398,8 +490,6 @@ def _resolved_doc(case_cfg: ExperimentConfig, predictors) -> dict:
 
 
 def _window(case_cfg: ExperimentConfig, duration: float):
-    from .results import analysis_window
-
     a, b, rule = analysis_window(case_cfg, duration)
     if b - a > 0.5 / case_cfg.system.loop_rate:
         return (float(a), float(b), rule)
@@ -432,20 +522,19 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
     k = max(1, min(int(rt.block), frames))
     T = frames
     duration = frames / s.loop_rate
-    from .engine import _constant_direction, start_direction
     from .turbulence.spectral import spectral_memory
+    from .wind.direction import constant_direction, start_direction
 
     # Which screens the engine builds (Components.screens): the exact strip for a constant
     # direction along a grid axis, else the spectral sum, per layer.
-    layers = tuple(getattr(a, "layers", ()) or ())
-    sections = ([(l["wind"], a.L0 if l["L0"] is None else l["L0"]) for l in layers]
+    sections = ([(l.wind, a.L0 if l.L0 is None else l.L0) for l in a.layers]
                 or [(case_cfg.wind, a.L0)])
     parts = {"strip": 0}
     fixed = BASE_BYTES
     for wind, L0 in sections:
-        axis = math.isclose(start_direction(wind, a) % 90.0, 0.0, abs_tol=1e-9) or \
-            math.isclose(start_direction(wind, a) % 90.0, 90.0, abs_tol=1e-9)
-        if a.backend == "hcipy" or (axis and _constant_direction(wind)):
+        theta = start_direction(wind, a.wind_direction) % 90.0
+        axis = math.isclose(theta, 0.0, abs_tol=1e-9) or math.isclose(theta, 90.0, abs_tol=1e-9)
+        if a.backend == "hcipy" or (axis and constant_direction(wind)):
             # the strip of the fastest realisation (its speed rounded up the screens' ladder)
             v_strip = float(speed_bound([max_speed])[0])
             C, U, m, start = strip_shape(n, s.pitch, L0, a.resolution, duration, v_strip)
@@ -462,28 +551,34 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
     parts["frames"] = (4 + P) * k * S * b + P * d * S * b + 2 * k * S * 8
     regs = [p.temporal * p.spatial ** 2 for p in predictors]
     parts["regressors"] = 2 * S * (d + k) * max(regs) * b
+    # each kind states its own cost (Predictor.memory_bytes): what a chunk holds once and
+    # what each realisation adds
     state = 0
     for p, nr in zip(predictors, regs):
-        pat = p.spatial ** 2          # availability classes of a square grid (≤ s²)
-        if p.kind == "rls":
-            state += S * (nr + 1) ** 2 * b           # the bordered state (P and a)
-        elif p.kind in _BATCH_KINDS:
-            pool = p.kind == "classical" and p.params.get("pool")
-            # the moments and the eigen-solve's copies of them at the end of a training
-            state += (1 if pool else S) * (nr * nr + nr) * 8 * 4
-        elif p.kind in ("pooled", "scheduled"):
-            state += (k + 2) * pat * nr * nr * b
-        if p.kind in TABLE_KINDS:
-            end, step = float(p.params["max_speed"]), float(p.params["speed_step"])
-            fixed += int(end / step + 2) * pat * nr * 8 * 2
-            state += 2 * k * pat * nr * b
-        if p.kind == "analytic":
-            fixed += S * nr * b
-        state += S * nr * b                           # coefficients
+        once, one = (_predictor_bytes(p, case_cfg, S, r, nr, b, k) for r in (0, 1))
+        fixed += once
+        state += one - once
     parts["predictors"] = state
     parts["records"] = T * 8 * _records(case_cfg, predictors)
-    return int(fixed), int(sum(parts.values())), MappingProxyType(
+    return int(fixed), int(sum(parts.values())), FrozenMap(
         {k_: int(v) for k_, v in parts.items()})
+
+
+def _predictor_bytes(p: PredictorConfig, case_cfg: ExperimentConfig, S: int, R: int,
+                     n_reg: int, itemsize: int, block: int) -> int:
+    """``memory_bytes`` of a predictor's kind for R realisations (a class without one: its
+    coefficients); ``block`` and ``spatial`` only where the method takes them."""
+    import inspect
+
+    from .predictors.base import plugin_search_dir, resolve_kind
+
+    cls = resolve_kind(p.kind, plugin_search_dir(case_cfg.source))
+    fn = getattr(cls, "memory_bytes", None)
+    if fn is None:
+        return S * R * n_reg * itemsize
+    takes = inspect.signature(fn).parameters
+    extra = {k: v for k, v in (("block", block), ("spatial", p.spatial)) if k in takes}
+    return int(fn(S, R, n_reg, itemsize, dict(p.params), **extra))
 
 
 def _records(case_cfg: ExperimentConfig, predictors) -> int:
@@ -527,15 +622,16 @@ def _workers(cfg: ExperimentConfig) -> int:
     return int(dist["local_workers"])
 
 
-def _noise(case_cfg: ExperimentConfig):
-    from .engine import Components
-
-    comp = Components()
-    r0 = comp.r0(case_cfg)
-    grid = comp.grid(case_cfg)
+def _turbulence(case_cfg: ExperimentConfig):
+    """``(grid, r0, σ_n, C(0))`` of a scalar case: the phase points, the Fried parameter at
+    the sensing wavelength, the per-point noise RMS and the phase variance."""
+    from .turbulence import PhaseGrid, noise_rms, r0_at_wavelength
     from .turbulence.von_karman import von_karman_variance
 
-    return comp.noise_rms(case_cfg, r0, grid), float(von_karman_variance(r0, case_cfg.atmosphere.L0))
+    s, a = case_cfg.system, case_cfg.atmosphere
+    grid = PhaseGrid(s.n, s.pitch, s.aperture, s.diameter, s.obstruction, s.sampling)
+    r0 = float(r0_at_wavelength(a.r0, s.wavelength, a.r0_wavelength))
+    return grid, r0, float(noise_rms(s, r0, a.L0, grid)), float(von_karman_variance(r0, a.L0))
 
 
 def _warn_speed(cfg, c):
@@ -579,8 +675,6 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
         grid, a run too short for its delay or its training, a table that stops below the
         wind, a compiled kernel without a compiler, a realisation that does not fit in memory.
     """
-    from .engine import check_probes, n_frames, snapshot_frames
-
     _check_structure(cfg)
     _check_device(cfg)
     budget, rule = _memory_budget(cfg, memory)
@@ -648,21 +742,28 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
     _check_kernel(cfg)
     warn = []
     for case, c, T, duration, window, wind_file, top, preds, tables, chunks, res in staged:
-        sigma, var = _noise(c)
+        grid, r0, sigma, var = _turbulence(c)
         resolved = _resolved_doc(c, preds)
         run_cfg = parse_config(resolved, cfg.source)
-        cp = CasePlan(index=case.index, coords=case.coords, config=run_cfg,
+        cp = CasePlan(index=case.index, coords=case.coords, config=run_cfg, seed=seed,
                       duration=duration, frames=T, window=window,
                       snapshot_frames=tuple(snapshot_frames(c, T)), chunks=chunks,
-                      predictors=preds, wind_file=wind_file, max_speed=top, tables=tables,
-                      noise_rms=float(sigma), phase_variance=var, resources=res,
+                      predictors=run_cfg.predictors, reference=reference_predictor(run_cfg),
+                      wind_file=wind_file, max_speed=top, tables=tables, grid=grid, r0=r0,
+                      noise_rms=sigma, phase_variance=var, resources=res,
                       doc=yaml.safe_dump(resolved, sort_keys=False))
         cases.append(cp)
         for w in (_warn_speed(cfg, cp), _warn_noise(cfg, cp)):
             if w and w not in warn:
                 warn.append(w)
-    return RunPlan(config=cfg, cases=tuple(cases), memory=budget, memory_rule=rule,
-                   workers=workers, assembly=int(assembly), warnings=tuple(warn))
+    windows = {c.window for c in cases}
+    if len(windows) > 1:     # pragma: no cover - every case has the same frames and keys
+        raise InputError(f"analysis.window: expected one window for every case, got "
+                         f"{sorted(windows)}")
+    return RunPlan(config=cfg, fingerprint=fingerprint(cfg), cases=tuple(cases),
+                   window=cases[0].window, reference=reference_predictor(cfg), memory=budget,
+                   memory_rule=rule, workers=workers, assembly=int(assembly),
+                   warnings=tuple(warn))
 
 
 def print_warnings(plan: RunPlan, file=None) -> None:

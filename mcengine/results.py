@@ -29,10 +29,9 @@ attribute; :mod:`mcengine.stats` computes them. On file, strings are char arrays
 int32, and ``time`` carries CF time units with a nominal reference date
 (:func:`cf_file_view`); :func:`open_dataset` gives seconds back.
 
-The analysis window is ``analysis.window`` when given; otherwise it runs from the end of the
-longest *initial* training among the batch-type predictors (``batch``, ``classical``,
-``reset_batch``: their ``train``) — so every predictor is online — or from the first predicted
-frame when there are none, to the end of the run. The window used is in the attributes.
+The analysis window and the reference predictor come from the run plan
+(:func:`mcengine.plan.analysis_window`, :func:`mcengine.plan.reference_predictor`); both are in
+the attributes, and :func:`summarise` reads them from there.
 """
 from __future__ import annotations
 
@@ -49,8 +48,8 @@ import yaml
 from .errors import InputError
 from .stats import LEVEL, METHOD_MEAN, METHOD_RATIO, mean_interval, ratio_interval
 
-__all__ = ["assemble", "summarise", "analysis_window", "write_dataset", "open_dataset",
-           "reference_predictor", "PAPER_TABLE2", "versions", "git_commit", "default_file_mode",
+__all__ = ["assemble", "summarise", "write_dataset", "open_dataset",
+           "PAPER_TABLE2", "versions", "git_commit", "default_file_mode",
            "write_netcdf", "cf_file_view", "TIME_UNITS_ON_FILE"]
 
 #: The paper's Table 2: predictor → {(night, L0): ratio to the ideal s3t5}.
@@ -78,7 +77,6 @@ _SWEEP_META = {
     "night": ("1", "night preset (synthetic ARTFIMA stand-in)"),
     "forgetting": ("1", "RLS forgetting factor"),
 }
-_BATCH_KINDS = ("batch", "classical", "reset_batch")
 
 
 def versions() -> dict:
@@ -111,30 +109,6 @@ def git_commit() -> str:
         return "unknown"
 
 
-def reference_predictor(cfg) -> str | None:
-    """Name of the predictor ratios divide by: ``analysis.reference`` or the first ideal."""
-    if cfg.analysis.reference:
-        return cfg.analysis.reference
-    for p in cfg.predictors:
-        if p.kind == "ideal":
-            return p.name
-    return None
-
-
-def analysis_window(cfg, duration: float) -> tuple:
-    """The analysis window ``(start, end, rule)`` in seconds (see the module docstring)."""
-    if cfg.analysis.window is not None:
-        a, b = cfg.analysis.window
-        return float(a), float(min(b, duration)), "analysis.window"
-    trains = [float(p.params["train"]) for p in cfg.predictors
-              if p.kind in _BATCH_KINDS and p.params.get("train") is not None]
-    first = cfg.system.delay / cfg.system.loop_rate
-    if trains:
-        return max(max(trains), first), float(duration), \
-            "after the longest initial batch training"
-    return first, float(duration), "from the first predicted frame"
-
-
 def _sweep_coord(sweep):
     units, long = _SWEEP_META.get(sweep.path[-1], ("1", sweep.name))
     values = list(sweep.values)
@@ -158,13 +132,14 @@ def _table_statistics(cfg) -> str:
             f"{a.statistics_realisations} realisations per speed")
 
 
-def assemble(cfg, parts: dict) -> xr.Dataset:
+def assemble(plan, parts: dict) -> xr.Dataset:
     """Build the results dataset from finished chunks.
 
     Parameters
     ----------
-    cfg : ExperimentConfig
-        The experiment (sweeps kept).
+    plan : mcengine.plan.RunPlan
+        The run plan: the experiment (sweeps kept), its cases' snapshot frames, the analysis
+        window, the reference predictor and the fingerprint.
     parts : dict
         ``{(case index, realisation tuple): arrays}`` as :func:`mcengine.engine.run_chunk`
         returns them; every chunk of the plan must be present.
@@ -174,8 +149,7 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
     xarray.Dataset
         See the module docstring.
     """
-    from .config import fingerprint
-
+    cfg = plan.config
     shape = tuple(len(s.values) for s in cfg.sweeps)
     C = int(np.prod(shape)) if shape else 1
     R = int(cfg.ensemble.realisations)
@@ -286,7 +260,7 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
                                                             "long_name": long})
     if coefs:
         pts = coefs.pop("_points")
-        times = [f / rate for f in _snap_frames(cfg, T)]
+        times = [f / rate for f in plan.cases[0].snapshot_frames]
         coords["snapshot"] = xr.Variable("snapshot", np.asarray(times, dtype=float), {
             "units": "s", "long_name": "time of the coefficient snapshot"})
         coords["point"] = xr.Variable("point", np.arange(len(pts), dtype=np.int32), {
@@ -305,20 +279,20 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
                 "units": "1", "long_name": f"regressor index of '{p}'"})
 
     ds = xr.Dataset(data, coords=coords)
-    ref = reference_predictor(cfg)
-    a, b, rule = analysis_window(cfg, T / rate)
+    ref = plan.reference
+    a, b, rule = plan.window
     ds.attrs.update({
         "title": f"mcengine experiment '{cfg.name}'",
         # Deterministic on purpose (a resumed run must give the identical file); the wall
         # times are in run.json and run.log.
         "history": f"mcengine {versions().get('mcengine', '?')}: mcengine run of experiment "
-                   f"'{cfg.name}' (config fingerprint {fingerprint(cfg)})",
+                   f"'{cfg.name}' (config fingerprint {plan.fingerprint})",
         "source": "mcengine Monte-Carlo simulation",
         "description": cfg.description,
         "Conventions": "CF-1.8",
         "experiment": cfg.name,
         "config": cfg.to_yaml(),
-        "config_fingerprint": fingerprint(cfg),
+        "config_fingerprint": plan.fingerprint,
         "seed": int(cfg.ensemble.seed),
         "versions": json.dumps(versions(), sort_keys=True),
         "git_commit": git_commit(),
@@ -344,11 +318,6 @@ def assemble(cfg, parts: dict) -> xr.Dataset:
     if cfg.wind.model == "jump":
         ds.attrs["wind_jump_time_s"] = float(cfg.wind.t_jump)
     return summarise(ds)
-
-
-def _snap_frames(cfg, T):
-    from .engine import snapshot_frames
-    return snapshot_frames(cfg, T)
 
 
 def _ci_coord():

@@ -50,10 +50,10 @@ def _load(args):
 
 def load_plan(args):
     """``(cfg, plan)`` for ``validate``/``plan``/``run`` arguments (file, --set, --smoke)."""
-    from .ensemble import run_plan
+    from .plan import build_plan
 
     cfg = _load(args)
-    return cfg, run_plan(cfg)
+    return cfg, build_plan(cfg)
 
 
 def cmd_run(args) -> int:
@@ -64,8 +64,8 @@ def cmd_run(args) -> int:
 
     t0 = time.perf_counter()
     keep_freed_memory()
-    cfg = _load(args)
-    ds, path = run_experiment(cfg, args.out or None, wait=getattr(args, "wait", False))
+    cfg, plan = load_plan(args)
+    ds, path = run_experiment(plan, args.out or None, wait=getattr(args, "wait", False))
     folder = os.path.dirname(path)
     try:
         paths = make_report(ds, folder)

@@ -7,6 +7,7 @@ import numpy as np
 import torch
 
 from mcengine.engine import Components
+from mcengine.plan import build_plan
 from mcengine.seeding import torch_generator
 
 
@@ -74,35 +75,40 @@ class FakeHold:
 class FakeComponents(Components):
     """Every subsystem replaced; optionally raise after `fail_after` chunks (resume tests)."""
 
-    def grid(self, cfg):
-        return FakeGrid(cfg.system.n, cfg.system.aperture)
+    def grid(self, case):
+        return FakeGrid(case.config.system.n, case.config.system.aperture)
 
-    def r0(self, cfg):
+    def r0(self, case):
         return 0.769
 
-    def wind(self, cfg, T, keys, dtype):
+    def wind(self, case, T, keys, dtype):
         base = torch.tensor([5.0 + (k[2] % 3) + 0.5 * k[1] for k in keys], dtype=dtype)
         ramp = torch.linspace(0, 1, T, dtype=dtype)
         return base[:, None] + ramp[None, :]
 
-    def screens(self, cfg, grid, r0, keys, T, max_speed, dtype, device):
-        return FakeScreens(keys, cfg.system.n, dtype)
+    def screens(self, case, grid, r0, keys, T, max_speed, dtype, device):
+        return FakeScreens(keys, case.config.system.n, dtype)
 
-    def noise_rms(self, cfg, r0, grid):
-        return 0.1 * (1 + cfg.atmosphere.L0 / 100)
+    def noise(self, case, sigma, keys, dtype, device):
+        return FakeNoise(keys, case.config.system.n, sigma, dtype)
 
-    def noise(self, cfg, sigma, keys, dtype, device):
-        return FakeNoise(keys, cfg.system.n, sigma, dtype)
+    def statistics(self, case, grid, r0):
+        return None
 
-    def predictors(self, cfg, grid, r0, sigma, R, dtype, device, statistics=None):
+    def predictors(self, case, grid, r0, sigma, R, dtype, device, statistics=None, keys=None):
         gains = {"ideal": 0.95, "classical": 1.0, "batch": 0.9, "rls": 0.97, "reset_batch": 0.9}
-        return [FakeHold(gains.get(p.kind, 0.8), R, cfg.system.n, p.spatial ** 2 * p.temporal)
-                for p in cfg.predictors]
+        return [FakeHold(gains.get(p.kind, 0.8), R, case.config.system.n,
+                         p.spatial ** 2 * p.temporal) for p in case.predictors]
 
 
 class DyingComponents(FakeComponents):
     """The process running a chunk dies (a dask worker lost, e.g. to the OOM killer)."""
 
-    def grid(self, cfg):
+    def grid(self, case):
         import os
         os._exit(1)
+
+
+def case_plan(cfg, index=0):
+    """The run plan's case ``index`` of a validated experiment (what ``run_chunk`` takes)."""
+    return build_plan(cfg).cases[index]

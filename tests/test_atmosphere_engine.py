@@ -6,6 +6,7 @@ import torch
 
 from mcengine.config import parse_config
 from mcengine.engine import run_chunk
+from mcengine.plan import build_plan
 from mcengine.turbulence import LayeredScreens, PhaseScreens, r0_at_wavelength
 from mcengine.wind import direction_series
 
@@ -35,7 +36,7 @@ def probe(phi):
                                       ({}, {"direction_model": "wander", "direction": 45.0})])
 def test_engine_phase_is_the_screens_on_the_configured_path(atm, wind):
     c = cfg(atm, wind)
-    out = run_chunk(c, 0, [0, 1])
+    out = run_chunk(build_plan(c).cases[0], [0, 1])
     keys = [(3, 0, 0), (3, 0, 1)]
     T = out["wind_speed"].shape[1]
     th = direction_series(c.wind, c.atmosphere.wind_direction, 1000.0, T, keys)
@@ -56,12 +57,12 @@ def test_engine_layers_match_layered_screens():
                        "wind": {"speed": 4.0, "direction": 120.0, "direction_model": "turn",
                                 "t_turn": 0.0, "turn_time": 0.05, "direction_end": 170.0}}]}
     c = cfg(atm)
-    out = run_chunk(c, 0, [0, 1])
+    out = run_chunk(build_plan(c).cases[0], [0, 1])
     keys = [(3, 0, 0), (3, 0, 1)]
     T = out["wind_speed"].shape[1]
     np.testing.assert_allclose(out["wind_speed"], 10.0)      # predictors see layer 0's speed
     lk = [(3 + 1000003, 0, 0), (3 + 1000003, 0, 1)]
-    th1 = direction_series(c.atmosphere.layers[1]["wind"], 0.0, 1000.0, T, lk)
+    th1 = direction_series(c.atmosphere.layers[1].wind, 0.0, 1000.0, T, lk)
     from mcengine.turbulence.screens import speed_bound
     s = LayeredScreens(n=6, r0=R0, L0=(24.0, 40.0), realisations=2, seed=keys,
                        fractions=(0.7, 0.3), wind_direction=(0.0, 120.0),

@@ -19,7 +19,7 @@ def test_defaults_and_frozen():
     cfg = parse()
     assert cfg.system.n == 74 and cfg.system.pitch == 0.5 and cfg.system.delay == 2
     assert cfg.atmosphere.r0 == 0.13 and cfg.atmosphere.L0 == 24.0
-    assert cfg.predictors[0].forgetting == 1.0 and cfg.predictors[0].temporal == 2
+    assert cfg.predictors[0].params["forgetting"] == 1.0 and cfg.predictors[0].temporal == 2
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.name = "x"
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -84,7 +84,7 @@ def test_overrides_and_predictor_index():
     doc = apply_overrides(BASE, ["atmosphere.L0=[24, 80]", "predictors[0].forgetting=0.99",
                                  "system.noise_ratio=0.5"])
     cfg = parse_config(doc)
-    assert cfg.dims == ("L0",) and cfg.predictors[0].forgetting == 0.99
+    assert cfg.dims == ("L0",) and cfg.predictors[0].params["forgetting"] == 0.99
     assert cfg.system.noise_ratio == 0.5
     with pytest.raises(ConfigError, match="--set"):
         apply_overrides(BASE, ["nonsense"])
@@ -146,7 +146,7 @@ def test_set_indexes_lists_both_ways():
     dotted = apply_overrides(doc, ["predictors.2.forgetting=0.99"])
     bracket = apply_overrides(doc, ["predictors[2].forgetting=0.99"])
     assert dotted == bracket and dotted["predictors"][2]["forgetting"] == 0.99
-    assert parse_config(dotted).predictors[2].forgetting == 0.99
+    assert parse_config(dotted).predictors[2].params["forgetting"] == 0.99
     with pytest.raises(ConfigError, match=r"index \[3\] is out of range"):
         apply_overrides(doc, ["predictors.3.forgetting=0.99"])
 

@@ -1,15 +1,16 @@
 """The frame loop: timing of the prediction, piston removal, streaming, seeds, probes."""
-import math
 
 import numpy as np
 import pytest
 import torch
 
 from mcengine.config import parse_config
-from mcengine.engine import (Components, frame_blocks, piston_removed_rms, run_chunk,
-                             snapshot_frames)
+import dataclasses
 
-from _engine_fakes import FakeComponents, FakeGrid
+from mcengine.engine import frame_blocks, piston_removed_rms, run_chunk
+from mcengine.plan import snapshot_frames
+
+from _engine_fakes import FakeComponents, FakeGrid, case_plan
 
 
 def _doc(**over):
@@ -49,17 +50,17 @@ class ZeroNoise:
 
 
 class RampComponents(FakeComponents):
-    def screens(self, cfg, grid, r0, keys, T, max_speed, dtype, device):
-        return RampScreens(cfg.system.n, len(keys))
+    def screens(self, case, grid, r0, keys, T, max_speed, dtype, device):
+        return RampScreens(case.config.system.n, len(keys))
 
-    def noise(self, cfg, sigma, keys, dtype, device):
-        return ZeroNoise(len(keys), cfg.system.n)
+    def noise(self, case, sigma, keys, dtype, device):
+        return ZeroNoise(len(keys), case.config.system.n)
 
 
 def test_residual_is_phase_minus_prediction_made_delay_frames_earlier():
     # The hold predicts φ(t+d) = m(t) = φ(t): e(t) = φ(t) − φ(t−d) = d · pattern.
     cfg = _doc(system__delay=3, runtime__block=4)
-    out = run_chunk(cfg, 0, [0, 1], components=RampComponents())
+    out = run_chunk(case_plan(cfg), [0, 1], components=RampComponents())
     rms = out["residual_rms"]                           # (P, r, T)
     pat = RampScreens(6, 1).pattern.numpy()
     expected = 3 * np.sqrt(np.mean((pat - pat.mean()) ** 2))
@@ -74,18 +75,19 @@ def test_residual_is_phase_minus_prediction_made_delay_frames_earlier():
 
 @pytest.mark.parametrize("block", [1, 3, 10, 100])
 def test_block_size_does_not_change_the_result(block):
-    ref = run_chunk(_doc(runtime__block=7), 0, [0, 1], components=FakeComponents())
-    out = run_chunk(_doc(runtime__block=block), 0, [0, 1], components=FakeComponents())
+    ref = run_chunk(case_plan(_doc(runtime__block=7)), [0, 1], components=FakeComponents())
+    out = run_chunk(case_plan(_doc(runtime__block=block)), [0, 1], components=FakeComponents())
     np.testing.assert_array_equal(out["residual_rms"], ref["residual_rms"])
 
 
 def test_realisation_does_not_depend_on_its_chunk():
     comp = FakeComponents()
-    full = run_chunk(_doc(), 2, [0, 1, 2], components=comp)
-    alone = run_chunk(_doc(), 2, [1], components=comp)
+    case = dataclasses.replace(case_plan(_doc()), index=2)     # keyed (seed, 2, r)
+    full = run_chunk(case, [0, 1, 2], components=comp)
+    alone = run_chunk(case, [1], components=comp)
     np.testing.assert_array_equal(full["residual_rms"][:, 1], alone["residual_rms"][:, 0])
     np.testing.assert_array_equal(full["wind_speed"][1], alone["wind_speed"][0])
-    other_case = run_chunk(_doc(), 3, [1], components=comp)
+    other_case = run_chunk(dataclasses.replace(case, index=3), [1], components=comp)
     assert not np.array_equal(other_case["residual_rms"][:, 0, 5:],
                               alone["residual_rms"][:, 0, 5:])
 
@@ -103,7 +105,7 @@ def test_piston_removed_rms_ignores_piston_and_invalid_points():
 
 
 def test_circular_mask_is_used():
-    out = run_chunk(_doc(system__aperture="circular"), 0, [0], components=RampComponents())
+    out = run_chunk(case_plan(_doc(system__aperture="circular")), [0], components=RampComponents())
     g = FakeGrid(6, "circular")
     pat = RampScreens(6, 1).pattern.numpy()[g.mask]
     expected = 2 * pat.std()
@@ -120,7 +122,7 @@ def test_frame_blocks_cover_and_cut_at_snapshots():
 
 def test_probes_snapshots_and_extras():
     cfg = _doc(outputs__probes=[[0, 0], [3, 2]], outputs__snapshots=[0.005, 0.03])
-    out = run_chunk(cfg, 0, [0, 1], components=RampComponents())
+    out = run_chunk(case_plan(cfg), [0, 1], components=RampComponents())
     T = out["residual_rms"].shape[-1]
     pp = out["probe_phase"]                               # (r, T, probe, 3, 3)
     assert pp.shape == (2, T, 2, 3, 3)
@@ -138,8 +140,8 @@ def test_probes_snapshots_and_extras():
 
 def test_probe_outside_grid_is_input_error():
     from mcengine.errors import InputError
-    with pytest.raises(InputError, match=r"outputs.probes\[0\]"):
-        run_chunk(_doc(outputs__probes=[[6, 0]]), 0, [0], components=FakeComponents())
+    with pytest.raises(InputError, match=r"outputs.probes\[0\]"):      # the plan refuses it
+        case_plan(_doc(outputs__probes=[[6, 0]]))
 
 
 @pytest.mark.parametrize("block", [3, 16])
@@ -154,9 +156,9 @@ def test_real_subsystems_do_not_depend_on_the_block(block):
                            "forgetting": 0.99},
                           {"name": "pooled", "kind": "pooled", "spatial": 3, "temporal": 2}],
            "runtime": {"threads": 1, "block": 10}}
-    a = run_chunk(parse_config(doc), 0, [0, 1])
+    a = run_chunk(case_plan(parse_config(doc)), [0, 1])
     doc["runtime"]["block"] = block
-    b = run_chunk(parse_config(doc), 0, [0, 1])
+    b = run_chunk(case_plan(parse_config(doc)), [0, 1])
     np.testing.assert_allclose(b["residual_rms"], a["residual_rms"], rtol=1e-9)
 
 
@@ -173,9 +175,9 @@ def test_rls_kernel_changes_nothing_beyond_rounding():
                           {"name": "forgetting", "kind": "rls", "spatial": 3, "temporal": 2,
                            "forgetting": 0.99}],
            "runtime": {"threads": 1, "kernel": "torch"}}
-    a = run_chunk(parse_config(doc), 0, [0, 1])
+    a = run_chunk(case_plan(parse_config(doc)), [0, 1])
     doc["runtime"]["kernel"] = "compiled"
-    b = run_chunk(parse_config(doc), 0, [0, 1])
+    b = run_chunk(case_plan(parse_config(doc)), [0, 1])
     np.testing.assert_allclose(b["residual_rms"], a["residual_rms"], rtol=1e-9)
     assert not np.array_equal(b["residual_rms"], a["residual_rms"])   # really two paths
 
@@ -195,8 +197,8 @@ def test_real_subsystems_do_not_depend_on_the_chunk():
                            "speed_step": 1.0}],
            "runtime": {"threads": 1}}
     cfg = parse_config(doc)
-    a = run_chunk(cfg, 0, [0, 1, 2])
-    b = run_chunk(cfg, 0, [2])
+    a = run_chunk(case_plan(cfg), [0, 1, 2])
+    b = run_chunk(case_plan(cfg), [2])
     np.testing.assert_array_equal(a["residual_rms"][:, 2], b["residual_rms"][:, 0])
     np.testing.assert_array_equal(a["wind_speed"][2], b["wind_speed"][0])
     assert np.isfinite(a["residual_rms"][:, :, 2:]).all()

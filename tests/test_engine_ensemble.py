@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from mcengine.config import parse_config
-from mcengine.ensemble import fingerprint, plan_chunks, run_experiment, smoke_doc
+from mcengine.plan import build_plan
+from mcengine.ensemble import fingerprint, run_experiment, smoke_doc
 from mcengine.errors import InputError
 from mcengine.results import open_dataset
 
@@ -25,9 +26,9 @@ def _doc(**ens):
 
 def test_plan_chunks():
     cfg = parse_config(_doc(chunk=2))
-    assert plan_chunks(cfg) == [(0, (0, 1)), (0, (2,)), (1, (0, 1)), (1, (2,))]
+    assert build_plan(cfg).chunks == [(0, (0, 1)), (0, (2,)), (1, (0, 1)), (1, (2,))]
     cfg = parse_config(_doc(chunk=None))
-    assert plan_chunks(cfg) == [(0, (0, 1, 2)), (1, (0, 1, 2))]
+    assert build_plan(cfg).chunks == [(0, (0, 1, 2)), (1, (0, 1, 2))]
 
 
 def test_chunking_does_not_change_results(tmp_path):
@@ -100,7 +101,7 @@ def test_smoke_doc_shrinks_consistently():
     f = cfg.wind.duration / 10.0
     assert cfg.wind.duration == pytest.approx(0.3)
     assert cfg.wind.t_jump == pytest.approx(5.0 * f)
-    assert cfg.predictors[0].train == pytest.approx(2.5 * f)
+    assert cfg.predictors[0].params["train"] == pytest.approx(2.5 * f)
     assert cfg.outputs.probes == ((6, 6),)
     assert cfg.analysis.window == pytest.approx((2.0 * f, 10.0 * f))
 

@@ -275,7 +275,7 @@ doc = {"name": "m", "system": {"n": 48},
                       {"name": "f", "kind": "rls", "spatial": 3, "temporal": 5}],
        "runtime": {"threads": 1, "progress": False, "kernel": "torch"}}
 case = build_plan(parse_config(doc)).cases[0]
-run_chunk(case.config, 0, (0, 1, 2))
+run_chunk(case, (0, 1, 2))
 hwm = next(int(ln.split()[1]) for ln in open("/proc/self/status") if ln.startswith("VmHWM:"))
 print(hwm * 1024, case.resources.chunk_peak)
 """

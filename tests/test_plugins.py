@@ -3,7 +3,6 @@ checks, the plugin fingerprint, and the two examples (EOF against the analytic o
 import json
 import os
 import sys
-import textwrap
 
 import numpy as np
 import pytest
@@ -211,7 +210,7 @@ def test_entry_point_plugin_from_an_installed_package(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(site))
     monkeypatch.delenv("PLUGIN_FAULT", raising=False)
     cfg = parse_config(_doc({"name": "g", "kind": "gain", "spatial": 1, "gain": 0.0}))
-    assert cfg.predictors[1].kind == "gain" and cfg.predictors[1].gain == 0.0
+    assert cfg.predictors[1].kind == "gain" and cfg.predictors[1].params["gain"] == 0.0
     assert plugin_identities(cfg)["g"]["class"] == "gainplug:Gain"
     assert plugin_identities(cfg)["g"]["version"] == "0.3"       # the class's own
     with pytest.raises(ConfigError, match=r"predictors\[1\]\.kind: cannot load the plugin "

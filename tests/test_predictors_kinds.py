@@ -1,5 +1,4 @@
 """The predictor interface: timing convention, exact learning, block == step, edges, registry."""
-import numpy as np
 import pytest
 import torch
 

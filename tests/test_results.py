@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 from mcengine.config import parse_config
-from mcengine.ensemble import plan_chunks, run_experiment
+from mcengine.ensemble import run_experiment
 from mcengine.engine import run_chunk
-from mcengine.results import analysis_window, assemble, open_dataset, write_dataset
+from mcengine.plan import analysis_window, build_plan
+from mcengine.results import assemble, open_dataset, write_dataset
 
 from _engine_fakes import FakeComponents
 
@@ -27,17 +28,15 @@ def _cfg(**extra):
     return parse_config(doc)
 
 
-def _parts(cfg):
+def _parts(plan):
     comp = FakeComponents()
-    cases = cfg.cases()
-    return {(c, r): run_chunk(cases[c].config, c, r, components=comp)
-            for c, r in plan_chunks(cfg)}
+    return {(c, r): run_chunk(plan.cases[c], r, components=comp) for c, r in plan.chunks}
 
 
 @pytest.fixture(scope="module")
 def ds():
-    cfg = _cfg()
-    return assemble(cfg, _parts(cfg))
+    plan = build_plan(_cfg())
+    return assemble(plan, _parts(plan))
 
 
 def test_layout_and_cf_metadata(ds):
@@ -95,7 +94,7 @@ def test_run_experiment_writes_and_skips_finished(tmp_path):
                               progress=False)
     assert path == str(tmp_path / "out" / "res.nc")
     assert open_dataset(path).identical(ds)
-    assert len(os.listdir(tmp_path / "out" / "chunks")) == len(plan_chunks(cfg))
+    assert len(os.listdir(tmp_path / "out" / "chunks")) == len(build_plan(cfg).chunks)
 
 
 def test_intervals_are_data(ds):
@@ -133,7 +132,8 @@ def _conclusion_ds(forgetting_gap, seed=0):
                             "forgetting": 0.99},
                            {"name": "ideal", "kind": "ideal", "spatial": 3, "temporal": 5}],
                outputs={})
-    ds = assemble(cfg, _parts(cfg))
+    plan = build_plan(cfg)
+    ds = assemble(plan, _parts(plan))
     rng = np.random.default_rng(seed)
     shared = 0.3 + 0.02 * rng.standard_normal((1, 6, 1))
     own = 0.002 * rng.standard_normal((3, 6, 30))

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from mcengine.config import SCHEMA, Section
+from mcengine.config import SCHEMA, WindSection
 from mcengine.errors import InputError
 from mcengine.seeding import numpy_generator
 from mcengine.wind import (NIGHT_PRESETS, n_sections, section_start, simulate_night,
@@ -13,10 +13,10 @@ from mcengine.wind import (NIGHT_PRESETS, n_sections, section_start, simulate_ni
 
 
 def section(**kw):
-    """A wind Section with the schema defaults, as the validated config provides it."""
+    """A wind section with the schema defaults, as the validated config provides it."""
     data = {k: f.default for k, f in SCHEMA["wind"].items()}
     data.update(kw)
-    return Section("wind", data)
+    return WindSection(**data)
 
 
 KEYS = [(3, 1, r) for r in range(5)]

@@ -22,7 +22,6 @@ over hundreds of speeds cost well under a second.
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import torch
@@ -370,6 +369,11 @@ class AnalyticPredictor(Predictor):
     residual_variance : Tensor (R, S)
         C(0) − c_wyᵀ a of each point's filter, rad² (true-phase residual at t + d).
     """
+
+    @classmethod
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, **_):
+        """The designed coefficients (once) and each realisation's copy."""
+        return (1 + int(realisations)) * int(points) * n_reg * int(itemsize)
 
     def __init__(self, name, spatial, temporal, context, speed=None):
         super().__init__(name, spatial, temporal, context)

@@ -45,7 +45,7 @@ from .regressors import FrameHistory, availability, own_index, regressor_block
 __all__ = ["PredictorContext", "Predictor", "PREDICTORS", "register", "build_predictor",
            "apply_coefficients", "Field", "PluginError", "ENTRY_POINT_GROUP", "resolve_kind",
            "declared_parameters", "register_class", "is_plugin", "plugin_identity",
-           "entry_point_kinds", "plugin_identities"]
+           "entry_point_kinds", "plugin_identities", "plugin_search_dir"]
 
 #: The entry-point group through which installed packages register predictor kinds by name.
 ENTRY_POINT_GROUP = "mcengine.predictors"
@@ -208,6 +208,14 @@ def _check_class(cls, what):
     return cls
 
 
+def plugin_search_dir(source: str | None) -> str | None:
+    """Where a ``module:Class`` kind's ``module.py`` may lie for an experiment read from
+    ``source``: that file's folder (None for a document built in memory)."""
+    if not source or source.startswith("<"):
+        return None
+    return os.path.dirname(os.path.abspath(source))
+
+
 def resolve_kind(kind: str, search_dir: str | None = None):
     """The class behind a predictor kind.
 
@@ -322,7 +330,7 @@ def plugin_identity(cls) -> dict:
             "source": h.hexdigest()[:16]}
 
 
-def build_predictor(cfg, context: PredictorContext) -> "Predictor":
+def build_predictor(cfg, context: PredictorContext, search_dir: str | None = None) -> "Predictor":
     """Build the predictor a :class:`~mcengine.config.PredictorConfig` describes.
 
     Parameters
@@ -330,6 +338,10 @@ def build_predictor(cfg, context: PredictorContext) -> "Predictor":
     cfg : PredictorConfig
         ``name``, ``kind``, ``spatial``, ``temporal`` and the kind's ``params``.
     context : PredictorContext
+    search_dir : str, optional
+        Where a ``module:Class`` kind's file may lie (:func:`plugin_search_dir`); a process
+        that did not parse the experiment (a dask worker given the plan) imports it from
+        there.
 
     Returns
     -------
@@ -342,7 +354,7 @@ def build_predictor(cfg, context: PredictorContext) -> "Predictor":
         the predictor.
     """
     try:
-        cls = resolve_kind(cfg.kind)
+        cls = resolve_kind(cfg.kind, search_dir)
     except PluginError as exc:
         raise PluginError(f"predictor {cfg.name!r}: {exc}") from None
     if not is_plugin(cls):
@@ -450,7 +462,7 @@ class Predictor:
 
     @classmethod
     def memory_bytes(cls, points: int, realisations: int, n_reg: int, itemsize: int,
-                     params=None) -> int:
+                     params=None, *, block: int = 16, spatial: int | None = None) -> int:
         """Bytes of state one predictor of this kind holds (for the run plan).
 
         Parameters
@@ -465,9 +477,16 @@ class Predictor:
             Bytes per value (8 for float64).
         params : Mapping, optional
             The kind's validated parameters.
+        block : int
+            Frames per block update (``runtime.block``).
+        spatial : int, optional
+            s (n_reg = Q s²).
 
-        The default counts the coefficients (R·S·n_reg); kinds with larger state (moment or
-        P matrices, R·S·n_reg²) override it.
+        The plan calls it with ``realisations`` 0 and 1: the first is what a chunk holds
+        once (tables), the difference what each realisation adds. The default counts the
+        coefficients (R·S·n_reg); kinds with larger state (moment or P matrices,
+        R·S·n_reg²) override it. ``block`` and ``spatial`` are passed only to overrides
+        that take them.
         """
         return int(points) * int(realisations) * int(n_reg) * int(itemsize)
 
@@ -647,7 +666,7 @@ def plugin_identities(cfg) -> dict:
     """
     out = {}
     for p in cfg.predictors:
-        cls = resolve_kind(p.kind)
+        cls = resolve_kind(p.kind, plugin_search_dir(cfg.source))
         if is_plugin(cls):
             out[p.name] = plugin_identity(cls)
     return out

@@ -82,10 +82,13 @@ class BatchPredictor(Predictor):
         self._reset_state()
 
     @classmethod
-    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None):
-        """Coefficients plus the training moments C (B, n, n) and c (B, n)."""
-        B = int(points) * int(realisations)
-        return B * (n_reg * n_reg + 2 * n_reg) * int(itemsize)
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, **_):
+        """Coefficients plus the float64 training moments C (B, n, n), c (B, n) and the
+        eigen-solve's copies of them at the end of a training (4 sets in all: measured peaks,
+        docs in :mod:`mcengine.plan`); one set per realisation with ``pool``."""
+        R, S = int(realisations), int(points)
+        sets = R if (params or {}).get("pool") else S * R
+        return S * R * n_reg * int(itemsize) + sets * (n_reg * n_reg + n_reg) * 8 * 4
 
     #: keep the training moments after solving (``moments``: C (B, n, n), c (B, n)); off by
     #: default since for 74² points they are as large as the RLS P matrices
@@ -199,13 +202,14 @@ class ResetBatchPredictor(Predictor):
         self._reset_state()
 
     @classmethod
-    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None):
-        """Coefficients plus at most ⌈W / reset⌉ + 1 live moment sets (C, c)."""
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, **_):
+        """Coefficients plus at most ⌈W / reset⌉ + 1 live float64 moment sets (C, c), and no
+        fewer than the 4 sets of a batch training's solve (:class:`BatchPredictor`)."""
         p = dict(params or {})
         window = p.get("window") or p.get("train", 2.5)
-        sets = math.ceil(float(window) / float(p.get("reset_every", 1.0))) + 1
+        sets = max(4, math.ceil(float(window) / float(p.get("reset_every", 1.0))) + 1)
         B = int(points) * int(realisations)
-        return B * n_reg * int(itemsize) + sets * B * (n_reg * n_reg + n_reg) * int(itemsize)
+        return B * n_reg * int(itemsize) + sets * B * (n_reg * n_reg + n_reg) * 8
 
     def _reset_state(self):
         self.a = self.zoh_coefficients()

@@ -99,6 +99,20 @@ class SpeedTable:
         return table[i0] * (1.0 - f) + table[i0 + 1] * f
 
 
+def _patterns(n_reg, spatial):
+    """Availability classes of a square grid: at most s² (n_reg when s is not given)."""
+    return int(spatial) ** 2 if spatial else int(n_reg)
+
+
+def table_bytes(params, patterns: int, n_reg: int) -> int:
+    """Bytes of a speed table (float64, coefficients and their slopes) for ``params``'
+    ``speed_step`` and ``max_speed`` (null: :data:`DEFAULT_MAX_SPEED`)."""
+    p = dict(params or {})
+    end = p.get("max_speed") or DEFAULT_MAX_SPEED
+    step = float(p.get("speed_step") or 0.05)
+    return int(float(end) / step + 2) * int(patterns) * int(n_reg) * 8 * 2
+
+
 @register("ideal")
 class IdealPredictor(Predictor):
     """Oracle: the stationary optimal predictor at the true wind speed of every frame.
@@ -113,6 +127,16 @@ class IdealPredictor(Predictor):
     speed_step, max_speed : float
         Table grid, m/s.
     """
+
+    @classmethod
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, block=16,
+                     spatial=None):
+        """The speed table (once per chunk), each realisation's interpolated block of it and
+        its coefficients."""
+        pat = _patterns(n_reg, spatial)
+        return (table_bytes(params, pat, n_reg)
+                + int(realisations) * (2 * int(block) * pat * n_reg * int(itemsize)
+                                       + int(points) * n_reg * int(itemsize)))
 
     def __init__(self, name, spatial, temporal, context, speed_step=0.05, max_speed=None):
         super().__init__(name, spatial, temporal, context)

@@ -26,7 +26,7 @@ import torch
 
 from .analytic import PatternClasses, pattern_index
 from .base import Predictor, register
-from .ideal import SpeedTable
+from .ideal import SpeedTable, _patterns, table_bytes
 from .regressors import band_columns, own_index, spatial_taps, stack_lags, tap_points
 
 __all__ = ["PooledMoments", "PooledPredictor", "ScheduledPredictor"]
@@ -241,6 +241,15 @@ class _PooledBase(Predictor):
 
     shares_regressors = False
 
+    @classmethod
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, block=16,
+                     spatial=None):
+        """Each realisation's pooled moments (the running ones and a block of per-frame
+        ones, per pattern class) and its coefficients."""
+        pat = _patterns(n_reg, spatial)
+        return int(realisations) * ((int(block) + 2) * pat * n_reg * n_reg * int(itemsize)
+                                    + int(points) * n_reg * int(itemsize))
+
     def __init__(self, name, spatial, temporal, context, forgetting):
         super().__init__(name, spatial, temporal, context)
         if not 0.0 < forgetting <= 1.0:
@@ -344,6 +353,16 @@ class ScheduledPredictor(_PooledBase):
     speed_step, max_speed : float
         The table, m/s (as for ``ideal``).
     """
+
+    @classmethod
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, block=16,
+                     spatial=None):
+        """The pooled moments, plus the speed table and each realisation's block of it."""
+        pat = _patterns(n_reg, spatial)
+        return (super().memory_bytes(points, realisations, n_reg, itemsize, params,
+                                     block=block, spatial=spatial)
+                + table_bytes(params, pat, n_reg)
+                + int(realisations) * 2 * int(block) * pat * n_reg * int(itemsize))
 
     def __init__(self, name, spatial, temporal, context, forgetting=0.95, estimate_every=1,
                  speed_step=0.05, max_speed=None):

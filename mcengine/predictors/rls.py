@@ -487,9 +487,11 @@ class RLSPredictor(Predictor):
                                  f"kernel for 'compiled' ({exc}); use auto or torch") from None
 
     @classmethod
-    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None):
-        """The bordered state [[P, a], [aᵀ, ·]] of every filter: B (n_reg + 1)² values."""
-        return int(points) * int(realisations) * (int(n_reg) + 1) ** 2 * int(itemsize)
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, **_):
+        """The bordered state [[P, a], [aᵀ, ·]] of every filter, B (n_reg + 1)² values, and
+        the coefficients read out of it."""
+        B = int(points) * int(realisations)
+        return B * ((int(n_reg) + 1) ** 2 + int(n_reg)) * int(itemsize)
 
     def _reset_state(self):
         self.rls.reset()

@@ -32,7 +32,7 @@ def noise_rms(system: Mapping, r0: float, L0: float, grid) -> float:
 
     Parameters
     ----------
-    system : Mapping
+    system : SystemSection or Mapping
         Keys ``noise_rms`` (absolute, rad, wins when set), ``noise_ratio`` and
         ``noise_reference``.
     r0, L0 : float
@@ -40,10 +40,14 @@ def noise_rms(system: Mapping, r0: float, L0: float, grid) -> float:
     grid : PhaseGrid
         Needed for the ``'pupil'`` reference.
     """
-    if system.get("noise_rms") is not None:
-        return float(system["noise_rms"])
-    ref = noise_reference_variance(system.get("noise_reference", "point"), r0, L0, grid)
-    return float((system["noise_ratio"] * ref) ** 0.5)
+    from ..config import section_value
+
+    absolute = section_value(system, "system", "noise_rms")
+    if absolute is not None:
+        return float(absolute)
+    ref = noise_reference_variance(section_value(system, "system", "noise_reference"), r0, L0,
+                                   grid)
+    return float((section_value(system, "system", "noise_ratio") * ref) ** 0.5)
 
 
 class MeasurementNoise:

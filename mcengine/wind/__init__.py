@@ -8,7 +8,7 @@
 * :func:`wind_series` — the (R, T) speed tensor the engine consumes.
 """
 from .artfima import ARTFIMA, PAPER_PARAMETERS, EmbeddingError, arma_acvf, tempered_acvf
-from .direction import DIRECTION_MODELS, direction_series
+from .direction import DIRECTION_MODELS, constant_direction, direction_series, start_direction
 from .measured import (CLASS_RULES, WindRecord, butterworth_filter, butterworth_response,
                        classify, read_wind_file)
 from .presets import NIGHT_PRESETS, NightPreset, night_preset
@@ -25,5 +25,6 @@ __all__ = [
     "WindRecord", "read_wind_file", "butterworth_filter", "butterworth_response", "classify",
     "CLASS_RULES",
     "wind_series", "wind_duration", "wind_model", "simulate_night", "section_start",
-    "n_sections", "direction_series", "DIRECTION_MODELS",
+    "n_sections", "direction_series", "start_direction", "constant_direction",
+    "DIRECTION_MODELS",
 ]

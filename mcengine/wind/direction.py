@@ -25,10 +25,12 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from ..config import section_value
 from ..errors import InputError
 from ..seeding import numpy_generator
 
-__all__ = ["direction_series", "DIRECTION_MODELS", "NIGHT_DIRECTION"]
+__all__ = ["direction_series", "start_direction", "constant_direction", "DIRECTION_MODELS",
+           "NIGHT_DIRECTION"]
 
 DIRECTION_MODELS = ("constant", "turn", "wander", "night", "measured")
 
@@ -36,11 +38,25 @@ DIRECTION_MODELS = ("constant", "turn", "wander", "night", "measured")
 NIGHT_DIRECTION = {"2006-11-22": (50.0, 10.0)}
 
 
-def _get(section, key, default=None):
-    try:
-        return section[key]
-    except (KeyError, TypeError):
-        return getattr(section, key, default)
+def _get(wind, key):
+    return section_value(wind, "wind", key)
+
+
+def start_direction(wind, default: float) -> float:
+    """A wind section's initial direction in degrees: ``wind.direction``, else ``default``
+    (``atmosphere.wind_direction``)."""
+    theta = _get(wind, "direction")
+    return float(default if theta is None else theta)
+
+
+def constant_direction(wind) -> bool:
+    """Whether a wind section keeps one direction for the whole run (so the exact strip can
+    serve an axis-aligned one)."""
+    model = _get(wind, "direction_model")
+    if model == "night":
+        from .presets import night_preset
+        return night_preset(_get(wind, "night")).name not in NIGHT_DIRECTION
+    return model == "constant"
 
 
 def _wander(keys, T, dt, std, tau):
@@ -73,7 +89,7 @@ def direction_series(wind, start: float, loop_rate: float, n_frames: int,
     -------
     Tensor (R, T) degrees, or None
     """
-    model = _get(wind, "direction_model", "constant") or "constant"
+    model = _get(wind, "direction_model") or "constant"
     theta0 = _get(wind, "direction")
     theta0 = float(start if theta0 is None else theta0)
     keys = [tuple(int(k) for k in key) for key in keys]

@@ -36,12 +36,12 @@ from __future__ import annotations
 import math
 import os
 from functools import lru_cache
-from typing import Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 import torch
 
-from ..config import SCHEMA
+from ..config import section_value
 from ..errors import InputError
 from ..seeding import numpy_generator
 from .artfima import ARTFIMA
@@ -55,22 +55,21 @@ __all__ = ["wind_series", "wind_duration", "simulate_night", "section_start", "n
 #: shares its random stream with a realisation's.
 NIGHT_KEY = 1 << 40
 
-# a partial section (a plain dict) takes the schema's defaults: they live there only
-_DEFAULTS = {key: f.default for key, f in SCHEMA["wind"].items()}
-
-
 def _get(wind, key):
-    if isinstance(wind, Mapping) and key in wind:
-        return wind[key]
-    return _DEFAULTS[key]
+    return section_value(wind, "wind", key)
 
 
 def wind_duration(wind) -> float | None:
     """The run length the wind section implies, in s: the section length for ``night`` and
-    ``measured``, otherwise ``wind.duration`` (``None`` when unset)."""
-    if _get(wind, "model") in ("night", "measured"):
+    ``measured``, otherwise ``wind.duration``; a ``jump`` without a duration runs twice its
+    jump time (the paper's layout: as long after the jump as before it); ``None`` when
+    nothing sets it."""
+    model = _get(wind, "model")
+    if model in ("night", "measured"):
         return float(_get(wind, "section"))
     d = _get(wind, "duration")
+    if d is None and model == "jump" and _get(wind, "t_jump") > 0:
+        return 2.0 * float(_get(wind, "t_jump"))
     return None if d is None else float(d)
 
 
