@@ -16,9 +16,11 @@ default analysis window starts later anyway.
 The figure of merit per realisation, frame and predictor is the RMS over the valid points of
 the residual with its pupil mean (piston) removed, in rad at the sensing wavelength.
 
+:func:`run_chunk` takes one case of the run plan (:class:`mcengine.plan.CasePlan`): frames,
+snapshot frames, resolved predictors, grid, r0 and σ_n are the plan's, never re-derived here.
 The physics components are reached through a :class:`Components` object, so tests can swap in
 small fakes; the default one wires the real subsystems (``mcengine.turbulence``,
-``mcengine.wind``, ``mcengine.predictors``).
+``mcengine.wind``, ``mcengine.predictors``) with the case's typed sections.
 """
 from __future__ import annotations
 

@@ -3,7 +3,10 @@
 A case is one point of the sweep product (``ExperimentConfig.cases()``); each case runs
 ``ensemble.realisations`` realisations, split into chunks of ``ensemble.chunk`` (default: the
 largest chunk whose estimated peak memory fits ``runtime.memory``; see :mod:`mcengine.plan`,
-which resolves and checks everything before a folder is made). Realisation ``r`` of case ``c`` is seeded by
+which resolves and checks everything before a folder is made). :func:`run_experiment` runs a
+:class:`~mcengine.plan.RunPlan`: each chunk is its case's plan and realisations (a dask worker
+receives the pickled :class:`~mcengine.plan.CasePlan`), and the finished chunks go to
+:func:`mcengine.results.assemble` with the plan. Realisation ``r`` of case ``c`` is seeded by
 ``(ensemble.seed, c, r)``, so neither chunking nor the worker that runs a chunk changes its
 numbers.
 

@@ -11,9 +11,10 @@ resolved parameters, the resolved wind file, the speed range its lookup tables n
 Resolution rules (the defaults themselves live in :data:`mcengine.config.SCHEMA`):
 
 * ``max_speed: null`` of the table kinds (``ideal``, ``scheduled``) becomes the larger of
-  :data:`mcengine.predictors.ideal.DEFAULT_MAX_SPEED` (25 m/s) and the case's highest wind speed rounded up to the table step; a
-  ``max_speed`` set below the highest wind speed is refused (the table would clamp the faster
-  winds to its end and every ratio to the ideal would be wrong).
+  :data:`mcengine.predictors.ideal.DEFAULT_MAX_SPEED` (25 m/s) and the case's highest wind
+  speed rounded up to the table step; a ``max_speed`` set below the highest wind speed is
+  refused (the table would clamp the faster winds to its end and every ratio to the ideal
+  would be wrong).
 * The highest wind speed is exact: the maximum of the series every realisation will run with
   (:func:`mcengine.wind.wind_series` on the plan's seed keys; the same numbers the run uses).
 * ``ensemble.chunk: null`` chooses the largest chunk whose estimated peak fits
@@ -24,9 +25,12 @@ Memory model (bytes, b = 4 or 8 for float32/float64, S = n², k = ``runtime.bloc
 regressor count n_reg = Q s²; docs/physics.md, "the exact strip"): the screen strip
 R · n · (duration · v_max + n Δ + 2 L0)/h float32 values plus the FFT of one realisation's
 periodic strip at a time; per realisation the frame block, the largest regressor block
-S (d + k) n_reg b (twice: built and reshaped), each RLS state S (n_reg + 1)² b, each batch
-moment S (n_reg² + n_reg) · 8 and its solve, the lookup tables and the per-frame records;
-plus the interpreter with torch (:data:`BASE_BYTES`). Against the resident peak (VmHWM,
+S (d + k) n_reg b (twice: built and reshaped) and the per-frame records; every predictor's
+state as its kind declares it (:meth:`mcengine.predictors.Predictor.memory_bytes`, called
+for 0 and 1 realisations: what a chunk holds once, what each realisation adds — each RLS
+state S (n_reg + 1)² b, each batch moment S (n_reg² + n_reg) · 8 and its solve's copies, the
+lookup tables; a plugin's own declaration); plus the interpreter with torch
+(:data:`BASE_BYTES`). Against the resident peak (VmHWM,
 allocator tuned as the CLI does) of single chunks on the 2-core reference machine it came out
 at −5 % to +15 %: 1600 MiB estimated / 1641 measured (74², R = 2, s1t1 classical + s3t5 batch,
 RLS and ideal), 1239 / 1294 (74², R = 4, s3t5 RLS), 1201 / 1195 (48², R = 3, batch + RLS,

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import mcengine
+from mcengine.plan import build_plan
 from mcengine.cli import main
 from mcengine.config import ConfigError, parse_config
 from mcengine.ensemble import fingerprint, plugin_identities
@@ -116,6 +117,66 @@ def test_module_class_beside_the_yaml_runs_with_validated_parameters(plugin_dir,
     r = ds.rms_window_mean.values
     assert r[1] > 2 * r[0]
     assert ds.attrs["config"].count("gain: 0.5") == 1
+
+
+HEAVY = """
+from mcengine.predictors import Field, Predictor, apply_coefficients
+
+class Heavy(Predictor):
+    parameters = {"mib": Field("float", 1.0, "MiB of state per point and realisation", low=0.0)}
+
+    def __init__(self, name, spatial, temporal, context, mib=1.0):
+        super().__init__(name, spatial, temporal, context)
+        self.reset_state()
+
+    def reset_state(self):
+        self.a = self.zoh_coefficients()
+
+    def current_coefficients(self):
+        return self.a
+
+    def process(self, w_update, y, w_predict, learn, t0, wind_speed):
+        return apply_coefficients(w_predict, self.a)
+
+    @classmethod
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None):
+        return int(points * realisations * params["mib"] * 2 ** 20)
+"""
+
+
+def test_plan_counts_a_plugins_declared_memory(plugin_dir, capsys, monkeypatch):
+    """A plugin's memory_bytes enters the chunk size, and a realisation that cannot fit is
+    refused up front naming the predictors' share."""
+    (plugin_dir / "heavymod.py").write_text(HEAVY)
+    monkeypatch.delitem(sys.modules, "heavymod", raising=False)
+    base = build_plan(parse_config(_doc(), str(plugin_dir / "x.yaml")), memory=2 ** 30)
+    light = {"name": "h", "kind": "heavymod:Heavy", "spatial": 1, "mib": 0.0}
+    heavy = dict(light, mib=1.0)                 # 64 points: 64 MiB per realisation
+    pl = build_plan(parse_config(_doc(light), str(plugin_dir / "x.yaml")), memory=2 ** 30)
+    ph = build_plan(parse_config(_doc(heavy), str(plugin_dir / "x.yaml")), memory=2 ** 30)
+    extra = ph.cases[0].resources.per_realisation - pl.cases[0].resources.per_realisation
+    assert extra == 64 * 2 ** 20
+    assert pl.cases[0].resources.per_realisation >= base.cases[0].resources.per_realisation
+    path = _yaml(plugin_dir, dict(light, mib=2.0 ** 14))      # 1 TiB per realisation
+    assert main(["validate", path]) == 2
+    err = _error(capsys)
+    assert "runtime.memory: expected room for one realisation" in err and "predictors" in err
+
+
+@pytest.mark.slow
+def test_a_dask_worker_imports_the_plugin_beside_the_yaml(plugin_dir):
+    """Workers get the pickled case plan, not the YAML: they find plugmod.py by the plan's
+    source folder, and compute what the serial run computes."""
+    pytest.importorskip("distributed")
+    entry = {"name": "half", "kind": "plugmod:Gain", "spatial": 1, "gain": 0.5}
+    serial = _yaml(plugin_dir, entry, name="serial.yaml")
+    dist = _yaml(plugin_dir, entry, name="dist.yaml",
+                 runtime__distributed={"local_workers": 1})
+    assert main(["run", serial, "--out", str(plugin_dir / "a")]) == 0
+    assert main(["run", dist, "--out", str(plugin_dir / "b")]) == 0
+    a = mcengine.open_dataset(str(plugin_dir / "a" / "tiny.nc"))
+    b = mcengine.open_dataset(str(plugin_dir / "b" / "tiny.nc"))
+    np.testing.assert_array_equal(a.residual_rms.values, b.residual_rms.values)
 
 
 @pytest.mark.parametrize("entry, message", [
