@@ -7,6 +7,7 @@ import pytest
 import torch
 
 import mcengine._alloc
+from mcengine.turbulence import screens
 
 # The suite runs on 2 shared cores; keep torch from oversubscribing them.
 torch.set_num_threads(int(os.environ.get("MCENGINE_TEST_THREADS", "2")))
@@ -25,9 +26,11 @@ except OSError:          # no C library by that name (not Linux)
 
 @pytest.fixture(autouse=True, scope="module")
 def _return_freed_memory():
-    """After each test file: drop its cycles and hand glibc's free heap back to the kernel, so
-    one file's peak does not stay resident under the next."""
+    """After each test file: drop its cycles, its cached strip spectra (``screens._amplitude``
+    keeps the last two, up to 0.5 GB) and hand glibc's free heap back to the kernel, so one
+    file's peak does not stay resident under the next."""
     yield
+    screens._amplitude.cache_clear()
     gc.collect()
     if _LIBC is not None and hasattr(_LIBC, "malloc_trim"):
         _LIBC.malloc_trim(0)
