@@ -31,14 +31,23 @@ def spatial_d(phi, lags):
 
 @pytest.fixture(scope="module", params=[24.0, 80.0])
 def spatial_sample(request):
+    """30 realisations of 60 m of travel, one 64 x 64 frame per metre (a frame every 40 ms at
+    25 m/s): 1800 frames. Many short independent strips rather than a few long ones: frames of
+    one strip share its large scales, so at equal frame count the expected standard errors are
+    smaller (estimated over seeds: 10-20 % at 0.5-2 m and at every lag for L0 = 80 m; equal
+    within the estimates' errors at 5-10 m for L0 = 24 m), and 6 strips of 60 m peak at 1.5 GB
+    resident (6 of 300 m: 2.7 GB). A realisation's screen depends only on its key, so
+    drawing them 6 at a time gives the numbers of one 30-realisation PhaseScreens."""
     L0 = request.param
-    R, duration, v = 6, 12.0, 25.0
-    s = PhaseScreens(n=64, r0=R0, L0=L0, realisations=R, seed=11, duration=duration,
-                     max_speed=v, dtype=torch.float32)
-    # clone: a [:, ::40] view would keep all 40 frames of each call alive (1.2 GB in all)
-    frames = [s.steps(torch.full((R, 40), v))[:, ::40].clone()
-              for _ in range(int(duration * 1000) // 40)]
-    return L0, torch.cat(frames, 1).double()  # one frame per metre of travel
+    R, batch, duration, v, dt = 30, 6, 2.4, 25.0, 0.04
+    parts = []
+    for lo in range(0, R, batch):
+        s = PhaseScreens(n=64, r0=R0, L0=L0, dt=dt, realisations=batch,
+                         seed=[(11, r) for r in range(lo, lo + batch)], duration=duration,
+                         max_speed=v, dtype=torch.float32)
+        parts.append(s.steps(torch.full((batch, round(duration / dt)), v)))
+        del s  # before the next batch's strip is drawn
+    return L0, torch.cat(parts).double()
 
 
 def check_ratio(ratios, tol, label):
