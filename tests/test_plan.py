@@ -262,32 +262,47 @@ def test_progress_lines_with_eta_without_a_terminal(tmp_path, capsys, monkeypatc
 # fork/vfork + exec, so under a pytest process that had grown to 2.4 GB the "fresh" child
 # reported 2.4 GB for a 1.3 GB chunk.
 _MEASURE = """
-import sys
+import json, sys
 from mcengine._alloc import keep_freed_memory
 from mcengine.config import parse_config
 from mcengine.engine import run_chunk
 from mcengine.plan import build_plan
 keep_freed_memory()
-doc = {"name": "m", "system": {"n": 48},
-       "wind": {"model": "constant", "speed": 10.0, "duration": 0.06},
-       "ensemble": {"realisations": 3},
-       "predictors": [{"name": "b", "kind": "batch", "spatial": 3, "temporal": 5, "train": 0.03},
-                      {"name": "f", "kind": "rls", "spatial": 3, "temporal": 5}],
-       "runtime": {"threads": 1, "progress": False, "kernel": "torch"}}
-case = build_plan(parse_config(doc)).cases[0]
-run_chunk(case, (0, 1, 2))
+case = build_plan(parse_config(json.loads(sys.argv[1]))).cases[0]
+run_chunk(case, tuple(range(case.config.ensemble.realisations)))
 hwm = next(int(ln.split()[1]) for ln in open("/proc/self/status") if ln.startswith("VmHWM:"))
 print(hwm * 1024, case.resources.chunk_peak)
 """
 
+_CHUNKS = {
+    # regressor blocks, batch moments and RLS states dominate
+    "s3t5 batch + RLS, 48 x 48": {
+        "name": "m", "system": {"n": 48},
+        "wind": {"model": "constant", "speed": 10.0, "duration": 0.06},
+        "ensemble": {"realisations": 3},
+        "predictors": [{"name": "b", "kind": "batch", "spatial": 3, "temporal": 5,
+                        "train": 0.03},
+                       {"name": "f", "kind": "rls", "spatial": 3, "temporal": 5}],
+        "runtime": {"threads": 1, "progress": False, "kernel": "torch"}},
+    # the strip's spectrum dominates: 8 s at 25 m/s with an 80 m outer scale
+    "long strip, 16 x 16": {
+        "name": "s", "system": {"n": 16}, "atmosphere": {"L0": 80.0},
+        "wind": {"model": "constant", "speed": 25.0, "duration": 8.0},
+        "ensemble": {"realisations": 1},
+        "predictors": [{"name": "c", "kind": "classical", "spatial": 1, "temporal": 1}],
+        "runtime": {"threads": 1, "progress": False, "block": 64}},
+}
+
 
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="VmHWM is in Linux /proc only")
-def test_memory_estimate_against_a_measured_chunk(repo_root):
-    """The estimate of a 48 x 48 s3t5 batch + RLS chunk against the resident peak of a fresh
-    process running it (interpreter included): within a factor 0.8-1.5."""
-    proc = subprocess.run([sys.executable, "-c", _MEASURE], cwd=repo_root, capture_output=True,
-                          text=True, timeout=300)
+@pytest.mark.parametrize("what", list(_CHUNKS))
+def test_memory_estimate_against_a_measured_chunk(repo_root, what):
+    """The estimate of a chunk against the resident peak of a fresh process running it
+    (interpreter included): within a factor 0.8-1.5."""
+    import json
+    proc = subprocess.run([sys.executable, "-c", _MEASURE, json.dumps(_CHUNKS[what])],
+                          cwd=repo_root, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     measured, estimate = map(int, proc.stdout.split())
     assert 0.8 < estimate / measured < 1.5, (measured, estimate)

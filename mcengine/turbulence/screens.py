@@ -199,6 +199,10 @@ def speed_bound(v, floor=0.5):
     return floor * np.exp2(np.maximum(j, 0.0) / _LADDER)
 
 
+#: Values per block of the cross-wind transform (:meth:`PhaseScreens._draw`).
+_COLUMN_BLOCK = 1 << 22
+
+
 @lru_cache(maxsize=2)
 def _amplitude(C, U, h, pitch, r0, L0, sampling):
     """sqrt(S Δku Δkc) on the rfft half plane, float32 Tensor (C, U//2 + 1); cached per geometry."""
@@ -336,10 +340,22 @@ class PhaseScreens:
     def _draw(self, amp, key, U, used):
         """One realisation's strip rows (n, used) from its own generator."""
         g = torch_generator(*key, stream="screen")
-        spec = torch.randn(amp.shape, generator=g, dtype=torch.complex64).mul_(amp)
+        spec = torch.randn(amp.shape, generator=g, dtype=torch.complex64)
+        # scaled through the real view: complex.mul_(real) would first promote the amplitude
+        # to a complex copy as large as the spectrum
+        torch.view_as_real(spec).mul_(amp.unsqueeze(-1))
         # Cross-wind transform first, then the along-wind one only for the n rows the grid
-        # sees: the same numbers as a full irfft2, at about half the cost.
-        rows = torch.fft.ifft(spec, dim=0, norm="forward")[: self.n]
+        # sees: the same numbers as a full irfft2, at about half the cost. The cross-wind
+        # columns are independent, so they go in blocks: a whole C x (U/2 + 1) transform would
+        # be a second spectrum-sized array (2.2 GB for 60 s at L0 = 80 m). The rows are laid
+        # out column-major, as a whole transform along dim 0 leaves them: the irfft rounds
+        # differently on row-major input, and the screens stay those of earlier releases.
+        C, H = spec.shape
+        rows = torch.empty((H, self.n), dtype=spec.dtype).t()
+        step = max(1, _COLUMN_BLOCK // C)
+        for lo in range(0, H, step):
+            rows[:, lo:lo + step] = torch.fft.ifft(spec[:, lo:lo + step], dim=0,
+                                                   norm="forward")[: self.n]
         del spec
         field = torch.fft.irfft(rows, n=U, dim=1, norm="forward")
         return field[:, :used]
