@@ -14,7 +14,7 @@ import ctypes
 import ctypes.util
 import sys
 
-__all__ = ["keep_freed_memory"]
+__all__ = ["keep_freed_memory", "release_freed_memory"]
 
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 _LIMIT = 2 ** 31 - 1            # mallopt takes an int
@@ -44,3 +44,22 @@ def keep_freed_memory() -> bool:
     ok = bool(mallopt(_M_MMAP_THRESHOLD, _LIMIT)) and bool(mallopt(_M_TRIM_THRESHOLD, _LIMIT))
     _done = ok
     return ok
+
+
+def release_freed_memory() -> bool:
+    """Give the heap's free memory back to the kernel now (glibc ``malloc_trim``).
+
+    Between chunks: what one chunk freed is then not carried, fragmented, under the next
+    one's peak (a process running six paper-scale cases in a row otherwise held 8.1 GB
+    against 5.0 GiB estimated per chunk). Returns False where there is no glibc.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        trim = libc.malloc_trim
+    except (OSError, AttributeError):
+        return False
+    trim.argtypes = [ctypes.c_size_t]
+    trim(0)
+    return True

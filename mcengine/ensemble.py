@@ -556,11 +556,13 @@ def _chunk_task(case, reals: tuple, fingerprint: str, components=None, progress=
     Returns its arrays plus the record :func:`_verify_chunk` checks (``_RECORD``), made where
     the chunk ran: this process's code fingerprint, kernel and compiler.
     """
+    from ._alloc import release_freed_memory
     from .engine import run_chunk
     from .predictors.ckernel import record_kernels
 
     with record_kernels() as used:
         arrays = dict(run_chunk(case, reals, components=components, progress=progress))
+    release_freed_memory()
     record = {"format": 1, "fingerprint": fingerprint, "code": code_fingerprint(),
               "case": int(case.index), "realisations": [int(r) for r in reals],
               **_kernel_summary(used), "checksum": _arrays_digest(arrays)}

@@ -1,5 +1,3 @@
-import ctypes
-import ctypes.util
 import gc
 import os
 
@@ -18,10 +16,6 @@ torch.set_num_threads(int(os.environ.get("MCENGINE_TEST_THREADS", "2")))
 # whole suite. Subprocesses the tests start (the CLI, dask workers) still apply it.
 mcengine._alloc.keep_freed_memory = lambda: False
 
-try:
-    _LIBC = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-except OSError:          # no C library by that name (not Linux)
-    _LIBC = None
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -32,8 +26,7 @@ def _return_freed_memory():
     yield
     screens._amplitude.cache_clear()
     gc.collect()
-    if _LIBC is not None and hasattr(_LIBC, "malloc_trim"):
-        _LIBC.malloc_trim(0)
+    mcengine._alloc.release_freed_memory()
 
 
 @pytest.fixture
