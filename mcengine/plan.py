@@ -38,10 +38,12 @@ torch kernel; ``tests/test_plan.py`` checks this one), 574 / 503 (24², tiny). A
 many cases in a row holds more (freed blocks are kept): paper-scale ``table2.yaml`` peaked at
 6.5 GB against 4.4 GiB estimated per chunk.
 
-The wall-time model (point-frames × a per-kind cost) is calibrated on the quiet-host paper-scale
-runs in the README: ``table2.yaml`` 13 min estimated / 13.5 min measured, ``table2_beyond.yaml``
-28 / 43 min; on a loaded host it can be several times short. The progress lines' ETA, measured
-as the run goes, is the better figure.
+The wall-time model (point-frames × the loop's cost plus a per-kind cost) is calibrated per
+kind by ``benchmarks/bench_kinds.py`` on a quiet host; against whole runs on a quiet host:
+``jump.yaml`` about 2.3 min estimated / 1.7 min of computing measured, ``table2.yaml`` 15 / 13.5
+min (the previous release). On two shared cores torch's threads spin against other processes'
+and a run can take ten times as long (table2 took 52 min so); the progress lines' ETA,
+measured as the run goes, is then the better figure.
 """
 from __future__ import annotations
 
@@ -74,10 +76,15 @@ TABLE_KINDS = ("ideal", "scheduled")
 FAST_WIND = 50.0
 #: Resident memory of the interpreter with torch, numpy and scipy loaded, bytes.
 BASE_BYTES = 400 * 2 ** 20
-#: Seconds per unit of the time model (see :func:`_seconds`), measured on the 2-core
-#: reference machine with the compiled RLS kernel; an order-of-magnitude figure.
-_SEC_PER_POINT_FRAME = 0.9e-8
-_SEC_PER_FLOP = 0.5e-10
+#: The time model (:func:`_seconds`), seconds per point-frame on the 2-core reference machine
+#: (two threads, quiet host, compiled RLS kernel), from ``benchmarks/bench_kinds.py``: the
+#: frame loop itself (screens, noise, residuals) ...
+_SEC_LOOP = 3.7e-8
+#: ... each learning kind per n_reg² (moments, P updates, pooled solves) ...
+_SEC_PER_NREG2 = {"rls": 1.5e-10, "batch": 1.6e-10, "classical": 1.6e-10,
+                  "reset_batch": 2.0e-10, "pooled": 4e-11, "scheduled": 4e-11}
+#: ... and kinds that apply fixed coefficients (ideal, analytic) per n_reg; plugins too.
+_SEC_PER_NREG = 3.6e-9
 
 _BATCH_KINDS = ("batch", "classical", "reset_batch")
 _DTYPE_BYTES = {"float64": 8, "float32": 4}
@@ -594,20 +601,15 @@ def _records(case_cfg: ExperimentConfig, predictors) -> int:
 
 
 def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors) -> float:
-    """Wall-time model: point-frames times a per-kind cost (regressors, updates, solves)."""
+    """Wall-time model: point-frames times the frame loop's own cost plus each predictor's
+    (:data:`_SEC_PER_NREG2` × n_reg² for the learning kinds, :data:`_SEC_PER_NREG` × n_reg
+    for fixed-coefficient ones and plugins)."""
     S = case_cfg.system.n ** 2
-    work = _SEC_PER_POINT_FRAME * 10
+    work = _SEC_LOOP
     for p in predictors:
         nr = p.temporal * p.spatial ** 2
-        if p.kind == "rls":
-            flops = 4 * nr * nr
-        elif p.kind in _BATCH_KINDS:
-            flops = 2 * nr * nr
-        elif p.kind in ("pooled", "scheduled"):
-            flops = 6 * nr * nr   # moments of every point and a solve per frame
-        else:
-            flops = 2 * nr
-        work += _SEC_PER_POINT_FRAME * 3 + flops * _SEC_PER_FLOP
+        per2 = _SEC_PER_NREG2.get(p.kind)
+        work += per2 * nr * nr if per2 is not None else _SEC_PER_NREG * nr
     return float(R * frames * S * work)
 
 
