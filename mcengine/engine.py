@@ -336,6 +336,102 @@ def run_chunk(case, realisations: Sequence[int], components: Components | None =
         torch.set_num_threads(threads)  # leave the caller's setting as it was
 
 
+def _winds(case, comp, keys, T, dtype, device):
+    """``(v, vl, theta, own_max)``: the speed the predictors see (R, T); each layer's speed
+    (R, L, T) or None; the direction ((R, T), (R, L, T) with layers, or None when constant);
+    each realisation's (each layer's) highest speed, ndarray (R,) or (R, L)."""
+    R = len(keys)
+    if case.config.atmosphere.layers:
+        # the predictors see layer 0's speed (the "wind speed" of a layered case)
+        vl, theta = comp.layer_winds(case, T, keys, dtype)
+        vl, theta = vl.to(device=device, dtype=dtype), theta.to(device=device, dtype=dtype)
+        return vl[:, 0], vl, theta, vl.max(dim=2).values.cpu().double().numpy()
+    v = comp.wind(case, T, keys, dtype).to(device=device, dtype=dtype)
+    if tuple(v.shape) != (R, T):
+        raise RuntimeError(f"wind series: expected shape {(R, T)}, got {tuple(v.shape)}")
+    theta = comp.wind_direction(case, T, keys, dtype)
+    if theta is not None:
+        theta = theta.to(device)
+    own_max = v.max(dim=1).values.cpu().double().numpy() if T else np.zeros(R)
+    return v, None, theta, own_max
+
+
+def _regressor_groups(preds) -> list:
+    """For each predictor, the indices of those that build the same regressors (same sNtM
+    order, package classes only): they are built once per block (for table2's three s3t5
+    kinds that was 30 % of the run). Any other object with ``step_block`` builds its own."""
+    from .predictors import Predictor
+
+    order = [(p.s, p.Q) if isinstance(p, Predictor) and p.shares_regressors else ("own", i)
+             for i, p in enumerate(preds)]
+    return [[i for i, o in enumerate(order) if o == order[j]] for j in range(len(preds))]
+
+
+class _Records:
+    """What a chunk keeps per frame: residual RMS, predictor extras, probe neighbourhoods,
+    coefficient snapshots; :meth:`arrays` gives them as run_chunk returns them."""
+
+    def __init__(self, case, entries, R, T, device):
+        n = case.config.system.n
+        self.entries, self.R, self.T, self.n = entries, R, T, n
+        P = len(entries)
+        self.rms = torch.full((P, R, T), math.nan, dtype=torch.float64)
+        self.extras: dict = {}
+        self.probes = case.config.outputs.probes
+        if self.probes:
+            pidx, pok = _probe_index(self.probes, n)
+            self.pidx, self.pok, self.pnan = pidx.to(device), pok, (~pok).to(device)
+            m_side = 2 * PROBE_HALF + 1
+            shape = (R, T, len(self.probes), m_side, m_side)
+            self.probe_phase = torch.full(shape, math.nan, dtype=torch.float64)
+            self.probe_meas = torch.full(shape, math.nan, dtype=torch.float64)
+        self.snaps = list(case.snapshot_frames)
+        # Coefficients are kept at the probe points, or at the centre point without probes.
+        self.points = list(self.probes) or [(n // 2, n // 2)]
+        self.snap_points = [r * n + c for r, c in self.points]
+        self.coefs = [[None] * len(self.snaps) for _ in entries]
+
+    def frames(self, t0, t1, phi, m):
+        """The probe neighbourhoods of the true phase and the measurement, frames t0..t1-1."""
+        if not self.probes:
+            return
+        R, k, n = self.R, t1 - t0, self.n
+        for out, x in ((self.probe_phase, phi), (self.probe_meas, m)):
+            x = x.reshape(R, k, n * n).index_select(-1, self.pidx).reshape(R, k,
+                                                                           *self.pok.shape)
+            out[:, t0:t1] = x.masked_fill(self.pnan, math.nan).cpu().double()
+
+    def predictor(self, j, pred, t0, t1, residual_rms):
+        """Predictor j's RMS of frames t0..t1-1, its extras and, at snapshot frames, its
+        coefficients."""
+        entry, R, k = self.entries[j], self.R, t1 - t0
+        self.rms[j, :, t0:t1] = residual_rms.cpu().double()
+        for name, val in (_guarded(pred, entry, "extra_outputs", t0, t1,
+                                   pred.extra_outputs) or {}).items():
+            arr = self.extras.setdefault(name, torch.full((len(self.entries), R, self.T),
+                                                          math.nan, dtype=torch.float64))
+            arr[j, :, t0:t1] = _guarded(
+                pred, entry, f"extra output {name!r} (expected R x k = {R} x {k} values)",
+                t0, t1, lambda: torch.as_tensor(val).reshape(R, k).cpu().double())
+        for i, f in enumerate(self.snaps):
+            if f == t1 - 1:
+                c = _guarded(pred, entry, "coefficients", t0, t1, lambda: pred.coefficients)
+                self.coefs[j][i] = c[:, self.snap_points].permute(1, 0, 2).cpu().double().numpy()
+
+    def arrays(self) -> dict:
+        out = {"residual_rms": self.rms.numpy()}
+        for name, arr in self.extras.items():
+            out[f"extra:{name}"] = arr.numpy()
+        if self.probes:
+            out["probe_phase"] = self.probe_phase.numpy()
+            out["probe_measurement"] = self.probe_meas.numpy()
+        if self.snaps:
+            for j, p in enumerate(self.entries):
+                out[f"coefficients:{p.name}"] = np.stack(self.coefs[j])
+            out["coefficient_points"] = np.asarray(self.points, dtype=np.int64).reshape(-1, 2)
+        return out
+
+
 def _run_chunk(case, realisations, comp, progress):
     cfg = case.config
     rt, s = cfg.runtime, cfg.system
@@ -350,75 +446,37 @@ def _run_chunk(case, realisations, comp, progress):
     index = None if mask.all() else torch.as_tensor(np.flatnonzero(mask.reshape(-1)),
                                                     device=device)
     r0 = comp.r0(case)
+    v, vl, theta, own_max = _winds(case, comp, keys, T, dtype, device)
     # Each realisation's strip is sized from its own speeds only (never the chunk's maximum),
     # so its screen does not depend on the realisations it shares a chunk with.
     from .turbulence.screens import speed_bound
-    layers = cfg.atmosphere.layers
-    theta = None
-    if layers:
-        # the predictors see layer 0's speed (the "wind speed" of a layered case)
-        vl, theta = comp.layer_winds(case, T, keys, dtype)
-        vl, theta = vl.to(device=device, dtype=dtype), theta.to(device=device, dtype=dtype)
-        v = vl[:, 0]
-        own_max = vl.max(dim=2).values.cpu().double().numpy()
-    else:
-        v = comp.wind(case, T, keys, dtype).to(device=device, dtype=dtype)
-        if tuple(v.shape) != (R, T):
-            raise RuntimeError(f"wind series: expected shape {(R, T)}, got {tuple(v.shape)}")
-        theta = comp.wind_direction(case, T, keys, dtype)
-        own_max = v.max(dim=1).values.cpu().double().numpy() if T else np.zeros(R)
     screens = comp.screens(case, grid, r0, keys, T, speed_bound(own_max), dtype, device)
     sigma = case.noise_rms
     noise = comp.noise(case, sigma, keys, dtype, device)
     statistics = comp.statistics(case, grid, r0)
     preds = comp.predictors(case, grid, r0, sigma, R, dtype, device, statistics=statistics,
                             keys=keys)
-    P = len(preds)
     entries = list(case.predictors)
-    # Predictors of the same sNtM order see the same frames, hence build the same regressors:
-    # build them once per block (for table2's three s3t5 kinds that was 30 % of the run).
-    # (Only for the package's Predictor classes; any object with step_block(M, wind_speed)
-    # runs as well.)
-    from .predictors import Predictor
-    order = [(p.s, p.Q) if isinstance(p, Predictor) and p.shares_regressors else ("own", i)
-             for i, p in enumerate(preds)]
-    groups = [[i for i, o in enumerate(order) if o == order[j]] for j in range(P)]
-
-    rms = torch.full((P, R, T), math.nan, dtype=torch.float64)
-    extras: dict = {}
+    groups = _regressor_groups(preds)
+    records = _Records(case, entries, R, T, device)
+    layers = cfg.atmosphere.layers
+    if layers:
+        fractions = [l.fraction for l in layers]
+        outer = [cfg.atmosphere.L0 if l.L0 is None else l.L0 for l in layers]
     # The ring holds the predictions made for the next d frames; NaN = none made yet.
     ring = [torch.full((R, d, n, n), math.nan, dtype=dtype, device=device) for _ in preds]
 
-    probes = cfg.outputs.probes
-    if probes:
-        pidx, pok = _probe_index(probes, n)
-        pidx = pidx.to(device)
-        m_side = 2 * PROBE_HALF + 1
-        shape = (R, T, len(probes), m_side, m_side)
-        probe_phase = torch.full(shape, math.nan, dtype=torch.float64)
-        probe_meas = torch.full(shape, math.nan, dtype=torch.float64)
-        pnan = ~pok
-    snaps = list(case.snapshot_frames)
-    # Coefficients are kept at the probe points, or at the centre point when there are none.
-    points = list(probes) or [(n // 2, n // 2)]
-    snap_points = [r * n + c for r, c in points]
-    coefs = [[None] * len(snaps) for _ in preds]
-
-    for t0, t1 in frame_blocks(T, int(rt.block), snaps):
+    for t0, t1 in frame_blocks(T, int(rt.block), records.snaps):
         k = t1 - t0
         vk = v[:, t0:t1]
         if layers:
             phi = screens.steps(vl[:, :, t0:t1], theta[:, :, t0:t1])
         elif theta is not None:
-            phi = screens.steps(vk, theta[:, t0:t1].to(device))
+            phi = screens.steps(vk, theta[:, t0:t1])
         else:
             phi = screens.steps(vk)
         m = phi + noise.sample(k)
-        if probes:
-            pp = phi.reshape(R, k, n * n).index_select(-1, pidx).reshape(R, k, *pok.shape)
-            pm = m.reshape(R, k, n * n).index_select(-1, pidx).reshape(R, k, *pok.shape)
-            probe_phase[:, t0:t1] = pp.masked_fill(pnan.to(device), math.nan).cpu().double()
-            probe_meas[:, t0:t1] = pm.masked_fill(pnan.to(device), math.nan).cpu().double()
+        records.frames(t0, t1, phi, m)
         shared = {}
         for j, pred in enumerate(preds):
             W = None
@@ -431,10 +489,7 @@ def _run_chunk(case, realisations, comp, progress):
             if theta is not None and hasattr(pred, "observe_wind"):
                 # the oracle follows the true wind vector (each layer's, when layered)
                 if layers:
-                    pred.observe_wind(vl[:, :, t0:t1], theta[:, :, t0:t1],
-                                      [l.fraction for l in layers],
-                                      [cfg.atmosphere.L0 if l.L0 is None else l.L0
-                                       for l in layers])
+                    pred.observe_wind(vl[:, :, t0:t1], theta[:, :, t0:t1], fractions, outer)
                 else:
                     pred.observe_wind(vk, theta[:, t0:t1])
             y = _guarded(pred, entries[j], "step_block", t0, t1,
@@ -444,39 +499,16 @@ def _run_chunk(case, realisations, comp, progress):
             # Predictions for frames t0 .. t1-1+d: the ring's d, then this block's k.
             every = torch.cat([ring[j], y], dim=1)
             ring[j] = every[:, k:]
-            rms[j, :, t0:t1] = piston_removed_rms(phi - every[:, :k], index).cpu().double()
-            for name, val in (_guarded(pred, entries[j], "extra_outputs", t0, t1,
-                                       pred.extra_outputs) or {}).items():
-                arr = extras.setdefault(name, torch.full((P, R, T), math.nan,
-                                                         dtype=torch.float64))
-                arr[j, :, t0:t1] = _guarded(
-                    pred, entries[j], f"extra output {name!r} (expected R x k = {R} x {k} "
-                    "values)", t0, t1,
-                    lambda: torch.as_tensor(val).reshape(R, k).cpu().double())
-            for i, f in enumerate(snaps):
-                if f == t1 - 1:
-                    c = _guarded(pred, entries[j], "coefficients", t0, t1,
-                                 lambda: pred.coefficients)
-                    coefs[j][i] = c[:, snap_points].permute(1, 0, 2).cpu().double().numpy()
+            records.predictor(j, pred, t0, t1, piston_removed_rms(phi - every[:, :k], index))
         if progress is not None:
             progress(k)
 
-    out = {
+    return {
         "statistics_max_relative_se": np.asarray(
             statistics.describe()["statistics_max_relative_se"] if statistics is not None
             else 0.0),
-        "residual_rms": rms.numpy(),
         "wind_speed": v.cpu().double().numpy(),
         "noise_rms": np.asarray(float(sigma)),
         "realisations": np.asarray(list(realisations), dtype=np.int64),
+        **records.arrays(),
     }
-    for name, arr in extras.items():
-        out[f"extra:{name}"] = arr.numpy()
-    if probes:
-        out["probe_phase"] = probe_phase.numpy()
-        out["probe_measurement"] = probe_meas.numpy()
-    if snaps:
-        for j, p in enumerate(case.predictors):
-            out[f"coefficients:{p.name}"] = np.stack(coefs[j])
-        out["coefficient_points"] = np.asarray(points, dtype=np.int64).reshape(-1, 2)
-    return out

@@ -151,7 +151,48 @@ def assemble(plan, parts: dict) -> xr.Dataset:
     """
     cfg = plan.config
     shape = tuple(len(s.values) for s in cfg.sweeps)
-    C = int(np.prod(shape)) if shape else 1
+    sdims = tuple(cfg.dims)
+    g = _gather(cfg, parts, int(np.prod(shape)) if shape else 1)
+    rate = float(cfg.system.loop_rate)
+
+    def shaped(x):
+        return x.reshape(shape + x.shape[1:])
+
+    coords = _axes(cfg, g["T"], rate)
+    data = {
+        "residual_rms": xr.Variable(sdims + ("predictor", "realisation", "time"),
+                                    shaped(g["rms"]), {
+            "units": "rad", "long_name": "residual RMS",
+            "comment": "piston-removed RMS over the valid points of the phase minus the "
+                       "prediction made delay frames earlier"}),
+        "wind_speed": xr.Variable(sdims + ("realisation", "time"), shaped(g["wind"]), {
+            "units": "m s-1", "long_name": "wind speed"}),
+        "noise_rms": xr.Variable(sdims, shaped(g["noise"]), {
+            "units": "rad", "long_name": "per-point measurement-noise RMS"}),
+        "statistics_max_relative_se": xr.Variable(sdims, shaped(g["stat_se"]), {
+            "units": "1", "long_name": "largest relative standard error of the generator "
+            "structure function the ideal/scheduled/analytic tables were built from (0: "
+            "von Karman theory)"}),
+    }
+    for e, arr in g["extras"].items():
+        data[f"extra_{e}"] = xr.Variable(sdims + ("predictor", "realisation", "time"),
+                                         shaped(arr), {"units": "1",
+                                                       "long_name": f"predictor output '{e}'"})
+    if g["probe"]:
+        _probe_variables(cfg, g["probe"], sdims, shaped, coords, data)
+    if g["coefs"]:
+        times = [f / rate for f in plan.cases[0].snapshot_frames]
+        _coefficient_variables(g["coefs"], times, sdims, shaped, coords, data)
+    ds = xr.Dataset(data, coords=coords)
+    ds.attrs.update(_attributes(plan))
+    return summarise(ds)
+
+
+def _gather(cfg, parts, C):
+    """The chunks' arrays placed into (case, ...) arrays: ``rms`` (C, P, R, T), ``wind``
+    (C, R, T), ``noise``, ``stat_se`` (C,), ``extras`` {name: (C, P, R, T)}, ``probe``
+    {name: (C, R, T, probe, m, m)}, ``coefs`` {predictor: (C, snap, point, R, n_reg)} with
+    ``_points``, and ``T``."""
     R = int(cfg.ensemble.realisations)
     # any chunking will do, as long as every realisation of every case is there
     have = {(case, r) for case, reals in parts for r in reals}
@@ -161,10 +202,7 @@ def assemble(plan, parts: dict) -> xr.Dataset:
                            f"realisation) {missing[0]}")
     names = [p.name for p in cfg.predictors]
     P = len(names)
-    first = next(iter(parts.values()))
-    T = first["residual_rms"].shape[-1]
-    rate = float(cfg.system.loop_rate)
-
+    T = next(iter(parts.values()))["residual_rms"].shape[-1]
     rms = np.full((C, P, R, T), np.nan)
     wind = np.full((C, R, T), np.nan)
     noise = np.full((C,), np.nan)
@@ -195,8 +233,13 @@ def assemble(plan, parts: dict) -> xr.Dataset:
                                                   np.nan))
                 arr[case][:, :, ri] = c
                 coefs.setdefault("_points", a["coefficient_points"])
+    return {"rms": rms, "wind": wind, "noise": noise, "stat_se": stat_se, "extras": extras,
+            "probe": probe, "coefs": coefs, "T": T}
 
-    sdims = tuple(cfg.dims)
+
+def _axes(cfg, T, rate) -> dict:
+    """Coordinates of the sweep axes, predictors, realisations and time."""
+    names = [p.name for p in cfg.predictors]
     coords = {s.name: _sweep_coord(s) for s in cfg.sweeps}
     coords["predictor"] = xr.Variable("predictor", np.asarray(names, dtype=object),
                                       {"long_name": "predictor name"})
@@ -209,79 +252,73 @@ def assemble(plan, parts: dict) -> xr.Dataset:
     coords["temporal_order"] = xr.Variable(
         "predictor", np.asarray([p.temporal for p in cfg.predictors], dtype=np.int32),
         {"units": "1", "long_name": "temporal order Q (past frames)"})
-    coords["realisation"] = xr.Variable("realisation", np.arange(R, dtype=np.int32),
-                                        {"units": "1", "long_name": "realisation index"})
+    coords["realisation"] = xr.Variable(
+        "realisation", np.arange(int(cfg.ensemble.realisations), dtype=np.int32),
+        {"units": "1", "long_name": "realisation index"})
     coords["time"] = xr.Variable("time", np.arange(T) / rate,
                                  {"units": "s", "standard_name": "time", "axis": "T",
                                   "long_name": "time since run start"})
+    return coords
 
-    def shaped(x):
-        return x.reshape(shape + x.shape[1:])
 
-    data = {
-        "residual_rms": xr.Variable(sdims + ("predictor", "realisation", "time"), shaped(rms), {
-            "units": "rad", "long_name": "residual RMS",
-            "comment": "piston-removed RMS over the valid points of the phase minus the "
-                       "prediction made delay frames earlier"}),
-        "wind_speed": xr.Variable(sdims + ("realisation", "time"), shaped(wind), {
-            "units": "m s-1", "long_name": "wind speed"}),
-        "noise_rms": xr.Variable(sdims, shaped(noise), {
-            "units": "rad", "long_name": "per-point measurement-noise RMS"}),
-        "statistics_max_relative_se": xr.Variable(sdims, shaped(stat_se), {
-            "units": "1", "long_name": "largest relative standard error of the generator "
-            "structure function the ideal/scheduled/analytic tables were built from (0: "
-            "von Karman theory)"}),
-    }
-    for e, arr in extras.items():
-        data[f"extra_{e}"] = xr.Variable(sdims + ("predictor", "realisation", "time"),
-                                         shaped(arr), {"units": "1",
-                                                       "long_name": f"predictor output '{e}'"})
-    if probe:
-        side = next(iter(probe.values())).shape[-1]
-        half = side // 2
-        coords["probe"] = xr.Variable("probe", np.arange(len(cfg.outputs.probes),
+def _probe_variables(cfg, probe, sdims, shaped, coords, data) -> None:
+    """The probe coordinates and the phase and measurement around each probe point."""
+    half = next(iter(probe.values())).shape[-1] // 2
+    probes = cfg.outputs.probes
+    coords["probe"] = xr.Variable("probe", np.arange(len(probes), dtype=np.int32), {
+        "units": "1", "long_name": "probe index (outputs.probes order)"})
+    coords["probe_row"] = xr.Variable("probe", np.asarray([p[0] for p in probes],
                                                           dtype=np.int32), {
-            "units": "1", "long_name": "probe index (outputs.probes order)"})
-        coords["probe_row"] = xr.Variable("probe", np.asarray(
-            [p[0] for p in cfg.outputs.probes], dtype=np.int32), {
-            "units": "1", "long_name": "probe point row index"})
-        coords["probe_column"] = xr.Variable("probe", np.asarray(
-            [p[1] for p in cfg.outputs.probes], dtype=np.int32), {
-            "units": "1", "long_name": "probe point column index"})
-        coords["offset_row"] = xr.Variable("offset_row", np.arange(-half, half + 1, dtype=np.int32), {
-            "units": "1", "long_name": "row offset from the probe point"})
-        coords["offset_column"] = xr.Variable("offset_column", np.arange(-half, half + 1, dtype=np.int32), {
-            "units": "1", "long_name": "column offset from the probe point"})
-        pd = sdims + ("realisation", "time", "probe", "offset_row", "offset_column")
-        for key, long in (("probe_phase", "true phase around the probe point"),
-                          ("probe_measurement", "measurement (phase + noise) around the "
-                                                "probe point")):
-            data[key] = xr.Variable(pd, shaped(probe[key]), {"units": "rad",
-                                                            "long_name": long})
-    if coefs:
-        pts = coefs.pop("_points")
-        times = [f / rate for f in plan.cases[0].snapshot_frames]
-        coords["snapshot"] = xr.Variable("snapshot", np.asarray(times, dtype=float), {
-            "units": "s", "long_name": "time of the coefficient snapshot"})
-        coords["point"] = xr.Variable("point", np.arange(len(pts), dtype=np.int32), {
-            "units": "1", "long_name": "index of the predicted point whose coefficients are kept"})
-        coords["point_row"] = xr.Variable("point", pts[:, 0].astype(np.int32), {
-            "units": "1", "long_name": "row index of the predicted point"})
-        coords["point_column"] = xr.Variable("point", pts[:, 1].astype(np.int32), {
-            "units": "1", "long_name": "column index of the predicted point"})
-        for p, arr in coefs.items():
-            rdim = f"regressor_{p}"
-            data[f"coefficients_{p}"] = xr.Variable(
-                sdims + ("snapshot", "point", "realisation", rdim), shaped(arr), {
-                    "units": "1", "long_name": f"prediction coefficients of '{p}' "
-                    "(regressors ordered lag-major, then row-major in the s x s neighbourhood)"})
-            coords[rdim] = xr.Variable(rdim, np.arange(arr.shape[-1], dtype=np.int32), {
-                "units": "1", "long_name": f"regressor index of '{p}'"})
+        "units": "1", "long_name": "probe point row index"})
+    coords["probe_column"] = xr.Variable("probe", np.asarray([p[1] for p in probes],
+                                                             dtype=np.int32), {
+        "units": "1", "long_name": "probe point column index"})
+    offsets = np.arange(-half, half + 1, dtype=np.int32)
+    coords["offset_row"] = xr.Variable("offset_row", offsets, {
+        "units": "1", "long_name": "row offset from the probe point"})
+    coords["offset_column"] = xr.Variable("offset_column", offsets, {
+        "units": "1", "long_name": "column offset from the probe point"})
+    pd = sdims + ("realisation", "time", "probe", "offset_row", "offset_column")
+    for key, long in (("probe_phase", "true phase around the probe point"),
+                      ("probe_measurement", "measurement (phase + noise) around the "
+                                            "probe point")):
+        data[key] = xr.Variable(pd, shaped(probe[key]), {"units": "rad", "long_name": long})
 
-    ds = xr.Dataset(data, coords=coords)
-    ref = plan.reference
+
+def _coefficient_variables(coefs, times, sdims, shaped, coords, data) -> None:
+    """The snapshot and point coordinates and each predictor's coefficient snapshots."""
+    coefs = dict(coefs)
+    pts = coefs.pop("_points")
+    coords["snapshot"] = xr.Variable("snapshot", np.asarray(times, dtype=float), {
+        "units": "s", "long_name": "time of the coefficient snapshot"})
+    coords["point"] = xr.Variable("point", np.arange(len(pts), dtype=np.int32), {
+        "units": "1", "long_name": "index of the predicted point whose coefficients are kept"})
+    coords["point_row"] = xr.Variable("point", pts[:, 0].astype(np.int32), {
+        "units": "1", "long_name": "row index of the predicted point"})
+    coords["point_column"] = xr.Variable("point", pts[:, 1].astype(np.int32), {
+        "units": "1", "long_name": "column index of the predicted point"})
+    for p, arr in coefs.items():
+        rdim = f"regressor_{p}"
+        data[f"coefficients_{p}"] = xr.Variable(
+            sdims + ("snapshot", "point", "realisation", rdim), shaped(arr), {
+                "units": "1", "long_name": f"prediction coefficients of '{p}' "
+                "(regressors ordered lag-major, then row-major in the s x s neighbourhood)"})
+        coords[rdim] = xr.Variable(rdim, np.arange(arr.shape[-1], dtype=np.int32), {
+            "units": "1", "long_name": f"regressor index of '{p}'"})
+
+
+def _attributes(plan) -> dict:
+    """The dataset's global attributes: provenance, configuration, conventions, window."""
+    cfg = plan.config
+    s = cfg.system
     a, b, rule = plan.window
-    ds.attrs.update({
+    if s.noise_rms is not None:
+        noise = f"noise_rms = {s.noise_rms} rad (absolute)"
+    else:
+        what = ("C(0), the point variance" if s.noise_reference == "point"
+                else "piston-removed variance over the valid points")
+        noise = f"noise_ratio x {s.noise_reference} variance ({what})"
+    attrs = {
         "title": f"mcengine experiment '{cfg.name}'",
         # Deterministic on purpose (a resumed run must give the identical file); the wall
         # times are in run.json and run.log.
@@ -296,28 +333,24 @@ def assemble(plan, parts: dict) -> xr.Dataset:
         "seed": int(cfg.ensemble.seed),
         "versions": json.dumps(versions(), sort_keys=True),
         "git_commit": git_commit(),
-        "noise_reference": (f"noise_rms = {cfg.system.noise_rms} rad (absolute)"
-                            if cfg.system.noise_rms is not None else
-                            f"noise_ratio x {cfg.system.noise_reference} variance "
-                            f"({'C(0), the point variance' if cfg.system.noise_reference == 'point' else 'piston-removed variance over the valid points'})"),
-        "noise_reference_kind": ("absolute" if cfg.system.noise_rms is not None
-                                 else cfg.system.noise_reference),
+        "noise_reference": noise,
+        "noise_reference_kind": "absolute" if s.noise_rms is not None else s.noise_reference,
         "table_statistics": _table_statistics(cfg),
-        "delay_frames": int(cfg.system.delay),
-        "loop_rate_hz": float(rate),
+        "delay_frames": int(s.delay),
+        "loop_rate_hz": float(s.loop_rate),
         "first_frames": "the first delay frames have no prediction: residual_rms is NaN",
         "analysis_window_start_s": float(a),
         "analysis_window_end_s": float(b),
         "analysis_window_rule": rule,
-        "reference_predictor": ref or "",
+        "reference_predictor": plan.reference or "",
         "smoke": int(bool(cfg.runtime.smoke)),
         "wind_note": ("night presets are synthetic stand-ins drawn from the ARTFIMA model "
                       "with each class's mean and spread, not the measured TMT series"
                       if cfg.wind.model == "night" else f"wind model '{cfg.wind.model}'"),
-    })
+    }
     if cfg.wind.model == "jump":
-        ds.attrs["wind_jump_time_s"] = float(cfg.wind.t_jump)
-    return summarise(ds)
+        attrs["wind_jump_time_s"] = float(cfg.wind.t_jump)
+    return attrs
 
 
 def _ci_coord():
