@@ -34,9 +34,9 @@ lookup tables; a plugin's own declaration); plus the interpreter with torch
 allocator tuned as the CLI does) of single chunks on the 2-core reference machine it came out
 at −5 % to +15 %: 1600 MiB estimated / 1641 measured (74², R = 2, s1t1 classical + s3t5 batch,
 RLS and ideal), 1239 / 1294 (74², R = 4, s3t5 RLS), 1201 / 1195 (48², R = 3, batch + RLS,
-torch kernel; ``tests/test_plan.py`` checks this one), 574 / 503 (24², tiny). A process running
-many cases in a row holds more (freed blocks are kept): paper-scale ``table2.yaml`` peaked at
-6.5 GB against 4.4 GiB estimated per chunk.
+torch kernel; ``tests/test_plan.py`` checks this one and a long strip), 574 / 503 (24², tiny).
+The ensemble gives the heap back after every chunk, so a run of many cases does not carry one
+chunk's freed memory under the next.
 
 The wall-time model (point-frames × the loop's cost plus a per-kind cost) is calibrated per
 kind by ``benchmarks/bench_kinds.py`` on a quiet host; against whole runs on a quiet host:
