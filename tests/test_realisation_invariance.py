@@ -23,7 +23,16 @@ def _doc(**ens):
                            {"name": "rls", "kind": "rls", "spatial": 3, "temporal": 2,
                             "forgetting": 0.99},
                            {"name": "batch", "kind": "batch", "spatial": 3, "temporal": 2,
-                            "train": 0.03}],
+                            "train": 0.03},
+                           {"name": "reset", "kind": "reset_batch", "spatial": 3,
+                            "temporal": 2, "train": 0.02, "reset_every": 0.02},
+                           {"name": "pooled", "kind": "pooled", "spatial": 3, "temporal": 2},
+                           {"name": "scheduled", "kind": "scheduled", "spatial": 3,
+                            "temporal": 2, "speed_step": 1.0},
+                           {"name": "ideal", "kind": "ideal", "spatial": 3, "temporal": 2,
+                            "speed_step": 1.0},
+                           {"name": "analytic", "kind": "analytic", "spatial": 3,
+                            "temporal": 2}],
             "outputs": {"probes": [[4, 5]], "figures": False},
             "runtime": {"progress": False, "threads": 1}}
 
@@ -42,6 +51,8 @@ def _assert_same(a, b, what):
 
 @pytest.mark.slow
 def test_chunking_and_ensemble_size_leave_realisations_unchanged(tmp_path):
+    """Every built-in kind: batched reductions over realisations (a GEMM whose row count is
+    the chunk's realisations) would round differently with another chunk size."""
     runs = {}
     for label, ens in (("chunk 1", {"realisations": 4, "chunk": 1}),
                        ("chunk 3", {"realisations": 4, "chunk": 3}),

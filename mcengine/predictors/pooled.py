@@ -388,8 +388,11 @@ class ScheduledPredictor(_PooledBase):
         m = self._main
         Rww, rwy = self.moments.Rww[:, m], self.moments.rwy[:, m]      # (R, n, n), (R, n)
         a = self._table[:, m]                                           # (V, n)
-        quad = torch.einsum("vi,rij,vj->rv", a, Rww, a)
-        err = quad - 2.0 * rwy @ a.T                                    # (R, V), + r_yy
+        # Per realisation, never a GEMM whose rows are the chunk's realisations (einsum and
+        # rwy @ a.T were): its rounding changed with the chunk size. a @ Rww is a batched
+        # product of one (V, n) x (n, n) per realisation; the rest sums along n.
+        quad = ((a @ Rww) * a).sum(-1)                                  # (R, V)
+        err = quad - 2.0 * (rwy.unsqueeze(1) * a).sum(-1)               # (R, V), + r_yy
         i = torch.argmin(err, dim=1)
         V = a.shape[0]
         i0 = i.clamp(1, V - 2)
