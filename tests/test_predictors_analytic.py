@@ -167,3 +167,25 @@ def test_solve_psd_is_the_eigen_pseudo_inverse_solution():
         err = (got - ref).norm(dim=-1) / ref.norm(dim=-1)
         assert float(err.max()) < 1e-8, (rcond, err)
     assert solve_psd(C.float(), c.float(), 1e-10).dtype == torch.float32
+
+
+def test_solve_psd_rounds_a_filter_alike_in_any_batch():
+    """A filter solved alone (one new velocity of the ideal, one uncertified filter of a
+    chunk) equals the same filter solved among others, bit for bit: a realisation's numbers
+    must not depend on its chunk. Edge patterns put some through the eigen path."""
+    from mcengine.predictors.analytic import analytic_covariances, pattern_index, solve_psd
+    from mcengine.predictors.regressors import availability
+
+    rng = np.random.default_rng(0)
+    V = 12
+    speeds = np.round(rng.uniform(2, 15, V) / 0.5) * 0.5
+    directions = np.round(rng.uniform(0, 180, V))
+    pats, _ = pattern_index(torch.as_tensor(availability(np.ones((12, 12), bool), 3, 5)))
+    C, c, _ = analytic_covariances(3, 5, 0.5, 0.769, 24.0, speeds, 1e-3, 2, directions, 0.3)
+    C, c = torch.as_tensor(C), torch.as_tensor(c)
+    for mp in torch.as_tensor(pats.numpy(), dtype=torch.float64):
+        Cp = C * (mp[:, None] * mp[None]) + torch.diag(1.0 - mp)
+        cp = c * mp
+        together = solve_psd(Cp, cp)
+        alone = torch.stack([solve_psd(Cp[j:j + 1], cp[j:j + 1])[0] for j in range(V)])
+        assert torch.equal(together, alone)

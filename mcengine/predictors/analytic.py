@@ -112,6 +112,20 @@ def analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
     return C_ww, c_wy, float(von_karman_variance(r0, L0))
 
 
+def _matvec(A, v):
+    """A v for a batch: A (B, n, n), v (B, n) -> (B, n), rounded alike whatever B is.
+
+    torch's batched product of a single matrix takes another BLAS path than that of two or
+    more (it rounds differently), so a filter solved alone — one new velocity of the ideal,
+    the one uncertified filter of a chunk — would differ in the last bits from the same
+    filter solved beside others: a realisation's numbers would depend on its chunk. A batch of
+    one is computed as the first of two.
+    """
+    if A.shape[0] == 1:
+        return torch.bmm(A.expand(2, -1, -1), v.expand(2, -1).unsqueeze(-1))[:1, :, 0]
+    return torch.bmm(A, v.unsqueeze(-1))[..., 0]
+
+
 def solve_psd(C, c, rcond=1e-13):
     """Solve C a = c for symmetric positive semi-definite C by an eigen-pseudo-inverse.
 
@@ -152,7 +166,7 @@ def solve_psd(C, c, rcond=1e-13):
         trace_inv = torch.linalg.matrix_norm(Linv).square()
         trace = torch.diagonal(C64, dim1=-2, dim2=-1).sum(-1)[ok]
         certified = 1.0 / trace_inv > rcond * trace
-        a[ok] = (Linv.mT @ (Linv @ c64[ok].unsqueeze(-1))).squeeze(-1)
+        a[ok] = _matvec(Linv.mT, _matvec(Linv, c64[ok]))
         ok[ok.clone()] = certified                     # the uncertified are redone below
     rest = ~ok
     if bool(rest.any()):
@@ -161,8 +175,7 @@ def solve_psd(C, c, rcond=1e-13):
         inv = torch.where(evals > cut,
                           1.0 / torch.where(evals > cut, evals, torch.ones_like(evals)),
                           torch.zeros_like(evals))
-        proj = (evecs.mT @ c64[rest].unsqueeze(-1)).squeeze(-1)
-        a[rest] = (evecs @ (inv * proj).unsqueeze(-1)).squeeze(-1)
+        a[rest] = _matvec(evecs, inv * _matvec(evecs.mT, c64[rest]))
     return a.to(dtype)
 
 
