@@ -114,3 +114,27 @@ def test_speed_bound_ladder():
     assert np.all(b <= np.maximum([0.0, 0.5, 0.51, 10.0, 10.9, 25.0], 0.5) * 2 ** (1 / 8) + 1e-12)
     assert b[0] == b[1] == 0.5
     assert speed_bound([10.0])[0] == speed_bound([10.0])[0]   # a function of the value only
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["layers", "direction"])
+def test_turning_and_layered_winds_leave_realisations_unchanged(tmp_path, repo_root, name):
+    """The spectral screens and the ideal's design at every frame's wind vector: each new
+    velocity is solved once per chunk, so the batches solved differ with the chunking (a
+    velocity alone in its batch once rounded differently). The shipped experiments at smoke
+    size, one chunk per realisation against one chunk for both."""
+    import os
+
+    from mcengine.config import load_config
+    from mcengine.ensemble import smoke_doc
+
+    path = os.path.join(repo_root, "experiments", "beyond", f"{name}.yaml")
+    runs = {}
+    for chunk in (1, 2):
+        doc = smoke_doc(load_config(path).raw)
+        doc["ensemble"]["chunk"] = chunk
+        doc["outputs"]["figures"] = False
+        ds, _ = run_experiment(parse_config(doc, path), str(tmp_path / f"c{chunk}"),
+                               progress=False)
+        runs[chunk] = ds["residual_rms"].values
+    np.testing.assert_array_equal(runs[1], runs[2])
