@@ -203,11 +203,13 @@ class ResetBatchPredictor(Predictor):
 
     @classmethod
     def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, **_):
-        """Coefficients plus at most ⌈W / reset⌉ + 1 live float64 moment sets (C, c), and no
-        fewer than the 4 sets of a batch training's solve (:class:`BatchPredictor`)."""
+        """Coefficients plus at most ⌈W / reset⌉ + 1 live float64 moment sets (C, c) and, at
+        a retraining, the solve's 3 copies of one (as :class:`BatchPredictor`'s 4 sets).
+        Measured at 74², R = 6, W = 2.5 s, reset 1 s: 6.85 GiB with the other Table 2
+        kinds, 6.6 GiB estimated (max(4, sets) had given 5.0)."""
         p = dict(params or {})
         window = p.get("window") or p.get("train", 2.5)
-        sets = max(4, math.ceil(float(window) / float(p.get("reset_every", 1.0))) + 1)
+        sets = math.ceil(float(window) / float(p.get("reset_every", 1.0))) + 1 + 3
         B = int(points) * int(realisations)
         return B * n_reg * int(itemsize) + sets * B * (n_reg * n_reg + n_reg) * 8
 
