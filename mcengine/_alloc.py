@@ -21,6 +21,16 @@ _LIMIT = 2 ** 31 - 1            # mallopt takes an int
 _done = False
 
 
+def _glibc(name: str):
+    """glibc's function ``name``, or None where there is none (macOS, Windows, musl)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return getattr(ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6"), name)
+    except (OSError, AttributeError):
+        return None
+
+
 def keep_freed_memory() -> bool:
     """Raise glibc's mmap and trim thresholds for this process (idempotent).
 
@@ -33,12 +43,8 @@ def keep_freed_memory() -> bool:
     global _done
     if _done:
         return True
-    if not sys.platform.startswith("linux"):
-        return False
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
+    mallopt = _glibc("mallopt")
+    if mallopt is None:
         return False
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     ok = bool(mallopt(_M_MMAP_THRESHOLD, _LIMIT)) and bool(mallopt(_M_TRIM_THRESHOLD, _LIMIT))
@@ -50,15 +56,11 @@ def release_freed_memory() -> bool:
     """Give the heap's free memory back to the kernel now (glibc ``malloc_trim``).
 
     Between chunks: what one chunk freed is then not carried, fragmented, under the next
-    one's peak (a process running six paper-scale cases in a row otherwise held 8.1 GB
-    against 5.0 GiB estimated per chunk). Returns False where there is no glibc.
+    one's peak (a process running six paper-scale cases in a row held 8.1 GB without it,
+    7.5 GB with it). Returns False where there is no glibc.
     """
-    if not sys.platform.startswith("linux"):
-        return False
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        trim = libc.malloc_trim
-    except (OSError, AttributeError):
+    trim = _glibc("malloc_trim")
+    if trim is None:
         return False
     trim.argtypes = [ctypes.c_size_t]
     trim(0)
