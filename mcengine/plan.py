@@ -201,7 +201,6 @@ class CasePlan:
     window: tuple
     snapshot_frames: tuple
     chunks: tuple
-    predictors: tuple
     reference: str | None
     wind_file: str | None
     max_speed: float
@@ -212,6 +211,11 @@ class CasePlan:
     phase_variance: float
     resources: Resources
     doc: str = field(repr=False, default="")
+
+    @property
+    def predictors(self) -> tuple:
+        """Every predictor's resolved parameters (``config.predictors``)."""
+        return self.config.predictors
 
     def keys(self, realisations) -> list:
         """Seed keys ``(seed, case, r)`` of ``realisations``."""
@@ -754,7 +758,7 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
         cp = CasePlan(index=case.index, coords=case.coords, config=run_cfg, seed=seed,
                       duration=duration, frames=T, window=window,
                       snapshot_frames=tuple(snapshot_frames(c, T)), chunks=chunks,
-                      predictors=run_cfg.predictors, reference=reference_predictor(run_cfg),
+                      reference=reference_predictor(run_cfg),
                       wind_file=wind_file, max_speed=top, tables=tables, grid=grid, r0=r0,
                       noise_rms=sigma, phase_variance=var, resources=res,
                       doc=yaml.safe_dump(resolved, sort_keys=False))
