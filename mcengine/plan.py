@@ -367,13 +367,20 @@ def analysis_window(cfg: ExperimentConfig, duration: float) -> tuple:
     if cfg.analysis.window is not None:
         a, b = cfg.analysis.window
         return float(a), float(min(b, duration)), "analysis.window"
-    trains = [float(p.params["train"]) for p in cfg.predictors
-              if p.kind in _BATCH_KINDS and p.params.get("train") is not None]
     first = cfg.system.delay / cfg.system.loop_rate
-    if trains:
-        return max(max(trains), first), float(duration), \
+    longest = _longest_training(cfg)
+    if longest is not None:
+        return max(float(longest[1].params["train"]), first), float(duration), \
             "after the longest initial batch training"
     return first, float(duration), "from the first predicted frame"
+
+
+def _longest_training(cfg: ExperimentConfig):
+    """``(index, entry)`` of the batch-type predictor with the longest initial training, or
+    None: what the default analysis window waits for."""
+    trains = [(i, p) for i, p in enumerate(cfg.predictors)
+              if p.kind in _BATCH_KINDS and p.params.get("train") is not None]
+    return max(trains, key=lambda ip: ip[1].params["train"]) if trains else None
 
 
 # -- pieces --------------------------------------------------------------------------------
@@ -512,10 +519,9 @@ def _window(case_cfg: ExperimentConfig, duration: float):
         w = list(case_cfg.analysis.window)
         raise InputError(f"analysis.window: expected a window that overlaps the run of "
                          f"{duration:g} s, got {w}")
-    trains = [(i, p) for i, p in enumerate(case_cfg.predictors)
-              if p.kind in _BATCH_KINDS and p.params.get("train") is not None]
-    if trains:
-        i, p = max(trains, key=lambda ip: ip[1].params["train"])
+    longest = _longest_training(case_cfg)
+    if longest is not None:
+        i, p = longest
         raise InputError(f"predictors[{i}].train: expected a training shorter than the run "
                          f"({duration:g} s), so that the analysis window after it is not "
                          f"empty, got {p.params['train']:g}")
