@@ -160,13 +160,10 @@ class Components:
         """
         cfg = case.config
         a, s = cfg.atmosphere, cfg.system
-        mode = a.statistics
-        if mode == "auto":
-            mode = "generator" if a.backend == "hcipy" else "theory"
+        from .predictors.statistics import GeneratorStatistics, statistics_source
         tabled = [p for p in case.predictors if p.kind in ("ideal", "scheduled", "analytic")]
-        if mode == "theory" or not tabled:
+        if statistics_source(a) == "theory" or not tabled:
             return None
-        from .predictors.statistics import GeneratorStatistics
         from .turbulence import PhaseScreens
         from .turbulence.von_karman import von_karman_variance
         top = max([float(p.params.get("max_speed", 0.0) or 0.0) for p in tabled]

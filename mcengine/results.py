@@ -122,10 +122,10 @@ def _sweep_coord(sweep):
 
 def _table_statistics(cfg) -> str:
     """Where the ideal/scheduled/analytic covariances came from (atmosphere.statistics)."""
+    from .predictors.statistics import statistics_source
+
     a = cfg.atmosphere
-    mode = a.statistics if a.statistics != "auto" else (
-        "generator" if a.backend == "hcipy" else "theory")
-    if mode == "theory":
+    if statistics_source(a) == "theory":
         return "von Karman theory (analytic covariances)"
     return (f"measured on the {a.backend} generator: structure function at "
             f"{a.statistics_step:g} m/s steps, {a.statistics_frames} frames x "

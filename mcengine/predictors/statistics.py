@@ -25,7 +25,17 @@ import numpy as np
 
 from .analytic import _offsets, analytic_covariances
 
-__all__ = ["TheoryStatistics", "GeneratorStatistics"]
+__all__ = ["TheoryStatistics", "GeneratorStatistics", "statistics_source"]
+
+
+def statistics_source(atmosphere) -> str:
+    """``'theory'`` or ``'generator'``: where the table and analytic kinds take their
+    covariances from (``atmosphere.statistics``; ``auto`` is the generator for hcipy, whose
+    layer does not have the von Kármán statistics, and the theory for the exact strip)."""
+    mode = atmosphere.statistics
+    if mode == "auto":
+        return "generator" if atmosphere.backend == "hcipy" else "theory"
+    return mode
 
 
 class TheoryStatistics:
