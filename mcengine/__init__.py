@@ -4,7 +4,11 @@ The public API is small (:func:`run` takes an experiment and predictors from Pyt
 returns the results Dataset; plugins subclass :class:`Predictor`, see ``docs/predictors.md``); everything else is reachable through the subpackages
 (:mod:`mcengine.turbulence`, :mod:`mcengine.wind`, :mod:`mcengine.predictors`).
 """
-from .api import run
+from . import _reproducible
+
+_reproducible.request()       # before anything below can start MKL
+
+from .api import run  # noqa: E402
 from .config import ConfigError, ExperimentConfig, load_config, parse_config
 from .ensemble import run_experiment
 from .errors import InputError

@@ -46,6 +46,7 @@ import numpy as np
 import torch
 
 # the fingerprint lives with the configuration (results uses it too); re-exported here
+from ._reproducible import mkl_mode
 from .config import ExperimentConfig, _plain, fingerprint, parse_config
 from .config import numbers_doc as _numbers_doc
 from .predictors.base import plugin_identities
@@ -68,8 +69,8 @@ def _as_plan(experiment):
 
 
 def code_fingerprint() -> str:
-    """SHA-256 of the package's source files, the torch version and the C compiler of the RLS
-    kernel: the code that made a run.
+    """SHA-256 of the package's source files, the torch version, the C compiler of the RLS
+    kernel and MKL's rounding mode (:mod:`mcengine._reproducible`): the code that made a run.
 
     A chunk computed by other code (an upgrade, a local change, the kernel built by another
     compiler or not at all) may differ in the last bits or more, so a resumed dataset would
@@ -79,6 +80,7 @@ def code_fingerprint() -> str:
 
     h = hashlib.sha256(torch.__version__.encode())
     h.update(compiler_tag().encode())
+    h.update(f"MKL_CBWR {mkl_mode()}".encode())
     root = os.path.dirname(os.path.abspath(__file__))
     sources = glob.glob(os.path.join(root, "**", "*.py"), recursive=True)
     for path in sorted(sources + glob.glob(os.path.join(root, "**", "*.c"), recursive=True)):
@@ -734,7 +736,7 @@ def _save_chunk(folder, case, reals, arrays, kernel, n_kept, code):
     if record["code"] != code:
         raise RunError(f"{path}: computed by other mcengine code (code fingerprint "
                        f"{record['code']}, this process {code}: the worker has another "
-                       f"mcengine, torch or C compiler); not saved, {n_kept} finished chunk(s) "
+                       f"mcengine, torch, C compiler or MKL_CBWR); not saved, {n_kept} finished chunk(s) "
                        f"kept in {os.path.dirname(path)} — run the same software everywhere")
     if not kernel:
         kernel.append(record["kernel"])
@@ -831,6 +833,7 @@ def _run(plan, folder, components, progress, stop_after, results, kept):
     ds.attrs["rls_kernel"] = "; ".join(sorted({r["kernel"] for r in records.values()}))
     ds.attrs["rls_kernel_compiler"] = "; ".join(sorted({r["compiler"] for r in records.values()
                                                         if r["compiler"]}))
+    ds.attrs["mkl_cbwr"] = mkl_mode()       # the same in every chunk: code_fingerprint has it
     # what the plan warned about travels with the numbers
     ds.attrs["warnings"] = "\n".join(plan.warnings)
     # Wall time varies run to run, so it goes to run.log, not into the (reproducible) dataset.

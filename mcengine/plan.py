@@ -56,6 +56,7 @@ from typing import Any, Mapping
 
 import yaml
 
+from . import _reproducible
 from .config import ExperimentConfig, FrozenMap, PredictorConfig, fingerprint, parse_config
 from .errors import InputError
 
@@ -772,6 +773,9 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
         for w in (_warn_speed(cfg, cp), _warn_noise(cfg, cp)):
             if w and w not in warn:
                 warn.append(w)
+    cnr = _reproducible.check()
+    if cnr:
+        warn.append(cnr)
     windows = {c.window for c in cases}
     if len(windows) > 1:     # pragma: no cover - every case has the same frames and keys
         raise InputError(f"analysis.window: expected one window for every case, got "

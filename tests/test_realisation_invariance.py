@@ -1,6 +1,10 @@
 """A realisation's numbers depend only on (seed, case, realisation) and the physics: not on the
 chunk it runs in, the ensemble size or the worker (issue: strips sized from the chunk's maximum
 speed changed the random field)."""
+import hashlib
+import json
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -34,10 +38,26 @@ def _doc(**ens):
                            {"name": "analytic", "kind": "analytic", "spatial": 3,
                             "temporal": 2}],
             "outputs": {"probes": [[4, 5]], "figures": False},
-            "runtime": {"progress": False, "threads": 1}}
+            # tests/test_reproducible.py reruns this file with two threads
+            "runtime": {"progress": False,
+                        "threads": int(os.environ.get("MCENGINE_INVARIANCE_THREADS", "1"))}}
 
 
 _VARS = ("residual_rms", "wind_speed", "probe_phase", "probe_measurement")
+
+
+def _record(name, arrays):
+    """Append the digest of a test's reference numbers to ``$MCENGINE_DIGESTS`` when set:
+    tests/test_reproducible.py runs this file under stand-ins for other CPUs and compares
+    the digests across them (a realisation's numbers must not depend on the CPU either)."""
+    path = os.environ.get("MCENGINE_DIGESTS")
+    if not path:
+        return
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).tobytes())
+    with open(path, "a", encoding="utf-8") as fh:
+        fh.write(json.dumps({name: h.hexdigest()}) + "\n")
 
 
 def _first_two(ds):
@@ -64,6 +84,7 @@ def test_chunking_and_ensemble_size_leave_realisations_unchanged(tmp_path):
     speeds = runs["chunk 1"]["wind_speed"]
     assert speeds[0].max() != speeds[1].max()          # the case the old sizing got wrong
     ref = runs.pop("chunk 1")
+    _record("every kind", [ref[v] for v in _VARS])
     for label, got in runs.items():
         _assert_same(ref, got, label)
 
@@ -75,6 +96,7 @@ def test_dask_workers_leave_realisations_unchanged(tmp_path):
     doc = _doc(realisations=3, chunk=1)
     doc["runtime"]["distributed"] = {"local_workers": 2}
     dist, _ = run_experiment(parse_config(doc), str(tmp_path / "d"))
+    _record("dask", [_first_two(dist)[v] for v in _VARS])
     _assert_same(_first_two(serial), _first_two(dist), "two dask workers")
 
 
@@ -123,8 +145,6 @@ def test_turning_and_layered_winds_leave_realisations_unchanged(tmp_path, repo_r
     velocity is solved once per chunk, so the batches solved differ with the chunking (a
     velocity alone in its batch once rounded differently). The shipped experiments at smoke
     size, one chunk per realisation against one chunk for both."""
-    import os
-
     from mcengine.config import load_config
     from mcengine.ensemble import smoke_doc
 
@@ -134,7 +154,11 @@ def test_turning_and_layered_winds_leave_realisations_unchanged(tmp_path, repo_r
         doc = smoke_doc(load_config(path).raw)
         doc["ensemble"]["chunk"] = chunk
         doc["outputs"]["figures"] = False
+        if "MCENGINE_INVARIANCE_THREADS" in os.environ:
+            doc.setdefault("runtime", {})["threads"] = int(
+                os.environ["MCENGINE_INVARIANCE_THREADS"])
         ds, _ = run_experiment(parse_config(doc, path), str(tmp_path / f"c{chunk}"),
                                progress=False)
         runs[chunk] = ds["residual_rms"].values
+    _record(name, [runs[1]])
     np.testing.assert_array_equal(runs[1], runs[2])

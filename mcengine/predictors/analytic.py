@@ -26,7 +26,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .._reproducible import one_mkl_thread
 from ..turbulence.von_karman import von_karman_covariance, von_karman_variance
+from ._batched import bmm
 from .regressors import band_columns, stack_lags
 
 __all__ = ["PatternClasses", "analytic_covariances", "analytic_predictor", "solve_patterns",
@@ -113,17 +115,10 @@ def analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
 
 
 def _matvec(A, v):
-    """A v for a batch: A (B, n, n), v (B, n) -> (B, n), rounded alike whatever B is.
-
-    torch's batched product of a single matrix takes another BLAS path than that of two or
-    more (it rounds differently), so a filter solved alone — one new velocity of the ideal,
-    the one uncertified filter of a chunk — would differ in the last bits from the same
-    filter solved beside others: a realisation's numbers would depend on its chunk. A batch of
-    one is computed as the first of two.
-    """
-    if A.shape[0] == 1:
-        return torch.bmm(A.expand(2, -1, -1), v.expand(2, -1).unsqueeze(-1))[:1, :, 0]
-    return torch.bmm(A, v.unsqueeze(-1))[..., 0]
+    """A v for a batch: A (B, n, n), v (B, n) -> (B, n), rounded alike whatever B is
+    (:func:`mcengine.predictors._batched.bmm`): a filter solved alone — one new velocity of the
+    ideal, the one uncertified filter of a chunk — gets the bits it gets beside others."""
+    return bmm(A, v.unsqueeze(-1))[..., 0]
 
 
 def solve_psd(C, c, rcond=1e-13):
@@ -161,8 +156,9 @@ def solve_psd(C, c, rcond=1e-13):
     a = torch.zeros_like(c64)
     if bool(ok.any()):
         eye = torch.eye(n, dtype=torch.float64, device=C64.device)
-        Linv = torch.linalg.solve_triangular(L[ok], eye.expand(int(ok.sum()), n, n),
-                                             upper=False)
+        with one_mkl_thread():      # an inverse: its rounding would follow the threads
+            Linv = torch.linalg.solve_triangular(L[ok], eye.expand(int(ok.sum()), n, n),
+                                                 upper=False)
         trace_inv = torch.linalg.matrix_norm(Linv).square()
         trace = torch.diagonal(C64, dim1=-2, dim2=-1).sum(-1)[ok]
         certified = 1.0 / trace_inv > rcond * trace
@@ -347,7 +343,7 @@ class PatternClasses:
         # scattered into their lags' columns: the taps are read once instead of once per lag.
         C = torch.zeros((R, k, (k + Q - 1) * s2), dtype=taps.dtype, device=taps.device)
         C.scatter_(2, band_columns(k, Q, s2, taps.device)[None].expand(R, k, n), a)
-        out = torch.bmm(C, taps[:, T - k - Q + 1:].reshape(R, (k + Q - 1) * s2, S))
+        out = bmm(C, taps[:, T - k - Q + 1:].reshape(R, (k + Q - 1) * s2, S))
         if self.others.numel():
             xo = (stack_lags(taps[:, T - k - Q + 1:].index_select(3, self.others), Q)
                   if xo is None else xo[:, -k:])

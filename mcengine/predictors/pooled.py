@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import torch
 
+from ._batched import bmm, matmul
 from .analytic import PatternClasses, pattern_index
 from .base import Predictor, register
 from .ideal import SpeedTable, _patterns, table_bytes
@@ -140,17 +141,17 @@ class PooledMoments:
                 continue
             xc, yc = xo[:, :, lo:hi], yo[..., lo:hi]
             # (a one-point class, a corner, as an outer product: a K = 1 GEMM is slow)
-            G[:, :, c] = (xc.mT @ xc if hi - lo > 1
+            G[:, :, c] = (matmul(xc.mT, xc) if hi - lo > 1
                           else xc[:, :, 0, :, None] * xc[:, :, 0, None, :])
-            g[:, :, c] = (yc.unsqueeze(2) @ xc).squeeze(2)
+            g[:, :, c] = matmul(yc.unsqueeze(2), xc).squeeze(2)
             e[:, :, c] = (yc * yc).sum(-1)
             G_edge += G[:, :, c]
             g_edge += g[:, :, c]
             e_edge += e[:, :, c]
         if not consecutive:
             x = stack_lags(taps, Q, k).reshape(R * k, n, S)               # (R k, n, S)
-            g_total = torch.bmm(y.reshape(R * k, 1, S), x.mT).reshape(R, k, n)
-            total = torch.bmm(x, x.mT).reshape(R, k, n, n)
+            g_total = bmm(y.reshape(R * k, 1, S), x.mT).reshape(R, k, n)
+            total = bmm(x, x.mT).reshape(R, k, n, n)
         else:
             rows, g_total = lag0_products(taps, y, Q)
             total = torch.empty((R, k, n, n), **z)
@@ -158,7 +159,7 @@ class PooledMoments:
             for j in range(k):
                 if prev is None:                          # the very first frame: all of it
                     x0 = stack_lags(taps[:, :Q], Q, 1)[:, 0]                  # (R, n, S)
-                    total[:, j] = torch.bmm(x0, x0.mT)
+                    total[:, j] = bmm(x0, x0.mT)
                 else:
                     total[:, j, s2:, s2:] = prev[:, :n - s2, :n - s2]
                     total[:, j, :s2] = rows[:, j]
@@ -214,9 +215,9 @@ def lag0_products(taps, y, Q):
         cols = band_columns(gl, Q, s2, taps.device)                         # (gl, n)
         window = taps[:, j0:j0 + gl + Q - 1].reshape(R, (gl + Q - 1) * s2, S).mT
         head = taps[:, j0 + Q - 1:j0 + Q - 1 + gl].reshape(R, gl * s2, S)
-        prod = torch.bmm(head, window).view(R, gl, s2, -1)
+        prod = bmm(head, window).view(R, gl, s2, -1)
         rows[:, j0:j0 + gl] = prod.gather(3, cols[None, :, None].expand(R, gl, s2, n))
-        prod = torch.bmm(y[:, j0:j0 + gl], window)
+        prod = bmm(y[:, j0:j0 + gl], window)
         g[:, j0:j0 + gl] = prod.gather(2, cols[None].expand(R, gl, n))
     return rows, g
 
@@ -389,9 +390,9 @@ class ScheduledPredictor(_PooledBase):
         Rww, rwy = self.moments.Rww[:, m], self.moments.rwy[:, m]      # (R, n, n), (R, n)
         a = self._table[:, m]                                           # (V, n)
         # Per realisation, never a GEMM whose rows are the chunk's realisations (einsum and
-        # rwy @ a.T were): its rounding changed with the chunk size. a @ Rww is a batched
-        # product of one (V, n) x (n, n) per realisation; the rest sums along n.
-        quad = ((a @ Rww) * a).sum(-1)                                  # (R, V)
+        # rwy @ a.T were): its rounding changed with the chunk size. a Rww is a batched
+        # product of one (V, n) x (n, n) per realisation (_batched.bmm); the rest sums along n.
+        quad = (bmm(a.expand(Rww.shape[0], -1, -1), Rww) * a).sum(-1)      # (R, V)
         err = quad - 2.0 * (rwy.unsqueeze(1) * a).sum(-1)               # (R, V), + r_yy
         i = torch.argmin(err, dim=1)
         V = a.shape[0]

@@ -74,6 +74,7 @@ import os
 
 import torch
 
+from .._reproducible import one_mkl_thread
 from .ckernel import kernel_status, rls_kernel
 
 __all__ = ["RLS", "KERNELS"]
@@ -383,8 +384,9 @@ def _block_update(S, scale, lam, w_update, y, w_predict):
     L, info = torch.linalg.cholesky_ex(G)
     if bool((info != 0).any()):
         return None
-    M = torch.linalg.solve_triangular(L, torch.eye(k, dtype=X.dtype, device=X.device)
-                                      .expand_as(L), upper=False)       # L⁻¹: one GEMM below
+    with one_mkl_thread():     # an inverse: its rounding would follow MKL's threads
+        M = torch.linalg.solve_triangular(L, torch.eye(k, dtype=X.dtype, device=X.device)
+                                          .expand_as(L), upper=False)   # L⁻¹: one GEMM below
     # Row-vector products (1 × n)(n × k) with the transposed operand run ≈ 1.6× faster here
     # than the matrix-vector form (k × n)(n × 1).
     pred = torch.bmm(S[:, n:, :n], w_predict.mT)                         # a0ᵀ Wpᵀ  (B, 1, k)
