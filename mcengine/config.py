@@ -36,6 +36,9 @@ __all__ = [
     "SCHEMA",
     "PREDICTOR_COMMON",
     "PREDICTOR_KINDS",
+    "LAYER_KEYS",
+    "TOP_KEYS",
+    "document_fields",
     "ExperimentConfig",
     "PredictorConfig",
     "SystemSection",
@@ -152,6 +155,16 @@ class Field:
         Whether ``null`` is accepted.
     check : callable, optional
         Extra check ``check(value, path)`` raising :class:`ConfigError`; returns the value.
+    unit : str
+        The value's unit (``s``, ``m``, ``m/s``, ``Hz``, ``deg``, ``GiB``, ``frames``, ...);
+        empty for a plain number, a name or a flag.
+    time_like : bool or None
+        True for a time within the run (a moment, a length or an interval, in s): ``--smoke``
+        shortens the run and scales it by the same factor, so the run keeps its shape. False
+        for a time that is not one (an offset into a recorded night). None: not a time. Every
+        key in seconds says which (``tests/test_config.py`` walks the schema).
+    doc : str
+        One sentence saying what the key does (``docs/configuration.md``).
     """
 
     kind: str
@@ -165,6 +178,9 @@ class Field:
     sweep: bool = False
     nullable: bool = False
     check: Callable | None = None
+    unit: str = ""
+    time_like: bool | None = None
+    doc: str = ""
 
 
 def _pos(expected, default=_MISSING, **kw):
@@ -232,15 +248,14 @@ def _check_layers(value, path):
         if not isinstance(layer, Mapping):
             _fail(where, "a mapping {fraction, L0, wind}", layer)
         for k in layer:
-            if k not in ("fraction", "L0", "wind"):
-                _unknown(where, k, ("fraction", "L0", "wind"))
+            if k not in LAYER_KEYS:
+                _unknown(where, k, LAYER_KEYS)
         if "fraction" not in layer:
-            _fail(f"{where}.fraction", "a Cn2 fraction in (0, 1]", None)
-        frac = _scalar(Field("float", _MISSING, "a Cn2 fraction in (0, 1]", low=0.0, high=1.0,
-                             low_open=True), layer["fraction"], f"{where}.fraction")
+            _fail(f"{where}.fraction", LAYER_KEYS["fraction"].expected, None)
+        frac = _scalar(LAYER_KEYS["fraction"], layer["fraction"], f"{where}.fraction")
         L0 = layer.get("L0")
         if L0 is not None:
-            L0 = _scalar(_pos("a positive number of metres"), L0, f"{where}.L0")
+            L0 = _scalar(LAYER_KEYS["L0"], L0, f"{where}.L0")
         wind = layer.get("wind") or {}
         if not isinstance(wind, Mapping):
             _fail(f"{where}.wind", "a mapping of wind keys", wind)
@@ -260,141 +275,283 @@ def _check_layers(value, path):
     return tuple(out)
 
 
+#: The document's own keys beside the sections (parse_config checks them;
+#: docs/configuration.md lists them).
+TOP_KEYS: dict[str, Field] = {
+    "name": Field("str", _MISSING, "a name of letters, digits, '_', '-', '.'",
+                  doc="The experiment's name: the dataset's file name and the default output "
+                  "folder outputs/<name>."),
+    "description": Field("str", "", "a string",
+                         doc="A line describing the experiment, kept in the dataset and the "
+                         "summary."),
+    "predictors": Field("any", _MISSING, "a non-empty list of predictors",
+                        doc="The predictors run side by side on the same measurements, each a "
+                        "mapping of the keys under predictors below."),
+}
+
+#: The keys of one ``atmosphere.layers`` entry; its ``wind`` takes the keys of ``wind``.
+LAYER_KEYS: dict[str, Field] = {
+    "fraction": Field("float", _MISSING, "a Cn2 fraction in (0, 1]", low=0.0, high=1.0,
+                      low_open=True, doc="The layer's share of the total Cn²; the layers' "
+                      "fractions sum to 1."),
+    "L0": _pos("a positive number of metres", None, nullable=True, unit="m",
+               doc="The layer's outer scale; null takes atmosphere.L0."),
+    "wind": Field("any", None, "a mapping of wind keys", nullable=True,
+                  doc="The layer's own wind: any key of the wind section (speed model, "
+                  "direction model and their parameters), the section's defaults for the "
+                  "rest."),
+}
+
 #: The schema: section -> key -> Field. Later work adds keys here, never elsewhere.
 SCHEMA: dict[str, dict[str, Field]] = {
     "system": {
-        "n": Field("int", 74, "an integer number of phase points across, at least 4", low=4),
-        "pitch": _pos("a positive number of metres", 0.5),
+        "n": Field("int", 74, "an integer number of phase points across, at least 4", low=4,
+                   unit="points", doc="Phase points across the grid (n × n)."),
+        "pitch": _pos("a positive number of metres", 0.5, unit="m",
+                      doc="Spacing of the phase points (the subaperture size)."),
         "aperture": Field("choice", "square", "one of square, circular, elt",
-                          choices=("square", "circular", "elt")),
-        "diameter": _pos("a positive number of metres", None, nullable=True),
+                          choices=("square", "circular", "elt"),
+                          doc="Pupil shape: the full square grid, a circle, or an ELT-like "
+                          "circle with a central obstruction."),
+        "diameter": _pos("a positive number of metres", None, nullable=True, unit="m",
+                         doc="Pupil diameter for circular and elt apertures; null: n · pitch."),
         "obstruction": Field("float", 0.0, "a fraction of the diameter in [0, 1)", low=0.0,
-                             high=1.0, high_open=True),
+                             high=1.0, high_open=True,
+                             doc="Central obstruction as a fraction of the diameter."),
         "sampling": Field("choice", "point", "one of point, subaperture",
-                          choices=("point", "subaperture")),
-        "wavelength": _pos("a positive wavelength in metres", 2.2e-6),
-        "loop_rate": _pos("a positive frame rate in Hz", 1000.0),
-        "delay": Field("int", 2, "an integer number of frames, at least 1", low=1),
+                          choices=("point", "subaperture"),
+                          doc="Whether a phase point is the phase at a point or averaged over "
+                          "its subaperture."),
+        "wavelength": _pos("a positive wavelength in metres", 2.2e-6, unit="m",
+                           doc="Sensing wavelength at which phases and residuals are given."),
+        "loop_rate": _pos("a positive frame rate in Hz", 1000.0, unit="Hz",
+                          doc="Frames per second of the adaptive-optics loop."),
+        "delay": Field("int", 2, "an integer number of frames, at least 1", low=1,
+                       unit="frames", doc="Frames between a measurement and the phase it "
+                       "predicts."),
         "noise_ratio": _nonneg("a non-negative fraction of the reference variance", 0.02,
-                               sweep=True),
+                               sweep=True, doc="Measurement-noise variance as a fraction of "
+                               "the reference phase variance (noise_reference)."),
         "noise_reference": Field("choice", "point", "one of point, pupil",
-                                 choices=("point", "pupil"), sweep=True),
-        "noise_rms": _nonneg("a non-negative noise RMS in rad", None, nullable=True),
+                                 choices=("point", "pupil"), sweep=True,
+                                 doc="The variance noise_ratio refers to: one point's phase "
+                                 "variance or the pupil's piston-removed variance."),
+        "noise_rms": _nonneg("a non-negative noise RMS in rad", None, nullable=True,
+                             unit="rad", doc="Measurement-noise RMS given directly, instead "
+                             "of noise_ratio."),
     },
     "atmosphere": {
-        "r0": _pos("a positive number of metres", 0.13, sweep=True),
-        "r0_wavelength": _pos("a positive wavelength in metres", 5e-7),
-        "L0": _pos("a positive number of metres", 24.0, sweep=True),
+        "r0": _pos("a positive number of metres", 0.13, sweep=True, unit="m",
+                   doc="Fried parameter of the whole atmosphere at r0_wavelength."),
+        "r0_wavelength": _pos("a positive wavelength in metres", 5e-7, unit="m",
+                              doc="Wavelength at which r0 is given."),
+        "L0": _pos("a positive number of metres", 24.0, sweep=True, unit="m",
+                   doc="Von Kármán outer scale."),
         # Any angle: multiples of 90 with a constant direction run on the exact strip, others
         # on the spectral sum (mcengine.turbulence.spectral).
-        "wind_direction": Field("float", 0.0, "an angle in degrees"),
+        "wind_direction": Field("float", 0.0, "an angle in degrees", unit="deg",
+                                doc="Direction the screens move toward (0 = +x, columns; 90 "
+                                "= +y, rows) when wind.direction is null."),
         # Layers: [{fraction, L0?, wind: {...}}]; empty = one layer with the case's wind.
-        "layers": Field("any", (), "a list of {fraction, L0, wind} layers", check=_check_layers),
+        "layers": Field("any", (), "a list of {fraction, L0, wind} layers", check=_check_layers,
+                        doc="Frozen-flow layers, each {fraction, L0, wind} (keys below); "
+                        "empty: one layer with the wind section's wind."),
         # Spectral-sum accuracy (oblique, turning or layered runs).
-        "modes_per_octave": Field("int", 4, "a positive number of modes per octave", low=1),
-        "backend": Field("choice", "torch", "one of torch, hcipy", choices=("torch", "hcipy")),
-        "resolution": _pos("a positive along-wind screen step in metres", 1e-3),
+        "modes_per_octave": Field("int", 4, "a positive number of modes per octave", low=1,
+                                  doc="Fourier modes per octave of the spectral sum that "
+                                  "oblique, turning and layered runs use."),
+        "backend": Field("choice", "torch", "one of torch, hcipy", choices=("torch", "hcipy"),
+                         doc="Screen generator: mcengine's own (torch) or hcipy's infinite "
+                         "phase screen."),
+        "resolution": _pos("a positive along-wind screen step in metres", 1e-3, unit="m",
+                           doc="Along-wind step of the exact strip screen; a frame shows "
+                           "the strip at the whole step nearest to the distance travelled."),
         # hcipy pixels per phase-point pitch (backend hcipy only).
         "oversampling": Field("int", 1, "a positive integer number of hcipy pixels per pitch",
-                              low=1, high=16, sweep=True),
+                              low=1, high=16, sweep=True, unit="pixels",
+                              doc="hcipy pixels per phase-point pitch (backend hcipy only)."),
         # Second-order statistics of the ideal/scheduled tables and the analytic kind: the
         # von Kármán theory, or measured on the generator itself (auto: theory for the exact
         # strip, generator for hcipy). See mcengine.predictors.statistics.
         "statistics": Field("choice", "auto", "one of auto, theory, generator",
-                            choices=("auto", "theory", "generator")),
-        "statistics_step": _pos("a positive speed step in m/s", 1.0),
+                            choices=("auto", "theory", "generator"),
+                            doc="Covariances behind the ideal, scheduled and analytic kinds: "
+                            "von Kármán theory, measured on the generator, or auto (theory "
+                            "for the exact strip, generator for hcipy)."),
+        "statistics_step": _pos("a positive speed step in m/s", 1.0, unit="m/s",
+                                doc="Speed step of the generator-statistics measurement."),
         "statistics_frames": Field("int", 250, "an integer number of frames, at least 20",
-                                   low=20),
+                                   low=20, unit="frames",
+                                   doc="Frames per realisation of the generator-statistics "
+                                   "measurement."),
         "statistics_realisations": Field("int", 8, "an integer number of realisations, "
-                                         "at least 2", low=2),
+                                         "at least 2", low=2,
+                                         doc="Realisations of the generator-statistics "
+                                         "measurement."),
     },
     "wind": {
         "model": Field("choice", "constant", "one of constant, jump, artfima, night, measured",
-                       choices=("constant", "jump", "artfima", "night", "measured")),
-        "duration": _pos("a positive run length in seconds", None, nullable=True),
-        "speed": _nonneg("a non-negative speed in m/s", 12.0, sweep=True),
-        "v0": _nonneg("a non-negative speed in m/s", 5.0),
-        "v1": _nonneg("a non-negative speed in m/s", 12.0, sweep=True),
-        "t_jump": _nonneg("a non-negative time in seconds", 2.5),
-        "mean": _nonneg("a non-negative mean speed in m/s", 10.0, sweep=True),
-        "std": _nonneg("a non-negative standard deviation in m/s", 2.0, sweep=True),
+                       choices=("constant", "jump", "artfima", "night", "measured"),
+                       doc="Wind-speed model: constant, a jump v0 → v1, an ARTFIMA process, "
+                       "a synthetic night preset, or a measured file."),
+        "duration": _pos("a positive run length in seconds", None, nullable=True, unit="s",
+                         time_like=True, doc="Run length; null: the section length for night "
+                         "and measured, twice t_jump for jump."),
+        "speed": _nonneg("a non-negative speed in m/s", 12.0, sweep=True, unit="m/s",
+                         doc="Speed of the constant model."),
+        "v0": _nonneg("a non-negative speed in m/s", 5.0, unit="m/s",
+                      doc="Speed before the jump (model jump)."),
+        "v1": _nonneg("a non-negative speed in m/s", 12.0, sweep=True, unit="m/s",
+                      doc="Speed after the jump (model jump)."),
+        "t_jump": _nonneg("a non-negative time in seconds", 2.5, unit="s", time_like=True,
+                          doc="Time of the jump (model jump)."),
+        "mean": _nonneg("a non-negative mean speed in m/s", 10.0, sweep=True, unit="m/s",
+                        doc="Mean speed of the artfima model."),
+        "std": _nonneg("a non-negative standard deviation in m/s", 2.0, sweep=True, unit="m/s",
+                       doc="Standard deviation of the artfima model's speed (0: constant)."),
         "d": Field("float", 0.91, "a fractional order d in (-1, 2)", low=-1.0, high=2.0,
-                   low_open=True, high_open=True),
-        "lam": _nonneg("a non-negative tempering parameter", 0.016),
-        "phi": Field("floats", (0.999,), "a list of AR coefficients"),
-        "theta": Field("floats", (1.0047,), "a list of MA coefficients"),
-        "fs": _pos("a positive model sampling rate in Hz", 20.0),
+                   low_open=True, high_open=True,
+                   doc="Fractional differencing order of the artfima model."),
+        "lam": _nonneg("a non-negative tempering parameter", 0.016,
+                       doc="Tempering parameter λ of the artfima model."),
+        "phi": Field("floats", (0.999,), "a list of AR coefficients",
+                     doc="Autoregressive coefficients of the artfima model."),
+        "theta": Field("floats", (1.0047,), "a list of MA coefficients",
+                       doc="Moving-average coefficients of the artfima model."),
+        "fs": _pos("a positive model sampling rate in Hz", 20.0, unit="Hz",
+                   doc="Sampling rate of the artfima model (interpolated to the loop rate)."),
         "night": Field("date", "2007-06-15", "a night preset 2007-06-15, 2008-05-09 or 2006-11-22",
-                       sweep=True),
-        "section": _pos("a positive section length in seconds", 5.0),
-        "separation": _nonneg("a non-negative gap between sections in seconds", 600.0),
-        "file": Field("str", None, "a path to a CSV or netCDF wind file", nullable=True),
-        "filter": Field("bool", True, "true or false"),
+                       sweep=True, doc="Night preset of the night model (paper Table 1)."),
+        "section": _pos("a positive section length in seconds", 5.0, unit="s", time_like=True,
+                        doc="Length of the piece each realisation takes from the night or the "
+                        "measured record."),
+        # An offset into the night or the record, not a time of the run: --smoke keeps it.
+        "separation": _nonneg("a non-negative gap between sections in seconds", 600.0,
+                              unit="s", time_like=False,
+                              doc="Gap between the sections of consecutive realisations."),
+        "file": Field("str", None, "a path to a CSV or netCDF wind file", nullable=True,
+                      doc="Wind record of the measured models, relative to the experiment "
+                      "file."),
+        "filter": Field("bool", True, "true or false",
+                        doc="Low-pass filter the measured record before use."),
         # Night length for model 'night' (sections are cut from it; see mcengine.wind.series).
-        "hours": _pos("a positive night length in hours", 8.0),
+        "hours": _pos("a positive night length in hours", 8.0, unit="h", time_like=False,
+                      doc="Length of the synthetic night the sections are cut from."),
         # Butterworth low-pass for measured files (removes the anemometer's 20 Hz artefact).
-        "filter_cutoff": _pos("a positive cut-off frequency in Hz", 10.0),
-        "filter_order": Field("int", 4, "a filter order between 1 and 12", low=1, high=12),
+        "filter_cutoff": _pos("a positive cut-off frequency in Hz", 10.0, unit="Hz",
+                              doc="Cut-off of the Butterworth low-pass for measured records."),
+        "filter_order": Field("int", 4, "a filter order between 1 and 12", low=1, high=12,
+                              doc="Order of the Butterworth low-pass for measured records."),
         # Direction (mcengine.wind.direction); null direction = atmosphere.wind_direction.
         "direction_model": Field("choice", "constant",
                                  "one of constant, turn, wander, night, measured",
                                  choices=("constant", "turn", "wander", "night", "measured"),
-                                 sweep=True),
-        "direction": Field("float", None, "an angle in degrees", nullable=True),
-        "direction_end": Field("float", 90.0, "an angle in degrees"),
-        "t_turn": _nonneg("a non-negative time in seconds", 1.0),
-        "turn_time": _nonneg("a non-negative turn duration in seconds", 0.2),
-        "direction_std": _nonneg("a non-negative standard deviation in degrees", 50.0),
-        "direction_tau": _pos("a positive correlation time in seconds", 10.0),
+                                 sweep=True,
+                                 doc="Wind-direction model: constant, a linear turn, an "
+                                 "Ornstein–Uhlenbeck wander, the night preset's, or the "
+                                 "measured file's direction column."),
+        "direction": Field("float", None, "an angle in degrees", nullable=True, unit="deg",
+                           doc="Initial direction; null: atmosphere.wind_direction."),
+        "direction_end": Field("float", 90.0, "an angle in degrees", unit="deg",
+                               doc="Direction after the turn (direction_model turn)."),
+        "t_turn": _nonneg("a non-negative time in seconds", 1.0, unit="s", time_like=True,
+                          doc="Start of the turn (direction_model turn)."),
+        "turn_time": _nonneg("a non-negative turn duration in seconds", 0.2, unit="s",
+                             time_like=True,
+                             doc="Duration of the turn; 0 turns at once (direction_model "
+                             "turn)."),
+        "direction_std": _nonneg("a non-negative standard deviation in degrees", 50.0,
+                                 unit="deg", doc="Stationary standard deviation of the wander "
+                                 "(direction_model wander)."),
+        "direction_tau": _pos("a positive correlation time in seconds", 10.0, unit="s",
+                              time_like=True, doc="Correlation time of the wander "
+                              "(direction_model wander)."),
     },
     "ensemble": {
-        "realisations": Field("int", 6, "a positive integer", low=1),
-        "seed": Field("int", 0, "a non-negative integer", low=0),
+        "realisations": Field("int", 6, "a positive integer", low=1,
+                              doc="Independent realisations per case."),
+        "seed": Field("int", 0, "a non-negative integer", low=0,
+                      doc="Experiment seed; realisation r of case c is seeded by (seed, c, r)."),
         # null: as many realisations per chunk as fit runtime.memory (mcengine.plan)
         "chunk": Field("int", None, "a positive number of realisations per task", low=1,
-                       nullable=True),
+                       nullable=True, doc="Realisations per chunk (one task, one "
+                       "checkpoint); null: as many as fit runtime.memory."),
     },
     "analysis": {
         # Default window: from the end of the longest initial batch training to the end.
         "window": Field("any", None, "null or [start, end] in seconds", check=_check_window,
-                        nullable=True),
+                        nullable=True, unit="s", time_like=True,
+                        doc="[start, end] of the frames the summary statistics use; null: "
+                        "from the end of the longest initial training to the end of the run."),
         # Predictor the ratios divide by; default the first of kind 'ideal'.
-        "reference": Field("str", None, "the name of a configured predictor", nullable=True),
+        "reference": Field("str", None, "the name of a configured predictor", nullable=True,
+                           doc="Predictor the residual ratios divide by; null: the first "
+                           "of kind ideal."),
     },
     "outputs": {
-        "dir": Field("str", None, "a folder path", nullable=True),
-        "figures": Field("bool", True, "true or false"),
-        "probes": Field("pairs", (), "a list of [row, column] phase-point indices"),
-        "snapshots": Field("floats", (), "a list of times in seconds"),
-        "wind_psd": Field("bool", False, "true or false"),
-        "turbulence": Field("bool", False, "true or false"),
+        "dir": Field("str", None, "a folder path", nullable=True,
+                     doc="Output folder (relative to the current folder); null: "
+                     "outputs/<name>; --out overrides it."),
+        "figures": Field("bool", True, "true or false",
+                         doc="Write the figures beside the dataset."),
+        "probes": Field("pairs", (), "a list of [row, column] phase-point indices",
+                        doc="Phase points whose neighbourhood's phase and measurement are "
+                        "stored every frame (and whose coefficients the snapshots keep)."),
+        "snapshots": Field("floats", (), "a list of times in seconds", unit="s",
+                           time_like=True,
+                           doc="Times at which every predictor's coefficients are stored "
+                           "(coefficients.png)."),
+        "wind_psd": Field("bool", False, "true or false",
+                          doc="Store the wind-speed series' power spectral density."),
+        "turbulence": Field("bool", False, "true or false",
+                            doc="Check the screens' structure function against theory and "
+                            "store it."),
     },
     "runtime": {
-        "device": Field("choice", "cpu", "one of cpu, cuda", choices=("cpu", "cuda")),
+        "device": Field("choice", "cpu", "one of cpu, cuda", choices=("cpu", "cuda"),
+                        doc="Where torch computes."),
         "dtype": Field("choice", "float64", "one of float64, float32",
-                       choices=("float64", "float32")),
-        "threads": Field("int", 2, "a positive number of CPU threads", low=1),
+                       choices=("float64", "float32"), doc="Floating-point precision."),
+        "threads": Field("int", 2, "a positive number of CPU threads", low=1,
+                         doc="CPU threads torch uses (part of the fingerprint: reductions may "
+                         "round differently)."),
         "distributed": Field("any", None, "null, {local_workers: N} or {address: ...}",
-                             check=_check_distributed, nullable=True),
-        "block": Field("int", 16, "a positive number of frames per block update", low=1),
+                             check=_check_distributed, nullable=True,
+                             doc="Run the chunks on dask.distributed: {local_workers: N, "
+                             "threads_per_worker: M} or {address: 'tcp://host:port'}; null: "
+                             "in this process."),
+        "block": Field("int", 16, "a positive number of frames per block update", low=1,
+                       unit="frames", doc="Most frames a predictor processes in one block "
+                       "update."),
         "kernel": Field("choice", "auto", "one of auto, compiled, torch",
-                        choices=("auto", "compiled", "torch")),
-        "progress": Field("bool", True, "true or false"),
-        "smoke": Field("bool", False, "true or false"),
+                        choices=("auto", "compiled", "torch"),
+                        doc="RLS kernel: the compiled C kernel, torch, or auto (compiled "
+                        "where a C compiler builds it)."),
+        "progress": Field("bool", True, "true or false",
+                          doc="Show progress (a bar on a terminal, else a line every few "
+                          "seconds)."),
+        "smoke": Field("bool", False, "true or false",
+                       doc="Set by --smoke: the run was shortened (recorded in the dataset)."),
         # Memory one chunk may use, GiB; null: half of this machine's RAM (mcengine.plan)
-        "memory": _pos("a positive memory budget in GiB", None, nullable=True),
+        "memory": _pos("a positive memory budget in GiB", None, nullable=True, unit="GiB",
+                       doc="Memory one chunk may use; null: half of this machine's RAM."),
     },
 }
 
 #: Keys every predictor entry has.
 PREDICTOR_COMMON: dict[str, Field] = {
-    "name": Field("str", _MISSING, "a predictor name"),
+    "name": Field("str", _MISSING, "a predictor name",
+                  doc="The predictor's name in the dataset and the figures."),
     "kind": Field("str", _MISSING, "a predictor kind: a built-in name, 'module:Class' or an "
-                  "installed plugin's name"),
+                  "installed plugin's name",
+                  doc="A built-in kind (below), a 'module:Class' path or an installed "
+                  "plugin's name."),
     "spatial": Field("int", 3, "an odd spatial order s >= 1",
                      check=lambda v, p: v if v >= 1 and v % 2 == 1
-                     else _fail(p, "an odd spatial order s >= 1", v)),
-    "temporal": Field("int", 1, "a temporal order Q >= 1", low=1),
+                     else _fail(p, "an odd spatial order s >= 1", v),
+                     doc="Spatial order s: the s × s neighbourhood of measurements used."),
+    "temporal": Field("int", 1, "a temporal order Q >= 1", low=1, unit="frames",
+                      doc="Temporal order Q: the newest Q measurements of each point used."),
 }
 
 #: Built-in predictor kind -> its own parameters (beside PREDICTOR_COMMON). Plugins declare
@@ -402,52 +559,123 @@ PREDICTOR_COMMON: dict[str, Field] = {
 #: is resolved by :func:`mcengine.predictors.resolve_kind`.
 PREDICTOR_KINDS: dict[str, dict[str, Field]] = {
     "batch": {
-        "train": _pos("a positive training length in seconds", 2.5),
-        "rcond": _pos("a positive relative cut-off for the pseudo-inverse", 1e-10),
+        "train": _pos("a positive training length in seconds", 2.5, unit="s", time_like=True,
+                      doc="Length of the initial training, after which the filter is fixed."),
+        "rcond": _pos("a positive relative cut-off for the pseudo-inverse", 1e-10,
+                      doc="Relative singular-value cut-off of the least-squares solve."),
     },
     "classical": {
-        "train": _pos("a positive training length in seconds", 0.05),
-        "rcond": _pos("a positive relative cut-off for the pseudo-inverse", 1e-10),
+        "train": _pos("a positive training length in seconds", 0.05, unit="s", time_like=True,
+                      doc="Length of the initial training of the per-point gain."),
+        "rcond": _pos("a positive relative cut-off for the pseudo-inverse", 1e-10,
+                      doc="Relative singular-value cut-off of the least-squares solve."),
         "pool": Field("bool", False, "true (one gain shared by all points of a realisation) "
-                      "or false (a gain per point)"),
+                      "or false (a gain per point)",
+                      doc="Share one gain between all points of a realisation."),
     },
     "rls": {
         "forgetting": Field("float", 1.0, "a forgetting factor in (0, 1]", low=0.0, high=1.0,
-                            low_open=True, sweep=True),
-        "delta": _pos("a positive initial P scale", 1e3),
+                            low_open=True, sweep=True,
+                            doc="Forgetting factor λ of the recursive least squares (1: "
+                            "none)."),
+        "delta": _pos("a positive initial P scale", 1e3,
+                      doc="Initial inverse-covariance scale P(0) = δ I."),
     },
     "reset_batch": {
-        "train": _pos("a positive training length in seconds", 2.5),
-        "reset_every": _pos("a positive retraining interval in seconds", 1.0),
-        "window": _pos("a positive training window in seconds", None, nullable=True),
-        "rcond": _pos("a positive relative cut-off for the pseudo-inverse", 1e-10),
+        "train": _pos("a positive training length in seconds", 2.5, unit="s", time_like=True,
+                      doc="Length of the initial training."),
+        "reset_every": _pos("a positive retraining interval in seconds", 1.0, unit="s",
+                            time_like=True, doc="Interval between retrainings after the "
+                            "initial training."),
+        "window": _pos("a positive training window in seconds", None, nullable=True, unit="s",
+                       time_like=True, doc="Length of the most recent data each retraining "
+                       "uses; null: train."),
+        "rcond": _pos("a positive relative cut-off for the pseudo-inverse", 1e-10,
+                      doc="Relative singular-value cut-off of the least-squares solve."),
     },
     "ideal": {
-        "speed_step": _pos("a positive table step in m/s", 0.05),
+        "speed_step": _pos("a positive table step in m/s", 0.05, unit="m/s",
+                           doc="Speed step of the table of optimal filters."),
         # null: the experiment's highest wind speed (mcengine.plan); a set value below it is
         # refused, since the table would clamp faster winds to its end
         "max_speed": _pos("a positive table end in m/s, or null for the highest wind speed",
-                          None, nullable=True),
+                          None, nullable=True, unit="m/s",
+                          doc="Highest speed of the filter table; null: the run's highest "
+                          "wind speed."),
     },
     "analytic": {
-        "speed": _nonneg("a non-negative design speed in m/s", None, nullable=True),
+        "speed": _nonneg("a non-negative design speed in m/s", None, nullable=True,
+                         unit="m/s", doc="Design speed of the fixed optimal filter; null: "
+                         "each realisation's speed at its first frame."),
     },
     "pooled": {
         "forgetting": Field("float", 0.95, "a forgetting factor in (0, 1]", low=0.0, high=1.0,
-                            low_open=True, sweep=True),
-        "solve_every": Field("int", 1, "a positive number of frames between solves", low=1),
-        "rcond": _pos("a positive relative ridge for the pooled solve", 1e-10),
+                            low_open=True, sweep=True,
+                            doc="Forgetting factor λ of the moments pooled over all points."),
+        "solve_every": Field("int", 1, "a positive number of frames between solves", low=1,
+                             unit="frames", doc="Frames between solves of the pooled filter."),
+        "rcond": _pos("a positive relative ridge for the pooled solve", 1e-10,
+                      doc="Relative ridge added to the pooled covariance before the solve."),
     },
     "scheduled": {
         "forgetting": Field("float", 0.95, "a forgetting factor in (0, 1]", low=0.0, high=1.0,
-                            low_open=True, sweep=True),
+                            low_open=True, sweep=True,
+                            doc="Forgetting factor λ of the pooled moments the speed estimate "
+                            "fits."),
         "estimate_every": Field("int", 1, "a positive number of frames between estimates",
-                                low=1),
-        "speed_step": _pos("a positive table step in m/s", 0.05),
+                                low=1, unit="frames",
+                                doc="Frames between wind-speed estimates."),
+        "speed_step": _pos("a positive table step in m/s", 0.05, unit="m/s",
+                           doc="Speed step of the table of optimal filters."),
         "max_speed": _pos("a positive table end in m/s, or null for the highest wind speed",
-                          None, nullable=True),
+                          None, nullable=True, unit="m/s",
+                          doc="Highest speed of the filter table; null: the run's highest "
+                          "wind speed."),
     },
 }
+
+
+def document_fields(doc, search_dir=None):
+    """Every key a plain configuration document holds, with its Field.
+
+    Parameters
+    ----------
+    doc : Mapping
+        A document of plain dicts and lists (``_plain(cfg.raw)``, parsed YAML).
+    search_dir : str, optional
+        Where plugin ``module:Class`` files lie (:func:`~mcengine.predictors.resolve_kind`).
+
+    Yields
+    ------
+    (tuple, Field)
+        The key's path (``("atmosphere", "layers", 0, "wind", "t_turn")``,
+        ``("predictors", 2, "train")``) and its declaration: the sections' keys, each layer's
+        keys and its wind's (the wind section's Fields), each predictor's common keys and its
+        kind's.
+    """
+    from .predictors.base import declared_parameters, resolve_kind
+
+    def held(node, spec, where):
+        if isinstance(node, Mapping):
+            for key in node:
+                if key in spec:
+                    yield (*where, key), spec[key]
+
+    for sec, spec in SCHEMA.items():
+        yield from held(doc.get(sec), spec, (sec,))
+    layers = (doc.get("atmosphere") or {}).get("layers") or ()
+    for i, layer in enumerate(layers if isinstance(layers, (list, tuple)) else ()):
+        where = ("atmosphere", "layers", i)
+        yield from held(layer, LAYER_KEYS, where)
+        if isinstance(layer, Mapping):
+            yield from held(layer.get("wind"), SCHEMA["wind"], (*where, "wind"))
+    for i, entry in enumerate(doc.get("predictors") or ()):
+        if not isinstance(entry, Mapping):
+            continue
+        spec = dict(PREDICTOR_COMMON)
+        if isinstance(entry.get("kind"), str):
+            spec.update(declared_parameters(resolve_kind(entry["kind"], search_dir)))
+        yield from held(entry, spec, ("predictors", i))
 
 
 def _unknown(path, key, allowed):
@@ -876,7 +1104,7 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     """
     if not isinstance(doc, Mapping):
         raise ConfigError(f"{source}: expected a YAML mapping of sections, got {_fmt(doc)}")
-    top = {"name", "description", "predictors", *SCHEMA}
+    top = {*TOP_KEYS, *SCHEMA}
     for key in doc:
         if key not in top:
             _unknown("", key, top)
@@ -884,10 +1112,10 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     if name is _MISSING:
         raise ConfigError("name: required key is missing (an experiment name)")
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
-        _fail("name", "a name of letters, digits, '_', '-', '.'", name)
+        _fail("name", TOP_KEYS["name"].expected, name)
     description = doc.get("description", "") or ""
     if not isinstance(description, str):
-        _fail("description", "a string", description)
+        _fail("description", TOP_KEYS["description"].expected, description)
     sweeps_raw: list = []
     sections = {s: _section(s, doc.get(s), sweeps_raw) for s in SCHEMA}
     # a plugin named 'module:Class' may be a module.py beside the experiment file

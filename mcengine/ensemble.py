@@ -29,7 +29,6 @@ and recomputed, so a dataset never mixes kernels. One run at a time holds a fold
 """
 from __future__ import annotations
 
-import copy
 import glob
 import hashlib
 import json
@@ -107,10 +106,22 @@ def _first_difference(a, b, path=""):
 
 
 def _scale(value, f, floor=None):
+    """A time-like value times ``f`` (at least ``floor``); each element of a list (a sweep,
+    the snapshots, a window) alike."""
     if value is None:
         return None
+    if isinstance(value, (list, tuple)):
+        return [_scale(v, f, floor) for v in value]
     out = value * f
     return max(out, floor) if floor is not None else out
+
+
+def _at(doc, path):
+    """The node holding the last key of ``path`` (a key path of names and list indices)."""
+    node = doc
+    for key in path[:-1]:
+        node = node[key]
+    return node
 
 
 def smoke_doc(doc) -> dict:
@@ -118,10 +129,11 @@ def smoke_doc(doc) -> dict:
 
     n → 12 points (probe points scaled with it), the run → 0.3 s or 64 frames (night/measured
     sections too), realisations → 2, one torch thread, the ideal's speed table at 0.5 m/s
-    steps, and every time-like setting (training windows, reset intervals,
-    the wind jump, snapshots, the analysis window) scaled by the same factor, so the run keeps
-    its shape. Frame-count floors keep the batch trainings longer than their regressor
-    history.
+    steps, and every time-like key (``Field.time_like``: the wind's jump and turn times, the
+    wander's correlation time, each layer's wind, training windows and reset intervals of
+    every predictor, plugins included, snapshots, the analysis window) scaled by the same
+    factor, so the run keeps its shape. Frame-count floors keep the batch trainings longer
+    than their regressor history.
 
     Parameters
     ----------
@@ -133,74 +145,57 @@ def smoke_doc(doc) -> dict:
     dict
         A new document; validate it with :func:`mcengine.config.parse_config`.
     """
+    from .config import document_fields
     from .plan import run_duration
 
-    doc = copy.deepcopy(_plain(doc))
+    # validated first, so every key (defaults too) is in the document and scaled alike
+    cfg = parse_config(_plain(doc))
+    doc = _plain(cfg.raw)
     # At most two values of each sweep axis: still a multi-case dataset, in seconds.
-    for sweep in parse_config(doc).sweeps:
-        *parents, last = sweep.path
-        node = doc
-        for key in parents:
-            node = node[key]
-        node[last] = list(node[last])[:2]
-    cfg0 = parse_config(doc)
-    case0 = cfg0.cases()[0].config
+    for sweep in cfg.sweeps:
+        node = _at(doc, sweep.path)
+        node[sweep.path[-1]] = list(node[sweep.path[-1]])[:2]
+    case0 = parse_config(doc).cases()[0].config
     try:
         dur = run_duration(case0.wind)
     except InputError:
         dur = SMOKE["duration"]
-    sysd = doc.setdefault("system", {})
-    rate = float(sysd.get("loop_rate", 1000.0))
+    sysd = doc["system"]
+    rate = float(sysd["loop_rate"])
     # At least 64 frames, so slow-rate experiments (the 20 Hz wind PSD) still get a spectrum.
     f = min(1.0, max(SMOKE["duration"], 64.0 / rate) / dur)
-    n_old = int(sysd.get("n", 74))
+    n_old = int(sysd["n"])
     n_new = min(n_old, SMOKE["n"])
     sysd["n"] = n_new
     min_t = 20.0 / rate  # a batch needs more frames than its history to train at all
-    wind = doc.setdefault("wind", {})
-    if wind.get("model") in ("night", "measured"):
-        wind["section"] = _scale(wind.get("section", 5.0), f)
-    if wind.get("duration") is not None or wind.get("model") not in ("night", "measured"):
+    for path, fld in list(document_fields(doc)):
+        if fld.time_like:
+            node = _at(doc, path)
+            node[path[-1]] = _scale(node[path[-1]], f,
+                                    min_t if path[0] == "predictors" else None)
+    wind = doc["wind"]
+    if wind["duration"] is None and wind["model"] not in ("night", "measured"):
+        # the length the model implies (a jump's 2 t_jump), written out at its smoke size
         wind["duration"] = _scale(dur, f)
-    for key in ("t_jump",):
-        if key in wind:
-            wind[key] = _scale(wind[key], f)
-    if wind.get("model") == "jump" and "t_jump" not in wind:
-        wind["t_jump"] = 2.5 * f
-    from .predictors.base import resolve_kind
-
-    for p in doc.get("predictors", []):
-        # plugins name their time-like keys in ``time_parameters`` (docs/predictors.md)
-        timed = tuple(getattr(resolve_kind(p["kind"]), "time_parameters", ()))
-        for key in ("train", "reset_every", "window") + timed:
-            if p.get(key) is not None:
-                p[key] = _scale(p[key], f, min_t)
-        if p.get("kind") in ("ideal", "scheduled"):
+    for p in doc["predictors"]:
+        if p["kind"] in ("ideal", "scheduled"):
             # The oracle's speed table dominates a smoke run's set-up; a coarse one will do.
             p["speed_step"] = max(float(p.get("speed_step", 0.05)), 0.5)
-        if p.get("kind") in ("batch", "classical", "reset_batch") and p.get("train") is None:
-            default = 2.5 if p.get("kind") != "classical" else 0.05
-            p["train"] = max(default * f, min_t)
-    ens = doc.setdefault("ensemble", {})
-    ens["realisations"] = min(int(ens.get("realisations", 6)), SMOKE["realisations"])
+    ens = doc["ensemble"]
+    ens["realisations"] = min(int(ens["realisations"]), SMOKE["realisations"])
     if ens.get("chunk") is not None:
         ens["chunk"] = min(int(ens["chunk"]), ens["realisations"])
-    outs = doc.setdefault("outputs", {})
+    outs = doc["outputs"]
     if outs.get("probes"):
         outs["probes"] = [[min(n_new - 1, int(round(r * (n_new - 1) / max(n_old - 1, 1)))),
                            min(n_new - 1, int(round(c * (n_new - 1) / max(n_old - 1, 1))))]
                           for r, c in outs["probes"]]
-    if outs.get("snapshots"):
-        outs["snapshots"] = [s * f for s in outs["snapshots"]]
-    ana = doc.setdefault("analysis", {})
-    if ana.get("window"):
-        ana["window"] = [w * f for w in ana["window"]]
-    atm = doc.setdefault("atmosphere", {})
+    atm = doc["atmosphere"]
     # A generator-statistics measurement at smoke size: few frames, realisations and speeds.
     atm["statistics_frames"] = min(int(atm.get("statistics_frames", 250)), 30)
     atm["statistics_realisations"] = 2
     atm["statistics_step"] = max(float(atm.get("statistics_step", 1.0)), 30.0)
-    rt = doc.setdefault("runtime", {})
+    rt = doc["runtime"]
     rt["smoke"] = True
     # Tiny batched kernels gain nothing from threads, and on a shared CI machine torch's
     # OpenMP workers spin against each other (a batched 45 x 45 eigh ran 100x slower on 2

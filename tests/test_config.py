@@ -1,5 +1,6 @@
 """Config: YAML -> frozen dataclasses, one-line key-path errors, sweeps, overrides, validate CLI."""
 import dataclasses
+import re
 
 import pytest
 
@@ -178,3 +179,48 @@ def test_relative_paths_resolve_against_the_yaml_folder(tmp_path, monkeypatch):
     assert load_config(f, ["wind.file=here.csv"]).wind.file == "here.csv"
     absolute = str(tmp_path / "abs.csv")
     assert load_config(f, [f"wind.file={absolute}"]).wind.file == absolute
+
+
+def _declared_fields():
+    """(label, key, Field) of every declared key: sections, layers, predictors' common keys
+    and every built-in kind's."""
+    from mcengine.config import LAYER_KEYS, PREDICTOR_COMMON, SCHEMA
+    from mcengine.predictors import PREDICTORS, declared_parameters
+
+    for sec, spec in SCHEMA.items():
+        for key, f in spec.items():
+            yield f"{sec}.{key}", key, f
+    for key, f in LAYER_KEYS.items():
+        yield f"atmosphere.layers[].{key}", key, f
+    for key, f in PREDICTOR_COMMON.items():
+        yield f"predictors[].{key}", key, f
+    for kind, cls in PREDICTORS.items():
+        for key, f in declared_parameters(cls).items():
+            yield f"predictors[kind {kind}].{key}", key, f
+
+
+_TIME_UNITS = ("s", "ms", "min", "h")
+_TIME_WORDS = re.compile(r"\b(seconds?|hours?|minutes?|times?|duration|interval|window)\b")
+_TIME_NAMES = re.compile(r"(^t_|_time$|tau|duration|train|every|window|snapshot|section"
+                         r"|separation|hours|period|delay)")
+
+
+def test_every_time_like_key_is_marked():
+    """A key in a unit of time, or one without a unit whose name or phrase speaks of time,
+    says whether --smoke scales it (time_like True or False): the schema cannot grow an
+    unscaled time unnoticed."""
+    unmarked, wrong_unit = [], []
+    for label, key, f in _declared_fields():
+        looks = f.unit in _TIME_UNITS or (not f.unit and bool(
+            _TIME_WORDS.search(f.expected) or _TIME_NAMES.search(key)))
+        if looks and f.time_like is None:
+            unmarked.append(label)
+        if (f.time_like and f.unit != "s") or (re.search(r"\bseconds?\b", f.expected)
+                                               and f.unit != "s"):
+            wrong_unit.append(label)
+    assert not unmarked, f"time-like keys without time_like=True/False: {unmarked}"
+    assert not wrong_unit, f"times not declared in seconds (unit='s'): {wrong_unit}"
+    marked = {label for label, _, f in _declared_fields() if f.time_like}
+    assert {"wind.t_turn", "wind.turn_time", "wind.direction_tau", "wind.t_jump",
+            "analysis.window", "outputs.snapshots", "predictors[kind reset_batch].reset_every",
+            "predictors[kind reset_batch].window"} <= marked

@@ -2,6 +2,7 @@
 import glob
 import os
 
+import numpy as np
 import pytest
 
 from mcengine.cli import main
@@ -53,3 +54,38 @@ def test_analysis_notebook_runs_on_a_smoke_dataset(tmp_path, monkeypatch):
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
     assert any("image/png" in o.get("data", {}) for o in outputs)
+
+
+def _get(doc, path):
+    for key in path:
+        doc = doc[key]
+    return doc
+
+
+@pytest.mark.parametrize("path", FILES, ids=[os.path.relpath(f, ROOT) for f in FILES])
+def test_smoke_keeps_every_time_like_key_in_proportion(path):
+    """Each time-like value (Field.time_like), wherever it lies in the document, keeps its
+    place in the run: smoke value / smoke duration = value / duration (the predictors' times
+    no shorter than the 20-frame floor)."""
+    from mcengine.config import _plain, document_fields, load_config, parse_config
+    from mcengine.ensemble import smoke_doc
+    from mcengine.plan import run_duration
+
+    cfg = load_config(path)
+    smoke = parse_config(smoke_doc(cfg.raw), source=cfg.source)
+    full_doc, smoke_doc_ = _plain(cfg.raw), _plain(smoke.raw)
+    D = run_duration(cfg.cases()[0].config.wind)
+    d = run_duration(smoke.cases()[0].config.wind)
+    floor = 20.0 / smoke.system.loop_rate
+    checked = []
+    for where, field in document_fields(full_doc):
+        if not field.time_like or _get(full_doc, where) is None:
+            continue
+        full, small = _get(full_doc, where), _get(smoke_doc_, where)
+        for v, s in zip(np.atleast_1d(full), np.atleast_1d(small)):
+            want = v * d / D
+            if where[0] == "predictors":
+                want = max(want, floor)
+            assert s == pytest.approx(want, rel=1e-12), where
+        checked.append(where[-1])
+    assert {"t_turn", "turn_time", "direction_tau"} <= set(checked)

@@ -23,6 +23,7 @@ registered name, a ``module:Class`` path, or an entry point of :data:`ENTRY_POIN
 """
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import hashlib
 import importlib
@@ -280,16 +281,25 @@ def declared_parameters(cls) -> dict:
     The nearest class in the MRO that declares ``parameters`` decides; the built-in kinds'
     declarations are :data:`mcengine.config.PREDICTOR_KINDS` (so ``rls`` and its
     ``module:Class`` path validate alike, and a subclass of a built-in inherits its keys).
+    Keys a class names in ``time_parameters`` come back marked ``time_like`` (in s), as if
+    their Fields said so.
     """
     from ..config import PREDICTOR_KINDS
 
+    params = {}
     for klass in cls.__mro__:
         if "parameters" in vars(klass):
-            return vars(klass)["parameters"]
+            params = vars(klass)["parameters"]
+            break
         kind = vars(klass).get("kind")
         if kind in PREDICTOR_KINDS and PREDICTORS.get(kind) is klass:
-            return PREDICTOR_KINDS[kind]
-    return {}
+            params = PREDICTOR_KINDS[kind]
+            break
+    timed = getattr(cls, "time_parameters", ())
+    if not timed or not isinstance(params, dict):
+        return params
+    return {k: dataclasses.replace(f, unit=f.unit or "s", time_like=True)
+            if k in timed and isinstance(f, Field) else f for k, f in params.items()}
 
 
 def is_plugin(cls) -> bool:
