@@ -49,12 +49,16 @@ def _short(plan):
 
 
 def _cmd_plan(args):
+    from .ensemble import folder_state
     from .plan import print_warnings
     from .runner_cli import load_plan
 
     _, plan = load_plan(args)
     print_warnings(plan)
+    # the folder run would write, and whether it would resume, start afresh or refuse it
+    state = folder_state(plan, args.out or None)
     print(plan.describe())
+    print(f"  output folder {state}")
     return 0
 
 
@@ -89,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key")
     p.add_argument("--smoke", action="store_true", help="plan the --smoke version")
+    p.add_argument("--out", metavar="DIR", help="the output folder run would use (default "
+                                               "outputs.dir, else outputs/<name>): show it "
+                                               "and what run would resume from it")
     p.set_defaults(func=_cmd_plan)
 
     # Each subsystem registers its own subcommands; absent ones are simply not offered.

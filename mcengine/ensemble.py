@@ -50,7 +50,7 @@ from .config import numbers_doc as _numbers_doc
 from .predictors.base import plugin_identities
 from .errors import InputError, RunError
 
-__all__ = ["run_experiment", "smoke_doc", "output_dir",
+__all__ = ["run_experiment", "smoke_doc", "output_dir", "folder_state",
            "prepare_folder", "load_chunks", "code_fingerprint", "fingerprint",
            "plugin_identities", "SMOKE"]
 
@@ -344,12 +344,15 @@ def _kernel_now(record, runtime) -> str:
     return "+".join(sorted(kinds)) if kinds else "torch"
 
 
-def _check_chunks(plan, folder) -> dict:
-    """Verify every existing chunk of the plan before anything is computed.
+def _sort_chunks(plan, folder) -> tuple:
+    """Verify every existing chunk of the plan, touching nothing.
 
-    Bad ones are set aside (:func:`_set_aside`); chunks of another RLS kernel than this
-    run's are set aside too, so the dataset comes from one kernel. Returns the records of
-    the chunks kept, ``{(case, reals): record}``.
+    Returns
+    -------
+    (dict, list)
+        ``{(case, reals): record}`` of the chunks a run would keep, and ``(path, why)`` of
+        those it would set aside and recompute: unreadable or altered ones, then those of
+        another RLS kernel than this run's (a dataset comes from one kernel).
 
     Raises
     ------
@@ -369,17 +372,25 @@ def _check_chunks(plan, folder) -> dict:
                 raise InputError(f"{path}: {exc}; refusing to use or overwrite it — pass "
                                  f"--out NEW_FOLDER, or delete {folder}") from None
             bad.append((path, exc))
-    # set aside only once no chunk refuses the folder: a refused folder is left as it was
-    for path, exc in bad:
-        _set_aside(path, exc)
     if kept:
         record = next(iter(kept.values()))
         now = _kernel_now(record, plan.config.runtime)
-        other = {key: r for key, r in kept.items() if r.get("kernel") != now}
-        for key, r in other.items():
-            _set_aside(_chunk_path(folder, *key),
-                       f"computed with the {r.get('kernel')} RLS kernel, this run uses {now}")
+        other = [key for key, r in kept.items() if r.get("kernel") != now]
+        for key in other:
+            bad.append((_chunk_path(folder, *key), f"computed with the "
+                        f"{kept[key].get('kernel')} RLS kernel, this run uses {now}"))
             del kept[key]
+    return kept, bad
+
+
+def _check_chunks(plan, folder) -> dict:
+    """Verify every existing chunk of the plan before anything is computed
+    (:func:`_sort_chunks`); set the bad ones aside (:func:`_set_aside`) once none refuses
+    the folder, so a refused folder is left as it was. Returns the records of the chunks
+    kept, ``{(case, reals): record}``."""
+    kept, bad = _sort_chunks(plan, folder)
+    for path, why in bad:
+        _set_aside(path, why)
     return kept
 
 
@@ -448,6 +459,75 @@ def _remove_stale(folder):
             os.unlink(stale)
 
 
+def _check_meta(plan, folder, stacklevel=3) -> None:
+    """Refuse a folder whose ``run.json`` is another configuration's, or whose chunks other
+    code computed (:class:`InputError`); an unreadable ``run.json`` only warns (each chunk
+    carries its own record, so the chunk checks lose nothing)."""
+    meta = os.path.join(folder, "run.json")
+    old = None
+    if os.path.exists(meta):
+        try:
+            with open(meta, encoding="utf-8") as fh:
+                old = json.load(fh)
+        except (OSError, ValueError) as exc:
+            warnings.warn(f"mcengine: {meta}: unreadable ({exc}); checking the chunks' own "
+                          f"records instead", RuntimeWarning, stacklevel=stacklevel)
+    if not isinstance(old, dict):
+        return
+    if old.get("fingerprint") != plan.fingerprint:
+        where = _first_difference(old.get("config", {}), _numbers_doc(plan.config))
+        raise InputError(
+            f"{folder}: holds a run of a different configuration"
+            f"{f' (it differs at {where})' if where else ''}; refusing to resume "
+            f"into it — pass --out NEW_FOLDER or delete the folder")
+    code = code_fingerprint()
+    if old.get("code") != code and glob.glob(os.path.join(folder, "chunks", "*.npz")):
+        raise InputError(
+            f"{folder}: its chunks were computed by other mcengine code (code "
+            f"fingerprint {old.get('code')}, this one {code}); refusing to mix them "
+            f"— pass --out NEW_FOLDER or delete the folder")
+
+
+def folder_state(plan, out: str | None = None) -> str:
+    """What ``run`` would do with its output folder, found without touching it: one line.
+
+    Parameters
+    ----------
+    plan : mcengine.plan.RunPlan or ExperimentConfig
+    out : str, optional
+        ``--out``; the folder is :func:`output_dir` of the plan's configuration and ``out``.
+
+    Returns
+    -------
+    str
+        ``<folder> (new)``, ``<folder> (resumes k of N chunk(s); j to recompute)`` or
+        ``<folder> (no finished chunk of N)``.
+
+    Raises
+    ------
+    InputError
+        Where ``run`` would refuse the folder (a file, another configuration's run, chunks
+        of other code), worded as ``run`` words it.
+    """
+    plan = _as_plan(plan)
+    folder = output_dir(plan.config, out)
+    try:
+        if not os.path.exists(folder):
+            return f"{folder} (new)"
+        if not os.path.isdir(folder):
+            raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
+        _check_meta(plan, folder)
+        kept, bad = _sort_chunks(plan, folder)
+    except InputError as exc:
+        raise _as_typed(exc, out) from None
+    total = len(plan.chunks)
+    state = (f"resumes {len(kept)} of {total} chunk(s)" if kept
+             else f"no finished chunk of {total}")
+    if bad:
+        state += f"; {len(bad)} to recompute"
+    return f"{folder} ({state})"
+
+
 def prepare_folder(plan, folder: str) -> dict:
     """Create (or check for resuming) the run folder; return its usable finished chunks.
 
@@ -475,27 +555,7 @@ def prepare_folder(plan, folder: str) -> dict:
         raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
     meta = os.path.join(folder, "run.json")
     code = code_fingerprint()
-    old = None
-    if os.path.exists(meta):
-        try:
-            with open(meta, encoding="utf-8") as fh:
-                old = json.load(fh)
-        except (OSError, ValueError) as exc:
-            # each chunk carries its own record (_check_chunks), so this loses nothing
-            warnings.warn(f"mcengine: {meta}: unreadable ({exc}); checking the chunks' own "
-                          f"records instead", RuntimeWarning, stacklevel=2)
-    if isinstance(old, dict):
-        if old.get("fingerprint") != plan.fingerprint:
-            where = _first_difference(old.get("config", {}), _numbers_doc(cfg))
-            raise InputError(
-                f"{folder}: holds a run of a different configuration"
-                f"{f' (it differs at {where})' if where else ''}; refusing to resume "
-                f"into it — pass --out NEW_FOLDER or delete the folder")
-        if old.get("code") != code and glob.glob(os.path.join(folder, "chunks", "*.npz")):
-            raise InputError(
-                f"{folder}: its chunks were computed by other mcengine code (code "
-                f"fingerprint {old.get('code')}, this one {code}); refusing to mix them "
-                f"— pass --out NEW_FOLDER or delete the folder")
+    _check_meta(plan, folder)
     kept = _check_chunks(plan, folder)
     try:
         os.makedirs(os.path.join(folder, "chunks"), exist_ok=True)
