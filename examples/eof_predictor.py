@@ -68,13 +68,16 @@ class EOFPredictor(Predictor):
 
     version = "1.0"
     default_name = "eof"
-    time_parameters = ("history", "retrain")     # scaled by --smoke with the run
+    # time_like: times within the run, which --smoke scales with the run's length
     parameters = {
         "history": Field("float", 1.0, "a positive training history in seconds", low=0.0,
-                         low_open=True),
+                         low_open=True, unit="s", time_like=True,
+                         doc="Length of the most recent data each retraining uses."),
         "retrain": Field("float", 0.5, "a positive retraining interval in seconds", low=0.0,
-                         low_open=True),
-        "ridge": Field("float", 1e-3, "a non-negative relative regularisation", low=0.0),
+                         low_open=True, unit="s", time_like=True,
+                         doc="Interval between retrainings."),
+        "ridge": Field("float", 1e-3, "a non-negative relative regularisation", low=0.0,
+                       doc="Ridge added to the moment matrix, relative to its mean diagonal."),
     }
 
     def __init__(self, name, spatial, temporal, context, history=1.0, retrain=0.5,

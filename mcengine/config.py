@@ -2,8 +2,11 @@
 
 An experiment file has the sections ``name``, ``description``, ``system``, ``atmosphere``,
 ``wind``, ``ensemble``, ``predictors``, ``analysis``, ``outputs`` and ``runtime``. Each key is
-declared once, in :data:`SCHEMA`, with its type, default, range and a phrase saying what is
-expected; validation errors are a single line naming the key path, the value and that phrase::
+declared once, in :data:`SCHEMA`, with its type, default, range, unit, whether it is a time
+within the run (``--smoke`` scales those), a sentence saying what it does
+(``docs/configuration.md`` is made from them: ``python -m mcengine.docs_config``) and a phrase
+saying what is expected; validation errors are a single line naming the key path, the value
+and that phrase::
 
     atmosphere.L0[1]: expected a positive number of metres, got 'eighty'
 
