@@ -241,7 +241,11 @@ def _check_layers(value, path):
         L0 = layer.get("L0")
         if L0 is not None:
             L0 = _scalar(_pos("a positive number of metres"), L0, f"{where}.L0")
-        wind = layer.get("wind") or {}
+        wind = layer.get("wind")
+        # the schema's defaults (12 m/s) would be a wind nobody chose for this layer
+        if wind is None or (isinstance(wind, Mapping) and not wind):
+            raise ConfigError(f"{where}.wind: required key is missing (the layer's own wind, "
+                              f"e.g. {{model: constant, speed: 20, direction: 120}})")
         if not isinstance(wind, Mapping):
             _fail(f"{where}.wind", "a mapping of wind keys", wind)
         fields = SCHEMA["wind"]
@@ -249,7 +253,14 @@ def _check_layers(value, path):
         for k, v in wind.items():
             if k not in fields:
                 _unknown(f"{where}.wind", k, fields)
+            if k == "duration" and v is not None:
+                _fail(f"{where}.wind.duration", "no duration in a layer (every layer runs for "
+                      "the top-level wind.duration)", v)
             data[k] = _scalar(fields[k], v, f"{where}.wind.{k}")
+        if "measured" in (data.get("model"), data.get("direction_model")) \
+                and data.get("file") is None:
+            raise ConfigError(f"{where}.wind.file: expected a path to a CSV or netCDF wind "
+                              f"file for model 'measured', got null")
         for k, f in fields.items():
             if k not in data:
                 data[k] = f.default
@@ -900,11 +911,13 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
         raise ConfigError("system.noise_rms: expected either noise_rms or noise_ratio, "
                           f"got both ({sections['system']['noise_rms']!r} and "
                           f"{sys_doc['noise_ratio']!r})")
+    atm = sections["atmosphere"]
+    if atm["layers"]:
+        sections["wind"] = _layered_wind(sections["wind"])
     wind = sections["wind"]
     if wind["model"] == "measured" and wind["file"] is None:
         raise ConfigError("wind.file: expected a path to a CSV or netCDF wind file for "
                           "model 'measured', got null")
-    atm = sections["atmosphere"]
     moving = [wind["direction_model"]] if not isinstance(wind["direction_model"], tuple) \
         else list(wind["direction_model"])
     moving += [l.wind.direction_model for l in (atm["layers"] or ())]
@@ -912,6 +925,8 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
         raise ConfigError(f"atmosphere.backend: expected torch for layers or a changing wind "
                           f"direction, got {atm['backend']!r}")
     raw = {"name": name, "description": description, **sections, "predictors": preds_raw}
+    if atm["layers"]:        # what a layered run takes from the top-level wind: its length
+        raw["wind"] = {"duration": wind["duration"]}
     # Sweep axes are named by their last key; clashes fall back to the dotted path.
     names = [str(p[-1]) for p, _ in sweeps_raw]
     sweeps = []
@@ -928,6 +943,22 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
         **{s: SECTION_TYPES[s](**v) for s, v in sections.items()},
         predictors=predictors, sweeps=tuple(sweeps),
         raw=FrozenMap(raw), source=source)
+
+
+def _layered_wind(wind: dict) -> dict:
+    """The top-level wind of a layered run: only ``duration`` (the run length) is used, every
+    layer has its own wind; any other key set away from its default is refused, since the
+    run would silently ignore it."""
+    for key, f in SCHEMA["wind"].items():
+        value = wind[key]
+        if key != "duration" and value != f.default:
+            shown = list(value) if isinstance(value, tuple) and f.kind not in (
+                "floats", "pairs") else value
+            raise ConfigError(
+                f"wind.{key}: expected only wind.duration beside atmosphere.layers (each "
+                f"layer's wind is set in atmosphere.layers[i].wind), got {_fmt(shown)}")
+    return {key: (wind[key] if key == "duration" else f.default)
+            for key, f in SCHEMA["wind"].items()}
 
 
 def _parse_override(item):
@@ -989,8 +1020,15 @@ def apply_overrides(doc, overrides):
     return doc
 
 
-#: Keys holding input file paths; relative ones in a YAML file resolve against its folder.
+#: Keys holding input file paths; relative ones in a YAML file resolve against its folder
+#: (and each ``atmosphere.layers[i].wind.file``).
 PATH_KEYS = (("wind", "file"),)
+
+
+def _joined(value, folder):
+    value = os.path.expanduser(value)
+    return value if not value or os.path.isabs(value) else \
+        os.path.normpath(os.path.join(folder, value))
 
 
 def resolve_paths(doc, folder):
@@ -1004,11 +1042,15 @@ def resolve_paths(doc, folder):
     for sec, key in PATH_KEYS:
         node = doc.get(sec)
         if isinstance(node, Mapping) and isinstance(node.get(key), str):
-            value = os.path.expanduser(node[key])
-            if value and not os.path.isabs(value):
-                node = dict(node)
-                node[key] = os.path.normpath(os.path.join(folder, value))
-                doc[sec] = node
+            node = dict(node)
+            node[key] = _joined(node[key], folder)
+            doc[sec] = node
+    atm = doc.get("atmosphere")
+    if isinstance(atm, Mapping) and isinstance(atm.get("layers"), list):
+        for layer in atm["layers"]:
+            wind = layer.get("wind") if isinstance(layer, dict) else None
+            if isinstance(wind, dict) and isinstance(wind.get("file"), str):
+                wind["file"] = _joined(wind["file"], folder)
     return doc
 
 

@@ -135,15 +135,16 @@ class Components:
     def layer_winds(self, case, T, keys, dtype):
         """Each layer's speed and direction, Tensors (R, L, T) (m/s, degrees).
 
-        Layer l > 0 draws its wind with the experiment seed offset by l · 1000003, so layers'
-        stochastic winds are independent (night and measured sections stay realisation r's).
+        Layer l draws its wind from :func:`mcengine.wind.layer_wind_keys` (the experiment seed
+        offset by l · 1000003), so layers' stochastic winds are independent (night and
+        measured sections stay realisation r's).
         """
-        from .wind import direction_series, start_direction, wind_series
+        from .wind import direction_series, layer_wind_keys, start_direction, wind_series
         cfg = case.config
         rate, default = cfg.system.loop_rate, cfg.atmosphere.wind_direction
         speeds, dirs = [], []
         for l, layer in enumerate(cfg.atmosphere.layers):
-            lk = [(k[0] + 1000003 * l, *k[1:]) for k in keys]
+            lk = layer_wind_keys(keys, l)
             v = wind_series(layer.wind, loop_rate=rate, n_frames=T, keys=lk, dtype=dtype)
             th = direction_series(layer.wind, default, rate, T, lk, dtype)
             speeds.append(v)
@@ -318,7 +319,9 @@ def run_chunk(case, realisations: Sequence[int], components: Components | None =
         ``residual_rms`` (P, r, T) rad, NaN for the first ``delay`` frames; ``wind_speed``
         (r, T) m/s; ``noise_rms`` () rad; ``realisations`` (r,); ``extra:<name>`` (P, r, T)
         per-frame predictor extras (NaN for predictors without it); with probes,
-        ``probe_phase`` and ``probe_measurement`` (r, T, n_probe, m, m) rad; with snapshots,
+        ``probe_phase`` and ``probe_measurement`` (r, T, n_probe, m, m) rad; with layers,
+        ``layer_wind_speed`` (r, L, T) m/s and ``layer_wind_direction`` (r, L, T) degrees
+        (``wind_speed`` is layer 0's, the speed the predictors are given); with snapshots,
         ``coefficients:<predictor>`` (n_snapshot, n_point, r, n_reg) at the probe points (the
         centre point without probes), and ``coefficient_points`` (n_point, 2).
     """
@@ -500,7 +503,12 @@ def _run_chunk(case, realisations, comp, progress):
         if progress is not None:
             progress(k)
 
+    winds = {}
+    if layers:      # the wind actually simulated: every layer's speed and direction
+        winds = {"layer_wind_speed": vl.cpu().double().numpy(),
+                 "layer_wind_direction": theta.cpu().double().numpy()}
     return {
+        **winds,
         "statistics_max_relative_se": np.asarray(
             statistics.describe()["statistics_max_relative_se"] if statistics is not None
             else 0.0),

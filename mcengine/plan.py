@@ -17,6 +17,8 @@ Resolution rules (the defaults themselves live in :data:`mcengine.config.SCHEMA`
   would be wrong).
 * The highest wind speed is exact: the maximum of the series every realisation will run with
   (:func:`mcengine.wind.wind_series` on the plan's seed keys; the same numbers the run uses).
+  A layered case takes it over every layer's series (:func:`layer_speeds`, each layer on its
+  own keys); its top-level wind gives only the run length (``wind.duration``).
 * ``ensemble.chunk: null`` chooses the largest chunk whose estimated peak fits
   ``runtime.memory`` (default :func:`default_memory`, half the machine's RAM), shared between
   local dask workers; if one realisation does not fit, the plan is refused up front.
@@ -64,7 +66,7 @@ __all__ = [
     "RunPlan", "CasePlan", "Chunk", "Resources", "build_plan", "print_warnings",
     # what a case's numbers follow from (used by build_plan; public for notebooks)
     "run_duration", "n_frames", "snapshot_frames", "analysis_window", "reference_predictor",
-    "check_probes", "highest_speed",
+    "check_probes", "highest_speed", "layer_speeds",
     # resources
     "estimate_memory", "default_memory", "format_bytes",
     "TABLE_KINDS", "FAST_WIND",
@@ -178,7 +180,7 @@ class CasePlan:
     wind_file : str or None
         Absolute path of the measured wind file.
     max_speed : float
-        Highest wind speed of any realisation, m/s.
+        Highest wind speed of any realisation (of any layer), m/s.
     tables : Mapping
         Table kinds' name -> (0, table end, step) in m/s.
     grid : mcengine.turbulence.PhaseGrid
@@ -190,6 +192,8 @@ class CasePlan:
     phase_variance : float
         C(0), the phase variance at a point, rad².
     resources : Resources
+    layer_speeds : tuple of float
+        With ``atmosphere.layers``: each layer's highest speed, m/s (empty otherwise).
     """
 
     index: int
@@ -211,6 +215,7 @@ class CasePlan:
     phase_variance: float
     resources: Resources
     doc: str = field(repr=False, default="")
+    layer_speeds: tuple = ()
 
     @property
     def predictors(self) -> tuple:
@@ -291,13 +296,20 @@ class RunPlan:
                 f"{c.window[0]:g}-{c.window[1]:g} s ({c.window[2]}), "
                 f"{sum(len(ch.realisations) for ch in c.chunks)} realisation(s) in "
                 f"{len(c.chunks)} chunk(s) of {'/'.join(map(str, sizes))}, "
-                f"v_max {c.max_speed:.3g} m/s, sigma_n {c.noise_rms:.3g} rad, "
+                f"v_max {c.max_speed:.3g} m/s{_layer_note(c)}, sigma_n {c.noise_rms:.3g} rad, "
                 f"chunk peak ~{format_bytes(c.resources.chunk_peak)}, "
                 f"~{_fmt_seconds(c.resources.seconds)}")
         lines.append(f"  estimated peak memory ~{format_bytes(self.peak)} (budget "
                      f"{format_bytes(self.memory)}, {self.memory_rule}; assembly "
                      f"~{format_bytes(self.assembly)}), wall time ~{_fmt_seconds(self.seconds)}")
         return "\n".join(lines)
+
+
+def _layer_note(c) -> str:
+    """`` (layers 9.6/40 m/s)``: each layer's highest speed, for a layered case."""
+    if not c.layer_speeds:
+        return ""
+    return f" (layers {'/'.join(f'{v:.3g}' for v in c.layer_speeds)})"
 
 
 def _fmt_seconds(s: float) -> str:
@@ -323,7 +335,13 @@ def run_duration(wind) -> float:
 
 
 def n_frames(cfg: ExperimentConfig) -> int:
-    """Frames of a scalar case: ``round(duration · loop_rate)``, at least ``delay + 1``."""
+    """Frames of a scalar case: ``round(duration · loop_rate)``, at least ``delay + 1``.
+
+    A layered run (``atmosphere.layers``) runs for ``wind.duration``, the one top-level wind
+    key it uses."""
+    if cfg.atmosphere.layers and cfg.wind.duration is None:
+        raise InputError("wind.duration: expected a positive run length in seconds for a "
+                         "layered run (each layer's wind is in atmosphere.layers), got null")
     T = int(round(run_duration(cfg.wind) * cfg.system.loop_rate))
     if T <= cfg.system.delay:
         raise InputError(f"wind.duration: expected a run longer than the delay of "
@@ -406,6 +424,17 @@ def _check_structure(cfg: ExperimentConfig) -> None:
                              f"(it sets hcipy's pixels per pitch), got {a.oversampling}")
 
 
+def _check_layer_files(case_cfg: ExperimentConfig) -> None:
+    """Every layer's measured wind file exists (one line naming the layer's key)."""
+    for l, layer in enumerate(case_cfg.atmosphere.layers):
+        path = layer.wind.file
+        if "measured" in (layer.wind.model, layer.wind.direction_model) \
+                and not os.path.isfile(path):
+            raise InputError(f"atmosphere.layers[{l}].wind.file: expected an existing CSV or "
+                             f"netCDF wind file, got '{path}' (no such file; a relative path "
+                             f"in a YAML file is relative to that file's folder)")
+
+
 def _check_device(cfg: ExperimentConfig) -> None:
     if cfg.runtime.device == "cuda":
         import torch
@@ -450,11 +479,35 @@ def highest_speed(case_cfg: ExperimentConfig, frames: int, keys) -> float:
         T.
     keys : sequence of (seed, case, realisation)
     """
-    wind = case_cfg.wind
+    if case_cfg.atmosphere.layers:
+        return max(layer_speeds(case_cfg, frames, keys))
+    return _series_max(case_cfg.wind, case_cfg.system.loop_rate, frames, keys)
+
+
+def layer_speeds(case_cfg: ExperimentConfig, frames: int, keys) -> tuple:
+    """Each layer's highest speed over ``keys``, m/s: the series the engine draws for it
+    (:func:`mcengine.wind.layer_wind_keys`). A layer's wind error names the layer."""
+    from .wind import layer_wind_keys
+
+    out = []
+    for l, layer in enumerate(case_cfg.atmosphere.layers):
+        try:
+            out.append(_series_max(layer.wind, case_cfg.system.loop_rate, frames,
+                                   layer_wind_keys(keys, l)))
+        except InputError as exc:
+            text = str(exc)
+            if not text.startswith("wind."):
+                raise
+            raise type(exc)(f"atmosphere.layers[{l}].{text}") from None
+    return tuple(out)
+
+
+def _series_max(wind, rate: float, frames: int, keys) -> float:
+    """The highest speed of a wind section's series over ``keys``, m/s."""
     if wind.model == "constant":
         return float(wind.speed)
     if wind.model == "jump":
-        last = (frames - 1) / case_cfg.system.loop_rate    # frame k is at k / loop_rate
+        last = (frames - 1) / rate    # frame k is at k / loop_rate
         return float(max(wind.v0, wind.v1)) if last >= wind.t_jump - 1e-12 else float(wind.v0)
     import torch
 
@@ -464,8 +517,8 @@ def highest_speed(case_cfg: ExperimentConfig, frames: int, keys) -> float:
     step = max(1, int(4_000_000 // max(frames, 1)))
     top = 0.0
     for lo in range(0, len(keys), step):
-        v = wind_series(wind, loop_rate=case_cfg.system.loop_rate, n_frames=frames,
-                        keys=keys[lo:lo + step], dtype=torch.float64)
+        v = wind_series(wind, loop_rate=rate, n_frames=frames, keys=keys[lo:lo + step],
+                        dtype=torch.float64)
         top = max(top, float(v.max()))
     return top
 
@@ -491,10 +544,11 @@ def _resolve_predictors(cfg: ExperimentConfig, highest: float, case_index: int):
                 end = _table_end(highest, step)
             elif end < highest - 1e-9:
                 where = f" in case {case_index}" if cfg.sweeps or case_index else ""
+                what = " of any layer" if cfg.atmosphere.layers else ""
                 raise InputError(
                     f"predictors[{i}].max_speed: expected a table end of at least the "
-                    f"highest wind speed{where}, {highest:.4g} m/s (or null to follow it), "
-                    f"got {end:g}")
+                    f"highest wind speed{what}{where}, {highest:.4g} m/s (or null to follow "
+                    f"it), got {end:g}")
             params["max_speed"] = float(end)
             tables[p.name] = (0.0, float(end), step)
         out.append(PredictorConfig(p.name, p.kind, p.spatial, p.temporal,
@@ -530,10 +584,12 @@ def _window(case_cfg: ExperimentConfig, duration: float):
 
 
 def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
-                    predictors) -> tuple:
+                    predictors, layer_speeds=None) -> tuple:
     """Estimated ``(fixed, per_realisation, parts)`` bytes of a chunk of one case.
 
     See the module docstring for the model; ``parts`` maps item -> per-realisation bytes.
+    ``layer_speeds`` (one per layer, m/s) sizes each layer's strip from its own highest
+    speed; default ``max_speed`` for every layer.
     """
     from .turbulence.screens import speed_bound, strip_shape
 
@@ -550,14 +606,15 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
     # direction along a grid axis, else the spectral sum, per layer.
     sections = ([(l.wind, a.L0 if l.L0 is None else l.L0) for l in a.layers]
                 or [(case_cfg.wind, a.L0)])
+    speeds = list(layer_speeds) if layer_speeds else [max_speed] * len(sections)
     parts = {"strip": 0}
     fixed = BASE_BYTES
-    for wind, L0 in sections:
+    for (wind, L0), top in zip(sections, speeds):
         theta = start_direction(wind, a.wind_direction) % 90.0
         axis = math.isclose(theta, 0.0, abs_tol=1e-9) or math.isclose(theta, 90.0, abs_tol=1e-9)
         if a.backend == "hcipy" or (axis and constant_direction(wind)):
             # the strip of the fastest realisation (its speed rounded up the screens' ladder)
-            v_strip = float(speed_bound([max_speed])[0])
+            v_strip = float(speed_bound([top])[0])
             C, U, m, start = strip_shape(n, s.pitch, L0, a.resolution, duration, v_strip)
             half = U // 2 + 1
             parts["strip"] += n * (start + (n - 1) * m + 1) * 4
@@ -568,7 +625,8 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
             parts["strip"] += spectral_memory(n, L0, 1, block=k,
                                               modes_per_octave=int(a.modes_per_octave))
     P = len(predictors)
-    parts["wind"] = T * (b + 8) * 2
+    # speed and direction, each layer's with layers
+    parts["wind"] = T * (b + 8) * 2 * max(1, len(a.layers))
     parts["frames"] = (4 + P) * k * S * b + P * d * S * b + 2 * k * S * 8
     regs = [p.temporal * p.spatial ** 2 for p in predictors]
     parts["regressors"] = 2 * S * (d + k) * max(regs) * b
@@ -604,10 +662,11 @@ def _predictor_bytes(p: PredictorConfig, case_cfg: ExperimentConfig, S: int, R: 
 
 def _records(case_cfg: ExperimentConfig, predictors) -> int:
     """float64 values kept per realisation and frame: residual RMS and extras (P each), the
-    wind, the probe neighbourhoods."""
+    wind (and each layer's speed and direction), the probe neighbourhoods."""
     P = len(predictors)
     extras = P if any(p.kind == "scheduled" for p in predictors) else 0
-    return P + extras + 1 + 2 * len(case_cfg.outputs.probes) * 9
+    return (P + extras + 1 + 2 * len(case_cfg.atmosphere.layers)
+            + 2 * len(case_cfg.outputs.probes) * 9)
 
 
 def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors) -> float:
@@ -651,11 +710,12 @@ def _turbulence(case_cfg: ExperimentConfig):
 
 
 def _warn_speed(cfg, c):
-    if c.max_speed > FAST_WIND:
-        where = f" (case {c.index})" if cfg.sweeps else ""
-        return (f"wind: the highest speed{where} is {c.max_speed:.4g} m/s, above "
-                f"{FAST_WIND:g} m/s, faster than ground-layer winds")
-    return None
+    """One line per wind (each layer's, when layered) faster than :data:`FAST_WIND`."""
+    where = f" (case {c.index})" if cfg.sweeps else ""
+    winds = ([(f"atmosphere.layers[{l}].wind", v) for l, v in enumerate(c.layer_speeds)]
+             or [("wind", c.max_speed)])
+    return [f"{key}: the highest speed{where} is {v:.4g} m/s, above {FAST_WIND:g} m/s, "
+            f"faster than ground-layer winds" for key, v in winds if v > FAST_WIND]
 
 
 def _warn_noise(cfg, c):
@@ -713,10 +773,12 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
                 raise InputError(f"wind.file: expected an existing CSV or netCDF wind file, "
                                  f"got '{c.wind.file}' (no such file; a relative path in a "
                                  f"YAML file is relative to that file's folder)")
+        _check_layer_files(c)
         keys = [(seed, case.index, r) for r in range(R)]
-        top = highest_speed(c, T, keys)
+        lspeeds = layer_speeds(c, T, keys) if c.atmosphere.layers else ()
+        top = max(lspeeds) if lspeeds else highest_speed(c, T, keys)
         preds, tables = _resolve_predictors(c, top, case.index)
-        fixed, per_real, parts = estimate_memory(c, T, top, preds)
+        fixed, per_real, parts = estimate_memory(c, T, top, preds, lspeeds or None)
         if c.ensemble.chunk is not None:
             size = min(int(c.ensemble.chunk), R)
             if fixed + size * per_real > per_worker:
@@ -746,7 +808,7 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
                         chunk_peak=int(fixed + size * per_real),
                         seconds=_seconds(c, T, R, preds))
         staged.append((case, c, T, duration, window, wind_file, top, preds, tables, chunks,
-                       res))
+                       res, lspeeds))
     # the dataset's per-frame records are held twice while it is assembled and written
     # (the loaded chunks and the dataset's arrays)
     assembly = BASE_BYTES + 2 * sum(_records(st[1], st[7]) * R * st[2] * 8 for st in staged)
@@ -757,7 +819,7 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
                          f"fewer realisations or a shorter wind.duration")
     _check_kernel(cfg)
     warn = []
-    for case, c, T, duration, window, wind_file, top, preds, tables, chunks, res in staged:
+    for case, c, T, duration, window, wind_file, top, preds, tables, chunks, res, lsp in staged:
         grid, r0, sigma, var = _turbulence(c)
         resolved = _resolved_doc(c, preds)
         run_cfg = parse_config(resolved, cfg.source)
@@ -767,9 +829,9 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
                       reference=reference_predictor(run_cfg),
                       wind_file=wind_file, max_speed=top, tables=tables, grid=grid, r0=r0,
                       noise_rms=sigma, phase_variance=var, resources=res,
-                      doc=yaml.safe_dump(resolved, sort_keys=False))
+                      doc=yaml.safe_dump(resolved, sort_keys=False), layer_speeds=lsp)
         cases.append(cp)
-        for w in (_warn_speed(cfg, cp), _warn_noise(cfg, cp)):
+        for w in (*_warn_speed(cfg, cp), _warn_noise(cfg, cp)):
             if w and w not in warn:
                 warn.append(w)
     windows = {c.window for c in cases}

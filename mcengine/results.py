@@ -7,6 +7,11 @@ Dimensions: the sweep axes (e.g. ``night``, ``L0``, in case order), ``predictor`
     Piston-removed RMS over the valid points of φ(t) − ŷ(t); NaN for the first ``delay``
     frames (no prediction exists yet).
 ``wind_speed`` (sweeps…, realisation, time), m/s
+    The speed the predictors are given: with ``atmosphere.layers``, layer 0's.
+``layer_wind_speed``, ``layer_wind_direction`` (sweeps…, layer, realisation, time), m/s and
+    degrees; ``layer_outer_scale`` (sweeps…, layer), m
+    Layered runs only: every layer's simulated wind (``layer`` coordinates ``layer_fraction``,
+    the Cn² fractions).
 ``noise_rms`` (sweeps…), rad — the per-point measurement-noise RMS used.
 ``rms_mean``, ``rms_std``, ``rms_sem`` (sweeps…, predictor, time), rad
     Per frame: mean across realisations, the standard deviation (ddof = 1: the spread of
@@ -166,7 +171,9 @@ def assemble(plan, parts: dict) -> xr.Dataset:
             "comment": "piston-removed RMS over the valid points of the phase minus the "
                        "prediction made delay frames earlier"}),
         "wind_speed": xr.Variable(sdims + ("realisation", "time"), shaped(g["wind"]), {
-            "units": "m s-1", "long_name": "wind speed"}),
+            "units": "m s-1", "long_name": "wind speed" if not cfg.atmosphere.layers else
+            "wind speed of layer 0 (the speed the predictors are given; every layer's is "
+            "layer_wind_speed)"}),
         "noise_rms": xr.Variable(sdims, shaped(g["noise"]), {
             "units": "rad", "long_name": "per-point measurement-noise RMS"}),
         "statistics_max_relative_se": xr.Variable(sdims, shaped(g["stat_se"]), {
@@ -178,6 +185,8 @@ def assemble(plan, parts: dict) -> xr.Dataset:
         data[f"extra_{e}"] = xr.Variable(sdims + ("predictor", "realisation", "time"),
                                          shaped(arr), {"units": "1",
                                                        "long_name": f"predictor output '{e}'"})
+    if g["layers"]:
+        _layer_variables(plan, g["layers"], sdims, shaped, coords, data)
     if g["probe"]:
         _probe_variables(cfg, g["probe"], sdims, shaped, coords, data)
     if g["coefs"]:
@@ -190,7 +199,8 @@ def assemble(plan, parts: dict) -> xr.Dataset:
 
 def _gather(cfg, parts, C):
     """The chunks' arrays placed into (case, ...) arrays: ``rms`` (C, P, R, T), ``wind``
-    (C, R, T), ``noise``, ``stat_se`` (C,), ``extras`` {name: (C, P, R, T)}, ``probe``
+    (C, R, T), ``noise``, ``stat_se`` (C,), ``extras`` {name: (C, P, R, T)}, ``layers``
+    {name: (C, L, R, T)}, ``probe``
     {name: (C, R, T, probe, m, m)}, ``coefs`` {predictor: (C, snap, point, R, n_reg)} with
     ``_points``, and ``T``."""
     R = int(cfg.ensemble.realisations)
@@ -212,6 +222,7 @@ def _gather(cfg, parts, C):
     extras = {e: np.full((C, P, R, T), np.nan) for e in extra_names}
     probe = {}
     coefs = {}
+    layers = {}
     for (case, reals), a in parts.items():
         ri = np.asarray(reals)
         rms[case][:, ri] = a["residual_rms"]
@@ -221,6 +232,10 @@ def _gather(cfg, parts, C):
         for e in extra_names:
             if f"extra:{e}" in a:
                 extras[e][case][:, ri] = a[f"extra:{e}"]
+        for key in ("layer_wind_speed", "layer_wind_direction"):
+            if key in a:        # (r, L, T) -> (C, L, R, T)
+                layers.setdefault(key, np.full((C, a[key].shape[1], R, T), np.nan))
+                layers[key][case][:, ri] = np.swapaxes(a[key], 0, 1)
         for key in ("probe_phase", "probe_measurement"):
             if key in a:
                 probe.setdefault(key, np.full((C, R) + a[key].shape[1:], np.nan))
@@ -234,7 +249,7 @@ def _gather(cfg, parts, C):
                 arr[case][:, :, ri] = c
                 coefs.setdefault("_points", a["coefficient_points"])
     return {"rms": rms, "wind": wind, "noise": noise, "stat_se": stat_se, "extras": extras,
-            "probe": probe, "coefs": coefs, "T": T}
+            "probe": probe, "coefs": coefs, "layers": layers, "T": T}
 
 
 def _axes(cfg, T, rate) -> dict:
@@ -259,6 +274,28 @@ def _axes(cfg, T, rate) -> dict:
                                  {"units": "s", "standard_name": "time", "axis": "T",
                                   "long_name": "time since run start"})
     return coords
+
+
+def _layer_variables(plan, layers, sdims, shaped, coords, data) -> None:
+    """The layer coordinates and every layer's simulated speed, direction and outer scale."""
+    atm = plan.config.atmosphere
+    L = len(atm.layers)
+    coords["layer"] = xr.Variable("layer", np.arange(L, dtype=np.int32), {
+        "units": "1", "long_name": "layer index (atmosphere.layers order)"})
+    coords["layer_fraction"] = xr.Variable(
+        "layer", np.asarray([l.fraction for l in atm.layers], dtype=float),
+        {"units": "1", "long_name": "layer's fraction of Cn2"})
+    # atmosphere.L0 may be swept: a layer without its own L0 follows it case by case
+    outer = np.asarray([[c.config.atmosphere.L0 if l.L0 is None else l.L0
+                         for l in c.config.atmosphere.layers] for c in plan.cases], float)
+    data["layer_outer_scale"] = xr.Variable(sdims + ("layer",), shaped(outer), {
+        "units": "m", "long_name": "layer's outer scale L0"})
+    ld = sdims + ("layer", "realisation", "time")
+    data["layer_wind_speed"] = xr.Variable(ld, shaped(layers["layer_wind_speed"]), {
+        "units": "m s-1", "long_name": "layer's wind speed (the simulated frozen flow)"})
+    data["layer_wind_direction"] = xr.Variable(ld, shaped(layers["layer_wind_direction"]), {
+        "units": "degree", "long_name": "direction the layer's wind moves toward (0 along "
+        "+column, 90 along +row)"})
 
 
 def _probe_variables(cfg, probe, sdims, shaped, coords, data) -> None:
@@ -344,13 +381,53 @@ def _attributes(plan) -> dict:
         "analysis_window_rule": rule,
         "reference_predictor": plan.reference or "",
         "smoke": int(bool(cfg.runtime.smoke)),
-        "wind_note": ("night presets are synthetic stand-ins drawn from the ARTFIMA model "
-                      "with each class's mean and spread, not the measured TMT series"
-                      if cfg.wind.model == "night" else f"wind model '{cfg.wind.model}'"),
+        "wind_note": _wind_note(cfg),
     }
     if cfg.wind.model == "jump":
         attrs["wind_jump_time_s"] = float(cfg.wind.t_jump)
     return attrs
+
+
+def _wind_phrase(wind, default_direction) -> str:
+    """A wind section in a few words: its speed model and its direction path."""
+    from .wind.direction import start_direction
+
+    m = wind.model
+    speed = {"constant": lambda: f"constant {wind.speed:g} m/s",
+             "jump": lambda: f"jump {wind.v0:g} -> {wind.v1:g} m/s at {wind.t_jump:g} s",
+             "artfima": lambda: f"ARTFIMA speed, mean {wind.mean:g} m/s, std {wind.std:g} m/s",
+             "night": lambda: f"night preset {wind.night} (synthetic)",
+             "measured": lambda: f"measured file {os.path.basename(str(wind.file))}"}[m]()
+    th = start_direction(wind, default_direction)
+    dm = wind.direction_model
+    where = {"constant": lambda: f"toward {th:g} deg",
+             "turn": lambda: f"turning {th:g} -> {wind.direction_end:g} deg from "
+                             f"{wind.t_turn:g} s over {wind.turn_time:g} s",
+             "wander": lambda: f"wandering around {th:g} deg (std {wind.direction_std:g} deg, "
+                               f"tau {wind.direction_tau:g} s)",
+             "night": lambda: f"direction of night {wind.night} from {th:g} deg",
+             "measured": lambda: "measured direction"}[dm]()
+    return f"{speed}, {where}"
+
+
+def _wind_note(cfg) -> str:
+    """What the dataset's wind was: the model, or every layer's wind in a layered run."""
+    a = cfg.atmosphere
+    if a.layers:
+        def outer(l):
+            if l.L0 is not None:
+                return f"{l.L0:g} m"
+            return "atmosphere.L0" if isinstance(a.L0, tuple) else f"{a.L0:g} m"
+        each = "; ".join(
+            f"layer {i} ({l.fraction:g} of Cn2, L0 {outer(l)}): "
+            f"{_wind_phrase(l.wind, a.wind_direction)}" for i, l in enumerate(a.layers))
+        return (f"{len(a.layers)} frozen-flow layer(s) - {each}; wind_speed is layer 0's (the "
+                f"speed the predictors are given), layer_wind_speed and layer_wind_direction "
+                f"hold every layer's")
+    if cfg.wind.model == "night":
+        return ("night presets are synthetic stand-ins drawn from the ARTFIMA model with each "
+                "class's mean and spread, not the measured TMT series")
+    return f"wind model '{cfg.wind.model}'"
 
 
 def _ci_coord():

@@ -15,8 +15,10 @@ PRED = [{"name": "hold", "kind": "classical", "spatial": 1, "temporal": 1, "trai
 
 
 def cfg(atmosphere=None, wind=None):
-    doc = {"name": "t", "system": {"n": 6}, "atmosphere": atmosphere or {},
-           "wind": {"model": "constant", "speed": 8.0, "duration": 0.06, **(wind or {})},
+    # a layered run takes only its length from the top-level wind
+    top = {"duration": 0.06} if (atmosphere or {}).get("layers") else \
+        {"model": "constant", "speed": 8.0, "duration": 0.06, **(wind or {})}
+    doc = {"name": "t", "system": {"n": 6}, "atmosphere": atmosphere or {}, "wind": top,
            "ensemble": {"realisations": 2, "seed": 3}, "predictors": PRED,
            "outputs": {"probes": [[3, 3]]}}
     return parse_config(doc).cases()[0].config

@@ -65,6 +65,8 @@ def test_the_check_can_fail(checker, tmp_path):
     # smoke run at a third of its cost
     ("paper/table2.yaml", ["--set", "wind.night=[2007-06-15, 2006-11-22]",
                            "--set", "atmosphere.L0=24.0"]),
+    # every layer's wind on a layer dimension
+    ("beyond/layers.yaml", []),
 ])
 def test_experiment_outputs_are_cf_clean(checker, tmp_path, umask_022, experiment, extra):
     out = tmp_path / "out"

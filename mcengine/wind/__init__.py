@@ -14,8 +14,8 @@ from .measured import (CLASS_RULES, WindRecord, butterworth_filter, butterworth_
 from .presets import NIGHT_PRESETS, NightPreset, night_preset
 from .psd import (PSDEstimate, average_psds, lomb_scargle, segment_psd, welch_psd,
                   whittle_fit_psd)
-from .series import n_sections, section_start, simulate_night, wind_duration, wind_model, \
-    wind_series
+from .series import LAYER_SEED_STEP, layer_wind_keys, n_sections, section_start, \
+    simulate_night, wind_duration, wind_model, wind_series
 
 __all__ = [
     "ARTFIMA", "PAPER_PARAMETERS", "EmbeddingError", "arma_acvf", "tempered_acvf",
@@ -26,5 +26,5 @@ __all__ = [
     "CLASS_RULES",
     "wind_series", "wind_duration", "wind_model", "simulate_night", "section_start",
     "n_sections", "direction_series", "start_direction", "constant_direction",
-    "DIRECTION_MODELS",
+    "DIRECTION_MODELS", "layer_wind_keys", "LAYER_SEED_STEP",
 ]

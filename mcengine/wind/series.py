@@ -49,7 +49,17 @@ from .measured import butterworth_filter, read_wind_file
 from .presets import NIGHT_PRESETS, night_preset
 
 __all__ = ["wind_series", "wind_duration", "simulate_night", "section_start", "n_sections",
-           "wind_model"]
+           "wind_model", "layer_wind_keys", "LAYER_SEED_STEP"]
+
+#: Layer l of a layered run draws its wind from the realisation keys with the experiment seed
+#: offset by l · LAYER_SEED_STEP, so the layers' stochastic winds are independent (night and
+#: measured sections stay realisation r's).
+LAYER_SEED_STEP = 1000003
+
+
+def layer_wind_keys(keys, layer: int) -> list:
+    """The wind keys of layer ``layer``: ``(seed + layer · LAYER_SEED_STEP, case, r)``."""
+    return [(int(k[0]) + LAYER_SEED_STEP * int(layer), *(int(x) for x in k[1:])) for k in keys]
 
 #: Offset of the night presets' seed keys: far above any realisation index, so a night never
 #: shares its random stream with a realisation's.
