@@ -32,7 +32,8 @@ state as its kind declares it (:meth:`mcengine.predictors.Predictor.memory_bytes
 for 0 and 1 realisations: what a chunk holds once, what each realisation adds — each RLS
 state S (n_reg + 1)² b, each batch moment S (n_reg² + n_reg) · 8 and its solve's copies, the
 lookup tables; a plugin's own declaration); plus the interpreter with torch
-(:data:`BASE_BYTES`). Against the resident peak (VmHWM,
+(:data:`BASE_BYTES`) and the measured wind files (:func:`input_bytes`: rows × columns, read
+and cached). Against the resident peak (VmHWM,
 allocator tuned as the CLI does) of single chunks on the 2-core reference machine it came out
 at −5 % to +15 %: 1600 MiB estimated / 1641 measured (74², R = 2, s1t1 classical + s3t5 batch,
 RLS and ideal), 1239 / 1294 (74², R = 4, s3t5 RLS), 1201 / 1195 (48², R = 3, batch + RLS,
@@ -49,6 +50,7 @@ measured as the run goes, is then the better figure.
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 import sys
@@ -68,7 +70,7 @@ __all__ = [
     "run_duration", "n_frames", "snapshot_frames", "analysis_window", "reference_predictor",
     "check_probes", "highest_speed", "layer_speeds",
     # resources
-    "estimate_memory", "default_memory", "format_bytes",
+    "estimate_memory", "input_bytes", "default_memory", "format_bytes",
     "TABLE_KINDS", "FAST_WIND",
 ]
 
@@ -87,6 +89,20 @@ _SEC_PER_NREG2 = {"rls": 1.5e-10, "batch": 1.6e-10, "classical": 1.6e-10,
                   "reset_batch": 2.0e-10, "pooled": 4e-11, "scheduled": 4e-11}
 #: ... and kinds that apply fixed coefficients (ideal, analytic) per n_reg; plugins too.
 _SEC_PER_NREG = 3.6e-9
+
+#: Bytes per sample (row) of a measured wind file while it is read and held
+#: (:mod:`mcengine.wind.measured`, :mod:`mcengine.wind.series`), from the resident peak of
+#: reading a 2-million-row, 3-column CSV on the reference machine: a read holds each of its k
+#: columns twice (numpy's array and the column copies) ...
+_ROW_READ = 16
+#: ... and a CSV numpy cannot parse (ISO time stamps, quoting) ~115 more per column as Python
+#: strings (750 MiB for that file) ...
+_ROW_SLOW = 115
+#: ... the Butterworth filter's temporaries, the direction's (radians, unwrap, degrees) ...
+_ROW_FILTER = 8
+_ROW_DIRECTION = 32
+#: ... and what stays cached for the run: the time stamps and the filtered speed.
+_ROW_HELD = 24
 
 _BATCH_KINDS = ("batch", "classical", "reset_batch")
 _DTYPE_BYTES = {"float64": 8, "float32": 4}
@@ -639,8 +655,43 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
         state += one - once
     parts["predictors"] = state
     parts["records"] = T * 8 * _records(case_cfg, predictors)
+    fixed += input_bytes(case_cfg)
     return int(fixed), int(sum(parts.values())), FrozenMap(
         {k_: int(v) for k_, v in parts.items()})
+
+
+def _winds(case_cfg: ExperimentConfig) -> list:
+    """``(key, wind section)`` of every wind a case simulates: each layer's, or the top-level
+    one."""
+    layers = case_cfg.atmosphere.layers
+    if layers:
+        return [(f"atmosphere.layers[{l}].wind", layer.wind) for l, layer in enumerate(layers)]
+    return [("wind", case_cfg.wind)]
+
+
+def input_bytes(case_cfg: ExperimentConfig) -> int:
+    """Bytes the measured wind files of a case take: what stays cached (time and filtered
+    speed of every speed file) plus the largest single read (reads run one at a time, before
+    the chunk builds its screens), sized from each file's rows and columns
+    (:func:`mcengine.wind.measured.wind_file_layout`, :data:`_ROW_READ` and the others)."""
+    from .wind.measured import wind_file_layout
+
+    held, reads, cached = 0, [0], set()
+    for _, w in _winds(case_cfg):
+        for what, model in (("speed", w.model), ("direction", w.direction_model)):
+            if model != "measured" or not w.file:
+                continue
+            rows, k, fast = wind_file_layout(w.file)
+            read = rows * k * (_ROW_READ + (0 if fast else _ROW_SLOW))
+            if what == "direction":
+                reads.append(read + rows * _ROW_DIRECTION)
+                continue
+            reads.append(read + (rows * _ROW_FILTER if w.filter else 0))
+            key = (w.file, w.filter, w.filter_cutoff, w.filter_order)
+            if key not in cached:
+                cached.add(key)
+                held += rows * _ROW_HELD
+    return int(held + max(reads))
 
 
 def _predictor_bytes(p: PredictorConfig, case_cfg: ExperimentConfig, S: int, R: int,
@@ -716,6 +767,50 @@ def _warn_speed(cfg, c):
              or [("wind", c.max_speed)])
     return [f"{key}: the highest speed{where} is {v:.4g} m/s, above {FAST_WIND:g} m/s, "
             f"faster than ground-layer winds" for key, v in winds if v > FAST_WIND]
+
+
+def _warn_direction(cfg, c):
+    """Likely mistakes in a direction path: a turn the run never reaches (or never finishes)
+    and a measured direction column that looks like radians."""
+    where = f" (case {c.index})" if cfg.sweeps else ""
+    out = []
+    last = (c.frames - 1) / c.config.system.loop_rate      # frame k is at k / loop_rate
+    for key, w in _winds(c.config):
+        if w.direction_model == "turn":
+            span = float(w.turn_time)
+            done = (min(max((last - w.t_turn) / span, 0.0), 1.0) if span > 0
+                    else float(last >= w.t_turn))
+            if done == 0.0:
+                out.append(f"{key}.t_turn: the turn{where} starts at {w.t_turn:g} s, after the "
+                           f"last frame of the run ({last:g} s); the direction never changes")
+            elif done < 1.0:
+                out.append(f"{key}.turn_time: the turn{where} ends at "
+                           f"{w.t_turn + span:g} s, after the last frame of the run "
+                           f"({last:g} s); it gets {done:.0%} of the way to direction_end")
+        if w.direction_model == "measured" and w.file:
+            lo, hi = _direction_range(w.file)
+            if lo is not None and -2 * math.pi <= lo and hi <= 2 * math.pi:
+                out.append(f"{key}.file: every direction in {os.path.basename(w.file)} lies "
+                           f"within +-2 pi ({lo:.3g} to {hi:.3g}); directions are read in "
+                           f"degrees: were radians given? (degrees = radians x 180/pi)")
+    return out
+
+
+def _direction_range(path) -> tuple:
+    """``(min, max)`` of a wind file's direction column, or ``(None, None)`` without one."""
+    try:
+        stamp = os.stat(path).st_mtime_ns
+    except OSError:
+        stamp = None
+    return _direction_range_cached(os.fspath(path), stamp)
+
+
+@functools.lru_cache(maxsize=4)
+def _direction_range_cached(path, stamp):
+    from .wind.measured import read_wind_file
+
+    d = read_wind_file(path).direction
+    return (None, None) if d is None else (float(d.min()), float(d.max()))
 
 
 def _warn_noise(cfg, c):
@@ -831,7 +926,7 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
                       noise_rms=sigma, phase_variance=var, resources=res,
                       doc=yaml.safe_dump(resolved, sort_keys=False), layer_speeds=lsp)
         cases.append(cp)
-        for w in (*_warn_speed(cfg, cp), _warn_noise(cfg, cp)):
+        for w in (*_warn_speed(cfg, cp), _warn_noise(cfg, cp), *_warn_direction(cfg, cp)):
             if w and w not in warn:
                 warn.append(w)
     windows = {c.window for c in cases}

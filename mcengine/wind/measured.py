@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +26,7 @@ from ..errors import InputError
 from .presets import NIGHT_PRESETS
 
 __all__ = ["WindRecord", "read_wind_file", "butterworth_filter", "butterworth_response",
-           "classify", "CLASS_RULES"]
+           "classify", "CLASS_RULES", "wind_file_layout"]
 
 _TIME = ("time", "t", "time_s", "seconds")
 _SPEED = ("speed", "wind_speed", "v", "speed_mps")
@@ -91,7 +92,46 @@ def _pick(names, wanted, path, what):
                      f"{', '.join(map(str, names)) or 'none'}")
 
 
+def _data_lines(fh):
+    """The lines of a CSV that hold something: no blank lines, no ``#`` comment lines."""
+    return (line for line in fh if line.strip() and not line.lstrip().startswith("#"))
+
+
+def _read_csv_fast(path):
+    """``(t, v, d)`` parsed by numpy straight into float arrays (8 bytes a value: a
+    2-million-row file needs tens of MB, where Python strings and lists took over 700 MB), or
+    None for anything it does not take as plain numbers (ISO time stamps, quoting, empty
+    fields, ragged rows): :func:`_read_csv` then reads it and words the problem."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        lines = _data_lines(fh)
+        first = next(lines, None)
+        if first is None:
+            return None
+        header = [h.strip() for h in next(csv.reader([first]))]
+        try:
+            tcol = _pick(header, _TIME, path, "column")
+            vcol = _pick(header, _SPEED, path, "column")
+        except InputError:
+            return None
+        dcol = _pick(header, _DIR, path, None)
+        names = [c for c in (tcol, vcol, dcol) if c is not None]
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")      # "empty input": the slow path words it
+                arr = np.loadtxt(lines, delimiter=",", comments=None, dtype=float, ndmin=2,
+                                 usecols=[header.index(c) for c in names])
+        except (ValueError, IndexError):
+            return None
+    if arr.shape[0] == 0 or arr.shape[1] != len(names):
+        return None
+    cols = [np.ascontiguousarray(arr[:, i]) for i in range(arr.shape[1])]
+    return cols[0], cols[1], (cols[2] if dcol is not None else None)
+
+
 def _read_csv(path):
+    fast = _read_csv_fast(path)
+    if fast is not None:
+        return fast
     with open(path, newline="", encoding="utf-8") as fh:
         rows = [r for r in csv.reader(line for line in fh
                                       if line.strip() and not line.lstrip().startswith("#"))]
@@ -202,6 +242,44 @@ def read_wind_file(path) -> WindRecord:
         raise InputError(f"{path}: expected non-negative speeds in m/s, got {v[i]:g} at "
                          f"sample {i}")
     return WindRecord(t=t - t[0], speed=v, direction=d, source=path)
+
+
+def wind_file_layout(path) -> tuple:
+    """``(rows, columns, fast)`` of a wind file without reading its values: the samples, the
+    columns a read keeps (time, speed and direction if present) and whether a CSV's first
+    row is plain numbers (numpy's parser; else the slower Python one). What
+    :mod:`mcengine.plan` sizes a read from; rough for a file it cannot make out (its size
+    over 8 bytes a value), which the read itself then refuses."""
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(8)
+        if magic[:3] == b"CDF" or magic[:8] == b"\x89HDF\r\n\x1a\n":
+            import netCDF4
+
+            with netCDF4.Dataset(path) as nc:
+                names = list(nc.variables)
+                tname = _pick(names, _TIME, path, "variable")
+                cols = 2 + (_pick(names, _DIR, path, None) is not None)
+                return int(nc.variables[tname].size), cols, True
+        with open(path, newline="", encoding="utf-8") as fh:
+            lines = _data_lines(fh)
+            header, first = next(lines, None), next(lines, None)
+        if header is None:
+            return 0, 2, True
+        header = [h.strip() for h in next(csv.reader([header]))]
+        cols = 2 + (_pick(header, _DIR, path, None) is not None)
+        fast = first is not None and all(_is_number(x) for x in first.split(","))
+        rows = 0            # line ends, less the header (comment lines: a slight excess)
+        with open(path, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 24), b""):
+                rows += block.count(b"\n")
+        return max(rows - 1, 0), cols, fast
+    except (OSError, UnicodeDecodeError, InputError, ValueError, RuntimeError):
+        try:
+            return os.path.getsize(path) // 8, 3, True
+        except OSError:
+            return 0, 2, True
 
 
 # ------------------------------------------------------------------------ filtering
