@@ -13,7 +13,7 @@ atmosphere:
   layers:
     - {fraction: 0.6, wind: {model: artfima, mean: 8.0, std: 2.0, direction: 0.0}}
     - {fraction: 0.4, L0: 40.0, wind: {model: constant, speed: 20.0, direction: 120.0}}
-wind:     {model: constant, duration: 5.0}
+wind:     {duration: 5.0}     # a layered run takes only its length from the top-level wind
 ensemble: {realisations: 4, seed: 1}
 predictors:
   - {name: classical,  kind: batch,       spatial: 1, temporal: 1, train: 0.05}
