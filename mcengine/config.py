@@ -918,6 +918,10 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     if wind["model"] == "measured" and wind["file"] is None:
         raise ConfigError("wind.file: expected a path to a CSV or netCDF wind file for "
                           "model 'measured', got null")
+    dms = wind["direction_model"]
+    if "measured" in (dms if isinstance(dms, tuple) else (dms,)) and wind["file"] is None:
+        raise ConfigError("wind.file: expected a path to a CSV or netCDF wind file with a "
+                          "direction column for direction_model 'measured', got null")
     moving = [wind["direction_model"]] if not isinstance(wind["direction_model"], tuple) \
         else list(wind["direction_model"])
     moving += [l.wind.direction_model for l in (atm["layers"] or ())]

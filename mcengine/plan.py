@@ -862,7 +862,7 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
         duration = T / c.system.loop_rate
         window = _window(c, duration)
         wind_file = None
-        if c.wind.model == "measured":
+        if "measured" in (c.wind.model, c.wind.direction_model):
             wind_file = os.path.abspath(c.wind.file)
             if not os.path.isfile(wind_file):
                 raise InputError(f"wind.file: expected an existing CSV or netCDF wind file, "

@@ -142,3 +142,15 @@ def test_the_fast_csv_reader_gives_the_python_parser_s_numbers(tmp_path, monkeyp
     (tmp_path / "gap.csv").write_text("time,speed\n0,5\n1,\n2,6\n")
     with pytest.raises(InputError, match="expected finite speed values, got NaN at sample 1"):
         measured.read_wind_file(tmp_path / "gap.csv")
+
+
+def test_a_measured_direction_needs_an_existing_file_before_the_run(tmp_path):
+    from mcengine.config import ConfigError
+    from mcengine.errors import InputError
+
+    wind = {"model": "constant", "speed": 8.0, "direction_model": "measured"}
+    with pytest.raises(ConfigError, match=r"^wind.file: expected a path to a CSV or netCDF "
+                                          r"wind file with a direction column"):
+        parse_config(_doc(wind))
+    with pytest.raises(InputError, match=r"^wind.file: expected an existing CSV"):
+        build_plan(parse_config(_doc({**wind, "file": str(tmp_path / "none.csv")})))
