@@ -674,14 +674,12 @@ def input_bytes(case_cfg: ExperimentConfig) -> int:
     speed of every speed file) plus the largest single read (reads run one at a time, before
     the chunk builds its screens), sized from each file's rows and columns
     (:func:`mcengine.wind.measured.wind_file_layout`, :data:`_ROW_READ` and the others)."""
-    from .wind.measured import wind_file_layout
-
     held, reads, cached = 0, [0], set()
     for _, w in _winds(case_cfg):
         for what, model in (("speed", w.model), ("direction", w.direction_model)):
             if model != "measured" or not w.file:
                 continue
-            rows, k, fast = wind_file_layout(w.file)
+            rows, k, fast = _file_layout(w.file)
             read = rows * k * (_ROW_READ + (0 if fast else _ROW_SLOW))
             if what == "direction":
                 reads.append(read + rows * _ROW_DIRECTION)
@@ -796,13 +794,29 @@ def _warn_direction(cfg, c):
     return out
 
 
+def _stamp(path):
+    try:
+        return os.stat(path).st_mtime_ns
+    except OSError:
+        return None
+
+
+def _file_layout(path) -> tuple:
+    """:func:`mcengine.wind.measured.wind_file_layout`, once per file version (every case of
+    a sweep sizes the same file)."""
+    return _file_layout_cached(os.fspath(path), _stamp(path))
+
+
+@functools.lru_cache(maxsize=8)
+def _file_layout_cached(path, stamp):
+    from .wind.measured import wind_file_layout
+
+    return wind_file_layout(path)
+
+
 def _direction_range(path) -> tuple:
     """``(min, max)`` of a wind file's direction column, or ``(None, None)`` without one."""
-    try:
-        stamp = os.stat(path).st_mtime_ns
-    except OSError:
-        stamp = None
-    return _direction_range_cached(os.fspath(path), stamp)
+    return _direction_range_cached(os.fspath(path), _stamp(path))
 
 
 @functools.lru_cache(maxsize=4)
