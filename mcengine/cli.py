@@ -5,7 +5,9 @@ Subcommands: ``validate FILE``, ``plan FILE``, ``run FILE``, ``report DIR``,
 exits with 2; ``validate`` and ``plan`` build the same run plan as ``run``
 (:func:`mcengine.plan.build_plan`), so they refuse whatever ``run`` would refuse. A fault
 during a run (disk full, a lost worker, a cluster that did not start) prints one such line naming
-what failed and what was kept, and exits with 1 (``--debug`` adds the traceback). SIGINT and
+what failed, what was kept and what to do, and exits with 1 — with 2 when the output folder
+refuses a write (its permissions, a read-only mount), the user's to fix as at the start
+(``--debug`` adds the traceback). SIGINT and
 SIGTERM print ``mcengine: interrupted`` and exit with 130; finished checkpoints are kept.
 Warnings print as one line each, ``mcengine: warning: ...``.
 
@@ -23,7 +25,7 @@ import sys
 import traceback
 import warnings
 
-from .errors import InputError, RunError
+from .errors import DENIED, InputError, RunError
 
 __all__ = ["main", "build_parser"]
 
@@ -104,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: errors of the file system that are the machine's state, not a bug: one line
-_DISK = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS, errno.EIO)
+_DISK = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EIO)
 
 
 def _one_line_warning(message, category, filename, lineno, line=None):
@@ -149,15 +151,19 @@ def main(argv=None) -> int:
         return 2
     except RunError as exc:
         _report(exc, debug)
-        return 1
+        return exc.status
     except MemoryError as exc:
         _report(f"out of memory ({exc or 'an allocation failed'}); lower "
                 f"ensemble.chunk or the run's size", debug)
         return 1
     except OSError as exc:
-        if exc.errno not in _DISK:
+        if exc.errno not in _DISK + DENIED:
             raise
-        where = f" writing '{exc.filename}'" if exc.filename else ""
+        where = f" on '{exc.filename}'" if exc.filename else ""
+        if exc.errno in DENIED:
+            # the user's to fix (permissions, a read-only mount): exit 2 as for bad input
+            _report(f"{exc.strerror}{where}; check that you may write there", debug)
+            return 2
         _report(f"{exc.strerror}{where}", debug)
         return 1
     except KeyboardInterrupt:

@@ -1055,4 +1055,21 @@ def load_config(path, overrides=()) -> ExperimentConfig:
     try:
         return parse_config(doc, source=path)
     except ConfigError as exc:
-        raise ConfigError(f"{os.path.basename(path)}: {exc}") from None
+        raise ConfigError(f"{_culprit(exc, overrides) or os.path.basename(path)}: {exc}") \
+            from None
+
+
+def _culprit(exc, overrides) -> str | None:
+    """``--set ITEM`` when the error's key path and that override's lie on one branch (the
+    override set the key, a value inside it, or a parent it created), else None: the file."""
+    key = str(exc).split(": ", 1)[0]
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*|\[\d+\])*", key):
+        return None
+    path = [int(t[1:-1]) if t.startswith("[") else t
+            for t in re.findall(r"[A-Za-z_][A-Za-z0-9_]*|\[\d+\]", key)]
+    for item in reversed(list(overrides)):    # the last override of a key is the one in force
+        parts = _parse_override(item)[0]
+        n = min(len(parts), len(path))
+        if parts[:n] == path[:n]:
+            return f"--set {item}"
+    return None

@@ -49,7 +49,7 @@ import torch
 from .config import ExperimentConfig, _plain, fingerprint, parse_config
 from .config import numbers_doc as _numbers_doc
 from .predictors.base import plugin_identities
-from .errors import InputError, RunError
+from .errors import InputError, RunError, write_failure
 
 __all__ = ["run_experiment", "smoke_doc", "output_dir",
            "prepare_folder", "load_chunks", "code_fingerprint", "fingerprint",
@@ -333,7 +333,7 @@ def _kernel_now(record, runtime) -> str:
     experiment's runtime section)."""
     if runtime.kernel == "torch" or str(runtime.device) != "cpu":
         return "torch"
-    from .predictors.ckernel import kernel_status, rls_kernel
+    from .predictors.ckernel import rls_kernel, unavailable
 
     kinds = set()
     for entry in record.get("kernels", []):
@@ -343,7 +343,8 @@ def _kernel_now(record, runtime) -> str:
         if fn is None and runtime.kernel == "compiled":
             # refused before any chunk is set aside: fixing the compiler resumes them
             raise InputError(f"runtime.kernel: expected a C compiler that builds the RLS "
-                             f"kernel for 'compiled' ({kernel_status(n, dtype)}); use auto "
+                             f"kernel for 'compiled', got: {unavailable(n, dtype)}; set CC "
+                             f"to a working C compiler, or use auto (falls back to torch) "
                              f"or torch")
         kinds.add("compiled" if fn is not None else "torch")
     return "+".join(sorted(kinds)) if kinds else "torch"
@@ -576,9 +577,9 @@ class _Progress:
 
     EVERY = 5.0
 
-    def __init__(self, total, enabled, n_cases, log=None):
+    def __init__(self, total, enabled, n_cases, log=None, kept=lambda: 0):
         self.bar = None
-        self.total, self.done, self.log = int(total), 0, log
+        self.total, self.done, self.log, self.kept = int(total), 0, log, kept
         self.enabled = bool(enabled)
         self.t0 = self.last = time.perf_counter()
         if enabled and sys.stderr.isatty():
@@ -605,8 +606,8 @@ class _Progress:
         if self.enabled:
             print(text, file=sys.stderr, flush=True)
         if self.log:
-            with open(self.log, "a", encoding="utf-8") as fh:
-                fh.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} {text}\n")
+            _log(self.log, text, f"{self.kept()} finished chunk(s) kept in "
+                 f"{os.path.dirname(self.log)}/chunks", "rerun the same command to resume")
 
     def describe(self, text):
         if self.bar is not None:
@@ -674,8 +675,6 @@ def run_experiment(plan, out: str | None = None, components=None,
     cfg = plan.config
     show = cfg.runtime.progress if progress is None else progress
     print_warnings(plan)
-    if show:
-        print(f"mcengine: {plan.describe().splitlines()[-1].strip()}", file=sys.stderr)
     folder = output_dir(cfg, out)
     try:
         created = not os.path.exists(folder)
@@ -698,6 +697,9 @@ def run_experiment(plan, out: str | None = None, components=None,
             if created:
                 shutil.rmtree(folder, ignore_errors=True)
             raise _as_typed(exc, out) from None
+        if show:
+            # after every start-up check: a refused run prints its one line and nothing else
+            print(f"mcengine: {plan.describe().splitlines()[-1].strip()}", file=sys.stderr)
         try:
             return _run(plan, folder, components, progress, stop_after, results, kept)
         except InputError as exc:
@@ -746,9 +748,9 @@ def _save_chunk(folder, case, reals, arrays, kernel, n_kept, code):
     try:
         _atomic_savez(path, arrays)
     except OSError as exc:
-        raise RunError(f"cannot write the checkpoint {path} ({exc.strerror or exc}); "
-                       f"{n_kept} finished chunk(s) kept in {os.path.dirname(path)} — free "
-                       f"space and rerun the same command to resume") from None
+        raise write_failure(exc, f"the checkpoint {path}", f"{n_kept} finished chunk(s) kept "
+                            f"in {os.path.dirname(path)}", os.path.dirname(path),
+                            "rerun the same command to resume") from None
 
 
 def _as_typed(exc: InputError, out) -> InputError:
@@ -770,11 +772,11 @@ def _run(plan, folder, components, progress, stop_after, results, kept):
     cases = plan.cases
     frames = {c.index: c.frames for c in cases}
     total = sum(frames[c] * len(r) for c, r in todo)
+    done = 0
     bar = _Progress(total, cfg.runtime.progress if progress is None else progress, len(cases),
-                    log=os.path.join(folder, "run.log"))
+                    log=os.path.join(folder, "run.log"), kept=lambda: len(kept) + done)
     kernel = [next(iter(kept.values()))["kernel"]] if kept else []
     code = code_fingerprint()
-    done = 0
     t_start = time.perf_counter()
     try:
         dist = cfg.runtime.distributed
@@ -838,10 +840,19 @@ def _run(plan, folder, components, progress, stop_after, results, kept):
     try:
         results.write_dataset(ds, path)
     except (OSError, RuntimeError) as exc:   # netCDF4 reports a full disk as RuntimeError
-        raise RunError(f"cannot write the dataset {path} ({_first_line(exc)}); all "
-                       f"{len(parts)} chunk(s) kept in {folder}/chunks — free space and rerun "
-                       f"the same command: it assembles them without recomputing") from None
-    with open(os.path.join(folder, "run.log"), "a", encoding="utf-8") as fh:
-        fh.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} ran {len(todo)} chunk(s) in "
-                 f"{elapsed:.1f} s\n")
+        raise write_failure(exc, f"the dataset {path}", f"all {len(parts)} chunk(s) kept in "
+                            f"{folder}/chunks", folder, "rerun the same command: it "
+                            "assembles them without recomputing") from None
+    _log(os.path.join(folder, "run.log"), f"ran {len(todo)} chunk(s) in {elapsed:.1f} s",
+         f"the dataset {path} is complete", "rerun the same command: it recomputes nothing")
     return ds, path
+
+
+def _log(path, text, kept, then):
+    """Append a time-stamped line to ``run.log``; a refused write is one line
+    (:func:`~mcengine.errors.write_failure`) saying what is kept."""
+    try:
+        with open(path, "a", encoding="utf-8") as fh:
+            fh.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} {text}\n")
+    except OSError as exc:
+        raise write_failure(exc, path, kept, os.path.dirname(path), then) from None

@@ -433,10 +433,11 @@ def _check_kernel(cfg: ExperimentConfig) -> None:
             # the refusal below is the one line; the kernel's own warning would be a second
             _warnings.simplefilter("ignore", RuntimeWarning)
             ok = ckernel.rls_kernel(n, dtype) is not None
-            status = "" if ok else ckernel.kernel_status(n, dtype)
         if not ok:
             raise InputError(f"runtime.kernel: expected a C compiler that builds the RLS "
-                             f"kernel for 'compiled' ({status}); use auto or torch")
+                             f"kernel for 'compiled', got: {ckernel.unavailable(n, dtype)}; "
+                             f"set CC to a working C compiler, or use auto (falls back to "
+                             f"torch) or torch")
 
 
 def highest_speed(case_cfg: ExperimentConfig, frames: int, keys) -> float:

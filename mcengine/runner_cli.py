@@ -10,7 +10,7 @@ import glob
 import os
 import time
 
-from .errors import InputError, RunError
+from .errors import InputError, write_failure
 
 __all__ = ["add_commands", "cmd_run", "cmd_report", "load_plan"]
 
@@ -70,9 +70,8 @@ def cmd_run(args) -> int:
     try:
         paths = make_report(ds, folder)
     except OSError as exc:
-        raise RunError(f"cannot write the report into {folder} ({exc.strerror or exc}); the "
-                       f"dataset {path} is complete — free space and run 'mcengine report "
-                       f"{folder}'") from None
+        raise write_failure(exc, f"the report into {folder}", f"the dataset {path} is "
+                            f"complete", folder, f"run 'mcengine report {folder}'") from None
     print(f"{cfg.name}: wrote {path} and {', '.join(os.path.basename(p) for p in paths)} "
           f"in {time.perf_counter() - t0:.1f} s")
     return 0

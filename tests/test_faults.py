@@ -204,3 +204,143 @@ def test_a_checkpoint_that_cannot_be_written_is_one_line(tmp_path, monkeypatch):
     assert str(err.value) == (f"cannot write the checkpoint {calls[1]} (No space left on "
                               f"device); 1 finished chunk(s) kept in {out}/chunks — free space "
                               f"and rerun the same command to resume")
+
+
+# -- a folder that refuses writes mid-run, and advice that fits the cause -------------------
+# Tests run as root, where chmod does not deny writes, so the refusal is simulated where the
+# run writes: the write raises PermissionError(EACCES) as a folder turned read-only would.
+
+def _exp(tmp_path, seconds="0.1"):
+    f = tmp_path / "f.yaml"
+    f.write_text(EXP.replace("SECTION", seconds))
+    return f
+
+
+def _one_line(capsys):
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    return err
+
+
+def _denied(path):
+    import errno
+    return PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(path))
+
+
+def test_a_run_log_the_folder_refuses_is_one_line_exit_2_and_keeps_the_dataset(
+        tmp_path, monkeypatch, capsys):
+    import builtins
+
+    import mcengine.ensemble as ens
+
+    real = builtins.open
+
+    def refusing(file, mode="r", *a, **k):
+        if str(file).endswith("run.log") and "a" in mode:
+            raise _denied(file)
+        return real(file, mode, *a, **k)
+    monkeypatch.setattr(ens, "open", refusing, raising=False)
+    out = tmp_path / "run"
+    assert main(["run", str(_exp(tmp_path)), "--out", str(out)]) == 2
+    err = _one_line(capsys)
+    assert err.startswith(f"mcengine: error: cannot write {out}/run.log (Permission denied); "
+                          f"the dataset {out}/fault.nc is complete — check that you may write "
+                          f"to {out}"), err
+    assert "free space" not in err
+    assert (out / "fault.nc").exists() and len(_finished(out)) == 3      # the data is kept
+
+
+def test_a_checkpoint_the_folder_refuses_says_permission_not_free_space(tmp_path, monkeypatch,
+                                                                       capsys):
+    import mcengine.ensemble as ens
+
+    real, calls = ens._atomic_savez, []
+
+    def refusing(path, arrays):
+        calls.append(path)
+        if len(calls) == 2:
+            raise _denied(path)
+        real(path, arrays)
+    monkeypatch.setattr(ens, "_atomic_savez", refusing)
+    out = tmp_path / "run"
+    assert main(["run", str(_exp(tmp_path)), "--out", str(out)]) == 2
+    err = _one_line(capsys)
+    assert err == (f"mcengine: error: cannot write the checkpoint {calls[1]} (Permission "
+                   f"denied); 1 finished chunk(s) kept in {out}/chunks — check that you may "
+                   f"write to {out}/chunks (its permissions, a read-only mount), then rerun "
+                   f"the same command to resume\n")
+    assert len(_finished(out)) == 1
+
+
+def test_a_report_the_folder_refuses_says_permission_and_keeps_the_dataset(tmp_path,
+                                                                          monkeypatch, capsys):
+    import mcengine.plots as plots
+
+    def refusing(ds, path):
+        raise _denied(path)
+    monkeypatch.setattr(plots, "write_summary", refusing)
+    out = tmp_path / "run"
+    assert main(["run", str(_exp(tmp_path)), "--out", str(out)]) == 2
+    err = _one_line(capsys)
+    assert err == (f"mcengine: error: cannot write the report into {out} (Permission denied); "
+                   f"the dataset {out}/fault.nc is complete — check that you may write to "
+                   f"{out} (its permissions, a read-only mount), then run 'mcengine report "
+                   f"{out}'\n")
+
+
+def test_a_full_disk_still_says_free_space():
+    import errno
+
+    from mcengine.errors import WriteDenied, write_failure
+
+    full = write_failure(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)), "X", "kept", "D",
+                         "rerun")
+    assert str(full) == "cannot write X (No space left on device); kept — free space and rerun"
+    assert full.status == 1 and not isinstance(full, WriteDenied)
+    # netCDF4 raises RuntimeError with the errno in its text
+    ro = write_failure(RuntimeError("[Errno 30] Read-only file system: b'/x.nc'"), "X", "kept",
+                       "D", "rerun")
+    assert isinstance(ro, WriteDenied) and ro.status == 2 and "check that you may write to D" \
+        in str(ro)
+
+
+# -- a C compiler that fails: what failed and what to do ------------------------------------
+
+def _kernel_cli(tmp_path, cc, *args):
+    env = {**os.environ, "CC": str(cc), "MCENGINE_CACHE": str(tmp_path / "cache"),
+           "PYTHONPATH": REPO + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    f = tmp_path / "k.yaml"
+    f.write_text(EXP.replace("SECTION", "0.05").replace(
+        "kind: classical, spatial: 1, temporal: 1, train: 0.05",
+        "kind: rls, spatial: 1, temporal: 2, forgetting: 0.9"))
+    return subprocess.run([sys.executable, "-m", "mcengine.cli", *args[:1], str(f),
+                           *args[1:]], cwd=REPO, env=env, capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_cc_false_names_the_failing_command_and_what_to_do(tmp_path):
+    proc = _kernel_cli(tmp_path, "/bin/false", "validate", "--set", "runtime.kernel=compiled")
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert "(no message)" not in proc.stderr
+    assert ("got: $CC='/bin/false' is not a working C compiler ('/bin/false --version' exited "
+            "with status 1: no output on stderr); set CC to a working C compiler, or use auto "
+            "(falls back to torch) or torch") in proc.stderr, proc.stderr
+    # auto falls back to torch and says so, with what the user can do
+    proc = _kernel_cli(tmp_path, "/bin/false", "run", "--out", str(tmp_path / "run"))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith(
+        "mcengine: warning: compiled RLS kernel unavailable ($CC='/bin/false' is not a working")
+    assert "using the torch block update (slower); set CC to a working C compiler, or " \
+           "runtime.kernel: torch to skip it" in proc.stderr
+
+
+def test_a_compiler_that_fails_to_build_reports_command_status_and_stderr(tmp_path):
+    cc = tmp_path / "cc.sh"
+    cc.write_text('#!/bin/sh\nif [ "$1" = --version ]; then echo "fakecc 1.0"; exit 0; fi\n'
+                  'echo "k.c: In function f:" >&2\necho "k.c:3: error: no luck" >&2\nexit 4\n')
+    cc.chmod(0o755)
+    proc = _kernel_cli(tmp_path, cc, "validate", "--set", "runtime.kernel=compiled")
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert f"the C compiler failed to build _rls_kernel.c: '{cc} -O3 " in proc.stderr
+    assert "-o <library> _rls_kernel.c -lm' exited with status 4: k.c:3: error: no luck; set " \
+           "CC to a working C compiler" in proc.stderr, proc.stderr

@@ -259,7 +259,7 @@ def test_without_a_working_compiler_auto_falls_back_and_compiled_says_why(tmp_pa
     ref = RLS(B, n, 0.99, 1e3, f64, kernel="torch")
     assert torch.equal(auto.run_block(w[:, :T], y[:, :T], w[:, 1:]),
                        ref.run_block(w[:, :T], y[:, :T], w[:, 1:]))
-    with pytest.raises(RuntimeError, match="kernel 'compiled'.*failed to compile"):
+    with pytest.raises(RuntimeError, match="the C compiler failed to build _rls_kernel.c: '/bin/false .*' exited with status 1"):
         RLS(B, n, 0.99, 1e3, f64, kernel="compiled").update(w[:, 0], y[:, 0])
     assert list(tmp_path.rglob("*.so")) == []
     with pytest.raises(ValueError, match="kernel: expected one of auto, compiled, torch"):

@@ -70,3 +70,43 @@ def test_cuda_without_a_cuda_device_is_refused_before_anything_starts(tmp_path, 
     assert err == ("mcengine: error: runtime.device: expected a device torch can use here "
                    "(torch finds no CUDA device), got 'cuda'")
     assert not out.exists()
+
+
+def _tiny(tmp_path, **changes):
+    path = tmp_path / "exp.yaml"
+    path.write_text(yaml.safe_dump({**TINY, **changes}))
+    return path
+
+
+def test_a_bad_set_names_the_option_and_the_key_not_the_file(tmp_path, capsys):
+    path = _tiny(tmp_path)
+    for item, tail in [("a.b.c.d.e=1", "a: unknown key; valid keys: analysis"),
+                       ("system.n=abc", "system.n: expected an integer"),
+                       ("predictors.0.train=-1", "predictors[0].train: expected a positive"),
+                       ("atmosphere.L0=[24, -1]", "atmosphere.L0[1]: expected a positive")]:
+        assert main(["validate", str(path), "--set", item]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith(
+            f"mcengine: error: --set {item}: {tail}"), err
+    # an error of the file itself is still the file's, whatever else --set changed
+    bad = _tiny(tmp_path, system={"n": 8, "noise_ratio": 0.02, "nn": 3})
+    assert main(["validate", str(bad), "--set", "system.n=9"]) == 2
+    assert capsys.readouterr().err.startswith("mcengine: error: exp.yaml: system.nn: unknown")
+
+
+def test_with_progress_on_a_refused_run_is_still_one_line(tmp_path, capsys):
+    path = _tiny(tmp_path)
+    file = tmp_path / "a-file"
+    file.write_text("x")
+    assert main(["run", str(path), "--out", str(file), "--set", "runtime.progress=true"]) == 2
+    err = capsys.readouterr().err
+    assert err == f"mcengine: error: --out: expected a folder, got the file '{file}'\n"
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out), "--set", "runtime.progress=true"]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith("mcengine: estimated peak memory ~"), err    # still said when it runs
+    # the same folder for another configuration: refused, one line, with progress on
+    assert main(["run", str(path), "--out", str(out), "--set", "runtime.progress=true",
+                 "--set", "ensemble.seed=2"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds a run of a different configuration" in err, err

@@ -44,7 +44,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["rls_kernel", "kernel_status", "compiler_tag", "cache_dir", "record_kernels"]
+__all__ = ["rls_kernel", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
 
 SOURCE = Path(__file__).with_name("_rls_kernel.c")
 FLAGS = ["-O3", "-std=c11", "-ffp-contract=fast", "-fno-math-errno", "-fPIC", "-shared"]
@@ -195,16 +195,32 @@ def _compiler():
                     why = f"$CC={cc!r} is not an executable compiler"
                 continue
             try:
-                ver = subprocess.run([path, "--version"], capture_output=True, text=True,
-                                     timeout=30).stdout.splitlines()[:1]
+                proc = subprocess.run([path, "--version"], capture_output=True, text=True,
+                                      timeout=30)
             except (OSError, subprocess.SubprocessError) as exc:
-                why = f"{path} --version failed ({exc})"
+                why = f"'{path} --version' failed ({exc})"
                 continue
+            if proc.returncode != 0:
+                who = f"$CC={cc!r}" if cc else path
+                why = (f"{who} is not a working C compiler ('{path} --version' exited with "
+                       f"status {proc.returncode}: {_stderr_line(proc.stderr)})")
+                continue
+            ver = proc.stdout.splitlines()[:1]
             found = (path, ver[0] if ver else "")
             break
         _COMPILER.append(found)
         _COMPILER_WHY.append(why)
     return _COMPILER[0]
+
+
+def _stderr_line(text: str) -> str:
+    """The line of a compiler's stderr that says what failed: the first naming an error, else
+    the first line, else that there was none."""
+    lines = [l.strip() for l in (text or "").splitlines() if l.strip()]
+    for line in lines:
+        if "error" in line.lower():
+            return line
+    return lines[0] if lines else "no output on stderr"
 
 
 def _no_compiler() -> str:
@@ -272,12 +288,14 @@ def _build(n: int, dtype: torch.dtype) -> Path:
                     os.replace(side_tmp, side)
                     os.replace(tmp, lib)
                     return lib
-                last = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
+                command = " ".join([cc, *flags, "-o", "<library>", SOURCE.name, "-lm"])
+                last = (f"'{command}' exited with status {proc.returncode}: "
+                        f"{_stderr_line(proc.stderr)}")
             finally:
                 for t in (tmp, tmp + ".sha256"):
                     if os.path.exists(t):
                         os.unlink(t)
-    raise RuntimeError(f"{cc} failed to compile {SOURCE.name}: {last}")
+    raise RuntimeError(f"the C compiler failed to build {SOURCE.name}: {last}")
 
 
 def rls_kernel(n: int, dtype: torch.dtype, warn: bool = True):
@@ -317,7 +335,9 @@ def rls_kernel(n: int, dtype: torch.dtype, warn: bool = True):
     if fn is None and warn and key not in _WARNED:
         _WARNED.add(key)
         warnings.warn(f"mcengine: compiled RLS kernel unavailable ({_ERRORS.get(key)}); "
-                      f"using the torch block update", RuntimeWarning, stacklevel=2)
+                      f"using the torch block update (slower); set CC to a working C "
+                      f"compiler, or runtime.kernel: torch to skip it", RuntimeWarning,
+                      stacklevel=2)
     rec = getattr(_RECORD, "used", None)
     if rec is not None:
         rec.add(("compiled" if fn is not None else "torch", key[0], str(dtype).split(".")[-1]))
@@ -344,6 +364,13 @@ def compiler_tag() -> str:
     """The compiler the kernels are built with (its ``--version`` line), or why there is none."""
     comp = _compiler()
     return (comp[1] or comp[0]) if comp else f"no C compiler ({_no_compiler()})"
+
+
+def unavailable(n: int, dtype: torch.dtype) -> str:
+    """Why the compiled kernel for (n, dtype) is unavailable ("" when it is available)."""
+    if rls_kernel(n, dtype, warn=False) is not None:
+        return ""
+    return _ERRORS.get((int(n), dtype), "unknown")
 
 
 def kernel_status(n: int = 45, dtype: torch.dtype = torch.float64) -> str:

@@ -74,7 +74,7 @@ import os
 
 import torch
 
-from .ckernel import kernel_status, rls_kernel
+from .ckernel import rls_kernel, unavailable
 
 __all__ = ["RLS", "KERNELS"]
 
@@ -206,7 +206,7 @@ class RLS:
         # "compiled" turns the absence into an error: one line, no warning before it
         fn = rls_kernel(self.n, self._S.dtype, warn=self.kernel == "auto")
         if fn is None and self.kernel == "compiled":
-            raise RuntimeError(f"kernel 'compiled': {kernel_status(self.n, self._S.dtype)}")
+            raise RuntimeError(unavailable(self.n, self._S.dtype))
         return fn
 
     @property
@@ -484,7 +484,9 @@ class RLSPredictor(Predictor):
                 self.rls.uses_compiled
             except RuntimeError as exc:
                 raise InputError(f"runtime.kernel: expected a C compiler that builds the RLS "
-                                 f"kernel for 'compiled' ({exc}); use auto or torch") from None
+                                 f"kernel for 'compiled', got: {exc}; set CC to a working C "
+                                 f"compiler, or use auto (falls back to torch) or torch") \
+                    from None
 
     @classmethod
     def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, **_):
