@@ -355,7 +355,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
                        nullable=True),
     },
     "analysis": {
-        # Default window: from the end of the longest initial batch training to the end.
+        # Default window: from the end of the longest predictor warm-up (a training, a
+        # forgetting memory's start-up; mcengine.plan.analysis_window) to the end.
         "window": Field("any", None, "null or [start, end] in seconds", check=_check_window,
                         nullable=True),
         # Predictor the ratios divide by; default the first of kind 'ideal'.

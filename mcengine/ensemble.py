@@ -193,6 +193,15 @@ def smoke_doc(doc) -> dict:
     if outs.get("snapshots"):
         outs["snapshots"] = [s * f for s in outs["snapshots"]]
     ana = doc.setdefault("analysis", {})
+    if not ana.get("window"):
+        # The default window is time-like too: the full run's, scaled. A forgetting filter's
+        # start-up does not shrink with the run, and would not fit into a smoke run.
+        from .plan import analysis_window
+
+        try:
+            ana["window"] = list(analysis_window(cfg0, dur)[:2])
+        except InputError:
+            pass                         # the full run refuses it: so will the smoke run
     if ana.get("window"):
         ana["window"] = [w * f for w in ana["window"]]
     atm = doc.setdefault("atmosphere", {})

@@ -359,28 +359,73 @@ def reference_predictor(cfg: ExperimentConfig) -> str | None:
 def analysis_window(cfg: ExperimentConfig, duration: float) -> tuple:
     """The analysis window ``(start, end, rule)`` in s.
 
-    ``analysis.window`` when given; otherwise from the end of the longest *initial* training
-    among the batch-type predictors (``batch``, ``classical``, ``reset_batch``: their
-    ``train``), so that every predictor is online, or from the first predicted frame when
-    there are none, to the end of the run.
+    ``analysis.window`` when given; otherwise from the end of the longest warm-up of any
+    predictor in any case (:meth:`mcengine.predictors.Predictor.warmup_seconds`: a batch
+    kind's training, a forgetting kind's start-up, a plugin's declaration), or from the first
+    predicted frame when that is later, to the end of the run. ``rule`` says which
+    predictor's warm-up set the start.
     """
     if cfg.analysis.window is not None:
         a, b = cfg.analysis.window
         return float(a), float(min(b, duration)), "analysis.window"
     first = cfg.system.delay / cfg.system.loop_rate
-    longest = _longest_training(cfg)
-    if longest is not None:
-        return max(float(longest[1].params["train"]), first), float(duration), \
-            "after the longest initial batch training"
+    longest = _longest_warmup(cfg)
+    if longest is not None and longest[0] > first:
+        seconds, _, p = longest
+        return float(seconds), float(duration), \
+            f"after the warm-up of '{p.name}' ({_warmup_why(p, seconds)}), the longest of " \
+            f"the predictors'"
     return first, float(duration), "from the first predicted frame"
 
 
-def _longest_training(cfg: ExperimentConfig):
-    """``(index, entry)`` of the batch-type predictor with the longest initial training, or
-    None: what the default analysis window waits for."""
-    trains = [(i, p) for i, p in enumerate(cfg.predictors)
-              if p.kind in _BATCH_KINDS and p.params.get("train") is not None]
-    return max(trains, key=lambda ip: ip[1].params["train"]) if trains else None
+#: kinds whose warm-up is the start-up of a forgetting memory (``forgetting``)
+_FORGETTING_KINDS = ("rls", "pooled", "scheduled")
+
+
+def _warmup_why(p: PredictorConfig, seconds: float) -> str:
+    if p.kind in _BATCH_KINDS:
+        return f"{p.kind}: its {'first ' if p.kind == 'reset_batch' else ''}training"
+    if p.kind in _FORGETTING_KINDS:
+        from .predictors.rls import STARTUP_TOLERANCE
+
+        return (f"{p.kind}, forgetting {p.params['forgetting']:g}: its start-up adds under "
+                f"{100 * STARTUP_TOLERANCE:g} % to its RMS after {seconds:.3g} s")
+    if p.kind in ("ideal", "analytic"):
+        return f"{p.kind}: its regressor fill"
+    return f"{p.kind}: {seconds:.3g} s declared by its warmup_seconds"
+
+
+def _longest_warmup(cfg: ExperimentConfig):
+    """``(seconds, index, entry)`` of the predictor with the longest warm-up over every case
+    (they share one window), or None when no kind declares one."""
+    import inspect
+
+    from .predictors.base import PluginError, plugin_search_dir, resolve_kind
+
+    best = None
+    for case in cfg.cases():
+        c = case.config
+        for i, p in enumerate(c.predictors):
+            fn = getattr(resolve_kind(p.kind, plugin_search_dir(c.source)), "warmup_seconds",
+                         None)
+            if fn is None:
+                continue
+            takes = inspect.signature(fn).parameters
+            has_kw = any(v.kind == v.VAR_KEYWORD for v in takes.values())
+            extra = {k: v for k, v in (("n_reg", p.temporal * p.spatial ** 2),
+                                       ("delay", c.system.delay), ("temporal", p.temporal))
+                     if k in takes or has_kw}
+            try:
+                seconds = float(fn(dict(p.params), 1.0 / c.system.loop_rate, **extra))
+            except Exception as exc:  # noqa: BLE001 - a plugin's failure, in one line
+                raise PluginError(f"predictors[{i}] ({p.kind}): warmup_seconds failed "
+                                  f"({type(exc).__name__}: {exc})") from None
+            if not math.isfinite(seconds) or seconds < 0:
+                raise PluginError(f"predictors[{i}] ({p.kind}): expected warmup_seconds to "
+                                  f"return a finite number of seconds >= 0, got {seconds!r}")
+            if best is None or seconds > best[0]:
+                best = (seconds, i, p)
+    return best
 
 
 # -- pieces --------------------------------------------------------------------------------
@@ -512,20 +557,32 @@ def _resolved_doc(case_cfg: ExperimentConfig, predictors) -> dict:
     return doc
 
 
-def _window(case_cfg: ExperimentConfig, duration: float):
-    a, b, rule = analysis_window(case_cfg, duration)
-    if b - a > 0.5 / case_cfg.system.loop_rate:
+def _window(cfg: ExperimentConfig, duration: float):
+    """The window of every case (``cfg`` with its sweeps: a swept forgetting factor moves
+    the warm-up); refuses an empty one, naming the warm-up that fills the run."""
+    a, b, rule = analysis_window(cfg, duration)
+    if b - a > 0.5 / cfg.system.loop_rate:
         return (float(a), float(b), rule)
-    if case_cfg.analysis.window is not None:
-        w = list(case_cfg.analysis.window)
+    if cfg.analysis.window is not None:
+        w = list(cfg.analysis.window)
         raise InputError(f"analysis.window: expected a window that overlaps the run of "
                          f"{duration:g} s, got {w}")
-    longest = _longest_training(case_cfg)
+    longest = _longest_warmup(cfg)
     if longest is not None:
-        i, p = longest
-        raise InputError(f"predictors[{i}].train: expected a training shorter than the run "
+        seconds, i, p = longest
+        if p.kind in _BATCH_KINDS:
+            raise InputError(f"predictors[{i}].train: expected a training shorter than the "
+                             f"run ({duration:g} s), so that the analysis window after it is "
+                             f"not empty, got {p.params['train']:g}")
+        if p.kind in _FORGETTING_KINDS:
+            raise InputError(f"predictors[{i}].forgetting: expected a start-up shorter than "
+                             f"the run ({duration:g} s), so that the analysis window after "
+                             f"it is not empty, got {p.params['forgetting']:g} ({p.kind} "
+                             f"s{p.spatial}t{p.temporal}: {seconds:.3g} s); run longer, "
+                             f"or set analysis.window to include the start-up")
+        raise InputError(f"predictors[{i}].kind: expected a warm-up shorter than the run "
                          f"({duration:g} s), so that the analysis window after it is not "
-                         f"empty, got {p.params['train']:g}")
+                         f"empty, got {seconds:.3g} s declared by {p.kind}'s warmup_seconds")
     raise InputError(f"wind.duration: expected a run longer than the first prediction "
                      f"({a:g} s), got {duration:g}")  # pragma: no cover - n_frames refuses
 
@@ -706,7 +763,8 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
         check_probes(c)
         T = n_frames(c)
         duration = T / c.system.loop_rate
-        window = _window(c, duration)
+        if not staged:                 # one window for every case: the longest warm-up of all
+            window = _window(cfg, duration)
         wind_file = None
         if c.wind.model == "measured":
             wind_file = os.path.abspath(c.wind.file)

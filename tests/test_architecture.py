@@ -78,6 +78,7 @@ def test_case_plan_pickles_and_runs_the_same():
                            "forgetting": 0.99},
                           {"name": "ideal", "kind": "ideal", "spatial": 3, "temporal": 2,
                            "speed_step": 1.0}],
+           "analysis": {"window": [0.002, 0.05]},  # the RLS start-up outlasts this run
            "runtime": {"threads": 1}}
     plan = build_plan(parse_config(doc))
     back = pickle.loads(pickle.dumps(plan))

@@ -176,6 +176,7 @@ def test_chunks_record_the_kernel_that_ran_and_a_resume_without_it_recomputes(tm
            "ensemble": {"realisations": 2, "seed": 1, "chunk": 1},
            "predictors": [{"name": "f", "kind": "rls", "spatial": 1, "temporal": 2,
                            "forgetting": 0.99}],
+           "analysis": {"window": [0.002, 0.03]},  # the RLS start-up outlasts this run
            "runtime": {"progress": False, "threads": 1, "kernel": kernel}}
     out = str(tmp_path / "run")
     run_experiment(parse_config(doc), out, stop_after=1)

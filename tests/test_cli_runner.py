@@ -15,6 +15,8 @@ ensemble: {realisations: 2, seed: 1}
 predictors:
   - {name: classical, kind: classical, spatial: 1, temporal: 1, train: 0.01}
   - {name: forgetting, kind: rls, spatial: 3, temporal: 2, forgetting: 0.99}
+# the RLS start-up (0.25 s) is longer than this run: the window is chosen, not the default
+analysis: {window: [0.01, 0.05]}
 runtime: {threads: 1, progress: false}
 """
 

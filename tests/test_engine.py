@@ -155,6 +155,7 @@ def test_real_subsystems_do_not_depend_on_the_block(block):
                           {"name": "forgetting", "kind": "rls", "spatial": 3, "temporal": 2,
                            "forgetting": 0.99},
                           {"name": "pooled", "kind": "pooled", "spatial": 3, "temporal": 2}],
+           "analysis": {"window": [0.02, 0.06]},   # the RLS start-up outlasts this run
            "runtime": {"threads": 1, "block": 10}}
     a = run_chunk(case_plan(parse_config(doc)), [0, 1])
     doc["runtime"]["block"] = block
@@ -174,6 +175,7 @@ def test_rls_kernel_changes_nothing_beyond_rounding():
            "predictors": [{"name": "rls", "kind": "rls", "spatial": 3, "temporal": 2},
                           {"name": "forgetting", "kind": "rls", "spatial": 3, "temporal": 2,
                            "forgetting": 0.99}],
+           "analysis": {"window": [0.002, 0.06]},  # the RLS start-up outlasts this run
            "runtime": {"threads": 1, "kernel": "torch"}}
     a = run_chunk(case_plan(parse_config(doc)), [0, 1])
     doc["runtime"]["kernel"] = "compiled"
@@ -195,6 +197,7 @@ def test_real_subsystems_do_not_depend_on_the_chunk():
                            "forgetting": 0.99},
                           {"name": "ideal", "kind": "ideal", "spatial": 3, "temporal": 2,
                            "speed_step": 1.0}],
+           "analysis": {"window": [0.02, 0.06]},   # the RLS start-up outlasts this run
            "runtime": {"threads": 1}}
     cfg = parse_config(doc)
     a = run_chunk(case_plan(cfg), [0, 1, 2])

@@ -132,6 +132,7 @@ def test_scheduler_address_with_real_subsystems_equals_serial(tmp_path):
                            "forgetting": 0.99},
                           {"name": "ideal", "kind": "ideal", "spatial": 3, "temporal": 2,
                            "speed_step": 1.0}],
+           "analysis": {"window": [0.02, 0.1]},    # the RLS start-up outlasts this run
            "runtime": {"threads": 1, "progress": False}}
     serial, _ = run_experiment(parse_config(doc), str(tmp_path / "serial"))
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,

@@ -283,6 +283,7 @@ _CHUNKS = {
         "predictors": [{"name": "b", "kind": "batch", "spatial": 3, "temporal": 5,
                         "train": 0.03},
                        {"name": "f", "kind": "rls", "spatial": 3, "temporal": 5}],
+        "analysis": {"window": [0.03, 0.06]},      # the RLS start-up is longer than the run
         "runtime": {"threads": 1, "progress": False, "kernel": "torch"}},
     # the strip's spectrum dominates: 8 s at 25 m/s with an 80 m outer scale
     "long strip, 16 x 16": {
@@ -332,3 +333,112 @@ def test_spectral_screens_memory_is_in_the_plan():
     doc["atmosphere"]["wind_direction"] = 90.0
     strip = build_plan(parse_config(doc)).cases[0].resources.parts["strip"]
     assert strip != parts["strip"] and strip > 24 * 24 * 100
+
+
+# -- the default window starts after every predictor's warm-up ------------------------------
+
+RLS_ONLY = """\
+name: warm
+system: {n: 8, delay: 2}
+wind: {model: constant, speed: 10.0, duration: 1.0}
+ensemble: {realisations: 1, seed: 3}
+predictors:
+  - {name: forgetting, kind: rls, spatial: 3, temporal: 5, forgetting: 0.99}
+  - {name: ideal, kind: ideal, spatial: 3, temporal: 5, speed_step: 0.5}
+outputs: {figures: false}
+runtime: {threads: 1, progress: false}
+"""
+
+
+def test_with_only_a_forgetting_rls_the_window_starts_after_its_start_up():
+    from mcengine.predictors import RLSPredictor
+
+    plan = build_plan(parse_config(__import__("yaml").safe_load(RLS_ONLY)))
+    a, b, rule = plan.window
+    warm = RLSPredictor.warmup_seconds({"forgetting": 0.99, "delta": 1e3}, 1e-3, n_reg=45,
+                                       delay=2, temporal=5)
+    # λ = 0.99: a memory of 100 frames; the start-up lasts a few of them
+    assert a == pytest.approx(warm) and a >= 3 * 100e-3 and b == 1.0
+    assert rule.startswith("after the warm-up of 'forgetting' (rls, forgetting 0.99: its "
+                           "start-up adds under 5 % to its RMS after "), rule
+    # a longer memory starts later; a sweep takes the longest over its cases
+    swept = build_plan(parse_config(__import__("yaml").safe_load(
+        RLS_ONLY.replace("forgetting: 0.99", "forgetting: [0.95, 0.995]"))))
+    assert len(swept.cases) == 2 and swept.window[0] > a
+    assert {c.window for c in swept.cases} == {swept.window}
+
+
+def test_a_start_up_longer_than_the_run_is_refused(tmp_path, capsys):
+    f = _write(tmp_path, RLS_ONLY.replace("forgetting: 0.99", "forgetting: 0.9999"))
+    _refused_everywhere(f, tmp_path, capsys, "predictors[0].forgetting: expected a start-up "
+                        "shorter than the run (1 s), so that the analysis window after it is "
+                        "not empty, got 0.9999 (rls s3t5: ")
+    # an explicit window is the user's choice, start-up included
+    ok = _write(tmp_path, RLS_ONLY.replace("forgetting: 0.99", "forgetting: 0.9999") +
+                "analysis: {window: [0.1, 1.0]}\n", name="ok.yaml")
+    assert build_plan(load_config(ok)).window == (0.1, 1.0, "analysis.window")
+
+
+WARM_PLUGIN = '''
+from mcengine.predictors import Predictor, apply_coefficients
+
+class Slow(Predictor):
+    """The zero-order hold, declaring a warm-up of WARM s."""
+    def __init__(self, name, spatial, temporal, context):
+        super().__init__(name, spatial, temporal, context)
+        self.a = self.zoh_coefficients()
+
+    @classmethod
+    def warmup_seconds(cls, params, dt):
+        return WARM
+
+    def reset_state(self):
+        self.a = self.zoh_coefficients()
+
+    def current_coefficients(self):
+        return self.a
+
+    def process(self, w_update, y, w_predict, learn, t0, wind_speed):
+        return apply_coefficients(w_predict, self.a)
+'''
+
+
+def test_a_plugins_declared_warm_up_moves_the_window_and_the_summary_says_why(
+        tmp_path, capsys, monkeypatch):
+    monkeypatch.delitem(sys.modules, "slowmod", raising=False)
+    (tmp_path / "slowmod.py").write_text(WARM_PLUGIN.replace("WARM", "0.03"))
+    text = TINY.replace("ensemble:", "outputs: {figures: false}\nensemble:").replace(
+        "  - {name: ideal", "  - {name: slow, kind: 'slowmod:Slow', spatial: 1, temporal: 1}\n"
+        "  - {name: ideal")
+    f = _write(tmp_path, text)
+    plan = build_plan(load_config(f))
+    assert plan.window[:2] == (0.03, 0.05)
+    assert plan.window[2] == ("after the warm-up of 'slow' (slowmod:Slow: 0.03 s declared by "
+                              "its warmup_seconds), the longest of the predictors'")
+    out = tmp_path / "ran"
+    assert main(["run", str(f), "--out", str(out)]) == 0
+    summary = (out / "summary.md").read_text()
+    assert ("Analysis window: 0.03 – 0.05 s (after the warm-up of 'slow' (slowmod:Slow: "
+            "0.03 s declared by its warmup_seconds)") in summary
+    # without the plugin, the classical's training (0.01 s) sets it, and the summary says so
+    base = build_plan(load_config(_write(tmp_path, TINY, name="base.yaml")))
+    assert base.window[:2] == (0.01, 0.05) and "'classical' (classical: its training)" in \
+        base.window[2]
+    # a declared warm-up past the end of the run is refused like a training
+    sys.modules.pop("slowmod", None)
+    (tmp_path / "slowmod.py").write_text(WARM_PLUGIN.replace("WARM", "0.5"))
+    capsys.readouterr()
+    _refused_everywhere(f, tmp_path, capsys, "predictors[1].kind: expected a warm-up shorter "
+                        "than the run (0.05 s), so that the analysis window after it is not "
+                        "empty, got 0.5 s declared by slowmod:Slow's warmup_seconds")
+    sys.modules.pop("slowmod", None)
+
+
+def test_smoke_keeps_the_full_runs_default_window_in_proportion(repo_root):
+    from mcengine.ensemble import smoke_doc
+
+    cfg = load_config(os.path.join(repo_root, "experiments", "quickstart.yaml"))
+    full = build_plan(cfg).window
+    smoke = build_plan(parse_config(smoke_doc(cfg.raw), cfg.source))
+    f = smoke.cases[0].duration / full[1]
+    assert smoke.window[:2] == pytest.approx((full[0] * f, full[1] * f))

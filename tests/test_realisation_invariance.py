@@ -34,6 +34,7 @@ def _doc(**ens):
                            {"name": "analytic", "kind": "analytic", "spatial": 3,
                             "temporal": 2}],
             "outputs": {"probes": [[4, 5]], "figures": False},
+            "analysis": {"window": [0.03, 0.08]},   # the RLS start-up outlasts this run
             "runtime": {"progress": False, "threads": 1}}
 
 

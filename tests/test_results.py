@@ -74,8 +74,15 @@ def test_summaries(ds):
 def test_window_rules():
     cfg = _cfg(analysis={"window": [0.005, 0.02]})
     assert analysis_window(cfg, 0.03)[:2] == (0.005, 0.02)
-    cfg = _cfg(predictors=[{"name": "r", "kind": "rls"}])
-    assert analysis_window(cfg, 0.03)[:2] == (0.002, 0.03)
+    from mcengine.predictors.rls import startup_frames
+
+    cfg = _cfg(predictors=[{"name": "r", "kind": "rls", "spatial": 3, "temporal": 5,
+                            "forgetting": 0.99}])
+    a, b, rule = analysis_window(cfg, 5.0)       # after the RLS start-up, not at 2 ms
+    assert (a, b) == (pytest.approx((2 + 5 - 1 + startup_frames(45, 0.99)) * 1e-3), 5.0)
+    assert rule.startswith("after the warm-up of 'r' (rls, forgetting 0.99")
+    cfg = _cfg(predictors=[{"name": "a", "kind": "analytic", "spatial": 1, "temporal": 1}])
+    assert analysis_window(cfg, 0.03) == (0.002, 0.03, "from the first predicted frame")
 
 
 def test_write_reopen_identical(ds, tmp_path):
@@ -131,7 +138,8 @@ def _conclusion_ds(forgetting_gap, seed=0):
                            {"name": "forgetting", "kind": "rls", "spatial": 3, "temporal": 5,
                             "forgetting": 0.99},
                            {"name": "ideal", "kind": "ideal", "spatial": 3, "temporal": 5}],
-               outputs={})
+               # the RLS start-up is longer than this run: the window is chosen
+               analysis={"window": [0.01, 0.03]}, outputs={})
     plan = build_plan(cfg)
     ds = assemble(plan, _parts(plan))
     rng = np.random.default_rng(seed)

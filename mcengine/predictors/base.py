@@ -490,6 +490,27 @@ class Predictor:
         """
         return int(points) * int(realisations) * int(n_reg) * int(itemsize)
 
+    @classmethod
+    def warmup_seconds(cls, params, dt: float, *, n_reg: int = 1, delay: int = 0,
+                       temporal: int = 1) -> float:
+        """Seconds of start-up to leave out of the default analysis window (the run plan).
+
+        Parameters
+        ----------
+        params : Mapping
+            The kind's validated parameters.
+        dt : float
+            Frame interval, s.
+        n_reg, delay, temporal : int
+            Q·s², d and Q; passed only to methods that take them.
+
+        The default is the regressor fill, d + Q − 1 frames: before it a regressor reaches
+        into the zero history before the first frame. Kinds that learn declare how long
+        they take to forget their start (a training, a few memory lengths); the default
+        window starts after the longest of all predictors'.
+        """
+        return (int(delay) + int(temporal) - 1) * float(dt)
+
     def _reset_state(self):
         raise NotImplementedError
 

@@ -90,6 +90,11 @@ class BatchPredictor(Predictor):
         sets = R if (params or {}).get("pool") else S * R
         return S * R * n_reg * int(itemsize) + sets * (n_reg * n_reg + n_reg) * 8 * 4
 
+    @classmethod
+    def warmup_seconds(cls, params, dt, **_):
+        """Its training: the zero-order hold until then, a static model after."""
+        return float(dict(params)["train"])
+
     #: keep the training moments after solving (``moments``: C (B, n, n), c (B, n)); off by
     #: default since for 74² points they are as large as the RLS P matrices
     keep_moments = False
@@ -212,6 +217,11 @@ class ResetBatchPredictor(Predictor):
         sets = math.ceil(float(window) / float(p.get("reset_every", 1.0))) + 1 + 3
         B = int(points) * int(realisations)
         return B * n_reg * int(itemsize) + sets * B * (n_reg * n_reg + n_reg) * 8
+
+    @classmethod
+    def warmup_seconds(cls, params, dt, **_):
+        """Its first training (the zero-order hold until then)."""
+        return float(dict(params)["train"])
 
     def _reset_state(self):
         self.a = self.zoh_coefficients()

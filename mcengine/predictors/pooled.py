@@ -259,6 +259,17 @@ class _PooledBase(Predictor):
         self.moments = PooledMoments(self.R, self.point_pattern, self.patterns.shape[0],
                                      self.n_reg, forgetting, self.dtype, self.device)
 
+    @classmethod
+    def warmup_seconds(cls, params, dt, *, n_reg=1, delay=0, temporal=1):
+        """The regressor fill plus the per-point RLS bound of its forgetting factor
+        (:func:`~mcengine.predictors.rls.startup_frames`): pooling over the points only
+        shortens the start-up (measured: pooled at λ = 0.95 and 0.99 within 1 % of its steady
+        ratio by then)."""
+        from .rls import startup_frames
+
+        fill = super().warmup_seconds(params, dt, delay=delay, temporal=temporal)
+        return fill + startup_frames(n_reg, dict(params).get("forgetting", 0.95)) * float(dt)
+
     def _reset_state(self):
         self.moments.reset()
         self._a = None  # (R, P, n_reg) once solved

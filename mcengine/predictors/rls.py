@@ -70,6 +70,7 @@ Implementation notes (why the code looks the way it does)
 """
 from __future__ import annotations
 
+import math
 import os
 
 import torch
@@ -447,6 +448,39 @@ def _over_slices(work, B, size):
         torch.set_num_threads(threads)
 
 
+#: The start-up tolerance of the default analysis window: it starts once a learning filter's
+#: start-up adds at most this fraction to its residual RMS (:func:`startup_frames`).
+STARTUP_TOLERANCE = 0.05
+#: c of the start-up excess c·n_reg/t (:func:`startup_frames`), measured.
+STARTUP_CONSTANT = 3.0
+
+
+def startup_frames(n_reg: int, forgetting: float, tolerance: float = STARTUP_TOLERANCE) -> float:
+    """Frames after which an (exponentially weighted) least-squares filter's start-up adds at
+    most ``tolerance`` to its residual RMS.
+
+    With weights λʲ on the t pairs seen, the estimation error of n_reg coefficients goes as
+    n_reg Σw² / (Σw)² = M coth(t / 2L), L = 1 / (1 − λ) the memory and M = n_reg (1 − λ) /
+    (1 + λ) its steady value, so the start-up's excess over the steady state is
+    c M (coth(t / 2L) − 1). It falls below ε at
+
+        t = L ln(1 + 2 c M / ε)     (→ c n_reg / ε for λ = 1, whose error never stops falling)
+
+    — about ln(2cM/ε) memory lengths, fewer for long memories whose steady error is small.
+    c = 3 (:data:`STARTUP_CONSTANT`) was measured: the ratio to the ideal over time of s3t5
+    filters at λ = 0.99, 0.995, 0.999 and 1 (24², 10 m/s, 4 realisations) followed the
+    model within a factor 2 from 0.3 to 3 s (the white-noise value is 1/2: the phase's
+    regressors are far from white). With ε = 5 %: λ = 0.999 → 1.31 s, λ = 0.99 → 0.33 s,
+    λ = 1 → 2.7 s (measured excess there 4–5 %).
+    """
+    lam, n, c = float(forgetting), float(n_reg), STARTUP_CONSTANT
+    if lam >= 1.0:
+        return c * n / tolerance
+    memory = 1.0 / (1.0 - lam)
+    steady = n * (1.0 - lam) / (1.0 + lam)
+    return memory * math.log1p(2.0 * c * steady / tolerance)
+
+
 # (the kind builds on the class above)
 from ..errors import InputError  # noqa: E402
 from .base import Predictor, apply_coefficients, register  # noqa: E402
@@ -494,6 +528,12 @@ class RLSPredictor(Predictor):
         the coefficients read out of it."""
         B = int(points) * int(realisations)
         return B * ((int(n_reg) + 1) ** 2 + int(n_reg)) * int(itemsize)
+
+    @classmethod
+    def warmup_seconds(cls, params, dt, *, n_reg=1, delay=0, temporal=1):
+        """The regressor fill plus :func:`startup_frames` of its forgetting factor."""
+        fill = super().warmup_seconds(params, dt, delay=delay, temporal=temporal)
+        return fill + startup_frames(n_reg, dict(params).get("forgetting", 1.0)) * float(dt)
 
     def _reset_state(self):
         self.rls.reset()
