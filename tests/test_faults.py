@@ -344,3 +344,31 @@ def test_a_compiler_that_fails_to_build_reports_command_status_and_stderr(tmp_pa
     assert f"the C compiler failed to build _rls_kernel.c: '{cc} -O3 " in proc.stderr
     assert "-o <library> _rls_kernel.c -lm' exited with status 4: k.c:3: error: no luck; set " \
            "CC to a working C compiler" in proc.stderr, proc.stderr
+
+
+def test_a_progress_line_the_folder_refuses_mid_run_keeps_the_chunks(tmp_path, monkeypatch,
+                                                                    capsys):
+    import builtins
+
+    import mcengine.ensemble as ens
+
+    real = builtins.open
+
+    def refusing(file, mode="r", *a, **k):
+        if str(file).endswith("run.log") and "a" in mode:
+            raise _denied(file)
+        return real(file, mode, *a, **k)
+    monkeypatch.setattr(ens, "open", refusing, raising=False)
+    monkeypatch.setattr(ens._Progress, "EVERY", 0.0)     # a progress line at every block
+    out = tmp_path / "run"
+    assert main(["run", str(_exp(tmp_path)), "--out", str(out), "--set",
+                 "runtime.progress=true"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    # the estimate and the progress line the run printed before it wrote run.log, then one
+    assert err[0].startswith("mcengine: estimated peak memory") and "Traceback" not in err
+    assert err[-1].startswith(f"mcengine: error: cannot write {out}/run.log (Permission "
+                              f"denied); "), err
+    assert err[-1].endswith(f"finished chunk(s) kept in {out}/chunks — check that you may "
+                            f"write to {out} (its permissions, a read-only mount), then rerun "
+                            f"the same command to resume"), err
+    assert sum(line.startswith("mcengine: error:") for line in err) == 1
