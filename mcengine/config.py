@@ -492,11 +492,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
                        "checkpoint); null: as many as fit runtime.memory."),
     },
     "analysis": {
-        # Default window: from the end of the longest initial batch training to the end.
+        # Default window: from the end of the longest predictor warm-up (a training, a
+        # forgetting memory's start-up; mcengine.plan.analysis_window) to the end.
         "window": Field("any", None, "null or [start, end] in seconds", check=_check_window,
                         nullable=True, unit="s", time_like=True,
                         doc="[start, end] of the frames the summary statistics use; null: "
-                        "from the end of the longest initial training to the end of the run."),
+                        "from the end of the longest predictor warm-up (a training, a forgetting "
+                        "memory's start-up, a plugin's warmup_seconds) to the end of the run."),
         # Predictor the ratios divide by; default the first of kind 'ideal'.
         "reference": Field("str", None, "the name of a configured predictor", nullable=True,
                            doc="Predictor the residual ratios divide by; null: the first "
@@ -1332,4 +1334,21 @@ def load_config(path, overrides=()) -> ExperimentConfig:
     try:
         return parse_config(doc, source=path)
     except ConfigError as exc:
-        raise ConfigError(f"{os.path.basename(path)}: {exc}") from None
+        raise ConfigError(f"{_culprit(exc, overrides) or os.path.basename(path)}: {exc}") \
+            from None
+
+
+def _culprit(exc, overrides) -> str | None:
+    """``--set ITEM`` when the error's key path and that override's lie on one branch (the
+    override set the key, a value inside it, or a parent it created), else None: the file."""
+    key = str(exc).split(": ", 1)[0]
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*|\[\d+\])*", key):
+        return None
+    path = [int(t[1:-1]) if t.startswith("[") else t
+            for t in re.findall(r"[A-Za-z_][A-Za-z0-9_]*|\[\d+\]", key)]
+    for item in reversed(list(overrides)):    # the last override of a key is the one in force
+        parts = _parse_override(item)[0]
+        n = min(len(parts), len(path))
+        if parts[:n] == path[:n]:
+            return f"--set {item}"
+    return None

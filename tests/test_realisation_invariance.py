@@ -38,6 +38,7 @@ def _doc(**ens):
                            {"name": "analytic", "kind": "analytic", "spatial": 3,
                             "temporal": 2}],
             "outputs": {"probes": [[4, 5]], "figures": False},
+            "analysis": {"window": [0.03, 0.08]},   # the RLS start-up outlasts this run
             # tests/test_reproducible.py reruns this file with two threads
             "runtime": {"progress": False,
                         "threads": int(os.environ.get("MCENGINE_INVARIANCE_THREADS", "1"))}}
