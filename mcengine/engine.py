@@ -25,14 +25,15 @@ small fakes; the default one wires the real subsystems (``mcengine.turbulence``,
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import torch
 
 from .errors import InputError
 
-__all__ = ["Components", "run_chunk", "piston_removed_rms", "frame_blocks", "PROBE_HALF"]
+__all__ = ["Components", "run_chunk", "trial_plugins", "piston_removed_rms", "frame_blocks",
+           "PROBE_HALF"]
 
 #: Probes record the (2·PROBE_HALF+1)² neighbourhood around each probe point.
 PROBE_HALF = 1
@@ -247,6 +248,13 @@ def _plugin(pred) -> bool:
     return is_plugin(type(pred))
 
 
+def _contract_error(pred, text):
+    """A broken contract: a plugin's is bad input (one line), a built-in kind's a bug."""
+    from .predictors.base import PluginError
+
+    return (PluginError if _plugin(pred) else RuntimeError)(text)
+
+
 def _guarded(pred, entry, what, t0, t1, call):
     """``call()``; a plugin's exception becomes one line naming it (built-ins' propagate: a
     traceback is what a bug in mcengine needs)."""
@@ -266,6 +274,48 @@ def _guarded(pred, entry, what, t0, t1, call):
         detail = f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
         raise PluginError(f"{_who(pred, entry)}: {what} raised {detail} at frames "
                           f"{t0}-{t1 - 1}") from None
+
+
+def _has(pred, name) -> bool:
+    """Whether a predictor has the optional member ``name`` (docs/predictors.md), without
+    evaluating it: ``hasattr`` would run a property and hide an error inside it."""
+    return hasattr(type(pred), name) or name in getattr(pred, "__dict__", {})
+
+
+#: how a refusal names a regressor block the engine handed over
+_REGRESSORS = "the regressors (process's w_update, w_predict)"
+
+
+class _ReadOnly:
+    """The tensors every predictor is handed (the measurements, the wind, a regressor block
+    shared within a group), watched through a predictor's turn: they are the other predictors'
+    inputs too, so one that changes them in place is refused.
+
+    torch bumps a tensor's version counter, shared with all its views, on every in-place
+    write, so comparing the counters before and after a turn costs a few attribute reads.
+    Writes that bypass autograd's bookkeeping (``.data``, ``.numpy()`` views, C code through
+    ``data_ptr``) are not seen.
+    """
+
+    def __init__(self, named):
+        self.named = [(what, t) for what, t in named if t is not None]
+
+    def start(self, extra=()):
+        """The watched tensors (with ``extra`` (what, tensor) pairs) and their versions."""
+        named = self.named + [(what, t) for what, t in extra]
+        return named, [t._version for _, t in named]
+
+    @staticmethod
+    def check(named, before, pred, entry, t0, t1):
+        """Refuse the predictor whose turn changed a watched tensor (a plugin: one line,
+        :class:`PluginError`; a built-in kind: a bug, RuntimeError)."""
+        for (what, t), v in zip(named, before):
+            if t._version != v:
+                raise _contract_error(pred, (
+                    f"{_who(pred, entry)}: modified {what} in place at frames {t0}-{t1 - 1}; "
+                    f"the inputs a predictor is handed are read-only (the other predictors "
+                    f"see the same tensors): work on a copy, e.g. M = M.clone() "
+                    f"(docs/predictors.md)"))
 
 
 def _check_prediction(pred, entry, y, shape, dtype, device, t0):
@@ -296,7 +346,8 @@ def _check_prediction(pred, entry, y, shape, dtype, device, t0):
 
 
 def run_chunk(case, realisations: Sequence[int], components: Components | None = None,
-              progress: Callable[[int], None] | None = None) -> dict:
+              progress: Callable[[int], None] | None = None, *, block: int | None = None
+              ) -> dict:
     """Simulate a chunk of realisations of one case.
 
     Parameters
@@ -311,6 +362,8 @@ def run_chunk(case, realisations: Sequence[int], components: Components | None =
         Physics factory; the real subsystems by default.
     progress : callable, optional
         Called with the number of frames just finished (per block).
+    block : int, optional
+        Frames per block; default ``runtime.block`` (what the predictors' context says).
 
     Returns
     -------
@@ -328,9 +381,96 @@ def run_chunk(case, realisations: Sequence[int], components: Components | None =
     threads = torch.get_num_threads()
     torch.set_num_threads(int(case.config.runtime.threads))
     try:
-        return _run_chunk(case, realisations, components or Components(), progress)
+        return _run_chunk(case, realisations, components or Components(), progress, block)
     finally:
         torch.set_num_threads(threads)  # leave the caller's setting as it was
+
+
+class _WhitePhase:
+    """Stand-in phase screens of a trial: white Gaussian frames of the phase variance, from a
+    fixed seed (``steps`` takes (R, k) or (R, L, k) speeds, like the real ones)."""
+
+    def __init__(self, R, n, variance, dtype, device):
+        self.R, self.n, self.sd = R, n, math.sqrt(variance)
+        self.dtype, self.device = dtype, device
+        self.gen = torch.Generator(device=device).manual_seed(0)
+
+    def steps(self, v, theta=None):
+        k = v.shape[-1]
+        return self.sd * torch.randn((self.R, k, self.n, self.n), generator=self.gen,
+                                     dtype=self.dtype, device=self.device)
+
+
+class _TrialComponents(Components):
+    """The run's grid, r0, noise and predictor context; a synthetic phase (:class:`_WhitePhase`)
+    and wind (the case's highest speed, held; the start direction wherever the run varies the
+    direction, so predictors that observe the wind are called as in the run)."""
+
+    def wind(self, case, T, keys, dtype):
+        return torch.full((len(keys), T), float(case.max_speed), dtype=dtype)
+
+    def wind_direction(self, case, T, keys, dtype):
+        from .wind import constant_direction, start_direction
+        cfg = case.config
+        if constant_direction(cfg.wind):
+            return None
+        return torch.full((len(keys), T), start_direction(cfg.wind, cfg.atmosphere.wind_direction),
+                          dtype=dtype)
+
+    def layer_winds(self, case, T, keys, dtype):
+        from .wind import start_direction
+        a = case.config.atmosphere
+        R, L = len(keys), len(a.layers)
+        theta = torch.tensor([start_direction(l.wind, a.wind_direction) for l in a.layers],
+                             dtype=dtype)
+        return (torch.full((R, L, T), float(case.max_speed), dtype=dtype),
+                theta[None, :, None].expand(R, L, T).contiguous())
+
+    def screens(self, case, grid, r0, keys, T, max_speed, dtype, device):
+        return _WhitePhase(len(keys), case.config.system.n, case.phase_variance, dtype, device)
+
+    def statistics(self, case, grid, r0):
+        return None
+
+
+def trial_plugins(case) -> None:
+    """Build every plugin predictor of a case and run it for a few frames, so that what the
+    run would refuse of a plugin (a constructor that raises, an output of the wrong shape, a
+    write into its inputs) is refused before anything starts, with the same one line.
+
+    The trial is :func:`run_chunk` itself (the same guards and contract checks) with the
+    case's grid, noise and predictor context, on the first two realisations of its first
+    chunk, for ``max(4, d + Q + 1)`` frames (Q: the plugins' largest temporal order; at most
+    the run's frames) in two blocks, so that the learning path and a second call run; the
+    phase is synthetic (:class:`_TrialComponents`) and ``context.statistics`` is None. The
+    built-in kinds are left out: mcengine's own tested code, whose set-up (speed tables,
+    generator statistics) takes seconds.
+
+    Parameters
+    ----------
+    case : mcengine.plan.CasePlan
+
+    Raises
+    ------
+    PluginError
+        One line naming the predictor, as the run would raise it.
+    """
+    from dataclasses import replace
+
+    from .predictors.base import is_plugin, plugin_search_dir, resolve_kind
+
+    cfg = case.config
+    where = plugin_search_dir(cfg.source)
+    plugins = tuple(p for p in case.predictors if is_plugin(resolve_kind(p.kind, where)))
+    if not plugins:
+        return
+    K = min(case.frames, max(4, cfg.system.delay + max(p.temporal for p in plugins) + 1))
+    # one thread: tiny kernels gain nothing from more, and on a busy machine OpenMP workers
+    # spin against other processes (smoke_doc says the same)
+    trial = replace(case, config=replace(cfg, predictors=plugins,
+                                         runtime=replace(cfg.runtime, threads=1)),
+                    frames=K, snapshot_frames=(K - 1,) if case.snapshot_frames else ())
+    run_chunk(trial, case.chunks[0].realisations[:2], _TrialComponents(), block=-(-K // 2))
 
 
 def _winds(case, comp, keys, T, dtype, device):
@@ -362,6 +502,25 @@ def _regressor_groups(preds) -> list:
     order = [(p.s, p.Q) if isinstance(p, Predictor) and p.shares_regressors else ("own", i)
              for i, p in enumerate(preds)]
     return [[i for i, o in enumerate(order) if o == order[j]] for j in range(len(preds))]
+
+
+def _handed_regressors(preds, groups) -> list:
+    """Whether the engine builds predictor j's regressor block and hands it over: in a group
+    of two or more, and for a plugin subclass of Predictor whose ``step_block`` takes
+    ``regressors`` even alone, so its block is watched as read-only (:class:`_ReadOnly`)
+    whichever kinds run beside it (the same values as its own block)."""
+    import inspect
+
+    from .predictors import Predictor
+
+    def takes(p):
+        try:
+            return "regressors" in inspect.signature(p.step_block).parameters
+        except (TypeError, ValueError):
+            return False
+
+    return [len(g) > 1 or (_plugin(p) and isinstance(p, Predictor) and p.shares_regressors
+                           and takes(p)) for p, g in zip(preds, groups)]
 
 
 class _Records:
@@ -400,11 +559,18 @@ class _Records:
 
     def predictor(self, j, pred, t0, t1, residual_rms):
         """Predictor j's RMS of frames t0..t1-1, its extras and, at snapshot frames, its
-        coefficients."""
+        coefficients (both optional members: NaN for a predictor without them)."""
         entry, R, k = self.entries[j], self.R, t1 - t0
         self.rms[j, :, t0:t1] = residual_rms.cpu().double()
-        for name, val in (_guarded(pred, entry, "extra_outputs", t0, t1,
-                                   pred.extra_outputs) or {}).items():
+        extras = (_guarded(pred, entry, "extra_outputs", t0, t1, pred.extra_outputs)
+                  if _has(pred, "extra_outputs") else None)
+        if extras is None:
+            extras = {}
+        if not isinstance(extras, Mapping):
+            raise _contract_error(pred, f"{_who(pred, entry)}: extra_outputs returned "
+                                        f"{type(extras).__name__}, expected a dict name -> "
+                                        f"Tensor (R, k) = ({R}, {k}) at frames {t0}-{t1 - 1}")
+        for name, val in extras.items():
             arr = self.extras.setdefault(name, torch.full((len(self.entries), R, self.T),
                                                           math.nan, dtype=torch.float64))
             arr[j, :, t0:t1] = _guarded(
@@ -412,8 +578,22 @@ class _Records:
                 t0, t1, lambda: torch.as_tensor(val).reshape(R, k).cpu().double())
         for i, f in enumerate(self.snaps):
             if f == t1 - 1:
-                c = _guarded(pred, entry, "coefficients", t0, t1, lambda: pred.coefficients)
-                self.coefs[j][i] = c[:, self.snap_points].permute(1, 0, 2).cpu().double().numpy()
+                self.coefs[j][i] = self._coefficients(pred, entry, t0, t1)
+
+    def _coefficients(self, pred, entry, t0, t1):
+        """ndarray (n_point, R, n_reg): the snapshot points' coefficients (NaN without a
+        ``coefficients`` member)."""
+        R, S = self.R, self.n * self.n
+        if not _has(pred, "coefficients"):
+            return np.full((len(self.snap_points), R, entry.temporal * entry.spatial ** 2),
+                           np.nan)
+        c = _guarded(pred, entry, "coefficients", t0, t1, lambda: pred.coefficients)
+        if not isinstance(c, torch.Tensor) or c.ndim != 3 or tuple(c.shape[:2]) != (R, S):
+            got = tuple(c.shape) if isinstance(c, torch.Tensor) else type(c).__name__
+            raise _contract_error(pred, f"{_who(pred, entry)}: coefficients returned {got}, "
+                                        f"expected a Tensor of shape ({R}, {S}, n_reg) "
+                                        f"(R, S, n_reg) at frame {t1 - 1}")
+        return c[:, self.snap_points].permute(1, 0, 2).cpu().double().numpy()
 
     def arrays(self) -> dict:
         out = {"residual_rms": self.rms.numpy()}
@@ -429,7 +609,7 @@ class _Records:
         return out
 
 
-def _run_chunk(case, realisations, comp, progress):
+def _run_chunk(case, realisations, comp, progress, block=None):
     cfg = case.config
     rt, s = cfg.runtime, cfg.system
     dtype, device = _DTYPES[rt.dtype], torch.device(rt.device)
@@ -455,15 +635,18 @@ def _run_chunk(case, realisations, comp, progress):
                             keys=keys)
     entries = list(case.predictors)
     groups = _regressor_groups(preds)
+    handed = _handed_regressors(preds, groups)
     records = _Records(case, entries, R, T, device)
     layers = cfg.atmosphere.layers
     if layers:
-        fractions = [l.fraction for l in layers]
-        outer = [cfg.atmosphere.L0 if l.L0 is None else l.L0 for l in layers]
+        # tuples: handed to every predictor, so none can change them for the others
+        fractions = tuple(l.fraction for l in layers)
+        outer = tuple(cfg.atmosphere.L0 if l.L0 is None else l.L0 for l in layers)
     # The ring holds the predictions made for the next d frames; NaN = none made yet.
     ring = [torch.full((R, d, n, n), math.nan, dtype=dtype, device=device) for _ in preds]
+    block = int(rt.block) if block is None else int(block)
 
-    for t0, t1 in frame_blocks(T, int(rt.block), records.snaps):
+    for t0, t1 in frame_blocks(T, block, records.snaps):
         k = t1 - t0
         vk = v[:, t0:t1]
         if layers:
@@ -474,29 +657,37 @@ def _run_chunk(case, realisations, comp, progress):
             phi = screens.steps(vk)
         m = phi + noise.sample(k)
         records.frames(t0, t1, phi, m)
+        inputs = _ReadOnly([("the measurements M", m), ("the wind speed", v),
+                            ("the wind direction", theta), ("the layers' wind speeds", vl)])
         shared = {}
         for j, pred in enumerate(preds):
+            entry = entries[j]
+            watched, before = inputs.start((_REGRESSORS, W) for W in shared.values())
             W = None
-            if len(groups[j]) > 1:
+            if handed[j]:
                 if groups[j][0] == j:
-                    shared[j] = pred.regressors(m)
+                    shared[j] = W = _guarded(pred, entry, "regressors", t0, t1,
+                                             lambda: pred.regressors(m))
+                    watched.append((_REGRESSORS, W))
+                    before.append(W._version)
                 W = shared[groups[j][0]]
-                if groups[j][-1] == j:
-                    del shared[groups[j][0]]       # free it as soon as the group is done
-            if theta is not None and hasattr(pred, "observe_wind"):
+            if theta is not None and _has(pred, "observe_wind"):
                 # the oracle follows the true wind vector (each layer's, when layered)
-                if layers:
-                    pred.observe_wind(vl[:, :, t0:t1], theta[:, :, t0:t1], fractions, outer)
-                else:
-                    pred.observe_wind(vk, theta[:, t0:t1])
-            y = _guarded(pred, entries[j], "step_block", t0, t1,
+                _guarded(pred, entry, "observe_wind", t0, t1,
+                         (lambda: pred.observe_wind(vl[:, :, t0:t1], theta[:, :, t0:t1],
+                                                    fractions, outer)) if layers
+                         else (lambda: pred.observe_wind(vk, theta[:, t0:t1])))
+            y = _guarded(pred, entry, "step_block", t0, t1,
                          (lambda: pred.step_block(m, wind_speed=vk)) if W is None
                          else (lambda: pred.step_block(m, wind_speed=vk, regressors=W)))
-            y = _check_prediction(pred, entries[j], y, (R, k, n, n), dtype, device, t0)
+            y = _check_prediction(pred, entry, y, (R, k, n, n), dtype, device, t0)
             # Predictions for frames t0 .. t1-1+d: the ring's d, then this block's k.
             every = torch.cat([ring[j], y], dim=1)
             ring[j] = every[:, k:]
             records.predictor(j, pred, t0, t1, piston_removed_rms(phi - every[:, :k], index))
+            _ReadOnly.check(watched, before, pred, entry, t0, t1)
+            if handed[j] and groups[j][-1] == j:
+                del shared[groups[j][0]]           # free it as soon as the group is done
         if progress is not None:
             progress(k)
 

@@ -6,7 +6,10 @@ window, the snapshot frames, the realisation chunks with their seed keys, every 
 resolved parameters, the resolved wind file, the speed range its lookup tables need, the noise
 σ_n and an estimate of each chunk's peak memory and of the wall time. ``mcengine validate``,
 ``mcengine plan`` and ``mcengine run`` all build it, so whatever ``run`` would refuse,
-``validate`` refuses too (:class:`~mcengine.errors.InputError`, one line).
+``validate`` refuses too (:class:`~mcengine.errors.InputError`, one line); beyond the plan,
+all three build and step every plugin predictor a few frames per case
+(:func:`mcengine.ensemble.try_plugins`), so a constructor that raises or an output of the wrong
+shape is refused by ``validate`` too.
 
 Resolution rules (the defaults themselves live in :data:`mcengine.config.SCHEMA`):
 
@@ -591,15 +594,28 @@ def _predictor_bytes(p: PredictorConfig, case_cfg: ExperimentConfig, S: int, R: 
     coefficients); ``block`` and ``spatial`` only where the method takes them."""
     import inspect
 
-    from .predictors.base import plugin_search_dir, resolve_kind
+    from .predictors.base import PluginError, is_plugin, plugin_search_dir, resolve_kind
 
     cls = resolve_kind(p.kind, plugin_search_dir(case_cfg.source))
     fn = getattr(cls, "memory_bytes", None)
     if fn is None:
         return S * R * n_reg * itemsize
-    takes = inspect.signature(fn).parameters
-    extra = {k: v for k, v in (("block", block), ("spatial", p.spatial)) if k in takes}
-    return int(fn(S, R, n_reg, itemsize, dict(p.params), **extra))
+
+    def call():
+        takes = inspect.signature(fn).parameters
+        extra = {k: v for k, v in (("block", block), ("spatial", p.spatial)) if k in takes}
+        return int(fn(S, R, n_reg, itemsize, dict(p.params), **extra))
+
+    if not is_plugin(cls):
+        return call()
+    try:
+        return call()
+    except Exception as exc:  # noqa: BLE001 - a plugin's failure, one line naming it
+        text = str(exc).strip().splitlines()
+        detail = f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+        raise PluginError(f"predictor {p.name!r} ({p.kind}): memory_bytes(points={S}, "
+                          f"realisations={R}, ...) raised {detail}; expected a number of "
+                          f"bytes") from None
 
 
 def _records(case_cfg: ExperimentConfig, predictors) -> int:

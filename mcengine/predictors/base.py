@@ -361,9 +361,12 @@ def build_predictor(cfg, context: PredictorContext, search_dir: str | None = Non
         return cls(cfg.name, cfg.spatial, cfg.temporal, context, **dict(cfg.params))
     try:
         return cls(cfg.name, cfg.spatial, cfg.temporal, context, **dict(cfg.params))
-    except InputError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - a plugin's failure, reported in one line
+    except InputError as exc:
+        if str(exc).startswith("predictor '"):
+            raise
+        raise type(exc)(f"predictor {cfg.name!r} ({cfg.kind}): {exc}") from None
+    # SystemExit too: a constructor's sys.exit() would otherwise end the process silently
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 - a plugin's failure, in one line
         raise PluginError(f"predictor {cfg.name!r} ({cfg.kind}): failed to build "
                           f"({_first_line(exc)})") from None
 
