@@ -51,7 +51,7 @@ from .config import numbers_doc as _numbers_doc
 from .predictors.base import plugin_identities
 from .errors import InputError, RunError
 
-__all__ = ["run_experiment", "smoke_doc", "output_dir",
+__all__ = ["run_experiment", "try_plugins", "smoke_doc", "output_dir",
            "prepare_folder", "load_chunks", "code_fingerprint", "fingerprint",
            "plugin_identities", "SMOKE"]
 
@@ -65,6 +65,22 @@ def _as_plan(experiment):
     from .plan import RunPlan, build_plan
 
     return experiment if isinstance(experiment, RunPlan) else build_plan(experiment)
+
+
+def try_plugins(plan) -> None:
+    """Build every plugin predictor of every case and step it a few frames
+    (:func:`mcengine.engine.trial_plugins`): ``validate``, ``plan`` and ``run`` refuse what the
+    run would refuse of a plugin's constructor or output before anything starts.
+
+    Raises
+    ------
+    PluginError
+        One line naming the predictor, as the run would raise it.
+    """
+    from .engine import trial_plugins
+
+    for case in _as_plan(plan).cases:
+        trial_plugins(case)
 
 
 def code_fingerprint() -> str:
@@ -459,8 +475,9 @@ def prepare_folder(plan, folder: str) -> dict:
     ``plan`` is the :class:`~mcengine.plan.RunPlan` (an ``ExperimentConfig`` is planned).
 
     Checks ``run.json`` and every chunk (:func:`_check_chunks`) before it writes anything
-    but stale temporaries away. The caller must hold the folder's lock
-    (:func:`run_experiment` does).
+    but stale temporaries away; a folder with no finished chunk and no dataset is
+    re-initialised whatever configuration its ``run.json`` names (nothing there to mix). The
+    caller must hold the folder's lock (:func:`run_experiment` does).
 
     Returns
     -------
@@ -489,7 +506,11 @@ def prepare_folder(plan, folder: str) -> dict:
             # each chunk carries its own record (_check_chunks), so this loses nothing
             warnings.warn(f"mcengine: {meta}: unreadable ({exc}); checking the chunks' own "
                           f"records instead", RuntimeWarning, stacklevel=2)
-    if isinstance(old, dict):
+    # A folder without finished work (no chunk, no dataset: a run that failed before its
+    # first chunk) is re-initialised for whatever configuration comes next.
+    finished = (glob.glob(os.path.join(folder, "chunks", "*.npz"))
+                or glob.glob(os.path.join(folder, "*.nc")))      # glob skips .tmp-* files
+    if isinstance(old, dict) and finished:
         if old.get("fingerprint") != plan.fingerprint:
             where = _first_difference(old.get("config", {}), _numbers_doc(cfg))
             raise InputError(
@@ -674,6 +695,7 @@ def run_experiment(plan, out: str | None = None, components=None,
     cfg = plan.config
     show = cfg.runtime.progress if progress is None else progress
     print_warnings(plan)
+    try_plugins(plan)             # before the folder: a plugin that cannot run leaves nothing
     if show:
         print(f"mcengine: {plan.describe().splitlines()[-1].strip()}", file=sys.stderr)
     folder = output_dir(cfg, out)
@@ -712,6 +734,13 @@ def run_experiment(plan, out: str | None = None, components=None,
                 raise type(exc)(f"{exc}; {len(done)} finished chunk(s) kept in '{folder}' "
                                 "(run again to resume)") from None
             raise exc from None
+        except RunError:
+            raise           # a fault says what it kept; the folder stays reusable either way
+        except Exception:
+            # any other failure (a bug) before the first chunk leaves no folder either
+            if created and not glob.glob(os.path.join(folder, "chunks", "*.npz")):
+                shutil.rmtree(folder, ignore_errors=True)
+            raise
     finally:
         _unlock(lock)
 

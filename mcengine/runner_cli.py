@@ -48,12 +48,18 @@ def _load(args):
     return cfg
 
 
-def load_plan(args):
-    """``(cfg, plan)`` for ``validate``/``plan``/``run`` arguments (file, --set, --smoke)."""
+def load_plan(args, plugins: bool = True):
+    """``(cfg, plan)`` for ``validate``/``plan``/``run`` arguments (file, --set, --smoke);
+    with ``plugins``, every plugin predictor is tried first (:func:`mcengine.ensemble.try_plugins`;
+    ``run`` leaves that to :func:`~mcengine.ensemble.run_experiment`)."""
+    from .ensemble import try_plugins
     from .plan import build_plan
 
     cfg = _load(args)
-    return cfg, build_plan(cfg)
+    plan = build_plan(cfg)
+    if plugins:
+        try_plugins(plan)
+    return cfg, plan
 
 
 def cmd_run(args) -> int:
@@ -64,7 +70,7 @@ def cmd_run(args) -> int:
 
     t0 = time.perf_counter()
     keep_freed_memory()
-    cfg, plan = load_plan(args)
+    cfg, plan = load_plan(args, plugins=False)
     ds, path = run_experiment(plan, args.out or None, wait=getattr(args, "wait", False))
     folder = os.path.dirname(path)
     try:

@@ -295,12 +295,12 @@ def test_plugin_source_and_version_enter_the_fingerprint(plugin_dir):
     with open(plugin_dir / "plugmod.py", "a") as fh:
         fh.write("\n# an edit\n")
     assert fingerprint(cfg) != before
-    # and a resume refuses, naming where it differs
+    # and a resume of a folder with a finished chunk refuses, naming where it differs
     out = plugin_dir / "out"
     from mcengine.ensemble import prepare_folder
     with open(plugin_dir / "plugmod.py", "w") as fh:
         fh.write(PLUGIN)
-    prepare_folder(cfg, str(out))
+    assert main(["run", path, "--out", str(out)]) == 0
     with open(plugin_dir / "plugmod.py", "a") as fh:
         fh.write("\n# an edit\n")
     with pytest.raises(mcengine.InputError, match=r"differs at plugins\.g\.source"):
