@@ -51,7 +51,7 @@ from .config import numbers_doc as _numbers_doc
 from .predictors.base import plugin_identities
 from .errors import InputError, RunError, write_failure
 
-__all__ = ["run_experiment", "smoke_doc", "output_dir", "folder_state",
+__all__ = ["run_experiment", "try_plugins", "smoke_doc", "output_dir", "folder_state",
            "prepare_folder", "load_chunks", "code_fingerprint", "fingerprint",
            "plugin_identities", "SMOKE"]
 
@@ -65,6 +65,22 @@ def _as_plan(experiment):
     from .plan import RunPlan, build_plan
 
     return experiment if isinstance(experiment, RunPlan) else build_plan(experiment)
+
+
+def try_plugins(plan) -> None:
+    """Build every plugin predictor of every case and step it a few frames
+    (:func:`mcengine.engine.trial_plugins`): ``validate``, ``plan`` and ``run`` refuse what the
+    run would refuse of a plugin's constructor or output before anything starts.
+
+    Raises
+    ------
+    PluginError
+        One line naming the predictor, as the run would raise it.
+    """
+    from .engine import trial_plugins
+
+    for case in _as_plan(plan).cases:
+        trial_plugins(case)
 
 
 def code_fingerprint() -> str:
@@ -486,7 +502,11 @@ def _check_meta(plan, folder, stacklevel=3) -> None:
         except (OSError, ValueError) as exc:
             warnings.warn(f"mcengine: {meta}: unreadable ({exc}); checking the chunks' own "
                           f"records instead", RuntimeWarning, stacklevel=stacklevel)
-    if not isinstance(old, dict):
+    # A folder without finished work (no chunk, no dataset: a run that failed before its
+    # first chunk) is re-initialised for whatever configuration comes next.
+    finished = (glob.glob(os.path.join(folder, "chunks", "*.npz"))
+                or glob.glob(os.path.join(folder, "*.nc")))      # glob skips .tmp-* files
+    if not isinstance(old, dict) or not finished:
         return
     if old.get("fingerprint") != plan.fingerprint:
         where = _first_difference(old.get("config", {}), _numbers_doc(plan.config))
@@ -548,8 +568,9 @@ def prepare_folder(plan, folder: str) -> dict:
     ``plan`` is the :class:`~mcengine.plan.RunPlan` (an ``ExperimentConfig`` is planned).
 
     Checks ``run.json`` and every chunk (:func:`_check_chunks`) before it writes anything
-    but stale temporaries away. The caller must hold the folder's lock
-    (:func:`run_experiment` does).
+    but stale temporaries away; a folder with no finished chunk and no dataset is
+    re-initialised whatever configuration its ``run.json`` names (nothing there to mix). The
+    caller must hold the folder's lock (:func:`run_experiment` does).
 
     Returns
     -------
@@ -743,6 +764,7 @@ def run_experiment(plan, out: str | None = None, components=None,
     cfg = plan.config
     show = cfg.runtime.progress if progress is None else progress
     print_warnings(plan)
+    try_plugins(plan)             # before the folder: a plugin that cannot run leaves nothing
     folder = output_dir(cfg, out)
     try:
         created = not os.path.exists(folder)
@@ -782,6 +804,13 @@ def run_experiment(plan, out: str | None = None, components=None,
                 raise type(exc)(f"{exc}; {len(done)} finished chunk(s) kept in '{folder}' "
                                 "(run again to resume)") from None
             raise exc from None
+        except RunError:
+            raise           # a fault says what it kept; the folder stays reusable either way
+        except Exception:
+            # any other failure (a bug) before the first chunk leaves no folder either
+            if created and not glob.glob(os.path.join(folder, "chunks", "*.npz")):
+                shutil.rmtree(folder, ignore_errors=True)
+            raise
     finally:
         _unlock(lock)
 
