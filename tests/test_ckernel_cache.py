@@ -136,7 +136,7 @@ def test_compiled_without_a_compiler_is_exactly_one_line(tmp_path, monkeypatch, 
     monkeypatch.setenv("CC", "/nonexistent")
     f = tmp_path / "k.yaml"
     f.write_text("name: k\nsystem: {n: 6}\nwind: {model: constant, duration: 0.02}\n"
-                 "ensemble: {realisations: 1}\n"
+                 "ensemble: {realisations: 1}\nanalysis: {window: [0.005, 0.02]}\n"
                  "predictors: [{name: f, kind: rls, spatial: 1, temporal: 2}]\n"
                  "runtime: {kernel: compiled, progress: false, threads: 1}\n")
     assert main(["run", str(f), "--out", str(tmp_path / "out")]) == 2

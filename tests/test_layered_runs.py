@@ -25,6 +25,7 @@ def layered(speeds=(25.0, 40.0, 60.0), predictors=PRED, wind=None, **extra):
            "wind": {"duration": 0.06, **(wind or {})},
            "ensemble": {"realisations": 2, "seed": 3}, "predictors": predictors,
            "runtime": {"threads": 1, "progress": False}, **extra}
+    doc.setdefault("analysis", {"window": [0.02, 0.06]})   # RLS start-ups outlast 0.06 s
     return doc
 
 
@@ -95,7 +96,7 @@ def test_layer_winds_are_required_and_an_unused_top_level_wind_is_refused(change
 
 def test_set_of_the_top_level_speed_is_refused_and_the_plan_follows_the_layers(repo_root):
     path = os.path.join(repo_root, "experiments", "beyond", "layers.yaml")
-    with pytest.raises(ConfigError, match=r"^layers.yaml: wind.speed: expected only "
+    with pytest.raises(ConfigError, match=r"^--set wind.speed=60: wind.speed: expected only "
                                           r"wind.duration beside atmosphere.layers"):
         load_config(path, ["wind.speed=60"])
     cfg = load_config(path)

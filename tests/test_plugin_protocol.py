@@ -20,6 +20,8 @@ TINY = {"name": "tiny", "system": {"n": 8, "noise_ratio": 0.02},
                         "forgetting": 0.99},
                        {"name": "classical", "kind": "classical", "train": 0.05}],
         "outputs": {"figures": False},
+        # the forgetting filter's start-up (0.25 s) outlasts this run: a window of its own
+        "analysis": {"window": [0.05, 0.2]},
         "runtime": {"threads": 1, "progress": False}}
 
 # Hostile and broken plugins. ``FROM`` is the first frame at which a late one misbehaves: after

@@ -169,7 +169,10 @@ def _float32_vs_64(T, k, lam=0.999, kernel="auto"):
 def _check_spd_and_agreement(res):
     P32 = res[torch.float32][1]
     assert torch.isfinite(P32).all()
-    assert (P32 - P32.mT).abs().max() <= 1e-5 * P32.abs().max()
+    # Asymmetry from rounding stays at float32's few-ulp level instead of growing with the
+    # steps (an unstable recursion reaches O(1)); how many ulps depends on the GEMM's summation
+    # order, which MKL's reproducible mode (mcengine._reproducible) sets: 1.25e-5 there
+    assert (P32 - P32.mT).abs().max() <= 3e-5 * P32.abs().max()
     assert torch.linalg.eigvalsh(0.5 * (P32 + P32.mT)).min() > 0
     r32, r64 = res[torch.float32][0], res[f64][0]
     assert abs(r32 / r64 - 1) < 0.01, (r32, r64)
