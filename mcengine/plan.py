@@ -628,6 +628,9 @@ def _resolved_doc(case_cfg: ExperimentConfig, predictors) -> dict:
     doc = _plain(case_cfg.raw)
     for entry, p in zip(doc["predictors"], predictors):
         entry.update(dict(p.params))
+    if doc["system"].get("noise_rms") is not None:
+        # the filled-in default noise_ratio would read as both given, which parse refuses
+        doc["system"].pop("noise_ratio", None)
     return doc
 
 

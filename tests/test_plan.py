@@ -442,3 +442,17 @@ def test_smoke_keeps_the_full_runs_default_window_in_proportion(repo_root):
     smoke = build_plan(parse_config(smoke_doc(cfg.raw), cfg.source))
     f = smoke.cases[0].duration / full[1]
     assert smoke.window[:2] == pytest.approx((full[0] * f, full[1] * f))
+
+
+def test_an_absolute_noise_rms_plans_and_is_the_noise_run():
+    """``system.noise_rms`` alone: the plan re-parses each case's filled-in document, whose
+    default noise_ratio must not read as a second noise setting (it was refused as 'both')."""
+    from mcengine.config import parse_config
+    from mcengine.plan import build_plan
+
+    doc = {"name": "x", "system": {"n": 8, "noise_rms": 0.2},
+           "wind": {"model": "constant", "speed": 10.0, "duration": 0.05},
+           "predictors": [{"name": "a", "kind": "ideal", "speed_step": 0.5}],
+           "runtime": {"threads": 1}}
+    case = build_plan(parse_config(doc)).cases[0]
+    assert case.noise_rms == pytest.approx(0.2)
