@@ -499,10 +499,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
                         doc="[start, end] of the frames the summary statistics use; null: "
                         "from the end of the longest predictor warm-up (a training, a forgetting "
                         "memory's start-up, a plugin's warmup_seconds) to the end of the run."),
-        # Predictor the ratios divide by; default the first of kind 'ideal'.
-        "reference": Field("str", None, "the name of a configured predictor", nullable=True,
-                           doc="Predictor the residual ratios divide by; null: the first "
-                           "of kind ideal."),
+        # Predictor the ratios divide by: a name, else the first of that kind (mcengine.plan);
+        # default the first of kind 'ideal'.
+        "reference": Field("str", None, "the name or kind of a configured predictor",
+                           nullable=True,
+                           doc="Predictor every residual ratio and gain divides by: a "
+                           "predictor's name, or a kind (ideal, hold, integrator, ...) for the "
+                           "first predictor of that kind; null: the first of kind ideal."),
     },
     "outputs": {
         "dir": Field("str", None, "a folder path", nullable=True,
@@ -569,6 +572,22 @@ PREDICTOR_COMMON: dict[str, Field] = {
     "temporal": Field("int", 1, "a temporal order Q >= 1", low=1, unit="frames",
                       doc="Temporal order Q: the newest Q measurements of each point used."),
 }
+
+
+def _one_order(which):
+    return Field("int", 1, "1 (the kind uses each point's own newest measurement only)",
+                 low=1, high=1, unit="frames" if which == "temporal" else "",
+                 doc="Always 1: the kind uses each point's own newest measurement only.")
+
+
+def _check_gain(value, path):
+    if value == "auto":
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 \
+            or not math.isfinite(value):
+        _fail(path, "auto or a positive loop gain", value)
+    return float(value)
+
 
 #: Built-in predictor kind -> its own parameters (beside PREDICTOR_COMMON). Plugins declare
 #: theirs in the same form, as their class's ``parameters`` (``docs/predictors.md``); a kind
@@ -647,6 +666,26 @@ PREDICTOR_KINDS: dict[str, dict[str, Field]] = {
                           None, nullable=True, unit="m/s",
                           doc="Highest speed of the filter table; null: the run's highest "
                           "wind speed."),
+    },
+    # the baselines (mcengine/predictors/baselines.py): point-wise, so their orders are fixed
+    "hold": {
+        "spatial": _one_order("spatial"),
+        "temporal": _one_order("temporal"),
+    },
+    "integrator": {
+        "spatial": _one_order("spatial"),
+        "temporal": _one_order("temporal"),
+        # the stability limit depends on system.delay: mcengine.plan refuses a gain above it
+        "gain": Field("any", "auto", "auto or a positive loop gain", check=_check_gain,
+                      doc="Loop gain g (below the loop's stability limit, 1 at "
+                      "a 2-frame delay without leak); auto: each realisation's gain "
+                      "minimising its piston-removed residual measurement over the second "
+                      "half of the training."),
+        "leak": Field("float", 0.0, "a leak in [0, 1)", low=0.0, high=1.0, high_open=True,
+                      doc="Leak l: each frame the command keeps 1 − l of its value."),
+        "train": _pos("a positive search length in seconds", 0.5, unit="s", time_like=True,
+                      doc="Length of the gain: auto search (the hold is applied until it "
+                      "ends)."),
     },
 }
 

@@ -385,9 +385,16 @@ def check_probes(cfg: ExperimentConfig) -> None:
 
 
 def reference_predictor(cfg: ExperimentConfig) -> str | None:
-    """Name of the predictor ratios divide by: ``analysis.reference`` or the first ideal."""
-    if cfg.analysis.reference:
-        return cfg.analysis.reference
+    """Name of the predictor ratios divide by: ``analysis.reference`` — a predictor's name,
+    else the first predictor of that kind (``hold``, ``integrator``, ...) — or by default the
+    first ideal; None when there is none (or the reference names nothing configured, which
+    :func:`build_plan` refuses)."""
+    ref = cfg.analysis.reference
+    names = [p.name for p in cfg.predictors]
+    if ref:
+        if ref in names:
+            return ref
+        return next((p.name for p in cfg.predictors if p.kind == ref), None)
     for p in cfg.predictors:
         if p.kind == "ideal":
             return p.name
@@ -428,8 +435,11 @@ def _warmup_why(p: PredictorConfig, seconds: float) -> str:
 
         return (f"{p.kind}, forgetting {p.params['forgetting']:g}: its start-up adds under "
                 f"{100 * STARTUP_TOLERANCE:g} % to its RMS after {seconds:.3g} s")
-    if p.kind in ("ideal", "analytic"):
+    if p.kind in ("ideal", "analytic", "hold"):
         return f"{p.kind}: its regressor fill"
+    if p.kind == "integrator":
+        return (f"integrator: its gain search ({seconds:.3g} s)" if p.params["gain"] == "auto"
+                else f"integrator, gain {p.params['gain']:g}: its loop's start-up")
     return f"{p.kind}: {seconds:.3g} s declared by its warmup_seconds"
 
 
@@ -471,9 +481,11 @@ def _longest_warmup(cfg: ExperimentConfig):
 def _check_structure(cfg: ExperimentConfig) -> None:
     """Checks that need no numbers: reference, probes, plugin validators."""
     ref = cfg.analysis.reference
-    if ref is not None and ref not in [p.name for p in cfg.predictors]:
-        raise InputError(f"analysis.reference: expected the name of a configured predictor "
-                         f"({', '.join(p.name for p in cfg.predictors)}), got {ref!r}")
+    if ref is not None and reference_predictor(cfg) is None:
+        kinds = list(dict.fromkeys(p.kind for p in cfg.predictors))
+        raise InputError(f"analysis.reference: expected the name or kind of a predictor of "
+                         f"the experiment (names {', '.join(p.name for p in cfg.predictors)}; "
+                         f"kinds {', '.join(kinds)}), got {ref!r}")
     try:
         from . import predictors as _pred
         validate = getattr(_pred, "validate_config", None)
@@ -482,11 +494,22 @@ def _check_structure(cfg: ExperimentConfig) -> None:
     if validate is not None:
         validate(cfg)
     for case in cfg.cases():
+        _check_integrators(case.config)
         a = case.config.atmosphere
         # the exact strip has no pixels per pitch: a value there would be silently ignored
         if a.backend != "hcipy" and a.oversampling != 1:
             raise InputError(f"atmosphere.oversampling: expected 1 with backend {a.backend!r} "
                              f"(it sets hcipy's pixels per pitch), got {a.oversampling}")
+
+
+def _check_integrators(case_cfg: ExperimentConfig) -> None:
+    """A fixed integrator gain must keep the loop stable at the case's delay and leak."""
+    from .predictors.baselines import check_gain
+
+    for i, p in enumerate(case_cfg.predictors):
+        if p.kind == "integrator":
+            check_gain(p.params["gain"], p.params["leak"], case_cfg.system.delay,
+                       f"predictors[{i}].gain")
 
 
 def _check_layer_files(case_cfg: ExperimentConfig) -> None:
@@ -647,7 +670,7 @@ def _window(cfg: ExperimentConfig, duration: float):
     longest = _longest_warmup(cfg)
     if longest is not None:
         seconds, i, p = longest
-        if p.kind in _BATCH_KINDS:
+        if p.kind in _BATCH_KINDS or (p.kind == "integrator" and p.params["gain"] == "auto"):
             raise InputError(f"predictors[{i}].train: expected a training shorter than the "
                              f"run ({duration:g} s), so that the analysis window after it is "
                              f"not empty, got {p.params['train']:g}")
@@ -772,7 +795,8 @@ def _predictor_bytes(p: PredictorConfig, case_cfg: ExperimentConfig, S: int, R: 
 
     def call():
         takes = inspect.signature(fn).parameters
-        extra = {k: v for k, v in (("block", block), ("spatial", p.spatial)) if k in takes}
+        extra = {k: v for k, v in (("block", block), ("spatial", p.spatial),
+                                   ("delay", case_cfg.system.delay)) if k in takes}
         return int(fn(S, R, n_reg, itemsize, dict(p.params), **extra))
 
     if not is_plugin(cls):

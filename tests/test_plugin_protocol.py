@@ -185,12 +185,14 @@ def test_every_built_in_kind_leaves_its_inputs_alone(monkeypatch):
     from mcengine.config import PREDICTOR_KINDS, parse_config
     from mcengine.plan import build_plan
 
-    orders = {"classical": (1, 1)}
+    orders = {"classical": (1, 1), "hold": (1, 1), "integrator": (1, 1)}
     extra = {"analytic": {"speed": 10.0}, "batch": {"train": 0.05},
-             "reset_batch": {"train": 0.05, "reset_every": 0.03}}
+             "reset_batch": {"train": 0.05, "reset_every": 0.03},
+             "integrator": {"train": 0.05}}
     preds = [{"name": kind, "kind": kind, "spatial": orders.get(kind, (3, 2))[0],
               "temporal": orders.get(kind, (3, 2))[1], **extra.get(kind, {})}
-             for kind in PREDICTOR_KINDS]
+             # the s1t1 group first: its shared block is gone before pooled and scheduled run
+             for kind in sorted(PREDICTOR_KINDS, key=lambda k: orders.get(k) != (1, 1))]
     doc = dict(json.loads(json.dumps(TINY)), predictors=preds)
     doc["wind"].update(direction_model="wander", direction_std=20.0, direction_tau=0.05)
     doc["outputs"]["snapshots"] = [0.1]

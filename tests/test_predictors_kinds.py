@@ -35,13 +35,15 @@ def _shifting(T, n=N, seed=0):
 
 def test_registry_matches_config_and_builds_every_kind():
     assert set(PREDICTORS) == set(PREDICTOR_KINDS)
+    pointwise = ("hold", "integrator")          # their orders are fixed at s1t1
     for kind in PREDICTOR_KINDS:
         extra = {"speed": 10.0} if kind == "analytic" else {}
-        p = build_predictor(_cfg(kind, 3, 2, **extra), _ctx())
+        p = build_predictor(_cfg(kind, *((1, 1) if kind in pointwise else (3, 2)), **extra),
+                            _ctx())
         assert isinstance(p, Predictor) and p.kind == kind and p.name == "p"
         assert p.extra_outputs() == {}
-        s = 1 if kind == "classical" else 3
-        Q = 1 if kind == "classical" else 2
+        s = 1 if kind in ("classical", *pointwise) else 3
+        Q = 1 if kind in ("classical", *pointwise) else 2
         assert p.coefficients.shape == (R, N * N, Q * s * s)
 
 

@@ -10,7 +10,9 @@ same ``step_block``) named in YAML by ``kind: "module:Class"``, by an entry poin
 ``parameters`` with :class:`Field`, as the built-ins do.
 
 Kinds: ``batch``, ``classical``, ``rls`` (recursive and forgetting LMMSE), ``reset_batch``,
-``ideal`` (oracle table at the true speed) and ``analytic`` (optimal at a design speed).
+``ideal`` (oracle table at the true speed) and ``analytic`` (optimal at a design speed); beyond the
+paper ``pooled``, ``scheduled`` and the baselines ``hold`` (no prediction) and ``integrator``
+(the leaky integrator of a closed loop, :mod:`mcengine.predictors.baselines`).
 The low-level batched filter is :class:`RLS`; regressor layout in
 :mod:`mcengine.predictors.regressors`; the analytic covariance builder is
 :func:`analytic_covariances` / :func:`analytic_predictor`.
@@ -26,6 +28,7 @@ from .analytic import (AnalyticPredictor, PatternClasses, analytic_covariances,
                        analytic_predictor, pattern_index, solve_psd)
 from .ideal import IdealPredictor, SpeedTable
 from .pooled import PooledMoments, PooledPredictor, ScheduledPredictor
+from .baselines import HoldPredictor, IntegratorPredictor
 
 __all__ = [
     "PREDICTORS",
@@ -52,6 +55,8 @@ __all__ = [
     "PooledPredictor",
     "ScheduledPredictor",
     "PooledMoments",
+    "HoldPredictor",
+    "IntegratorPredictor",
     "analytic_covariances",
     "analytic_predictor",
     "solve_psd",
