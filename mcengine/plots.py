@@ -25,7 +25,8 @@ __all__ = ["make_report", "plot_rms_time", "plot_coefficients", "plot_wind_psd",
            "write_summary", "case_selections", "paper_value"]
 
 _KIND_COLOURS = {"classical": "tab:red", "batch": "tab:green", "reset_batch": "tab:green",
-                 "rls": "black", "ideal": "tab:blue", "analytic": "tab:purple"}
+                 "rls": "black", "ideal": "tab:blue", "analytic": "tab:purple",
+                 "hold": "tab:gray", "integrator": "tab:orange"}
 _SPARE = ["tab:orange", "tab:cyan", "tab:brown", "tab:pink", "tab:olive", "tab:gray"]
 
 
@@ -484,8 +485,10 @@ def write_summary(ds, path: str) -> str:
 
     if "ratio_to_ideal" in ds:
         ref = ds.attrs.get("reference_predictor", "")
-        has_paper = any(paper_value(n, *info(n), {**fixed, **sel}) is not None
-                        for n in names for sel in sels)
+        # the paper's ratios are to its ideal: beside another reference they would mislead
+        oracle = info(ref)[0] == "ideal"
+        has_paper = oracle and any(paper_value(n, *info(n), {**fixed, **sel}) is not None
+                                   for n in names for sel in sels)
         lines += [f"## Time-mean RMS over that of `{ref}` (paper Table 2)", ""]
         if has_paper:
             lines += ["Ours with its 95 % interval; the paper's value in brackets."]
@@ -499,7 +502,7 @@ def write_summary(ds, path: str) -> str:
                 continue
             cells = []
             for sel in sels:
-                pv = paper_value(name, *info(name), {**fixed, **sel})
+                pv = paper_value(name, *info(name), {**fixed, **sel}) if oracle else None
                 cells.append(cell("ratio_to_ideal", sel, name, 2) +
                              (f" ({pv:.2f})" if pv is not None else ""))
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
@@ -577,6 +580,8 @@ def _conclusions(ds, preds, sels):
         return []
     kinds = {n: preds.get(n, {}).get("kind") for n in ds["predictor"].values.tolist()}
     ref = ds.attrs.get("reference_predictor", "")
+    if kinds.get(ref) != "ideal":       # they are claims about ratios to the oracle
+        return []
     lmmse = [n for n, k in kinds.items() if k in ("reset_batch", "rls") and n != ref]
     batch = [n for n, k in kinds.items() if k == "reset_batch"]
     forget = [n for n, k in kinds.items() if k == "rls"

@@ -297,3 +297,30 @@ def test_reference_by_name_or_kind():
     assert reference_predictor(parse_config(_doc(preds))) == "ideal"
     plan = build_plan(parse_config(_doc(preds[:3], reference="integrator")))
     assert plan.reference == "i2"
+
+
+@pytest.mark.parametrize("reference,paper", [(None, True), ("hold", False)])
+def test_paper_values_stand_only_beside_ratios_to_the_ideal(tmp_path, reference, paper):
+    """The paper's Table 2 ratios are to its ideal: with another reference the summary shows
+    neither them nor the paper's conclusions (which are claims about ratios to the oracle)."""
+    import yaml
+
+    from mcengine.cli import main
+
+    doc = {"name": "t2", "system": {"n": 8},
+           "wind": {"model": "night", "night": "2008-05-09", "section": 0.15},
+           "ensemble": {"realisations": 2},
+           "predictors": [{"name": "hold", "kind": "hold"},
+                          {"name": "classical", "kind": "classical", "train": 0.02},
+                          {"name": "forgetting", "kind": "rls", "forgetting": 0.99,
+                           "temporal": 2},
+                          {"name": "ideal", "kind": "ideal", "temporal": 2,
+                           "speed_step": 0.5}],
+           "analysis": {"window": [0.1, 0.15], "reference": reference},
+           "runtime": {"threads": 1, "progress": False}, "outputs": {"figures": False}}
+    f = tmp_path / "t2.yaml"
+    f.write_text(yaml.safe_dump(doc))
+    assert main(["run", str(f), "--out", str(tmp_path / "out")]) == 0
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert ("the paper's value in brackets" in text) == paper
+    assert ("## The paper's conclusions" in text) == paper
