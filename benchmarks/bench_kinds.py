@@ -35,6 +35,10 @@ KINDS = {
     "scheduled s3t5": {"kind": "scheduled", "spatial": 3, "temporal": 5},
     "ideal s3t5": {"kind": "ideal", "spatial": 3, "temporal": 5},
     "analytic s3t5": {"kind": "analytic", "spatial": 3, "temporal": 5},
+    "hold": {"kind": "hold"},
+    "integrator, gain 0.4": {"kind": "integrator", "gain": 0.4},
+    # a search longer than the run: every frame runs the bank of candidate loops
+    "integrator, auto (searching)": {"kind": "integrator", "gain": "auto", "train": 1.0},
 }
 
 

@@ -93,6 +93,10 @@ _SEC_PER_NREG2 = {"rls": 1.5e-10, "batch": 1.6e-10, "classical": 1.6e-10,
                   "reset_batch": 2.0e-10, "pooled": 4e-11, "scheduled": 4e-11}
 #: ... and kinds that apply fixed coefficients (ideal, analytic) per n_reg; plugins too.
 _SEC_PER_NREG = 3.6e-9
+#: ... and the integrator's gain search per candidate loop, for the frames of its training
+#: (``benchmarks/bench_kinds.py`` on a busy host, 4.2 ms per realisation-frame for 64
+#: candidates at 74², scaled by that session's loop-alone ratio to ``_SEC_LOOP``, 4.9)
+_SEC_PER_CANDIDATE = 2.5e-9
 
 #: Bytes per sample (row) of a measured wind file while it is read and held
 #: (:mod:`mcengine.wind.measured`, :mod:`mcengine.wind.series`), from the resident peak of
@@ -826,11 +830,17 @@ def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors) -> flo
     for fixed-coefficient ones and plugins)."""
     S = case_cfg.system.n ** 2
     work = _SEC_LOOP
+    search = 0.0
     for p in predictors:
         nr = p.temporal * p.spatial ** 2
         per2 = _SEC_PER_NREG2.get(p.kind)
         work += per2 * nr * nr if per2 is not None else _SEC_PER_NREG * nr
-    return float(R * frames * S * work)
+        if p.kind == "integrator" and p.params["gain"] == "auto":
+            from .predictors.baselines import AUTO_CANDIDATES
+
+            searched = min(frames, round(p.params["train"] * case_cfg.system.loop_rate))
+            search += searched * AUTO_CANDIDATES * _SEC_PER_CANDIDATE
+    return float(R * frames * S * work + R * S * search)
 
 
 def _memory_budget(cfg: ExperimentConfig, memory):

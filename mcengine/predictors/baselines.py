@@ -115,13 +115,15 @@ class HoldPredictor(Predictor):
 def _step(state, m, gain, keep, t, d):
     """One frame of the loop, in place: returns ŷ(t + d) and the residual measurement.
 
-    state : Tensor (..., d), slot j holding the pending output ŷ(t') with t' ≡ j (mod d);
-    m : Tensor broadcasting to state[..., 0], m(t); gain : broadcasting likewise; keep: 1 − l.
+    state : Tensor (d, ...), slot j holding the pending output ŷ(t') with t' ≡ j (mod d)
+    (slot-major, so each slot is contiguous); m : Tensor broadcasting to state[0], m(t);
+    gain : broadcasting likewise; keep : 1 − l.
     """
-    now = state[..., t % d]                 # ŷ(t), commanded at t − d
+    now = state[t % d]                      # ŷ(t), commanded at t − d
     r = m - now
-    new = keep * state[..., (t - 1) % d] + gain * r
-    state[..., t % d] = new                 # ŷ(t + d) takes ŷ(t)'s slot
+    new = torch.addcmul(keep * state[(t - 1) % d], gain, r) if torch.is_tensor(gain) \
+        else keep * state[(t - 1) % d] + gain * r
+    state[t % d] = new                      # ŷ(t + d) takes ŷ(t)'s slot
     return new, r
 
 
@@ -156,9 +158,7 @@ class IntegratorPredictor(Predictor):
         self.fixed_gain = None if self.auto else float(gain)
         self._cands = torch.as_tensor(candidate_gains(self.leak, self.d), dtype=self.dtype,
                                       device=self.device)
-        m = self.mask.reshape(-1)
-        self._w = m
-        self._nvalid = float(m.sum())
+        self._nvalid = float(self.mask.sum())
         self._reset_state()
 
     @classmethod
@@ -184,7 +184,7 @@ class IntegratorPredictor(Predictor):
         return (int(delay) + settle) * float(dt)
 
     def _reset_state(self):
-        self._state = None                                # (B, d), or (B, G, d) while auto
+        self._state = None                                # (d, B), or (d, B, G) while auto
         self._score = None                                # (R, G)
         B = self.R * self.S
         g = math.nan if self.auto else self.fixed_gain
@@ -204,18 +204,21 @@ class IntegratorPredictor(Predictor):
         return (self.train_frames,) if self.auto else ()
 
     def _score_frame(self, r):
-        """Add the piston-removed squared residual measurements r (B, G) of one frame."""
+        """Add the piston-removed squared residual measurements r (B, G) of one frame.
+
+        Off-aperture points have r = 0 (their measurements and outputs are 0), so sums over
+        all points are sums over the valid ones: Σ (r − r̄)² = Σ r² − N r̄².
+        """
         r = r.reshape(self.R, self.S, -1)
-        w = self._w.reshape(1, self.S, 1)
-        mean = (r * w).sum(1, keepdim=True) / self._nvalid
-        self._score += (((r - mean) * w) ** 2).sum(1)
+        mean = r.sum(1) / self._nvalid
+        self._score += (r * r).sum(1) - self._nvalid * mean * mean
 
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
         B, k = y.shape
         keep = 1.0 - self.leak
         if self._state is None:                        # bumpless start at m(0)
-            shape = (B, len(self._cands), self.d) if self.searching else (B, self.d)
-            first = y[:, 0].reshape(B, *([1] * (len(shape) - 1)))
+            shape = (self.d, B, len(self._cands)) if self.searching else (self.d, B)
+            first = y[:, 0].reshape(1, B, *([1] * (len(shape) - 2)))
             self._state = first.expand(shape).clone()
             if self.searching:
                 self._score = torch.zeros((self.R, len(self._cands)), dtype=self.dtype,
@@ -235,7 +238,7 @@ class IntegratorPredictor(Predictor):
             best = self._score.argmin(1).repeat_interleave(self.S)            # (B,)
             rows = torch.arange(B, device=self.device)
             yhat[:, -1] = last[rows, best]
-            self._state = self._state[rows, best].clone()                     # (B, d)
+            self._state = self._state[:, rows, best].clone()                  # (d, B)
             self.gain = self._cands[best].clone()
             self._score = None
             self.searching = False
