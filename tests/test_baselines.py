@@ -18,8 +18,9 @@ w(Δ) = (n − |Δx|)(n − |Δy|); the noise adds σ² N_g (1 − 1/N). For the
 Sample sizes: the estimate is the mean of the per-frame piston-removed variance over the
 frames after the loop's start-up and the realisations. The lag error of a 16² pupil at 10 m/s
 decorrelates over about a pitch of travel (50 frames), so 600 frames give about 12 independent
-looks per realisation at the large scales and far more at the small ones; measured across 8
-realisations the standard error of the mean ratio is 1.0–1.6 % (printed on failure). Every
+looks per realisation at the large scales and far more at the small ones; measured across the
+realisations the standard error of the mean ratio is 0.7–1.3 % (printed on failure; a leak
+passes the slowest scales, so that case runs 32 realisations at L0 = 8 m). Every
 tolerance below is ±5 %, at least 3 standard errors; the test also asserts that the standard
 error is below 5/3 %, so a tolerance that the sample cannot resolve fails instead of passing
 by luck.
@@ -299,6 +300,7 @@ def test_reference_by_name_or_kind():
     assert plan.reference == "i2"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reference,paper", [(None, True), ("hold", False)])
 def test_paper_values_stand_only_beside_ratios_to_the_ideal(tmp_path, reference, paper):
     """The paper's Table 2 ratios are to its ideal: with another reference the summary shows
