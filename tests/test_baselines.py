@@ -326,3 +326,19 @@ def test_paper_values_stand_only_beside_ratios_to_the_ideal(tmp_path, reference,
     text = (tmp_path / "out" / "summary.md").read_text()
     assert ("the paper's value in brackets" in text) == paper
     assert ("## The paper's conclusions" in text) == paper
+
+
+def test_the_plan_counts_the_gain_search():
+    """The candidates' states (64 loops × (d + 5) values per point) in the memory estimate,
+    and the search's frames in the time estimate; a fixed gain has neither."""
+    from mcengine.predictors.baselines import AUTO_CANDIDATES
+
+    def resources(**params):
+        doc = _doc([{"name": "i", "kind": "integrator", **params}])
+        return build_plan(parse_config(doc)).cases[0].resources
+
+    auto, fixed = resources(train=0.05), resources(gain=0.4)
+    S = 8 * 8
+    assert auto.parts["predictors"] - fixed.parts["predictors"] \
+        == S * AUTO_CANDIDATES * (D + 5) * 8
+    assert auto.seconds > fixed.seconds
