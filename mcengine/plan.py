@@ -93,6 +93,10 @@ _SEC_PER_NREG2 = {"rls": 1.5e-10, "batch": 1.6e-10, "classical": 1.6e-10,
                   "reset_batch": 2.0e-10, "pooled": 4e-11, "scheduled": 4e-11}
 #: ... and kinds that apply fixed coefficients (ideal, analytic) per n_reg; plugins too.
 _SEC_PER_NREG = 3.6e-9
+#: ... and the integrator's gain search per candidate loop, for the frames of its training
+#: (``benchmarks/bench_kinds.py`` on a busy host, 4.2 ms per realisation-frame for 64
+#: candidates at 74², scaled by that session's loop-alone ratio to ``_SEC_LOOP``, 4.9)
+_SEC_PER_CANDIDATE = 2.5e-9
 
 #: Bytes per sample (row) of a measured wind file while it is read and held
 #: (:mod:`mcengine.wind.measured`, :mod:`mcengine.wind.series`), from the resident peak of
@@ -385,9 +389,16 @@ def check_probes(cfg: ExperimentConfig) -> None:
 
 
 def reference_predictor(cfg: ExperimentConfig) -> str | None:
-    """Name of the predictor ratios divide by: ``analysis.reference`` or the first ideal."""
-    if cfg.analysis.reference:
-        return cfg.analysis.reference
+    """Name of the predictor ratios divide by: ``analysis.reference`` — a predictor's name,
+    else the first predictor of that kind (``hold``, ``integrator``, ...) — or by default the
+    first ideal; None when there is none (or the reference names nothing configured, which
+    :func:`build_plan` refuses)."""
+    ref = cfg.analysis.reference
+    names = [p.name for p in cfg.predictors]
+    if ref:
+        if ref in names:
+            return ref
+        return next((p.name for p in cfg.predictors if p.kind == ref), None)
     for p in cfg.predictors:
         if p.kind == "ideal":
             return p.name
@@ -428,8 +439,11 @@ def _warmup_why(p: PredictorConfig, seconds: float) -> str:
 
         return (f"{p.kind}, forgetting {p.params['forgetting']:g}: its start-up adds under "
                 f"{100 * STARTUP_TOLERANCE:g} % to its RMS after {seconds:.3g} s")
-    if p.kind in ("ideal", "analytic"):
+    if p.kind in ("ideal", "analytic", "hold"):
         return f"{p.kind}: its regressor fill"
+    if p.kind == "integrator":
+        return (f"integrator: its gain search ({seconds:.3g} s)" if p.params["gain"] == "auto"
+                else f"integrator, gain {p.params['gain']:g}: its loop's start-up")
     return f"{p.kind}: {seconds:.3g} s declared by its warmup_seconds"
 
 
@@ -471,9 +485,11 @@ def _longest_warmup(cfg: ExperimentConfig):
 def _check_structure(cfg: ExperimentConfig) -> None:
     """Checks that need no numbers: reference, probes, plugin validators."""
     ref = cfg.analysis.reference
-    if ref is not None and ref not in [p.name for p in cfg.predictors]:
-        raise InputError(f"analysis.reference: expected the name of a configured predictor "
-                         f"({', '.join(p.name for p in cfg.predictors)}), got {ref!r}")
+    if ref is not None and reference_predictor(cfg) is None:
+        kinds = list(dict.fromkeys(p.kind for p in cfg.predictors))
+        raise InputError(f"analysis.reference: expected the name or kind of a predictor of "
+                         f"the experiment (names {', '.join(p.name for p in cfg.predictors)}; "
+                         f"kinds {', '.join(kinds)}), got {ref!r}")
     try:
         from . import predictors as _pred
         validate = getattr(_pred, "validate_config", None)
@@ -482,11 +498,22 @@ def _check_structure(cfg: ExperimentConfig) -> None:
     if validate is not None:
         validate(cfg)
     for case in cfg.cases():
+        _check_integrators(case.config)
         a = case.config.atmosphere
         # the exact strip has no pixels per pitch: a value there would be silently ignored
         if a.backend != "hcipy" and a.oversampling != 1:
             raise InputError(f"atmosphere.oversampling: expected 1 with backend {a.backend!r} "
                              f"(it sets hcipy's pixels per pitch), got {a.oversampling}")
+
+
+def _check_integrators(case_cfg: ExperimentConfig) -> None:
+    """A fixed integrator gain must keep the loop stable at the case's delay and leak."""
+    from .predictors.baselines import check_gain
+
+    for i, p in enumerate(case_cfg.predictors):
+        if p.kind == "integrator":
+            check_gain(p.params["gain"], p.params["leak"], case_cfg.system.delay,
+                       f"predictors[{i}].gain")
 
 
 def _check_layer_files(case_cfg: ExperimentConfig) -> None:
@@ -628,6 +655,9 @@ def _resolved_doc(case_cfg: ExperimentConfig, predictors) -> dict:
     doc = _plain(case_cfg.raw)
     for entry, p in zip(doc["predictors"], predictors):
         entry.update(dict(p.params))
+    if doc["system"].get("noise_rms") is not None:
+        # the filled-in default noise_ratio would read as both given, which parse refuses
+        doc["system"].pop("noise_ratio", None)
     return doc
 
 
@@ -644,7 +674,7 @@ def _window(cfg: ExperimentConfig, duration: float):
     longest = _longest_warmup(cfg)
     if longest is not None:
         seconds, i, p = longest
-        if p.kind in _BATCH_KINDS:
+        if p.kind in _BATCH_KINDS or (p.kind == "integrator" and p.params["gain"] == "auto"):
             raise InputError(f"predictors[{i}].train: expected a training shorter than the "
                              f"run ({duration:g} s), so that the analysis window after it is "
                              f"not empty, got {p.params['train']:g}")
@@ -769,7 +799,8 @@ def _predictor_bytes(p: PredictorConfig, case_cfg: ExperimentConfig, S: int, R: 
 
     def call():
         takes = inspect.signature(fn).parameters
-        extra = {k: v for k, v in (("block", block), ("spatial", p.spatial)) if k in takes}
+        extra = {k: v for k, v in (("block", block), ("spatial", p.spatial),
+                                   ("delay", case_cfg.system.delay)) if k in takes}
         return int(fn(S, R, n_reg, itemsize, dict(p.params), **extra))
 
     if not is_plugin(cls):
@@ -799,11 +830,17 @@ def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors) -> flo
     for fixed-coefficient ones and plugins)."""
     S = case_cfg.system.n ** 2
     work = _SEC_LOOP
+    search = 0.0
     for p in predictors:
         nr = p.temporal * p.spatial ** 2
         per2 = _SEC_PER_NREG2.get(p.kind)
         work += per2 * nr * nr if per2 is not None else _SEC_PER_NREG * nr
-    return float(R * frames * S * work)
+        if p.kind == "integrator" and p.params["gain"] == "auto":
+            from .predictors.baselines import AUTO_CANDIDATES
+
+            searched = min(frames, round(p.params["train"] * case_cfg.system.loop_rate))
+            search += searched * AUTO_CANDIDATES * _SEC_PER_CANDIDATE
+    return float(R * frames * S * work + R * S * search)
 
 
 def _memory_budget(cfg: ExperimentConfig, memory):
