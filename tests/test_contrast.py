@@ -1,0 +1,141 @@
+"""The coronagraphic halo (mcengine.contrast) against its theory: normalisation, white noise,
+the zero-order hold under frozen flow on mcengine's own strip screens, and Maréchal."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mcengine import contrast as C
+from mcengine.turbulence import PhaseScreens
+
+R0, L0, PITCH, DT, DELAY = 0.769, 24.0, 0.5, 1e-3, 2
+# Bands of separation in λ/D covering 3-20, each tested along and across the wind.
+LO, HI = np.array([3.0, 5.0, 8.0, 12.0]), np.array([5.0, 8.0, 12.0, 20.0])
+
+
+def bands(halo, n, pad, half_width=30.0):
+    return C.profiles(halo, n, pad, (LO + HI) / 2, half_width=half_width, width=HI - LO)
+
+
+def test_normalisation_peak_and_parseval():
+    n, pad = 12, 2
+    P = np.ones((n, n), bool)
+    assert C.psf(P, pad)[n, n] == pytest.approx(1.0)          # the PSF peak is 1
+    assert C.halo_axis(n, pad)[n] == 0.0 and C.halo_axis(n, pad)[n + 1] == 0.5
+    g = torch.Generator().manual_seed(1)
+    e = 0.3 * torch.randn((3, 5, n, n), generator=g, dtype=torch.float64)
+    H = C.coronagraphic_halo(e, P, pad)
+    assert H.shape == (3, 5, 2 * n, 2 * n)
+    u = torch.exp(1j * e)
+    E = u - u.mean((-2, -1), keepdim=True)
+    # Parseval: Σ_f |FFT_N E|² = N² Σ_x |E|², in units of the peak (ΣP)² = n⁴
+    expect = (2 * n) ** 2 * (E.abs() ** 2).sum((-2, -1)) / n ** 4
+    torch.testing.assert_close(H.sum((-2, -1)), expect)
+    assert float(H[..., n, n].abs().max()) < 1e-20           # the coherent part is gone
+    # a pure tilt of one cycle across the pupil puts the light at 1 λ/D along +x
+    x = torch.arange(n, dtype=torch.float64)
+    tilt = (2 * math.pi * x / n).expand(n, n)
+    assert C.strehl(tilt, P).item() == pytest.approx(0.0, abs=1e-25)
+    h = C.coronagraphic_halo(tilt, P, pad)
+    assert tuple(divmod(int(h.argmax()), 2 * n)) == (n, n + 2)
+    assert h.max().item() == pytest.approx(1.0)
+
+
+def test_white_noise_halo_is_flat_at_its_level():
+    """σ² per point, white: flat at (1 − e^{−σ²})/N_pts (σ²/N_pts in the small-phase form).
+    Each pixel of one frame's halo is exponential (relative SD 1); a wedge band holds ≥ 40
+    pixels (half of them independent: the halo of a real field is symmetric), so 300 frames
+    give a relative SE ≤ 1/√(20 · 300) ≈ 1.3 % per band: ±5 % is ≥ 3.8 SE."""
+    n, pad = 48, 2
+    P = np.ones((n, n), bool)
+    g = torch.Generator().manual_seed(3)
+    for sigma2 in (0.01, 1.0):
+        e = math.sqrt(sigma2) * torch.randn((3, 100, n, n), generator=g, dtype=torch.float64)
+        H = C.coronagraphic_halo(e, P, pad).mean((0, 1)).numpy()
+        got, want = bands(H, n, pad), bands(C.white_halo(sigma2, P, pad), n, pad)
+        for k in ("contrast_along", "contrast_across"):
+            np.testing.assert_allclose(got[k] / want[k], 1.0, atol=0.05)
+        # the small-phase level is 1/0.63 too high at σ² = 1 (and right at 0.01)
+        small = bands(C.white_halo(sigma2, P, pad, small_phase=True), n, pad)["contrast"]
+        ratio = got["contrast"] / small
+        if sigma2 == 1.0:
+            assert np.all(ratio < 0.7)
+        else:
+            np.testing.assert_allclose(ratio, 1.0, atol=0.05)
+
+
+def test_piston_removed_theory_is_exact_for_white_noise():
+    n, pad = 10, 3
+    P = np.ones((n, n), bool)
+    P[0, :3] = False                       # a pupil that is not the full square
+    white = C.expected_halo(lambda dy, dx: 0.5 * ((dy == 0) & (dx == 0)), n, pad, P,
+                            small_phase=True)
+    np.testing.assert_allclose(white, C.white_halo(0.5, P, pad, small_phase=True),
+                               atol=1e-15)
+
+
+def hold_pairs(n, realisations, pairs, speed, seed, jump=12.0, chunk=4):
+    """Noise-free hold residuals e = φ(t) − φ(t − d), d = 2 frames, on the strip.
+
+    Frames come in groups of four at speeds (v, v, v, V): frames 0 and 2 of a group are
+    2 v dt apart (the trapezoidal path), and the jump V moves the screen ``jump`` metres to
+    the next group, so one realisation gives many nearly independent pupils (a halo
+    decorrelates only as new screen enters the pupil, over ~D of travel) at the cost of one
+    strip. A 1 cm lattice keeps 2 v dt = 2 cm a whole number of steps.
+    """
+    V = jump / DT - 3 * speed
+    v = torch.tensor([speed, speed, speed, V], dtype=torch.float64).repeat(pairs)
+    out = []
+    for c in range(realisations // chunk):
+        s = PhaseScreens(n=n, pitch=PITCH, r0=R0, L0=L0, dt=DT, realisations=chunk,
+                         seed=[(seed, c, i) for i in range(chunk)], wind_direction=0.0,
+                         dtype=torch.float64, duration=4 * pairs * DT, max_speed=V,
+                         resolution=0.01)
+        phi = s.steps(v.expand(chunk, -1)).reshape(chunk, pairs, 4, n, n)
+        out.append(phi[:, :, 2] - phi[:, :, 0])
+    return torch.cat(out)                                   # (R, pairs, n, n)
+
+
+@pytest.mark.slow
+def test_hold_halo_matches_theory_along_and_across_the_wind(one_thread):
+    """48² (control radius 24 λ/D; the theory is exact at any n), 10 m/s. 16 realisations ×
+    40 pairs 12 m apart: 480 m of screen ≈ 20 pupils per realisation. Measured on three
+    seeds: the relative SE over realisations of a band mean is ≤ 1.8 % (3-5 λ/D along the
+    wind) and ≤ 1.1 % beyond 5 λ/D, so ±5 % is ≥ 2.8 SE at the worst band; all ratios
+    measured 0.98-1.02 on seeds 8 and 9."""
+    n, pad, v = 48, 2, 10.0
+    e = hold_pairs(n, 16, 40, v, seed=8)
+    H = C.coronagraphic_halo(e, None, pad).mean(1)           # per realisation (R, N, N)
+    theory = C.hold_halo(n, pad, R0, L0, PITCH, v, DELAY * DT)
+    got, want = bands(H.numpy(), n, pad), bands(theory, n, pad)
+    for k in ("contrast_along", "contrast_across"):
+        ratio = got[k].mean(0) / want[k]
+        np.testing.assert_allclose(ratio, 1.0, atol=0.05, err_msg=k)
+    # the wind-driven halo: brighter along the wind than across it (1.4-3× in these bands)
+    assert np.all(want["contrast_along"] > 1.3 * want["contrast_across"])
+    # the infinite-aperture form misses the square pupil's diffraction across the wind
+    f = C.halo_axis(n, pad) / (n * PITCH)
+    FX, FY = np.meshgrid(f, f)
+    from mcengine.turbulence.von_karman import von_karman_psd
+    kappa = np.hypot(FX, FY)
+    infinite = 2 * (1 - np.cos(2 * np.pi * FX * v * DELAY * DT)) * von_karman_psd(
+        kappa, R0, L0) / (n * PITCH) ** 2
+    naive = bands(infinite, n, pad)["contrast_across"]
+    assert np.max(np.abs(naive / want["contrast_across"] - 1)) > 0.1
+
+
+@pytest.mark.slow
+def test_marechal_strehl_of_the_hold(one_thread):
+    """Strehl ≈ exp(−σ²_ε) per frame for small residuals: at 20 m/s the hold's σ²_ε ≈ 0.04
+    rad², where the difference is O(σ⁴) ≈ 0.1 %; the 1 % tolerance separates it from the
+    linear form 1 − σ²_ε once σ²_ε reaches ~0.8 rad² (20× the residual variance)."""
+    n = 32
+    e = hold_pairs(n, 4, 20, 20.0, seed=5)
+    var = (e - e.mean((-2, -1), keepdim=True)).pow(2).mean((-2, -1))
+    S = C.strehl(e)
+    assert 0.01 < float(var.mean()) < 0.1
+    torch.testing.assert_close(S, torch.exp(-var), rtol=0.01, atol=0)
+    big, varb = math.sqrt(20.0) * e, 20.0 * var
+    torch.testing.assert_close(C.strehl(big), torch.exp(-varb), rtol=0.05, atol=0)
+    assert float((C.strehl(big) / (1 - varb) - 1).abs().min()) > 0.5
