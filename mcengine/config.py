@@ -239,6 +239,36 @@ def _check_window(value, path):
     return (float(value[0]), float(value[1]))
 
 
+def _check_contrast(value, path):
+    """``outputs.contrast``: null, or {every: k ≥ 1, pad: p ≥ 2, separation: [lo, hi]} (λ/D;
+    hi null = the control radius, checked against the grid by the plan)."""
+    if value is None:
+        return None
+    if not isinstance(value, Mapping):
+        _fail(path, "null or {every: k, pad: p, separation: [lo, hi]}", value)
+    allowed = {"every", "pad", "separation"}
+    for k in value:
+        if k not in allowed:
+            _unknown(path, k, allowed)
+    out = {"every": value.get("every", 1), "pad": value.get("pad", 2),
+           "separation": value.get("separation", [1.0, None])}
+    for k, low, what in (("every", 1, "a whole number of frames >= 1 (every k-th frame of "
+                                      "the analysis window)"),
+                         ("pad", 2, "a whole zero-padding factor >= 2")):
+        v = out[k]
+        if isinstance(v, bool) or not isinstance(v, int) or v < low:
+            _fail(f"{path}.{k}", what, v)
+    sep = out["separation"]
+    num = lambda x: isinstance(x, (int, float)) and not isinstance(x, bool)  # noqa: E731
+    if (not isinstance(sep, (list, tuple)) or len(sep) != 2 or not num(sep[0])
+            or not (sep[1] is None or num(sep[1])) or sep[0] < 0
+            or (sep[1] is not None and sep[1] <= sep[0])):
+        _fail(f"{path}.separation", "[lo, hi] in lambda/D with 0 <= lo < hi (hi null: the "
+              "control radius n/2)", sep)
+    out["separation"] = (float(sep[0]), None if sep[1] is None else float(sep[1]))
+    return FrozenMap(out)
+
+
 def _check_layers(value, path):
     """``atmosphere.layers``: a list of {fraction, L0?, wind: {...}} with fractions summing to 1."""
     if value is None or (isinstance(value, (list, tuple)) and len(value) == 0):
@@ -522,6 +552,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "turbulence": Field("bool", False, "true or false",
                             doc="Check the screens' structure function against theory and "
                             "store it."),
+        "contrast": Field("any", None, "null or {every: k, pad: p, separation: [lo, hi]}",
+                          check=_check_contrast, nullable=True,
+                          doc="Store every predictor's perfect-coronagraph halo, averaged over "
+                          "every k-th frame of the analysis window (zero-padded p times), its "
+                          "contrast curves and gains over the reference; null: off."),
     },
     "runtime": {
         "device": Field("choice", "cpu", "one of cpu, cuda", choices=("cpu", "cuda"),

@@ -255,3 +255,56 @@ def white_halo(sigma2: float, pupil, pad: int = 2, small_phase: bool = False) ->
     P = np.asarray(pupil, dtype=float)
     level = sigma2 if small_phase else -math.expm1(-sigma2)
     return level / P.sum() * (1.0 - psf(P, pad))
+
+
+def window_frames(T: int, rate: float, window, delay: int, every: int) -> np.ndarray:
+    """The frames whose halo a run accumulates, ndarray (T,) of bool: every ``every``-th frame
+    of the analysis window ``(start, end, ...)`` in s (the same frames ``summarise`` averages
+    the RMS over), from its first scored frame (frame ≥ ``delay``) on."""
+    t = np.arange(T) / float(rate)
+    inside = (t >= window[0] - 1e-12) & (t <= window[1] + 1e-12) & (np.arange(T) >= delay)
+    idx = np.flatnonzero(inside)
+    keep = np.zeros(T, dtype=bool)
+    keep[idx[::int(every)]] = True
+    return keep
+
+
+class HaloAccumulator:
+    """Sums of the halo of each predictor's residual over the selected frames, per
+    realisation (the engine's per-chunk record of ``outputs.contrast``).
+
+    Parameters
+    ----------
+    P, R : int
+        Predictors and realisations of the chunk.
+    n, pad : int
+        Grid points across and zero padding.
+    pupil : array_like (n, n) of bool
+    frames : ndarray (T,) of bool
+        The frames to add (:func:`window_frames`).
+    device : torch.device
+    """
+
+    def __init__(self, P, R, n, pad, pupil, frames, device):
+        N = int(pad) * int(n)
+        self.pad, self.frames = int(pad), np.asarray(frames, dtype=bool)
+        self.pupil = np.asarray(pupil, dtype=bool)
+        self.sum = torch.zeros((P, R, N, N), dtype=torch.float64, device=device)
+
+    def add(self, j, t0, t1, residual):
+        """Add predictor j's residual frames t0..t1-1 that are selected.
+
+        residual : Tensor (R, k, n, n) rad
+        """
+        idx = np.flatnonzero(self.frames[t0:t1])
+        if idx.size == 0:
+            return
+        e = residual.index_select(1, torch.as_tensor(idx, device=residual.device))
+        self.sum[j] += coronagraphic_halo(e, self.pupil, self.pad).sum(1).to(torch.float64)
+
+    def mean(self) -> np.ndarray:
+        """The frame-mean halo, ndarray (P, R, N, N) (NaN when no frame was selected)."""
+        count = int(self.frames.sum())
+        if count == 0:
+            return np.full(tuple(self.sum.shape), np.nan)
+        return (self.sum / count).cpu().numpy()

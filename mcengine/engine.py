@@ -376,7 +376,10 @@ def run_chunk(case, realisations: Sequence[int], components: Components | None =
         ``layer_wind_speed`` (r, L, T) m/s and ``layer_wind_direction`` (r, L, T) degrees
         (``wind_speed`` is layer 0's, the speed the predictors are given); with snapshots,
         ``coefficients:<predictor>`` (n_snapshot, n_point, r, n_reg) at the probe points (the
-        centre point without probes), and ``coefficient_points`` (n_point, 2).
+        centre point without probes), and ``coefficient_points`` (n_point, 2); with
+        ``outputs.contrast``, ``contrast_halo`` (P, r, N, N), each predictor's
+        perfect-coronagraph halo averaged over the selected frames of the analysis window
+        (:mod:`mcengine.contrast`).
     """
     # Threads are part of the numbers (BLAS reductions may round differently), so the chunk
     # runs with runtime.threads and gives the caller's setting back; the allocator tuning of
@@ -530,7 +533,7 @@ class _Records:
     """What a chunk keeps per frame: residual RMS, predictor extras, probe neighbourhoods,
     coefficient snapshots; :meth:`arrays` gives them as run_chunk returns them."""
 
-    def __init__(self, case, entries, R, T, device):
+    def __init__(self, case, entries, R, T, device, mask):
         n = case.config.system.n
         self.entries, self.R, self.T, self.n = entries, R, T, n
         P = len(entries)
@@ -549,6 +552,13 @@ class _Records:
         self.points = list(self.probes) or [(n // 2, n // 2)]
         self.snap_points = [r * n + c for r, c in self.points]
         self.coefs = [[None] * len(self.snaps) for _ in entries]
+        self.halo = None
+        con = case.config.outputs.contrast
+        if con is not None:
+            from .contrast import HaloAccumulator, window_frames
+            s = case.config.system
+            frames = window_frames(T, s.loop_rate, case.window, s.delay, con["every"])
+            self.halo = HaloAccumulator(P, R, n, con["pad"], mask, frames, device)
 
     def frames(self, t0, t1, phi, m):
         """The probe neighbourhoods of the true phase and the measurement, frames t0..t1-1."""
@@ -560,11 +570,14 @@ class _Records:
                                                                            *self.pok.shape)
             out[:, t0:t1] = x.masked_fill(self.pnan, math.nan).cpu().double()
 
-    def predictor(self, j, pred, t0, t1, residual_rms):
-        """Predictor j's RMS of frames t0..t1-1, its extras and, at snapshot frames, its
-        coefficients (both optional members: NaN for a predictor without them)."""
+    def predictor(self, j, pred, t0, t1, residual, index):
+        """Predictor j's RMS of frames t0..t1-1 (``residual`` (R, k, n, n) rad, ``index`` the
+        valid points or None), its halo (``outputs.contrast``), its extras and, at snapshot
+        frames, its coefficients (both optional members: NaN for a predictor without them)."""
         entry, R, k = self.entries[j], self.R, t1 - t0
-        self.rms[j, :, t0:t1] = residual_rms.cpu().double()
+        self.rms[j, :, t0:t1] = piston_removed_rms(residual, index).cpu().double()
+        if self.halo is not None:
+            self.halo.add(j, t0, t1, residual)
         extras = (_guarded(pred, entry, "extra_outputs", t0, t1, pred.extra_outputs)
                   if _has(pred, "extra_outputs") else None)
         if extras is None:
@@ -600,6 +613,8 @@ class _Records:
 
     def arrays(self) -> dict:
         out = {"residual_rms": self.rms.numpy()}
+        if self.halo is not None:
+            out["contrast_halo"] = self.halo.mean()
         for name, arr in self.extras.items():
             out[f"extra:{name}"] = arr.numpy()
         if self.probes:
@@ -639,7 +654,7 @@ def _run_chunk(case, realisations, comp, progress, block=None):
     entries = list(case.predictors)
     groups = _regressor_groups(preds)
     handed = _handed_regressors(preds, groups)
-    records = _Records(case, entries, R, T, device)
+    records = _Records(case, entries, R, T, device, mask)
     layers = cfg.atmosphere.layers
     if layers:
         # tuples: handed to every predictor, so none can change them for the others
@@ -687,7 +702,7 @@ def _run_chunk(case, realisations, comp, progress, block=None):
             # Predictions for frames t0 .. t1-1+d: the ring's d, then this block's k.
             every = torch.cat([ring[j], y], dim=1)
             ring[j] = every[:, k:]
-            records.predictor(j, pred, t0, t1, piston_removed_rms(phi - every[:, :k], index))
+            records.predictor(j, pred, t0, t1, phi - every[:, :k], index)
             _ReadOnly.check(watched, before, pred, entry, t0, t1)
             if handed[j] and groups[j][-1] == j:
                 del shared[groups[j][0]]           # free it as soon as the group is done

@@ -209,6 +209,10 @@ def smoke_doc(doc) -> dict:
         outs["probes"] = [[min(n_new - 1, int(round(r * (n_new - 1) / max(n_old - 1, 1)))),
                            min(n_new - 1, int(round(c * (n_new - 1) / max(n_old - 1, 1))))]
                           for r, c in outs["probes"]]
+    con = outs.get("contrast")
+    if isinstance(con, dict) and con.get("separation") and con["separation"][1] is not None:
+        # separations in λ/D shrink with the control radius n/2
+        con["separation"] = [float(x) * n_new / n_old for x in con["separation"]]
     ana = doc["analysis"]
     if not ana.get("window"):
         # The default window is time-like too: the full run's, scaled. A forgetting filter's

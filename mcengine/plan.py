@@ -484,9 +484,24 @@ def _check_structure(cfg: ExperimentConfig) -> None:
     for case in cfg.cases():
         a = case.config.atmosphere
         # the exact strip has no pixels per pitch: a value there would be silently ignored
+        _check_contrast(case.config)
         if a.backend != "hcipy" and a.oversampling != 1:
             raise InputError(f"atmosphere.oversampling: expected 1 with backend {a.backend!r} "
                              f"(it sets hcipy's pixels per pitch), got {a.oversampling}")
+
+
+def _check_contrast(case_cfg: ExperimentConfig) -> None:
+    """The contrast curves stay within the control radius n/2 λ/D of the grid."""
+    con = case_cfg.outputs.contrast
+    if con is None:
+        return
+    n = int(case_cfg.system.n)
+    lo, hi = con["separation"]
+    top = n / 2
+    if (hi if hi is not None else lo) > top or lo >= top:
+        got = [lo, hi]
+        raise InputError(f"outputs.contrast.separation: expected [lo, hi] in lambda/D within "
+                         f"the control radius n/2 = {top:g} (n = {n} points), got {got}")
 
 
 def _check_layer_files(case_cfg: ExperimentConfig) -> None:
@@ -717,6 +732,12 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
         state += one - once
     parts["predictors"] = state
     parts["records"] = T * 8 * _records(case_cfg, predictors)
+    con = case_cfg.outputs.contrast
+    if con is not None:
+        # the float64 halo sums (P, N, N) per realisation, and one predictor's block of
+        # k frames at a time: the complex field, its FFT and the intensity
+        N2 = (int(con["pad"]) * n) ** 2
+        parts["contrast"] = P * N2 * 8 + k * N2 * (4 * b + b)
     fixed += input_bytes(case_cfg)
     return int(fixed), int(sum(parts.values())), FrozenMap(
         {k_: int(v) for k_, v in parts.items()})

@@ -29,6 +29,16 @@ Dimensions: the sweep axes (e.g. ``night``, ``L0``, in case order), ``predictor`
     (+ ``_sem``, ``_ci``, bootstrap; s) and ``regret`` (per realisation) with
     ``regret_mean`` (+ ``_sem``, ``_ci``), rad² s (:mod:`mcengine.metrics`).
 
+``halo`` (sweeps…, predictor, halo_y, halo_x), 1; ``contrast``, ``contrast_along``,
+    ``contrast_across`` (+ ``_sem``, ``_ci``, and ``_realisation`` per realisation) and
+    ``contrast_gain`` (+ ``_sem``, ``_ci``) (sweeps…, predictor, separation), 1
+    With ``outputs.contrast`` only: each predictor's perfect-coronagraph halo in units of the
+    PSF peak, averaged over the selected frames of the analysis window per realisation
+    (``halo``: then over realisations), its means in annuli of 1 λ/D and in wedges along and
+    across the wind, and the reference's contrast over each predictor's (paired ratio,
+    Fieller interval); ``halo_x``, ``halo_y`` and ``separation`` are in λ/D
+    (:mod:`mcengine.contrast`).
+
 Every ``_ci`` variable has a last dimension ``ci_bound`` = (0.025, 0.975) and a ``method``
 attribute; :mod:`mcengine.stats` computes them. On file, strings are char arrays, integers
 int32, and ``time`` carries CF time units with a nominal reference date
@@ -45,6 +55,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import warnings
 
 import numpy as np
 import xarray as xr
@@ -189,6 +200,8 @@ def assemble(plan, parts: dict) -> xr.Dataset:
         _layer_variables(plan, g["layers"], sdims, shaped, coords, data)
     if g["probe"]:
         _probe_variables(cfg, g["probe"], sdims, shaped, coords, data)
+    if g["halo"] is not None:
+        _contrast_variables(plan, g["halo"], sdims, shaped, coords, data)
     if g["coefs"]:
         times = [f / rate for f in plan.cases[0].snapshot_frames]
         _coefficient_variables(g["coefs"], times, sdims, shaped, coords, data)
@@ -200,7 +213,7 @@ def assemble(plan, parts: dict) -> xr.Dataset:
 def _gather(cfg, parts, C):
     """The chunks' arrays placed into (case, ...) arrays: ``rms`` (C, P, R, T), ``wind``
     (C, R, T), ``noise``, ``stat_se`` (C,), ``extras`` {name: (C, P, R, T)}, ``layers``
-    {name: (C, L, R, T)}, ``probe``
+    {name: (C, L, R, T)}, ``halo`` (C, P, R, N, N) or None, ``probe``
     {name: (C, R, T, probe, m, m)}, ``coefs`` {predictor: (C, snap, point, R, n_reg)} with
     ``_points``, and ``T``."""
     R = int(cfg.ensemble.realisations)
@@ -223,8 +236,13 @@ def _gather(cfg, parts, C):
     probe = {}
     coefs = {}
     layers = {}
+    halo = None
     for (case, reals), a in parts.items():
         ri = np.asarray(reals)
+        if "contrast_halo" in a:        # (P, r, N, N) -> (C, P, R, N, N)
+            if halo is None:
+                halo = np.full((C, P, R) + a["contrast_halo"].shape[2:], np.nan)
+            halo[case][:, ri] = a["contrast_halo"]
         rms[case][:, ri] = a["residual_rms"]
         wind[case][ri] = a["wind_speed"]
         noise[case] = float(a["noise_rms"])
@@ -249,7 +267,7 @@ def _gather(cfg, parts, C):
                 arr[case][:, :, ri] = c
                 coefs.setdefault("_points", a["coefficient_points"])
     return {"rms": rms, "wind": wind, "noise": noise, "stat_se": stat_se, "extras": extras,
-            "probe": probe, "coefs": coefs, "layers": layers, "T": T}
+            "probe": probe, "coefs": coefs, "layers": layers, "halo": halo, "T": T}
 
 
 def _axes(cfg, T, rate) -> dict:
@@ -296,6 +314,72 @@ def _layer_variables(plan, layers, sdims, shaped, coords, data) -> None:
     data["layer_wind_direction"] = xr.Variable(ld, shaped(layers["layer_wind_direction"]), {
         "units": "degree", "long_name": "direction the layer's wind moves toward (0 along "
         "+column, 90 along +row)"})
+
+
+def _contrast_variables(plan, halo, sdims, shaped, coords, data) -> None:
+    """The halo's coordinates, its realisation mean and its per-realisation profiles
+    (``contrast_realisation`` and the wedges'); :func:`summarise` adds the intervals."""
+    from .contrast import halo_axis, profiles, separations, WEDGE_HALF_WIDTH
+
+    cfg = plan.config
+    con, n = cfg.outputs.contrast, int(cfg.system.n)
+    pad = int(con["pad"])
+    lo, hi = con["separation"]
+    seps = separations(n, lo, hi)
+    theta = float(cfg.atmosphere.wind_direction)
+    x = halo_axis(n, pad)
+    for ax, what in (("halo_x", "along +x (columns; the wind direction 0 deg)"),
+                     ("halo_y", "along +y (rows)")):
+        coords[ax] = xr.Variable(ax, x, {"units": "1", "long_name": f"focal-plane "
+                                         f"separation {what} in units of lambda/D"})
+    coords["separation"] = xr.Variable("separation", seps, {
+        "units": "1", "long_name": "angular separation in units of lambda/D (centre of an "
+        "annulus 1 lambda/D wide)"})
+    every = int(con["every"])
+    how = (f"perfect coronagraph, E = P (exp(i e) - <exp(i e)>_P), zero-padded {pad}x, "
+           f"in units of the non-coronagraphic PSF peak; every {every}-th frame of the "
+           f"analysis window")
+    with warnings.catch_warnings():     # a case with no selected frame is NaN throughout
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = np.nanmean(halo, axis=2)
+    data["halo"] = xr.Variable(sdims + ("predictor", "halo_y", "halo_x"), shaped(mean), {
+        "units": "1", "long_name": "coronagraphic halo of the residual, mean over frames "
+        "and realisations", "comment": how})
+    prof = profiles(halo, n, pad, seps, wind_direction=theta)
+    wedge = (f"wedges within {WEDGE_HALF_WIDTH:g} deg of the wind axis (both signs; "
+             f"direction {theta:g} deg)")
+    for key, where in (("contrast", "annulus"), ("contrast_along", wedge),
+                       ("contrast_across", wedge.replace("the wind axis",
+                                                          "the axis across the wind"))):
+        data[f"{key}_realisation"] = xr.Variable(
+            sdims + ("predictor", "realisation", "separation"), shaped(prof[key]), {
+                "units": "1", "long_name": f"raw contrast, mean of the halo over the "
+                f"{where}, per realisation", "comment": how})
+
+
+def _contrast_summary(ds) -> None:
+    """``contrast*`` means with intervals over realisations and ``contrast_gain``: the
+    reference's contrast over each predictor's, paired by realisation."""
+    for key in ("contrast", "contrast_along", "contrast_across"):
+        per = ds[f"{key}_realisation"].transpose(..., "separation", "realisation")
+        dims = per.dims[:-1]
+        m, se, lo, hi = mean_interval(per.values)
+        for k, v in _interval_vars(key, dims, m, se, lo, hi, "1",
+                                   per.attrs["long_name"].replace("per realisation",
+                                                                  "mean over realisations"),
+                                   METHOD_MEAN).items():
+            ds[k] = v
+    ref = ds.attrs.get("reference_predictor") or ""
+    if ref and ref in list(ds["predictor"].values):
+        per = ds["contrast_realisation"].transpose(..., "separation", "realisation")
+        r, se, lo, hi = ratio_interval(per.sel(predictor=ref).values[..., None, :, :],
+                                       per.values)
+        for k, v in _interval_vars(
+                "contrast_gain", per.dims[:-1], r, se, lo, hi, "1",
+                f"contrast gain: the annulus contrast of '{ref}' over the predictor's "
+                "(ratio of the means over realisations; > 1: darker than the reference)",
+                METHOD_RATIO).items():
+            ds[k] = v
 
 
 def _probe_variables(cfg, probe, sdims, shaped, coords, data) -> None:
@@ -520,6 +604,8 @@ def summarise(ds: xr.Dataset) -> xr.Dataset:
         track = tracking_metrics(rms, ref, t_jump=t_jump, window=(a, b))
         for k in track.data_vars:
             ds[k] = track[k]
+    if "contrast_realisation" in ds:
+        _contrast_summary(ds)
     return ds
 
 

@@ -60,7 +60,8 @@ def test_the_check_can_fail(checker, tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment,extra", [
-    ("quickstart.yaml", []),
+    # with the contrast variables (halo_x, halo_y, separation coordinates) switched on
+    ("quickstart.yaml", ["--set", "outputs.contrast={every: 4, pad: 2}"]),
     # two nights (a string sweep coordinate) at one outer scale: the layout of the full
     # smoke run at a third of its cost
     ("paper/table2.yaml", ["--set", "wind.night=[2007-06-15, 2006-11-22]",

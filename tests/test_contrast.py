@@ -139,3 +139,105 @@ def test_marechal_strehl_of_the_hold(one_thread):
     big, varb = math.sqrt(20.0) * e, 20.0 * var
     torch.testing.assert_close(C.strehl(big), torch.exp(-varb), rtol=0.05, atol=0)
     assert float((C.strehl(big) / (1 - varb) - 1).abs().min()) > 0.5
+
+
+# -- the engine's outputs.contrast ---------------------------------------------------------
+
+from mcengine.predictors import Predictor, apply_coefficients  # noqa: E402
+
+
+class _Hold(Predictor):
+    """ŷ(t + d) = m(t), the zero-order hold (a test stand-in for a hold kind)."""
+
+    def __init__(self, name, spatial, temporal, context):
+        super().__init__(name, spatial, temporal, context)
+        self.reset_state()
+
+    def reset_state(self):
+        self.a = self.zoh_coefficients()
+
+    def current_coefficients(self):
+        return self.a
+
+    def process(self, w_update, y, w_predict, learn, t0, wind_speed):
+        return apply_coefficients(w_predict, self.a)
+
+
+def _contrast_doc(contrast, n=32, realisations=16, duration=0.4):
+    return {"name": "contrast", "system": {"n": n, "noise_ratio": 0.0},
+            "wind": {"model": "constant", "speed": 10.0, "duration": duration},
+            "ensemble": {"realisations": realisations, "seed": 11},
+            "predictors": [{"name": "ideal", "kind": "analytic", "spatial": 3,
+                            "temporal": 2, "speed": 10.0}],
+            "analysis": {"reference": "ideal"},
+            "outputs": {"figures": False, "contrast": contrast},
+            "runtime": {"threads": 1, "progress": False}}
+
+
+@pytest.mark.slow
+def test_engine_halo_of_the_hold_and_residuals_unchanged(one_thread):
+    """The engine's halo of a noise-free hold against the theory at 32², 10 m/s; 16
+    realisations × 0.4 s (4 m of travel each, every 5th frame). Measured: the relative SE
+    over realisations of a 1-λ/D, ±15° wedge bin is 3-9 % (3-12 λ/D); the ±30° bands here
+    pool 4-16 such bins, so their SE is below ~5 % and ±20 % is ≥ 4 SE; the ratios came out
+    0.99-1.04. A test of the wiring (normalisation, the orientation of
+    halo_x/halo_y against the wind: swapping them moves these bands by 1.4-3×), not of the
+    physics, which the strip tests above check at ±5 %. Switching the halo on leaves every
+    residual bit-identical, and off it adds nothing to the dataset."""
+    import mcengine
+    hold = {"name": "hold", "kind": _Hold, "spatial": 1, "temporal": 1}
+    on = mcengine.run(_contrast_doc({"every": 5, "pad": 2}), predictors=[hold])
+    off = mcengine.run(_contrast_doc(None), predictors=[hold])
+    np.testing.assert_array_equal(on["residual_rms"].values, off["residual_rms"].values)
+    assert not any(k.startswith(("contrast", "halo")) for k in off.variables)
+    n, pad = 32, 2
+    assert on["halo"].dims == ("predictor", "halo_y", "halo_x")
+    assert on["halo"].shape == (2, 2 * n, 2 * n)
+    np.testing.assert_array_equal(on["separation"].values, np.arange(1, 17))
+    theory = bands(C.hold_halo(n, pad, R0, L0, PITCH, 10.0, DELAY * DT), n, pad)
+    lo, hi = np.array([3.0, 5.0, 8.0]), np.array([5.0, 8.0, 12.0])
+    per = on["halo"].sel(predictor="hold").values
+    got = C.profiles(per, n, pad, (lo + hi) / 2, half_width=30.0, width=hi - lo)
+    for k in ("contrast_along", "contrast_across"):
+        np.testing.assert_allclose(got[k] / theory[k][:3], 1.0, atol=0.2, err_msg=k)
+    g = on["contrast_gain"]
+    np.testing.assert_array_equal(g.sel(predictor="ideal").values, 1.0)
+    ci = on["contrast_gain_ci"].sel(predictor="hold").values
+    assert np.all(ci[:, 0] <= g.sel(predictor="hold").values)
+    assert np.all(g.sel(predictor="hold").values <= ci[:, 1])
+    # the analytic s3t2 predictor darkens the hold's halo at every separation
+    assert np.all(g.sel(predictor="hold").values < 1.0)
+    c = on["contrast"].sel(predictor="hold").values
+    np.testing.assert_allclose(on["contrast_realisation"].sel(predictor="hold").mean(
+        "realisation").values, c)
+
+
+@pytest.mark.parametrize("contrast,expect", [
+    ("{every: 0}", "outputs.contrast.every: expected a whole number of frames >= 1"),
+    ("{pad: 1}", "outputs.contrast.pad: expected a whole zero-padding factor >= 2, got 1"),
+    ("{separation: [1, 17]}", "outputs.contrast.separation: expected [lo, hi] in lambda/D "
+                              "within the control radius n/2 = 16 (n = 32 points), got"),
+    ("{separation: [3, 2]}", "outputs.contrast.separation: expected [lo, hi]"),
+    ("{evry: 2}", "outputs.contrast.evry: unknown key; did you mean 'every'?"),
+])
+def test_bad_contrast_settings_are_refused_in_one_line(tmp_path, capsys, contrast, expect):
+    import yaml
+    from mcengine.cli import main
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(_contrast_doc(None)))
+    assert main(["validate", str(path), "--set", f"outputs.contrast={contrast}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and expect in err, err
+
+
+def test_the_plan_counts_the_accumulators():
+    from mcengine.config import parse_config
+    from mcengine.plan import build_plan
+    on = build_plan(parse_config(_contrast_doc({"every": 1, "pad": 3}, n=16)))
+    off = build_plan(parse_config(_contrast_doc(None, n=16)))
+    parts = on.cases[0].resources.parts
+    # one predictor: its float64 sums (48² per realisation) and one block's FFT work
+    assert parts["contrast"] == 48 ** 2 * 8 + 16 * 48 ** 2 * 5 * 8
+    assert "contrast" not in off.cases[0].resources.parts
+    assert (on.cases[0].resources.per_realisation - off.cases[0].resources.per_realisation
+            == parts["contrast"])
