@@ -33,7 +33,7 @@ def _pupil(pupil, n, device, dtype):
     return torch.as_tensor(np.asarray(pupil), device=device).to(dtype)
 
 
-def coronagraphic_halo(e, pupil=None, pad: int = 2, small_phase: bool = False):
+def coronagraphic_halo(e, pupil=None, pad: int = 2, small_phase: bool = False, dtype=None):
     """Perfect-coronagraph intensity of each residual frame, in units of the PSF peak.
 
     Parameters
@@ -48,12 +48,18 @@ def coronagraphic_halo(e, pupil=None, pad: int = 2, small_phase: bool = False):
     small_phase : bool
         Use E ≈ i P (ε − ε̄_P): valid while the residual variance σ²_ε ≪ 1 rad² (the neglected
         terms are O(σ²_ε) relative; at σ²_ε = 0.1 the halo is ≈ 5 % above the exact one).
+    dtype : torch.dtype, optional
+        Real dtype to compute in (default e's). float32 is 3× faster than float64 and the
+        halo's relative rounding error stays ~1e-7 (the field is O(1); the run accumulates
+        its sums in float64).
 
     Returns
     -------
     Tensor (..., N, N)
-        |FFT E|² / (Σ P)², fftshift-ed, N = pad · n, real, in e's real dtype.
+        |FFT E|² / (Σ P)², fftshift-ed, N = pad · n, real, in ``dtype``.
     """
+    if dtype is not None:
+        e = e.to(dtype)
     n = e.shape[-1]
     N = int(pad) * n
     P = _pupil(pupil, n, e.device, e.dtype)
@@ -67,7 +73,9 @@ def coronagraphic_halo(e, pupil=None, pad: int = 2, small_phase: bool = False):
         u = torch.polar(torch.ones_like(e), e)
         mean = (u * P).sum((-2, -1), keepdim=True) / npts
         field = (u - mean) * P
-    F = torch.fft.fft2(field, s=(N, N))
+    # The padded rows are zero: transform the pupil's n rows along x first, then the N
+    # columns along y (a quarter fewer transforms than fft2 of the padded field).
+    F = torch.fft.fft(torch.fft.fft(field, n=N, dim=-1), n=N, dim=-2)
     I = (F.real ** 2 + F.imag ** 2) / (npts * npts)
     return torch.fft.fftshift(I, dim=(-2, -1))
 
@@ -300,7 +308,8 @@ class HaloAccumulator:
         if idx.size == 0:
             return
         e = residual.index_select(1, torch.as_tensor(idx, device=residual.device))
-        self.sum[j] += coronagraphic_halo(e, self.pupil, self.pad).sum(1).to(torch.float64)
+        self.sum[j] += coronagraphic_halo(e, self.pupil, self.pad, dtype=torch.float32
+                                          ).to(torch.float64).sum(1)
 
     def mean(self) -> np.ndarray:
         """The frame-mean halo, ndarray (P, R, N, N) (NaN when no frame was selected)."""

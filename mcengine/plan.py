@@ -735,9 +735,10 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
     con = case_cfg.outputs.contrast
     if con is not None:
         # the float64 halo sums (P, N, N) per realisation, and one predictor's block of
-        # k frames at a time: the complex field, its FFT and the intensity
+        # k frames at a time in float32: the complex field's transforms, the intensity and
+        # its float64 copy
         N2 = (int(con["pad"]) * n) ** 2
-        parts["contrast"] = P * N2 * 8 + k * N2 * (4 * b + b)
+        parts["contrast"] = P * N2 * 8 + k * N2 * (2 * 8 + 4 + 8)
     fixed += input_bytes(case_cfg)
     return int(fixed), int(sum(parts.values())), FrozenMap(
         {k_: int(v) for k_, v in parts.items()})

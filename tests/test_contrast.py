@@ -40,6 +40,10 @@ def test_normalisation_peak_and_parseval():
     h = C.coronagraphic_halo(tilt, P, pad)
     assert tuple(divmod(int(h.argmax()), 2 * n)) == (n, n + 2)
     assert h.max().item() == pytest.approx(1.0)
+    # float32 (what the engine computes in) against float64: rounding ~1e-7 of the halo
+    h32 = C.coronagraphic_halo(e, P, pad, dtype=torch.float32).double()
+    b64, b32 = bands(H.numpy(), n, pad), bands(h32.numpy(), n, pad)
+    np.testing.assert_allclose(b32["contrast"], b64["contrast"], rtol=1e-5)
 
 
 def test_white_noise_halo_is_flat_at_its_level():
@@ -237,7 +241,7 @@ def test_the_plan_counts_the_accumulators():
     off = build_plan(parse_config(_contrast_doc(None, n=16)))
     parts = on.cases[0].resources.parts
     # one predictor: its float64 sums (48² per realisation) and one block's FFT work
-    assert parts["contrast"] == 48 ** 2 * 8 + 16 * 48 ** 2 * 5 * 8
+    assert parts["contrast"] == 48 ** 2 * 8 + 16 * 48 ** 2 * 28
     assert "contrast" not in off.cases[0].resources.parts
     assert (on.cases[0].resources.per_realisation - off.cases[0].resources.per_realisation
             == parts["contrast"])
