@@ -250,7 +250,9 @@ def _check_contrast(value, path):
     for k in value:
         if k not in allowed:
             _unknown(path, k, allowed)
-    out = {"every": value.get("every", 1), "pad": value.get("pad", 2),
+    # every 10th frame: ~4 % of a paper-scale run's time, where every frame costs ~30 %
+    # (benchmarks/bench_contrast.py)
+    out = {"every": value.get("every", 10), "pad": value.get("pad", 2),
            "separation": value.get("separation", [1.0, None])}
     for k, low, what in (("every", 1, "a whole number of frames >= 1 (every k-th frame of "
                                       "the analysis window)"),
@@ -555,8 +557,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "contrast": Field("any", None, "null or {every: k, pad: p, separation: [lo, hi]}",
                           check=_check_contrast, nullable=True,
                           doc="Store every predictor's perfect-coronagraph halo, averaged over "
-                          "every k-th frame of the analysis window (zero-padded p times), its "
-                          "contrast curves and gains over the reference; null: off."),
+                          "every k-th frame of the analysis window (default 10; zero-padded p "
+                          "times, default 2), its contrast curves in [lo, hi] lambda/D "
+                          "(default [1, n/2]) and gains over the reference; null: off."),
     },
     "runtime": {
         "device": Field("choice", "cpu", "one of cpu, cuda", choices=("cpu", "cuda"),
