@@ -1011,6 +1011,9 @@ def numbers_doc(cfg: "ExperimentConfig") -> dict:
     doc = copy.deepcopy(_plain(cfg.raw))
     for sec, key in EXECUTION_ONLY:
         doc.get(sec, {}).pop(key, None)
+    if doc.get("outputs", {}).get("contrast", 0) is None:
+        # off: runs without the halo keep the fingerprints they had before the key existed
+        doc["outputs"].pop("contrast")
     from .predictors.base import plugin_identities
 
     plugins = plugin_identities(cfg)

@@ -245,3 +245,15 @@ def test_the_plan_counts_the_accumulators():
     assert "contrast" not in off.cases[0].resources.parts
     assert (on.cases[0].resources.per_realisation - off.cases[0].resources.per_realisation
             == parts["contrast"])
+
+
+def test_fingerprint_unchanged_when_off_and_changed_when_on():
+    """Off, the key is left out of the fingerprint (existing runs and their checkpoints keep
+    theirs); on, it decides the dataset's variables, so chunks without halos never resume
+    into a run with them."""
+    from mcengine.config import fingerprint, numbers_doc, parse_config
+    off = parse_config(_contrast_doc(None))
+    assert "contrast" not in numbers_doc(off)["outputs"]
+    on = [fingerprint(parse_config(_contrast_doc(c)))
+          for c in ({"every": 10}, {"every": 5}, {"every": 10, "pad": 3})]
+    assert len({fingerprint(off), *on}) == 4
