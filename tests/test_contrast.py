@@ -257,3 +257,25 @@ def test_fingerprint_unchanged_when_off_and_changed_when_on():
     on = [fingerprint(parse_config(_contrast_doc(c)))
           for c in ({"every": 10}, {"every": 5}, {"every": 10, "pad": 3})]
     assert len({fingerprint(off), *on}) == 4
+
+
+def test_window_frames_and_the_accumulator():
+    """Every k-th frame of the window from its first scored frame; the accumulator's mean over
+    blocks is the mean halo of exactly those frames."""
+    keep = C.window_frames(40, 1000.0, (0.0, 0.0305), delay=2, every=7)
+    np.testing.assert_array_equal(np.flatnonzero(keep), [2, 9, 16, 23, 30])
+    keep = C.window_frames(40, 1000.0, (0.010, 0.039), delay=2, every=1)
+    np.testing.assert_array_equal(np.flatnonzero(keep), np.arange(10, 40))
+    n, pad, R, T = 8, 2, 3, 40
+    g = torch.Generator().manual_seed(2)
+    e = 0.2 * torch.randn((2, R, T, n, n), generator=g, dtype=torch.float64)
+    P = np.ones((n, n), bool)
+    P[0, 0] = False
+    frames = C.window_frames(T, 1000.0, (0.005, 0.035), delay=2, every=3)
+    acc = C.HaloAccumulator(2, R, n, pad, P, frames, torch.device("cpu"))
+    for t0 in range(0, T, 16):                      # the engine's blocks
+        for j in range(2):
+            acc.add(j, t0, min(T, t0 + 16), e[j, :, t0:t0 + 16])
+    idx = torch.as_tensor(np.flatnonzero(frames))
+    want = C.coronagraphic_halo(e[:, :, idx], P, pad).mean(2).numpy()
+    np.testing.assert_allclose(acc.mean(), want, rtol=1e-5, atol=1e-12)
