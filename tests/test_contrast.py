@@ -103,14 +103,15 @@ def hold_pairs(n, realisations, pairs, speed, seed, jump=12.0, chunk=4):
 
 @pytest.mark.slow
 def test_hold_halo_matches_theory_along_and_across_the_wind(one_thread):
-    """48² (control radius 24 λ/D; the theory is exact at any n), 10 m/s. 16 realisations ×
-    40 pairs 12 m apart: 480 m of screen ≈ 20 pupils per realisation. Measured on three
-    seeds: the relative SE over realisations of a band mean is ≤ 1.8 % (3-5 λ/D along the
-    wind) and ≤ 1.1 % beyond 5 λ/D, so ±5 % is ≥ 2.8 SE at the worst band; all ratios
-    measured 0.98-1.02 on seeds 8 and 9."""
-    n, pad, v = 48, 2, 10.0
-    e = hold_pairs(n, 16, 40, v, seed=8)
-    H = C.coronagraphic_halo(e, None, pad).mean(1)           # per realisation (R, N, N)
+    """74², 10 m/s (about 30 s). 16 realisations × 40 pairs 18 m apart: 720 m of screen,
+    about 20 pupils per realisation. Measured on seeds 8 and 9: the relative SE over
+    realisations of a band mean is ≤ 2.0 % (3-5 λ/D) and ≤ 1.1 % beyond 5 λ/D, so ±5 % is
+    ≥ 2.5 SE at the worst band and ≥ 4.5 SE beyond it; the ratios came out 0.99-1.02 (48²:
+    0.98-1.02 on three seeds)."""
+    n, pad, v = 74, 2, 10.0
+    e = hold_pairs(n, 16, 40, v, seed=8, jump=18.0)
+    # per realisation (R, N, N), in float32 as the engine computes it
+    H = C.coronagraphic_halo(e, None, pad, dtype=torch.float32).double().mean(1)
     theory = C.hold_halo(n, pad, R0, L0, PITCH, v, DELAY * DT)
     got, want = bands(H.numpy(), n, pad), bands(theory, n, pad)
     for k in ("contrast_along", "contrast_across"):
