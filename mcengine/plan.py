@@ -501,6 +501,7 @@ def _check_structure(cfg: ExperimentConfig) -> None:
         _check_integrators(case.config)
         a = case.config.atmosphere
         # the exact strip has no pixels per pitch: a value there would be silently ignored
+        _check_contrast(case.config)
         if a.backend != "hcipy" and a.oversampling != 1:
             raise InputError(f"atmosphere.oversampling: expected 1 with backend {a.backend!r} "
                              f"(it sets hcipy's pixels per pitch), got {a.oversampling}")
@@ -514,6 +515,20 @@ def _check_integrators(case_cfg: ExperimentConfig) -> None:
         if p.kind == "integrator":
             check_gain(p.params["gain"], p.params["leak"], case_cfg.system.delay,
                        f"predictors[{i}].gain")
+
+
+def _check_contrast(case_cfg: ExperimentConfig) -> None:
+    """The contrast curves stay within the control radius n/2 λ/D of the grid."""
+    con = case_cfg.outputs.contrast
+    if con is None:
+        return
+    n = int(case_cfg.system.n)
+    lo, hi = con["separation"]
+    top = n / 2
+    if (hi if hi is not None else lo) > top or lo >= top:
+        got = [lo, hi]
+        raise InputError(f"outputs.contrast.separation: expected [lo, hi] in lambda/D within "
+                         f"the control radius n/2 = {top:g} (n = {n} points), got {got}")
 
 
 def _check_layer_files(case_cfg: ExperimentConfig) -> None:
@@ -747,6 +762,13 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
         state += one - once
     parts["predictors"] = state
     parts["records"] = T * 8 * _records(case_cfg, predictors)
+    con = case_cfg.outputs.contrast
+    if con is not None:
+        # the float64 halo sums (P, N, N) per realisation, and one predictor's block of
+        # k frames at a time in float32: the complex field's transforms, the intensity and
+        # its float64 copy
+        N2 = (int(con["pad"]) * n) ** 2
+        parts["contrast"] = P * N2 * 8 + k * N2 * (2 * 8 + 4 + 8)
     fixed += input_bytes(case_cfg)
     return int(fixed), int(sum(parts.values())), FrozenMap(
         {k_: int(v) for k_, v in parts.items()})
