@@ -499,9 +499,9 @@ def _check_structure(cfg: ExperimentConfig) -> None:
         validate(cfg)
     for case in cfg.cases():
         _check_integrators(case.config)
+        _check_contrast(case.config)
         a = case.config.atmosphere
         # the exact strip has no pixels per pitch: a value there would be silently ignored
-        _check_contrast(case.config)
         if a.backend != "hcipy" and a.oversampling != 1:
             raise InputError(f"atmosphere.oversampling: expected 1 with backend {a.backend!r} "
                              f"(it sets hcipy's pixels per pitch), got {a.oversampling}")
