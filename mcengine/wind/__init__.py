@@ -6,16 +6,26 @@
   are not available);
 * :mod:`.measured` — CSV / netCDF readers, Butterworth filter, classification;
 * :func:`wind_series` — the (R, T) speed tensor the engine consumes.
+
+The names are loaded on first use (PEP 562): the command line registers ``mcengine wind`` by
+importing :mod:`.cli`, which must not pull scipy and torch in for ``--help``.
 """
-from .artfima import ARTFIMA, PAPER_PARAMETERS, EmbeddingError, arma_acvf, tempered_acvf
-from .direction import DIRECTION_MODELS, constant_direction, direction_series, start_direction
-from .measured import (CLASS_RULES, WindRecord, butterworth_filter, butterworth_response,
-                       classify, read_wind_file)
-from .presets import NIGHT_PRESETS, NightPreset, night_preset
-from .psd import (PSDEstimate, average_psds, lomb_scargle, segment_psd, welch_psd,
-                  whittle_fit_psd)
-from .series import LAYER_SEED_STEP, layer_wind_keys, n_sections, section_start, \
-    simulate_night, wind_duration, wind_model, wind_series
+import importlib as _importlib
+
+#: public name -> the submodule that defines it
+_EXPORTS = {
+    **dict.fromkeys(("ARTFIMA", "PAPER_PARAMETERS", "EmbeddingError", "arma_acvf",
+                     "tempered_acvf"), "artfima"),
+    **dict.fromkeys(("DIRECTION_MODELS", "constant_direction", "direction_series",
+                     "start_direction"), "direction"),
+    **dict.fromkeys(("CLASS_RULES", "WindRecord", "butterworth_filter", "butterworth_response",
+                     "classify", "read_wind_file"), "measured"),
+    **dict.fromkeys(("NIGHT_PRESETS", "NightPreset", "night_preset"), "presets"),
+    **dict.fromkeys(("PSDEstimate", "average_psds", "lomb_scargle", "segment_psd", "welch_psd",
+                     "whittle_fit_psd"), "psd"),
+    **dict.fromkeys(("LAYER_SEED_STEP", "layer_wind_keys", "n_sections", "section_start",
+                     "simulate_night", "wind_duration", "wind_model", "wind_series"), "series"),
+}
 
 __all__ = [
     "ARTFIMA", "PAPER_PARAMETERS", "EmbeddingError", "arma_acvf", "tempered_acvf",
@@ -28,3 +38,16 @@ __all__ = [
     "n_sections", "direction_series", "start_direction", "constant_direction",
     "DIRECTION_MODELS", "layer_wind_keys", "LAYER_SEED_STEP",
 ]
+
+
+def __getattr__(name):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(_importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value          # later look-ups skip this function
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

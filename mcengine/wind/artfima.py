@@ -22,7 +22,10 @@ from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
-from scipy import optimize, signal, special
+from scipy import special
+
+# scipy.signal and scipy.optimize cost more to import than the whole plan takes to build; they
+# are imported where used (a fit, a filter), so planning a run does not pay for them.
 
 __all__ = ["ARTFIMA", "PAPER_PARAMETERS", "EmbeddingError", "tempered_acvf", "arma_acvf",
            "whittle_periodogram"]
@@ -182,6 +185,8 @@ def arma_acvf(phi: Sequence[float], theta: Sequence[float], maxlag: int) -> np.n
             g[n:] = g[n - 1] * phi[0] ** np.arange(1, maxlag + 2 - n)
         else:
             # the homogeneous AR recursion γ(k) = Σ φ_j γ(k−j), run as a zero-input IIR filter
+            from scipy import signal
+
             a_poly = np.r_[1.0, -phi]
             zi = signal.lfiltic([1.0], a_poly, g[n - 1:n - 1 - p:-1] if n - 1 - p >= 0
                                 else g[n - 1::-1])
@@ -215,7 +220,12 @@ def whittle_periodogram(x: np.ndarray, taper: float = 0.0):
     x = np.asarray(x, float)
     n = x.size
     x = x - x.mean()
-    h = signal.windows.tukey(n, taper) if taper > 0 else np.ones(n)
+    if taper > 0:
+        from scipy.signal import windows
+
+        h = windows.tukey(n, taper)
+    else:
+        h = np.ones(n)
     X = np.fft.rfft(x * h)
     j = np.arange(1, (n - 1) // 2 + 1)
     return 2 * np.pi * j / n, np.abs(X[j]) ** 2 / (2 * np.pi * np.sum(h * h))
@@ -558,9 +568,27 @@ def _acvf_cached(d, lam, phi, theta, maxlag):
     if sym_short.size * (maxlag + 1) <= 2e7:
         out = np.convolve(seq, sym_short, mode="valid")[: maxlag + 1]
     else:
-        out = signal.fftconvolve(seq, sym_short, mode="valid")[: maxlag + 1]
+        out = _fftconvolve_valid(seq, sym_short)[: maxlag + 1]
     out.setflags(write=False)
     return out
+
+
+def _fftconvolve_valid(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``scipy.signal.fftconvolve(a, b, mode="valid")`` for real 1-D ``a``, ``b`` with
+    ``a.size >= b.size``, by the same scipy.fft calls in the same order (so the same bits),
+    without importing scipy.signal.
+
+    a : ndarray (N,), b : ndarray (M,) -> ndarray (N - M + 1,)
+    """
+    from scipy import fft as sp_fft
+
+    full = a.size + b.size - 1
+    n = sp_fft.next_fast_len(full, True)
+    spectrum = sp_fft.rfftn(a, [n], axes=[0]) * sp_fft.rfftn(b, [n], axes=[0])
+    out = sp_fft.irfftn(spectrum, [n], axes=[0])[:full]
+    valid = a.size - b.size + 1
+    start = (full - valid) // 2
+    return out[start:start + valid].copy()
 
 
 @lru_cache(maxsize=8)
@@ -668,6 +696,8 @@ def _whittle_fit(k, I, w, fs, p, q, start, noninvertible):
     starts.append(pack(0.5, 0.05, np.full(p, 0.5 / max(p, 1)) if p else (),
                        np.full(q, 0.3 / max(q, 1)) if q else ()))
     bounds = [(-0.99, 1.99), (math.log(1e-6), math.log(3.0))] + [(-12, 12)] * (p + q)
+    from scipy import optimize
+
     best = min((optimize.minimize(profile, u0, method="L-BFGS-B", bounds=bounds)
                 for u0 in starts), key=lambda r: r.fun)
     polished = optimize.minimize(profile, best.x, method="Nelder-Mead",

@@ -4,8 +4,6 @@ from __future__ import annotations
 import argparse
 import os
 
-import numpy as np
-
 from ..errors import InputError
 
 FIT_FORMATS = """\
@@ -116,6 +114,7 @@ def fit_dataset(est, fit, args):
     -------
     xarray.Dataset
     """
+    import numpy as np
     import xarray as xr
 
     f = np.asarray(est.f, float)
@@ -169,6 +168,7 @@ def night_dataset(night, hours: float, seed: int = 0):
     xarray.Dataset
         ``speed(time)``.
     """
+    import numpy as np
     import xarray as xr
 
     from .presets import night_preset

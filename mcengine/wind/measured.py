@@ -20,7 +20,6 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
 from ..errors import InputError
 from .presets import NIGHT_PRESETS
@@ -295,6 +294,8 @@ def butterworth_response(f, fs: float, cutoff: float = 10.0, order: int = 4) -> 
     -------
     gain : ndarray, shape of ``f``
     """
+    from scipy import signal
+
     sos = signal.butter(order, cutoff, btype="low", fs=fs, output="sos")
     _, h = signal.sosfreqz(sos, worN=np.atleast_1d(np.asarray(f, float)), fs=fs)
     return np.abs(h) ** 2
@@ -325,6 +326,8 @@ def butterworth_filter(t, v, cutoff: float = 10.0, order: int = 4,
     -------
     v_filtered : ndarray (N,)
     """
+    from scipy import signal
+
     t = np.asarray(t, float)
     v = np.asarray(v, float)
     out = v.copy()
