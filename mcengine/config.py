@@ -32,6 +32,7 @@ from typing import Any, Callable, Mapping
 import yaml
 
 from .errors import InputError
+from ._threads import check_threads
 
 __all__ = [
     "ConfigError",
@@ -528,9 +529,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
                         doc="Where torch computes."),
         "dtype": Field("choice", "float64", "one of float64, float32",
                        choices=("float64", "float32"), doc="Floating-point precision."),
-        "threads": Field("int", 2, "a positive number of CPU threads", low=1,
+        "threads": Field("any", 2, "a positive number of CPU threads or 'auto'",
+                         check=check_threads,
                          doc="CPU threads torch uses (part of the fingerprint: reductions may "
-                         "round differently)."),
+                         "round differently); auto: the cores the host's load leaves free, "
+                         "read when the run is planned."),
         "distributed": Field("any", None, "null, {local_workers: N} or {address: ...}",
                              check=_check_distributed, nullable=True,
                              doc="Run the chunks on dask.distributed: {local_workers: N, "

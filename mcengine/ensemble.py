@@ -655,6 +655,7 @@ def _chunk_task(case, reals: tuple, fingerprint: str, components=None, progress=
     release_freed_memory()
     record = {"format": 1, "fingerprint": fingerprint, "code": code_fingerprint(),
               "case": int(case.index), "realisations": [int(r) for r in reals],
+              "threads": int(case.config.runtime.threads),
               **_kernel_summary(used), "checksum": _arrays_digest(arrays)}
     arrays[_RECORD] = np.asarray(json.dumps(record))
     return arrays
@@ -931,6 +932,10 @@ def _run(plan, folder, components, progress, stop_after, results, kept):
     ds.attrs["rls_kernel_compiler"] = "; ".join(sorted({r["compiler"] for r in records.values()
                                                         if r["compiler"]}))
     ds.attrs["mkl_cbwr"] = mkl_mode()       # the same in every chunk: code_fingerprint has it
+    # an auto run resumed on a busier host may have chunks of another thread count: say so
+    counts = sorted({int(r.get("threads", plan.threads)) for r in records.values()})
+    if len(counts) > 1:
+        ds.attrs["threads"] = "; ".join(map(str, counts))
     # what the plan warned about travels with the numbers
     ds.attrs["warnings"] = "\n".join(plan.warnings)
     # Wall time varies run to run, so it goes to run.log, not into the (reproducible) dataset.

@@ -63,7 +63,7 @@ from typing import Any, Mapping
 
 import yaml
 
-from . import _reproducible
+from . import _reproducible, _threads
 from .config import ExperimentConfig, FrozenMap, PredictorConfig, fingerprint, parse_config
 from .errors import InputError
 
@@ -107,6 +107,11 @@ _ROW_FILTER = 8
 _ROW_DIRECTION = 32
 #: ... and what stays cached for the run: the time stamps and the filtered speed.
 _ROW_HELD = 24
+
+#: The thread count the time model's costs were measured at; one thread takes this much
+#: longer (table2.yaml's chunk: 39.2 against 21.9 ms per frame, ``bench_table2.py``).
+_CALIBRATED_THREADS = 2
+_ONE_THREAD = 1.8
 
 _BATCH_KINDS = ("batch", "classical", "reset_batch")
 _DTYPE_BYTES = {"float64": 8, "float32": 4}
@@ -272,6 +277,10 @@ class RunPlan:
         Estimated peak bytes of assembling and writing the dataset.
     warnings : tuple of str
         One line each (``wind.speed: 200 m/s is above ...``); recorded in the dataset.
+    threads : int
+        torch threads every chunk runs with (``runtime.threads``, ``auto`` resolved here).
+    threads_rule : str
+        Where ``threads`` came from (``runtime.threads``, ``auto, 1 of 2 cores free ...``).
     """
 
     config: ExperimentConfig
@@ -284,6 +293,8 @@ class RunPlan:
     workers: int
     assembly: int
     warnings: tuple
+    threads: int = 2
+    threads_rule: str = "runtime.threads"
 
     @property
     def chunks(self) -> list:
@@ -321,8 +332,18 @@ class RunPlan:
                 f"~{_fmt_seconds(c.resources.seconds)}")
         lines.append(f"  estimated peak memory ~{format_bytes(self.peak)} (budget "
                      f"{format_bytes(self.memory)}, {self.memory_rule}; assembly "
-                     f"~{format_bytes(self.assembly)}), wall time ~{_fmt_seconds(self.seconds)}")
+                     f"~{format_bytes(self.assembly)}), wall time ~{_fmt_seconds(self.seconds)} "
+                     f"({self._assumed()})")
         return "\n".join(lines)
+
+
+    def _assumed(self) -> str:
+        """What the time estimate takes for granted: a quiet host (the per-kind costs were
+        measured on one) and the run's thread count."""
+        what = f"quiet host, {self.threads} thread{'s' if self.threads != 1 else ''}"
+        if self.threads_rule != "runtime.threads":
+            what += f": {self.threads_rule}"
+        return what
 
 
 def _layer_note(c) -> str:
@@ -793,16 +814,20 @@ def _records(case_cfg: ExperimentConfig, predictors) -> int:
             + 2 * len(case_cfg.outputs.probes) * 9)
 
 
-def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors) -> float:
+def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors,
+             threads: int = _CALIBRATED_THREADS) -> float:
     """Wall-time model: point-frames times the frame loop's own cost plus each predictor's
     (:data:`_SEC_PER_NREG2` × n_reg² for the learning kinds, :data:`_SEC_PER_NREG` × n_reg
-    for fixed-coefficient ones and plugins)."""
+    for fixed-coefficient ones and plugins), on a quiet host; :data:`_ONE_THREAD` times
+    that on one thread (more than two threads were not measured: no gain assumed)."""
     S = case_cfg.system.n ** 2
     work = _SEC_LOOP
     for p in predictors:
         nr = p.temporal * p.spatial ** 2
         per2 = _SEC_PER_NREG2.get(p.kind)
         work += per2 * nr * nr if per2 is not None else _SEC_PER_NREG * nr
+    if threads < _CALIBRATED_THREADS:
+        work *= _ONE_THREAD
     return float(R * frames * S * work)
 
 
@@ -937,6 +962,8 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
     """
     _check_structure(cfg)
     _check_device(cfg)
+    # read once here, so every chunk of the run (and every dask worker) uses the same count
+    threads, threads_rule = _threads.resolve(cfg.runtime.threads)
     budget, rule = _memory_budget(cfg, memory)
     workers = _workers(cfg)
     per_worker = budget // workers
@@ -991,7 +1018,7 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
                        for a_ in range(0, R, size))
         res = Resources(per_realisation=per_real, fixed=fixed, parts=parts,
                         chunk_peak=int(fixed + size * per_real),
-                        seconds=_seconds(c, T, R, preds))
+                        seconds=_seconds(c, T, R, preds, threads))
         staged.append((case, c, T, duration, window, wind_file, top, preds, tables, chunks,
                        res, lspeeds))
     # the dataset's per-frame records are held twice while it is assembled and written
@@ -1007,6 +1034,7 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
     for case, c, T, duration, window, wind_file, top, preds, tables, chunks, res, lsp in staged:
         grid, r0, sigma, var = _turbulence(c)
         resolved = _resolved_doc(c, preds)
+        resolved.setdefault("runtime", {})["threads"] = threads
         run_cfg = parse_config(resolved, cfg.source)
         cp = CasePlan(index=case.index, coords=case.coords, config=run_cfg, seed=seed,
                       duration=duration, frames=T, window=window,
@@ -1029,7 +1057,7 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
     return RunPlan(config=cfg, fingerprint=fingerprint(cfg), cases=tuple(cases),
                    window=cases[0].window, reference=reference_predictor(cfg), memory=budget,
                    memory_rule=rule, workers=workers, assembly=int(assembly),
-                   warnings=tuple(warn))
+                   warnings=tuple(warn), threads=threads, threads_rule=threads_rule)
 
 
 def print_warnings(plan: RunPlan, file=None) -> None:

@@ -382,6 +382,9 @@ def _attributes(plan) -> dict:
         "reference_predictor": plan.reference or "",
         "smoke": int(bool(cfg.runtime.smoke)),
         "wind_note": _wind_note(cfg),
+        # torch's thread count (rounding may follow it) and where it came from (auto)
+        "threads": int(getattr(plan, "threads", cfg.runtime.threads)),
+        "threads_rule": getattr(plan, "threads_rule", "runtime.threads"),
     }
     if cfg.wind.model == "jump":
         attrs["wind_jump_time_s"] = float(cfg.wind.t_jump)
