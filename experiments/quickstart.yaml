@@ -1,7 +1,7 @@
 # A one-minute tour (2 CPU cores): one synthetic night, the paper's predictors on a 32 x 32
 # sub-grid, 2 s, 3 realisations. Writes outputs/quickstart/{quickstart.nc, rms_time.png,
-# coefficients.png, summary.md}. One torch thread: on a shared 2-core machine it beats two
-# (OpenMP workers spin against other processes); try runtime.threads=2 on an idle one.
+# coefficients.png, summary.md}. One torch thread keeps the tour's numbers as they were
+# (threads change them by rounding); --set runtime.threads=auto takes the cores left free.
 name: quickstart
 description: Varying wind (synthetic 2007-06-15 night), classical vs forgetting vs ideal s3t5
 system:   {n: 32, pitch: 0.5, aperture: square, sampling: point, wavelength: 2.2e-6, loop_rate: 1000.0, delay: 2, noise_ratio: 0.02, noise_reference: point}

@@ -47,9 +47,10 @@ chunk's freed memory under the next.
 The wall-time model (point-frames × the loop's cost plus a per-kind cost) is calibrated per
 kind by ``benchmarks/bench_kinds.py`` on a quiet host; against whole runs on a quiet host:
 ``jump.yaml`` about 2.3 min estimated / 1.7 min of computing measured, ``table2_beyond.yaml``
-23 / 19 min, ``table2.yaml`` 15 / 13.5 min (the previous release). On two shared cores torch's threads spin against other processes'
-and a run can take ten times as long (table2 took 52 min so); the progress lines' ETA,
-measured as the run goes, is then the better figure.
+23 / 19 min, ``table2.yaml`` 15 / 13.5 min (the previous release). The estimate line says what it assumed
+(a quiet host, the run's threads; ``runtime.threads: auto`` resolved here by
+:mod:`mcengine._threads`); on a host other work loads, the progress lines' ETA, measured as
+the run goes, is the better figure.
 """
 from __future__ import annotations
 

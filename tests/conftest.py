@@ -2,9 +2,9 @@ import gc
 import os
 
 import pytest
-import torch
 
-import mcengine._alloc
+import mcengine._alloc  # first: it sets OMP_WAIT_POLICY before torch loads libgomp
+import torch
 from mcengine.turbulence import screens
 
 # The suite runs on 2 shared cores; keep torch from oversubscribing them.

@@ -114,3 +114,25 @@ def test_invariance_holds_and_agrees_on_other_machines(tmp_path):
     assert set(runs[first]) == {"every kind", "dask", "layers", "direction"}, runs[first]
     for label in others:
         assert runs[label] == runs[first], f"{label} gives other numbers than {first}"
+
+
+@pytest.mark.parametrize("given,policy,spin", [(None, "PASSIVE", "0"),
+                                               ("ACTIVE", "ACTIVE", None)])
+def test_openmp_waits_passively_unless_the_environment_says(given, policy, spin):
+    """torch's libgomp reads OMP_WAIT_POLICY when ``import torch`` loads it: importing
+    mcengine first must have set it (libgomp's own default spins 300000 times before it
+    sleeps; OMP_DISPLAY_ENV makes it print what it read)."""
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    env["OMP_DISPLAY_ENV"] = "VERBOSE"
+    if given is not None:
+        env["OMP_WAIT_POLICY"] = given
+    code = ("import os, sys, mcengine; assert 'torch' not in sys.modules; import torch; "
+            "print(os.environ.get('OMP_WAIT_POLICY'))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, check=True)
+    assert res.stdout.strip() == policy
+    if "OPENMP DISPLAY ENVIRONMENT" not in res.stderr:
+        pytest.skip("this torch's OpenMP runtime is not libgomp (it prints nothing)")
+    assert f"OMP_WAIT_POLICY = '{policy}'" in res.stderr
+    if spin is not None:
+        assert f"GOMP_SPINCOUNT = '{spin}'" in res.stderr
