@@ -47,9 +47,10 @@ chunk's freed memory under the next.
 The wall-time model (point-frames × the loop's cost plus a per-kind cost) is calibrated per
 kind by ``benchmarks/bench_kinds.py`` on a quiet host; against whole runs on a quiet host:
 ``jump.yaml`` about 2.3 min estimated / 1.7 min of computing measured, ``table2_beyond.yaml``
-23 / 19 min, ``table2.yaml`` 15 / 13.5 min (the previous release). On two shared cores torch's threads spin against other processes'
-and a run can take ten times as long (table2 took 52 min so); the progress lines' ETA,
-measured as the run goes, is then the better figure.
+23 / 19 min, ``table2.yaml`` 15 / 13.5 min (the previous release). The estimate line says what it assumed
+(a quiet host, the run's threads; ``runtime.threads: auto`` resolved here by
+:mod:`mcengine._threads`); on a host other work loads, the progress lines' ETA, measured as
+the run goes, is the better figure.
 """
 from __future__ import annotations
 
@@ -63,7 +64,7 @@ from typing import Any, Mapping
 
 import yaml
 
-from . import _reproducible
+from . import _reproducible, _threads
 from .config import ExperimentConfig, FrozenMap, PredictorConfig, fingerprint, parse_config
 from .errors import InputError
 
@@ -111,6 +112,11 @@ _ROW_FILTER = 8
 _ROW_DIRECTION = 32
 #: ... and what stays cached for the run: the time stamps and the filtered speed.
 _ROW_HELD = 24
+
+#: The thread count the time model's costs were measured at; one thread takes this much
+#: longer (table2.yaml's chunk: 39.2 against 21.9 ms per frame, ``bench_table2.py``).
+_CALIBRATED_THREADS = 2
+_ONE_THREAD = 1.8
 
 _BATCH_KINDS = ("batch", "classical", "reset_batch")
 _DTYPE_BYTES = {"float64": 8, "float32": 4}
@@ -276,6 +282,10 @@ class RunPlan:
         Estimated peak bytes of assembling and writing the dataset.
     warnings : tuple of str
         One line each (``wind.speed: 200 m/s is above ...``); recorded in the dataset.
+    threads : int
+        torch threads every chunk runs with (``runtime.threads``, ``auto`` resolved here).
+    threads_rule : str
+        Where ``threads`` came from (``runtime.threads``, ``auto, 1 of 2 cores free ...``).
     """
 
     config: ExperimentConfig
@@ -288,6 +298,8 @@ class RunPlan:
     workers: int
     assembly: int
     warnings: tuple
+    threads: int = 2
+    threads_rule: str = "runtime.threads"
 
     @property
     def chunks(self) -> list:
@@ -325,8 +337,18 @@ class RunPlan:
                 f"~{_fmt_seconds(c.resources.seconds)}")
         lines.append(f"  estimated peak memory ~{format_bytes(self.peak)} (budget "
                      f"{format_bytes(self.memory)}, {self.memory_rule}; assembly "
-                     f"~{format_bytes(self.assembly)}), wall time ~{_fmt_seconds(self.seconds)}")
+                     f"~{format_bytes(self.assembly)}), wall time ~{_fmt_seconds(self.seconds)} "
+                     f"({self._assumed()})")
         return "\n".join(lines)
+
+
+    def _assumed(self) -> str:
+        """What the time estimate takes for granted: a quiet host (the per-kind costs were
+        measured on one) and the run's thread count."""
+        what = f"quiet host, {self.threads} thread{'s' if self.threads != 1 else ''}"
+        if self.threads_rule != "runtime.threads":
+            what += f": {self.threads_rule}"
+        return what
 
 
 def _layer_note(c) -> str:
@@ -846,10 +868,12 @@ def _records(case_cfg: ExperimentConfig, predictors) -> int:
             + 2 * len(case_cfg.outputs.probes) * 9)
 
 
-def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors) -> float:
+def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors,
+             threads: int = _CALIBRATED_THREADS) -> float:
     """Wall-time model: point-frames times the frame loop's own cost plus each predictor's
     (:data:`_SEC_PER_NREG2` × n_reg² for the learning kinds, :data:`_SEC_PER_NREG` × n_reg
-    for fixed-coefficient ones and plugins)."""
+    for fixed-coefficient ones and plugins), on a quiet host; :data:`_ONE_THREAD` times
+    that on one thread (more than two threads were not measured: no gain assumed)."""
     S = case_cfg.system.n ** 2
     work = _SEC_LOOP
     search = 0.0
@@ -862,6 +886,9 @@ def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors) -> flo
 
             searched = min(frames, round(p.params["train"] * case_cfg.system.loop_rate))
             search += searched * AUTO_CANDIDATES * _SEC_PER_CANDIDATE
+    if threads < _CALIBRATED_THREADS:
+        work *= _ONE_THREAD
+        search *= _ONE_THREAD
     return float(R * frames * S * work + R * S * search)
 
 
@@ -996,6 +1023,8 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
     """
     _check_structure(cfg)
     _check_device(cfg)
+    # read once here, so every chunk of the run (and every dask worker) uses the same count
+    threads, threads_rule = _threads.resolve(cfg.runtime.threads)
     budget, rule = _memory_budget(cfg, memory)
     workers = _workers(cfg)
     per_worker = budget // workers
@@ -1050,7 +1079,7 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
                        for a_ in range(0, R, size))
         res = Resources(per_realisation=per_real, fixed=fixed, parts=parts,
                         chunk_peak=int(fixed + size * per_real),
-                        seconds=_seconds(c, T, R, preds))
+                        seconds=_seconds(c, T, R, preds, threads))
         staged.append((case, c, T, duration, window, wind_file, top, preds, tables, chunks,
                        res, lspeeds))
     # the dataset's per-frame records are held twice while it is assembled and written
@@ -1066,6 +1095,7 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
     for case, c, T, duration, window, wind_file, top, preds, tables, chunks, res, lsp in staged:
         grid, r0, sigma, var = _turbulence(c)
         resolved = _resolved_doc(c, preds)
+        resolved.setdefault("runtime", {})["threads"] = threads
         run_cfg = parse_config(resolved, cfg.source)
         cp = CasePlan(index=case.index, coords=case.coords, config=run_cfg, seed=seed,
                       duration=duration, frames=T, window=window,
@@ -1088,7 +1118,7 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
     return RunPlan(config=cfg, fingerprint=fingerprint(cfg), cases=tuple(cases),
                    window=cases[0].window, reference=reference_predictor(cfg), memory=budget,
                    memory_rule=rule, workers=workers, assembly=int(assembly),
-                   warnings=tuple(warn))
+                   warnings=tuple(warn), threads=threads, threads_rule=threads_rule)
 
 
 def print_warnings(plan: RunPlan, file=None) -> None:
