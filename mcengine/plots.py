@@ -9,6 +9,9 @@
   ``outputs.wind_psd`` is set;
 * ``turbulence_<case>.png`` — simulated vs theoretical structure functions, when
   ``outputs.turbulence`` is set (``experiments/validation/turbulence.yaml``);
+* ``contrast.png``, ``halos.png``, ``contrast_gain.png`` — raw contrast against separation per
+  predictor with 95 % bands, the 2-D halos side by side on one log scale, and the contrast
+  gains over the reference with bands, when ``outputs.contrast`` is set;
 * ``summary.md`` — every statistic with its 95 % interval, the Table-2-style ratios to the
   ideal beside the paper's, and the paper's conclusions as yes / no / not resolved.
 """
@@ -22,7 +25,8 @@ import numpy as np
 import yaml
 
 __all__ = ["make_report", "plot_rms_time", "plot_coefficients", "plot_wind_psd",
-           "write_summary", "case_selections", "paper_value"]
+           "write_summary", "case_selections", "paper_value", "plot_contrast", "plot_halos",
+           "plot_contrast_gain", "plot_contrast_figures"]
 
 _KIND_COLOURS = {"classical": "tab:red", "batch": "tab:green", "reset_batch": "tab:green",
                  "rls": "black", "ideal": "tab:blue", "analytic": "tab:purple",
@@ -653,6 +657,146 @@ def _conclusions(ds, preds, sels):
     return out
 
 
+# -- contrast (outputs.contrast) -----------------------------------------------------------
+
+def _contrast_grid(plt, nsel, width=5.4, height=3.8):
+    ncol = min(nsel, 3)
+    nrow = int(np.ceil(nsel / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(width * ncol, height * nrow + 0.6),
+                             constrained_layout=True, squeeze=False)
+    for ax in axes.flat[nsel:]:
+        ax.set_visible(False)
+    return fig, axes.flat
+
+
+def _band_curves(ds, ax, sel, var, skip=()):
+    """Mean of ``var`` against separation per predictor with its 95 % interval as a band;
+    returns whether anything was drawn."""
+    colours, styles = _colours(ds), _styles(ds)
+    s = ds["separation"].values
+    drawn = False
+    for name in ds["predictor"].values.tolist():
+        if name in skip:
+            continue
+        m = ds[var].sel(sel).sel(predictor=name).values
+        ci = ds[f"{var}_ci"].sel(sel).sel(predictor=name).transpose(..., "ci_bound").values
+        if not np.isfinite(m).any():
+            continue
+        c = colours[name]
+        ax.plot(s, m, color=c, ls=styles[name], lw=1.3, label=name)
+        ax.fill_between(s, ci[..., 0], ci[..., 1], color=c, alpha=0.2, lw=0)
+        drawn = True
+    return drawn
+
+
+def _contrast_title(ds):
+    cfg = _config(ds)
+    n = cfg.get("system", {}).get("n", "?")
+    return (f"{ds.attrs.get('experiment', '')}: {n}² points, {ds.sizes.get('realisation', 0)} "
+            "realisations (bands: 95 % intervals over realisations)")
+
+
+def plot_contrast(ds, path: str) -> str:
+    """Raw contrast (annulus mean of the coronagraphic halo) against separation in λ/D, log
+    scale, per predictor with its 95 % interval over realisations; one panel per case."""
+    plt = _mpl()
+    sels = case_selections(ds)
+    fig, axes = _contrast_grid(plt, len(sels))
+    for ax, sel in zip(axes, sels):
+        _band_curves(ds, ax, sel, "contrast")
+        ax.set_yscale("log")
+        ax.set_xlabel("separation [λ/D]")
+        ax.set_ylabel("raw contrast (perfect coronagraph)")
+        ax.set_title(_label(sel), fontsize=9)
+        ax.grid(True, which="major", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(_contrast_title(ds), fontsize=9)
+    _replace_into(path, lambda tmp: fig.savefig(tmp, dpi=110))
+    plt.close(fig)
+    return path
+
+
+def plot_contrast_gain(ds, path: str) -> str | None:
+    """Contrast gain over the reference (its contrast over each predictor's, paired ratio) per
+    predictor with its 95 % interval; 1 is the reference. None without ``contrast_gain``."""
+    if "contrast_gain" not in ds:
+        return None
+    plt = _mpl()
+    ref = ds.attrs.get("reference_predictor") or ""
+    sels = case_selections(ds)
+    fig, axes = _contrast_grid(plt, len(sels))
+    for ax, sel in zip(axes, sels):
+        _band_curves(ds, ax, sel, "contrast_gain", skip=(ref,))
+        ax.axhline(1.0, color="k", lw=0.8, ls="--", label=f"{ref} (reference)")
+        ax.set_ylim(bottom=0.0)
+        ax.set_xlabel("separation [λ/D]")
+        ax.set_ylabel(f"contrast gain over '{ref}' (> 1: darker)")
+        ax.set_title(_label(sel), fontsize=9)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(_contrast_title(ds), fontsize=9)
+    _replace_into(path, lambda tmp: fig.savefig(tmp, dpi=110))
+    plt.close(fig)
+    return path
+
+
+def plot_halos(ds, path: str) -> str:
+    """The 2-D halos (mean over frames and realisations) of every predictor side by side, one
+    row per case, log10 on one colour scale, axes in λ/D, the wind direction arrowed."""
+    from matplotlib.colors import LogNorm
+
+    plt = _mpl()
+    sels = case_selections(ds)
+    names = ds["predictor"].values.tolist()
+    h = ds["halo"].transpose(..., "predictor", "halo_y", "halo_x").values
+    pos = h[np.isfinite(h) & (h > 0)]
+    top = float(np.percentile(pos, 99.9)) if pos.size else 1.0
+    # from the darkest halo's floor (its 2nd percentile: the few pixels at the removed core
+    # would otherwise stretch the scale over decades nothing else uses), at most 5 decades
+    low = float(np.percentile(pos, 2)) if pos.size else top * 1e-4
+    norm = LogNorm(vmin=max(low, top * 1e-5), vmax=top)
+    x, y = ds["halo_x"].values, ds["halo_y"].values
+    step = float(x[1] - x[0]) if x.size > 1 else 1.0
+    extent = (x[0] - step / 2, x[-1] + step / 2, y[0] - step / 2, y[-1] + step / 2)
+    theta = np.radians(float(_config(ds).get("atmosphere", {}).get("wind_direction", 0.0)))
+    fig, axes = plt.subplots(len(sels), len(names), squeeze=False, constrained_layout=True,
+                             figsize=(3.2 * len(names) + 1.2, 3.2 * len(sels) + 0.6))
+    im = None
+    for r, sel in enumerate(sels):
+        for c, name in enumerate(names):
+            ax = axes[r, c]
+            img = ds["halo"].sel(sel).sel(predictor=name).values
+            im = ax.imshow(np.clip(img, norm.vmin, None), origin="lower", extent=extent,
+                           norm=norm, cmap="inferno", interpolation="nearest")
+            L = 0.35 * x[-1]
+            ax.annotate("", xy=(0.6 * x[-1] + L * np.cos(theta), 0.75 * y[-1]
+                                + L * np.sin(theta)),
+                        xytext=(0.6 * x[-1], 0.75 * y[-1]),
+                        arrowprops=dict(arrowstyle="->", color="cyan", lw=1.2))
+            ax.set_title(name + (f"\n{_label(sel)}" if sel else ""), fontsize=8)
+            ax.set_xlabel("halo_x [λ/D]", fontsize=8)
+            if c == 0:
+                ax.set_ylabel("halo_y [λ/D]", fontsize=8)
+            ax.tick_params(labelsize=7)
+    fig.colorbar(im, ax=axes, shrink=0.8, label="halo / PSF peak (log scale)")
+    fig.suptitle(f"{ds.attrs.get('experiment', '')}: coronagraphic halos "
+                 "(arrow: wind direction)", fontsize=9)
+    _replace_into(path, lambda tmp: fig.savefig(tmp, dpi=110))
+    plt.close(fig)
+    return path
+
+
+def plot_contrast_figures(ds, folder: str) -> list:
+    """``contrast.png``, ``halos.png`` and (with a reference) ``contrast_gain.png`` when the
+    dataset has the contrast variables (``outputs.contrast``); none otherwise."""
+    if "contrast" not in ds or "halo" not in ds:
+        return []
+    paths = [plot_contrast(ds, os.path.join(folder, "contrast.png")),
+             plot_halos(ds, os.path.join(folder, "halos.png"))]
+    g = plot_contrast_gain(ds, os.path.join(folder, "contrast_gain.png"))
+    return paths + ([g] if g else [])
+
+
 def make_report(ds, folder: str) -> list:
     """Write every figure that applies and ``summary.md`` into ``folder``; return the paths."""
     # One realisation (or an empty window) gives NaN spreads and intervals, which the
@@ -673,6 +817,7 @@ def make_report(ds, folder: str) -> list:
                 paths.append(plot_wind_psd(ds, os.path.join(folder, "wind_psd.png")))
             if outs.get("turbulence"):
                 paths += plot_turbulence(ds, folder)
+            paths += plot_contrast_figures(ds, folder)
     return paths
 
 
