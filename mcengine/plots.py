@@ -705,6 +705,10 @@ def plot_contrast(ds, path: str) -> str:
     for ax, sel in zip(axes, sels):
         _band_curves(ds, ax, sel, "contrast")
         ax.set_yscale("log")
+        m = ds["contrast"].sel(sel).values
+        m = m[np.isfinite(m) & (m > 0)]
+        if m.size:      # a band whose lower bound is ≤ 0 (few realisations) runs off the bottom
+            ax.set_ylim(bottom=0.3 * float(m.min()))
         ax.set_xlabel("separation [λ/D]")
         ax.set_ylabel("raw contrast (perfect coronagraph)")
         ax.set_title(_label(sel), fontsize=9)
