@@ -361,3 +361,14 @@ def test_validate_tries_every_case_of_a_sweep(folder, capsys):
         sys.modules.pop("picky", None)
     assert _error(capsys) == ("mcengine: error: predictor 'p' (picky:Picky): failed to build "
                               "(ValueError: an outer scale above 50 m is not supported)")
+
+
+def test_the_shared_grid_cannot_be_written():
+    """Every predictor's context holds the engine's own PhaseGrid: a predictor writing into its
+    mask or coordinates would change which points everyone is scored on."""
+    from mcengine.turbulence import PhaseGrid
+
+    g = PhaseGrid(n=6, pitch=0.5, aperture="circular")
+    for a in (g.mask, *g.coords):
+        with pytest.raises(ValueError, match="read-only"):
+            a[0, 0] = 1

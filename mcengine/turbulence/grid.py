@@ -19,6 +19,14 @@ APERTURES = ("square", "circular", "elt")
 SAMPLINGS = ("point", "subaperture")
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """``a`` made read-only: one grid is every predictor's (PredictorContext.grid) and the
+    engine's, so a predictor that wrote into its mask would change what the others score."""
+    a = np.ascontiguousarray(a)
+    a.setflags(write=False)
+    return a
+
+
 @dataclass(frozen=True)
 class PhaseGrid:
     """An n × n grid of phase points at ``pitch`` metres, centred on the optical axis.
@@ -76,11 +84,14 @@ class PhaseGrid:
         """Point coordinates ``(x, y)``, each ndarray (n, n) in metres; x varies along axis 1."""
         c = (np.arange(self.n) - (self.n - 1) / 2.0) * self.pitch
         y, x = np.meshgrid(c, c, indexing="ij")
-        return x, y
+        return _frozen(x), _frozen(y)
 
     @cached_property
     def mask(self) -> np.ndarray:
-        """Valid points, bool ndarray (n, n)."""
+        """Valid points, bool ndarray (n, n), read-only."""
+        return _frozen(self._mask())
+
+    def _mask(self) -> np.ndarray:
         if self.aperture == "square":
             return np.ones((self.n, self.n), dtype=bool)
         if self.aperture == "circular":
