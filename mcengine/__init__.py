@@ -19,7 +19,7 @@ from .turbulence import (MeasurementNoise, PhaseGrid, PhaseScreens, von_karman_c
                          von_karman_structure_function)
 from .wind import ARTFIMA, wind_series
 
-__version__ = "0.1.0"
+from ._version import __version__  # noqa: E402,F401
 
 __all__ = [
     "run",

@@ -20,7 +20,15 @@ import copy
 import os
 from collections.abc import Mapping
 
-from .config import _plain
+from .config import (ConfigError, ExperimentConfig, PredictorConfig, _plain, apply_overrides,
+                     load_config, parse_config)
+from . import results
+from .engine import run_chunk
+from .ensemble import run_experiment, smoke_doc
+from .plan import build_plan
+from .plots import make_report
+from .predictors.base import register_class
+from .registry import _CLASSES
 
 __all__ = ["run", "experiment_document"]
 
@@ -40,7 +48,6 @@ def experiment_document(experiment, overrides=()) -> tuple:
     -------
     (dict, str)
     """
-    from .config import ConfigError, ExperimentConfig, apply_overrides, load_config
 
     if hasattr(experiment, "config") and isinstance(experiment.config, ExperimentConfig):
         experiment = experiment.config
@@ -57,8 +64,6 @@ def experiment_document(experiment, overrides=()) -> tuple:
 
 def _entry(item, i):
     """A predictor given from Python as a YAML-style entry (classes registered as kinds)."""
-    from .config import ConfigError, PredictorConfig
-    from .predictors.base import register_class
 
     if isinstance(item, type):
         return {"name": getattr(item, "default_name", None) or item.__name__,
@@ -118,12 +123,6 @@ def run(experiment, predictors=(), out=None, *, set=(), smoke=False, components=
         One line, for invalid configuration or a failing plugin (finished chunks of a written
         run stay resumable).
     """
-    from .config import ConfigError, parse_config
-    from .engine import run_chunk
-    from .ensemble import run_experiment, smoke_doc
-    from .plan import build_plan
-    from .predictors.base import _CLASSES
-    from . import results
 
     doc, source = experiment_document(experiment, set)
     extra = [_entry(p, i) for i, p in enumerate(predictors)]
@@ -145,6 +144,5 @@ def run(experiment, predictors=(), out=None, *, set=(), smoke=False, components=
                           f"the YAML instead")
     ds, path = run_experiment(plan, os.fspath(out), components=components, progress=progress)
     if report:
-        from .plots import make_report
         make_report(ds, os.path.dirname(path))
     return ds.load()

@@ -18,20 +18,23 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import datetime as _dt
-import difflib
 import hashlib
 import itertools
 import json
-import math
 import os
 import re
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import Mapping
 
 import yaml
 
-from .errors import InputError
+from . import registry
+from .registry import (PluginError, declared_parameters, is_plugin, plugin_identities,
+                       plugin_search_dir, resolve_kind)
+from .schema import (MISSING, ConfigError, Field, FrozenMap, _entry_values, _fail, _fmt,
+                     _nonneg, _pos, _scalar, _unknown)
+
+_MISSING = MISSING
 
 __all__ = [
     "ConfigError",
@@ -69,10 +72,6 @@ __all__ = [
 ]
 
 
-class ConfigError(InputError):
-    """A configuration problem, worded as one line: ``key.path: expected ..., got ...``."""
-
-
 class _Loader(yaml.SafeLoader):
     """PyYAML's safe loader with YAML 1.2 numbers: ``1e9``, ``4e-4``, ``.5`` are floats.
 
@@ -98,110 +97,6 @@ _Loader.add_implicit_resolver(
 def yaml_load(text):
     """Parse YAML text with YAML 1.2 numbers (see :class:`_Loader`)."""
     return yaml.load(text, Loader=_Loader)
-
-
-_MISSING = object()
-
-
-class FrozenMap(Mapping):
-    """An immutable, hashable, picklable mapping (``MappingProxyType`` does not pickle, and a
-    run plan travels to dask workers)."""
-
-    __slots__ = ("_data",)
-
-    def __init__(self, data=()):
-        object.__setattr__(self, "_data", dict(data))
-
-    def __getitem__(self, key):
-        return self._data[key]
-
-    def __iter__(self):
-        return iter(self._data)
-
-    def __len__(self):
-        return len(self._data)
-
-    def __setattr__(self, key, value):
-        raise dataclasses.FrozenInstanceError("FrozenMap is immutable")
-
-    def __reduce__(self):
-        return (FrozenMap, (self._data,))
-
-    def __hash__(self):
-        return hash(tuple(sorted((str(k), repr(v)) for k, v in self._data.items())))
-
-    def __repr__(self):
-        return f"FrozenMap({self._data!r})"
-
-
-@dataclass(frozen=True)
-class Field:
-    """Declaration of one configuration key.
-
-    Parameters
-    ----------
-    kind : str
-        ``int``, ``float``, ``str``, ``bool``, ``choice``, ``floats`` (list of numbers),
-        ``pairs`` (list of [int, int]), ``any`` (validated by ``check``) or ``date`` (a date or
-        string label, e.g. a night).
-    default : object
-        Value when the key is absent; ``_MISSING`` makes it required.
-    expected : str
-        Phrase used in error messages ("a positive number of metres").
-    low, high : float, optional
-        Inclusive bounds (``low_open``/``high_open`` make them strict).
-    choices : tuple of str, optional
-        Allowed values for ``choice``.
-    sweep : bool
-        Whether a list here is a sweep axis.
-    nullable : bool
-        Whether ``null`` is accepted.
-    check : callable, optional
-        Extra check ``check(value, path)`` raising :class:`ConfigError`; returns the value.
-    unit : str
-        The value's unit (``s``, ``m``, ``m/s``, ``Hz``, ``deg``, ``GiB``, ``frames``, ...);
-        empty for a plain number, a name or a flag.
-    time_like : bool or None
-        True for a time within the run (a moment, a length or an interval, in s): ``--smoke``
-        shortens the run and scales it by the same factor, so the run keeps its shape. False
-        for a time that is not one (an offset into a recorded night). None: not a time. Every
-        key in seconds says which (``tests/test_config.py`` walks the schema).
-    doc : str
-        One sentence saying what the key does (``docs/configuration.md``).
-    """
-
-    kind: str
-    default: Any = _MISSING
-    expected: str = ""
-    low: float | None = None
-    high: float | None = None
-    low_open: bool = False
-    high_open: bool = False
-    choices: tuple = ()
-    sweep: bool = False
-    nullable: bool = False
-    check: Callable | None = None
-    unit: str = ""
-    time_like: bool | None = None
-    doc: str = ""
-
-
-def _pos(expected, default=_MISSING, **kw):
-    return Field("float", default, expected, low=0.0, low_open=True, **kw)
-
-
-def _nonneg(expected, default=_MISSING, **kw):
-    return Field("float", default, expected, low=0.0, **kw)
-
-
-def _fmt(value):
-    if isinstance(value, str):
-        return repr(value)
-    return repr(value) if not isinstance(value, float) else f"{value:g}"
-
-
-def _fail(path, expected, value):
-    raise ConfigError(f"{path}: expected {expected}, got {_fmt(value)}")
 
 
 def _check_distributed(value, path):
@@ -435,7 +330,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "fs": _pos("a positive model sampling rate in Hz", 20.0, unit="Hz",
                    doc="Sampling rate of the artfima model (interpolated to the loop rate)."),
         "night": Field("date", "2007-06-15", "a night preset 2007-06-15, 2008-05-09 or 2006-11-22",
-                       sweep=True, doc="Night preset of the night model (paper Table 1)."),
+                       choices=("2007-06-15", "2008-05-09", "2006-11-22"), sweep=True,
+                       doc="Night preset of the night model (paper Table 1)."),
         "section": _pos("a positive section length in seconds", 5.0, unit="s", time_like=True,
                         doc="Length of the piece each realisation takes from the night or the "
                         "measured record."),
@@ -570,85 +466,13 @@ PREDICTOR_COMMON: dict[str, Field] = {
                       doc="Temporal order Q: the newest Q measurements of each point used."),
 }
 
-#: Built-in predictor kind -> its own parameters (beside PREDICTOR_COMMON). Plugins declare
-#: theirs in the same form, as their class's ``parameters`` (``docs/predictors.md``); a kind
-#: is resolved by :func:`mcengine.predictors.resolve_kind`.
-PREDICTOR_KINDS: dict[str, dict[str, Field]] = {
-    "batch": {
-        "train": _pos("a positive training length in seconds", 2.5, unit="s", time_like=True,
-                      doc="Length of the initial training, after which the filter is fixed."),
-        "rcond": _pos("a positive relative cut-off for the pseudo-inverse", 1e-10,
-                      doc="Relative singular-value cut-off of the least-squares solve."),
-    },
-    "classical": {
-        "train": _pos("a positive training length in seconds", 0.05, unit="s", time_like=True,
-                      doc="Length of the initial training of the per-point gain."),
-        "rcond": _pos("a positive relative cut-off for the pseudo-inverse", 1e-10,
-                      doc="Relative singular-value cut-off of the least-squares solve."),
-        "pool": Field("bool", False, "true (one gain shared by all points of a realisation) "
-                      "or false (a gain per point)",
-                      doc="Share one gain between all points of a realisation."),
-    },
-    "rls": {
-        "forgetting": Field("float", 1.0, "a forgetting factor in (0, 1]", low=0.0, high=1.0,
-                            low_open=True, sweep=True,
-                            doc="Forgetting factor λ of the recursive least squares (1: "
-                            "none)."),
-        "delta": _pos("a positive initial P scale", 1e3,
-                      doc="Initial inverse-covariance scale P(0) = δ I."),
-    },
-    "reset_batch": {
-        "train": _pos("a positive training length in seconds", 2.5, unit="s", time_like=True,
-                      doc="Length of the initial training."),
-        "reset_every": _pos("a positive retraining interval in seconds", 1.0, unit="s",
-                            time_like=True, doc="Interval between retrainings after the "
-                            "initial training."),
-        "window": _pos("a positive training window in seconds", None, nullable=True, unit="s",
-                       time_like=True, doc="Length of the most recent data each retraining "
-                       "uses; null: train."),
-        "rcond": _pos("a positive relative cut-off for the pseudo-inverse", 1e-10,
-                      doc="Relative singular-value cut-off of the least-squares solve."),
-    },
-    "ideal": {
-        "speed_step": _pos("a positive table step in m/s", 0.05, unit="m/s",
-                           doc="Speed step of the table of optimal filters."),
-        # null: the experiment's highest wind speed (mcengine.plan); a set value below it is
-        # refused, since the table would clamp faster winds to its end
-        "max_speed": _pos("a positive table end in m/s, or null for the highest wind speed",
-                          None, nullable=True, unit="m/s",
-                          doc="Highest speed of the filter table; null: the run's highest "
-                          "wind speed."),
-    },
-    "analytic": {
-        "speed": _nonneg("a non-negative design speed in m/s", None, nullable=True,
-                         unit="m/s", doc="Design speed of the fixed optimal filter; null: "
-                         "each realisation's speed at its first frame."),
-    },
-    "pooled": {
-        "forgetting": Field("float", 0.95, "a forgetting factor in (0, 1]", low=0.0, high=1.0,
-                            low_open=True, sweep=True,
-                            doc="Forgetting factor λ of the moments pooled over all points."),
-        "solve_every": Field("int", 1, "a positive number of frames between solves", low=1,
-                             unit="frames", doc="Frames between solves of the pooled filter."),
-        "rcond": _pos("a positive relative ridge for the pooled solve", 1e-10,
-                      doc="Relative ridge added to the pooled covariance before the solve."),
-    },
-    "scheduled": {
-        "forgetting": Field("float", 0.95, "a forgetting factor in (0, 1]", low=0.0, high=1.0,
-                            low_open=True, sweep=True,
-                            doc="Forgetting factor λ of the pooled moments the speed estimate "
-                            "fits."),
-        "estimate_every": Field("int", 1, "a positive number of frames between estimates",
-                                low=1, unit="frames",
-                                doc="Frames between wind-speed estimates."),
-        "speed_step": _pos("a positive table step in m/s", 0.05, unit="m/s",
-                           doc="Speed step of the table of optimal filters."),
-        "max_speed": _pos("a positive table end in m/s, or null for the highest wind speed",
-                          None, nullable=True, unit="m/s",
-                          doc="Highest speed of the filter table; null: the run's highest "
-                          "wind speed."),
-    },
-}
+#: Built-in predictor kind -> its own parameters (beside PREDICTOR_COMMON), as each class
+#: declares them in ``parameters`` (plugins alike, ``docs/predictors.md``); read through the
+#: predictor-kind registry (:data:`mcengine.registry.predictor_kinds`) on first use, so
+#: importing the configuration imports no predictor. A kind is resolved by
+#: :func:`mcengine.registry.resolve_kind`.
+PREDICTOR_KINDS: Mapping[str, dict[str, Field]] = registry.BuiltinParameters(
+    registry.predictor_kinds)
 
 
 def document_fields(doc, search_dir=None):
@@ -659,7 +483,7 @@ def document_fields(doc, search_dir=None):
     doc : Mapping
         A document of plain dicts and lists (``_plain(cfg.raw)``, parsed YAML).
     search_dir : str, optional
-        Where plugin ``module:Class`` files lie (:func:`~mcengine.predictors.resolve_kind`).
+        Where plugin ``module:Class`` files lie (:func:`~mcengine.registry.resolve_kind`).
 
     Yields
     ------
@@ -669,8 +493,6 @@ def document_fields(doc, search_dir=None):
         keys and its wind's (the wind section's Fields), each predictor's common keys and its
         kind's.
     """
-    from .predictors.base import declared_parameters, resolve_kind
-
     def held(node, spec, where):
         if isinstance(node, Mapping):
             for key in node:
@@ -692,100 +514,6 @@ def document_fields(doc, search_dir=None):
         if isinstance(entry.get("kind"), str):
             spec.update(declared_parameters(resolve_kind(entry["kind"], search_dir)))
         yield from held(entry, spec, ("predictors", i))
-
-
-def _unknown(path, key, allowed):
-    near = difflib.get_close_matches(str(key), [str(a) for a in allowed], n=1, cutoff=0.5)
-    if not near:
-        near = difflib.get_close_matches(str(key).lower(), [str(a).lower() for a in allowed],
-                                         n=1, cutoff=0.5)
-        near = [a for a in allowed if str(a).lower() in near][:1]
-    hint = f"; did you mean '{near[0]}'?" if near else f"; valid keys: {', '.join(sorted(allowed))}"
-    where = f"{path}.{key}" if path else str(key)
-    raise ConfigError(f"{where}: unknown key{hint}")
-
-
-def _scalar(f: Field, value, path):
-    """Validate one scalar value against its Field; return the normalised value."""
-    if value is None:
-        if f.nullable:
-            return None
-        _fail(path, f.expected, value)
-    kind = f.kind
-    if kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
-                value = int(value)
-            else:
-                _fail(path, f.expected, value)
-    elif kind == "float":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            _fail(path, f.expected, value)
-        value = float(value)
-        if not math.isfinite(value):
-            _fail(path, f.expected, value)
-    elif kind == "str":
-        if not isinstance(value, str) or not value:
-            _fail(path, f.expected, value)
-    elif kind == "bool":
-        if not isinstance(value, bool):
-            _fail(path, f.expected, value)
-    elif kind == "choice":
-        if not isinstance(value, str) or value not in f.choices:
-            _fail(path, f.expected, value)
-    elif kind == "date":
-        if isinstance(value, (_dt.date, _dt.datetime)):
-            value = value.isoformat()[:10]
-        if not isinstance(value, str) or not value:
-            _fail(path, f.expected, value)
-        if f.check is None and value not in ("2007-06-15", "2008-05-09", "2006-11-22"):
-            from mcengine import wind as _wind  # noqa: F401  (presets may register more)
-            presets = getattr(_wind, "NIGHT_PRESETS", None)
-            if presets is None or value not in presets:
-                _fail(path, f.expected, value)
-    elif kind == "floats":
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            value = [value]
-        if not isinstance(value, (list, tuple)) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                for v in value):
-            _fail(path, f.expected, value)
-        value = tuple(float(v) for v in value)
-    elif kind == "pairs":
-        if not isinstance(value, (list, tuple)) or not all(
-                isinstance(p, (list, tuple)) and len(p) == 2
-                and all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in p)
-                for p in value):
-            _fail(path, f.expected, value)
-        value = tuple((int(p[0]), int(p[1])) for p in value)
-    elif kind == "any":
-        pass
-    else:  # pragma: no cover - schema bug
-        raise AssertionError(kind)
-    if kind in ("int", "float"):
-        if f.low is not None and (value < f.low or (f.low_open and value == f.low)):
-            _fail(path, f.expected, value)
-        if f.high is not None and (value > f.high or (f.high_open and value == f.high)):
-            _fail(path, f.expected, value)
-    if f.check is not None:
-        value = f.check(value, path)
-    return value
-
-
-def _value(f: Field, value, path, sweeps, sweep_path):
-    """Validate a value that may be a sweep list; record sweeps as (path, values)."""
-    is_list = isinstance(value, (list, tuple)) and f.kind not in ("floats", "pairs", "any")
-    if is_list:
-        if not f.sweep:
-            _fail(path, f.expected + " (this key cannot be swept)", value)
-        if len(value) == 0:
-            _fail(path, f.expected + " or a non-empty list to sweep", value)
-        vals = tuple(_scalar(f, v, f"{path}[{i}]") for i, v in enumerate(value))
-        if len(set(vals)) != len(vals):
-            _fail(path, "a list of distinct values to sweep", list(value))
-        sweeps.append((sweep_path, vals))
-        return vals
-    return _scalar(f, value, path)
 
 
 _ANNOTATIONS = {"int": "int", "float": "float", "str": "str", "bool": "bool", "choice": "str",
@@ -973,8 +701,6 @@ def numbers_doc(cfg: "ExperimentConfig") -> dict:
     doc = copy.deepcopy(_plain(cfg.raw))
     for sec, key in EXECUTION_ONLY:
         doc.get(sec, {}).pop(key, None)
-    from .predictors.base import plugin_identities
-
     plugins = plugin_identities(cfg)
     if plugins:     # only then: runs without plugins keep their fingerprints
         doc["plugins"] = plugins
@@ -1021,8 +747,6 @@ def _kind_class(kind, path, entry, search_dir):
     ``mcengine.predictors.rls:RLSPredictor`` *is* ``rls``: same checks, results and
     fingerprint); plugins keep the string they were named by.
     """
-    from .predictors.base import PluginError, is_plugin, resolve_kind
-
     if not isinstance(kind, str) or not kind:
         _fail(f"{path}.kind", f"one of {', '.join(PREDICTOR_KINDS)} or a 'module:Class' path",
               kind)
@@ -1038,8 +762,6 @@ def _kind_class(kind, path, entry, search_dir):
 
 
 def _predictors(doc, sweeps, search_dir=None):
-    from .predictors.base import declared_parameters, is_plugin
-
     if doc is None or (isinstance(doc, (list, tuple)) and len(doc) == 0):
         raise ConfigError("predictors: expected a non-empty list of predictors, got []"
                           if doc is not None else
@@ -1079,26 +801,6 @@ def _predictors(doc, sweeps, search_dir=None):
     return tuple(out), raw
 
 
-def _entry_values(entry, spec, path, sweeps, where):
-    """Validate a section or predictor entry against its keys' Fields; defaults filled in.
-
-    ``path`` prefixes error messages (``system``, ``predictors[2]``); ``where`` prefixes the
-    sweep paths (``("system",)``, ``("predictors", 2)``).
-    """
-    for key in entry:
-        if key not in spec:
-            _unknown(path, key, spec)
-    values = {}
-    for key, f in spec.items():
-        if key in entry:
-            values[key] = _value(f, entry[key], f"{path}.{key}", sweeps, (*where, key))
-        elif f.default is _MISSING:
-            raise ConfigError(f"{path}.{key}: required key is missing ({f.expected})")
-        else:
-            values[key] = f.default
-    return values
-
-
 def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     """Validate a parsed YAML document.
 
@@ -1135,8 +837,6 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     sweeps_raw: list = []
     sections = {s: _section(s, doc.get(s), sweeps_raw) for s in SCHEMA}
     # a plugin named 'module:Class' may be a module.py beside the experiment file
-    from .predictors.base import plugin_search_dir
-
     predictors, preds_raw = _predictors(doc.get("predictors"), sweeps_raw,
                                         plugin_search_dir(source))
     sys_doc = doc.get("system") or {}

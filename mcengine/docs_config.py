@@ -11,6 +11,9 @@ from __future__ import annotations
 import os
 import sys
 
+from .config import LAYER_KEYS, PREDICTOR_COMMON, PREDICTOR_KINDS, SCHEMA, TOP_KEYS, _MISSING
+from .predictors.base import PREDICTORS, declared_parameters
+
 __all__ = ["render", "main", "DEFAULT_PATH"]
 
 #: The checked-in reference, relative to the repository root.
@@ -40,7 +43,6 @@ to see what it resolves to.
 
 
 def _default(f) -> str:
-    from .config import _MISSING
 
     value = f.default
     if value is _MISSING:
@@ -118,8 +120,6 @@ def _first_line(cls) -> str:
 
 def render() -> str:
     """The text of ``docs/configuration.md`` for this version's schema."""
-    from .config import LAYER_KEYS, PREDICTOR_COMMON, PREDICTOR_KINDS, SCHEMA, TOP_KEYS
-    from .predictors.base import PREDICTORS, declared_parameters
 
     out = [_INTRO, "## The document", ""]
     out += _table(TOP_KEYS, "")

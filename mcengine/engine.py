@@ -24,13 +24,24 @@ small fakes; the default one wires the real subsystems (``mcengine.turbulence``,
 """
 from __future__ import annotations
 
+import inspect
 import math
+from dataclasses import replace
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import torch
 
 from .errors import InputError
+from .predictors import Predictor, PredictorContext, build_predictor
+from .predictors.base import PluginError, is_plugin, plugin_search_dir, resolve_kind
+from .predictors.ckernel import cache_dir
+from .predictors.statistics import GeneratorStatistics, statistics_source
+from .turbulence import LayeredScreens, MeasurementNoise, PhaseScreens
+from .turbulence.screens import speed_bound
+from .turbulence.von_karman import von_karman_variance
+from .wind import (constant_direction, direction_series, layer_wind_keys, start_direction,
+                   wind_series)
 
 __all__ = ["Components", "run_chunk", "trial_plugins", "piston_removed_rms", "frame_blocks",
            "PROBE_HALF"]
@@ -94,7 +105,6 @@ class Components:
 
     def wind(self, case, T, keys, dtype):
         """Wind speed, Tensor (R, T) in m/s, one value per frame."""
-        from .wind import wind_series
         cfg = case.config
         return wind_series(cfg.wind, loop_rate=cfg.system.loop_rate, n_frames=T, keys=keys,
                            dtype=dtype)
@@ -104,8 +114,6 @@ class Components:
         ``max_speed`` (R,) m/s bounds each realisation's own speeds. With
         ``atmosphere.layers`` a :class:`~mcengine.turbulence.LayeredScreens` whose ``steps``
         takes (R, L, k) speeds and directions and ``max_speed`` (R, L)."""
-        from .turbulence import LayeredScreens, PhaseScreens
-        from .wind import constant_direction, start_direction
         s, a = case.config.system, case.config.atmosphere
         common = dict(n=s.n, pitch=s.pitch, r0=r0, dt=1.0 / s.loop_rate,
                       realisations=len(keys), seed=keys, dtype=dtype, device=device,
@@ -128,7 +136,6 @@ class Components:
 
     def wind_direction(self, case, T, keys, dtype):
         """Wind direction, Tensor (R, T) degrees, or None for a constant direction."""
-        from .wind import direction_series
         cfg = case.config
         return direction_series(cfg.wind, cfg.atmosphere.wind_direction, cfg.system.loop_rate,
                                 T, keys, dtype)
@@ -140,7 +147,6 @@ class Components:
         offset by l · 1000003), so layers' stochastic winds are independent (night and
         measured sections stay realisation r's).
         """
-        from .wind import direction_series, layer_wind_keys, start_direction, wind_series
         cfg = case.config
         rate, default = cfg.system.loop_rate, cfg.atmosphere.wind_direction
         speeds, dirs = [], []
@@ -162,12 +168,9 @@ class Components:
         """
         cfg = case.config
         a, s = cfg.atmosphere, cfg.system
-        from .predictors.statistics import GeneratorStatistics, statistics_source
         tabled = [p for p in case.predictors if p.kind in ("ideal", "scheduled", "analytic")]
         if statistics_source(a) == "theory" or not tabled:
             return None
-        from .turbulence import PhaseScreens
-        from .turbulence.von_karman import von_karman_variance
         top = max([float(p.params.get("max_speed", 0.0) or 0.0) for p in tabled]
                   + [float(p.params.get("speed") or 0.0) for p in tabled])
         step = float(a.statistics_step)
@@ -191,14 +194,12 @@ class Components:
                "seed": _STATISTICS_SEED}
         S = max(p.spatial for p in tabled) - 1
         L = max(p.temporal for p in tabled) - 1 + s.delay
-        from .predictors.ckernel import cache_dir
         return GeneratorStatistics.measure(make, speeds, S, L, von_karman_variance(r0, a.L0),
                                            frames, reals, key=key,
                                            cache=cache_dir().parent / "statistics")
 
     def noise(self, case, sigma, keys, dtype, device):
         """Measurement noise with ``.sample(k) -> (R, k, n, n)``, its own seeded stream."""
-        from .turbulence import MeasurementNoise
         n = case.config.system.n
         return MeasurementNoise(shape=(n, n), rms=sigma, keys=keys, dtype=dtype, device=device)
 
@@ -206,9 +207,6 @@ class Components:
         """One predictor per ``case.predictors`` entry, in order (``statistics``: the table
         kinds' covariance source, :meth:`statistics`; ``keys``: the realisations' seed keys,
         for the predictors' own generators)."""
-        from .predictors import PredictorContext, build_predictor
-        from .predictors.base import plugin_search_dir
-        from .wind import start_direction
         cfg = case.config
         s, rt = cfg.system, cfg.runtime
         ctx = PredictorContext(grid=grid, realisations=R, delay=s.delay, dt=1.0 / s.loop_rate,
@@ -245,13 +243,11 @@ def _who(pred, entry) -> str:
 
 
 def _plugin(pred) -> bool:
-    from .predictors.base import is_plugin
     return is_plugin(type(pred))
 
 
 def _contract_error(pred, text):
     """A broken contract: a plugin's is bad input (one line), a built-in kind's a bug."""
-    from .predictors.base import PluginError
 
     return (PluginError if _plugin(pred) else RuntimeError)(text)
 
@@ -259,7 +255,6 @@ def _contract_error(pred, text):
 def _guarded(pred, entry, what, t0, t1, call):
     """``call()``; a plugin's exception becomes one line naming it (built-ins' propagate: a
     traceback is what a bug in mcengine needs)."""
-    from .predictors.base import PluginError
 
     if not _plugin(pred):
         return call()
@@ -322,7 +317,6 @@ class _ReadOnly:
 def _check_prediction(pred, entry, y, shape, dtype, device, t0):
     """The contract on a block's predictions: a finite Tensor of ``shape`` (R, k, n, n); cast
     to the run's dtype and device."""
-    from .predictors.base import PluginError
 
     if not isinstance(y, torch.Tensor):
         raise PluginError(f"{_who(pred, entry)}: step_block returned {type(y).__name__}, "
@@ -413,7 +407,6 @@ class _TrialComponents(Components):
         return torch.full((len(keys), T), float(case.max_speed), dtype=dtype)
 
     def wind_direction(self, case, T, keys, dtype):
-        from .wind import constant_direction, start_direction
         cfg = case.config
         if constant_direction(cfg.wind):
             return None
@@ -421,7 +414,6 @@ class _TrialComponents(Components):
                           dtype=dtype)
 
     def layer_winds(self, case, T, keys, dtype):
-        from .wind import start_direction
         a = case.config.atmosphere
         R, L = len(keys), len(a.layers)
         theta = torch.tensor([start_direction(l.wind, a.wind_direction) for l in a.layers],
@@ -458,9 +450,7 @@ def trial_plugins(case) -> None:
     PluginError
         One line naming the predictor, as the run would raise it.
     """
-    from dataclasses import replace
 
-    from .predictors.base import is_plugin, plugin_search_dir, resolve_kind
 
     cfg = case.config
     where = plugin_search_dir(cfg.source)
@@ -500,7 +490,6 @@ def _regressor_groups(preds) -> list:
     """For each predictor, the indices of those that build the same regressors (same sNtM
     order, package classes only): they are built once per block (for table2's three s3t5
     kinds that was 30 % of the run). Any other object with ``step_block`` builds its own."""
-    from .predictors import Predictor
 
     order = [(p.s, p.Q) if isinstance(p, Predictor) and p.shares_regressors else ("own", i)
              for i, p in enumerate(preds)]
@@ -512,9 +501,7 @@ def _handed_regressors(preds, groups) -> list:
     of two or more, and for a plugin subclass of Predictor whose ``step_block`` takes
     ``regressors`` even alone, so its block is watched as read-only (:class:`_ReadOnly`)
     whichever kinds run beside it (the same values as its own block)."""
-    import inspect
 
-    from .predictors import Predictor
 
     def takes(p):
         try:
@@ -629,7 +616,6 @@ def _run_chunk(case, realisations, comp, progress, block=None):
     v, vl, theta, own_max = _winds(case, comp, keys, T, dtype, device)
     # Each realisation's strip is sized from its own speeds only (never the chunk's maximum),
     # so its screen does not depend on the realisations it shares a chunk with.
-    from .turbulence.screens import speed_bound
     screens = comp.screens(case, grid, r0, keys, T, speed_bound(own_max), dtype, device)
     sigma = case.noise_rms
     noise = comp.noise(case, sigma, keys, dtype, device)

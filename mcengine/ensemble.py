@@ -46,10 +46,16 @@ import torch
 
 # the fingerprint lives with the configuration (results uses it too); re-exported here
 from ._reproducible import mkl_mode
-from .config import ExperimentConfig, _plain, fingerprint, parse_config
-from .config import numbers_doc as _numbers_doc
+from .config import (ExperimentConfig, _plain, document_fields, fingerprint,
+                     numbers_doc as _numbers_doc, parse_config)
 from .predictors.base import plugin_identities
 from .errors import InputError, RunError, write_failure
+from . import results
+from ._alloc import keep_freed_memory, release_freed_memory
+from .engine import run_chunk, trial_plugins
+from .plan import RunPlan, analysis_window, build_plan, print_warnings, run_duration
+from .predictors.ckernel import compiler_tag, record_kernels, rls_kernel, unavailable
+from .results import default_file_mode
 
 __all__ = ["run_experiment", "try_plugins", "smoke_doc", "output_dir", "folder_state",
            "prepare_folder", "load_chunks", "code_fingerprint", "fingerprint",
@@ -62,7 +68,6 @@ SMOKE = {"n": 12, "duration": 0.3, "realisations": 2}
 
 def _as_plan(experiment):
     """A :class:`~mcengine.plan.RunPlan` as given, or the plan of an ``ExperimentConfig``."""
-    from .plan import RunPlan, build_plan
 
     return experiment if isinstance(experiment, RunPlan) else build_plan(experiment)
 
@@ -77,7 +82,6 @@ def try_plugins(plan) -> None:
     PluginError
         One line naming the predictor, as the run would raise it.
     """
-    from .engine import trial_plugins
 
     for case in _as_plan(plan).cases:
         trial_plugins(case)
@@ -91,7 +95,6 @@ def code_fingerprint() -> str:
     compiler or not at all) may differ in the last bits or more, so a resumed dataset would
     silently mix two versions.
     """
-    from .predictors.ckernel import compiler_tag
 
     h = hashlib.sha256(torch.__version__.encode())
     h.update(compiler_tag().encode())
@@ -163,8 +166,6 @@ def smoke_doc(doc) -> dict:
     dict
         A new document; validate it with :func:`mcengine.config.parse_config`.
     """
-    from .config import document_fields
-    from .plan import run_duration
 
     # validated first, so every key (defaults too) is in the document and scaled alike
     cfg = parse_config(_plain(doc))
@@ -213,7 +214,6 @@ def smoke_doc(doc) -> dict:
     if not ana.get("window"):
         # The default window is time-like too: the full run's, scaled. A forgetting filter's
         # start-up does not shrink with the run, and would not fit into a smoke run.
-        from .plan import analysis_window
 
         try:
             ana["window"] = [w * f for w in analysis_window(cfg0, dur)[:2]]
@@ -270,7 +270,6 @@ def _kernel_summary(used) -> dict:
     ``kernel`` is "compiled", "torch" (no compiled code ran: none asked for, none available,
     or no RLS filter) or "compiled+torch".
     """
-    from .predictors.ckernel import compiler_tag
 
     kinds = sorted({k for k, _, _ in used})
     kernel = "+".join(kinds) if kinds else "torch"
@@ -357,7 +356,6 @@ def _kernel_now(record, runtime) -> str:
     experiment's runtime section)."""
     if runtime.kernel == "torch" or str(runtime.device) != "cpu":
         return "torch"
-    from .predictors.ckernel import rls_kernel, unavailable
 
     kinds = set()
     for entry in record.get("kernels", []):
@@ -429,7 +427,6 @@ def _atomic_savez(path, arrays):
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **arrays)
-        from .results import default_file_mode
 
         os.chmod(tmp, default_file_mode())  # mkstemp makes 0600; honour the umask
         os.replace(tmp, path)
@@ -646,9 +643,6 @@ def _chunk_task(case, reals: tuple, fingerprint: str, components=None, progress=
     Returns its arrays plus the record :func:`_verify_chunk` checks (``_RECORD``), made where
     the chunk ran: this process's code fingerprint, kernel and compiler.
     """
-    from ._alloc import release_freed_memory
-    from .engine import run_chunk
-    from .predictors.ckernel import record_kernels
 
     with record_kernels() as used:
         arrays = dict(run_chunk(case, reals, components=components, progress=progress))
@@ -709,7 +703,6 @@ class _Progress:
 
 def _worker_start():
     """Process-wide settings of a worker process (the entry point's job, as in the CLI)."""
-    from ._alloc import keep_freed_memory
 
     return keep_freed_memory()
 
@@ -757,8 +750,6 @@ def run_experiment(plan, out: str | None = None, components=None,
         The dataset and the path of ``<out>/<name>.nc``; the dataset is None when
         ``stop_after`` interrupted the run.
     """
-    from . import results
-    from .plan import print_warnings
 
     plan = _as_plan(plan)
     cfg = plan.config

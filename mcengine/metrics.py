@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
+from .stats import METHOD_BOOTSTRAP, METHOD_MEAN, bootstrap_interval, mean_interval
+
 __all__ = ["smooth", "settling_time", "regret", "tracking_metrics"]
 
 
@@ -110,7 +112,6 @@ def tracking_metrics(residual_rms: xr.DataArray, ideal: str, t_jump=None, window
         rad² s with ``regret_mean``, ``regret_mean_sem`` and the Student-t ``regret_mean_ci``; CF
         attributes.
     """
-    from .stats import METHOD_BOOTSTRAP, METHOD_MEAN, bootstrap_interval, mean_interval
 
     residual_rms = residual_rms.transpose(..., "predictor", "realisation", "time")
     ref = residual_rms.sel(predictor=ideal)

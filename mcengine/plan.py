@@ -54,6 +54,7 @@ measured as the run goes, is then the better figure.
 from __future__ import annotations
 
 import functools
+import inspect
 import math
 import os
 import sys
@@ -61,11 +62,23 @@ import warnings as _warnings
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+import torch
 import yaml
 
-from . import _reproducible
-from .config import ExperimentConfig, FrozenMap, PredictorConfig, fingerprint, parse_config
+from . import _reproducible, predictors as _pred
+from .config import ExperimentConfig, FrozenMap, PredictorConfig, _plain, fingerprint, parse_config
 from .errors import InputError
+from .predictors import ckernel
+from .predictors.base import PluginError, is_plugin, plugin_search_dir, resolve_kind
+from .predictors.ideal import DEFAULT_MAX_SPEED
+from .predictors.rls import STARTUP_TOLERANCE
+from .turbulence import PhaseGrid, noise_rms, r0_at_wavelength
+from .turbulence.screens import speed_bound, strip_shape
+from .turbulence.spectral import spectral_memory
+from .turbulence.von_karman import von_karman_variance
+from .wind import layer_wind_keys, wind_duration, wind_series
+from .wind.direction import constant_direction, start_direction
+from .wind.measured import read_wind_file, wind_file_layout
 
 __all__ = [
     # the plan
@@ -345,7 +358,6 @@ def _fmt_seconds(s: float) -> str:
 def run_duration(wind) -> float:
     """Run length in s of a wind section (:func:`mcengine.wind.wind_duration`; refused when
     nothing sets it)."""
-    from .wind import wind_duration
 
     value = wind_duration(wind)
     if value is None:
@@ -424,7 +436,6 @@ def _warmup_why(p: PredictorConfig, seconds: float) -> str:
     if p.kind in _BATCH_KINDS:
         return f"{p.kind}: its {'first ' if p.kind == 'reset_batch' else ''}training"
     if p.kind in _FORGETTING_KINDS:
-        from .predictors.rls import STARTUP_TOLERANCE
 
         return (f"{p.kind}, forgetting {p.params['forgetting']:g}: its start-up adds under "
                 f"{100 * STARTUP_TOLERANCE:g} % to its RMS after {seconds:.3g} s")
@@ -436,9 +447,7 @@ def _warmup_why(p: PredictorConfig, seconds: float) -> str:
 def _longest_warmup(cfg: ExperimentConfig):
     """``(seconds, index, entry)`` of the predictor with the longest warm-up over every case
     (they share one window), or None when no kind declares one."""
-    import inspect
 
-    from .predictors.base import PluginError, plugin_search_dir, resolve_kind
 
     best = None
     for case in cfg.cases():
@@ -475,7 +484,6 @@ def _check_structure(cfg: ExperimentConfig) -> None:
         raise InputError(f"analysis.reference: expected the name of a configured predictor "
                          f"({', '.join(p.name for p in cfg.predictors)}), got {ref!r}")
     try:
-        from . import predictors as _pred
         validate = getattr(_pred, "validate_config", None)
     except ImportError:  # pragma: no cover
         validate = None
@@ -502,7 +510,6 @@ def _check_layer_files(case_cfg: ExperimentConfig) -> None:
 
 def _check_device(cfg: ExperimentConfig) -> None:
     if cfg.runtime.device == "cuda":
-        import torch
 
         if not torch.cuda.is_available():
             raise InputError("runtime.device: expected a device torch can use here (torch "
@@ -517,9 +524,7 @@ def _check_kernel(cfg: ExperimentConfig) -> None:
     sizes = sorted({p.temporal * p.spatial ** 2 for p in cfg.predictors if p.kind == "rls"})
     if not sizes:
         return
-    import torch
 
-    from .predictors import ckernel
 
     dtype = {"float64": torch.float64, "float32": torch.float32}[rt.dtype]
     for n in sizes:
@@ -553,7 +558,6 @@ def highest_speed(case_cfg: ExperimentConfig, frames: int, keys) -> float:
 def layer_speeds(case_cfg: ExperimentConfig, frames: int, keys) -> tuple:
     """Each layer's highest speed over ``keys``, m/s: the series the engine draws for it
     (:func:`mcengine.wind.layer_wind_keys`). A layer's wind error names the layer."""
-    from .wind import layer_wind_keys
 
     out = []
     for l, layer in enumerate(case_cfg.atmosphere.layers):
@@ -575,9 +579,7 @@ def _series_max(wind, rate: float, frames: int, keys) -> float:
     if wind.model == "jump":
         last = (frames - 1) / rate    # frame k is at k / loop_rate
         return float(max(wind.v0, wind.v1)) if last >= wind.t_jump - 1e-12 else float(wind.v0)
-    import torch
 
-    from .wind import wind_series
 
     # bounded temporaries: a few realisations' series at a time
     step = max(1, int(4_000_000 // max(frames, 1)))
@@ -593,7 +595,6 @@ def _table_end(highest: float, step: float) -> float:
     """The table end for ``max_speed: null``: the default end
     (:data:`~mcengine.predictors.ideal.DEFAULT_MAX_SPEED`) unless the wind is faster, so
     experiments below it keep the table they always had."""
-    from .predictors.ideal import DEFAULT_MAX_SPEED
 
     return max(DEFAULT_MAX_SPEED, step * math.ceil(highest / step - 1e-9), step)
 
@@ -623,7 +624,6 @@ def _resolve_predictors(cfg: ExperimentConfig, highest: float, case_index: int):
 
 
 def _resolved_doc(case_cfg: ExperimentConfig, predictors) -> dict:
-    from .config import _plain
 
     doc = _plain(case_cfg.raw)
     for entry, p in zip(doc["predictors"], predictors):
@@ -669,7 +669,6 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
     ``layer_speeds`` (one per layer, m/s) sizes each layer's strip from its own highest
     speed; default ``max_speed`` for every layer.
     """
-    from .turbulence.screens import speed_bound, strip_shape
 
     s, a, rt = case_cfg.system, case_cfg.atmosphere, case_cfg.runtime
     b = _DTYPE_BYTES[rt.dtype]
@@ -677,8 +676,6 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
     k = max(1, min(int(rt.block), frames))
     T = frames
     duration = frames / s.loop_rate
-    from .turbulence.spectral import spectral_memory
-    from .wind.direction import constant_direction, start_direction
 
     # Which screens the engine builds (Components.screens): the exact strip for a constant
     # direction along a grid axis, else the spectral sum, per layer.
@@ -758,9 +755,7 @@ def _predictor_bytes(p: PredictorConfig, case_cfg: ExperimentConfig, S: int, R: 
                      n_reg: int, itemsize: int, block: int) -> int:
     """``memory_bytes`` of a predictor's kind for R realisations (a class without one: its
     coefficients); ``block`` and ``spatial`` only where the method takes them."""
-    import inspect
 
-    from .predictors.base import PluginError, is_plugin, plugin_search_dir, resolve_kind
 
     cls = resolve_kind(p.kind, plugin_search_dir(case_cfg.source))
     fn = getattr(cls, "memory_bytes", None)
@@ -824,8 +819,6 @@ def _workers(cfg: ExperimentConfig) -> int:
 def _turbulence(case_cfg: ExperimentConfig):
     """``(grid, r0, σ_n, C(0))`` of a scalar case: the phase points, the Fried parameter at
     the sensing wavelength, the per-point noise RMS and the phase variance."""
-    from .turbulence import PhaseGrid, noise_rms, r0_at_wavelength
-    from .turbulence.von_karman import von_karman_variance
 
     s, a = case_cfg.system, case_cfg.atmosphere
     grid = PhaseGrid(s.n, s.pitch, s.aperture, s.diameter, s.obstruction, s.sampling)
@@ -884,7 +877,6 @@ def _file_layout(path) -> tuple:
 
 @functools.lru_cache(maxsize=8)
 def _file_layout_cached(path, stamp):
-    from .wind.measured import wind_file_layout
 
     return wind_file_layout(path)
 
@@ -896,7 +888,6 @@ def _direction_range(path) -> tuple:
 
 @functools.lru_cache(maxsize=4)
 def _direction_range_cached(path, stamp):
-    from .wind.measured import read_wind_file
 
     d = read_wind_file(path).direction
     return (None, None) if d is None else (float(d.min()), float(d.max()))

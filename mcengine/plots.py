@@ -20,6 +20,13 @@ import warnings
 
 import numpy as np
 import yaml
+from scipy import signal
+
+from .results import PAPER_TABLE2
+from .stats import LEVEL, bootstrap_interval, ratio_interval, verdict
+from .turbulence import r0_at_wavelength
+from .turbulence.validation import measure_structure_functions, plot_structure_functions
+from .wind import wind_model
 
 __all__ = ["make_report", "plot_rms_time", "plot_coefficients", "plot_wind_psd",
            "write_summary", "case_selections", "paper_value"]
@@ -323,7 +330,6 @@ def plot_coefficients(ds, path: str) -> str | None:
 def plot_wind_psd(ds, path: str) -> str:
     """Wind-speed PSD of the simulated series (Welch, averaged over realisations and cases)
     beside the configured ARTFIMA model's one-sided PSD (Fig. 3), both in (m/s)²/Hz."""
-    from scipy import signal
 
     plt = _mpl()
     cfg = _config(ds)
@@ -336,7 +342,6 @@ def plot_wind_psd(ds, path: str) -> str:
     fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
     ax.loglog(f, p, color="k", lw=1.0, label="simulated (Welch, mean over series)")
     try:
-        from .wind import wind_model
         model = wind_model(cfg.get("wind", {}))
         fm = f[f <= model.fs / 2]
         ax.loglog(fm, np.asarray(model.psd(fm), dtype=float), color="tab:red", lw=1.2,
@@ -356,7 +361,6 @@ def plot_wind_psd(ds, path: str) -> str:
 
 
 def _paper_name(name, kind, spatial, temporal, forgetting):
-    from .results import PAPER_TABLE2
     if name in PAPER_TABLE2:
         return name
     if kind in ("batch", "classical") and spatial == 1 and temporal == 1:
@@ -370,7 +374,6 @@ def _paper_name(name, kind, spatial, temporal, forgetting):
 
 def paper_value(name, kind, spatial, temporal, forgetting, sel):
     """The paper's Table 2 ratio for this predictor and case, or None."""
-    from .results import PAPER_TABLE2
     key = _paper_name(name, kind, spatial, temporal, forgetting)
     if key is None or "night" not in sel or "L0" not in sel or not sel.get("_night_model", 1):
         return None
@@ -431,7 +434,6 @@ def _scale_note(ds, cfg) -> str | None:
 def write_summary(ds, path: str) -> str:
     """``summary.md``: ratios to the ideal with 95 % intervals beside the paper's Table 2,
     RMS levels, tracking metrics and the paper's conclusions as yes / no / not resolved."""
-    from .stats import LEVEL
 
     cfg = _config(ds)
     preds = {p["name"]: p for p in cfg.get("predictors", [])}
@@ -571,7 +573,6 @@ def _per_case(sels, verdicts, texts):
 
 def _conclusions(ds, preds, sels):
     """The paper's conclusions 1, 2 and 4 as yes / no / not resolved from 95 % intervals."""
-    from .stats import bootstrap_interval, ratio_interval, verdict
 
     if "ratio_to_ideal" not in ds:
         return []
@@ -679,8 +680,6 @@ def plot_turbulence(ds, folder: str) -> list:
     :func:`mcengine.turbulence.validation.measure_structure_functions`; lags beyond the grid
     or the run are left out. One ``turbulence_<case>.png`` per case.
     """
-    from .turbulence import r0_at_wavelength
-    from .turbulence.validation import measure_structure_functions, plot_structure_functions
 
     plt = _mpl()
     cfg = _config(ds)

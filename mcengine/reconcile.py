@@ -36,8 +36,12 @@ import sys
 import numpy as np
 import yaml
 
-from .results import PAPER_TABLE2
+from .results import PAPER_TABLE2, open_dataset
 from .stats import bootstrap_interval, ratio_interval, verdict
+from .errors import InputError
+from .plots import _mpl
+from .predictors import analytic_predictor
+from .turbulence import r0_at_wavelength
 
 __all__ = ["settings", "reconcile_rows", "write_reconciliation", "main"]
 
@@ -72,8 +76,6 @@ def _sel(ds, sel):
 
 def _stationary_gap(ds, sub, classical, forget):
     """Analytic stationary s1t1/s3t5 RMS ratio at the case's mean wind speed (theory)."""
-    from .predictors import analytic_predictor
-    from .turbulence import r0_at_wavelength
 
     cfg = yaml.safe_load(ds.attrs["config"])
     sysd, atm = cfg.get("system", {}), cfg.get("atmosphere", {})
@@ -214,7 +216,6 @@ def write_reconciliation(datasets, folder: str, labels=None) -> list:
     list of str
         Paths written.
     """
-    from .plots import _mpl
 
     rows = []
     for i, ds in enumerate(datasets):
@@ -277,8 +278,6 @@ def write_reconciliation(datasets, folder: str, labels=None) -> list:
 
 
 def main(argv=None) -> int:
-    from .errors import InputError
-    from .results import open_dataset
 
     p = argparse.ArgumentParser(prog="python -m mcengine.reconcile",
                                 description="Map datasets of the Table 2 cases against the "

@@ -45,6 +45,7 @@ import os
 import subprocess
 import sys
 import tempfile
+from importlib import metadata
 
 import numpy as np
 import xarray as xr
@@ -52,6 +53,9 @@ import yaml
 
 from .errors import InputError
 from .stats import LEVEL, METHOD_MEAN, METHOD_RATIO, mean_interval, ratio_interval
+from .metrics import tracking_metrics
+from .predictors.statistics import statistics_source
+from .wind.direction import start_direction
 
 __all__ = ["assemble", "summarise", "write_dataset", "open_dataset",
            "PAPER_TABLE2", "versions", "git_commit", "default_file_mode",
@@ -86,7 +90,6 @@ _SWEEP_META = {
 
 def versions() -> dict:
     """Versions of mcengine and the packages that decide the numbers."""
-    from importlib import metadata
 
     out = {}
     for mod in ("mcengine", "torch", "numpy", "scipy", "xarray", "netCDF4", "hcipy", "dask"):
@@ -127,7 +130,6 @@ def _sweep_coord(sweep):
 
 def _table_statistics(cfg) -> str:
     """Where the ideal/scheduled/analytic covariances came from (atmosphere.statistics)."""
-    from .predictors.statistics import statistics_source
 
     a = cfg.atmosphere
     if statistics_source(a) == "theory":
@@ -390,7 +392,6 @@ def _attributes(plan) -> dict:
 
 def _wind_phrase(wind, default_direction) -> str:
     """A wind section in a few words: its speed model and its direction path."""
-    from .wind.direction import start_direction
 
     m = wind.model
     speed = {"constant": lambda: f"constant {wind.speed:g} m/s",
@@ -508,7 +509,6 @@ def summarise(ds: xr.Dataset) -> xr.Dataset:
                 "ratio of the means over realisations (paper Table 2)",
                 METHOD_RATIO).items():
             ds[k] = v
-        from .metrics import tracking_metrics
 
         t_jump = ds.attrs.get("wind_jump_time_s")
         if t_jump is None and ds.attrs.get("config"):

@@ -11,6 +11,12 @@ import os
 import time
 
 from .errors import InputError, write_failure
+from ._alloc import keep_freed_memory
+from .config import ConfigError, load_config, parse_config
+from .ensemble import run_experiment, smoke_doc, try_plugins
+from .plan import build_plan
+from .plots import make_report
+from .results import open_dataset, summarise
 
 __all__ = ["add_commands", "cmd_run", "cmd_report", "load_plan"]
 
@@ -36,8 +42,6 @@ def add_commands(subparsers) -> None:
 
 
 def _load(args):
-    from .config import ConfigError, load_config, parse_config
-    from .ensemble import smoke_doc
 
     cfg = load_config(args.file, args.set or ())
     if args.smoke:
@@ -52,8 +56,6 @@ def load_plan(args, plugins: bool = True):
     """``(cfg, plan)`` for ``validate``/``plan``/``run`` arguments (file, --set, --smoke);
     with ``plugins``, every plugin predictor is tried first (:func:`mcengine.ensemble.try_plugins`;
     ``run`` leaves that to :func:`~mcengine.ensemble.run_experiment`)."""
-    from .ensemble import try_plugins
-    from .plan import build_plan
 
     cfg = _load(args)
     plan = build_plan(cfg)
@@ -64,9 +66,6 @@ def load_plan(args, plugins: bool = True):
 
 def cmd_run(args) -> int:
     """Run an experiment; print where the dataset, figures and summary went."""
-    from ._alloc import keep_freed_memory
-    from .ensemble import run_experiment
-    from .plots import make_report
 
     t0 = time.perf_counter()
     keep_freed_memory()
@@ -123,8 +122,6 @@ def _check_report_input(ds, path) -> None:
 
 def cmd_report(args) -> int:
     """Rebuild the figures and ``summary.md`` from a dataset."""
-    from .plots import make_report
-    from .results import open_dataset
 
     path = _find_dataset(args.dir)
     try:
@@ -134,7 +131,6 @@ def cmd_report(args) -> int:
     except Exception as exc:  # noqa: BLE001 - any unreadable file is bad input here
         raise InputError(f"report: cannot read '{path}' as a results dataset ({exc})") from None
     _check_report_input(ds, path)
-    from .results import summarise
 
     # summaries are derived from residual_rms: recompute them with this version's code
     paths = make_report(summarise(ds), os.path.dirname(os.path.abspath(path)))

@@ -27,6 +27,13 @@ from .analytic import (AnalyticPredictor, PatternClasses, analytic_covariances,
 from .ideal import IdealPredictor, SpeedTable
 from .pooled import PooledMoments, PooledPredictor, ScheduledPredictor
 
+# The order the built-in kinds are listed in (messages, docs/configuration.md); kinds
+# registered later follow in their own order.
+_ORDER = ("batch", "classical", "rls", "reset_batch", "ideal", "analytic", "pooled", "scheduled")
+for _kind in [*_ORDER, *(k for k in list(PREDICTORS) if k not in _ORDER)]:
+    PREDICTORS[_kind] = PREDICTORS.pop(_kind)
+del _kind
+
 __all__ = [
     "PREDICTORS",
     "Predictor",

@@ -353,6 +353,7 @@ class PatternClasses:
 
 
 # (the kind builds on the functions above)
+from ..schema import nonnegative  # noqa: E402
 from .base import Predictor, apply_coefficients, register  # noqa: E402
 
 
@@ -378,6 +379,13 @@ class AnalyticPredictor(Predictor):
     residual_variance : Tensor (R, S)
         C(0) − c_wyᵀ a of each point's filter, rad² (true-phase residual at t + d).
     """
+
+    #: the kind's own keys (beside name, kind, spatial, temporal)
+    parameters = {
+        "speed": nonnegative("a non-negative design speed in m/s", None, nullable=True,
+                             unit="m/s", doc="Design speed of the fixed optimal filter; null: "
+                             "each realisation's speed at its first frame."),
+    }
 
     @classmethod
     def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, **_):

@@ -19,19 +19,11 @@ rounding.
 
 Plugins (``docs/predictors.md``): :func:`resolve_kind` finds the class behind a kind — a
 registered name, a ``module:Class`` path, or an entry point of :data:`ENTRY_POINT_GROUP`;
-:func:`declared_parameters` gives its keys as :class:`~mcengine.config.Field` declarations.
+:func:`declared_parameters` gives its keys as :class:`~mcengine.schema.Field` declarations
+(both live in :mod:`mcengine.registry`, re-exported here).
 """
 from __future__ import annotations
 
-import dataclasses
-import difflib
-import hashlib
-import importlib
-import importlib.metadata
-import importlib.util
-import inspect
-import os
-import sys
 import zlib
 from dataclasses import dataclass
 from typing import Any
@@ -39,8 +31,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..config import SCHEMA, Field
 from ..errors import InputError
+from ..registry import (ENTRY_POINT_GROUP, PluginError, _first_line, declared_parameters,
+                        entry_point_kinds, is_plugin, plugin_identities, plugin_identity,
+                        plugin_search_dir, predictor_kinds, register_class, resolve_kind)
+from ..schema import Field
+from ..seeding import torch_generator
 from .regressors import FrameHistory, availability, own_index, regressor_block
 
 __all__ = ["PredictorContext", "Predictor", "PREDICTORS", "register", "build_predictor",
@@ -48,8 +44,6 @@ __all__ = ["PredictorContext", "Predictor", "PREDICTORS", "register", "build_pre
            "declared_parameters", "register_class", "is_plugin", "plugin_identity",
            "entry_point_kinds", "plugin_identities", "plugin_search_dir"]
 
-#: The entry-point group through which installed packages register predictor kinds by name.
-ENTRY_POINT_GROUP = "mcengine.predictors"
 
 
 def apply_coefficients(w: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
@@ -114,230 +108,25 @@ class PredictorContext:
     wind_direction: float = 0.0
     device: Any = "cpu"
     dtype: Any = torch.float64
-    block: int = SCHEMA["runtime"]["block"].default
-    kernel: str = SCHEMA["runtime"]["kernel"].default
+    # the schema's runtime.block and runtime.kernel defaults (tests/test_architecture.py)
+    block: int = 16
+    kernel: str = "auto"
     statistics: Any = None
     #: the realisations' seed keys ``(experiment seed, case, realisation)``, R of them
     #: (:meth:`Predictor.generators`); None outside an ensemble run
     keys: Any = None
 
 
-#: kind -> Predictor subclass
-PREDICTORS: dict = {}
+#: kind -> Predictor subclass (the registry's entries: :data:`mcengine.registry.predictor_kinds`)
+PREDICTORS = predictor_kinds.entries
 
 
 def register(kind):
     """Class decorator: register a Predictor subclass under ``kind``."""
     def deco(cls):
         cls.kind = kind
-        PREDICTORS[kind] = cls
-        return cls
+        return predictor_kinds.register(kind, cls)
     return deco
-
-
-class PluginError(InputError):
-    """A predictor plugin that cannot be imported, built or run, in one line naming it."""
-
-
-#: classes handed over from Python (``mcengine.run(predictors=[MyClass])``): kind -> class.
-#: Looked up before anything is imported, so a class defined in a notebook cell or a function
-#: is found under its ``module:qualname`` without being importable.
-_CLASSES: dict = {}
-
-
-def register_class(cls) -> str:
-    """Make a class usable as a kind in this process; return its kind, ``'module:qualname'``.
-
-    Built-in classes return their registered kind name (``rls``) instead.
-    """
-    if not isinstance(cls, type):
-        raise PluginError(f"expected a predictor class, got {cls!r}")
-    if PREDICTORS.get(getattr(cls, "kind", None)) is cls:
-        return cls.kind
-    kind = f"{cls.__module__}:{cls.__qualname__}"
-    _CLASSES[kind] = cls
-    return kind
-
-
-def entry_point_kinds() -> dict:
-    """Kinds registered by installed packages: name -> ``importlib.metadata.EntryPoint``."""
-    return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
-
-
-def _first_line(exc) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
-
-
-def _import_module(module, search_dir):
-    """``import module``; failing that, load ``<search_dir>/<module>.py`` (a file beside the
-    YAML) under that name."""
-    try:
-        return importlib.import_module(module)
-    except ModuleNotFoundError as exc:
-        top = module.split(".")[0]
-        if exc.name not in (module, top) or search_dir is None:
-            raise
-        path = os.path.join(search_dir, *module.split(".")) + ".py"
-        if not os.path.isfile(path):
-            raise
-        spec = importlib.util.spec_from_file_location(module, path)
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[module] = mod
-        try:
-            spec.loader.exec_module(mod)
-        except BaseException:
-            del sys.modules[module]
-            raise
-        return mod
-
-
-def _check_class(cls, what):
-    if not isinstance(cls, type):
-        raise PluginError(f"expected {what} to be a class, got {type(cls).__name__} {cls!r}")
-    if not (issubclass(cls, Predictor) or callable(getattr(cls, "step_block", None))):
-        raise PluginError(f"expected {what} to be a mcengine.predictors.Predictor subclass or "
-                          f"a class with step_block(M, wind_speed), got {cls.__name__}")
-    params = declared_parameters(cls)
-    if not isinstance(params, dict) or not all(isinstance(f, Field) for f in params.values()):
-        raise PluginError(f"expected {what}.parameters to be a dict of "
-                          f"mcengine.predictors.Field, got {params!r}")
-    common = {"name", "kind", "spatial", "temporal"} & set(params)
-    if common:
-        raise PluginError(f"expected {what}.parameters to leave out the common keys, got "
-                          f"{', '.join(sorted(common))}")
-    return cls
-
-
-def plugin_search_dir(source: str | None) -> str | None:
-    """Where a ``module:Class`` kind's ``module.py`` may lie for an experiment read from
-    ``source``: that file's folder (None for a document built in memory)."""
-    if not source or source.startswith("<"):
-        return None
-    return os.path.dirname(os.path.abspath(source))
-
-
-def resolve_kind(kind: str, search_dir: str | None = None):
-    """The class behind a predictor kind.
-
-    Parameters
-    ----------
-    kind : str
-        A registered name (``rls``), a ``'module:Class'`` path (``module`` importable, or a
-        ``module.py`` in ``search_dir``), or the name of an entry point in the group
-        ``mcengine.predictors`` of an installed package.
-    search_dir : str, optional
-        Where files named by ``module:Class`` may lie (the experiment file's folder).
-
-    Returns
-    -------
-    type
-
-    Raises
-    ------
-    PluginError
-        One line (without the key path) saying what could not be found or imported.
-    """
-    if kind in PREDICTORS:
-        return PREDICTORS[kind]
-    if kind in _CLASSES:
-        return _CLASSES[kind]
-    if ":" in kind:
-        module, _, qualname = kind.partition(":")
-        if not module or not qualname:
-            raise PluginError(f"expected 'module:Class', got {kind!r}")
-        try:
-            obj = _import_module(module, search_dir)
-        except Exception as exc:  # noqa: BLE001 - any failure of user code is its own line
-            raise PluginError(f"cannot import module {module!r} of {kind!r} "
-                              f"({_first_line(exc)})") from None
-        for part in qualname.split("."):
-            nxt = getattr(obj, part, None)
-            if nxt is None:
-                names = [n for n in dir(obj) if not n.startswith("_")]
-                near = difflib.get_close_matches(part, names, n=1, cutoff=0.5)
-                hint = f"; did you mean '{module}:{near[0]}'?" if near else ""
-                raise PluginError(f"module {module!r} has no class {qualname!r}{hint}")
-            obj = nxt
-        return _check_class(obj, kind)
-    eps = entry_point_kinds()
-    if kind in eps:
-        try:
-            cls = eps[kind].load()
-        except Exception as exc:  # noqa: BLE001
-            raise PluginError(f"cannot load the plugin {kind!r} registered as "
-                              f"{eps[kind].value!r} ({_first_line(exc)})") from None
-        return _check_class(cls, f"plugin {kind!r} ({eps[kind].value})")
-    known = sorted(PREDICTORS) + sorted(eps)
-    near = difflib.get_close_matches(kind, known, n=1, cutoff=0.5)
-    hint = f"; did you mean '{near[0]}'?" if near else ""
-    raise PluginError(f"expected one of {', '.join(known)}, a 'module:Class' path or an "
-                      f"installed plugin's name, got {kind!r}{hint}")
-
-
-def declared_parameters(cls) -> dict:
-    """The parameters a predictor class declares: name -> :class:`~mcengine.config.Field`.
-
-    The nearest class in the MRO that declares ``parameters`` decides; the built-in kinds'
-    declarations are :data:`mcengine.config.PREDICTOR_KINDS` (so ``rls`` and its
-    ``module:Class`` path validate alike, and a subclass of a built-in inherits its keys).
-    Keys a class names in ``time_parameters`` come back marked ``time_like`` (in s), as if
-    their Fields said so.
-    """
-    from ..config import PREDICTOR_KINDS
-
-    params = {}
-    for klass in cls.__mro__:
-        if "parameters" in vars(klass):
-            params = vars(klass)["parameters"]
-            break
-        kind = vars(klass).get("kind")
-        if kind in PREDICTOR_KINDS and PREDICTORS.get(kind) is klass:
-            params = PREDICTOR_KINDS[kind]
-            break
-    timed = getattr(cls, "time_parameters", ())
-    if not timed or not isinstance(params, dict):
-        return params
-    return {k: dataclasses.replace(f, unit=f.unit or "s", time_like=True)
-            if k in timed and isinstance(f, Field) else f for k, f in params.items()}
-
-
-def is_plugin(cls) -> bool:
-    """Whether a class comes from outside the mcengine package."""
-    return not (cls.__module__ == "mcengine" or cls.__module__.startswith("mcengine."))
-
-
-def plugin_identity(cls) -> dict:
-    """What identifies a plugin's code for the resume fingerprint.
-
-    Returns
-    -------
-    dict
-        ``class`` ('module:qualname'), ``version`` (the class's ``version``, else its module's
-        ``__version__``, else its distribution's version, else null) and ``source`` (SHA-256
-        prefix of the module file, or of the class's source when there is no file).
-    """
-    module = sys.modules.get(cls.__module__)
-    version = getattr(cls, "version", None) or getattr(module, "__version__", None)
-    if version is None:
-        top = cls.__module__.split(".")[0]
-        try:
-            dists = importlib.metadata.packages_distributions().get(top) or []
-            version = importlib.metadata.version(dists[0]) if dists else None
-        except Exception:  # noqa: BLE001 - no metadata: no version
-            version = None
-    h = hashlib.sha256()
-    try:
-        with open(inspect.getsourcefile(cls), "rb") as fh:
-            h.update(fh.read())
-    except (TypeError, OSError):
-        try:
-            h.update(inspect.getsource(cls).encode())
-        except (TypeError, OSError):
-            h.update(cls.__qualname__.encode())   # no source anywhere: the name is all
-    return {"class": f"{cls.__module__}:{cls.__qualname__}",
-            "version": None if version is None else str(version),
-            "source": h.hexdigest()[:16]}
 
 
 def build_predictor(cfg, context: PredictorContext, search_dir: str | None = None) -> "Predictor":
@@ -403,8 +192,8 @@ class Predictor:
     #: whether the kind consumes the point-major block of :meth:`regressors` (the engine only
     #: shares it between kinds that do)
     shares_regressors = True
-    #: the kind's own configuration keys, name -> :class:`~mcengine.config.Field` (plugins; the
-    #: built-ins' are :data:`mcengine.config.PREDICTOR_KINDS`, see :func:`declared_parameters`)
+    #: the kind's own configuration keys, name -> :class:`~mcengine.schema.Field` (built-ins and
+    #: plugins alike; :func:`declared_parameters`)
     parameters: dict = {}
 
     def __init__(self, name, spatial, temporal, context: PredictorContext):
@@ -466,7 +255,6 @@ class Predictor:
         r from ``generators()[r]``) to keep that. Without keys (a predictor built outside an
         ensemble run) realisation r is keyed ``(0, 0, r)``.
         """
-        from ..seeding import torch_generator
 
         keys = self.ctx.keys or [(0, 0, r) for r in range(self.R)]
         tag = zlib.crc32(self.name.encode())
@@ -689,18 +477,3 @@ class Predictor:
 
     def __repr__(self):
         return f"{type(self).__name__}(name={self.name!r}, s={self.s}, Q={self.Q})"
-
-
-def plugin_identities(cfg) -> dict:
-    """Predictor name -> ``{class, version, source}`` of every plugin (non-mcengine) kind.
-
-    Part of the fingerprint (:func:`mcengine.config.numbers_doc`): the package's own source is
-    in :func:`mcengine.ensemble.code_fingerprint`, a plugin's is not, so editing or upgrading a plugin refuses a
-    resume like a changed key.
-    """
-    out = {}
-    for p in cfg.predictors:
-        cls = resolve_kind(p.kind, plugin_search_dir(cfg.source))
-        if is_plugin(cls):
-            out[p.name] = plugin_identity(cls)
-    return out

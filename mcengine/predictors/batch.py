@@ -15,7 +15,8 @@ import math
 
 import torch
 
-from .analytic import solve_psd
+from ..schema import Field, positive
+from .analytic import pattern_index, solve_psd
 from .base import Predictor, apply_coefficients, register
 
 __all__ = ["BatchPredictor", "ClassicalPredictor", "ResetBatchPredictor"]
@@ -73,6 +74,14 @@ class BatchPredictor(Predictor):
         Relative eigenvalue cut-off of the pseudo-inverse.
     """
 
+    #: the kind's own keys (beside name, kind, spatial, temporal)
+    parameters = {
+        "train": positive("a positive training length in seconds", 2.5, unit="s", time_like=True,
+                          doc="Length of the initial training, after which the filter is fixed."),
+        "rcond": positive("a positive relative cut-off for the pseudo-inverse", 1e-10,
+                          doc="Relative singular-value cut-off of the least-squares solve."),
+    }
+
     def __init__(self, name, spatial, temporal, context, train=2.5, rcond=1e-10, pool=False):
         super().__init__(name, spatial, temporal, context)
         self.train, self.rcond = float(train), float(rcond)
@@ -114,7 +123,6 @@ class BatchPredictor(Predictor):
     def _pool_moments(self):
         """Replace each point's moments by the sum over the points of its realisation that
         share its availability pattern (one filter per realisation and pattern)."""
-        from .analytic import pattern_index
 
         _, idx = pattern_index(self.available)
         P = int(idx.max()) + 1
@@ -160,6 +168,17 @@ class ClassicalPredictor(BatchPredictor):
     gain"; which one the paper used is not stated.
     """
 
+    #: the kind's own keys (beside name, kind, spatial, temporal)
+    parameters = {
+        "train": positive("a positive training length in seconds", 0.05, unit="s", time_like=True,
+                          doc="Length of the initial training of the per-point gain."),
+        "rcond": positive("a positive relative cut-off for the pseudo-inverse", 1e-10,
+                          doc="Relative singular-value cut-off of the least-squares solve."),
+        "pool": Field("bool", False, "true (one gain shared by all points of a realisation) "
+                      "or false (a gain per point)",
+                      doc="Share one gain between all points of a realisation."),
+    }
+
     def __init__(self, name, spatial, temporal, context, train=0.05, rcond=1e-10, pool=False):
         super().__init__(name, 1, 1, context, train=train, rcond=rcond, pool=pool)
 
@@ -193,6 +212,20 @@ class ResetBatchPredictor(Predictor):
     rcond : float
         Relative eigenvalue cut-off.
     """
+
+    #: the kind's own keys (beside name, kind, spatial, temporal)
+    parameters = {
+        "train": positive("a positive training length in seconds", 2.5, unit="s", time_like=True,
+                          doc="Length of the initial training."),
+        "reset_every": positive("a positive retraining interval in seconds", 1.0, unit="s",
+                                time_like=True, doc="Interval between retrainings after the "
+                                "initial training."),
+        "window": positive("a positive training window in seconds", None, nullable=True, unit="s",
+                           time_like=True, doc="Length of the most recent data each retraining "
+                           "uses; null: train."),
+        "rcond": positive("a positive relative cut-off for the pseudo-inverse", 1e-10,
+                          doc="Relative singular-value cut-off of the least-squares solve."),
+    }
 
     def __init__(self, name, spatial, temporal, context, train=2.5, reset_every=1.0,
                  window=None, rcond=1e-10):

@@ -23,7 +23,8 @@ import math
 import numpy as np
 import torch
 
-from .analytic import PatternClasses, pattern_index, solve_patterns
+from ..schema import positive
+from .analytic import PatternClasses, analytic_predictor, pattern_index, solve_patterns
 from .base import Predictor, register
 from .statistics import TheoryStatistics
 
@@ -128,6 +129,18 @@ class IdealPredictor(Predictor):
         Table grid, m/s.
     """
 
+    #: the kind's own keys (beside name, kind, spatial, temporal)
+    parameters = {
+        "speed_step": positive("a positive table step in m/s", 0.05, unit="m/s",
+                               doc="Speed step of the table of optimal filters."),
+        # null: the experiment's highest wind speed (mcengine.plan); a set value below it is
+        # refused, since the table would clamp faster winds to its end
+        "max_speed": positive("a positive table end in m/s, or null for the highest wind speed",
+                              None, nullable=True, unit="m/s",
+                              doc="Highest speed of the filter table; null: the run's highest "
+                              "wind speed."),
+    }
+
     @classmethod
     def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, block=16,
                      spatial=None):
@@ -174,7 +187,6 @@ class IdealPredictor(Predictor):
 
     def _design_block(self, t0, k):
         """Coefficients (R, k, P, n_reg) at every frame's true layer velocities."""
-        from .analytic import analytic_predictor
         start, _, v, th, fractions, L0 = self._wind
         v, th = v[..., t0 - start:t0 - start + k], th[..., t0 - start:t0 - start + k]
         c = self.ctx

@@ -24,11 +24,13 @@ from __future__ import annotations
 
 import torch
 
+from ..schema import Field, positive
 from ._batched import bmm, matmul
 from .analytic import PatternClasses, pattern_index
 from .base import Predictor, register
 from .ideal import SpeedTable, _patterns, table_bytes
 from .regressors import band_columns, own_index, spatial_taps, stack_lags, tap_points
+from .rls import startup_frames
 
 __all__ = ["PooledMoments", "PooledPredictor", "ScheduledPredictor"]
 
@@ -266,7 +268,6 @@ class _PooledBase(Predictor):
         (:func:`~mcengine.predictors.rls.startup_frames`): pooling over the points only
         shortens the start-up (measured: pooled at λ = 0.95 and 0.99 within 1 % of its steady
         ratio by then)."""
-        from .rls import startup_frames
 
         fill = super().warmup_seconds(params, dt, delay=delay, temporal=temporal)
         return fill + startup_frames(n_reg, dict(params).get("forgetting", 0.95)) * float(dt)
@@ -335,6 +336,17 @@ class PooledPredictor(_PooledBase):
         Relative ridge added to the pooled covariance before the Cholesky solve.
     """
 
+    #: the kind's own keys (beside name, kind, spatial, temporal)
+    parameters = {
+        "forgetting": Field("float", 0.95, "a forgetting factor in (0, 1]", low=0.0, high=1.0,
+                            low_open=True, sweep=True,
+                            doc="Forgetting factor λ of the moments pooled over all points."),
+        "solve_every": Field("int", 1, "a positive number of frames between solves", low=1,
+                             unit="frames", doc="Frames between solves of the pooled filter."),
+        "rcond": positive("a positive relative ridge for the pooled solve", 1e-10,
+                          doc="Relative ridge added to the pooled covariance before the solve."),
+    }
+
     def __init__(self, name, spatial, temporal, context, forgetting=0.95, solve_every=1,
                  rcond=1e-10):
         super().__init__(name, spatial, temporal, context, forgetting)
@@ -365,6 +377,23 @@ class ScheduledPredictor(_PooledBase):
     speed_step, max_speed : float
         The table, m/s (as for ``ideal``).
     """
+
+    #: the kind's own keys (beside name, kind, spatial, temporal)
+    parameters = {
+        "forgetting": Field("float", 0.95, "a forgetting factor in (0, 1]", low=0.0, high=1.0,
+                            low_open=True, sweep=True,
+                            doc="Forgetting factor λ of the pooled moments the speed estimate "
+                            "fits."),
+        "estimate_every": Field("int", 1, "a positive number of frames between estimates",
+                                low=1, unit="frames",
+                                doc="Frames between wind-speed estimates."),
+        "speed_step": positive("a positive table step in m/s", 0.05, unit="m/s",
+                               doc="Speed step of the table of optimal filters."),
+        "max_speed": positive("a positive table end in m/s, or null for the highest wind speed",
+                              None, nullable=True, unit="m/s",
+                              doc="Highest speed of the filter table; null: the run's highest "
+                              "wind speed."),
+    }
 
     @classmethod
     def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, block=16,

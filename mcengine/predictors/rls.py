@@ -72,6 +72,7 @@ from __future__ import annotations
 
 import math
 import os
+from concurrent.futures import ThreadPoolExecutor
 
 import torch
 
@@ -439,7 +440,6 @@ def _over_slices(work, B, size):
             work(sl)
         return
     if _POOL is None or _POOL[0] != (os.getpid(), threads):   # a forked child needs its own
-        from concurrent.futures import ThreadPoolExecutor
         _POOL = ((os.getpid(), threads),
                  ThreadPoolExecutor(threads, thread_name_prefix="mcengine-rls"))
     torch.set_num_threads(1)
@@ -485,6 +485,7 @@ def startup_frames(n_reg: int, forgetting: float, tolerance: float = STARTUP_TOL
 
 # (the kind builds on the class above)
 from ..errors import InputError  # noqa: E402
+from ..schema import Field, positive  # noqa: E402
 from .base import Predictor, apply_coefficients, register  # noqa: E402
 
 
@@ -507,6 +508,16 @@ class RLSPredictor(Predictor):
     delta : float
         δ of P(0).
     """
+
+    #: the kind's own keys (beside name, kind, spatial, temporal)
+    parameters = {
+        "forgetting": Field("float", 1.0, "a forgetting factor in (0, 1]", low=0.0, high=1.0,
+                            low_open=True, sweep=True,
+                            doc="Forgetting factor λ of the recursive least squares (1: "
+                            "none)."),
+        "delta": positive("a positive initial P scale", 1e3,
+                          doc="Initial inverse-covariance scale P(0) = δ I."),
+    }
 
     def __init__(self, name, spatial, temporal, context, forgetting=1.0, delta=1e3):
         super().__init__(name, spatial, temporal, context)

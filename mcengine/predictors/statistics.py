@@ -23,6 +23,8 @@ import tempfile
 
 import numpy as np
 
+from .._version import __version__
+from ..turbulence.statistics import measure_structure
 from .analytic import _offsets, analytic_covariances
 
 __all__ = ["TheoryStatistics", "GeneratorStatistics", "statistics_source"]
@@ -113,12 +115,9 @@ class GeneratorStatistics:
         cache : str or Path, optional
             Folder of cached measurements; None measures every time.
         """
-        from ..turbulence.statistics import measure_structure
-
         speeds = np.asarray(speeds, dtype=float)
         path = None
         if cache is not None and key is not None:
-            from .. import __version__
             full = {**key, "speeds": speeds.tolist(), "S": int(max_offset), "L": int(max_lag),
                     "frames": int(frames), "realisations": int(realisations),
                     "version": __version__}

@@ -6,6 +6,7 @@ from typing import Mapping
 import torch
 
 from ..errors import InputError
+from ..schema import section_key
 from ..seeding import realisation_keys, torch_generator
 from .von_karman import von_karman_variance
 
@@ -32,7 +33,7 @@ def noise_rms(system: Mapping, r0: float, L0: float, grid) -> float:
 
     Parameters
     ----------
-    system : SystemSection or Mapping
+    system : SystemSection, or a Mapping with these keys
         Keys ``noise_rms`` (absolute, rad, wins when set), ``noise_ratio`` and
         ``noise_reference``.
     r0, L0 : float
@@ -40,14 +41,12 @@ def noise_rms(system: Mapping, r0: float, L0: float, grid) -> float:
     grid : PhaseGrid
         Needed for the ``'pupil'`` reference.
     """
-    from ..config import section_value
-
-    absolute = section_value(system, "system", "noise_rms")
+    absolute = section_key(system, "system", "noise_rms")
     if absolute is not None:
         return float(absolute)
-    ref = noise_reference_variance(section_value(system, "system", "noise_reference"), r0, L0,
+    ref = noise_reference_variance(section_key(system, "system", "noise_reference"), r0, L0,
                                    grid)
-    return float((section_value(system, "system", "noise_ratio") * ref) ** 0.5)
+    return float((section_key(system, "system", "noise_ratio") * ref) ** 0.5)
 
 
 class MeasurementNoise:

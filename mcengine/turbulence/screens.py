@@ -58,6 +58,8 @@ from scipy import special
 
 from ..seeding import realisation_keys, torch_generator
 from .von_karman import von_karman_psd_constant
+from .hcipy_backend import HcipyScreens
+from .spectral import SpectralScreens
 
 __all__ = ["PhaseScreens", "folded_spectrum", "strip_shape", "speed_bound"]
 
@@ -274,7 +276,6 @@ class PhaseScreens:
 
     def __new__(cls, *args, backend="torch", method="auto", **kwargs):
         if backend == "hcipy":
-            from .hcipy_backend import HcipyScreens
 
             kwargs.pop("modes_per_octave", None)
             kwargs.pop("k_max", None)
@@ -285,7 +286,6 @@ class PhaseScreens:
             raise ValueError(f"method: expected one of auto, strip, spectral, got {method!r}")
         theta = kwargs.get("wind_direction", args[7] if len(args) > 7 else 0.0)
         if method == "spectral" or (method == "auto" and not _axis_aligned(theta)):
-            from .spectral import SpectralScreens
 
             return SpectralScreens(*args, **kwargs)
         return super().__new__(cls)

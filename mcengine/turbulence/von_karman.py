@@ -18,6 +18,7 @@ References
 from __future__ import annotations
 
 import numpy as np
+import torch
 from scipy import special
 
 __all__ = [
@@ -42,11 +43,7 @@ von_karman_psd_constant = _G(11.0 / 6.0) ** 2 / (2.0 * np.pi ** (11.0 / 3.0)) * 
 
 def _to_numpy(x):
     """Return (ndarray float64, restore) where restore maps a result back to x's kind."""
-    try:
-        import torch
-    except ImportError:  # pragma: no cover - torch is a hard dependency
-        torch = None
-    if torch is not None and isinstance(x, torch.Tensor):
+    if isinstance(x, torch.Tensor):
         dtype = x.dtype if x.is_floating_point() else torch.float64
         device = x.device
         arr = x.detach().cpu().to(torch.float64).numpy()

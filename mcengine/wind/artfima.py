@@ -23,6 +23,7 @@ from typing import Sequence
 
 import numpy as np
 from scipy import optimize, signal, special
+from scipy.fft import next_fast_len
 
 __all__ = ["ARTFIMA", "PAPER_PARAMETERS", "EmbeddingError", "tempered_acvf", "arma_acvf",
            "whittle_periodogram"]
@@ -565,7 +566,6 @@ def _acvf_cached(d, lam, phi, theta, maxlag):
 
 @lru_cache(maxsize=8)
 def _embedding_cached(d, lam, phi, theta, n):
-    from scipy.fft import next_fast_len
 
     M = max(2, next_fast_len(max(2 * (n - 1), 2), real=True))
     M += M % 2

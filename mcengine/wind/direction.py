@@ -24,10 +24,14 @@ from typing import Sequence
 
 import numpy as np
 import torch
+from scipy.signal import lfilter
 
-from ..config import section_value
+from ..schema import section_key
 from ..errors import InputError
 from ..seeding import numpy_generator
+from .measured import read_wind_file
+from .presets import night_preset
+from .series import n_sections, section_start
 
 __all__ = ["direction_series", "start_direction", "constant_direction", "DIRECTION_MODELS",
            "NIGHT_DIRECTION"]
@@ -39,7 +43,7 @@ NIGHT_DIRECTION = {"2006-11-22": (50.0, 10.0)}
 
 
 def _get(wind, key):
-    return section_value(wind, "wind", key)
+    return section_key(wind, "wind", key)
 
 
 def start_direction(wind, default: float) -> float:
@@ -54,14 +58,12 @@ def constant_direction(wind) -> bool:
     serve an axis-aligned one)."""
     model = _get(wind, "direction_model")
     if model == "night":
-        from .presets import night_preset
         return night_preset(_get(wind, "night")).name not in NIGHT_DIRECTION
     return model == "constant"
 
 
 def _wander(keys, T, dt, std, tau):
     """OU samples (R, T) in degrees: x0 ~ N(0, std²), x_t = a x_(t−1) + std √(1 − a²) ε_t."""
-    from scipy.signal import lfilter
     a = math.exp(-dt / tau)
     e = np.stack([numpy_generator(*key, stream="direction").standard_normal(T) for key in keys])
     e[:, 1:] *= math.sqrt(1.0 - a * a)
@@ -97,7 +99,6 @@ def direction_series(wind, start: float, loop_rate: float, n_frames: int,
     t = np.arange(T) / float(loop_rate)
     if model == "night":
         night = str(_get(wind, "night"))
-        from .presets import night_preset
         name = night_preset(night).name
         if name not in NIGHT_DIRECTION:
             return None
@@ -114,8 +115,6 @@ def direction_series(wind, start: float, loop_rate: float, n_frames: int,
         x = theta0 + _wander(keys, T, 1.0 / loop_rate, float(_get(wind, "direction_std")),
                              float(_get(wind, "direction_tau")))
     elif model == "measured":
-        from .measured import read_wind_file
-        from .series import n_sections, section_start
         path = _get(wind, "file")
         if not path:
             raise InputError("wind.file: expected a path to a CSV or netCDF wind file with a "

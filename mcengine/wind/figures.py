@@ -11,6 +11,7 @@ import numpy as np
 from .artfima import ARTFIMA
 from .presets import NIGHT_PRESETS
 from .psd import PSDEstimate
+from .series import simulate_night
 
 __all__ = ["psd_fit_figure", "presets_figure"]
 
@@ -95,7 +96,6 @@ def presets_figure(path, hours: float = 8.0, seed: int = 0) -> str:
     seed : int
         Nights are those of ``simulate_night(name, hours, seed)``.
     """
-    from .series import simulate_night
 
     plt = _plt()
     fig, axes = plt.subplots(len(NIGHT_PRESETS), 2, figsize=(9, 7),

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 from .artfima import ARTFIMA
+from ..errors import InputError
 
 __all__ = ["NightPreset", "NIGHT_PRESETS", "night_preset", "PAPER_MODEL"]
 
@@ -90,7 +91,6 @@ def night_preset(name, path: str = "wind.night") -> NightPreset:
     InputError
         ``wind.night: expected a night preset ..., got ...``.
     """
-    from ..errors import InputError
 
     key = name.isoformat() if isinstance(name, (_dt.date, _dt.datetime)) else str(name).strip()
     key = key[:10] if isinstance(name, _dt.datetime) else key

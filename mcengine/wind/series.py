@@ -41,7 +41,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from ..config import section_value
+from ..schema import section_key
 from ..errors import InputError
 from ..seeding import numpy_generator
 from .artfima import ARTFIMA
@@ -66,7 +66,7 @@ def layer_wind_keys(keys, layer: int) -> list:
 NIGHT_KEY = 1 << 40
 
 def _get(wind, key):
-    return section_value(wind, "wind", key)
+    return section_key(wind, "wind", key)
 
 
 def wind_duration(wind) -> float | None:
