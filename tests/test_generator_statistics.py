@@ -11,8 +11,8 @@ import torch
 
 from mcengine.config import parse_config
 from mcengine.ensemble import run_experiment
-from mcengine.predictors import pattern_index, availability
-from mcengine.predictors.analytic import solve_patterns
+from mcengine.predictors.analytic import pattern_index, solve_patterns
+from mcengine.predictors.regressors import availability
 from mcengine.predictors.statistics import GeneratorStatistics, TheoryStatistics
 from mcengine.turbulence import PhaseGrid, PhaseScreens
 from mcengine.turbulence.statistics import measure_structure

@@ -4,8 +4,9 @@ import pytest
 import torch
 
 from mcengine.predictors import (PredictorContext, PooledPredictor, ScheduledPredictor,
-                                 analytic_predictor, pattern_index, regressor_block)
-from mcengine.predictors.regressors import spatial_taps, tap_points
+                                 analytic_predictor)
+from mcengine.predictors.analytic import pattern_index
+from mcengine.predictors.regressors import regressor_block, spatial_taps, tap_points
 from mcengine.turbulence import MeasurementNoise, PhaseGrid, PhaseScreens
 
 R0, L0 = 0.769, 24.0

@@ -5,9 +5,11 @@ import numpy as np
 import pytest
 import torch
 
-from mcengine.predictors import (PredictorContext, SpeedTable, analytic_covariances,
-                                 analytic_predictor, availability, build_predictor,
-                                 pattern_index, regressor_index)
+from mcengine.predictors import (PredictorContext, analytic_predictor, build_predictor,
+                                 regressor_index)
+from mcengine.predictors.analytic import analytic_covariances, pattern_index
+from mcengine.predictors.ideal import SpeedTable
+from mcengine.predictors.regressors import availability
 from mcengine.config import PredictorConfig
 from mcengine.turbulence import PhaseGrid
 from mcengine.turbulence.von_karman import von_karman_covariance, von_karman_variance
@@ -115,7 +117,7 @@ def test_ideal_kind_uses_true_speed_each_frame():
                       dtype=torch.float64)
     Y = p.step_block(M, ws)
     # frame 5: w(5) from frames 5, 4; coefficients of the true speed at frame 5, per point
-    from mcengine.predictors import regressor_block
+    from mcengine.predictors.regressors import regressor_block
     W = regressor_block(M[:, 4:6], 3, 2)[:, :, 0]                      # (R, S, 18)
     pats, idx = pattern_index(p.available)
     direct, _ = analytic_predictor(3, 2, 0.5, R0, L0, ws[:, 5].numpy(), DT, D, 0.0, NOISE, pats)
@@ -145,7 +147,7 @@ def test_solve_psd_is_the_eigen_pseudo_inverse_solution():
     """The Cholesky fast path must give the pseudo-inverse solution: on well-conditioned
     matrices, singular ones (a structurally empty tap, rank one) and ones with eigenvalues
     across the cut, compared with an explicit eigen-decomposition."""
-    from mcengine.predictors import solve_psd
+    from mcengine.predictors.analytic import solve_psd
     g = torch.Generator().manual_seed(0)
     n = 12
     X = torch.randn(40, 60, n, generator=g, dtype=torch.float64)

@@ -4,7 +4,8 @@ import torch
 
 from mcengine.config import PREDICTOR_KINDS, parse_config
 from mcengine.predictors import (PREDICTORS, RLS, Predictor, PredictorContext, build_predictor,
-                                 own_index, regressor_block, regressor_index)
+                                 own_index, regressor_index)
+from mcengine.predictors.regressors import regressor_block
 from mcengine.turbulence import PhaseGrid
 
 f64 = torch.float64

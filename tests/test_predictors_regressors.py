@@ -3,9 +3,8 @@ import numpy as np
 import pytest
 import torch
 
-from mcengine.predictors import (FrameHistory, availability, own_index, regressor_block,
-                                 regressor_index)
-from mcengine.predictors.regressors import tap_points
+from mcengine.predictors import own_index, regressor_index
+from mcengine.predictors.regressors import FrameHistory, availability, regressor_block, tap_points
 
 
 def _manual(frames, s, Q, mask=None):

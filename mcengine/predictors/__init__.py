@@ -11,21 +11,20 @@ same ``step_block``) named in YAML by ``kind: "module:Class"``, by an entry poin
 
 Kinds: ``batch``, ``classical``, ``rls`` (recursive and forgetting LMMSE), ``reset_batch``,
 ``ideal`` (oracle table at the true speed) and ``analytic`` (optimal at a design speed).
-The low-level batched filter is :class:`RLS`; regressor layout in
-:mod:`mcengine.predictors.regressors`; the analytic covariance builder is
-:func:`analytic_covariances` / :func:`analytic_predictor`.
+The low-level batched filter is :class:`RLS`; the analytic optimum :func:`analytic_predictor`.
+``__all__`` is what users call; the building blocks (regressor layout, covariance builders,
+solvers, tables) stay importable from their modules (:mod:`~mcengine.predictors.regressors`,
+:mod:`~mcengine.predictors.analytic`, :mod:`~mcengine.predictors.ideal`, ...).
 """
 from .base import (ENTRY_POINT_GROUP, PREDICTORS, Field, PluginError, Predictor,
                    PredictorContext, apply_coefficients, build_predictor, declared_parameters,
-                   entry_point_kinds, register, register_class, resolve_kind)
-from .regressors import (FrameHistory, availability, own_index, regressor_block, regressor_index,
-                         tap_block)
+                   register, resolve_kind)
+from .regressors import own_index, regressor_index
 from .rls import RLS, RLSPredictor
 from .batch import BatchPredictor, ClassicalPredictor, ResetBatchPredictor
-from .analytic import (AnalyticPredictor, PatternClasses, analytic_covariances,
-                       analytic_predictor, pattern_index, solve_psd)
-from .ideal import IdealPredictor, SpeedTable
-from .pooled import PooledMoments, PooledPredictor, ScheduledPredictor
+from .analytic import AnalyticPredictor, analytic_predictor
+from .ideal import IdealPredictor
+from .pooled import PooledPredictor, ScheduledPredictor
 
 # The order the built-in kinds are listed in (messages, docs/configuration.md); kinds
 # registered later follow in their own order.
@@ -35,39 +34,31 @@ for _kind in [*_ORDER, *(k for k in list(PREDICTORS) if k not in _ORDER)]:
 del _kind
 
 __all__ = [
-    "PREDICTORS",
+    # the plugin protocol (docs/predictors.md)
     "Predictor",
     "PredictorContext",
-    "build_predictor",
-    "register",
     "Field",
     "PluginError",
     "ENTRY_POINT_GROUP",
+    "apply_coefficients",
+    "regressor_index",
+    "own_index",
+    # kinds by name, and building one
+    "PREDICTORS",
+    "register",
     "resolve_kind",
     "declared_parameters",
-    "register_class",
-    "entry_point_kinds",
-    "apply_coefficients",
-    "RLS",
+    "build_predictor",
+    # the built-in kinds (each also reachable as 'mcengine.predictors.<module>:<Class>')
     "RLSPredictor",
     "BatchPredictor",
     "ClassicalPredictor",
     "ResetBatchPredictor",
     "AnalyticPredictor",
     "IdealPredictor",
-    "SpeedTable",
     "PooledPredictor",
     "ScheduledPredictor",
-    "PooledMoments",
-    "analytic_covariances",
+    # the batched filter and the analytic optimum, used on their own
+    "RLS",
     "analytic_predictor",
-    "solve_psd",
-    "pattern_index",
-    "PatternClasses",
-    "regressor_block",
-    "tap_block",
-    "regressor_index",
-    "own_index",
-    "availability",
-    "FrameHistory",
 ]
