@@ -20,9 +20,9 @@ import copy
 import os
 from collections.abc import Mapping
 
+from . import results
 from .config import (ConfigError, ExperimentConfig, PredictorConfig, _plain, apply_overrides,
                      load_config, parse_config)
-from . import results
 from .engine import run_chunk
 from .ensemble import run_experiment, smoke_doc
 from .plan import build_plan

@@ -43,7 +43,6 @@ to see what it resolves to.
 
 
 def _default(f) -> str:
-
     value = f.default
     if value is _MISSING:
         return "required"

@@ -44,16 +44,16 @@ import warnings
 import numpy as np
 import torch
 
-# the fingerprint lives with the configuration (results uses it too); re-exported here
-from ._reproducible import mkl_mode
-from .config import (ExperimentConfig, _plain, document_fields, fingerprint,
-                     numbers_doc as _numbers_doc, parse_config)
-from .predictors.base import plugin_identities
-from .errors import InputError, RunError, write_failure
 from . import results
 from ._alloc import keep_freed_memory, release_freed_memory
+from ._reproducible import mkl_mode
+# the fingerprint lives with the configuration (results uses it too); re-exported here
+from .config import (ExperimentConfig, _plain, document_fields, fingerprint,
+                     numbers_doc as _numbers_doc, parse_config)
 from .engine import run_chunk, trial_plugins
+from .errors import InputError, RunError, write_failure
 from .plan import RunPlan, analysis_window, build_plan, print_warnings, run_duration
+from .predictors.base import plugin_identities
 from .predictors.ckernel import compiler_tag, record_kernels, rls_kernel, unavailable
 from .results import default_file_mode
 

@@ -624,7 +624,6 @@ def _resolve_predictors(cfg: ExperimentConfig, highest: float, case_index: int):
 
 
 def _resolved_doc(case_cfg: ExperimentConfig, predictors) -> dict:
-
     doc = _plain(case_cfg.raw)
     for entry, p in zip(doc["predictors"], predictors):
         entry.update(dict(p.params))
@@ -877,7 +876,6 @@ def _file_layout(path) -> tuple:
 
 @functools.lru_cache(maxsize=8)
 def _file_layout_cached(path, stamp):
-
     return wind_file_layout(path)
 
 
@@ -888,7 +886,6 @@ def _direction_range(path) -> tuple:
 
 @functools.lru_cache(maxsize=4)
 def _direction_range_cached(path, stamp):
-
     d = read_wind_file(path).direction
     return (None, None) if d is None else (float(d.min()), float(d.max()))
 

@@ -36,11 +36,11 @@ import sys
 import numpy as np
 import yaml
 
-from .results import PAPER_TABLE2, open_dataset
-from .stats import bootstrap_interval, ratio_interval, verdict
 from .errors import InputError
 from .plots import _mpl
 from .predictors import analytic_predictor
+from .results import PAPER_TABLE2, open_dataset
+from .stats import bootstrap_interval, ratio_interval, verdict
 from .turbulence import r0_at_wavelength
 
 __all__ = ["settings", "reconcile_rows", "write_reconciliation", "main"]
@@ -278,7 +278,6 @@ def write_reconciliation(datasets, folder: str, labels=None) -> list:
 
 
 def main(argv=None) -> int:
-
     p = argparse.ArgumentParser(prog="python -m mcengine.reconcile",
                                 description="Map datasets of the Table 2 cases against the "
                                             "paper's table: reconcile.md and reconcile.png.")

@@ -52,9 +52,9 @@ import xarray as xr
 import yaml
 
 from .errors import InputError
-from .stats import LEVEL, METHOD_MEAN, METHOD_RATIO, mean_interval, ratio_interval
 from .metrics import tracking_metrics
 from .predictors.statistics import statistics_source
+from .stats import LEVEL, METHOD_MEAN, METHOD_RATIO, mean_interval, ratio_interval
 from .wind.direction import start_direction
 
 __all__ = ["assemble", "summarise", "write_dataset", "open_dataset",

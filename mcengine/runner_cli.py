@@ -10,10 +10,10 @@ import glob
 import os
 import time
 
-from .errors import InputError, write_failure
 from ._alloc import keep_freed_memory
 from .config import ConfigError, load_config, parse_config
 from .ensemble import run_experiment, smoke_doc, try_plugins
+from .errors import InputError, write_failure
 from .plan import build_plan
 from .plots import make_report
 from .results import open_dataset, summarise
@@ -42,7 +42,6 @@ def add_commands(subparsers) -> None:
 
 
 def _load(args):
-
     cfg = load_config(args.file, args.set or ())
     if args.smoke:
         try:

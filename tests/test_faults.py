@@ -124,11 +124,11 @@ def test_a_cluster_that_does_not_start_is_one_line(tmp_path):
 
 def test_run_errors_exit_1_with_one_line_and_debug_adds_the_traceback(monkeypatch, capsys,
                                                                     tmp_path):
-    import mcengine.ensemble as ens
+    import mcengine.runner_cli as runner
 
     def fail(*a, **k):
         raise RunError("cannot write the checkpoint X (No space left on device); kept")
-    monkeypatch.setattr(ens, "run_experiment", fail)
+    monkeypatch.setattr(runner, "run_experiment", fail)     # where `mcengine run` calls it
     f = tmp_path / "f.yaml"
     f.write_text(EXP.replace("SECTION", "0.2"))
     assert main(["run", str(f)]) == 1

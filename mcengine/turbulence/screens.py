@@ -57,9 +57,9 @@ import torch
 from scipy import special
 
 from ..seeding import realisation_keys, torch_generator
-from .von_karman import von_karman_psd_constant
 from .hcipy_backend import HcipyScreens
 from .spectral import SpectralScreens
+from .von_karman import von_karman_psd_constant
 
 __all__ = ["PhaseScreens", "folded_spectrum", "strip_shape", "speed_bound"]
 

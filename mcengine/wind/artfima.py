@@ -566,7 +566,6 @@ def _acvf_cached(d, lam, phi, theta, maxlag):
 
 @lru_cache(maxsize=8)
 def _embedding_cached(d, lam, phi, theta, n):
-
     M = max(2, next_fast_len(max(2 * (n - 1), 2), real=True))
     M += M % 2
     have, g_all = -1, None

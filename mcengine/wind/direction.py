@@ -26,8 +26,8 @@ import numpy as np
 import torch
 from scipy.signal import lfilter
 
-from ..schema import section_key
 from ..errors import InputError
+from ..schema import section_key
 from ..seeding import numpy_generator
 from .measured import read_wind_file
 from .presets import night_preset

@@ -28,8 +28,8 @@ import datetime as _dt
 from dataclasses import dataclass
 from types import MappingProxyType
 
-from .artfima import ARTFIMA
 from ..errors import InputError
+from .artfima import ARTFIMA
 
 __all__ = ["NightPreset", "NIGHT_PRESETS", "night_preset", "PAPER_MODEL"]
 

@@ -41,8 +41,8 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from ..schema import section_key
 from ..errors import InputError
+from ..schema import section_key
 from ..seeding import numpy_generator
 from .artfima import ARTFIMA
 from .measured import butterworth_filter, read_wind_file
