@@ -14,7 +14,7 @@ _reproducible.request()       # before anything can start MKL or torch's OpenMP 
 import importlib as _importlib  # noqa: E402
 import importlib.util  # noqa: E402,F401  (find_spec)
 
-__version__ = "0.1.0"
+from ._version import __version__  # noqa: E402,F401
 
 #: public name -> the module that defines it
 _EXPORTS = {

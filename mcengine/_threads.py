@@ -11,11 +11,13 @@ on a busier host may mix chunks computed with another count; a number keeps a re
 bit-identical to an uninterrupted one.
 
 Standard library only: :mod:`mcengine.config` validates the key with :func:`check_threads`
-without importing torch.
+(and :mod:`mcengine.schema` its error) without importing torch.
 """
 from __future__ import annotations
 
 import os
+
+from .schema import ConfigError
 
 __all__ = ["AUTO", "check_threads", "free_cores", "resolve"]
 
@@ -24,8 +26,6 @@ AUTO = "auto"
 
 def check_threads(value, path):
     """``runtime.threads``: a positive integer or ``'auto'``; the value unchanged."""
-    from .config import ConfigError
-
     if value == AUTO:
         return value
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:

@@ -17,6 +17,8 @@ import math
 import numpy as np
 import torch
 
+from .turbulence.von_karman import von_karman_covariance
+
 #: Half-width in degrees of the wedges along and across the wind.
 WEDGE_HALF_WIDTH = 15.0
 
@@ -30,7 +32,8 @@ def halo_axis(n: int, pad: int) -> np.ndarray:
 def _pupil(pupil, n, device, dtype):
     if pupil is None:
         return torch.ones((n, n), dtype=dtype, device=device)
-    return torch.as_tensor(np.asarray(pupil), device=device).to(dtype)
+    # a copy: the grid's mask, which the pupil usually is, is read-only
+    return torch.tensor(np.asarray(pupil), device=device).to(dtype)
 
 
 def coronagraphic_halo(e, pupil=None, pad: int = 2, small_phase: bool = False, dtype=None):
@@ -231,8 +234,6 @@ def hold_covariance(r0: float, L0: float, pitch: float, shift: float,
     """C_ε(Δ) = 2C(Δ) − C(Δ + vτ) − C(Δ − vτ) of the zero-order hold e(t) = φ(t) − φ(t − d)
     under frozen flow, ``shift`` = vτ in metres (τ = delay · dt), Δ in points; a callable for
     :func:`expected_halo`."""
-    from .turbulence.von_karman import von_karman_covariance
-
     ux, uy = math.cos(math.radians(wind_direction)), math.sin(math.radians(wind_direction))
 
     def C_eps(dy, dx):

@@ -56,13 +56,18 @@ import subprocess
 import sys
 import tempfile
 import warnings
+from importlib import metadata
 
 import numpy as np
 import xarray as xr
 import yaml
 
+from .contrast import WEDGE_HALF_WIDTH, halo_axis, profiles, separations
 from .errors import InputError
+from .metrics import tracking_metrics
+from .predictors.statistics import statistics_source
 from .stats import LEVEL, METHOD_MEAN, METHOD_RATIO, mean_interval, ratio_interval
+from .wind.direction import start_direction
 
 __all__ = ["assemble", "summarise", "write_dataset", "open_dataset",
            "PAPER_TABLE2", "versions", "git_commit", "default_file_mode",
@@ -97,7 +102,6 @@ _SWEEP_META = {
 
 def versions() -> dict:
     """Versions of mcengine and the packages that decide the numbers."""
-    from importlib import metadata
 
     out = {}
     for mod in ("mcengine", "torch", "numpy", "scipy", "xarray", "netCDF4", "hcipy", "dask"):
@@ -138,7 +142,6 @@ def _sweep_coord(sweep):
 
 def _table_statistics(cfg) -> str:
     """Where the ideal/scheduled/analytic covariances came from (atmosphere.statistics)."""
-    from .predictors.statistics import statistics_source
 
     a = cfg.atmosphere
     if statistics_source(a) == "theory":
@@ -319,8 +322,6 @@ def _layer_variables(plan, layers, sdims, shaped, coords, data) -> None:
 def _contrast_variables(plan, halo, sdims, shaped, coords, data) -> None:
     """The halo's coordinates, its realisation mean and its per-realisation profiles
     (``contrast_realisation`` and the wedges'); :func:`summarise` adds the intervals."""
-    from .contrast import halo_axis, profiles, separations, WEDGE_HALF_WIDTH
-
     cfg = plan.config
     con, n = cfg.outputs.contrast, int(cfg.system.n)
     pad = int(con["pad"])
@@ -477,7 +478,6 @@ def _attributes(plan) -> dict:
 
 def _wind_phrase(wind, default_direction) -> str:
     """A wind section in a few words: its speed model and its direction path."""
-    from .wind.direction import start_direction
 
     m = wind.model
     speed = {"constant": lambda: f"constant {wind.speed:g} m/s",
@@ -595,7 +595,6 @@ def summarise(ds: xr.Dataset) -> xr.Dataset:
                 "ratio of the means over realisations (paper Table 2)",
                 METHOD_RATIO).items():
             ds[k] = v
-        from .metrics import tracking_metrics
 
         t_jump = ds.attrs.get("wind_jump_time_s")
         if t_jump is None and ds.attrs.get("config"):

@@ -13,59 +13,58 @@ Kinds: ``batch``, ``classical``, ``rls`` (recursive and forgetting LMMSE), ``res
 ``ideal`` (oracle table at the true speed) and ``analytic`` (optimal at a design speed); beyond the
 paper ``pooled``, ``scheduled`` and the baselines ``hold`` (no prediction) and ``integrator``
 (the leaky integrator of a closed loop, :mod:`mcengine.predictors.baselines`).
-The low-level batched filter is :class:`RLS`; regressor layout in
-:mod:`mcengine.predictors.regressors`; the analytic covariance builder is
-:func:`analytic_covariances` / :func:`analytic_predictor`.
+The low-level batched filter is :class:`RLS`; the analytic optimum :func:`analytic_predictor`.
+``__all__`` is what users call; the building blocks (regressor layout, covariance builders,
+solvers, tables) stay importable from their modules (:mod:`~mcengine.predictors.regressors`,
+:mod:`~mcengine.predictors.analytic`, :mod:`~mcengine.predictors.ideal`, ...).
 """
 from .base import (ENTRY_POINT_GROUP, PREDICTORS, Field, PluginError, Predictor,
                    PredictorContext, apply_coefficients, build_predictor, declared_parameters,
-                   entry_point_kinds, register, register_class, resolve_kind)
-from .regressors import (FrameHistory, availability, own_index, regressor_block, regressor_index,
-                         tap_block)
+                   register, resolve_kind)
+from .regressors import own_index, regressor_index
 from .rls import RLS, RLSPredictor
 from .batch import BatchPredictor, ClassicalPredictor, ResetBatchPredictor
-from .analytic import (AnalyticPredictor, PatternClasses, analytic_covariances,
-                       analytic_predictor, pattern_index, solve_psd)
-from .ideal import IdealPredictor, SpeedTable
-from .pooled import PooledMoments, PooledPredictor, ScheduledPredictor
+from .analytic import AnalyticPredictor, analytic_predictor
+from .ideal import IdealPredictor
+from .pooled import PooledPredictor, ScheduledPredictor
 from .baselines import HoldPredictor, IntegratorPredictor
 
+# The order the built-in kinds are listed in (messages, docs/configuration.md); kinds
+# registered later follow in their own order.
+_ORDER = ("batch", "classical", "rls", "reset_batch", "ideal", "analytic", "pooled", "scheduled",
+          "hold", "integrator")
+for _kind in [*_ORDER, *(k for k in list(PREDICTORS) if k not in _ORDER)]:
+    PREDICTORS[_kind] = PREDICTORS.pop(_kind)
+del _kind
+
 __all__ = [
-    "PREDICTORS",
+    # the plugin protocol (docs/predictors.md)
     "Predictor",
     "PredictorContext",
-    "build_predictor",
-    "register",
     "Field",
     "PluginError",
     "ENTRY_POINT_GROUP",
+    "apply_coefficients",
+    "regressor_index",
+    "own_index",
+    # kinds by name, and building one
+    "PREDICTORS",
+    "register",
     "resolve_kind",
     "declared_parameters",
-    "register_class",
-    "entry_point_kinds",
-    "apply_coefficients",
-    "RLS",
+    "build_predictor",
+    # the built-in kinds (each also reachable as 'mcengine.predictors.<module>:<Class>')
     "RLSPredictor",
     "BatchPredictor",
     "ClassicalPredictor",
     "ResetBatchPredictor",
     "AnalyticPredictor",
     "IdealPredictor",
-    "SpeedTable",
     "PooledPredictor",
     "ScheduledPredictor",
-    "PooledMoments",
     "HoldPredictor",
     "IntegratorPredictor",
-    "analytic_covariances",
+    # the batched filter and the analytic optimum, used on their own
+    "RLS",
     "analytic_predictor",
-    "solve_psd",
-    "pattern_index",
-    "PatternClasses",
-    "regressor_block",
-    "tap_block",
-    "regressor_index",
-    "own_index",
-    "availability",
-    "FrameHistory",
 ]

@@ -33,6 +33,8 @@ import math
 import numpy as np
 import torch
 
+from ..errors import InputError
+from ..schema import Field, fail, positive
 from .base import Predictor, register
 
 __all__ = ["HoldPredictor", "IntegratorPredictor", "AUTO_CANDIDATES", "stable_gain_limit",
@@ -80,8 +82,6 @@ def candidate_gains(leak: float, delay: int) -> np.ndarray:
 
 def check_gain(gain, leak, delay, path):
     """Refuse (one line) a fixed gain whose loop is unstable at this delay and leak."""
-    from ..errors import InputError
-
     if gain == "auto":
         return
     gmax = stable_gain_limit(leak, delay)
@@ -91,12 +91,36 @@ def check_gain(gain, leak, delay, path):
                          f"{float(gain):g}")
 
 
+def _one_order(which):
+    """The spatial or temporal order of a point-wise kind: 1, the only value allowed."""
+    return Field("int", 1, "1 (the kind uses each point's own newest measurement only)",
+                 low=1, high=1, unit="frames" if which == "temporal" else "",
+                 doc="Always 1: the kind uses each point's own newest measurement only.")
+
+
+def _check_gain(value, path):
+    """``gain``: auto or a positive finite number (the stability limit needs system.delay,
+    so :func:`check_gain` applies it when the run is planned)."""
+    if value == "auto":
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 \
+            or not math.isfinite(value):
+        fail(path, "auto or a positive loop gain", value)
+    return float(value)
+
+
 @register("hold")
 class HoldPredictor(Predictor):
     """No prediction: the zero-order hold ŷ(t + d) = m(t), the point's latest measurement.
 
     Always s = 1, Q = 1: the point's own newest measurement.
     """
+
+    # point-wise, so its orders are fixed
+    parameters = {
+        "spatial": _one_order("spatial"),
+        "temporal": _one_order("temporal"),
+    }
 
     def __init__(self, name, spatial, temporal, context):
         super().__init__(name, 1, 1, context)
@@ -147,6 +171,22 @@ class IntegratorPredictor(Predictor):
     train : float
         Seconds of the ``auto`` search.
     """
+
+    parameters = {
+        "spatial": _one_order("spatial"),
+        "temporal": _one_order("temporal"),
+        # the stability limit depends on system.delay: mcengine.plan refuses a gain above it
+        "gain": Field("any", "auto", "auto or a positive loop gain", check=_check_gain,
+                      doc="Loop gain g (below the loop's stability limit, 1 at "
+                      "a 2-frame delay without leak); auto: each realisation's gain "
+                      "minimising its piston-removed residual measurement over the second "
+                      "half of the training."),
+        "leak": Field("float", 0.0, "a leak in [0, 1)", low=0.0, high=1.0, high_open=True,
+                      doc="Leak l: each frame the command keeps 1 − l of its value."),
+        "train": positive("a positive search length in seconds", 0.5, unit="s", time_like=True,
+                          doc="Length of the gain: auto search (the hold is applied until it "
+                          "ends)."),
+    }
 
     def __init__(self, name, spatial, temporal, context, gain="auto", leak=0.0, train=0.5):
         super().__init__(name, 1, 1, context)

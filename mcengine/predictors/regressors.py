@@ -245,7 +245,7 @@ def availability(mask, s: int, Q: int) -> torch.Tensor:
     Tensor (S, Q·s²) bool
         The same for every lag q, since the neighbourhood does not move in time.
     """
-    m = torch.as_tensor(np.asarray(mask), dtype=torch.float64)
+    m = torch.tensor(np.asarray(mask), dtype=torch.float64)   # a copy: the mask is read-only
     frames = m.expand(1, Q, *m.shape).contiguous()
     return regressor_block(frames, s, Q)[0, :, 0] > 0.5
 

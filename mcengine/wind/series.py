@@ -41,8 +41,8 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from ..config import section_value
 from ..errors import InputError
+from ..schema import section_key
 from ..seeding import numpy_generator
 from .artfima import ARTFIMA
 from .measured import butterworth_filter, read_wind_file
@@ -66,7 +66,7 @@ def layer_wind_keys(keys, layer: int) -> list:
 NIGHT_KEY = 1 << 40
 
 def _get(wind, key):
-    return section_value(wind, "wind", key)
+    return section_key(wind, "wind", key)
 
 
 def wind_duration(wind) -> float | None:
