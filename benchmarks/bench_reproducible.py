@@ -23,17 +23,9 @@ import sys
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.join(HERE, os.pardir)
 
-KINDS = {
-    "analytic s1t1 (the loop alone)": {"kind": "analytic", "spatial": 1, "temporal": 1},
-    "classical s1t1": {"kind": "classical", "spatial": 1, "temporal": 1, "train": 0.05},
-    "batch s3t5": {"kind": "batch", "spatial": 3, "temporal": 5, "train": 0.1},
-    "reset_batch s3t5": {"kind": "reset_batch", "spatial": 3, "temporal": 5, "train": 0.1,
-                         "reset_every": 0.1},
-    "rls s3t5": {"kind": "rls", "spatial": 3, "temporal": 5, "forgetting": 0.999},
-    "pooled s3t5": {"kind": "pooled", "spatial": 3, "temporal": 5},
-    "scheduled s3t5": {"kind": "scheduled", "spatial": 3, "temporal": 5},
-    "ideal s3t5": {"kind": "ideal", "spatial": 3, "temporal": 5},
-}
+# the same kinds as bench_kinds.py, so the two tables line up
+sys.path.insert(0, HERE)
+from bench_kinds import KINDS  # noqa: E402
 
 _CHILD = r"""
 import json, sys, time
