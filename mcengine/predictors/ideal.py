@@ -114,6 +114,20 @@ def table_bytes(params, patterns: int, n_reg: int) -> int:
     return int(float(end) / step + 2) * int(patterns) * int(n_reg) * 8 * 2
 
 
+#: The speed table's keys, shared by every kind that looks filters up by wind speed (ideal,
+#: scheduled).
+TABLE_PARAMETERS = {
+    "speed_step": positive("a positive table step in m/s", 0.05, unit="m/s",
+                           doc="Speed step of the table of optimal filters."),
+    # null: the experiment's highest wind speed (mcengine.plan); a set value below it is
+    # refused, since the table would clamp faster winds to its end
+    "max_speed": positive("a positive table end in m/s, or null for the highest wind speed",
+                          None, nullable=True, unit="m/s",
+                          doc="Highest speed of the filter table; null: the run's highest "
+                          "wind speed."),
+}
+
+
 @register("ideal")
 class IdealPredictor(Predictor):
     """Oracle: the stationary optimal predictor at the true wind speed of every frame.
@@ -130,16 +144,7 @@ class IdealPredictor(Predictor):
     """
 
     #: the kind's own keys (beside name, kind, spatial, temporal)
-    parameters = {
-        "speed_step": positive("a positive table step in m/s", 0.05, unit="m/s",
-                               doc="Speed step of the table of optimal filters."),
-        # null: the experiment's highest wind speed (mcengine.plan); a set value below it is
-        # refused, since the table would clamp faster winds to its end
-        "max_speed": positive("a positive table end in m/s, or null for the highest wind speed",
-                              None, nullable=True, unit="m/s",
-                              doc="Highest speed of the filter table; null: the run's highest "
-                              "wind speed."),
-    }
+    parameters = dict(TABLE_PARAMETERS)
 
     @classmethod
     def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, block=16,

@@ -28,7 +28,7 @@ from ..schema import Field, positive
 from ._batched import bmm, matmul
 from .analytic import PatternClasses, pattern_index
 from .base import Predictor, register
-from .ideal import SpeedTable, _patterns, table_bytes
+from .ideal import TABLE_PARAMETERS, SpeedTable, _patterns, table_bytes
 from .regressors import band_columns, own_index, spatial_taps, stack_lags, tap_points
 from .rls import startup_frames
 
@@ -387,12 +387,7 @@ class ScheduledPredictor(_PooledBase):
         "estimate_every": Field("int", 1, "a positive number of frames between estimates",
                                 low=1, unit="frames",
                                 doc="Frames between wind-speed estimates."),
-        "speed_step": positive("a positive table step in m/s", 0.05, unit="m/s",
-                               doc="Speed step of the table of optimal filters."),
-        "max_speed": positive("a positive table end in m/s, or null for the highest wind speed",
-                              None, nullable=True, unit="m/s",
-                              doc="Highest speed of the filter table; null: the run's highest "
-                              "wind speed."),
+        **TABLE_PARAMETERS,
     }
 
     @classmethod
