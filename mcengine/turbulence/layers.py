@@ -5,7 +5,7 @@ layers independent, C_total = Σₗ C(·; r0ₗ, L0ₗ) and D_total = Σₗ D(·
 its own displacement cₗ(t) − cₗ(t′) (physics.md, "Wind vectors and layers"). Each layer is a
 :class:`~mcengine.turbulence.screens.PhaseScreens` (the strip when its direction is a constant
 multiple of 90°, else the spectral sum) with what that class makes exact; memory is the sum
-of the layers'. Layer 0 of realisation key k draws from k itself, layer l > 0 from (*k, l),
+of the layers'. A layer may boil (its own T, p, κ0; always the spectral sum). Layer 0 of realisation key k draws from k itself, layer l > 0 from (*k, l),
 so a one-layer LayeredScreens equals PhaseScreens.
 """
 from __future__ import annotations
@@ -50,6 +50,10 @@ class LayeredScreens:
         Per layer; a layer whose direction changes needs ``'spectral'``.
     modes_per_octave, k_max
         Spectral layers' mode grid.
+    boiling_timescale : float, None or sequence of L
+        Each layer's boiling timescale T in s (None: that layer is frozen flow).
+    boiling_exponent, boiling_reference : float or sequence of L
+        Each layer's p and κ0 (cycles/m) of τ(κ) = T (|κ| / κ0)^(−p).
 
     Attributes
     ----------
@@ -61,7 +65,8 @@ class LayeredScreens:
     def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
                  fractions=(1.0,), dtype=torch.float64, duration=10.0, max_speed=25.0,
                  device="cpu", sampling="point", wind_direction=0.0, method="auto",
-                 modes_per_octave=4, k_max=2000.0, resolution=1e-3):
+                 modes_per_octave=4, k_max=2000.0, resolution=1e-3, boiling_timescale=None,
+                 boiling_exponent=0.0, boiling_reference=1.0):
         f = check_fractions(fractions, "fractions")
         L = f.size
         R = int(realisations)
@@ -71,6 +76,13 @@ class LayeredScreens:
         methods = [method] * L if isinstance(method, str) else list(method)
         if len(methods) != L:
             raise ValueError(f"method: expected one per layer ({L}), got {method!r}")
+        names = ("boiling_timescale", "boiling_exponent", "boiling_reference")
+        boil = []
+        for name, x in zip(names, (boiling_timescale, boiling_exponent, boiling_reference)):
+            x = list(x) if isinstance(x, (list, tuple, np.ndarray)) else [x] * L
+            if len(x) != L:
+                raise ValueError(f"{name}: expected one value or one per layer ({L}), got {x!r}")
+            boil.append(x)
         vmax = np.asarray(max_speed, dtype=float)
         vmax = np.broadcast_to(vmax[:, None] if vmax.ndim == 1 else vmax, (R, L))
         self.r0s = r0 * f ** (-3.0 / 5.0)
@@ -83,7 +95,8 @@ class LayeredScreens:
                 realisations=R, seed=lk, wind_direction=float(dirs[l]), dtype=dtype,
                 device=device, duration=duration, max_speed=vmax[:, l], sampling=sampling,
                 method=methods[l], modes_per_octave=modes_per_octave, k_max=k_max,
-                resolution=resolution))
+                resolution=resolution, boiling_timescale=boil[0][l],
+                boiling_exponent=boil[1][l], boiling_reference=boil[2][l]))
         self.frame = 0
 
     def reset(self):

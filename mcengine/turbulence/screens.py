@@ -50,7 +50,9 @@ controls). Axis-aligned constant-direction screens stay on the strip, bit for bi
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from functools import lru_cache
+from typing import Callable
 
 import numpy as np
 import torch
@@ -58,10 +60,11 @@ from scipy import special
 
 from ..seeding import realisation_keys, torch_generator
 from .hcipy_backend import HcipyScreens
-from .spectral import SpectralScreens
+from .spectral import SpectralScreens, spectral_memory
 from .von_karman import von_karman_psd_constant
 
-__all__ = ["PhaseScreens", "folded_spectrum", "strip_shape", "speed_bound"]
+__all__ = ["PhaseScreens", "SCREEN_GENERATORS", "ScreenGenerator", "folded_spectrum",
+           "screen_generator", "strip_shape", "speed_bound"]
 
 _FOLDS = 8  # explicit cross-wind fold terms each side; the rest is a closed-form tail
 
@@ -261,6 +264,10 @@ class PhaseScreens:
         whose direction will change (``steps(..., wind_direction=...)``) need ``spectral``.
     modes_per_octave, k_max
         Mode grid of the spectral sum (:class:`~mcengine.turbulence.spectral.SpectralScreens`).
+    boiling_timescale, boiling_exponent, boiling_reference
+        Boiling (:class:`~mcengine.turbulence.spectral.SpectralScreens`): T in s or None
+        (frozen flow), p, κ0 in cycles/m. Boiling screens are always the spectral sum (the strip
+        cannot evolve); hcipy refuses them.
     backend : {'torch', 'hcipy'}
         ``'hcipy'`` returns :class:`~mcengine.turbulence.hcipy_backend.HcipyScreens`, hcipy's
         infinite layer behind this interface (a reference; less faithful on this grid).
@@ -275,25 +282,28 @@ class PhaseScreens:
     """
 
     def __new__(cls, *args, backend="torch", method="auto", **kwargs):
-        if backend == "hcipy":
-
-            kwargs.pop("modes_per_octave", None)
-            kwargs.pop("k_max", None)
-            return HcipyScreens(*args, **kwargs)
-        if backend != "torch":
-            raise ValueError(f"backend: expected one of torch, hcipy, got {backend!r}")
         if method not in ("auto", "strip", "spectral"):
             raise ValueError(f"method: expected one of auto, strip, spectral, got {method!r}")
         theta = kwargs.get("wind_direction", args[7] if len(args) > 7 else 0.0)
-        if method == "spectral" or (method == "auto" and not _axis_aligned(theta)):
-
+        boiling = kwargs.get("boiling_timescale") is not None
+        gen = screen_generator(backend, theta, constant=method != "spectral", boiling=boiling,
+                               method=None if method == "auto" else method)
+        if gen.make is HcipyScreens:
+            for key in ("modes_per_octave", "k_max", "boiling_timescale", "boiling_exponent",
+                        "boiling_reference"):
+                kwargs.pop(key, None)
+            return HcipyScreens(*args, **kwargs)
+        if gen.make is SpectralScreens:
             return SpectralScreens(*args, **kwargs)
         return super().__new__(cls)
 
     def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
                  wind_direction=0.0, dtype=torch.float64, device="cpu", duration=10.0,
                  max_speed=25.0, sampling="point", backend="torch", resolution=1e-3,
-                 method="auto", modes_per_octave=4, k_max=2000.0):
+                 method="auto", modes_per_octave=4, k_max=2000.0, boiling_timescale=None,
+                 boiling_exponent=0.0, boiling_reference=1.0):
+        # boiling_* only reach the strip as None: screen_generator sends boiling elsewhere
+        self.boiling = None
         for name, value in (("pitch", pitch), ("r0", r0), ("L0", L0), ("dt", dt),
                             ("duration", duration), ("resolution", resolution)):
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
@@ -457,3 +467,120 @@ class PhaseScreens:
         th = None if wind_direction is None else \
             torch.as_tensor(wind_direction, dtype=torch.float64).reshape(-1, 1)
         return self.steps(v, th)[:, 0]
+
+
+def _strip_memory(n, pitch, L0, duration, max_speed, block, resolution=1e-3,
+                  modes_per_octave=4, boiling=None):
+    """(fixed, per-realisation) bytes of the strip of the fastest realisation (its speed
+    rounded up the ladder): the strip itself per realisation; one periodic strip's amplitude
+    (cached), spectrum, rows and field at a time."""
+    v = float(speed_bound([max_speed])[0])
+    C, U, m, start = strip_shape(n, pitch, L0, resolution, duration, v)
+    half = U // 2 + 1
+    return C * half * 4 + C * half * 8 + n * half * 8 + n * U * 4, n * (start + (n - 1) * m + 1) * 4
+
+
+def _spectral_memory(n, pitch, L0, duration, max_speed, block, resolution=1e-3,
+                     modes_per_octave=4, boiling=None):
+    """(fixed, per-realisation) bytes of the spectral sum (:func:`spectral_memory`)."""
+    return 0, spectral_memory(n, L0, 1, block=block, modes_per_octave=int(modes_per_octave),
+                              boiling=boiling is not None)
+
+
+@dataclass(frozen=True)
+class ScreenGenerator:
+    """What a screen generator can do, for the one place that picks it (:func:`screen_generator`).
+
+    Attributes
+    ----------
+    name : str
+        ``strip``, ``spectral``, ``hcipy``.
+    backend : str
+        ``atmosphere.backend`` it belongs to.
+    make : type
+        The class built (same constructor arguments as :class:`PhaseScreens`).
+    can_boil, can_turn : bool
+        Whether it evolves the screen (boiling) and follows a changing direction.
+    exact_for : callable (direction in degrees, constant: bool) -> bool
+        Whether its frozen-flow geometry is exact for that wind.
+    memory : callable (n, pitch, L0, duration, max_speed, block, resolution,
+        modes_per_octave, boiling) -> (fixed bytes, bytes per realisation)
+        Its share of the plan's memory model.
+    """
+
+    name: str
+    backend: str
+    make: type
+    can_boil: bool
+    can_turn: bool
+    exact_for: Callable
+    memory: Callable
+
+
+#: Screen generators per backend, in order of preference: the first that can do what the run
+#: needs and is exact for its wind (else the first that can do it) is used. A new generator
+#: joins by adding an entry here.
+SCREEN_GENERATORS = {
+    "torch": (
+        ScreenGenerator("strip", "torch", PhaseScreens, can_boil=False, can_turn=False,
+                        exact_for=lambda theta, constant: constant and _axis_aligned(theta),
+                        memory=_strip_memory),
+        ScreenGenerator("spectral", "torch", SpectralScreens, can_boil=True, can_turn=True,
+                        exact_for=lambda theta, constant: True, memory=_spectral_memory),
+    ),
+    # hcipy's layer: bounded by the strip's model in the plan (an upper bound at the pitch)
+    "hcipy": (
+        ScreenGenerator("hcipy", "hcipy", HcipyScreens, can_boil=False, can_turn=False,
+                        exact_for=lambda theta, constant: False, memory=_strip_memory),
+    ),
+}
+
+
+def screen_generator(backend="torch", direction=0.0, constant=True, boiling=False, method=None):
+    """The screen generator a run uses: the one place that decides it.
+
+    Parameters
+    ----------
+    backend : str
+        ``atmosphere.backend``.
+    direction : float
+        The (initial) wind direction, degrees.
+    constant : bool
+        Whether the direction stays constant.
+    boiling : bool
+        Whether the screen boils.
+    method : str or None
+        A generator asked for by name (``PhaseScreens(method=...)``); None: the choice above.
+
+    Returns
+    -------
+    ScreenGenerator
+
+    Raises
+    ------
+    ValueError
+        One line, when no generator of the backend can do what is asked.
+    """
+    if backend not in SCREEN_GENERATORS:
+        raise ValueError(f"backend: expected one of {', '.join(SCREEN_GENERATORS)}, "
+                         f"got {backend!r}")
+    gens = SCREEN_GENERATORS[backend]
+    if method is not None and backend == "torch":
+        gens = tuple(g for g in gens if g.name == method)
+        if not gens:
+            names = ", ".join(g.name for g in SCREEN_GENERATORS[backend])
+            raise ValueError(f"method: expected one of auto, {names}, got {method!r}")
+    able = [g for g in gens if (g.can_boil or not boiling) and (g.can_turn or constant)]
+    if not able:
+        need = "boil" if boiling and not any(g.can_boil for g in gens) else \
+            "follow a changing direction"
+        key = "boiling" if need == "boil" else "wind_direction"
+        if method is not None and backend == "torch":
+            raise ValueError(f"{key}: the screens of method {method!r} cannot {need}; "
+                             f"expected method auto or spectral")
+        others = [b for b, gs in SCREEN_GENERATORS.items()
+                  if any((g.can_boil or not boiling) and (g.can_turn or constant) for g in gs)]
+        raise ValueError(f"{key}: the screens of backend {backend!r} cannot {need}; expected "
+                         f"backend {', '.join(others)}")
+    exact = [g for g in able if g.exact_for(float(direction), bool(constant))]
+    return (exact or able)[0]

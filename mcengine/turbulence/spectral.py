@@ -40,6 +40,19 @@ With K modes per axis (:func:`axis_cells`; K = 133 at L0 = 24 m, 4 per octave, k
 for the state). A frame costs 8 (K² n + K n²) real flops per realisation (16 Mflop at
 74 × 74). Nothing depends on the run length or the speed: no strip, no wrap, any path.
 
+Boiling
+-------
+With ``boiling_timescale`` T the screen also evolves: each mode's amplitude is a stationary
+AR(1) process per frame, Z(t+1) = α Z(t) + sqrt(1 − α²) σ W(t), W standard complex Gaussian,
+σ² = E|Z|², α(κ) = exp(−dt / τ(κ)), τ(κ) = T (|κ| / κ0)^(−p) with |κ| in cycles/m (``boiling_
+exponent`` p, ``boiling_reference`` κ0). Frame 0 shows Z(0), the frozen screen; frame t shows
+Z(t) at its displacement c_t. The marginal statistics stay those of the frozen sum and the
+space-time covariance is Σ W |cell| α^{τ/dt} cos(2πκ·(Δx − Δc)) (docs/physics.md,
+"Boiling"). Innovations come from each realisation's own ``boiling`` stream, one draw per
+frame, so a realisation's numbers do not depend on the block size, chunk or ensemble.
+Boiling adds 8 R K² × 4 bytes of state (the frame-0 amplitudes, the current ones, α and the
+innovation scale) and 16 R k K² bytes per block (each frame's amplitudes and innovations).
+
 What is exact and what is a parameter
 -------------------------------------
 Exact: the frozen-flow geometry for any path (a frame is φ0(x − c) to float64 phase
@@ -58,7 +71,8 @@ import torch
 from ..seeding import realisation_keys, torch_generator
 from .von_karman import von_karman_psd_constant
 
-__all__ = ["SpectralScreens", "axis_cells", "spectral_memory", "wind_path"]
+__all__ = ["SpectralScreens", "axis_cells", "boiling_alpha", "check_boiling", "spectral_memory",
+           "wind_path"]
 
 
 def axis_cells(L0, k_max=2000.0, modes_per_octave=4):
@@ -89,15 +103,64 @@ def axis_cells(L0, k_max=2000.0, modes_per_octave=4):
     return np.concatenate([-pos[::-1], pos])
 
 
-def spectral_memory(n, L0, realisations, block=16, k_max=2000.0, modes_per_octave=4, layers=1):
+def spectral_memory(n, L0, realisations, block=16, k_max=2000.0, modes_per_octave=4, layers=1,
+                    boiling=False):
     """Bytes held by :class:`SpectralScreens` (state plus one block's temporaries).
 
     ``8 L R (K² + 2 K n) + 8 R k (4 K n + 2 n²)`` with K = len(axis_cells) − 1 (L layers hold
-    their state; one block's temporaries are live at a time).
+    their state; one block's temporaries are live at a time); boiling adds ``24 L R K²``
+    (frame-0 amplitudes, α and the innovation scale) and ``16 R k K²`` (each frame's
+    amplitudes and innovations, and the per-frame bases 8 R k K n).
     """
     K = axis_cells(L0, k_max, modes_per_octave).size - 1
     R, k = int(realisations), int(block)
-    return int(8 * layers * R * (K * K + 2 * K * n) + 8 * R * k * (4 * K * n + 2 * n * n))
+    total = 8 * layers * R * (K * K + 2 * K * n) + 8 * R * k * (4 * K * n + 2 * n * n)
+    if boiling:
+        total += 24 * layers * R * K * K + 16 * R * k * K * K + 8 * R * k * K * n
+    return int(total)
+
+
+def boiling_alpha(kx, ky, dt, timescale, exponent=0.0, reference=1.0):
+    """Per-frame AR(1) coefficients of the boiling modes and their innovation scales.
+
+    Parameters
+    ----------
+    kx, ky : ndarray (Kx,), (Ky,)
+        Wavevector components, cycles/m.
+    dt : float
+        Frame interval, s.
+    timescale : float
+        T, the correlation time at |κ| = ``reference``, s.
+    exponent : float
+        p in τ(κ) = T (|κ| / κ0)^(−p) (0: every mode decorrelates in T).
+    reference : float
+        κ0, cycles/m.
+
+    Returns
+    -------
+    alpha, beta : ndarray (Ky, Kx) float64
+        α = exp(−dt / τ) and sqrt(1 − α²) (from expm1: α is close to 1 for T ≫ dt).
+    """
+    kappa = np.hypot(kx[None, :], ky[:, None]) / reference
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        rate = (dt / timescale) * kappa ** exponent if exponent else \
+            np.full(kappa.shape, dt / timescale)
+    rate = np.nan_to_num(rate, nan=0.0, posinf=np.inf)
+    return np.exp(-rate), np.sqrt(-np.expm1(-2.0 * rate))
+
+
+def check_boiling(timescale, exponent, reference):
+    """Validated boiling parameters (None timescale: frozen flow); ValueError naming the key."""
+    if timescale is None:
+        return None
+    for name, value, positive in (("boiling_timescale", timescale, True),
+                                  ("boiling_exponent", exponent, False),
+                                  ("boiling_reference", reference, True)):
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) \
+                or not math.isfinite(value) or (positive and value <= 0):
+            what = "a positive number" if positive else "a finite number"
+            raise ValueError(f"{name}: expected {what}, got {value!r}")
+    return float(timescale), float(exponent), float(reference)
 
 
 def wind_path(c0, v_prev, speed, direction, dt, first):
@@ -167,6 +230,10 @@ class SpectralScreens:
         Highest wavevector component, cycles/m.
     stream : str
         Seed stream (layers use their own key, not a second stream).
+    boiling_timescale : float or None
+        T in s (module docstring, "Boiling"); None: frozen flow.
+    boiling_exponent, boiling_reference : float
+        p and κ0 (cycles/m) of τ(κ) = T (|κ| / κ0)^(−p).
 
     Attributes
     ----------
@@ -179,7 +246,9 @@ class SpectralScreens:
     def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
                  wind_direction=0.0, dtype=torch.float64, device="cpu", duration=None,
                  max_speed=None, sampling="point", backend="torch", resolution=None,
-                 modes_per_octave=4, k_max=2000.0):
+                 modes_per_octave=4, k_max=2000.0, boiling_timescale=None, boiling_exponent=0.0,
+                 boiling_reference=1.0):
+        boiling = check_boiling(boiling_timescale, boiling_exponent, boiling_reference)
         for name, value in (("pitch", pitch), ("r0", r0), ("L0", L0), ("dt", dt),
                             ("k_max", k_max)):
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
@@ -203,6 +272,10 @@ class SpectralScreens:
         kx = np.empty((R, K))
         ky = np.empty((R, K))
         Z = torch.empty((R, K, K), dtype=torch.complex64)
+        self.boiling = boiling
+        if boiling is not None:
+            alpha = np.empty((R, K, K), dtype=np.float32)
+            scale = np.empty((R, K, K), dtype=np.float32)
         for r, key in enumerate(self.keys):
             g = torch_generator(*key, stream="screen")
             u = torch.rand((2, K), generator=g, dtype=torch.float64).numpy()
@@ -215,9 +288,16 @@ class SpectralScreens:
                              * np.sinc(self.pitch * ky[r])[:, None]) ** 2
             z = torch.randn((K, K), generator=g, dtype=torch.complex64)
             Z[r] = z * torch.from_numpy(np.sqrt(2.0 * var).astype(np.float32))
+            if boiling is not None:
+                a, b = boiling_alpha(kx[r], ky[r], self.dt, *boiling)
+                alpha[r], scale[r] = a, b * np.sqrt(2.0 * var)
         self.kx = torch.from_numpy(kx).to(self.device)
         self.ky = torch.from_numpy(ky).to(self.device)
         self._Z = Z.to(self.device)
+        if boiling is not None:
+            self._Z0 = self._Z.clone()
+            self._alpha = torch.from_numpy(alpha).to(self.device)
+            self._scale = torch.from_numpy(scale).to(self.device)
         x = (torch.arange(self.n, dtype=torch.float64) - (self.n - 1) / 2.0) * self.pitch
         one = torch.ones((), dtype=torch.float32)
         # fixed plane-wave bases exp(2πi k x_j) of each realisation; frames only add ramps
@@ -233,19 +313,45 @@ class SpectralScreens:
         self.displacement = torch.zeros((self.realisations, 2), dtype=torch.float64,
                                         device=self.device)
         self._last_velocity = None
+        if self.boiling is not None:
+            self._Z = self._Z0.clone()
+            self._boil = [torch_generator(*key, stream="boiling") for key in self.keys]
+
+    def _evolve(self, k):
+        """Each realisation's amplitudes at the next k frames, Tensor (R, k, Ky, Kx) complex64.
+
+        One innovation draw (Ky, Kx) per realisation and frame from its own generator, so the
+        numbers do not depend on how the frames are split into blocks.
+        """
+        R, K = self.realisations, self.kx.shape[1]
+        W = torch.empty((R, k, K, K), dtype=torch.complex64)
+        for r, g in enumerate(self._boil):
+            for j in range(k):
+                W[r, j] = torch.randn((K, K), generator=g, dtype=torch.complex64)
+        W = W.to(self.device)
+        out = torch.empty((R, k, K, K), dtype=torch.complex64, device=self.device)
+        Z = self._Z
+        for j in range(k):
+            if self.frame + j > 0:         # frame 0 shows the frozen screen Z(0)
+                Z = Z * self._alpha + W[:, j] * self._scale
+            out[:, j] = Z
+        self._Z = Z
+        return out
 
     @property
     def time(self) -> float:
         """Time of the next frame, seconds."""
         return self.frame * self.dt
 
-    def frames_at(self, c):
+    def frames_at(self, c, Z=None):
         """Frames at given displacements.
 
         Parameters
         ----------
         c : Tensor (R, k, 2) float64
             Displacements (x, y) in metres.
+        Z : Tensor (R, k, Ky, Kx) complex64 or None
+            Each frame's amplitudes (boiling); None: the frozen ones.
 
         Returns
         -------
@@ -260,6 +366,13 @@ class SpectralScreens:
                          .to(torch.float32))                              # (R, k, Kx)
         ry = torch.polar(one, (-two_pi * torch.frac(self.ky[:, None, :] * c[..., 1:2]))
                          .to(torch.float32))                              # (R, k, Ky)
+        if Z is not None:
+            # one amplitude matrix per frame: a batch of R k GEMMs of the same size
+            Ex = (self._Ex[:, None] * rx[..., None]).reshape(R * k, K, n)
+            M = torch.bmm(Z.reshape(R * k, K, K), Ex).reshape(R, k, K, n)
+            M = (M * ry[..., None]).permute(0, 2, 1, 3).reshape(R, K, k * n)
+            out = torch.bmm(self._EyT, M).real
+            return out.reshape(R, n, k, n).permute(0, 2, 1, 3).to(self.dtype)
         # ramps folded into the bases (2 K n per frame), then one GEMM of each kind per block
         Ex = (self._Ex[:, :, None, :] * rx.transpose(1, 2)[..., None]).reshape(R, K, k * n)
         M = torch.bmm(self._Z, Ex).reshape(R, K, k, n)                    # (R, Ky, k, cols)
@@ -287,8 +400,9 @@ class SpectralScreens:
         c, self._last_velocity = wind_path(self.displacement, self._last_velocity, v, th,
                                            self.dt, first=self.frame == 0)
         self.displacement = c[:, -1].clone()
+        Z = self._evolve(v.shape[1]) if self.boiling is not None else None
         self.frame += v.shape[1]
-        return self.frames_at(c)
+        return self.frames_at(c, Z)
 
     def step(self, wind_speed, wind_direction=None):
         """Advance one frame: ``wind_speed`` (R,), ``wind_direction`` (R,) or None -> (R, n, n)."""
