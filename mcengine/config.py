@@ -44,6 +44,8 @@ __all__ = [
     "PREDICTOR_COMMON",
     "PREDICTOR_KINDS",
     "LAYER_KEYS",
+    "BOILING_KEYS",
+    "boiling_of",
     "TOP_KEYS",
     "document_fields",
     "ExperimentConfig",
@@ -167,6 +169,29 @@ def _check_contrast(value, path):
     return FrozenMap(out)
 
 
+def _check_boiling(value, path):
+    """``atmosphere.boiling`` (or a layer's): null (frozen flow) or {timescale, exponent,
+    reference} with the keys of :data:`BOILING_KEYS`."""
+    if value is None:
+        return None
+    if not isinstance(value, Mapping):
+        _fail(path, "null or {timescale: T in s, exponent: p, reference: k0 in cycles/m}", value)
+    for k in value:
+        if k not in BOILING_KEYS:
+            _unknown(path, k, BOILING_KEYS)
+    if "timescale" not in value:
+        _fail(f"{path}.timescale", BOILING_KEYS["timescale"].expected, None)
+    return FrozenMap({k: _scalar(f, value.get(k, f.default), f"{path}.{k}")
+                      for k, f in BOILING_KEYS.items()})
+
+
+def boiling_of(atmosphere, layer=None):
+    """The boiling a screen layer uses: the layer's own, else ``atmosphere.boiling``
+    (None: frozen flow)."""
+    own = getattr(layer, "boiling", None) if layer is not None else None
+    return own if own is not None else atmosphere.boiling
+
+
 def _check_layers(value, path):
     """``atmosphere.layers``: a list of {fraction, L0?, wind: {...}} with fractions summing to 1."""
     if value is None or (isinstance(value, (list, tuple)) and len(value) == 0):
@@ -187,6 +212,7 @@ def _check_layers(value, path):
         L0 = layer.get("L0")
         if L0 is not None:
             L0 = _scalar(LAYER_KEYS["L0"], L0, f"{where}.L0")
+        boiling = _check_boiling(layer.get("boiling"), f"{where}.boiling")
         wind = layer.get("wind")
         # the schema's defaults (12 m/s) would be a wind nobody chose for this layer
         if wind is None or (isinstance(wind, Mapping) and not wind):
@@ -210,7 +236,7 @@ def _check_layers(value, path):
         for k, f in fields.items():
             if k not in data:
                 data[k] = f.default
-        out.append(Layer(fraction=frac, L0=L0, wind=WindSection(**data)))
+        out.append(Layer(fraction=frac, L0=L0, wind=WindSection(**data), boiling=boiling))
     total = sum(l.fraction for l in out)
     if abs(total - 1.0) > 1e-6:
         _fail(path, "Cn2 fractions summing to 1", [l.fraction for l in out])
@@ -231,6 +257,18 @@ TOP_KEYS: dict[str, Field] = {
                         "mapping of the keys under predictors below."),
 }
 
+#: The keys of ``atmosphere.boiling`` (and of a layer's ``boiling``): each Fourier mode of the
+#: spectral screens is an AR(1) process per frame with correlation time
+#: τ(κ) = timescale · (|κ| / reference)^(−exponent) (docs/physics.md, "Boiling").
+BOILING_KEYS: dict[str, Field] = {
+    "timescale": _pos("a positive time in seconds", MISSING, unit="s", time_like=True,
+                      doc="Correlation time T of the modes at |κ| = reference."),
+    "exponent": Field("float", 0.0, "a finite exponent", doc="p in τ(κ) = T (|κ| / κ0)^(−p); "
+                      "0: every mode decorrelates in T, 2/3: Kolmogorov eddy turnover."),
+    "reference": _pos("a positive wavenumber in cycles/m", 1.0, unit="cycles/m",
+                      doc="κ0, the wavenumber (cycles per metre, no 2π) at which τ = T."),
+}
+
 #: The keys of one ``atmosphere.layers`` entry; its ``wind`` takes the keys of ``wind``.
 LAYER_KEYS: dict[str, Field] = {
     "fraction": Field("float", _MISSING, "a Cn2 fraction in (0, 1]", low=0.0, high=1.0,
@@ -242,6 +280,9 @@ LAYER_KEYS: dict[str, Field] = {
                   doc="The layer's own wind (required): any key of the wind section but "
                   "duration (speed model, direction model and their parameters), the "
                   "section's defaults for the rest."),
+    "boiling": Field("any", None, "null or a mapping of boiling keys", nullable=True,
+                     doc="The layer's own boiling {timescale, exponent, reference}; null "
+                     "takes atmosphere.boiling."),
 }
 
 #: The schema: section -> key -> Field. Later work adds keys here, never elsewhere.
@@ -298,6 +339,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "layers": Field("any", (), "a list of {fraction, L0, wind} layers", check=_check_layers,
                         doc="Frozen-flow layers, each {fraction, L0, wind} (keys below); "
                         "empty: one layer with the wind section's wind."),
+        # Evolution of the screens beyond frozen flow (the spectral sum; hcipy refuses it).
+        "boiling": Field("any", None, "null or {timescale, exponent, reference}",
+                         nullable=True, check=_check_boiling,
+                         doc="Boiling: each Fourier mode an AR(1) process per frame with "
+                         "correlation time timescale · (|κ| / reference)^(−exponent) "
+                         "(keys below); null: frozen flow."),
         # Spectral-sum accuracy (oblique, turning or layered runs).
         "modes_per_octave": Field("int", 4, "a positive number of modes per octave", low=1,
                                   doc="Fourier modes per octave of the spectral sum that "
@@ -551,6 +598,9 @@ def document_fields(doc, search_dir=None):
         yield from held(layer, LAYER_KEYS, where)
         if isinstance(layer, Mapping):
             yield from held(layer.get("wind"), SCHEMA["wind"], (*where, "wind"))
+            yield from held(layer.get("boiling"), BOILING_KEYS, (*where, "boiling"))
+    yield from held((doc.get("atmosphere") or {}).get("boiling"), BOILING_KEYS,
+                    ("atmosphere", "boiling"))
     for i, entry in enumerate(doc.get("predictors") or ()):
         if not isinstance(entry, Mapping):
             continue
@@ -625,11 +675,15 @@ class Layer:
         Outer scale, m; None: ``atmosphere.L0``.
     wind : WindSection
         The layer's own wind (speed and direction models).
+    boiling : Mapping or None
+        The layer's own boiling {timescale, exponent, reference}; None: ``atmosphere.boiling``
+        (:func:`boiling_of`).
     """
 
     fraction: float
     L0: float | None
     wind: "WindSection"
+    boiling: Mapping | None = None
 
 
 @dataclass(frozen=True)
@@ -745,6 +799,13 @@ def numbers_doc(cfg: "ExperimentConfig") -> dict:
     doc = copy.deepcopy(_plain(cfg.raw))
     for sec, key in EXECUTION_ONLY:
         doc.get(sec, {}).pop(key, None)
+    atm = doc.get("atmosphere", {})
+    if atm.get("boiling", 0) is None:
+        # frozen flow: runs keep the fingerprints they had before boiling existed
+        atm.pop("boiling")
+    for layer in atm.get("layers") or ():
+        if isinstance(layer, dict) and layer.get("boiling", 0) is None:
+            layer.pop("boiling")
     if doc.get("outputs", {}).get("contrast", 0) is None:
         # off: runs without the halo keep the fingerprints they had before the key existed
         doc["outputs"].pop("contrast")

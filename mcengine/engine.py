@@ -32,6 +32,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import torch
 
+from .config import boiling_of
 from .contrast import HaloAccumulator, window_frames
 from .errors import InputError
 from .predictors import Predictor, PredictorContext, build_predictor
@@ -39,7 +40,7 @@ from .predictors.base import PluginError, is_plugin, plugin_search_dir, resolve_
 from .predictors.ckernel import cache_dir
 from .predictors.statistics import GeneratorStatistics, statistics_source
 from .turbulence import LayeredScreens, MeasurementNoise, PhaseScreens
-from .turbulence.screens import speed_bound
+from .turbulence.screens import screen_generator, speed_bound
 from .turbulence.von_karman import von_karman_variance
 from .wind import (constant_direction, direction_series, layer_wind_keys, start_direction,
                    wind_series)
@@ -87,6 +88,17 @@ def piston_removed_rms(e: torch.Tensor, index: torch.Tensor | None) -> torch.Ten
     return flat.square().mean(dim=-1).sqrt()
 
 
+def _boiling_args(boil, single=False):
+    """``boiling_*`` keyword arguments of the screens from each layer's boiling mapping (None:
+    frozen); ``single``: scalars for one :class:`PhaseScreens`."""
+    T = [None if b is None else b["timescale"] for b in boil]
+    p = [0.0 if b is None else b["exponent"] for b in boil]
+    k0 = [1.0 if b is None else b["reference"] for b in boil]
+    if single:
+        T, p, k0 = T[0], p[0], k0[0]
+    return {"boiling_timescale": T, "boiling_exponent": p, "boiling_reference": k0}
+
+
 class Components:
     """Factory of the physics pieces the frame loop uses; override methods in tests.
 
@@ -121,19 +133,22 @@ class Components:
                       duration=T / s.loop_rate, max_speed=max_speed, sampling=s.sampling,
                       resolution=a.resolution, modes_per_octave=int(a.modes_per_octave))
         if a.layers:
+            boil = [boiling_of(a, l) for l in a.layers]
+            dirs = [start_direction(l.wind, a.wind_direction) for l in a.layers]
             return LayeredScreens(
                 L0=[a.L0 if l.L0 is None else l.L0 for l in a.layers],
-                fractions=[l.fraction for l in a.layers],
-                wind_direction=[start_direction(l.wind, a.wind_direction) for l in a.layers],
-                method=["auto" if constant_direction(l.wind) else "spectral"
-                        for l in a.layers],
-                **common)
+                fractions=[l.fraction for l in a.layers], wind_direction=dirs,
+                method=[screen_generator(a.backend, d, constant_direction(l.wind),
+                                         b is not None).name
+                        for l, d, b in zip(a.layers, dirs, boil)],
+                **_boiling_args(boil), **common)
         extra = {"oversampling": int(a.oversampling)} if a.backend == "hcipy" else {}
-        wind = case.config.wind
-        return PhaseScreens(L0=a.L0, wind_direction=start_direction(wind, a.wind_direction),
-                            backend=a.backend,
-                            method="auto" if constant_direction(wind) else "spectral",
-                            **common, **extra)
+        wind, boil = case.config.wind, boiling_of(a)
+        theta = start_direction(wind, a.wind_direction)
+        gen = screen_generator(a.backend, theta, constant_direction(wind), boil is not None)
+        return PhaseScreens(L0=a.L0, wind_direction=theta, backend=a.backend,
+                            method=gen.name if a.backend == "torch" else "auto",
+                            **_boiling_args([boil], single=True), **common, **extra)
 
     def wind_direction(self, case, T, keys, dtype):
         """Wind direction, Tensor (R, T) degrees, or None for a constant direction."""

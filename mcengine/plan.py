@@ -67,7 +67,8 @@ import torch
 import yaml
 
 from . import _reproducible, _threads, predictors as _pred
-from .config import ExperimentConfig, FrozenMap, PredictorConfig, _plain, fingerprint, parse_config
+from .config import (ExperimentConfig, FrozenMap, PredictorConfig, _plain, boiling_of,
+                     fingerprint, parse_config)
 from .errors import InputError
 from .predictors import ckernel
 from .predictors.base import PluginError, is_plugin, plugin_search_dir, resolve_kind
@@ -75,8 +76,7 @@ from .predictors.baselines import AUTO_CANDIDATES, check_gain
 from .predictors.ideal import DEFAULT_MAX_SPEED
 from .predictors.rls import STARTUP_TOLERANCE
 from .turbulence import PhaseGrid, noise_rms, r0_at_wavelength
-from .turbulence.screens import speed_bound, strip_shape
-from .turbulence.spectral import spectral_memory
+from .turbulence.screens import screen_generator, speed_bound
 from .turbulence.von_karman import von_karman_variance
 from .wind import layer_wind_keys, wind_duration, wind_series
 from .wind.direction import constant_direction, start_direction
@@ -532,10 +532,30 @@ def _check_structure(cfg: ExperimentConfig) -> None:
         _check_integrators(case.config)
         _check_contrast(case.config)
         a = case.config.atmosphere
+        _check_screens(case.config)
         # the exact strip has no pixels per pitch: a value there would be silently ignored
         if a.backend != "hcipy" and a.oversampling != 1:
             raise InputError(f"atmosphere.oversampling: expected 1 with backend {a.backend!r} "
                              f"(it sets hcipy's pixels per pitch), got {a.oversampling}")
+
+
+def _check_screens(case_cfg: ExperimentConfig) -> None:
+    """Some screen generator of the backend can do what each layer asks (boiling, turning)."""
+    a = case_cfg.atmosphere
+    layers = a.layers or (None,)
+    for l, layer in enumerate(layers):
+        wind = case_cfg.wind if layer is None else layer.wind
+        boil = boiling_of(a, layer)
+        try:
+            screen_generator(a.backend, start_direction(wind, a.wind_direction),
+                             constant_direction(wind), boil is not None)
+        except ValueError as exc:
+            where = "atmosphere" if layer is None or layer.boiling is None \
+                else f"atmosphere.layers[{l}]"
+            key, _, rest = str(exc).partition(": ")
+            raise InputError(f"{where}.{key}: {rest}, got {a.backend!r} with "
+                             f"{'boiling ' + repr(dict(boil)) if boil else 'a changing direction'}"
+                             ) from None
 
 
 def _check_integrators(case_cfg: ExperimentConfig) -> None:
@@ -742,28 +762,22 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
     T = frames
     duration = frames / s.loop_rate
 
-    # Which screens the engine builds (Components.screens): the exact strip for a constant
-    # direction along a grid axis, else the spectral sum, per layer.
+    # Which screens the engine builds: screen_generator's choice per layer, each stating its
+    # own memory
+    layers = a.layers or (None,)
     sections = ([(l.wind, a.L0 if l.L0 is None else l.L0) for l in a.layers]
                 or [(case_cfg.wind, a.L0)])
     speeds = list(layer_speeds) if layer_speeds else [max_speed] * len(sections)
     parts = {"strip": 0}
     fixed = BASE_BYTES
-    for (wind, L0), top in zip(sections, speeds):
-        theta = start_direction(wind, a.wind_direction) % 90.0
-        axis = math.isclose(theta, 0.0, abs_tol=1e-9) or math.isclose(theta, 90.0, abs_tol=1e-9)
-        if a.backend == "hcipy" or (axis and constant_direction(wind)):
-            # the strip of the fastest realisation (its speed rounded up the screens' ladder)
-            v_strip = float(speed_bound([top])[0])
-            C, U, m, start = strip_shape(n, s.pitch, L0, a.resolution, duration, v_strip)
-            half = U // 2 + 1
-            parts["strip"] += n * (start + (n - 1) * m + 1) * 4
-            # one realisation's periodic strip at a time: amplitude (cached), spectrum, rows,
-            # field
-            fixed += C * half * 4 + C * half * 8 + n * half * 8 + n * U * 4
-        else:
-            parts["strip"] += spectral_memory(n, L0, 1, block=k,
-                                              modes_per_octave=int(a.modes_per_octave))
+    for (wind, L0), top, layer in zip(sections, speeds, layers):
+        boil = boiling_of(a, layer)
+        gen = screen_generator(a.backend, start_direction(wind, a.wind_direction),
+                               constant_direction(wind), boil is not None)
+        once, one = gen.memory(n, s.pitch, L0, duration, top, k, a.resolution,
+                               int(a.modes_per_octave), boil)
+        fixed += once
+        parts["strip"] += one
     P = len(predictors)
     # speed and direction, each layer's with layers
     parts["wind"] = T * (b + 8) * 2 * max(1, len(a.layers))
