@@ -163,3 +163,54 @@ def test_turning_and_layered_winds_leave_realisations_unchanged(tmp_path, repo_r
         runs[chunk] = ds["residual_rms"].values
     _record(name, [runs[1]])
     np.testing.assert_array_equal(runs[1], runs[2])
+
+
+def test_boiling_screens_depend_only_on_their_key():
+    """Boiling innovations come from each realisation's own stream, one draw per frame: the
+    ensemble it shares and how its frames are split into blocks leave it unchanged."""
+    from mcengine.turbulence import SpectralScreens
+    kw = dict(n=8, wind_direction=30.0, boiling_timescale=0.01, boiling_exponent=0.5,
+              boiling_reference=0.5)
+    keys = [(2, 1, 0), (2, 1, 1), (2, 1, 2)]
+    wide = SpectralScreens(realisations=3, seed=keys, **kw)
+    alone = SpectralScreens(realisations=1, seed=keys[1:2], **kw)
+    v = torch.full((3, 24), 8.0)
+    split = torch.cat([alone.steps(v[:1, :5]), alone.steps(v[:1, 5:16]), alone.steps(v[:1, 16:])], 1)
+    np.testing.assert_array_equal(wide.steps(v)[1:2].numpy(), split.numpy())
+    frozen = SpectralScreens(realisations=1, seed=keys[1:2], n=8, wind_direction=30.0)
+    f = frozen.steps(v[:1])
+    assert torch.equal(f[0, 0], split[0, 0]) and not torch.allclose(f[0, -1], split[0, -1])
+
+
+def test_boiling_runs_leave_realisations_unchanged(tmp_path):
+    """A boiling layered run: chunks and ensemble size leave realisations 0, 1 unchanged, and
+    the frame block leaves their screens unchanged (the RLS rounds differently per block
+    with or without boiling, so only the probed phase is compared there)."""
+    def doc(ens, block=16):
+        d = {"name": "boil", "system": {"n": 10, "delay": 2},
+             "atmosphere": {"boiling": {"timescale": 0.02, "exponent": 0.6},
+                            "layers": [{"fraction": 0.7, "wind": {"speed": 9.0}},
+                                       {"fraction": 0.3, "wind": {"speed": 14.0, "direction": 30.0},
+                                        "boiling": {"timescale": 0.1}}]},
+             "wind": {"duration": 0.06},
+             "ensemble": {"seed": 3, **ens},
+             "predictors": [{"name": "rls", "kind": "rls", "spatial": 3, "temporal": 2,
+                             "forgetting": 0.99}],
+             "outputs": {"probes": [[4, 5]], "figures": False},
+             "analysis": {"window": [0.02, 0.06]},
+             "runtime": {"progress": False, "block": block,
+                         "threads": int(os.environ.get("MCENGINE_INVARIANCE_THREADS", "1"))}}
+        return parse_config(d)
+    variables = ("residual_rms", "probe_phase")
+    runs = {}
+    for label, ens, block in (("chunk 1", {"realisations": 3, "chunk": 1}, 16),
+                              ("chunk 3", {"realisations": 3, "chunk": 3}, 16),
+                              ("2 realisations", {"realisations": 2}, 16),
+                              ("block 7", {"realisations": 3, "chunk": 2}, 7)):
+        ds, _ = run_experiment(doc(ens, block), str(tmp_path / label.replace(" ", "_")))
+        runs[label] = {v: ds[v].sel(realisation=[0, 1]).values for v in variables}
+    ref = runs.pop("chunk 1")
+    _record("boiling", [ref[v] for v in variables])
+    for label, got in runs.items():
+        for v in variables[1:] if label == "block 7" else variables:
+            np.testing.assert_array_equal(ref[v], got[v], err_msg=f"{v} differs with {label}")
