@@ -50,8 +50,10 @@ Z(t) at its displacement c_t. The marginal statistics stay those of the frozen s
 space-time covariance is Σ W |cell| α^{τ/dt} cos(2πκ·(Δx − Δc)) (docs/physics.md,
 "Boiling"). Innovations come from each realisation's own ``boiling`` stream, one draw per
 frame, so a realisation's numbers do not depend on the block size, chunk or ensemble.
-Boiling adds 8 R K² × 4 bytes of state (the frame-0 amplitudes, the current ones, α and the
-innovation scale) and 16 R k K² bytes per block (each frame's amplitudes and innovations).
+Boiling adds 24 R K² bytes of state (the frame-0 amplitudes for ``reset``, α and the
+innovation scale per real and imaginary part) and 16 R k K² bytes per block (each frame's
+amplitudes, and their copy in realisation-major order for the GEMMs). The per-frame draw of
+2 K² normals and the update are what boiling adds to a frame's cost.
 
 What is exact and what is a parameter
 -------------------------------------
@@ -110,13 +112,13 @@ def spectral_memory(n, L0, realisations, block=16, k_max=2000.0, modes_per_octav
     ``8 L R (K² + 2 K n) + 8 R k (4 K n + 2 n²)`` with K = len(axis_cells) − 1 (L layers hold
     their state; one block's temporaries are live at a time); boiling adds ``24 L R K²``
     (frame-0 amplitudes, α and the innovation scale) and ``16 R k K²`` (each frame's
-    amplitudes and innovations, and the per-frame bases 8 R k K n).
+    amplitudes and their realisation-major copy).
     """
     K = axis_cells(L0, k_max, modes_per_octave).size - 1
     R, k = int(realisations), int(block)
     total = 8 * layers * R * (K * K + 2 * K * n) + 8 * R * k * (4 * K * n + 2 * n * n)
     if boiling:
-        total += 24 * layers * R * K * K + 16 * R * k * K * K + 8 * R * k * K * n
+        total += 24 * layers * R * K * K + 16 * R * k * K * K
     return int(total)
 
 
@@ -296,8 +298,10 @@ class SpectralScreens:
         self._Z = Z.to(self.device)
         if boiling is not None:
             self._Z0 = self._Z.clone()
-            self._alpha = torch.from_numpy(alpha).to(self.device)
-            self._scale = torch.from_numpy(scale).to(self.device)
+            # per real and imaginary part (each innovation part has variance 1/2)
+            two = lambda a: torch.from_numpy(a)[..., None].expand(R, K, K, 2).contiguous()  # noqa: E731
+            self._alpha = two(alpha).to(self.device)
+            self._scale = two(scale * np.float32(math.sqrt(0.5))).to(self.device)
         x = (torch.arange(self.n, dtype=torch.float64) - (self.n - 1) / 2.0) * self.pitch
         one = torch.ones((), dtype=torch.float32)
         # fixed plane-wave bases exp(2πi k x_j) of each realisation; frames only add ramps
@@ -320,23 +324,25 @@ class SpectralScreens:
     def _evolve(self, k):
         """Each realisation's amplitudes at the next k frames, Tensor (R, k, Ky, Kx) complex64.
 
-        One innovation draw (Ky, Kx) per realisation and frame from its own generator, so the
-        numbers do not depend on how the frames are split into blocks.
+        One innovation draw (Ky, Kx, 2) per realisation and frame from its own generator, so
+        the numbers do not depend on how the frames are split into blocks.
         """
         R, K = self.realisations, self.kx.shape[1]
-        W = torch.empty((R, k, K, K), dtype=torch.complex64)
+        # frame-major, so that each frame's update runs over contiguous memory
+        W = torch.empty((k, R, K, K, 2), dtype=torch.float32)
         for r, g in enumerate(self._boil):
             for j in range(k):
-                W[r, j] = torch.randn((K, K), generator=g, dtype=torch.complex64)
+                W[j, r].normal_(generator=g)
         W = W.to(self.device)
-        out = torch.empty((R, k, K, K), dtype=torch.complex64, device=self.device)
-        Z = self._Z
+        prev = torch.view_as_real(self._Z)
         for j in range(k):
             if self.frame + j > 0:         # frame 0 shows the frozen screen Z(0)
-                Z = Z * self._alpha + W[:, j] * self._scale
-            out[:, j] = Z
-        self._Z = Z
-        return out
+                W[j].mul_(self._scale).addcmul_(prev, self._alpha)
+            else:
+                W[j] = prev
+            prev = W[j]
+        self._Z = torch.view_as_complex(W[-1].clone())
+        return torch.view_as_complex(W).transpose(0, 1)
 
     @property
     def time(self) -> float:
@@ -369,7 +375,7 @@ class SpectralScreens:
         if Z is not None:
             # one amplitude matrix per frame: a batch of R k GEMMs of the same size
             Ex = (self._Ex[:, None] * rx[..., None]).reshape(R * k, K, n)
-            M = torch.bmm(Z.reshape(R * k, K, K), Ex).reshape(R, k, K, n)
+            M = torch.bmm(Z.reshape(R * k, K, K), Ex).reshape(R, k, K, n)   # Z: a copy if strided
             M = (M * ry[..., None]).permute(0, 2, 1, 3).reshape(R, K, k * n)
             out = torch.bmm(self._EyT, M).real
             return out.reshape(R, n, k, n).permute(0, 2, 1, 3).to(self.dtype)
