@@ -73,8 +73,8 @@ import torch
 from ..seeding import realisation_keys, torch_generator
 from .von_karman import von_karman_psd_constant
 
-__all__ = ["SpectralScreens", "axis_cells", "boiling_alpha", "check_boiling", "spectral_memory",
-           "wind_path"]
+__all__ = ["SpectralScreens", "axis_cells", "boiling_alpha", "check_boiling",
+           "space_time_covariance", "spectral_memory", "wind_path"]
 
 
 def axis_cells(L0, k_max=2000.0, modes_per_octave=4):
@@ -149,6 +149,53 @@ def boiling_alpha(kx, ky, dt, timescale, exponent=0.0, reference=1.0):
             np.full(kappa.shape, dt / timescale)
     rate = np.nan_to_num(rate, nan=0.0, posinf=np.inf)
     return np.exp(-rate), np.sqrt(-np.expm1(-2.0 * rate))
+
+
+def space_time_covariance(sep, lag, r0, L0, dt, boiling=None, k_max=2000.0,
+                          modes_per_octave=4, order=6):
+    """Ensemble space-time covariance of :class:`SpectralScreens` (point sampling).
+
+    C(s, ℓ) = E[φ(x + Δx, t + ℓ dt) φ(x, t)] = ∫ W(κ) α(κ)^ℓ cos(2π κ·s) d²κ over the square
+    |κx|, |κy| <= ``k_max``, with s = Δx − (c(t + ℓ dt) − c(t)) the separation in the frozen
+    screen's coordinates and α = 1 without boiling. Integrated by Gauss–Legendre quadrature
+    (``order`` points per axis) over the generator's own cells, which the jittered modes
+    sample without bias, so this is exactly what the ensemble of screens has.
+
+    Parameters
+    ----------
+    sep : array_like (S, 2)
+        Separations (x, y), m.
+    lag : array_like (S,)
+        Lags in frames (>= 0).
+    r0, L0, dt : float
+        Fried parameter (m), outer scale (m), frame interval (s).
+    boiling : tuple (T, p, κ0) or None
+        As :func:`boiling_alpha`; None: frozen flow.
+
+    Returns
+    -------
+    ndarray (S,)
+        rad².
+    """
+    sep = np.atleast_2d(np.asarray(sep, dtype=float))
+    lag = np.broadcast_to(np.asarray(lag, dtype=float), sep.shape[:1])
+    e = axis_cells(L0, k_max, modes_per_octave)
+    x, w = np.polynomial.legendre.leggauss(int(order))
+    k = ((e[:-1, None] + e[1:, None]) / 2 + np.diff(e)[:, None] / 2 * x).ravel()
+    wk = (np.diff(e)[:, None] / 2 * w).ravel()
+    A = von_karman_psd_constant * r0 ** (-5.0 / 3.0)
+    W = A * (k[None, :] ** 2 + k[:, None] ** 2 + L0 ** -2) ** (-11.0 / 6.0) \
+        * wk[None, :] * wk[:, None]                                     # (ky, kx)
+    alpha = boiling_alpha(k, k, dt, *boiling)[0] if boiling is not None else None
+    out = np.empty(sep.shape[0])
+    for ell in np.unique(lag):
+        idx = np.nonzero(lag == ell)[0]
+        Wl = W if alpha is None else W * alpha ** ell
+        ex = np.exp(2j * np.pi * sep[idx, 0:1] * k[None, :])            # (s, kx)
+        ey = np.exp(2j * np.pi * sep[idx, 1:2] * k[None, :])            # (s, ky)
+        # Σ W cos(2π(kx sx + ky sy)) = Re Σ_ky ey (W ex): W is even in kx and ky
+        out[idx] = np.real(np.einsum("sy,sy->s", ey, ex @ Wl.T))
+    return out
 
 
 def check_boiling(timescale, exponent, reference):

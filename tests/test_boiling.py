@@ -1,0 +1,145 @@
+"""Boiling screens against their exact space-time covariance (docs/physics.md, "Boiling").
+
+Each mode of the spectral sum is a stationary AR(1) process per frame, so the ensemble
+covariance is C(s, ℓ) = ∫ W α(κ)^ℓ cos(2π κ·s) d²κ and the temporal structure function at one
+point is D(τ) = 2 [C(0, 0) − C(v τ, τ/dt)]. For p = 0 that is the closed form
+2 [C(0) − e^{−τ/T} C(v τ)] with the von Kármán C; for p ≠ 0 the integral over the generator's
+own cells (:func:`~mcengine.turbulence.spectral.space_time_covariance`).
+
+Sample sizes. The runs use a coarse mode grid (2 modes per octave up to 500 m⁻¹: 3249 modes;
+what is left out changes D(1 ms) by about 1e-3) and L0 = 8 m, so that a 2 s run of 12 m/s
+travels over many outer scales: 16 realisations × 2000 frames of an 8 × 8 grid take about
+4 s of one core. Measured spreads of D(τ)/theory at T = 0.2 s over three seeds (1 s runs):
+standard errors of the 16-realisation mean 0.8–1.7 % at 1–10 ms (so ±5 % is about 3
+standard errors, and each check also bounds the standard error so the tolerance binds) and
+2–6 % at 50–100 ms (single realisations up to 70 % off at 100 ms), where squared increments
+are correlated over the whole grid and run; there, as in tests/test_atmosphere.py, the mean
+must lie within max(5 %, k s.e.), with k = 4 rather than 3 because 16 such heavy-tailed
+values underestimate their own spread (deviations of 3.7 estimated s.e. occurred in 60
+seed-lag pairs; ±5 % there would need about 20 times the sample). Every realisation is
+bounded too (single-realisation statistics, not only the mean). T = 0.2 s makes the boiling
+term 30–80 % of D at every lag, so frozen amplitudes (α ignored) fail every lag.
+"""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mcengine.turbulence import (LayeredScreens, PhaseScreens, von_karman_covariance,
+                                 von_karman_structure_function, von_karman_variance)
+from mcengine.turbulence.spectral import SpectralScreens, space_time_covariance
+
+R0, L0, DT, V, T = 0.769, 8.0, 1e-3, 12.0, 0.2
+GRID = dict(modes_per_octave=2, k_max=500.0)
+LAGS = (1, 2, 5, 10, 50, 100)                   # frames = ms
+
+
+def ratio_ok(ratios, label, short):
+    """Mean within ±5 % (and its s.e. below 2 %) at short lags, within max(5 %, 4 s.e.) at
+    long ones; every realisation within 25 % (short) or 75 % (long)."""
+    m = ratios.mean()
+    sem = ratios.std(ddof=1) / math.sqrt(ratios.size)
+    if short:
+        assert abs(m - 1) < 0.05 and sem < 0.02, (label, m, sem)
+    else:
+        assert abs(m - 1) < max(0.05, 4 * sem), (label, m, sem)
+    assert np.all(np.abs(ratios - 1) < (0.25 if short else 0.75)), (label, ratios)
+
+
+def temporal_d(phi, lags=LAGS):
+    """Per-realisation D(τ): phi (R, F, n, n) -> (R, len(lags))."""
+    return np.stack([((phi[:, k:] - phi[:, :-k]) ** 2).mean(dim=(1, 2, 3)).numpy()
+                     for k in lags], 1)
+
+
+def run(screens, R, frames=2000, layers=None):
+    v = torch.full((R, 500) if layers is None else (R, layers, 500), V)
+    return torch.cat([screens.steps(v) for _ in range(frames // 500)], 1).double()
+
+
+def theory_p0(theta_speed, T=T, r0=R0):
+    """Closed form 2 [C(0) − e^{−τ/T} C(v τ)] at the LAGS; theta_speed: speed in m/s."""
+    tau = np.asarray(LAGS) * DT
+    return 2 * (von_karman_variance(r0, L0)
+                - np.exp(-tau / T) * von_karman_covariance(theta_speed * tau, r0, L0))
+
+
+def theory_integral(theta, speed, boiling, r0=R0):
+    """2 [C(0, 0) − C(v τ ê, τ/dt)] by quadrature over the generator's cells."""
+    tau = np.asarray(LAGS) * DT
+    e = np.array([math.cos(math.radians(theta)), math.sin(math.radians(theta))])
+    sep = speed * tau[:, None] * e
+    c0 = space_time_covariance([[0.0, 0.0]], 0, r0, L0, DT, None, **GRID)[0]
+    return 2 * (c0 - space_time_covariance(sep, np.asarray(LAGS), r0, L0, DT, boiling, **GRID))
+
+
+@pytest.mark.parametrize("theta", [0.0, 30.0])
+def test_temporal_structure_function_p0_closed_form(theta):
+    R = 16
+    s = PhaseScreens(n=8, r0=R0, L0=L0, realisations=R, seed=[(41, int(theta), r) for r in range(R)],
+                     wind_direction=theta, dtype=torch.float32, boiling_timescale=T, **GRID)
+    assert isinstance(s, SpectralScreens)        # boiling never runs on the strip, even at 0°
+    d = temporal_d(run(s, R))
+    th = theory_p0(V)
+    assert np.all(von_karman_structure_function(V * np.asarray(LAGS) * DT, R0, L0) < 0.75 * th)
+    for i, k in enumerate(LAGS):
+        ratio_ok(d[:, i] / th[i], (theta, k), short=k <= 10)
+
+
+def test_temporal_structure_function_p_nonzero_numerical_integral():
+    """τ(κ) = T (|κ| / κ0)^(−2/3) (small scales decorrelate faster), κ0 = 1 m⁻¹, at 30°."""
+    R, theta, boil = 16, 30.0, (T, 2.0 / 3.0, 1.0)
+    s = PhaseScreens(n=8, r0=R0, L0=L0, realisations=R, seed=[(42, r) for r in range(R)],
+                     wind_direction=theta, dtype=torch.float32, boiling_timescale=boil[0],
+                     boiling_exponent=boil[1], boiling_reference=boil[2], **GRID)
+    d = temporal_d(run(s, R))
+    th = theory_integral(theta, V, boil)
+    # the exponent matters: p = 0's D differs by more than the tolerance at every lag
+    assert np.all(np.abs(theory_integral(theta, V, (T, 0.0, 1.0)) / th - 1) > 0.1)
+    for i, k in enumerate(LAGS):
+        ratio_ok(d[:, i] / th[i], k, short=k <= 10)
+
+
+def test_two_layers_sum_their_space_time_structure():
+    """Layer 0: 0°, p = 0, T; layer 1: 30°, its own T = 0.5 s and p = 1: D = D₀ + D₁."""
+    R, f = 12, (0.6, 0.4)
+    s = LayeredScreens(n=8, r0=R0, L0=L0, realisations=R, seed=[(43, r) for r in range(R)],
+                       fractions=f, wind_direction=(0.0, 30.0), dtype=torch.float32,
+                       boiling_timescale=(T, 0.5), boiling_exponent=(0.0, 1.0), **GRID)
+    d = temporal_d(run(s, R, layers=2))
+    r0s = R0 * np.asarray(f) ** (-3 / 5)
+    th = theory_p0(V, T, r0s[0]) + theory_integral(30.0, V, (0.5, 1.0, 1.0), r0s[1])
+    for i, k in enumerate(LAGS):
+        ratio_ok(d[:, i] / th[i], k, short=k <= 10)
+
+
+def test_pure_boiling_at_zero_speed():
+    """v = 0: D(τ) = 2 C(0) (1 − e^{−τ/T}); frozen flow would give 0."""
+    R = 16
+    s = PhaseScreens(n=8, r0=R0, L0=L0, realisations=R, seed=[(44, r) for r in range(R)],
+                     dtype=torch.float32, boiling_timescale=T, **GRID)
+    phi = torch.cat([s.steps(torch.zeros(R, 500)) for _ in range(4)], 1).double()
+    d = temporal_d(phi)
+    th = 2 * von_karman_variance(R0, L0) * (1 - np.exp(-np.asarray(LAGS) * DT / T))
+    for i, k in enumerate(LAGS):
+        ratio_ok(d[:, i] / th[i], k, short=k <= 10)
+
+
+def test_spatial_structure_function_unchanged():
+    """Boiling keeps the marginal statistics: D(r) within ±3 % of von Kármán. T = 1 ms makes
+    frames 5 ms apart nearly independent draws of the amplitudes (correlation e⁻⁵), so each
+    realisation averages over 60 screens and the mean over 24 realisations over their mode
+    jitter (4 modes per octave here: per-realisation spread 3–6 %, s.e. 0.6–1.3 %)."""
+    R, lags = 24, (1, 2, 4)                      # 0.5, 1, 2 m
+    s = PhaseScreens(n=8, r0=R0, L0=L0, realisations=R, seed=[(45, r) for r in range(R)],
+                     dtype=torch.float32, boiling_timescale=0.001, modes_per_octave=4,
+                     k_max=500.0)
+    phi = s.steps(torch.full((R, 300), 0.0))[:, ::5].double()
+    for k in lags:
+        dx = ((phi[..., k:] - phi[..., :-k]) ** 2).mean(dim=(1, 2, 3))
+        dy = ((phi[..., k:, :] - phi[..., :-k, :]) ** 2).mean(dim=(1, 2, 3))
+        ratios = (0.5 * (dx + dy)).numpy() / von_karman_structure_function(k * 0.5, R0, L0)
+        m, sem = ratios.mean(), ratios.std(ddof=1) / math.sqrt(R)
+        assert abs(m - 1) < 0.03 and sem < 0.015, (k, m, sem)
+        assert np.all(np.abs(ratios - 1) < 0.2), (k, ratios)
