@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import sys
 
-from .config import LAYER_KEYS, PREDICTOR_COMMON, PREDICTOR_KINDS, SCHEMA, TOP_KEYS, _MISSING
+from .config import BOILING_KEYS, LAYER_KEYS, PREDICTOR_COMMON, PREDICTOR_KINDS, SCHEMA, TOP_KEYS, _MISSING
 from .predictors.base import PREDICTORS, declared_parameters
 
 __all__ = ["render", "main", "DEFAULT_PATH"]
@@ -135,6 +135,11 @@ def render() -> str:
             out += _table(LAYER_KEYS, "")
             out += ["", "`wind` takes any key of the [`wind`](#wind) section, e.g. "
                     "`{model: constant, speed: 20.0, direction: 120.0}`.", ""]
+            out += ["### atmosphere.boiling", "",
+                    "`atmosphere.boiling` and a layer's `boiling` (null: frozen flow; "
+                    "docs/physics.md, \"Boiling\"):", ""]
+            out += _table(BOILING_KEYS, "")
+            out.append("")
     out += ["## predictors", "",
             "`predictors` is a list; each entry has the common keys and its kind's own. "
             "Plugins (`kind: \"module:Class\"` or an installed plugin's name) declare theirs "

@@ -225,3 +225,58 @@ def test_every_time_like_key_is_marked():
     assert {"wind.t_turn", "wind.turn_time", "wind.direction_tau", "wind.t_jump",
             "analysis.window", "outputs.snapshots", "predictors[kind reset_batch].reset_every",
             "predictors[kind reset_batch].window"} <= marked
+
+
+@pytest.mark.parametrize("boiling,message", [
+    ({"timescale": 0}, "atmosphere.boiling.timescale: expected a positive time in seconds, got 0"),
+    ({"timescale": -0.5}, "atmosphere.boiling.timescale: expected a positive time in seconds, "
+     "got -0.5"),
+    ({"timescale": 0.1, "exponent": float("nan")},
+     "atmosphere.boiling.exponent: expected a finite exponent, got nan"),
+    ({"timescale": 0.1, "exponent": float("inf")},
+     "atmosphere.boiling.exponent: expected a finite exponent, got inf"),
+    ({"timescale": 0.1, "reference": float("nan")},
+     "atmosphere.boiling.reference: expected a positive wavenumber in cycles/m, got nan"),
+    ({"timescale": 0.1, "reference": 0.0},
+     "atmosphere.boiling.reference: expected a positive wavenumber in cycles/m, got 0"),
+    ({"exponent": 1.0}, "atmosphere.boiling.timescale: expected a positive time in seconds"),
+    ({"timescale": 0.1, "exponnent": 1.0},
+     "atmosphere.boiling.exponnent: unknown key; did you mean 'exponent'?"),
+    (0.1, "atmosphere.boiling: expected null or {timescale"),
+])
+def test_bad_boiling_is_one_line(boiling, message):
+    with pytest.raises(ConfigError) as err:
+        parse(atmosphere={"boiling": boiling})
+    assert message in str(err.value) and "\n" not in str(err.value)
+    layered = {"layers": [{"fraction": 1.0, "wind": {"speed": 9.0}, "boiling": boiling}]}
+    with pytest.raises(ConfigError) as err:
+        parse(atmosphere=layered)
+    assert message.replace("atmosphere.boiling", "atmosphere.layers[0].boiling") in str(err.value)
+
+
+def test_boiling_on_hcipy_is_refused_before_the_run(tmp_path, capsys):
+    """hcipy's layer cannot boil: validate and run refuse it with one line, exit 2, nothing
+    written."""
+    f = tmp_path / "h.yaml"
+    f.write_text("name: h\natmosphere: {backend: hcipy, boiling: {timescale: 0.1}}\n"
+                 "wind: {duration: 1.0}\npredictors:\n  - {name: a, kind: rls}\n")
+    out = tmp_path / "out"
+    for cmd in (["validate", str(f)], ["run", str(f), "--out", str(out)]):
+        assert main(cmd) == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and err.startswith(
+            "mcengine: error: atmosphere.boiling: the screens of backend 'hcipy' cannot boil; "
+            "expected backend torch"), err
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_boiling_keeps_frozen_fingerprints_and_smoke_scales_its_timescale():
+    from mcengine.config import fingerprint
+    from mcengine.ensemble import smoke_doc
+    frozen = parse(wind={"duration": 3.0})
+    assert fingerprint(frozen) == fingerprint(parse(wind={"duration": 3.0},
+                                                    atmosphere={"boiling": None}))
+    boiling = parse(wind={"duration": 3.0}, atmosphere={"boiling": {"timescale": 0.5}})
+    assert fingerprint(boiling) != fingerprint(frozen)
+    doc = smoke_doc(boiling.raw)
+    assert doc["atmosphere"]["boiling"]["timescale"] == pytest.approx(0.5 * 0.3 / 3.0)
