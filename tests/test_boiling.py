@@ -143,3 +143,31 @@ def test_spatial_structure_function_unchanged():
         m, sem = ratios.mean(), ratios.std(ddof=1) / math.sqrt(R)
         assert abs(m - 1) < 0.03 and sem < 0.015, (k, m, sem)
         assert np.all(np.abs(ratios - 1) < 0.2), (k, ratios)
+
+
+def test_screen_generator_is_chosen_in_one_place(monkeypatch):
+    """strip for a constant axis wind, spectral when it boils or turns or is oblique, hcipy
+    refuses boiling; a generator added to the registry is what PhaseScreens builds."""
+    from mcengine.turbulence import screens
+    pick = screens.screen_generator
+    assert pick("torch", 90.0, True, False).name == "strip"
+    assert pick("torch", 90.0, True, True).name == "spectral"
+    assert pick("torch", 90.0, False, False).name == "spectral"
+    assert pick("torch", 30.0, True, False).name == "spectral"
+    assert pick("hcipy", 0.0, True, False).name == "hcipy"
+    with pytest.raises(ValueError, match="^boiling: the screens of backend 'hcipy' cannot boil"):
+        pick("hcipy", 0.0, True, True)
+    with pytest.raises(ValueError, match="^boiling: the screens of method 'strip' cannot boil"):
+        PhaseScreens(n=8, method="strip", boiling_timescale=0.1)
+
+    class Mine(SpectralScreens):
+        pass
+
+    mine = screens.ScreenGenerator("mine", "torch", Mine, can_boil=False, can_turn=False,
+                                   exact_for=lambda theta, constant: theta == 45.0,
+                                   memory=lambda *a: (0, 1))
+    monkeypatch.setitem(screens.SCREEN_GENERATORS, "torch",
+                        (mine, *screens.SCREEN_GENERATORS["torch"]))
+    assert type(PhaseScreens(n=8, wind_direction=45.0)) is Mine
+    assert type(PhaseScreens(n=8, wind_direction=45.0, boiling_timescale=0.1)) is SpectralScreens
+    assert type(PhaseScreens(n=8, wind_direction=0.0)) is screens.PhaseScreens

@@ -45,16 +45,21 @@ class HcipyScreens:
     """R hcipy infinite layers, one per realisation, sampled at the phase points.
 
     Parameters are those of :class:`~mcengine.turbulence.PhaseScreens` plus ``oversampling``
-    (hcipy pixels per phase-point pitch). ``duration``, ``max_speed`` and ``resolution`` are
-    accepted for interface compatibility; the layer is endless. Only point sampling.
+    (hcipy pixels per phase-point pitch). ``duration``, ``max_speed``, ``resolution`` and the
+    spectral sum's ``modes_per_octave`` and ``k_max`` are accepted for interface compatibility;
+    the layer is endless. Only point sampling; no boiling.
     """
 
     def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
                  wind_direction=0.0, dtype=torch.float64, device="cpu", duration=None,
                  max_speed=None, sampling="point", resolution=None, oversampling=1,
-                 backend="hcipy"):
+                 backend="hcipy", modes_per_octave=None, k_max=None, boiling_timescale=None,
+                 boiling_exponent=0.0, boiling_reference=1.0):
         import hcipy
 
+        if boiling_timescale is not None:
+            raise ValueError("boiling: the screens of backend 'hcipy' cannot boil; expected "
+                             "backend torch")
         if sampling != "point":
             raise ValueError("sampling: the hcipy backend supports only 'point'")
         self.n, self.pitch, self.r0, self.L0, self.dt = int(n), float(pitch), float(r0), float(L0), float(dt)

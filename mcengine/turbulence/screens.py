@@ -282,19 +282,12 @@ class PhaseScreens:
     """
 
     def __new__(cls, *args, backend="torch", method="auto", **kwargs):
-        if method not in ("auto", "strip", "spectral"):
-            raise ValueError(f"method: expected one of auto, strip, spectral, got {method!r}")
         theta = kwargs.get("wind_direction", args[7] if len(args) > 7 else 0.0)
         boiling = kwargs.get("boiling_timescale") is not None
         gen = screen_generator(backend, theta, constant=method != "spectral", boiling=boiling,
                                method=None if method == "auto" else method)
-        if gen.make is HcipyScreens:
-            for key in ("modes_per_octave", "k_max", "boiling_timescale", "boiling_exponent",
-                        "boiling_reference"):
-                kwargs.pop(key, None)
-            return HcipyScreens(*args, **kwargs)
-        if gen.make is SpectralScreens:
-            return SpectralScreens(*args, **kwargs)
+        if gen.make is not PhaseScreens:
+            return gen.make(*args, **kwargs)
         return super().__new__(cls)
 
     def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
@@ -565,7 +558,7 @@ def screen_generator(backend="torch", direction=0.0, constant=True, boiling=Fals
         raise ValueError(f"backend: expected one of {', '.join(SCREEN_GENERATORS)}, "
                          f"got {backend!r}")
     gens = SCREEN_GENERATORS[backend]
-    if method is not None and backend == "torch":
+    if method is not None and backend != "hcipy":
         gens = tuple(g for g in gens if g.name == method)
         if not gens:
             names = ", ".join(g.name for g in SCREEN_GENERATORS[backend])
