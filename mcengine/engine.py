@@ -38,7 +38,7 @@ from .errors import InputError
 from .predictors import Predictor, PredictorContext, build_predictor
 from .predictors.base import PluginError, is_plugin, plugin_search_dir, resolve_kind
 from .predictors.ckernel import cache_dir
-from .predictors.statistics import GeneratorStatistics, statistics_source
+from .predictors.statistics import GeneratorStatistics, TheoryStatistics, statistics_source
 from .turbulence import LayeredScreens, MeasurementNoise, PhaseScreens
 from .turbulence.screens import screen_generator, speed_bound
 from .turbulence.von_karman import von_karman_variance
@@ -185,6 +185,14 @@ class Components:
         cfg = case.config
         a, s = cfg.atmosphere, cfg.system
         tabled = [p for p in case.predictors if p.kind in ("ideal", "scheduled", "analytic")]
+        boil = [boiling_of(a, l) for l in a.layers] if a.layers else [boiling_of(a)]
+        boil = [None if b is None else (b["timescale"], b["exponent"], b["reference"])
+                for b in boil]
+        if statistics_source(a) == "theory" and tabled and any(b is not None for b in boil):
+            # boiling screens: the exact space-time covariance (docs/physics.md, "Boiling")
+            return TheoryStatistics(s.pitch, r0, a.L0, 1.0 / s.loop_rate,
+                                    start_direction(cfg.wind, a.wind_direction),
+                                    boil if a.layers else boil[0])
         if statistics_source(a) == "theory" or not tabled:
             return None
         top = max([float(p.params.get("max_speed", 0.0) or 0.0) for p in tabled]

@@ -171,3 +171,29 @@ def test_screen_generator_is_chosen_in_one_place(monkeypatch):
     assert type(PhaseScreens(n=8, wind_direction=45.0)) is Mine
     assert type(PhaseScreens(n=8, wind_direction=45.0, boiling_timescale=0.1)) is SpectralScreens
     assert type(PhaseScreens(n=8, wind_direction=0.0)) is screens.PhaseScreens
+
+
+@pytest.mark.parametrize("exponent", [0.0, pytest.param(2.0 / 3.0, marks=pytest.mark.slow)])
+def test_ideal_is_no_worse_than_a_trained_batch_under_boiling(tmp_path, exponent):
+    """The ideal's table uses the boiling screens' exact space-time covariance: it is the
+    optimum for the screens simulated, so a batch predictor trained on 0.7 s of the run
+    itself cannot beat it. Under T = 2 ms the ideal is 6 % better than the batch (p = 0);
+    with frozen-flow covariances it was 10 % worse."""
+    from mcengine.config import parse_config
+    from mcengine.ensemble import run_experiment
+    doc = {"name": "boil-ideal", "system": {"n": 10, "delay": 2},
+           "atmosphere": {"L0": 24.0, "wind_direction": 30.0,
+                          "boiling": {"timescale": 0.002, "exponent": exponent}},
+           "wind": {"speed": 10.0, "duration": 1.0},
+           "ensemble": {"seed": 7, "realisations": 3},
+           "predictors": [{"name": "ideal", "kind": "ideal", "spatial": 3, "temporal": 3,
+                           "speed_step": 1.0, "max_speed": 12.0},
+                          {"name": "batch", "kind": "batch", "spatial": 3, "temporal": 3,
+                           "train": 0.7}],
+           "outputs": {"figures": False}, "analysis": {"window": [0.7, 1.0]},
+           "runtime": {"progress": False, "threads": 1}}
+    ds, _ = run_experiment(parse_config(doc), str(tmp_path / "run"))
+    rms = ds["residual_rms"].sel(time=slice(0.7, 1.0))
+    ideal = float(rms.sel(predictor="ideal").mean())
+    batch = float(rms.sel(predictor="batch").mean())
+    assert ideal <= batch, (ideal, batch)

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from .._reproducible import one_mkl_thread
+from ..turbulence.spectral import space_time_covariance
 from ..turbulence.von_karman import von_karman_covariance, von_karman_variance
 from ._batched import bmm
 from .regressors import band_columns, stack_lags
@@ -41,8 +42,23 @@ def _offsets(s, Q):
     return q.ravel(), (a.ravel() - h), (b.ravel() - h)   # lag, row offset (y), column offset (x)
 
 
+def _space_time(ox, oy, lag, r0, L0, dt, boiling):
+    """C(|(ox, oy)|) times the boiling decorrelation at ``lag`` frames (docs/physics.md,
+    "Boiling"): e^{−lag dt / T} for p = 0, the quadrature over the spectral cells for p ≠ 0.
+    ox, oy (V, m) m and lag (m,) frames >= 0."""
+    lag = np.broadcast_to(np.abs(np.asarray(lag, dtype=float)), ox.shape)
+    if boiling is None:
+        return von_karman_covariance(np.hypot(ox, oy), r0, L0)
+    T, p, _ = boiling
+    if p == 0:
+        return np.exp(-lag * dt / T) * von_karman_covariance(np.hypot(ox, oy), r0, L0)
+    sep = np.stack([ox.ravel(), oy.ravel()], 1)
+    return space_time_covariance(sep, lag.ravel(), r0, L0, dt, boiling,
+                                 order=3).reshape(ox.shape)
+
+
 def analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
-                         noise_variance=0.0, fractions=None):
+                         noise_variance=0.0, fractions=None, boiling=None):
     """Theoretical C_ww (with noise) and c_wy of an sNtM predictor for a list of wind speeds.
 
     Parameters
@@ -68,6 +84,9 @@ def analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
     fractions : array_like (L,), optional
         Cn² fractions of independent frozen-flow layers: C = Σₗ C(|δ + vₗ dt Δq êₗ|; r0ₗ, L0ₗ)
         with r0ₗ = r0 fₗ^(−3/5) (physics.md, "Wind vectors and layers").
+    boiling : tuple (T, p, κ0) or None; with ``fractions`` a sequence of L of them
+        Boiling screens' exact space-time covariance (each covariance at a lag of ℓ frames
+        times the modes' α^ℓ; docs/physics.md, "Boiling"); None: frozen flow.
 
     Returns
     -------
@@ -85,8 +104,9 @@ def analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
             raise ValueError(f"speeds: expected (V, L={L}) layer speeds, got shape {v.shape}")
         th = np.broadcast_to(np.asarray(direction, dtype=float), v.shape)
         L0s = np.broadcast_to(np.asarray(L0, dtype=float), (L,))
+        boils = list(boiling) if boiling is not None else [None] * L
         parts = [analytic_covariances(s, Q, pitch, r0 * f[l] ** -0.6, float(L0s[l]), v[:, l], dt,
-                                      delay, th[:, l], 0.0) for l in range(L)]
+                                      delay, th[:, l], 0.0, boiling=boils[l]) for l in range(L)]
         C_ww = sum(p[0] for p in parts) + noise_variance * np.eye(parts[0][0].shape[-1])[None]
         return C_ww, sum(p[1] for p in parts), float(sum(p[2] for p in parts))
     speeds = np.atleast_1d(np.asarray(speeds, dtype=float))
@@ -98,14 +118,14 @@ def analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
     # Cross-covariance with the target: separation x_i − x_0 + v dt (q_i + d) ê.
     dx = b[None] * pitch + shift * (q[None] + delay) * ex
     dy = a[None] * pitch + shift * (q[None] + delay) * ey
-    c_wy = von_karman_covariance(np.hypot(dx, dy), r0, L0)
+    c_wy = _space_time(dx, dy, q + delay, r0, L0, dt, boiling)
     # Auto-covariance on distinct offsets (Δq, Δa, Δb), then gathered.
     dq = np.arange(-(Q - 1), Q)
     da = np.arange(-(s - 1), s)
     dq3, da3, db3 = np.meshgrid(dq, da, da, indexing="ij")
     ox = db3.ravel()[None] * pitch + shift * dq3.ravel()[None] * ex
     oy = da3.ravel()[None] * pitch + shift * dq3.ravel()[None] * ey
-    table = von_karman_covariance(np.hypot(ox, oy), r0, L0)        # (V, n_off)
+    table = _space_time(ox, oy, dq3.ravel(), r0, L0, dt, boiling)  # (V, n_off)
     nd = 2 * s - 1
     idx = (((q[:, None] - q[None]) + Q - 1) * nd + (a[:, None] - a[None] + s - 1)) * nd \
         + (b[:, None] - b[None] + s - 1)
@@ -176,12 +196,13 @@ def solve_psd(C, c, rcond=1e-13):
 
 
 def analytic_predictor(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
-                       noise_variance=0.0, available=None, rcond=1e-13, fractions=None):
+                       noise_variance=0.0, available=None, rcond=1e-13, fractions=None,
+                       boiling=None):
     """Optimal stationary sNtM predictors and their residual variances.
 
     Parameters
     ----------
-    s, Q, pitch, r0, L0, speeds, dt, delay, direction, noise_variance, fractions
+    s, Q, pitch, r0, L0, speeds, dt, delay, direction, noise_variance, fractions, boiling
         As in :func:`analytic_covariances` (``fractions``: layered frozen flow).
     available : array_like (P, n_reg) bool, optional
         Availability patterns (e.g. the distinct rows of
@@ -197,7 +218,7 @@ def analytic_predictor(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
         Predicted residual variance of the true phase, C(0) − c_wyᵀ a, rad².
     """
     C_ww, c_wy, c00 = analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction,
-                                           noise_variance, fractions)
+                                           noise_variance, fractions, boiling)
     return solve_patterns(C_ww, c_wy, c00, available, rcond)
 
 

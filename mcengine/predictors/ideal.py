@@ -216,9 +216,12 @@ class IdealPredictor(Predictor):
             us, ud = uniq[new, :half], uniq[new, half:]
             if fractions is None:
                 us, ud = us[:, 0], ud[:, 0]
+            boil = getattr(c.statistics, "boiling", None)
+            if boil is not None and fractions is None and not isinstance(boil[0], (int, float)):
+                boil = boil[0]
             a, _ = analytic_predictor(self.s, self.Q, c.grid.pitch, c.r0, L0, us, c.dt,
                                       self.d, ud, c.noise_variance, self.patterns,
-                                      fractions=fractions)
+                                      fractions=fractions, boiling=boil)
             for j, i in enumerate(new):
                 cache[tuple(uniq[i])] = a[j]
         a = torch.stack([cache[tuple(row)] for row in uniq])[torch.as_tensor(inv.reshape(-1))]

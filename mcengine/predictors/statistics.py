@@ -49,21 +49,28 @@ class TheoryStatistics:
         m, m, m, s.
     direction : float
         Wind direction in degrees.
+    boiling : tuple (T, p, κ0), a sequence of them per layer, or None
+        The screens' boiling (``analytic_covariances``): the exact space-time covariance of
+        boiling screens; None: frozen flow.
     """
 
     source = "theory"
 
-    def __init__(self, pitch, r0, L0, dt, direction=0.0):
+    def __init__(self, pitch, r0, L0, dt, direction=0.0, boiling=None):
         self.pitch, self.r0, self.L0, self.dt = float(pitch), float(r0), float(L0), float(dt)
         self.direction = float(direction)
+        self.boiling = boiling
 
     def covariances(self, s, Q, speeds, delay, noise_variance):
         """C_ww (V, n, n) with noise, c_wy (V, n) and C(0), as ``analytic_covariances``."""
+        boil = self.boiling
+        if boil is not None and not isinstance(boil[0], (int, float)):
+            boil = boil[0]                 # the single-layer table: the first layer's
         return analytic_covariances(s, Q, self.pitch, self.r0, self.L0, speeds, self.dt, delay,
-                                    self.direction, noise_variance)
+                                    self.direction, noise_variance, boiling=boil)
 
     def describe(self) -> dict:
-        return {"statistics_source": self.source}
+        return {"statistics_source": self.source, "statistics_max_relative_se": 0.0}
 
 
 class GeneratorStatistics:
