@@ -244,6 +244,26 @@ LAYER_KEYS: dict[str, Field] = {
                   "section's defaults for the rest."),
 }
 
+#: The keys of ``atmosphere.r0_model`` (mcengine.turbulence.seeing); both required: no site's
+#: seeing is taken as a default (docs/physics.md, "Seeing that changes").
+R0_MODEL_KEYS: dict[str, Field] = {
+    "timescale": _pos("a positive correlation time in seconds", _MISSING, unit="s",
+                      time_like=True, doc="Correlation time T of ln r0 (an Ornstein-Uhlenbeck "
+                      "process sampled exactly per frame)."),
+    "spread": _nonneg("a non-negative standard deviation of ln r0", _MISSING,
+                      doc="Standard deviation σ of ln r0; atmosphere.r0 is the median."),
+}
+
+
+def _check_r0_model(value, path):
+    """``atmosphere.r0_model``: null (a constant r0) or {timescale: T > 0 s, spread: σ ≥ 0}."""
+    if value is None:
+        return None
+    if not isinstance(value, Mapping):
+        _fail(path, "null or {timescale: T [s], spread: sigma of ln r0}", value)
+    return FrozenMap(_entry_values(value, R0_MODEL_KEYS, path, [], (path,)))
+
+
 #: The schema: section -> key -> Field. Later work adds keys here, never elsewhere.
 SCHEMA: dict[str, dict[str, Field]] = {
     "system": {
@@ -289,6 +309,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
                               doc="Wavelength at which r0 is given."),
         "L0": _pos("a positive number of metres", 24.0, sweep=True, unit="m",
                    doc="Von Kármán outer scale."),
+        # Seeing that changes: a log-normal r0(t) (mcengine.turbulence.seeing).
+        "r0_model": Field("any", None, "null or {timescale: T [s], spread: sigma of ln r0}",
+                          nullable=True, check=_check_r0_model,
+                          doc="r0(t) = r0 exp(σ X(t)), X a unit OU process of correlation "
+                          "time T: {timescale, spread} (keys below); null: a constant r0."),
         # Any angle: multiples of 90 with a constant direction run on the exact strip, others
         # on the spectral sum (mcengine.turbulence.spectral).
         "wind_direction": Field("float", 0.0, "an angle in degrees", unit="deg",
@@ -546,6 +571,8 @@ def document_fields(doc, search_dir=None):
     for sec, spec in SCHEMA.items():
         yield from held(doc.get(sec), spec, (sec,))
     layers = (doc.get("atmosphere") or {}).get("layers") or ()
+    yield from held((doc.get("atmosphere") or {}).get("r0_model"), R0_MODEL_KEYS,
+                    ("atmosphere", "r0_model"))
     for i, layer in enumerate(layers if isinstance(layers, (list, tuple)) else ()):
         where = ("atmosphere", "layers", i)
         yield from held(layer, LAYER_KEYS, where)

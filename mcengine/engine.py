@@ -40,6 +40,7 @@ from .predictors.ckernel import cache_dir
 from .predictors.statistics import GeneratorStatistics, statistics_source
 from .turbulence import LayeredScreens, MeasurementNoise, PhaseScreens
 from .turbulence.screens import speed_bound
+from .turbulence.seeing import phase_scale, r0_series
 from .turbulence.von_karman import von_karman_variance
 from .wind import (constant_direction, direction_series, layer_wind_keys, start_direction,
                    wind_series)
@@ -198,6 +199,14 @@ class Components:
         return GeneratorStatistics.measure(make, speeds, S, L, von_karman_variance(r0, a.L0),
                                            frames, reals, key=key,
                                            cache=cache_dir().parent / "statistics")
+
+    def seeing(self, case, T, keys):
+        """r0(t) at ``atmosphere.r0_wavelength``, ndarray (R, T) m, or None for a constant
+        r0 (``atmosphere.r0_model`` null): :func:`mcengine.turbulence.seeing.r0_series`,
+        each realisation from its own stream."""
+        cfg = case.config
+        return r0_series(cfg.atmosphere.r0_model, cfg.atmosphere.r0, 1.0 / cfg.system.loop_rate,
+                         T, keys)
 
     def noise(self, case, sigma, keys, dtype, device):
         """Measurement noise with ``.sample(k) -> (R, k, n, n)``, its own seeded stream."""
@@ -369,9 +378,10 @@ def run_chunk(case, realisations: Sequence[int], components: Components | None =
         per-frame predictor extras (NaN for predictors without it); with probes,
         ``probe_phase`` and ``probe_measurement`` (r, T, n_probe, m, m) rad; with layers,
         ``layer_wind_speed`` (r, L, T) m/s and ``layer_wind_direction`` (r, L, T) degrees
-        (``wind_speed`` is layer 0's, the speed the predictors are given); with snapshots,
-        ``coefficients:<predictor>`` (n_snapshot, n_point, r, n_reg) at the probe points (the
-        centre point without probes), and ``coefficient_points`` (n_point, 2); with
+        (``wind_speed`` is layer 0's, the speed the predictors are given); with
+        ``atmosphere.r0_model``, ``fried_parameter`` (r, T) m, r0(t) at r0_wavelength; with
+        snapshots, ``coefficients:<predictor>`` (n_snapshot, n_point, r, n_reg) at the probe
+        points (the centre point without probes), and ``coefficient_points`` (n_point, 2); with
         ``outputs.contrast``, ``contrast_halo`` (P, r, N, N), each predictor's
         perfect-coronagraph halo averaged over the selected frames of the analysis window
         (:mod:`mcengine.contrast`).
@@ -634,6 +644,9 @@ def _run_chunk(case, realisations, comp, progress, block=None):
     screens = comp.screens(case, grid, r0, keys, T, speed_bound(own_max), dtype, device)
     sigma = case.noise_rms
     noise = comp.noise(case, sigma, keys, dtype, device)
+    # r0(t): every frame's phase times (r0(t)/r0)^(−5/6); the noise stays at the median r0
+    r0_t = comp.seeing(case, T, keys)
+    seeing = None if r0_t is None else phase_scale(r0_t, cfg.atmosphere.r0, dtype, device)
     statistics = comp.statistics(case, grid, r0)
     preds = comp.predictors(case, grid, r0, sigma, R, dtype, device, statistics=statistics,
                             keys=keys)
@@ -659,6 +672,8 @@ def _run_chunk(case, realisations, comp, progress, block=None):
             phi = screens.steps(vk, theta[:, t0:t1])
         else:
             phi = screens.steps(vk)
+        if seeing is not None:
+            phi = phi * seeing[:, t0:t1, None, None]
         m = phi + noise.sample(k)
         records.frames(t0, t1, phi, m)
         inputs = _ReadOnly([("the measurements M", m), ("the wind speed", v),
@@ -699,6 +714,8 @@ def _run_chunk(case, realisations, comp, progress, block=None):
     if layers:      # the wind actually simulated: every layer's speed and direction
         winds = {"layer_wind_speed": vl.cpu().double().numpy(),
                  "layer_wind_direction": theta.cpu().double().numpy()}
+    if r0_t is not None:
+        winds["fried_parameter"] = np.asarray(r0_t, dtype=np.float64)
     return {
         **winds,
         "statistics_max_relative_se": np.asarray(

@@ -13,6 +13,9 @@ Dimensions: the sweep axes (e.g. ``night``, ``L0``, in case order), ``predictor`
     Layered runs only: every layer's simulated wind (``layer`` coordinates ``layer_fraction``,
     the Cn² fractions).
 ``noise_rms`` (sweeps…), rad — the per-point measurement-noise RMS used.
+``fried_parameter`` (sweeps…, realisation, time), m
+    With ``atmosphere.r0_model`` only: each realisation's r0(t) at ``r0_wavelength``, every
+    frame (the phase of frame t is the constant-r0 phase times (r0(t)/r0)^(−5/6)).
 ``rms_mean``, ``rms_std``, ``rms_sem`` (sweeps…, predictor, time), rad
     Per frame: mean across realisations, the standard deviation (ddof = 1: the spread of
     single realisations, the figures' band) and the standard error of the mean.
@@ -195,6 +198,11 @@ def assemble(plan, parts: dict) -> xr.Dataset:
             "structure function the ideal/scheduled/analytic tables were built from (0: "
             "von Karman theory)"}),
     }
+    if g["seeing"] is not None:
+        data["fried_parameter"] = xr.Variable(sdims + ("realisation", "time"),
+                                              shaped(g["seeing"]), {
+            "units": "m", "long_name": "Fried parameter r0(t) at r0_wavelength "
+            "(atmosphere.r0_model; atmosphere.r0 is its median)"})
     for e, arr in g["extras"].items():
         data[f"extra_{e}"] = xr.Variable(sdims + ("predictor", "realisation", "time"),
                                          shaped(arr), {"units": "1",
@@ -215,9 +223,9 @@ def assemble(plan, parts: dict) -> xr.Dataset:
 
 def _gather(cfg, parts, C):
     """The chunks' arrays placed into (case, ...) arrays: ``rms`` (C, P, R, T), ``wind``
-    (C, R, T), ``noise``, ``stat_se`` (C,), ``extras`` {name: (C, P, R, T)}, ``layers``
-    {name: (C, L, R, T)}, ``halo`` (C, P, R, N, N) or None, ``probe``
-    {name: (C, R, T, probe, m, m)}, ``coefs`` {predictor: (C, snap, point, R, n_reg)} with
+    (C, R, T), ``seeing`` (C, R, T) or None, ``noise``, ``stat_se`` (C,), ``extras``
+    {name: (C, P, R, T)}, ``layers`` {name: (C, L, R, T)}, ``halo`` (C, P, R, N, N) or None,
+    ``probe`` {name: (C, R, T, probe, m, m)}, ``coefs`` {predictor: (C, snap, point, R, n_reg)} with
     ``_points``, and ``T``."""
     R = int(cfg.ensemble.realisations)
     # any chunking will do, as long as every realisation of every case is there
@@ -239,7 +247,7 @@ def _gather(cfg, parts, C):
     probe = {}
     coefs = {}
     layers = {}
-    halo = None
+    halo = seeing = None
     for (case, reals), a in parts.items():
         ri = np.asarray(reals)
         if "contrast_halo" in a:        # (P, r, N, N) -> (C, P, R, N, N)
@@ -257,6 +265,10 @@ def _gather(cfg, parts, C):
             if key in a:        # (r, L, T) -> (C, L, R, T)
                 layers.setdefault(key, np.full((C, a[key].shape[1], R, T), np.nan))
                 layers[key][case][:, ri] = np.swapaxes(a[key], 0, 1)
+        if "fried_parameter" in a:
+            if seeing is None:
+                seeing = np.full((C, R, T), np.nan)
+            seeing[case][ri] = a["fried_parameter"]
         for key in ("probe_phase", "probe_measurement"):
             if key in a:
                 probe.setdefault(key, np.full((C, R) + a[key].shape[1:], np.nan))
@@ -270,7 +282,8 @@ def _gather(cfg, parts, C):
                 arr[case][:, :, ri] = c
                 coefs.setdefault("_points", a["coefficient_points"])
     return {"rms": rms, "wind": wind, "noise": noise, "stat_se": stat_se, "extras": extras,
-            "probe": probe, "coefs": coefs, "layers": layers, "halo": halo, "T": T}
+            "probe": probe, "coefs": coefs, "layers": layers, "halo": halo, "seeing": seeing,
+            "T": T}
 
 
 def _axes(cfg, T, rate) -> dict:

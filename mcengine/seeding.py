@@ -14,7 +14,8 @@ import torch
 __all__ = ["STREAMS", "seed_sequence", "torch_generator", "numpy_generator", "realisation_keys"]
 
 #: Named streams; their integer ids are part of the seed key, so never renumber them.
-STREAMS = {"screen": 0, "noise": 1, "wind": 2, "probe": 3, "predictor": 4, "direction": 5}
+STREAMS = {"screen": 0, "noise": 1, "wind": 2, "probe": 3, "predictor": 4, "direction": 5,
+           "seeing": 6}
 
 
 def seed_sequence(seed: int, *key: int, stream: str) -> np.random.SeedSequence:
