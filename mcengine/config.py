@@ -775,6 +775,8 @@ def numbers_doc(cfg: "ExperimentConfig") -> dict:
     if doc.get("outputs", {}).get("contrast", 0) is None:
         # off: runs without the halo keep the fingerprints they had before the key existed
         doc["outputs"].pop("contrast")
+    if doc.get("atmosphere", {}).get("r0_model", 0) is None:
+        doc["atmosphere"].pop("r0_model")       # a constant r0: the same, its fingerprint too
     plugins = plugin_identities(cfg)
     if plugins:     # only then: runs without plugins keep their fingerprints
         doc["plugins"] = plugins

@@ -11,7 +11,8 @@ from __future__ import annotations
 import os
 import sys
 
-from .config import LAYER_KEYS, PREDICTOR_COMMON, PREDICTOR_KINDS, SCHEMA, TOP_KEYS, _MISSING
+from .config import (LAYER_KEYS, PREDICTOR_COMMON, PREDICTOR_KINDS, R0_MODEL_KEYS, SCHEMA,
+                     TOP_KEYS, _MISSING)
 from .predictors.base import PREDICTORS, declared_parameters
 
 __all__ = ["render", "main", "DEFAULT_PATH"]
@@ -27,7 +28,7 @@ _INTRO = """\
 # Configuration reference
 
 Every key of an experiment YAML file. Generated from the schema (`mcengine.config`: `SCHEMA`,
-`LAYER_KEYS`, `PREDICTOR_COMMON` and each built-in kind's parameters) by
+`LAYER_KEYS`, `R0_MODEL_KEYS`, `PREDICTOR_COMMON` and each built-in kind's parameters) by
 `python -m mcengine.docs_config`; do not edit by hand (`tests/test_docs_config.py` checks that
 it is current). Run `mcengine validate FILE` to check a file against it, `mcengine plan FILE`
 to see what it resolves to.
@@ -135,6 +136,12 @@ def render() -> str:
             out += _table(LAYER_KEYS, "")
             out += ["", "`wind` takes any key of the [`wind`](#wind) section, e.g. "
                     "`{model: constant, speed: 20.0, direction: 120.0}`.", ""]
+            out += ["### atmosphere.r0_model", "",
+                    "Both keys are required (no site's seeing is a default; docs/physics.md, "
+                    "\"Seeing that changes\", cites typical values); atmosphere.r0 is then "
+                    "the median of r0(t):", ""]
+            out += _table(R0_MODEL_KEYS, "")
+            out.append("")
     out += ["## predictors", "",
             "`predictors` is a list; each entry has the common keys and its kind's own. "
             "Plugins (`kind: \"module:Class\"` or an installed plugin's name) declare theirs "

@@ -30,7 +30,10 @@ Memory model (bytes, b = 4 or 8 for float32/float64, S = n², k = ``runtime.bloc
 regressor count n_reg = Q s²; docs/physics.md, "the exact strip"): the screen strip
 R · n · (duration · v_max + n Δ + 2 L0)/h float32 values plus the FFT of one realisation's
 periodic strip at a time; per realisation the frame block, the largest regressor block
-S (d + k) n_reg b (twice: built and reshaped) and the per-frame records; every predictor's
+S (d + k) n_reg b (twice: built and reshaped) and the per-frame records; with
+``atmosphere.r0_model`` r0(t) (T (3 · 8 + b): its innovations, series and record source, and
+the scale) and the scaled frame block k S b (:func:`mcengine.turbulence.seeing.seeing_bytes`),
+its record counted with the others; every predictor's
 state as its kind declares it (:meth:`mcengine.predictors.Predictor.memory_bytes`, called
 for 0 and 1 realisations: what a chunk holds once, what each realisation adds — each RLS
 state S (n_reg + 1)² b, each batch moment S (n_reg² + n_reg) · 8 and its solve's copies, the
@@ -76,6 +79,7 @@ from .predictors.ideal import DEFAULT_MAX_SPEED
 from .predictors.rls import STARTUP_TOLERANCE
 from .turbulence import PhaseGrid, noise_rms, r0_at_wavelength
 from .turbulence.screens import speed_bound, strip_shape
+from .turbulence.seeing import seeing_bytes
 from .turbulence.spectral import spectral_memory
 from .turbulence.von_karman import von_karman_variance
 from .wind import layer_wind_keys, wind_duration, wind_series
@@ -778,6 +782,8 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
         fixed += once
         state += one - once
     parts["predictors"] = state
+    if a.r0_model is not None:
+        parts["seeing"] = seeing_bytes(T, k, S, b)
     parts["records"] = T * 8 * _records(case_cfg, predictors)
     con = case_cfg.outputs.contrast
     if con is not None:
@@ -854,10 +860,11 @@ def _predictor_bytes(p: PredictorConfig, case_cfg: ExperimentConfig, S: int, R: 
 
 def _records(case_cfg: ExperimentConfig, predictors) -> int:
     """float64 values kept per realisation and frame: residual RMS and extras (P each), the
-    wind (and each layer's speed and direction), the probe neighbourhoods."""
+    wind (and each layer's speed and direction), r0(t), the probe neighbourhoods."""
     P = len(predictors)
     extras = P if any(p.kind == "scheduled" for p in predictors) else 0
     return (P + extras + 1 + 2 * len(case_cfg.atmosphere.layers)
+            + (case_cfg.atmosphere.r0_model is not None)
             + 2 * len(case_cfg.outputs.probes) * 9)
 
 

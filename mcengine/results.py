@@ -225,8 +225,8 @@ def _gather(cfg, parts, C):
     """The chunks' arrays placed into (case, ...) arrays: ``rms`` (C, P, R, T), ``wind``
     (C, R, T), ``seeing`` (C, R, T) or None, ``noise``, ``stat_se`` (C,), ``extras``
     {name: (C, P, R, T)}, ``layers`` {name: (C, L, R, T)}, ``halo`` (C, P, R, N, N) or None,
-    ``probe`` {name: (C, R, T, probe, m, m)}, ``coefs`` {predictor: (C, snap, point, R, n_reg)} with
-    ``_points``, and ``T``."""
+    ``probe`` {name: (C, R, T, probe, m, m)}, ``coefs`` {predictor: (C, snap, point, R,
+    n_reg)} with ``_points``, and ``T``."""
     R = int(cfg.ensemble.realisations)
     # any chunking will do, as long as every realisation of every case is there
     have = {(case, r) for case, reals in parts for r in reals}

@@ -185,7 +185,7 @@ def test_relative_paths_resolve_against_the_yaml_folder(tmp_path, monkeypatch):
 def _declared_fields():
     """(label, key, Field) of every declared key: sections, layers, predictors' common keys
     and every built-in kind's."""
-    from mcengine.config import LAYER_KEYS, PREDICTOR_COMMON, SCHEMA
+    from mcengine.config import LAYER_KEYS, PREDICTOR_COMMON, R0_MODEL_KEYS, SCHEMA
     from mcengine.predictors import PREDICTORS, declared_parameters
 
     for sec, spec in SCHEMA.items():
@@ -193,6 +193,8 @@ def _declared_fields():
             yield f"{sec}.{key}", key, f
     for key, f in LAYER_KEYS.items():
         yield f"atmosphere.layers[].{key}", key, f
+    for key, f in R0_MODEL_KEYS.items():
+        yield f"atmosphere.r0_model.{key}", key, f
     for key, f in PREDICTOR_COMMON.items():
         yield f"predictors[].{key}", key, f
     for kind, cls in PREDICTORS.items():
@@ -224,4 +226,4 @@ def test_every_time_like_key_is_marked():
     marked = {label for label, _, f in _declared_fields() if f.time_like}
     assert {"wind.t_turn", "wind.turn_time", "wind.direction_tau", "wind.t_jump",
             "analysis.window", "outputs.snapshots", "predictors[kind reset_batch].reset_every",
-            "predictors[kind reset_batch].window"} <= marked
+            "predictors[kind reset_batch].window", "atmosphere.r0_model.timescale"} <= marked
