@@ -163,3 +163,29 @@ def test_turning_and_layered_winds_leave_realisations_unchanged(tmp_path, repo_r
         runs[chunk] = ds["residual_rms"].values
     _record(name, [runs[1]])
     np.testing.assert_array_equal(runs[1], runs[2])
+
+
+@pytest.mark.slow
+def test_changing_seeing_leaves_realisations_unchanged(tmp_path):
+    """atmosphere.r0_model: each realisation's r0(t) comes from its own stream (seed, case,
+    realisation), so neither r0(t) nor the residuals depend on the chunking or the ensemble
+    size; the classical and the ideal kinds, on a smaller grid than :func:`_doc`'s run."""
+    doc = _doc()
+    doc["atmosphere"]["r0_model"] = {"timescale": 0.02, "spread": 0.5}
+    doc["wind"]["duration"] = 0.04
+    doc["predictors"] = [doc["predictors"][0], doc["predictors"][6]]
+    doc["analysis"] = {"window": [0.02, 0.04]}
+    runs = {}
+    for label, ens in (("chunk 1", {"realisations": 3, "chunk": 1}),
+                       ("chunk 3", {"realisations": 3, "chunk": 3}),
+                       ("2 realisations", {"realisations": 2})):
+        d = dict(doc, ensemble={"seed": 5, **ens})
+        ds, _ = run_experiment(parse_config(d), str(tmp_path / label.replace(" ", "_")))
+        runs[label] = {v: ds[v].sel(realisation=[0, 1]).values
+                       for v in ("fried_parameter", "residual_rms", "probe_phase")}
+    ref = runs.pop("chunk 1")
+    assert np.ptp(ref["fried_parameter"]) > 0.02
+    _record("seeing", [ref[v] for v in ("fried_parameter", "residual_rms")])
+    for label, got in runs.items():
+        for v, arr in got.items():
+            np.testing.assert_array_equal(ref[v], arr, err_msg=f"{v} differs with {label}")
