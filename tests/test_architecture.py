@@ -145,6 +145,9 @@ LAZY_LISTED = {
     ("mcengine.wind.direction", "scipy.signal"):
         "scipy.signal.lfilter for a wandering direction only; slow to import, and `mcengine "
         "validate` (tests/test_startup.py) plans a run without it",
+    ("mcengine.turbulence.seeing", "scipy.signal"):
+        "scipy.signal.lfilter for a changing r0 (atmosphere.r0_model) only; slow to import, "
+        "and `mcengine validate` (tests/test_startup.py) plans a run without it",
     ("mcengine.ensemble", "mcengine.results"):
         "results imports xarray (slow); `mcengine validate` reaches ensemble.try_plugins, and "
         "only a run writes a dataset",
