@@ -461,6 +461,8 @@ def write_summary(ds, path: str) -> str:
               f"{ds.attrs.get('analysis_window_end_s', 0):g} s "
               f"({ds.attrs.get('analysis_window_rule', '')}).",
               f"- Wind: {ds.attrs.get('wind_note', '')}.",
+              *([f"- Seeing: {ds.attrs['seeing_note']}."] if "seeing_note" in ds.attrs
+                else []),
               f"- Uncertainty: every `value [a, b]` is the mean over the {n_real} realisations "
               f"with its {LEVEL:.0%} confidence interval (Student t for means, Fieller's "
               "paired interval for ratios and differences, since all predictors see the same "

@@ -486,6 +486,12 @@ def _attributes(plan) -> dict:
     }
     if cfg.wind.model == "jump":
         attrs["wind_jump_time_s"] = float(cfg.wind.t_jump)
+    m = cfg.atmosphere.r0_model
+    if m is not None:       # only then: constant-r0 datasets keep their attributes
+        attrs["seeing_note"] = (
+            f"r0(t) log-normal (atmosphere.r0_model): median atmosphere.r0, spread "
+            f"{m['spread']:g} of ln r0, timescale {m['timescale']:g} s (fried_parameter); "
+            f"the noise and the ideal/scheduled/analytic designs are at the median r0")
     return attrs
 
 

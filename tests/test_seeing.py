@@ -146,12 +146,12 @@ def test_the_dataset_records_r0_of_every_frame(tmp_path):
                            str(tmp_path / "o"), progress=False)
     v = ds["fried_parameter"]
     assert v.dims == ("realisation", "time") and v.attrs["units"] == "m"
-    assert "median" in v.attrs["long_name"]
+    assert "median" in v.attrs["long_name"] and "timescale 0.02 s" in ds.attrs["seeing_note"]
     keys = [(7, 0, r) for r in range(2)]
     np.testing.assert_array_equal(v.values, r0_series({"timescale": 0.02, "spread": 0.3},
                                                       0.13, DT, v.sizes["time"], keys))
-    assert "fried_parameter" not in run_experiment(parse_config(_doc()), str(tmp_path / "c"),
-                                                   progress=False)[0]
+    const = run_experiment(parse_config(_doc()), str(tmp_path / "c"), progress=False)[0]
+    assert "fried_parameter" not in const and "seeing_note" not in const.attrs
 
 
 def test_the_plan_counts_r0_in_memory():
