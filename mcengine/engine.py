@@ -203,6 +203,10 @@ class Components:
         frames, reals = int(a.statistics_frames), int(a.statistics_realisations)
         dt = 1.0 / s.loop_rate
         extra = {"oversampling": int(a.oversampling)} if a.backend == "hcipy" else {}
+        if boil[0] is not None:
+            # the measured screens boil as the run's (single-layer) screens do
+            extra.update(boiling_timescale=boil[0][0], boiling_exponent=boil[0][1],
+                         boiling_reference=boil[0][2])
         index = {float(v): i for i, v in enumerate(speeds)}
 
         def make(v, R):
@@ -217,6 +221,8 @@ class Components:
                "pitch": s.pitch, "r0": r0, "L0": a.L0, "dt": dt, "sampling": s.sampling,
                "direction": a.wind_direction, "resolution": a.resolution,
                "seed": _STATISTICS_SEED}
+        if boil[0] is not None:          # only then: frozen runs keep their cached measurements
+            key["boiling"] = list(boil[0])
         S = max(p.spatial for p in tabled) - 1
         L = max(p.temporal for p in tabled) - 1 + s.delay
         return GeneratorStatistics.measure(make, speeds, S, L, von_karman_variance(r0, a.L0),

@@ -197,3 +197,22 @@ def test_ideal_is_no_worse_than_a_trained_batch_under_boiling(tmp_path, exponent
     ideal = float(rms.sel(predictor="ideal").mean())
     batch = float(rms.sel(predictor="batch").mean())
     assert ideal <= batch, (ideal, batch)
+
+
+def test_plan_counts_the_boiling_state():
+    """The plan's memory model takes boiling's state from the generator the run uses."""
+    from mcengine.config import parse_config
+    from mcengine.plan import estimate_memory
+    from mcengine.turbulence.spectral import spectral_memory
+    base = {"name": "m", "system": {"n": 20}, "wind": {"duration": 1.0},
+            "predictors": [{"name": "a", "kind": "rls"}]}
+    frozen = parse_config(dict(base, atmosphere={"wind_direction": 30.0}))
+    boiling = parse_config(dict(base, atmosphere={"wind_direction": 30.0,
+                                                  "boiling": {"timescale": 0.1}}))
+    preds = frozen.predictors
+    f = estimate_memory(frozen, 1000, 12.0, preds)[2]["strip"]
+    b = estimate_memory(boiling, 1000, 12.0, preds)[2]["strip"]
+    assert b - f == spectral_memory(20, 24.0, 1, boiling=True) - spectral_memory(20, 24.0, 1) > 0
+    # at 0° the frozen run is on the strip, the boiling one on the spectral sum
+    axis = parse_config(dict(base, atmosphere={"boiling": {"timescale": 0.1}}))
+    assert estimate_memory(axis, 1000, 12.0, preds)[2]["strip"] == b
