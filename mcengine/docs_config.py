@@ -11,8 +11,8 @@ from __future__ import annotations
 import os
 import sys
 
-from .config import (LAYER_KEYS, PREDICTOR_COMMON, PREDICTOR_KINDS, R0_MODEL_KEYS, SCHEMA,
-                     TOP_KEYS, _MISSING)
+from .config import (BOILING_KEYS, LAYER_KEYS, PREDICTOR_COMMON, PREDICTOR_KINDS,
+                     R0_MODEL_KEYS, SCHEMA, TOP_KEYS, _MISSING)
 from .predictors.base import PREDICTORS, declared_parameters
 
 __all__ = ["render", "main", "DEFAULT_PATH"]
@@ -136,6 +136,11 @@ def render() -> str:
             out += _table(LAYER_KEYS, "")
             out += ["", "`wind` takes any key of the [`wind`](#wind) section, e.g. "
                     "`{model: constant, speed: 20.0, direction: 120.0}`.", ""]
+            out += ["### atmosphere.boiling", "",
+                    "`atmosphere.boiling` and a layer's `boiling` (null: frozen flow; "
+                    "docs/physics.md, \"Boiling\"):", ""]
+            out += _table(BOILING_KEYS, "")
+            out.append("")
             out += ["### atmosphere.r0_model", "",
                     "Both keys are required (no site's seeing is a default; docs/physics.md, "
                     "\"Seeing that changes\", cites typical values); atmosphere.r0 is then "

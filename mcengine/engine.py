@@ -32,14 +32,15 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import torch
 
+from .config import boiling_of
 from .contrast import HaloAccumulator, window_frames
 from .errors import InputError
 from .predictors import Predictor, PredictorContext, build_predictor
 from .predictors.base import PluginError, is_plugin, plugin_search_dir, resolve_kind
 from .predictors.ckernel import cache_dir
-from .predictors.statistics import GeneratorStatistics, statistics_source
+from .predictors.statistics import GeneratorStatistics, TheoryStatistics, statistics_source
 from .turbulence import LayeredScreens, MeasurementNoise, PhaseScreens
-from .turbulence.screens import speed_bound
+from .turbulence.screens import screen_generator, speed_bound
 from .turbulence.seeing import phase_scale, r0_series
 from .turbulence.von_karman import von_karman_variance
 from .wind import (constant_direction, direction_series, layer_wind_keys, start_direction,
@@ -88,6 +89,17 @@ def piston_removed_rms(e: torch.Tensor, index: torch.Tensor | None) -> torch.Ten
     return flat.square().mean(dim=-1).sqrt()
 
 
+def _boiling_args(boil, single=False):
+    """``boiling_*`` keyword arguments of the screens from each layer's boiling mapping (None:
+    frozen); ``single``: scalars for one :class:`PhaseScreens`."""
+    T = [None if b is None else b["timescale"] for b in boil]
+    p = [0.0 if b is None else b["exponent"] for b in boil]
+    k0 = [1.0 if b is None else b["reference"] for b in boil]
+    if single:
+        T, p, k0 = T[0], p[0], k0[0]
+    return {"boiling_timescale": T, "boiling_exponent": p, "boiling_reference": k0}
+
+
 class Components:
     """Factory of the physics pieces the frame loop uses; override methods in tests.
 
@@ -122,19 +134,22 @@ class Components:
                       duration=T / s.loop_rate, max_speed=max_speed, sampling=s.sampling,
                       resolution=a.resolution, modes_per_octave=int(a.modes_per_octave))
         if a.layers:
+            boil = [boiling_of(a, l) for l in a.layers]
+            dirs = [start_direction(l.wind, a.wind_direction) for l in a.layers]
             return LayeredScreens(
                 L0=[a.L0 if l.L0 is None else l.L0 for l in a.layers],
-                fractions=[l.fraction for l in a.layers],
-                wind_direction=[start_direction(l.wind, a.wind_direction) for l in a.layers],
-                method=["auto" if constant_direction(l.wind) else "spectral"
-                        for l in a.layers],
-                **common)
+                fractions=[l.fraction for l in a.layers], wind_direction=dirs,
+                method=[screen_generator(a.backend, d, constant_direction(l.wind),
+                                         b is not None).name
+                        for l, d, b in zip(a.layers, dirs, boil)],
+                **_boiling_args(boil), **common)
         extra = {"oversampling": int(a.oversampling)} if a.backend == "hcipy" else {}
-        wind = case.config.wind
-        return PhaseScreens(L0=a.L0, wind_direction=start_direction(wind, a.wind_direction),
-                            backend=a.backend,
-                            method="auto" if constant_direction(wind) else "spectral",
-                            **common, **extra)
+        wind, boil = case.config.wind, boiling_of(a)
+        theta = start_direction(wind, a.wind_direction)
+        gen = screen_generator(a.backend, theta, constant_direction(wind), boil is not None)
+        return PhaseScreens(L0=a.L0, wind_direction=theta, backend=a.backend,
+                            method=gen.name if a.backend == "torch" else "auto",
+                            **_boiling_args([boil], single=True), **common, **extra)
 
     def wind_direction(self, case, T, keys, dtype):
         """Wind direction, Tensor (R, T) degrees, or None for a constant direction."""
@@ -171,6 +186,14 @@ class Components:
         cfg = case.config
         a, s = cfg.atmosphere, cfg.system
         tabled = [p for p in case.predictors if p.kind in ("ideal", "scheduled", "analytic")]
+        boil = [boiling_of(a, l) for l in a.layers] if a.layers else [boiling_of(a)]
+        boil = [None if b is None else (b["timescale"], b["exponent"], b["reference"])
+                for b in boil]
+        if statistics_source(a) == "theory" and tabled and any(b is not None for b in boil):
+            # boiling screens: the exact space-time covariance (docs/physics.md, "Boiling")
+            return TheoryStatistics(s.pitch, r0, a.L0, 1.0 / s.loop_rate,
+                                    start_direction(cfg.wind, a.wind_direction),
+                                    boil if a.layers else boil[0])
         if statistics_source(a) == "theory" or not tabled:
             return None
         top = max([float(p.params.get("max_speed", 0.0) or 0.0) for p in tabled]
@@ -180,6 +203,10 @@ class Components:
         frames, reals = int(a.statistics_frames), int(a.statistics_realisations)
         dt = 1.0 / s.loop_rate
         extra = {"oversampling": int(a.oversampling)} if a.backend == "hcipy" else {}
+        if boil[0] is not None:
+            # the measured screens boil as the run's (single-layer) screens do
+            extra.update(boiling_timescale=boil[0][0], boiling_exponent=boil[0][1],
+                         boiling_reference=boil[0][2])
         index = {float(v): i for i, v in enumerate(speeds)}
 
         def make(v, R):
@@ -194,6 +221,8 @@ class Components:
                "pitch": s.pitch, "r0": r0, "L0": a.L0, "dt": dt, "sampling": s.sampling,
                "direction": a.wind_direction, "resolution": a.resolution,
                "seed": _STATISTICS_SEED}
+        if boil[0] is not None:          # only then: frozen runs keep their cached measurements
+            key["boiling"] = list(boil[0])
         S = max(p.spatial for p in tabled) - 1
         L = max(p.temporal for p in tabled) - 1 + s.delay
         return GeneratorStatistics.measure(make, speeds, S, L, von_karman_variance(r0, a.L0),

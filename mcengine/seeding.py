@@ -15,7 +15,7 @@ __all__ = ["STREAMS", "seed_sequence", "torch_generator", "numpy_generator", "re
 
 #: Named streams; their integer ids are part of the seed key, so never renumber them.
 STREAMS = {"screen": 0, "noise": 1, "wind": 2, "probe": 3, "predictor": 4, "direction": 5,
-           "seeing": 6}
+           "seeing": 6, "boiling": 7}
 
 
 def seed_sequence(seed: int, *key: int, stream: str) -> np.random.SeedSequence:
