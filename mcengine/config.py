@@ -21,6 +21,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -181,8 +182,32 @@ def _check_boiling(value, path):
             _unknown(path, k, BOILING_KEYS)
     if "timescale" not in value:
         _fail(f"{path}.timescale", BOILING_KEYS["timescale"].expected, None)
-    return FrozenMap({k: _scalar(f, value.get(k, f.default), f"{path}.{k}")
-                      for k, f in BOILING_KEYS.items()})
+    out = {k: _scalar(f, value.get(k, f.default), f"{path}.{k}")
+           for k, f in BOILING_KEYS.items() if k != "timescale"}
+    out["timescale"] = _boiling_timescale(value["timescale"], f"{path}.timescale",
+                                          sweep=path == "atmosphere.boiling")
+    return FrozenMap(out)
+
+
+def _boiling_timescale(value, path, sweep):
+    """A boiling timescale: a positive number of seconds or ``.inf`` (the modes never
+    decorrelate: frozen flow on the same spectral modes, the paired reference of a sweep over
+    T); at ``atmosphere.boiling`` a list of distinct ones is a sweep axis
+    (``boiling_timescale``)."""
+    expected = "a positive time in seconds or .inf"
+    if isinstance(value, (list, tuple)):
+        if not sweep:
+            _fail(path, expected + " (only atmosphere.boiling.timescale can be swept)", value)
+        if len(value) == 0:
+            _fail(path, expected + " or a non-empty list to sweep", value)
+        vals = tuple(_boiling_timescale(v, f"{path}[{i}]", False) for i, v in enumerate(value))
+        if len(set(vals)) != len(vals):
+            _fail(path, "a list of distinct values to sweep", list(value))
+        return vals
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) \
+            or value <= 0:
+        _fail(path, expected, value)
+    return float(value)
 
 
 def boiling_of(atmosphere, layer=None):
@@ -261,8 +286,11 @@ TOP_KEYS: dict[str, Field] = {
 #: spectral screens is an AR(1) process per frame with correlation time
 #: τ(κ) = timescale · (|κ| / reference)^(−exponent) (docs/physics.md, "Boiling").
 BOILING_KEYS: dict[str, Field] = {
-    "timescale": _pos("a positive time in seconds", MISSING, unit="s", time_like=True,
-                      doc="Correlation time T of the modes at |κ| = reference."),
+    "timescale": _pos("a positive time in seconds or .inf, or a list to sweep", MISSING,
+                      unit="s", time_like=True,
+                      doc="Correlation time T of the modes at |κ| = reference; .inf: frozen "
+                      "modes (the paired reference of a sweep); a list at atmosphere.boiling "
+                      "is a sweep axis (boiling_timescale)."),
     "exponent": Field("float", 0.0, "a finite exponent", doc="p in τ(κ) = T (|κ| / κ0)^(−p); "
                       "0: every mode decorrelates in T, 2/3: Kolmogorov eddy turnover."),
     "reference": _pos("a positive wavenumber in cycles/m", 1.0, unit="cycles/m",
@@ -1001,8 +1029,13 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     raw = {"name": name, "description": description, **sections, "predictors": preds_raw}
     if atm["layers"]:        # what a layered run takes from the top-level wind: its length
         raw["wind"] = {"duration": wind["duration"]}
-    # Sweep axes are named by their last key; clashes fall back to the dotted path.
-    names = [str(p[-1]) for p, _ in sweeps_raw]
+    T = atm["boiling"]["timescale"] if atm["boiling"] is not None else None
+    if isinstance(T, tuple):        # the one sweep inside a mapping (_boiling_timescale)
+        sweeps_raw.append((("atmosphere", "boiling", "timescale"), T))
+    # Sweep axes are named by their last key (boiling_timescale by its last two); clashes
+    # fall back to the dotted path.
+    names = ["_".join(map(str, p[-2:])) if p[-2:] == ("boiling", "timescale") else str(p[-1])
+             for p, _ in sweeps_raw]
     sweeps = []
     for (path, values), short in zip(sweeps_raw, names):
         if names.count(short) > 1 or path[0] == "predictors":

@@ -100,6 +100,8 @@ _SWEEP_META = {
     "std": ("m s-1", "wind-speed standard deviation"),
     "night": ("1", "night preset (synthetic ARTFIMA stand-in)"),
     "forgetting": ("1", "RLS forgetting factor"),
+    "timescale": ("s", "boiling correlation time T of the Fourier modes at the reference "
+                  "wavenumber (inf: frozen modes)"),
 }
 
 
