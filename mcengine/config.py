@@ -195,17 +195,17 @@ def _boiling_timescale(value, path, sweep):
     T); at ``atmosphere.boiling`` a list of distinct ones is a sweep axis
     (``boiling_timescale``)."""
     expected = "a positive time in seconds or .inf"
-    if isinstance(value, (list, tuple)):
+    if isinstance(value, (list, tuple)) and sweep is not None:
         if not sweep:
             _fail(path, expected + " (only atmosphere.boiling.timescale can be swept)", value)
         if len(value) == 0:
             _fail(path, expected + " or a non-empty list to sweep", value)
-        vals = tuple(_boiling_timescale(v, f"{path}[{i}]", False) for i, v in enumerate(value))
+        vals = tuple(_boiling_timescale(v, f"{path}[{i}]", None) for i, v in enumerate(value))
         if len(set(vals)) != len(vals):
             _fail(path, "a list of distinct values to sweep", list(value))
         return vals
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) \
-            or value <= 0:
+    if isinstance(value, (list, tuple)) or isinstance(value, bool) \
+            or not isinstance(value, (int, float)) or math.isnan(value) or value <= 0:
         _fail(path, expected, value)
     return float(value)
 

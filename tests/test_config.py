@@ -233,9 +233,14 @@ def test_every_time_like_key_is_marked():
 
 
 @pytest.mark.parametrize("boiling,message", [
-    ({"timescale": 0}, "atmosphere.boiling.timescale: expected a positive time in seconds, got 0"),
-    ({"timescale": -0.5}, "atmosphere.boiling.timescale: expected a positive time in seconds, "
-     "got -0.5"),
+    ({"timescale": 0}, "atmosphere.boiling.timescale: expected a positive time in seconds or "
+     ".inf, got 0"),
+    ({"timescale": -0.5}, "atmosphere.boiling.timescale: expected a positive time in seconds "
+     "or .inf, got -0.5"),
+    ({"timescale": float("nan")}, "atmosphere.boiling.timescale: expected a positive time in "
+     "seconds or .inf, got nan"),
+    ({"timescale": "1 s"}, "atmosphere.boiling.timescale: expected a positive time in "
+     "seconds or .inf, got '1 s'"),
     ({"timescale": 0.1, "exponent": float("nan")},
      "atmosphere.boiling.exponent: expected a finite exponent, got nan"),
     ({"timescale": 0.1, "exponent": float("inf")},

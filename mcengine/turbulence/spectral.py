@@ -199,15 +199,19 @@ def space_time_covariance(sep, lag, r0, L0, dt, boiling=None, k_max=2000.0,
 
 
 def check_boiling(timescale, exponent, reference):
-    """Validated boiling parameters (None timescale: frozen flow); ValueError naming the key."""
+    """Validated boiling parameters (None timescale: frozen flow; ``inf``: boiling modes that
+    never decorrelate, α = 1, the frozen screen on the boiling path); ValueError naming the
+    key."""
     if timescale is None:
         return None
     for name, value, positive in (("boiling_timescale", timescale, True),
                                   ("boiling_exponent", exponent, False),
                                   ("boiling_reference", reference, True)):
         if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) \
-                or not math.isfinite(value) or (positive and value <= 0):
-            what = "a positive number" if positive else "a finite number"
+                or math.isnan(value) or (positive and value <= 0) \
+                or (math.isinf(value) and name != "boiling_timescale"):
+            what = ("a positive number or inf" if name == "boiling_timescale" else
+                    "a positive number" if positive else "a finite number")
             raise ValueError(f"{name}: expected {what}, got {value!r}")
     return float(timescale), float(exponent), float(reference)
 
