@@ -27,7 +27,7 @@ _PLAN = r"""
 import statistics, sys, time
 sys.path.insert(0, sys.argv[1])
 import argparse
-from mcengine.ensemble import try_plugins
+from mcengine.runs import try_plugins
 from mcengine.plan import build_plan
 from mcengine.runner_cli import _load
 args = argparse.Namespace(file=sys.argv[2], set=None, smoke=False)

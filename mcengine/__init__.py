@@ -21,7 +21,7 @@ _EXPORTS = {
     "run": "api",
     "ConfigError": "config", "ExperimentConfig": "config", "load_config": "config",
     "parse_config": "config",
-    "run_experiment": "ensemble",
+    "run_experiment": "runs",
     "InputError": "errors",
     "tracking_metrics": "metrics",
     "PREDICTORS": "predictors", "RLS": "predictors", "Field": "predictors",

@@ -24,11 +24,12 @@ from . import results
 from .config import (ConfigError, ExperimentConfig, PredictorConfig, _plain, apply_overrides,
                      load_config, parse_config)
 from .engine import run_chunk
-from .ensemble import run_experiment, smoke_doc
 from .plan import build_plan
 from .plots import make_report
 from .predictors.base import register_class
 from .registry import _CLASSES
+from .runs import run_experiment
+from .smoke import smoke_doc
 
 __all__ = ["run", "experiment_document"]
 

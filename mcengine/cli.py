@@ -51,7 +51,7 @@ def _short(plan):
 
 
 def _cmd_plan(args):
-    from .ensemble import folder_state
+    from .runs import folder_state
     from .plan import print_warnings
     from .runner_cli import load_plan
 

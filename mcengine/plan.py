@@ -8,7 +8,7 @@ resolved parameters, the resolved wind file, the speed range its lookup tables n
 ``mcengine plan`` and ``mcengine run`` all build it, so whatever ``run`` would refuse,
 ``validate`` refuses too (:class:`~mcengine.errors.InputError`, one line); beyond the plan,
 all three build and step every plugin predictor a few frames per case
-(:func:`mcengine.ensemble.try_plugins`), so a constructor that raises or an output of the wrong
+(:func:`mcengine.runs.try_plugins`), so a constructor that raises or an output of the wrong
 shape is refused by ``validate`` too.
 
 Resolution rules (the defaults themselves live in :data:`mcengine.config.SCHEMA`):

@@ -315,7 +315,7 @@ def plugin_identities(cfg) -> dict:
     """Predictor name -> ``{class, version, source}`` of every plugin (non-mcengine) kind.
 
     Part of the fingerprint (:func:`mcengine.config.numbers_doc`): the package's own source is
-    in :func:`mcengine.ensemble.code_fingerprint`, a plugin's is not, so editing or upgrading a plugin refuses a
+    in :func:`mcengine.runs.code_fingerprint`, a plugin's is not, so editing or upgrading a plugin refuses a
     resume like a changed key.
     """
     out = {}

@@ -2,7 +2,7 @@
 
 ``run`` validates everything it can before it creates the output folder, so bad input exits
 with status 2 and one line, leaving nothing behind. ``--smoke`` shrinks the run through the
-same code path (see :func:`mcengine.ensemble.smoke_doc`).
+same code path (see :func:`mcengine.smoke.smoke_doc`).
 """
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ def add_commands(subparsers) -> None:
 
 def _load(args):
     from .config import ConfigError, load_config, parse_config
-    from .ensemble import smoke_doc
+    from .smoke import smoke_doc
 
     cfg = load_config(args.file, args.set or ())
     if args.smoke:
@@ -50,9 +50,9 @@ def _load(args):
 
 def load_plan(args, plugins: bool = True):
     """``(cfg, plan)`` for ``validate``/``plan``/``run`` arguments (file, --set, --smoke);
-    with ``plugins``, every plugin predictor is tried first (:func:`mcengine.ensemble.try_plugins`;
-    ``run`` leaves that to :func:`~mcengine.ensemble.run_experiment`)."""
-    from .ensemble import try_plugins
+    with ``plugins``, every plugin predictor is tried first (:func:`mcengine.runs.try_plugins`;
+    ``run`` leaves that to :func:`~mcengine.runs.run_experiment`)."""
+    from .runs import try_plugins
     from .plan import build_plan
 
     cfg = _load(args)
@@ -65,7 +65,7 @@ def load_plan(args, plugins: bool = True):
 def cmd_run(args) -> int:
     """Run an experiment; print where the dataset, figures and summary went."""
     from ._alloc import keep_freed_memory
-    from .ensemble import run_experiment
+    from .runs import run_experiment
     from .plots import make_report
 
     t0 = time.perf_counter()

@@ -145,9 +145,12 @@ LAZY_LISTED = {
     ("mcengine.wind.direction", "scipy.signal"):
         "scipy.signal.lfilter for a wandering direction only; slow to import, and `mcengine "
         "validate` (tests/test_startup.py) plans a run without it",
-    ("mcengine.ensemble", "mcengine.results"):
-        "results imports xarray (slow); `mcengine validate` reaches ensemble.try_plugins, and "
+    ("mcengine.runs.run", "mcengine.results"):
+        "results imports xarray (slow); `mcengine validate` reaches runs.try_plugins, and "
         "only a run writes a dataset",
+    ("mcengine.runs.store", "mcengine.results"):
+        "a chunk's file mode (results.default_file_mode) when a run writes one; xarray is "
+        "slow to import, and `mcengine validate` reaches runs.folder_state without it",
     ("mcengine.wind.measured", "scipy"):
         "scipy.signal filters a measured series only when its filter is asked for; slow to "
         "import, and `mcengine validate` reads wind files without it",
@@ -219,9 +222,10 @@ def test_schema_and_registry_are_leaves():
 
 
 PHYSICS = ("mcengine.turbulence", "mcengine.wind", "mcengine.predictors")
-RUNNERS = {"mcengine.config", "mcengine.plan", "mcengine.engine", "mcengine.ensemble",
-           "mcengine.results", "mcengine.api", "mcengine.cli", "mcengine.runner_cli",
-           "mcengine.plots", "mcengine"}
+RUNNERS = {"mcengine.config", "mcengine.plan", "mcengine.engine", "mcengine.smoke",
+           "mcengine.runs", "mcengine.runs.store", "mcengine.runs.task", "mcengine.runs.dask",
+           "mcengine.runs.run", "mcengine.results", "mcengine.api", "mcengine.cli",
+           "mcengine.runner_cli", "mcengine.plots", "mcengine"}
 
 
 def test_config_imports_no_physics():
@@ -259,20 +263,37 @@ def _imports(module: str) -> set:
 
 @pytest.mark.parametrize("module,forbidden", [
     # the plan is built before anything runs: it knows the physics, never the runners
-    ("plan", {"engine", "ensemble", "results", "api", "cli", "runner_cli", "plots"}),
+    ("plan", {"engine", "smoke", "runs", "results", "api", "cli", "runner_cli", "plots"}),
     # the frame loop takes a case plan and returns arrays
-    ("engine", {"plan", "ensemble", "results", "api", "cli", "runner_cli", "plots"}),
+    ("engine", {"plan", "smoke", "runs", "results", "api", "cli", "runner_cli", "plots"}),
     # results take a plan and chunk arrays
-    ("results", {"engine", "ensemble", "plan", "api", "cli", "runner_cli", "plots"}),
-    ("config", {"engine", "ensemble", "results", "plan", "api", "cli", "runner_cli"}),
+    ("results", {"engine", "smoke", "runs", "plan", "api", "cli", "runner_cli", "plots"}),
+    ("config", {"engine", "smoke", "runs", "results", "plan", "api", "cli", "runner_cli"}),
+    # --smoke shrinks a document: it knows the configuration and the plan, nothing that runs
+    ("smoke", {"engine", "runs", "results", "api", "cli", "runner_cli", "plots"}),
+    # the chunk store keeps chunks; it runs none (the task does) and schedules none
+    ("runs.store", {"engine", "api", "cli", "runner_cli", "plots"}),
 ])
 def test_data_flows_one_way(module, forbidden):
     assert not (_imports(module) & forbidden), _imports(module) & forbidden
 
 
 def test_the_checker_sees_the_imports():
-    """The import check above can fail: ensemble does import engine and results."""
-    assert {"engine", "results", "plan", "config"} <= _imports("ensemble")
+    """The import check above can fail: the run does import engine, results and the plan."""
+    assert {"engine", "results", "plan", "runs"} <= _imports("runs.run")
+    assert {"config", "plan"} <= _imports("smoke")
+
+
+def test_runs_are_split_by_job():
+    """The store knows no scheduler, the task no folder layout beyond the record, dask no
+    folder at all; only the run ties them together."""
+    within = {m: {t for t in EDGES[m] if t.startswith("mcengine.runs.")}
+              for m in MODULES if m.startswith("mcengine.runs.")}
+    assert within == {"mcengine.runs.store": set(),
+                      "mcengine.runs.task": {"mcengine.runs.store"},
+                      "mcengine.runs.dask": {"mcengine.runs.task"},
+                      "mcengine.runs.run": {"mcengine.runs.store", "mcengine.runs.task",
+                                            "mcengine.runs.dask"}}
 
 
 def test_sections_are_typed_dataclasses_with_the_schema_keys():

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mcengine.config import parse_config
-from mcengine.ensemble import run_experiment
+from mcengine.runs import run_experiment
 from mcengine.errors import InputError
 
 from _engine_fakes import FakeComponents
@@ -203,23 +203,24 @@ def test_chunks_record_the_kernel_that_ran_and_a_resume_without_it_recomputes(tm
 
 def test_a_new_chunk_from_another_kernel_or_code_is_not_saved(tmp_path, monkeypatch):
     """As when one dask worker lacks the compiler, or runs other code."""
-    import mcengine.ensemble as ens
+    import mcengine.runs.run as ens
+    import mcengine.runs.task as task_mod
     from mcengine.errors import RunError
 
-    real = ens._kernel_summary
+    real = task_mod._kernel_summary
     calls = []
 
     def flaky(used):
         calls.append(1)
         return {**real(used), **({"kernel": "compiled"} if len(calls) == 2 else {})}
-    monkeypatch.setattr(ens, "_kernel_summary", flaky)
+    monkeypatch.setattr(task_mod, "_kernel_summary", flaky)
     out = str(tmp_path / "run")
     with pytest.raises(RunError, match=r"r00001-00001\.npz: computed with the compiled RLS "
                                        r"kernel, the run's other chunks with torch; not saved, "
                                        r"1 finished chunk\(s\) kept"):
         run_experiment(parse_config(_doc()), out, components=FakeComponents())
     assert sorted(os.listdir(os.path.join(out, "chunks"))) == ["case0000_r00000-00000.npz"]
-    monkeypatch.setattr(ens, "_kernel_summary", real)
+    monkeypatch.setattr(task_mod, "_kernel_summary", real)
     task = ens._chunk_task
 
     def other_code(*a, **k):

@@ -133,7 +133,7 @@ def test_progress_bar_only_on_a_terminal(monkeypatch):
     import io
     import sys
 
-    from mcengine.ensemble import _Progress
+    from mcengine.runs.run import _Progress
 
     class TTY(io.StringIO):
         def isatty(self):

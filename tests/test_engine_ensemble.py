@@ -6,7 +6,9 @@ import pytest
 
 from mcengine.config import parse_config
 from mcengine.plan import build_plan
-from mcengine.ensemble import fingerprint, run_experiment, smoke_doc
+from mcengine.config import fingerprint
+from mcengine.runs import run_experiment
+from mcengine.smoke import smoke_doc
 from mcengine.errors import InputError
 from mcengine.results import open_dataset
 
@@ -56,7 +58,7 @@ def test_chunks_of_other_code_refuse_to_resume(tmp_path):
     """A folder whose chunks another version of the code wrote is not mixed into a new run."""
     import json
 
-    from mcengine.ensemble import code_fingerprint
+    from mcengine.runs import code_fingerprint
     cfg = parse_config(_doc())
     out = str(tmp_path / "run")
     run_experiment(cfg, out, components=FakeComponents(), stop_after=1)

@@ -68,7 +68,7 @@ def test_smoke_keeps_every_time_like_key_in_proportion(path):
     place in the run: smoke value / smoke duration = value / duration (the predictors' times
     no shorter than the 20-frame floor)."""
     from mcengine.config import _plain, document_fields, load_config, parse_config
-    from mcengine.ensemble import smoke_doc
+    from mcengine.smoke import smoke_doc
     from mcengine.plan import run_duration
 
     cfg = load_config(path)

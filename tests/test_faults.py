@@ -11,7 +11,7 @@ import pytest
 
 from mcengine.cli import main
 from mcengine.config import parse_config
-from mcengine.ensemble import run_experiment
+from mcengine.runs import run_experiment
 from mcengine.errors import RunError
 from mcengine.results import write_dataset
 
@@ -124,7 +124,7 @@ def test_a_cluster_that_does_not_start_is_one_line(tmp_path):
 
 def test_run_errors_exit_1_with_one_line_and_debug_adds_the_traceback(monkeypatch, capsys,
                                                                     tmp_path):
-    import mcengine.ensemble as ens
+    import mcengine.runs as ens
 
     def fail(*a, **k):
         raise RunError("cannot write the checkpoint X (No space left on device); kept")
@@ -187,7 +187,7 @@ def test_report_refuses_a_dataset_lacking_what_it_reads(dataset, tmp_path, capsy
 def test_a_checkpoint_that_cannot_be_written_is_one_line(tmp_path, monkeypatch):
     import errno
 
-    import mcengine.ensemble as ens
+    import mcengine.runs.store as ens
 
     calls = []
 
@@ -231,7 +231,7 @@ def test_a_run_log_the_folder_refuses_is_one_line_exit_2_and_keeps_the_dataset(
         tmp_path, monkeypatch, capsys):
     import builtins
 
-    import mcengine.ensemble as ens
+    import mcengine.runs.run as ens
 
     real = builtins.open
 
@@ -252,7 +252,7 @@ def test_a_run_log_the_folder_refuses_is_one_line_exit_2_and_keeps_the_dataset(
 
 def test_a_checkpoint_the_folder_refuses_says_permission_not_free_space(tmp_path, monkeypatch,
                                                                        capsys):
-    import mcengine.ensemble as ens
+    import mcengine.runs.store as ens
 
     real, calls = ens._atomic_savez, []
 
@@ -350,7 +350,7 @@ def test_a_progress_line_the_folder_refuses_mid_run_keeps_the_chunks(tmp_path, m
                                                                     capsys):
     import builtins
 
-    import mcengine.ensemble as ens
+    import mcengine.runs.run as ens
 
     real = builtins.open
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from mcengine.config import parse_config
-from mcengine.ensemble import run_experiment
+from mcengine.runs import run_experiment
 from mcengine.predictors.analytic import pattern_index, solve_patterns
 from mcengine.predictors.regressors import availability
 from mcengine.predictors.statistics import GeneratorStatistics, TheoryStatistics

@@ -116,7 +116,7 @@ def test_set_of_the_top_level_speed_is_refused_and_the_plan_follows_the_layers(r
 
 
 def test_layered_dataset_and_summary_record_every_layer(tmp_path):
-    from mcengine.ensemble import run_experiment
+    from mcengine.runs import run_experiment
     from mcengine.plots import write_summary
     from mcengine.results import open_dataset
 

@@ -208,7 +208,7 @@ def test_out_is_named_when_the_user_typed_it(tmp_path, capsys):
 
 
 def test_smoke_honours_out_and_outputs_dir():
-    from mcengine.ensemble import output_dir
+    from mcengine.runs import output_dir
 
     cfg = parse_config({"name": "s", "outputs": {"dir": "results/s"}, "runtime": {"smoke": True},
                         "predictors": [{"name": "p", "kind": "rls"}]})
@@ -243,7 +243,8 @@ def test_run_experiment_leaves_threads_and_matplotlib_backend_alone(tmp_path):
 
 
 def test_progress_lines_with_eta_without_a_terminal(tmp_path, capsys, monkeypatch):
-    from mcengine import ensemble, run_experiment
+    from mcengine import run_experiment
+    from mcengine.runs import run as ensemble
 
     monkeypatch.setattr(ensemble._Progress, "EVERY", 0.0)
     import yaml
@@ -435,7 +436,7 @@ def test_a_plugins_declared_warm_up_moves_the_window_and_the_summary_says_why(
 
 
 def test_smoke_keeps_the_full_runs_default_window_in_proportion(repo_root):
-    from mcengine.ensemble import smoke_doc
+    from mcengine.smoke import smoke_doc
 
     cfg = load_config(os.path.join(repo_root, "experiments", "quickstart.yaml"))
     full = build_plan(cfg).window

@@ -6,7 +6,7 @@ import yaml
 
 from mcengine.cli import main
 from mcengine.config import load_config
-from mcengine.ensemble import run_experiment
+from mcengine.runs import run_experiment
 
 from _engine_fakes import FakeComponents
 

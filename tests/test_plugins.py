@@ -11,7 +11,8 @@ import mcengine
 from mcengine.plan import build_plan
 from mcengine.cli import main
 from mcengine.config import ConfigError, parse_config
-from mcengine.ensemble import fingerprint, plugin_identities
+from mcengine.config import fingerprint
+from mcengine.predictors.base import plugin_identities
 
 ROOT = os.path.join(os.path.dirname(__file__), os.pardir)
 EXAMPLES = os.path.abspath(os.path.join(ROOT, "examples"))
@@ -297,7 +298,7 @@ def test_plugin_source_and_version_enter_the_fingerprint(plugin_dir):
     assert fingerprint(cfg) != before
     # and a resume of a folder with a finished chunk refuses, naming where it differs
     out = plugin_dir / "out"
-    from mcengine.ensemble import prepare_folder
+    from mcengine.runs import prepare_folder
     with open(plugin_dir / "plugmod.py", "w") as fh:
         fh.write(PLUGIN)
     assert main(["run", path, "--out", str(out)]) == 0

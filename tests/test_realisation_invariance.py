@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from mcengine.config import parse_config
-from mcengine.ensemble import run_experiment
+from mcengine.runs import run_experiment
 from mcengine.turbulence import PhaseScreens
 from mcengine.turbulence.screens import speed_bound
 
@@ -147,7 +147,7 @@ def test_turning_and_layered_winds_leave_realisations_unchanged(tmp_path, repo_r
     velocity alone in its batch once rounded differently). The shipped experiments at smoke
     size, one chunk per realisation against one chunk for both."""
     from mcengine.config import load_config
-    from mcengine.ensemble import smoke_doc
+    from mcengine.smoke import smoke_doc
 
     path = os.path.join(repo_root, "experiments", "beyond", f"{name}.yaml")
     runs = {}

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from mcengine.config import parse_config
-from mcengine.ensemble import run_experiment
+from mcengine.runs import run_experiment
 from mcengine.engine import run_chunk
 from mcengine.plan import analysis_window, build_plan
 from mcengine.results import assemble, open_dataset, write_dataset

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from mcengine.config import parse_config
-from mcengine.ensemble import smoke_doc
+from mcengine.smoke import smoke_doc
 from mcengine.plan import n_frames
 from mcengine.wind import direction_series
 

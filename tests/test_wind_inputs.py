@@ -61,7 +61,7 @@ def test_a_turn_after_the_end_of_the_run_warns(turn, message):
 
 
 def test_the_warnings_are_stored_in_the_dataset(tmp_path):
-    from mcengine.ensemble import run_experiment
+    from mcengine.runs import run_experiment
 
     t = np.arange(0, 1.0, 0.05)
     rad = _csv(tmp_path / "rad.csv", t, 10 + t, np.linspace(0.1, 1.2, t.size))

@@ -1,14 +1,4 @@
-"""Ensembles: cases × realisation chunks, run in-process or on dask.distributed, resumable.
-
-A case is one point of the sweep product (``ExperimentConfig.cases()``); each case runs
-``ensemble.realisations`` realisations, split into chunks of ``ensemble.chunk`` (default: the
-largest chunk whose estimated peak memory fits ``runtime.memory``; see :mod:`mcengine.plan`,
-which resolves and checks everything before a folder is made). :func:`run_experiment` runs a
-:class:`~mcengine.plan.RunPlan`: each chunk is its case's plan and realisations (a dask worker
-receives the pickled :class:`~mcengine.plan.CasePlan`), and the finished chunks go to
-:func:`mcengine.results.assemble` with the plan. Realisation ``r`` of case ``c`` is seeded by
-``(ensemble.seed, c, r)``, so neither chunking nor the worker that runs a chunk changes its
-numbers.
+"""The chunk store of a run folder: the chunk format, its verification, the folder's lock.
 
 Resume: each finished chunk is written to ``<out>/chunks/`` atomically; ``<out>/run.json``
 holds the fingerprint of everything that decides the numbers. Running the same configuration
@@ -32,57 +22,29 @@ from __future__ import annotations
 import glob
 import hashlib
 import json
-import logging
 import os
 import re
 import shutil
 import sys
 import tempfile
-import time
 import warnings
 
 import numpy as np
 import torch
 
-from ._alloc import keep_freed_memory, release_freed_memory
-from ._reproducible import mkl_mode
-# the fingerprint lives with the configuration (results uses it too); re-exported here
-from .config import (ExperimentConfig, _plain, document_fields, fingerprint,
-                     numbers_doc as _numbers_doc, parse_config)
-from .engine import run_chunk, trial_plugins
-from .errors import InputError, RunError, write_failure
-from .plan import RunPlan, analysis_window, build_plan, print_warnings, run_duration
-from .predictors.base import plugin_identities
-from .predictors.ckernel import compiler_tag, record_kernels, rls_kernel, unavailable
+from .._reproducible import mkl_mode
+from ..config import ExperimentConfig, numbers_doc as _numbers_doc
+from ..errors import InputError, RunError, write_failure
+from ..plan import RunPlan, build_plan
+from ..predictors.ckernel import compiler_tag, rls_kernel, unavailable
 
-__all__ = ["run_experiment", "try_plugins", "smoke_doc", "output_dir", "folder_state",
-           "prepare_folder", "load_chunks", "code_fingerprint", "fingerprint",
-           "plugin_identities", "SMOKE"]
-
-#: What ``--smoke`` shrinks a run to (same code path, seconds instead of minutes).
-SMOKE = {"n": 12, "duration": 0.3, "realisations": 2}
-
+__all__ = ["output_dir", "folder_state", "prepare_folder", "load_chunks", "code_fingerprint"]
 
 
 def _as_plan(experiment):
     """A :class:`~mcengine.plan.RunPlan` as given, or the plan of an ``ExperimentConfig``."""
 
     return experiment if isinstance(experiment, RunPlan) else build_plan(experiment)
-
-
-def try_plugins(plan) -> None:
-    """Build every plugin predictor of every case and step it a few frames
-    (:func:`mcengine.engine.trial_plugins`): ``validate``, ``plan`` and ``run`` refuse what the
-    run would refuse of a plugin's constructor or output before anything starts.
-
-    Raises
-    ------
-    PluginError
-        One line naming the predictor, as the run would raise it.
-    """
-
-    for case in _as_plan(plan).cases:
-        trial_plugins(case)
 
 
 def code_fingerprint() -> str:
@@ -97,7 +59,7 @@ def code_fingerprint() -> str:
     h = hashlib.sha256(torch.__version__.encode())
     h.update(compiler_tag().encode())
     h.update(f"MKL_CBWR {mkl_mode()}".encode())
-    root = os.path.dirname(os.path.abspath(__file__))
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))    # the package
     sources = glob.glob(os.path.join(root, "**", "*.py"), recursive=True)
     for path in sorted(sources + glob.glob(os.path.join(root, "**", "*.c"), recursive=True)):
         h.update(os.path.relpath(path, root).encode())
@@ -122,117 +84,6 @@ def _first_difference(a, b, path=""):
                 return d
         return None
     return None if a == b else path.lstrip(".")
-
-
-def _scale(value, f, floor=None):
-    """A time-like value times ``f`` (at least ``floor``); each element of a list (a sweep,
-    the snapshots, a window) alike."""
-    if value is None:
-        return None
-    if isinstance(value, (list, tuple)):
-        return [_scale(v, f, floor) for v in value]
-    out = value * f
-    return max(out, floor) if floor is not None else out
-
-
-def _at(doc, path):
-    """The node holding the last key of ``path`` (a key path of names and list indices)."""
-    node = doc
-    for key in path[:-1]:
-        node = node[key]
-    return node
-
-
-def smoke_doc(doc) -> dict:
-    """Shrink a configuration document for ``--smoke``: same code path, a few seconds.
-
-    n → 12 points (probe points scaled with it), the run → 0.3 s or 64 frames (night/measured
-    sections too), realisations → 2, one torch thread, the ideal's speed table at 0.5 m/s
-    steps, and every time-like key (``Field.time_like``: the wind's jump and turn times, the
-    wander's correlation time, each layer's wind, training windows and reset intervals of
-    every predictor, plugins included, snapshots, the analysis window) scaled by the same
-    factor, so the run keeps its shape. Frame-count floors keep the batch trainings longer
-    than their regressor history.
-
-    Parameters
-    ----------
-    doc : Mapping
-        A configuration document (``cfg.raw`` or parsed YAML).
-
-    Returns
-    -------
-    dict
-        A new document; validate it with :func:`mcengine.config.parse_config`.
-    """
-
-    # validated first, so every key (defaults too) is in the document and scaled alike
-    cfg = parse_config(_plain(doc))
-    doc = _plain(cfg.raw)
-    # At most two values of each sweep axis: still a multi-case dataset, in seconds.
-    for sweep in cfg.sweeps:
-        node = _at(doc, sweep.path)
-        node[sweep.path[-1]] = list(node[sweep.path[-1]])[:2]
-    cfg0 = parse_config(doc)
-    case0 = cfg0.cases()[0].config
-    try:
-        dur = run_duration(case0.wind)
-    except InputError:
-        dur = SMOKE["duration"]
-    sysd = doc["system"]
-    rate = float(sysd["loop_rate"])
-    # At least 64 frames, so slow-rate experiments (the 20 Hz wind PSD) still get a spectrum.
-    f = min(1.0, max(SMOKE["duration"], 64.0 / rate) / dur)
-    n_old = int(sysd["n"])
-    n_new = min(n_old, SMOKE["n"])
-    sysd["n"] = n_new
-    min_t = 20.0 / rate  # a batch needs more frames than its history to train at all
-    for path, fld in list(document_fields(doc)):
-        if fld.time_like:
-            node = _at(doc, path)
-            node[path[-1]] = _scale(node[path[-1]], f,
-                                    min_t if path[0] == "predictors" else None)
-    wind = doc["wind"]
-    if wind["duration"] is None and wind["model"] not in ("night", "measured"):
-        # the length the model implies (a jump's 2 t_jump), written out at its smoke size
-        wind["duration"] = _scale(dur, f)
-    for p in doc["predictors"]:
-        if p["kind"] in ("ideal", "scheduled"):
-            # The oracle's speed table dominates a smoke run's set-up; a coarse one will do.
-            p["speed_step"] = max(float(p.get("speed_step", 0.05)), 0.5)
-    ens = doc["ensemble"]
-    ens["realisations"] = min(int(ens["realisations"]), SMOKE["realisations"])
-    if ens.get("chunk") is not None:
-        ens["chunk"] = min(int(ens["chunk"]), ens["realisations"])
-    outs = doc["outputs"]
-    if outs.get("probes"):
-        outs["probes"] = [[min(n_new - 1, int(round(r * (n_new - 1) / max(n_old - 1, 1)))),
-                           min(n_new - 1, int(round(c * (n_new - 1) / max(n_old - 1, 1))))]
-                          for r, c in outs["probes"]]
-    con = outs.get("contrast")
-    if isinstance(con, dict) and con.get("separation") and con["separation"][1] is not None:
-        # separations in λ/D shrink with the control radius n/2
-        con["separation"] = [float(x) * n_new / n_old for x in con["separation"]]
-    ana = doc["analysis"]
-    if not ana.get("window"):
-        # The default window is time-like too: the full run's, scaled. A forgetting filter's
-        # start-up does not shrink with the run, and would not fit into a smoke run.
-
-        try:
-            ana["window"] = [w * f for w in analysis_window(cfg0, dur)[:2]]
-        except InputError:
-            pass                         # the full run refuses it: so will the smoke run
-    atm = doc["atmosphere"]
-    # A generator-statistics measurement at smoke size: few frames, realisations and speeds.
-    atm["statistics_frames"] = min(int(atm.get("statistics_frames", 250)), 30)
-    atm["statistics_realisations"] = 2
-    atm["statistics_step"] = max(float(atm.get("statistics_step", 1.0)), 30.0)
-    rt = doc["runtime"]
-    rt["smoke"] = True
-    # Tiny batched kernels gain nothing from threads, and on a shared CI machine torch's
-    # OpenMP workers spin against each other (a batched 45 x 45 eigh ran 100x slower on 2
-    # threads than on 1 under load), so smoke runs use one thread.
-    rt["threads"] = 1
-    return doc
 
 
 def output_dir(cfg: ExperimentConfig, out: str | None = None) -> str:
@@ -430,7 +281,7 @@ def _atomic_savez(path, arrays):
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **arrays)
 
-        from .results import default_file_mode     # lazily: see run_experiment
+        from ..results import default_file_mode     # lazily: see run_experiment
 
         os.chmod(tmp, default_file_mode())  # mkstemp makes 0600; honour the umask
         os.replace(tmp, path)
@@ -639,181 +490,6 @@ def _load_verified(folder, plan):
                     from None
     return out, records
 
-
-def _chunk_task(case, reals: tuple, fingerprint: str, components=None, progress=None):
-    """Run one chunk of a case's plan (:class:`~mcengine.plan.CasePlan`, picklable for dask
-    workers) under the experiment's ``fingerprint``.
-
-    Returns its arrays plus the record :func:`_verify_chunk` checks (``_RECORD``), made where
-    the chunk ran: this process's code fingerprint, kernel and compiler.
-    """
-
-    with record_kernels() as used:
-        arrays = dict(run_chunk(case, reals, components=components, progress=progress))
-    release_freed_memory()
-    record = {"format": 1, "fingerprint": fingerprint, "code": code_fingerprint(),
-              "case": int(case.index), "realisations": [int(r) for r in reals],
-              "threads": int(case.config.runtime.threads),
-              **_kernel_summary(used), "checksum": _arrays_digest(arrays)}
-    arrays[_RECORD] = np.asarray(json.dumps(record))
-    return arrays
-
-
-class _Progress:
-    """Progress over frames of all chunks: a tqdm bar on a terminal, else a line with the ETA
-    every :attr:`EVERY` seconds on stderr and in ``log`` (run.log)."""
-
-    EVERY = 5.0
-
-    def __init__(self, total, enabled, n_cases, log=None, kept=lambda: 0):
-        self.bar = None
-        self.total, self.done, self.log, self.kept = int(total), 0, log, kept
-        self.enabled = bool(enabled)
-        self.t0 = self.last = time.perf_counter()
-        if enabled and sys.stderr.isatty():
-            from tqdm import tqdm
-            self.bar = tqdm(total=total, unit="frame", unit_scale=True,
-                            desc=f"{n_cases} case(s)")
-
-    def __call__(self, k):
-        self.done += int(k)
-        if self.bar is not None:
-            self.bar.update(k)
-            return
-        now = time.perf_counter()
-        if now - self.last >= self.EVERY and self.total:
-            self.last = now
-            self.line(now)
-
-    def line(self, now=None):
-        elapsed = (now or time.perf_counter()) - self.t0
-        frac = self.done / self.total if self.total else 1.0
-        eta = elapsed * (1.0 - frac) / frac if frac > 0 else float("nan")
-        text = (f"mcengine: {100 * frac:.0f} % ({self.done}/{self.total} realisation-frames), "
-                f"{elapsed:.0f} s elapsed, ETA {eta:.0f} s")
-        if self.enabled:
-            print(text, file=sys.stderr, flush=True)
-        if self.log:
-            _log(self.log, text, f"{self.kept()} finished chunk(s) kept in "
-                 f"{os.path.dirname(self.log)}/chunks", "rerun the same command to resume")
-
-    def describe(self, text):
-        if self.bar is not None:
-            self.bar.set_description(text)
-
-    def close(self):
-        if self.bar is not None:
-            self.bar.close()
-
-
-def _worker_start():
-    """Process-wide settings of a worker process (the entry point's job, as in the CLI)."""
-
-    return keep_freed_memory()
-
-
-def _client(dist):
-    from distributed import Client, LocalCluster
-
-    if "address" in dist:
-        client, cluster = Client(dist["address"]), None
-    else:
-        cluster = LocalCluster(n_workers=int(dist["local_workers"]),
-                               threads_per_worker=int(dist.get("threads_per_worker", 1)),
-                               processes=True, dashboard_address=":0",
-                               silence_logs=logging.ERROR)
-        client = Client(cluster)
-    client.run(_worker_start)
-    return client, cluster
-
-
-def run_experiment(plan, out: str | None = None, components=None,
-                   progress: bool | None = None, stop_after: int | None = None,
-                   wait: bool = False):
-    """Run (or resume) every chunk of an experiment, then assemble and write its dataset.
-
-    Parameters
-    ----------
-    plan : mcengine.plan.RunPlan or ExperimentConfig
-        The run plan (:func:`mcengine.plan.build_plan`); a validated experiment is planned
-        here, which refuses, before any folder is made, whatever the run would refuse.
-    out : str, optional
-        Output folder; see :func:`output_dir`.
-    components : mcengine.engine.Components, optional
-        Physics factory (tests pass fakes; must be picklable for distributed runs).
-    progress : bool, optional
-        Show a progress bar (on a terminal only); default ``runtime.progress``.
-    stop_after : int, optional
-        Stop after this many newly finished chunks, leaving the run resumable (tests).
-    wait : bool
-        When another run holds the folder, wait for it (then resume from its chunks)
-        instead of refusing.
-
-    Returns
-    -------
-    (xarray.Dataset, str)
-        The dataset and the path of ``<out>/<name>.nc``; the dataset is None when
-        ``stop_after`` interrupted the run.
-    """
-    # xarray (results) is slow to import and only a run writes a dataset: `mcengine validate`
-    # goes through this module (try_plugins) without it
-    from . import results
-
-    plan = _as_plan(plan)
-    cfg = plan.config
-    show = cfg.runtime.progress if progress is None else progress
-    print_warnings(plan)
-    try_plugins(plan)             # before the folder: a plugin that cannot run leaves nothing
-    folder = output_dir(cfg, out)
-    try:
-        created = not os.path.exists(folder)
-        if not created and not os.path.isdir(folder):
-            raise InputError(f"outputs.dir: expected a folder, got the file '{folder}'")
-        try:
-            os.makedirs(folder, exist_ok=True)
-            lock = _lock(folder, wait)
-        except OSError as exc:
-            if created:
-                shutil.rmtree(folder, ignore_errors=True)
-            raise InputError(f"outputs.dir: cannot write the output folder '{folder}' "
-                             f"({exc.strerror or exc})") from None
-    except InputError as exc:
-        raise _as_typed(exc, out) from None
-    try:
-        try:
-            kept = prepare_folder(plan, folder)
-        except InputError as exc:
-            if created:
-                shutil.rmtree(folder, ignore_errors=True)
-            raise _as_typed(exc, out) from None
-        if show:
-            # after every start-up check: a refused run prints its one line and nothing else
-            print(f"mcengine: {plan.describe().splitlines()[-1].strip()}", file=sys.stderr)
-        try:
-            return _run(plan, folder, components, progress, stop_after, results, kept)
-        except InputError as exc:
-            # Bad input found late (e.g. by a subsystem at build time): leave nothing behind —
-            # unless chunks finished before it (a plugin failing later on): they stay
-            # resumable.
-            done = glob.glob(os.path.join(folder, "chunks", "*.npz"))
-            if created and not done:
-                shutil.rmtree(folder, ignore_errors=True)
-            exc = _as_typed(exc, out)
-            if done:
-                raise type(exc)(f"{exc}; {len(done)} finished chunk(s) kept in '{folder}' "
-                                "(run again to resume)") from None
-            raise exc from None
-        except RunError:
-            raise           # a fault says what it kept; the folder stays reusable either way
-        except Exception:
-            # any other failure (a bug) before the first chunk leaves no folder either
-            if created and not glob.glob(os.path.join(folder, "chunks", "*.npz")):
-                shutil.rmtree(folder, ignore_errors=True)
-            raise
-    finally:
-        _unlock(lock)
-
-
 def _save_chunk(folder, case, reals, arrays, kernel, n_kept, code):
     """Write a finished chunk after checking that it ran this process's code (``code``,
     :func:`code_fingerprint`) and the run's kernel.
@@ -855,105 +531,3 @@ def _as_typed(exc: InputError, out) -> InputError:
     if out and text.startswith("outputs.dir:"):
         return InputError("--out:" + text[len("outputs.dir:"):])
     return exc
-
-
-def _first_line(exc) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
-
-
-def _run(plan, folder, components, progress, stop_after, results, kept):
-    cfg = plan.config
-    todo = [(c, r) for c, r in plan.chunks if (c, r) not in kept]
-    cases = plan.cases
-    frames = {c.index: c.frames for c in cases}
-    total = sum(frames[c] * len(r) for c, r in todo)
-    done = 0
-    bar = _Progress(total, cfg.runtime.progress if progress is None else progress, len(cases),
-                    log=os.path.join(folder, "run.log"), kept=lambda: len(kept) + done)
-    kernel = [next(iter(kept.values()))["kernel"]] if kept else []
-    code = code_fingerprint()
-    t_start = time.perf_counter()
-    try:
-        dist = cfg.runtime.distributed
-        if dist is None or not todo:
-            for case, reals in todo:
-                bar.describe(f"case {case + 1}/{len(cases)}")
-                arrays = _chunk_task(cases[case], reals, plan.fingerprint, components,
-                                     progress=lambda k, n=len(reals): bar(k * n))
-                _save_chunk(folder, case, reals, arrays, kernel, len(kept) + done, code)
-                done += 1
-                if stop_after is not None and done >= stop_after:
-                    return None, None
-        else:
-            from distributed import as_completed
-            from distributed.scheduler import KilledWorker
-
-            try:
-                client, cluster = _client(dict(dist))
-            except Exception as exc:  # noqa: BLE001 - any start-up failure, one line
-                raise RunError(f"runtime.distributed: the dask cluster did not start "
-                               f"({_first_line(exc)}); nothing computed, {len(kept)} finished "
-                               f"chunk(s) kept in {folder}/chunks") from None
-            try:
-                futures = {client.submit(_chunk_task, cases[c], r, plan.fingerprint,
-                                         components, pure=False): (c, r)
-                           for c, r in todo}
-                for fut in as_completed(futures):
-                    case, reals = futures[fut]
-                    try:
-                        arrays = fut.result()
-                    except KilledWorker as exc:
-                        raise RunError(
-                            f"a dask worker died running case {case}, realisations "
-                            f"{reals[0]}-{reals[-1]}, more often than the scheduler retries "
-                            f"({_first_line(exc)}); {len(kept) + done} finished chunk(s) kept "
-                            f"in {folder}/chunks — rerun the same command to resume") from None
-                    _save_chunk(folder, case, reals, arrays, kernel, len(kept) + done, code)
-                    bar(frames[case] * len(reals))
-                    done += 1
-                    if stop_after is not None and done >= stop_after:
-                        for other in futures:
-                            other.cancel()
-                        return None, None
-            finally:
-                client.close()
-                if cluster is not None:
-                    cluster.close()
-    finally:
-        bar.close()
-    elapsed = time.perf_counter() - t_start
-    parts, records = _load_verified(folder, plan)
-    ds = results.assemble(plan, parts)
-    # One kernel per dataset (_check_chunks, _save_chunk): the one every chunk records.
-    ds.attrs["rls_kernel"] = "; ".join(sorted({r["kernel"] for r in records.values()}))
-    ds.attrs["rls_kernel_compiler"] = "; ".join(sorted({r["compiler"] for r in records.values()
-                                                        if r["compiler"]}))
-    ds.attrs["mkl_cbwr"] = mkl_mode()       # the same in every chunk: code_fingerprint has it
-    # an auto run resumed on a busier host may have chunks of another thread count: say so
-    counts = sorted({int(r.get("threads", plan.threads)) for r in records.values()})
-    if len(counts) > 1:
-        ds.attrs["threads"] = "; ".join(map(str, counts))
-    # what the plan warned about travels with the numbers
-    ds.attrs["warnings"] = "\n".join(plan.warnings)
-    # Wall time varies run to run, so it goes to run.log, not into the (reproducible) dataset.
-    path = os.path.join(folder, f"{cfg.name}.nc")
-    try:
-        results.write_dataset(ds, path)
-    except (OSError, RuntimeError) as exc:   # netCDF4 reports a full disk as RuntimeError
-        raise write_failure(exc, f"the dataset {path}", f"all {len(parts)} chunk(s) kept in "
-                            f"{folder}/chunks", folder, "rerun the same command: it "
-                            "assembles them without recomputing") from None
-    _log(os.path.join(folder, "run.log"), f"ran {len(todo)} chunk(s) in {elapsed:.1f} s",
-         f"the dataset {path} is complete", "rerun the same command: it recomputes nothing")
-    return ds, path
-
-
-def _log(path, text, kept, then):
-    """Append a time-stamped line to ``run.log``; a refused write is one line
-    (:func:`~mcengine.errors.write_failure`) saying what is kept."""
-    try:
-        with open(path, "a", encoding="utf-8") as fh:
-            fh.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} {text}\n")
-    except OSError as exc:
-        raise write_failure(exc, path, kept, os.path.dirname(path), then) from None
