@@ -61,12 +61,12 @@ import os
 import sys
 import warnings as _warnings
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import torch
 import yaml
 
-from . import _reproducible, _threads, predictors as _pred
+from . import _reproducible, _threads
 from .config import ExperimentConfig, FrozenMap, PredictorConfig, _plain, fingerprint, parse_config
 from .errors import InputError
 from .predictors import ckernel
@@ -515,19 +515,14 @@ def _longest_warmup(cfg: ExperimentConfig):
 # -- pieces --------------------------------------------------------------------------------
 
 def _check_structure(cfg: ExperimentConfig) -> None:
-    """Checks that need no numbers: reference, probes, plugin validators."""
+    """Checks that need no numbers: the reference, each case's integrators, contrast and
+    backend keys."""
     ref = cfg.analysis.reference
     if ref is not None and reference_predictor(cfg) is None:
         kinds = list(dict.fromkeys(p.kind for p in cfg.predictors))
         raise InputError(f"analysis.reference: expected the name or kind of a predictor of "
                          f"the experiment (names {', '.join(p.name for p in cfg.predictors)}; "
                          f"kinds {', '.join(kinds)}), got {ref!r}")
-    try:
-        validate = getattr(_pred, "validate_config", None)
-    except ImportError:  # pragma: no cover
-        validate = None
-    if validate is not None:
-        validate(cfg)
     for case in cfg.cases():
         _check_integrators(case.config)
         _check_contrast(case.config)
@@ -985,6 +980,23 @@ def _warn_noise(cfg, c):
 
 # -- the plan ------------------------------------------------------------------------------
 
+class _Staged(NamedTuple):
+    """A case as :func:`build_plan` resolves it before the whole dataset's memory is known."""
+
+    case: Any                  # mcengine.config.Case
+    config: ExperimentConfig   # the case's scalar configuration
+    frames: int                # T
+    duration: float            # s
+    window: tuple              # (start, end, rule), the same for every case
+    wind_file: Any             # absolute path of a measured wind, or None
+    max_speed: float           # the case's highest wind speed (of any layer), m/s
+    predictors: tuple          # PredictorConfig, table ends resolved
+    tables: FrozenMap          # name -> (start, end, step) m/s
+    chunks: tuple              # Chunk
+    resources: Resources
+    layer_speeds: tuple        # each layer's highest speed, m/s; () without layers
+
+
 def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
     """Resolve and check an experiment; size its chunks to the memory budget.
 
@@ -1065,11 +1077,12 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
         res = Resources(per_realisation=per_real, fixed=fixed, parts=parts,
                         chunk_peak=int(fixed + size * per_real),
                         seconds=_seconds(c, T, R, preds, threads))
-        staged.append((case, c, T, duration, window, wind_file, top, preds, tables, chunks,
-                       res, lspeeds))
+        staged.append(_Staged(case, c, T, duration, window, wind_file, top, preds, tables,
+                              chunks, res, lspeeds))
     # the dataset's per-frame records are held twice while it is assembled and written
     # (the loaded chunks and the dataset's arrays)
-    assembly = BASE_BYTES + 2 * sum(_records(st[1], st[7]) * R * st[2] * 8 for st in staged)
+    assembly = BASE_BYTES + 2 * sum(_records(st.config, st.predictors) * R * st.frames * 8
+                                    for st in staged)
     if assembly > budget:
         raise InputError(f"ensemble.realisations: expected an experiment whose dataset fits "
                          f"runtime.memory ({format_bytes(budget)}, {rule}), got {R} "
@@ -1077,18 +1090,20 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
                          f"fewer realisations or a shorter wind.duration")
     _check_kernel(cfg)
     warn = []
-    for case, c, T, duration, window, wind_file, top, preds, tables, chunks, res, lsp in staged:
+    for st in staged:
+        c = st.config
         grid, r0, sigma, var = _turbulence(c)
-        resolved = _resolved_doc(c, preds)
+        resolved = _resolved_doc(c, st.predictors)
         resolved.setdefault("runtime", {})["threads"] = threads
         run_cfg = parse_config(resolved, cfg.source)
-        cp = CasePlan(index=case.index, coords=case.coords, config=run_cfg, seed=seed,
-                      duration=duration, frames=T, window=window,
-                      snapshot_frames=tuple(snapshot_frames(c, T)), chunks=chunks,
+        cp = CasePlan(index=st.case.index, coords=st.case.coords, config=run_cfg, seed=seed,
+                      duration=st.duration, frames=st.frames, window=st.window,
+                      snapshot_frames=tuple(snapshot_frames(c, st.frames)), chunks=st.chunks,
                       reference=reference_predictor(run_cfg),
-                      wind_file=wind_file, max_speed=top, tables=tables, grid=grid, r0=r0,
-                      noise_rms=sigma, phase_variance=var, resources=res,
-                      doc=yaml.safe_dump(resolved, sort_keys=False), layer_speeds=lsp)
+                      wind_file=st.wind_file, max_speed=st.max_speed, tables=st.tables,
+                      grid=grid, r0=r0, noise_rms=sigma, phase_variance=var,
+                      resources=st.resources, doc=yaml.safe_dump(resolved, sort_keys=False),
+                      layer_speeds=st.layer_speeds)
         cases.append(cp)
         for w in (*_warn_speed(cfg, cp), _warn_noise(cfg, cp), *_warn_direction(cfg, cp)):
             if w and w not in warn:
