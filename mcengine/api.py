@@ -131,7 +131,7 @@ def run(experiment, predictors=(), out=None, *, set=(), smoke=False, components=
         doc["predictors"] = list(doc.get("predictors") or []) + extra
     cfg = parse_config(doc, source)
     if smoke:
-        cfg = parse_config(smoke_doc(cfg.raw), source)
+        cfg = parse_config(smoke_doc(cfg), source)
     plan = build_plan(cfg)
     if out is None:
         parts = {(c, r): run_chunk(plan.cases[c], r, components=components)

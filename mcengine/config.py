@@ -718,18 +718,31 @@ class ExperimentConfig:
         return tuple(s.name for s in self.sweeps)
 
     def cases(self) -> list:
-        """The cartesian product of the sweep axes, each as a scalar :class:`Case`."""
+        """The cartesian product of the sweep axes, each as a scalar :class:`Case`.
+
+        A case is made from this configuration's validated values (each value of a sweep was
+        checked with its key), not by parsing a document again; the checks that join keys
+        (:func:`_joined_checks`) run on each case's values.
+        """
         if not self.sweeps:
             return [Case(0, FrozenMap(), self)]
-        out = []
-        for index, combo in enumerate(itertools.product(*(s.values for s in self.sweeps))):
-            doc = copy.deepcopy(_plain(self.raw))
-            coords = {}
-            for sweep, value in zip(self.sweeps, combo):
-                _set_path(doc, sweep.path, value)
-                coords[sweep.name] = value
-            out.append(Case(index, FrozenMap(coords), parse_config(doc, self.source)))
-        return out
+        return [self._case(index, combo) for index, combo in
+                enumerate(itertools.product(*(s.values for s in self.sweeps)))]
+
+    def _case(self, index, combo) -> "Case":
+        sections = {s: {f.name: getattr(getattr(self, s), f.name)
+                        for f in dataclasses.fields(getattr(self, s))} for s in SCHEMA}
+        preds_raw = [dict(entry) for entry in self.raw["predictors"]]
+        coords = {}
+        for sweep, value in zip(self.sweeps, combo):
+            where = preds_raw[sweep.path[1]] if sweep.path[0] == "predictors" \
+                else sections[sweep.path[0]]
+            where[sweep.path[-1]] = value
+            coords[sweep.name] = value
+        predictors = tuple(_predictor_config(values) for values in preds_raw)
+        cfg = _joined_checks(self.name, self.description, sections, {}, predictors, preds_raw,
+                             [], self.source)
+        return Case(index, FrozenMap(coords), cfg)
 
 
 #: Keys that only change how a run is executed, not its numbers: left out of the fingerprint,
@@ -769,13 +782,6 @@ def _plain(obj):
     if isinstance(obj, (list, tuple)):
         return [_plain(v) for v in obj]
     return obj
-
-
-def _set_path(doc, path, value):
-    node = doc
-    for key in path[:-1]:
-        node = node[key]
-    node[path[-1]] = value
 
 
 def _section(name, doc, sweeps):
@@ -842,10 +848,16 @@ def _predictors(doc, sweeps, search_dir=None):
             _fail(f"{path}.name", "a name not used by another predictor", name)
         names.add(name)
         raw.append(values)
-        params = {k: v for k, v in values.items() if k not in PREDICTOR_COMMON}
-        out.append(PredictorConfig(name, kind, values["spatial"], values["temporal"],
-                                   FrozenMap(params)))
+        out.append(_predictor_config(values))
     return tuple(out), raw
+
+
+def _predictor_config(values) -> PredictorConfig:
+    """A predictor entry's validated values (common keys, kind and parameters) as its
+    :class:`PredictorConfig`."""
+    params = {k: v for k, v in values.items() if k not in PREDICTOR_COMMON}
+    return PredictorConfig(values["name"], values["kind"], values["spatial"],
+                           values["temporal"], FrozenMap(params))
 
 
 def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
@@ -887,6 +899,16 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     predictors, preds_raw = _predictors(doc.get("predictors"), sweeps_raw,
                                         plugin_search_dir(source))
     sys_doc = doc.get("system") or {}
+    return _joined_checks(name, description, sections, sys_doc, predictors, preds_raw,
+                          sweeps_raw, source)
+
+
+def _joined_checks(name, description, sections, sys_doc, predictors, preds_raw, sweeps_raw,
+                   source) -> ExperimentConfig:
+    """The checks that join validated keys (``sections``: name -> validated values), then the
+    configuration; ``sys_doc`` is the ``system`` mapping as written, ``sweeps_raw`` the
+    ``(path, values)`` of the sweeps found. Also what makes a case
+    (:meth:`ExperimentConfig.cases`)."""
     if sections["system"]["noise_rms"] is not None and "noise_ratio" in sys_doc:
         raise ConfigError("system.noise_rms: expected either noise_rms or noise_ratio, "
                           f"got both ({sections['system']['noise_rms']!r} and "

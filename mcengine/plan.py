@@ -54,6 +54,7 @@ the run goes, is the better figure.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import inspect
 import math
@@ -67,7 +68,7 @@ import torch
 import yaml
 
 from . import _reproducible, _threads
-from .config import ExperimentConfig, FrozenMap, PredictorConfig, _plain, fingerprint, parse_config
+from .config import ExperimentConfig, FrozenMap, PredictorConfig, _plain, fingerprint
 from .errors import InputError
 from .predictors import ckernel
 from .predictors.base import PluginError, is_plugin, plugin_search_dir, resolve_kind
@@ -691,6 +692,17 @@ def _resolved_doc(case_cfg: ExperimentConfig, predictors) -> dict:
     return doc
 
 
+def _run_config(case_cfg: ExperimentConfig, predictors, threads: int) -> ExperimentConfig:
+    """The case's configuration as its chunks run it: the resolved predictors (table ends) and
+    the thread count, set in its validated values (the configuration of
+    :func:`_resolved_doc`'s document, without parsing that again)."""
+    raw = dict(case_cfg.raw)
+    raw["predictors"] = [{**entry, **p.params} for entry, p in zip(raw["predictors"], predictors)]
+    raw["runtime"] = {**raw["runtime"], "threads": threads}
+    return dataclasses.replace(case_cfg, predictors=tuple(predictors), raw=FrozenMap(raw),
+                               runtime=dataclasses.replace(case_cfg.runtime, threads=threads))
+
+
 def _window(cfg: ExperimentConfig, duration: float):
     """The window of every case (``cfg`` with its sweeps: a swept forgetting factor moves
     the warm-up); refuses an empty one, naming the warm-up that fills the run."""
@@ -1095,7 +1107,7 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
         grid, r0, sigma, var = _turbulence(c)
         resolved = _resolved_doc(c, st.predictors)
         resolved.setdefault("runtime", {})["threads"] = threads
-        run_cfg = parse_config(resolved, cfg.source)
+        run_cfg = _run_config(c, st.predictors, threads)
         cp = CasePlan(index=st.case.index, coords=st.case.coords, config=run_cfg, seed=seed,
                       duration=st.duration, frames=st.frames, window=st.window,
                       snapshot_frames=tuple(snapshot_frames(c, st.frames)), chunks=st.chunks,

@@ -42,7 +42,7 @@ def _load(args):
     cfg = load_config(args.file, args.set or ())
     if args.smoke:
         try:
-            cfg = parse_config(smoke_doc(cfg.raw), source=cfg.source)
+            cfg = parse_config(smoke_doc(cfg), source=cfg.source)
         except ConfigError as exc:
             raise ConfigError(f"{os.path.basename(args.file)} (--smoke): {exc}") from None
     return cfg

@@ -6,7 +6,9 @@ keeps its shape; it works on the validated document and leaves the plan
 """
 from __future__ import annotations
 
-from .config import _plain, document_fields, parse_config
+import dataclasses
+
+from .config import ExperimentConfig, _plain, document_fields, parse_config
 from .errors import InputError
 from .plan import analysis_window, run_duration
 
@@ -48,8 +50,9 @@ def smoke_doc(doc) -> dict:
 
     Parameters
     ----------
-    doc : Mapping
-        A configuration document (``cfg.raw`` or parsed YAML).
+    doc : ExperimentConfig or Mapping
+        A validated configuration (used as it is), or a configuration document (parsed YAML:
+        validated first).
 
     Returns
     -------
@@ -57,14 +60,16 @@ def smoke_doc(doc) -> dict:
         A new document; validate it with :func:`mcengine.config.parse_config`.
     """
 
-    # validated first, so every key (defaults too) is in the document and scaled alike
-    cfg = parse_config(_plain(doc))
+    # validated, so every key (defaults too) is in the document and scaled alike
+    cfg = doc if isinstance(doc, ExperimentConfig) else parse_config(_plain(doc))
     doc = _plain(cfg.raw)
     # At most two values of each sweep axis: still a multi-case dataset, in seconds.
     for sweep in cfg.sweeps:
         node = _at(doc, sweep.path)
         node[sweep.path[-1]] = list(node[sweep.path[-1]])[:2]
-    cfg0 = parse_config(doc)
+    # the same axes cut alike: its cases are the smoke run's, made without parsing again
+    cfg0 = dataclasses.replace(cfg, sweeps=tuple(dataclasses.replace(s, values=s.values[:2])
+                                                 for s in cfg.sweeps))
     case0 = cfg0.cases()[0].config
     try:
         dur = run_duration(case0.wind)
