@@ -35,6 +35,8 @@ from __future__ import annotations
 
 import math
 import os
+import threading
+from collections import OrderedDict
 from functools import lru_cache
 from typing import Sequence
 
@@ -151,6 +153,45 @@ def simulate_night(night, hours: float = 8.0, seed: int = 0):
     return _night_cached(night_preset(night).name, float(hours), int(seed))
 
 
+#: Bytes of ARTFIMA draws kept for reuse (:func:`_artfima_draws`): the plan draws every
+#: realisation's wind to find its highest speed, and the chunks the same process runs then
+#: interpolate those draws instead of drawing again (a draw is at the model's rate, 20 Hz in
+#: the paper: 1.7 MB for six realisations of 30 minutes). Past the budget the oldest go (a
+#: chunk then draws its own again: the same numbers, drawn twice); a dask worker draws its
+#: chunks' own. Small beside the interpreter's resident memory, so the plan's memory model
+#: leaves it out.
+DRAW_CACHE_BYTES = 32 * 2 ** 20
+_DRAWS: OrderedDict = OrderedDict()     # (model, mean, n, key) -> read-only row (n,)
+_DRAWS_HELD = [0]                       # bytes in _DRAWS
+_DRAWS_LOCK = threading.Lock()          # a dask worker may run chunks in threads
+
+
+def _artfima_draws(m: ARTFIMA, mean: float, n: int, keys) -> np.ndarray:
+    """``|mean + x|`` of ``m``'s samples, ndarray (R, n) at the model rate: realisation r
+    drawn from ``numpy_generator(*keys[r], stream="wind")`` alone, so a row drawn before for
+    the same model, mean, length and key is that row (and is reused)."""
+    ident = (m.d, m.lam, m.phi, m.theta, m.sigma2, m.fs, mean, n)
+    with _DRAWS_LOCK:
+        rows = {key: _DRAWS.get((ident, key)) for key in keys}
+    missing = [key for key, row in rows.items() if row is None]
+    if missing:
+        x = m.simulate(n, len(missing), seed=[numpy_generator(*key, stream="wind")
+                                               for key in missing])
+        x += mean
+        np.abs(x, out=x)
+        for key, row in zip(missing, x):
+            rows[key] = row = row.copy()      # its own memory: one can go without the rest
+            row.setflags(write=False)
+    with _DRAWS_LOCK:
+        for key, row in rows.items():
+            old = _DRAWS.pop((ident, key), None)
+            _DRAWS_HELD[0] += row.nbytes - (old.nbytes if old is not None else 0)
+            _DRAWS[(ident, key)] = row        # the newest last
+        while _DRAWS and _DRAWS_HELD[0] > DRAW_CACHE_BYTES:
+            _DRAWS_HELD[0] -= _DRAWS.popitem(last=False)[1].nbytes
+    return np.stack([rows[key] for key in keys])
+
+
 @lru_cache(maxsize=4)
 def _record_cached(path, mtime, filt, cutoff, order):
     rec = read_wind_file(path)
@@ -252,10 +293,7 @@ def wind_series(wind, loop_rate: float = 1000.0, n_frames: int | None = None,
             return torch.full((R, T), float(_get(wind, "mean")), dtype=dtype, device=device)
         m = wind_model(wind)
         n = int(math.floor(times[-1] * m.fs + 1e-9)) + 2
-        gens = [numpy_generator(*key, stream="wind") for key in keys]
-        x = m.simulate(n, R, seed=gens)
-        x += float(_get(wind, "mean"))
-        np.abs(x, out=x)
+        x = _artfima_draws(m, float(_get(wind, "mean")), n, keys)
         return _interp_regular(x, m.fs, times, dtype, device)
     if model in ("night", "measured"):
         section = float(_get(wind, "section"))
