@@ -63,6 +63,18 @@ def experiment_document(experiment, overrides=()) -> tuple:
                       f"got {type(experiment).__name__}")
 
 
+def _validated(experiment, overrides):
+    """The experiment's configuration where that takes no second validation (a YAML file read
+    with its overrides; a configuration, or a plan's, without overrides), else None."""
+    if hasattr(experiment, "config") and isinstance(experiment.config, ExperimentConfig):
+        experiment = experiment.config
+    if isinstance(experiment, (str, os.PathLike)):
+        return load_config(experiment, overrides)
+    if isinstance(experiment, ExperimentConfig) and not overrides:
+        return experiment
+    return None
+
+
 def _entry(item, i):
     """A predictor given from Python as a YAML-style entry (classes registered as kinds)."""
 
@@ -125,13 +137,15 @@ def run(experiment, predictors=(), out=None, *, set=(), smoke=False, components=
         run stay resumable).
     """
 
-    doc, source = experiment_document(experiment, set)
     extra = [_entry(p, i) for i, p in enumerate(predictors)]
-    if extra:
-        doc["predictors"] = list(doc.get("predictors") or []) + extra
-    cfg = parse_config(doc, source)
+    cfg = None if extra else _validated(experiment, set)
+    if cfg is None:
+        doc, source = experiment_document(experiment, set)
+        if extra:
+            doc["predictors"] = list(doc.get("predictors") or []) + extra
+        cfg = parse_config(doc, source)
     if smoke:
-        cfg = parse_config(smoke_doc(cfg), source)
+        cfg = parse_config(smoke_doc(cfg), cfg.source)
     plan = build_plan(cfg)
     if out is None:
         parts = {(c, r): run_chunk(plan.cases[c], r, components=components)

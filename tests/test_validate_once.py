@@ -61,6 +61,17 @@ def test_the_command_line_validates_the_file_once(tmp_path, validations, smoke, 
     assert validations[0] == expected
 
 
+@pytest.mark.parametrize("smoke,expected", [(False, 1), (True, 2)])
+def test_mcengine_run_validates_the_file_once(tmp_path, validations, smoke, expected):
+    import mcengine
+
+    path = tmp_path / "swept.yaml"
+    path.write_text(yaml.safe_dump(SWEPT))
+    ds = mcengine.run(path, components=FakeComponents(), smoke=smoke)
+    assert {"noise_ratio", "L0", "rls.forgetting"} <= set(ds.dims)
+    assert validations[0] == expected
+
+
 def _parsed_case(cfg, case):
     """A case as parsing its own document gives it (what ``cases()`` did before)."""
     doc = copy.deepcopy(_plain(cfg.raw))
