@@ -24,11 +24,12 @@ from . import results
 from .config import (ConfigError, ExperimentConfig, PredictorConfig, _plain, apply_overrides,
                      load_config, parse_config)
 from .engine import run_chunk
-from .ensemble import run_experiment, smoke_doc
 from .plan import build_plan
 from .plots import make_report
 from .predictors.base import register_class
 from .registry import _CLASSES
+from .runs import run_experiment
+from .smoke import smoke_doc
 
 __all__ = ["run", "experiment_document"]
 
@@ -60,6 +61,18 @@ def experiment_document(experiment, overrides=()) -> tuple:
         return apply_overrides(copy.deepcopy(_plain(experiment)), overrides), "<dict>"
     raise ConfigError(f"experiment: expected a YAML path, a mapping or an ExperimentConfig, "
                       f"got {type(experiment).__name__}")
+
+
+def _validated(experiment, overrides):
+    """The experiment's configuration where that takes no second validation (a YAML file read
+    with its overrides; a configuration, or a plan's, without overrides), else None."""
+    if hasattr(experiment, "config") and isinstance(experiment.config, ExperimentConfig):
+        experiment = experiment.config
+    if isinstance(experiment, (str, os.PathLike)):
+        return load_config(experiment, overrides)
+    if isinstance(experiment, ExperimentConfig) and not overrides:
+        return experiment
+    return None
 
 
 def _entry(item, i):
@@ -124,13 +137,15 @@ def run(experiment, predictors=(), out=None, *, set=(), smoke=False, components=
         run stay resumable).
     """
 
-    doc, source = experiment_document(experiment, set)
     extra = [_entry(p, i) for i, p in enumerate(predictors)]
-    if extra:
-        doc["predictors"] = list(doc.get("predictors") or []) + extra
-    cfg = parse_config(doc, source)
+    cfg = None if extra else _validated(experiment, set)
+    if cfg is None:
+        doc, source = experiment_document(experiment, set)
+        if extra:
+            doc["predictors"] = list(doc.get("predictors") or []) + extra
+        cfg = parse_config(doc, source)
     if smoke:
-        cfg = parse_config(smoke_doc(cfg.raw), source)
+        cfg = parse_config(smoke_doc(cfg), cfg.source)
     plan = build_plan(cfg)
     if out is None:
         parts = {(c, r): run_chunk(plan.cases[c], r, components=components)

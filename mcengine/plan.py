@@ -8,7 +8,7 @@ resolved parameters, the resolved wind file, the speed range its lookup tables n
 ``mcengine plan`` and ``mcengine run`` all build it, so whatever ``run`` would refuse,
 ``validate`` refuses too (:class:`~mcengine.errors.InputError`, one line); beyond the plan,
 all three build and step every plugin predictor a few frames per case
-(:func:`mcengine.ensemble.try_plugins`), so a constructor that raises or an output of the wrong
+(:func:`mcengine.runs.try_plugins`), so a constructor that raises or an output of the wrong
 shape is refused by ``validate`` too.
 
 Resolution rules (the defaults themselves live in :data:`mcengine.config.SCHEMA`):
@@ -57,6 +57,7 @@ the run goes, is the better figure.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import inspect
 import math
@@ -64,14 +65,14 @@ import os
 import sys
 import warnings as _warnings
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import torch
 import yaml
 
-from . import _reproducible, _threads, predictors as _pred
+from . import _reproducible, _threads
 from .config import (ExperimentConfig, FrozenMap, PredictorConfig, _plain, boiling_of,
-                     fingerprint, parse_config)
+                     fingerprint)
 from .errors import InputError
 from .predictors import ckernel
 from .predictors.base import PluginError, is_plugin, plugin_search_dir, resolve_kind
@@ -519,19 +520,14 @@ def _longest_warmup(cfg: ExperimentConfig):
 # -- pieces --------------------------------------------------------------------------------
 
 def _check_structure(cfg: ExperimentConfig) -> None:
-    """Checks that need no numbers: reference, probes, plugin validators."""
+    """Checks that need no numbers: the reference, each case's integrators, contrast and
+    backend keys."""
     ref = cfg.analysis.reference
     if ref is not None and reference_predictor(cfg) is None:
         kinds = list(dict.fromkeys(p.kind for p in cfg.predictors))
         raise InputError(f"analysis.reference: expected the name or kind of a predictor of "
                          f"the experiment (names {', '.join(p.name for p in cfg.predictors)}; "
                          f"kinds {', '.join(kinds)}), got {ref!r}")
-    try:
-        validate = getattr(_pred, "validate_config", None)
-    except ImportError:  # pragma: no cover
-        validate = None
-    if validate is not None:
-        validate(cfg)
     for case in cfg.cases():
         _check_integrators(case.config)
         _check_contrast(case.config)
@@ -718,6 +714,17 @@ def _resolved_doc(case_cfg: ExperimentConfig, predictors) -> dict:
         # the filled-in default noise_ratio would read as both given, which parse refuses
         doc["system"].pop("noise_ratio", None)
     return doc
+
+
+def _run_config(case_cfg: ExperimentConfig, predictors, threads: int) -> ExperimentConfig:
+    """The case's configuration as its chunks run it: the resolved predictors (table ends) and
+    the thread count, set in its validated values (the configuration of
+    :func:`_resolved_doc`'s document, without parsing that again)."""
+    raw = dict(case_cfg.raw)
+    raw["predictors"] = [{**entry, **p.params} for entry, p in zip(raw["predictors"], predictors)]
+    raw["runtime"] = {**raw["runtime"], "threads": threads}
+    return dataclasses.replace(case_cfg, predictors=tuple(predictors), raw=FrozenMap(raw),
+                               runtime=dataclasses.replace(case_cfg.runtime, threads=threads))
 
 
 def _window(cfg: ExperimentConfig, duration: float):
@@ -1006,6 +1013,23 @@ def _warn_noise(cfg, c):
 
 # -- the plan ------------------------------------------------------------------------------
 
+class _Staged(NamedTuple):
+    """A case as :func:`build_plan` resolves it before the whole dataset's memory is known."""
+
+    case: Any                  # mcengine.config.Case
+    config: ExperimentConfig   # the case's scalar configuration
+    frames: int                # T
+    duration: float            # s
+    window: tuple              # (start, end, rule), the same for every case
+    wind_file: Any             # absolute path of a measured wind, or None
+    max_speed: float           # the case's highest wind speed (of any layer), m/s
+    predictors: tuple          # PredictorConfig, table ends resolved
+    tables: FrozenMap          # name -> (start, end, step) m/s
+    chunks: tuple              # Chunk
+    resources: Resources
+    layer_speeds: tuple        # each layer's highest speed, m/s; () without layers
+
+
 def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
     """Resolve and check an experiment; size its chunks to the memory budget.
 
@@ -1086,11 +1110,12 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
         res = Resources(per_realisation=per_real, fixed=fixed, parts=parts,
                         chunk_peak=int(fixed + size * per_real),
                         seconds=_seconds(c, T, R, preds, threads))
-        staged.append((case, c, T, duration, window, wind_file, top, preds, tables, chunks,
-                       res, lspeeds))
+        staged.append(_Staged(case, c, T, duration, window, wind_file, top, preds, tables,
+                              chunks, res, lspeeds))
     # the dataset's per-frame records are held twice while it is assembled and written
     # (the loaded chunks and the dataset's arrays)
-    assembly = BASE_BYTES + 2 * sum(_records(st[1], st[7]) * R * st[2] * 8 for st in staged)
+    assembly = BASE_BYTES + 2 * sum(_records(st.config, st.predictors) * R * st.frames * 8
+                                    for st in staged)
     if assembly > budget:
         raise InputError(f"ensemble.realisations: expected an experiment whose dataset fits "
                          f"runtime.memory ({format_bytes(budget)}, {rule}), got {R} "
@@ -1098,18 +1123,20 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
                          f"fewer realisations or a shorter wind.duration")
     _check_kernel(cfg)
     warn = []
-    for case, c, T, duration, window, wind_file, top, preds, tables, chunks, res, lsp in staged:
+    for st in staged:
+        c = st.config
         grid, r0, sigma, var = _turbulence(c)
-        resolved = _resolved_doc(c, preds)
+        resolved = _resolved_doc(c, st.predictors)
         resolved.setdefault("runtime", {})["threads"] = threads
-        run_cfg = parse_config(resolved, cfg.source)
-        cp = CasePlan(index=case.index, coords=case.coords, config=run_cfg, seed=seed,
-                      duration=duration, frames=T, window=window,
-                      snapshot_frames=tuple(snapshot_frames(c, T)), chunks=chunks,
+        run_cfg = _run_config(c, st.predictors, threads)
+        cp = CasePlan(index=st.case.index, coords=st.case.coords, config=run_cfg, seed=seed,
+                      duration=st.duration, frames=st.frames, window=st.window,
+                      snapshot_frames=tuple(snapshot_frames(c, st.frames)), chunks=st.chunks,
                       reference=reference_predictor(run_cfg),
-                      wind_file=wind_file, max_speed=top, tables=tables, grid=grid, r0=r0,
-                      noise_rms=sigma, phase_variance=var, resources=res,
-                      doc=yaml.safe_dump(resolved, sort_keys=False), layer_speeds=lsp)
+                      wind_file=st.wind_file, max_speed=st.max_speed, tables=st.tables,
+                      grid=grid, r0=r0, noise_rms=sigma, phase_variance=var,
+                      resources=st.resources, doc=yaml.safe_dump(resolved, sort_keys=False),
+                      layer_speeds=st.layer_speeds)
         cases.append(cp)
         for w in (*_warn_speed(cfg, cp), _warn_noise(cfg, cp), *_warn_direction(cfg, cp)):
             if w and w not in warn:

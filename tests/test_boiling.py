@@ -180,7 +180,7 @@ def test_ideal_is_no_worse_than_a_trained_batch_under_boiling(tmp_path, exponent
     itself cannot beat it. Under T = 2 ms the ideal is 6 % better than the batch (p = 0);
     with frozen-flow covariances it was 10 % worse."""
     from mcengine.config import parse_config
-    from mcengine.ensemble import run_experiment
+    from mcengine.runs import run_experiment
     doc = {"name": "boil-ideal", "system": {"n": 10, "delay": 2},
            "atmosphere": {"L0": 24.0, "wind_direction": 30.0,
                           "boiling": {"timescale": 0.002, "exponent": exponent}},

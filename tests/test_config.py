@@ -282,7 +282,7 @@ def test_boiling_on_hcipy_is_refused_before_the_run(tmp_path, capsys):
 
 def test_boiling_keeps_frozen_fingerprints_and_smoke_scales_its_timescale():
     from mcengine.config import fingerprint
-    from mcengine.ensemble import smoke_doc
+    from mcengine.smoke import smoke_doc
     frozen = parse(wind={"duration": 3.0})
     assert fingerprint(frozen) == fingerprint(parse(wind={"duration": 3.0},
                                                     atmosphere={"boiling": None}))

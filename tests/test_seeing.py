@@ -10,7 +10,7 @@ import yaml
 from mcengine.cli import main
 from mcengine.config import fingerprint, numbers_doc, parse_config
 from mcengine.engine import run_chunk
-from mcengine.ensemble import smoke_doc
+from mcengine.smoke import smoke_doc
 from mcengine.plan import build_plan
 from mcengine.turbulence.seeing import log_r0_series, r0_series, scale_correlation
 
@@ -140,7 +140,7 @@ def test_a_constant_r0_is_todays_run_bit_for_bit():
 
 
 def test_the_dataset_records_r0_of_every_frame(tmp_path):
-    from mcengine.ensemble import run_experiment
+    from mcengine.runs import run_experiment
 
     ds, _ = run_experiment(parse_config(_doc({"timescale": 0.02, "spread": 0.3})),
                            str(tmp_path / "o"), progress=False)
