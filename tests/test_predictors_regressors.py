@@ -89,3 +89,29 @@ def test_history_slides():
     assert f2.shape == (2, 8, 4, 4)
     assert torch.equal(f2[:, 1:], want) and torch.all(f2[:, 0] == 0)
     assert torch.all(f2[:, :, 0, 0] == 0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("R,n,s,Q,T", [(2, 12, 3, 5, 9), (1, 7, 1, 1, 1), (3, 9, 5, 2, 4),
+                                       (2, 8, 7, 1, 3)])
+def test_compiled_gather_is_the_torch_copy_bit_for_bit(R, n, s, Q, T, dtype):
+    """regressor_block on CPU gathers with the compiled kernel (threads sharing the rows);
+    with a compiler it must be used and equal the tap-major torch path exactly, for every
+    spatial order (s = 1, 3, 5 inlined, 7 the generic loop) and on non-contiguous frames."""
+    from mcengine.predictors import ckernel
+    from mcengine.predictors.regressors import _gathered_block, tap_block
+    if ckernel._compiler() is None:
+        pytest.skip("no C compiler on this machine: the gather cannot be built")
+    g = torch.Generator().manual_seed(3)
+    frames = torch.randn(R, T + Q - 1, n, n + 2, generator=g, dtype=dtype)[..., 1:-1]
+    taps = tap_block(frames, s, Q)
+    want = taps.reshape(R, -1, n * n).transpose(1, 2).reshape(R, n * n, T, Q * s * s)
+    got = _gathered_block(frames, s, Q)
+    assert got is not None, "a C compiler exists but the compiled gather was not used"
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        two = regressor_block(frames, s, Q)
+    finally:
+        torch.set_num_threads(threads)
+    assert got.dtype == dtype and torch.equal(got, want) and torch.equal(two, want)

@@ -10,6 +10,9 @@
  *   -DNREG=n -DREAL=float|double -DSQRT=sqrtf|sqrt
  * so that rows are a compile-time number of 64-byte vectors the compiler keeps in registers.
  * Strides are in elements; the last axis of w_update / w_predict is contiguous.
+ *
+ * The same library carries mce_regressors, the point-major regressor block gathered straight
+ * from the padded frames (a copy, no arithmetic), for regressors.regressor_block.
  */
 #include <math.h>
 #include <stdlib.h>
@@ -131,5 +134,47 @@ int mce_rls_block(real *restrict S, const real *restrict w_update, const real *r
             memcpy(Sb + (long)i * M, s + i * NV, sizeof(real) * M);
     }
     free(s);
+    return 0;
+}
+
+/* One grid row's regressors (see mce_regressors); inlined with s a constant, so the s-long
+ * runs become a few moves instead of loops of unknown length. */
+static inline __attribute__((always_inline)) void
+regressor_row(const real *restrict F, real *restrict o, long T, long n, long m, long s, long Q)
+{
+    const long K = T - Q + 1, mm = m * m;
+    (void)T;
+    for (long j = 0; j < n; j++)
+        for (long kk = 0; kk < K; kk++)
+            for (long q = 0; q < Q; q++) {
+                const real *src = F + (kk + Q - 1 - q) * mm + j;
+                for (long a = 0; a < s; a++, o += s)
+                    for (long b = 0; b < s; b++)
+                        o[b] = src[a * m + b];
+            }
+}
+
+/* Point-major regressors of rows row0 .. row1 - 1 of the (R n) grid rows, from zero-padded
+ * frames (R, T, m, m), m = n + s - 1, into out (R, n n, K, NREG), K = T - Q + 1: entry
+ * [r, i n + j, kk, (q s + a) s + b] = padded[r, kk + Q - 1 - q, i + a, j + b]. Writing the
+ * output in order while the s rows of T frames a grid row needs stay in cache is what the
+ * torch path (tap-major copies, then a strided transpose) cannot do. Returns 0, or -1 if
+ * Q s^2 is not NREG. */
+int mce_regressors(const real *restrict padded, real *restrict out, long R, long T, long n,
+                   long s, long Q, long row0, long row1)
+{
+    const long m = n + s - 1, K = T - Q + 1;
+    if (Q * s * s != NREG || row1 > R * n)
+        return -1;
+    for (long ri = row0; ri < row1; ri++) {
+        const real *F = padded + (ri / n) * T * m * m + (ri % n) * m;
+        real *o = out + ri * n * K * NREG;
+        switch (s) {
+        case 1: regressor_row(F, o, T, n, m, 1, Q); break;
+        case 3: regressor_row(F, o, T, n, m, 3, Q); break;
+        case 5: regressor_row(F, o, T, n, m, 5, Q); break;
+        default: regressor_row(F, o, T, n, m, s, Q);
+        }
+    }
     return 0;
 }

@@ -44,7 +44,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["rls_kernel", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
+__all__ = ["rls_kernel", "regressor_kernel", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
 
 SOURCE = Path(__file__).with_name("_rls_kernel.c")
 FLAGS = ["-O3", "-std=c11", "-ffp-contract=fast", "-fno-math-errno", "-fPIC", "-shared"]
@@ -58,6 +58,7 @@ _ERRORS: dict = {}         # (n, dtype) -> why it is unavailable
 _COMPILER: list = []       # [(path, version line) or None] once looked up
 _COMPILER_WHY: list = []   # [why none was found]
 _WARNED: set = set()       # (n, dtype) already warned about
+_GATHER: dict = {}         # (n, dtype) -> ctypes regressor gather or None
 _RECORD = threading.local()  # .used: the set of record_kernels() in this thread
 
 
@@ -342,6 +343,47 @@ def rls_kernel(n: int, dtype: torch.dtype, warn: bool = True):
     if rec is not None:
         rec.add(("compiled" if fn is not None else "torch", key[0], str(dtype).split(".")[-1]))
     return fn
+
+
+def regressor_kernel(n: int, dtype: torch.dtype):
+    """The compiled point-major regressor gather for n = Q·s² regressors, or None.
+
+    Returns
+    -------
+    callable or None
+        ``fn(padded, out, s, Q, row0, row1)``: fills grid rows ``row0 … row1 − 1`` (of the
+        R·n rows) of ``out`` (R, n², K, n_reg) contiguous from ``padded`` (R, T, m, m)
+        contiguous (:func:`mcengine.predictors.regressors.regressor_block`'s layout). A copy:
+        the values are the torch path's, so its absence is silent (the torch path runs). The
+        GIL is released while it runs.
+    """
+    key = (int(n), dtype)
+    if key not in _GATHER:
+        with _LOCK:
+            if key not in _GATHER:
+                fn = None
+                if dtype in _TYPES and 1 <= key[0] <= MAX_N:
+                    try:
+                        cfn = ctypes.CDLL(str(_build(*key))).mce_regressors
+                        fn = _wrap_gather(cfn)
+                    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
+                        fn = None
+                _GATHER[key] = fn
+    return _GATHER[key]
+
+
+def _wrap_gather(cfn):
+    ptr, long_ = ctypes.c_void_p, ctypes.c_long
+    cfn.argtypes = [ptr, ptr] + [long_] * 7
+    cfn.restype = ctypes.c_int
+
+    def run(padded, out, s, Q, row0, row1):
+        R, T, m, _ = padded.shape
+        if cfn(padded.data_ptr(), out.data_ptr(), R, T, m - s + 1, s, Q, row0, row1) != 0:
+            raise ValueError(f"regressor kernel: expected Q s^2 regressors, got s = {s}, "
+                             f"Q = {Q}")
+
+    return run
 
 
 @contextlib.contextmanager

@@ -222,12 +222,38 @@ def regressor_block(frames: torch.Tensor, s: int, Q: int) -> torch.Tensor:
         The (R, S, K, ·) layout puts each filter's frames next to each other, as the block
         solvers want them.
     """
+    fast = _gathered_block(frames, s, Q)
+    if fast is not None:
+        return fast
     taps = tap_block(frames, s, Q)                                  # (R, K, n_reg, S)
     R, K, n_reg, S = taps.shape
     # Tap-major first (whole-frame shifted copies, long contiguous rows), then one transpose to
     # point-major: writing point-major directly from unfolded views copies runs of s elements
     # and measured 1.3× slower for s3t5 on 74² points.
     return taps.reshape(R, K * n_reg, S).transpose(1, 2).contiguous().reshape(R, S, K, n_reg)
+
+
+def _gathered_block(frames, s, Q):
+    """:func:`regressor_block` by the compiled gather (:func:`~.ckernel.regressor_kernel`) on
+    CPU, the grid rows shared out to torch's threads; None where it does not apply (another
+    device, dtype, autograd, no compiler). Its values are the torch path's: both are copies.
+    The torch path writes the block twice (tap-major, then a strided transpose that misses
+    the cache on every element); the gather writes it once, in order."""
+    if frames.device.type != "cpu" or frames.requires_grad:
+        return None
+    from .ckernel import regressor_kernel
+    fn = regressor_kernel(Q * s * s, frames.dtype)
+    if fn is None:
+        return None
+    padded = _padded(frames, s, Q).contiguous()
+    R, T, n, _ = frames.shape
+    K = T - Q + 1
+    out = torch.empty((R, n * n, K, Q * s * s), dtype=frames.dtype)
+    rows = R * n
+    from .rls import _over_slices
+    _over_slices(lambda sl: fn(padded, out, s, Q, sl.start, sl.stop), rows,
+                 -(-rows // torch.get_num_threads()))
+    return out
 
 
 def availability(mask, s: int, Q: int) -> torch.Tensor:
