@@ -232,3 +232,27 @@ def test_rls_float32_matches_float64_at_phase_amplitudes(s, Q, lam):
         assert torch.isfinite(Y).all()
         rms[dt] = (Y[:, 300:-D] - M[:, 300 + D:]).pow(2).mean().sqrt().item()
     assert abs(rms[torch.float32] / rms[f64] - 1) < 0.01
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("B,r,c", [(2, 16, 45), (5476, 16, 45), (7, 3, 45), (4, 1, 9), (6, 40, 45)])
+def test_compiled_matvec_rounds_as_bmm(B, r, c, dtype):
+    """The batch kinds' predictions (A a) and moments (Aᵀ y) run through the compiled matvec
+    on CPU; with a compiler it must be used and give torch.bmm's bits exactly (sums in order,
+    no fused multiply-add), on strided regressor views and with two threads."""
+    from mcengine.predictors import ckernel
+    if ckernel._compiler() is None:
+        pytest.skip("no C compiler on this machine: the matvec cannot be built")
+    g = torch.Generator().manual_seed(B + r)
+    W = (torch.randn(B, r + 2, c, generator=g) * 3).to(dtype)
+    A, x, y = W[:, 2:], torch.randn(B, c, generator=g).to(dtype), torch.randn(B, r, generator=g).to(dtype)
+    threads = torch.get_num_threads()
+    for t in (1, 2):
+        torch.set_num_threads(t)
+        try:
+            got, got_t = ckernel.matvec(A, x), ckernel.matvec(A, y, transpose=True)
+        finally:
+            torch.set_num_threads(threads)
+        assert got is not None and got_t is not None, "a C compiler exists but matvec was not used"
+        assert torch.equal(got, torch.bmm(A, x.unsqueeze(2)).squeeze(2))
+        assert torch.equal(got_t, torch.bmm(A.mT, y.unsqueeze(2)).squeeze(2))

@@ -178,3 +178,62 @@ int mce_regressors(const real *restrict padded, real *restrict out, long R, long
     }
     return 0;
 }
+
+/* Batched matrix-vector products that round as torch.bmm does here (MKL_CBWR=COMPATIBLE):
+ * each sum in index order, each product rounded before its add, so no FMA contraction (the
+ * rest of the file is compiled with -ffp-contract=fast). torch.bmm spends microseconds per
+ * filter on these 16 x 45 products; here they run at the speed of reading the regressors. */
+#if defined(__clang__)
+#define NO_CONTRACT _Pragma("clang fp contract(off)")
+#define NO_CONTRACT_ATTR
+#else
+#define NO_CONTRACT
+#define NO_CONTRACT_ATTR __attribute__((optimize("fp-contract=off")))
+#endif
+
+/* out[b, r] = sum_i A[b, r, i] x[b, i], i = 0 .. cols - 1 in order (A's last axis contiguous). */
+NO_CONTRACT_ATTR int mce_matvec(const real *restrict A, const real *restrict x,
+                                real *restrict out, long B, long rows, long cols, long a_sb,
+                                long a_sr, long x_sb, long o_sb)
+{
+    NO_CONTRACT
+    enum { CHUNK = 32 };
+    for (long b = 0; b < B; b++) {
+        const real *Ab = A + b * a_sb, *xb = x + b * x_sb;
+        for (long r0 = 0; r0 < rows; r0 += CHUNK) {
+            const long nr = rows - r0 < CHUNK ? rows - r0 : CHUNK;
+            real acc[CHUNK];
+            for (long r = 0; r < nr; r++)
+                acc[r] = Ab[(r0 + r) * a_sr] * xb[0];
+            for (long i = 1; i < cols; i++)
+                for (long r = 0; r < nr; r++) {
+                    const real p = Ab[(r0 + r) * a_sr + i] * xb[i];
+                    acc[r] = acc[r] + p;
+                }
+            for (long r = 0; r < nr; r++)
+                out[b * o_sb + r0 + r] = acc[r];
+        }
+    }
+    return 0;
+}
+
+/* out[b, i] = sum_t A[b, t, i] x[b, t], t = 0 .. rows - 1 in order: the transposed product
+ * (the moments' c = W^T y), vectorised along i (A's last axis contiguous, out contiguous). */
+NO_CONTRACT_ATTR int mce_matvec_t(const real *restrict A, const real *restrict x,
+                                  real *restrict out, long B, long rows, long cols, long a_sb,
+                                  long a_sr, long x_sb, long o_sb)
+{
+    NO_CONTRACT
+    for (long b = 0; b < B; b++) {
+        const real *Ab = A + b * a_sb, *xb = x + b * x_sb;
+        real *restrict ob = out + b * o_sb;
+        for (long i = 0; i < cols; i++)
+            ob[i] = Ab[i] * xb[0];
+        for (long t = 1; t < rows; t++)
+            for (long i = 0; i < cols; i++) {
+                const real p = Ab[t * a_sr + i] * xb[t];
+                ob[i] = ob[i] + p;
+            }
+    }
+    return 0;
+}

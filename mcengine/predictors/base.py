@@ -37,6 +37,7 @@ from ..registry import (ENTRY_POINT_GROUP, PluginError, _first_line, declared_pa
                         plugin_search_dir, predictor_kinds, register_class, resolve_kind)
 from ..schema import Field
 from ..seeding import torch_generator
+from .ckernel import matvec
 from .regressors import FrameHistory, availability, own_index, regressor_block
 
 __all__ = ["PredictorContext", "Predictor", "PREDICTORS", "register", "build_predictor",
@@ -61,9 +62,11 @@ def apply_coefficients(w: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
     Notes
     -----
     A batched matrix-vector product: on CPU it measured 1.5× faster than ``vecdot`` for
-    B = 5476 × 6, n_reg = 45 (``vecdot`` forms the elementwise product first).
+    B = 5476 × 6, n_reg = 45 (``vecdot`` forms the elementwise product first), and compiled
+    (:func:`~.ckernel.matvec`, the same bits) faster again.
     """
-    return torch.bmm(w, a.unsqueeze(2)).squeeze(2)
+    fast = matvec(w, a)
+    return torch.bmm(w, a.unsqueeze(2)).squeeze(2) if fast is None else fast
 
 
 @dataclass

@@ -18,6 +18,7 @@ import torch
 from ..schema import Field, positive
 from .analytic import pattern_index, solve_psd
 from .base import Predictor, apply_coefficients, register
+from .ckernel import matvec
 
 __all__ = ["BatchPredictor", "ClassicalPredictor", "ResetBatchPredictor"]
 
@@ -36,7 +37,8 @@ class _Moments:
     def add(self, w, y):
         """Add pairs: w Tensor (B, k, n), y Tensor (B, k)."""
         self.C.baddbmm_(w.mT, w)
-        self.c.add_(torch.bmm(w.mT, y.unsqueeze(2)).squeeze(2))
+        c = matvec(w, y, transpose=True)      # the same bits as the bmm, compiled
+        self.c.add_(torch.bmm(w.mT, y.unsqueeze(2)).squeeze(2) if c is None else c)
 
     def copy(self):
         out = _Moments.__new__(_Moments)

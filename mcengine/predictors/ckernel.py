@@ -44,7 +44,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["rls_kernel", "regressor_kernel", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
+__all__ = ["rls_kernel", "regressor_kernel", "matvec", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
 
 SOURCE = Path(__file__).with_name("_rls_kernel.c")
 FLAGS = ["-O3", "-std=c11", "-ffp-contract=fast", "-fno-math-errno", "-fPIC", "-shared"]
@@ -59,6 +59,7 @@ _COMPILER: list = []       # [(path, version line) or None] once looked up
 _COMPILER_WHY: list = []   # [why none was found]
 _WARNED: set = set()       # (n, dtype) already warned about
 _GATHER: dict = {}         # (n, dtype) -> ctypes regressor gather or None
+_MATVEC: dict = {}         # (n, dtype) -> (product, transposed product) ctypes functions or None
 _RECORD = threading.local()  # .used: the set of record_kernels() in this thread
 
 
@@ -370,6 +371,71 @@ def regressor_kernel(n: int, dtype: torch.dtype):
                         fn = None
                 _GATHER[key] = fn
     return _GATHER[key]
+
+
+def _matvec_functions(n, dtype):
+    key = (int(n), dtype)
+    if key not in _MATVEC:
+        with _LOCK:
+            if key not in _MATVEC:
+                fns = None
+                if dtype in _TYPES and 1 <= key[0] <= MAX_N:
+                    try:
+                        lib = ctypes.CDLL(str(_build(*key)))
+                        fns = (lib.mce_matvec, lib.mce_matvec_t)
+                        for f in fns:
+                            f.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_long] * 7
+                            f.restype = ctypes.c_int
+                    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
+                        fns = None
+                _MATVEC[key] = fns
+    return _MATVEC[key]
+
+
+def matvec(A: torch.Tensor, x: torch.Tensor, transpose: bool = False):
+    """Batched matrix-vector product, compiled, rounding as ``torch.bmm`` does under
+    :mod:`mcengine._reproducible` (sums in index order, no fused multiply-add); None where
+    it does not apply (another device or dtype, autograd, no compiler): use ``torch.bmm``.
+
+    Parameters
+    ----------
+    A : Tensor (B, r, c)
+        Last axis contiguous (other layouts are copied).
+    x : Tensor (B, c), or (B, r) with ``transpose``
+    transpose : bool
+        Aᵀ x instead of A x.
+
+    Returns
+    -------
+    Tensor (B, r), or (B, c) with ``transpose``; None when not compiled.
+
+    Notes
+    -----
+    torch.bmm hands each of the B small products to a GEMM call of its own (microseconds
+    each); here they run at the speed of reading A. The batch is shared out to torch's
+    threads in slices (a filter's arithmetic does not depend on them).
+    """
+    if (A.device.type != "cpu" or A.requires_grad or x.requires_grad or A.dtype != x.dtype
+            or A.ndim != 3):
+        return None
+    B, r, c = A.shape
+    fns = _matvec_functions(c, A.dtype)
+    if fns is None:
+        return None
+    A = _rows(A, A.dtype)
+    x = x.contiguous()
+    out = torch.empty((B, c if transpose else r), dtype=A.dtype)
+    fn = fns[1] if transpose else fns[0]
+    from .rls import _over_slices
+    item = A.element_size()
+
+    def work(sl):
+        fn(A.data_ptr() + sl.start * A.stride(0) * item, x.data_ptr() + sl.start * x.stride(0) * item,
+           out.data_ptr() + sl.start * out.stride(0) * item, sl.stop - sl.start, r, c, A.stride(0),
+           A.stride(1), x.stride(0), out.stride(0))
+
+    _over_slices(work, B, -(-B // torch.get_num_threads()))
+    return out
 
 
 def _wrap_gather(cfn):
