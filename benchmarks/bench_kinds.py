@@ -7,11 +7,21 @@ of a constant 10 m/s wind, two threads: the steady-state milliseconds per realis
 script on a quiet host; run it beside nothing else: on two shared cores torch's worker threads
 spin against another process's and every figure grows many times.
 
-    python benchmarks/bench_kinds.py [--n 74] [--threads 2] [--repeats 3]
+``--baseline`` also times every kind with the compiled copies and products off (the regressor
+gather of :func:`mcengine.predictors.regressors.regressor_block` and
+:func:`mcengine.predictors.ckernel.matvec`: the torch paths, the same bits), interleaved with
+the default runs in one process, and prints the same-run ratio. ``--dtypes float64 float32``
+runs each kind in both precisions (same run) and prints float64 / float32; a float32 RLS runs
+its first 10 n_reg frames in float64 (:class:`mcengine.predictors.RLS`), so compare it with
+``--duration 0.75 --start 480``. The last column is issue 23's goal where it sets one.
+
+    python benchmarks/bench_kinds.py [--n 74] [--threads 2] [--repeats 3] [--baseline]
+        [--dtypes float64 float32] [--duration 0.25] [--start 64] [--kinds rls batch ...]
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import statistics
 import sys
@@ -23,6 +33,7 @@ from mcengine._alloc import keep_freed_memory  # noqa: E402
 from mcengine.config import parse_config  # noqa: E402
 from mcengine.engine import run_chunk  # noqa: E402
 from mcengine.plan import build_plan  # noqa: E402
+from mcengine.predictors import base, batch, regressors  # noqa: E402
 
 KINDS = {
     "analytic s1t1 (the loop alone)": {"kind": "analytic", "spatial": 1, "temporal": 1},
@@ -42,11 +53,39 @@ KINDS = {
 }
 
 
-def _ms_per_realisation_frame(case, R):
-    marks = []
-    run_chunk(case, tuple(range(R)), progress=lambda k: marks.append((time.perf_counter(), k)))
-    frames = sum(k for _, k in marks[4:])
-    return 1e3 * (marks[-1][0] - marks[3][0]) / frames / R
+#: issue 23's goals, ms per realisation-frame at 74², two threads
+GOALS = {"analytic s1t1 (the loop alone)": 0.15, "hold": 0.15, "batch s3t5": 0.5,
+         "reset_batch s3t5": 0.6, "rls s3t5": 1.0, "ideal s3t5": 0.3}
+
+
+@contextlib.contextmanager
+def torch_paths(on=True):
+    """The regressor block and the batched matrix-vector products on their torch paths."""
+    if not on:
+        yield
+        return
+    saved = regressors._gathered_block, base.matvec, batch.matvec
+    regressors._gathered_block = lambda *a, **k: None
+    base.matvec = batch.matvec = lambda *a, **k: None
+    try:
+        yield
+    finally:
+        regressors._gathered_block, base.matvec, batch.matvec = saved
+
+
+def _ms_per_realisation_frame(case, R, start=64):
+    """Steady-state ms per realisation-frame: from the first block that starts at or after
+    frame ``start`` (set-up, the regressor fill and the first trainings left out)."""
+    marks, done = [], [0]
+
+    def note(k):
+        done[0] += k
+        marks.append((time.perf_counter(), done[0]))
+
+    run_chunk(case, tuple(range(R)), progress=note)
+    first = next(i for i, (_, f) in enumerate(marks) if f >= start)
+    frames = marks[-1][1] - marks[first][1]
+    return 1e3 * (marks[-1][0] - marks[first][0]) / frames / R
 
 
 def main(argv=None):
@@ -54,24 +93,56 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=74)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--baseline", action="store_true",
+                    help="also time the torch paths (same run, interleaved)")
+    ap.add_argument("--dtypes", nargs="+", default=["float64"], choices=["float64", "float32"])
+    ap.add_argument("--duration", type=float, default=0.25, help="seconds simulated (1 kHz)")
+    ap.add_argument("--start", type=int, default=64, help="first frame timed")
+    ap.add_argument("--kinds", nargs="+", default=None,
+                    help="only the kinds whose label starts with one of these")
     args = ap.parse_args(argv)
     keep_freed_memory()                       # as the CLI runs
     R = 2
+    kinds = {k: v for k, v in KINDS.items()
+             if args.kinds is None or any(k.startswith(x) for x in args.kinds)}
+    variants = [(dt, False) for dt in args.dtypes] + (
+        [(dt, True) for dt in args.dtypes] if args.baseline else [])
     print(f"ms per realisation-frame, {args.n} x {args.n}, R = {R}, {args.threads} thread(s), "
-          f"median of {args.repeats}")
-    for label, entry in KINDS.items():
-        doc = {"name": "k", "system": {"n": args.n},
-               "wind": {"model": "constant", "speed": 10.0, "duration": 0.25},
-               "ensemble": {"realisations": R}, "analysis": {"window": [0.0, 0.25]},
-               "predictors": [{"name": "p", **entry}],
-               "runtime": {"threads": args.threads, "progress": False}}
-        case = build_plan(parse_config(doc)).cases[0]
-        ms = statistics.median(_ms_per_realisation_frame(case, R) for _ in range(args.repeats))
+          f"median of {args.repeats}, frames {args.start}-{round(args.duration * 1e3)}; load "
+          f"{os.getloadavg()[0]:.2f}")
+    rows = {}
+    for label, entry in kinds.items():
+        cases = {}
+        for dt, _ in variants:
+            doc = {"name": "k", "system": {"n": args.n},
+                   "wind": {"model": "constant", "speed": 10.0, "duration": args.duration},
+                   "ensemble": {"realisations": R}, "analysis": {"window": [0.0, args.duration]},
+                   "predictors": [{"name": "p", **entry}],
+                   "runtime": {"threads": args.threads, "progress": False, "dtype": dt}}
+            cases[dt] = build_plan(parse_config(doc)).cases[0]
+        times = {v: [] for v in variants}
+        for _ in range(args.repeats):             # interleaved: load hits every variant alike
+            for dt, old in variants:
+                with torch_paths(old):
+                    times[(dt, old)].append(_ms_per_realisation_frame(cases[dt], R, args.start))
+        ms = {v: statistics.median(t) for v, t in times.items()}
+        rows[label] = ms
+        case = cases[args.dtypes[0]]
         model = 1e3 * case.resources.seconds / (R * case.frames)
-        print(f"  {label:32s} measured {ms:6.2f}   plan {model:6.2f}   plan/measured "
-              f"{model / ms:4.2f}", flush=True)
-    return 0
+        goal = GOALS.get(label)
+        cols = "  ".join(f"{dt}{' torch paths' if old else ''} {m:6.2f}"
+                         for (dt, old), m in ms.items())
+        extra = ""
+        if args.baseline:
+            extra += "  " + "  ".join(f"{dt} after/before {ms[(dt, False)] / ms[(dt, True)]:4.2f}"
+                                      for dt in args.dtypes)
+        if len(args.dtypes) == 2:
+            extra += f"  float64/float32 {ms[('float64', False)] / ms[('float32', False)]:4.2f}"
+        print(f"  {label:32s} {cols}   plan {model:6.2f}{extra}   goal "
+              f"{'-' if goal is None else f'{goal:.2f}'}", flush=True)
+    print(f"load {os.getloadavg()[0]:.2f}")
+    return rows
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()
