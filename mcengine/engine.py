@@ -330,6 +330,10 @@ def _check_prediction(pred, entry, y, shape, dtype, device, t0):
         raise PluginError(f"{_who(pred, entry)}: step_block returned dtype {y.dtype}, "
                           f"expected a floating-point Tensor")
     y = y.to(device=device, dtype=dtype)
+    # One read, no (R, k, n, n) temporaries: the sum is finite when every value is; a sum of
+    # finite values that overflows is looked at in full and passes.
+    if math.isfinite(float(y.sum())):
+        return y
     finite = torch.isfinite(y)
     if not bool(finite.all()):
         r, f = (int(i) for i in (~finite).reshape(shape[0], shape[1], -1).any(-1)

@@ -205,3 +205,22 @@ def test_real_subsystems_do_not_depend_on_the_chunk():
     np.testing.assert_array_equal(a["residual_rms"][:, 2], b["residual_rms"][:, 0])
     np.testing.assert_array_equal(a["wind_speed"][2], b["wind_speed"][0])
     assert np.isfinite(a["residual_rms"][:, :, 2:]).all()
+
+
+def test_prediction_check_passes_finite_values_whose_sum_overflows():
+    """The finiteness check reads a block's sum first; finite predictions whose sum overflows
+    to inf are still accepted, and a single NaN or inf is still refused."""
+    import math
+    import types
+
+    from mcengine.engine import _check_prediction
+    from mcengine.registry import PluginError
+
+    entry = types.SimpleNamespace(name="p", kind="x")
+    big = torch.full((2, 3, 4, 4), 1e308, dtype=torch.float64)
+    assert _check_prediction(object(), entry, big, big.shape, torch.float64, "cpu", 0) is big
+    for bad, word in ((math.nan, "NaN"), (math.inf, "inf")):
+        y = torch.zeros(2, 3, 4, 4, dtype=torch.float64)
+        y[1, 2, 0, 3] = bad
+        with pytest.raises(PluginError, match=f"returned {word} for frame 2 .realisation index 1"):
+            _check_prediction(object(), entry, y, y.shape, torch.float64, "cpu", 0)
