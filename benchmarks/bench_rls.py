@@ -20,6 +20,7 @@ Run: ``python benchmarks/bench_rls.py [--threads N] [--block K] [--repeats N] [-
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import statistics
 import sys
@@ -150,6 +151,13 @@ def main(argv=None):
             t, c = by[(R, dtype, "torch")], by[(R, dtype, kern)]
             print(f"compiled / torch, R = {R} {str(dtype)[6:]}: frame {c[6] / t[6]:.2f}, "
                   f"block {c[7] / t[7]:.2f} of the time")
+    # issue 23's goal: float32 at least 1.6x faster than float64 (same run, same kernel)
+    for R, dtype, kern in by:
+        if dtype == torch.float32 and (R, torch.float64, kern) in by:
+            s, d = by[(R, dtype, kern)], by[(R, torch.float64, kern)]
+            print(f"float64 / float32, R = {R} {kern}: frame {d[6] / s[6]:.2f}, block "
+                  f"{d[7] / s[7]:.2f} (goal >= 1.6)")
+    print(f"load {os.getloadavg()[0]:.2f} (1 min)")
     return rows
 
 
