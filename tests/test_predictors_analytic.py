@@ -191,3 +191,19 @@ def test_solve_psd_rounds_a_filter_alike_in_any_batch():
         together = solve_psd(Cp, cp)
         alone = torch.stack([solve_psd(Cp[j:j + 1], cp[j:j + 1])[0] for j in range(V)])
         assert torch.equal(together, alone)
+
+
+@pytest.mark.parametrize("B", [1, 2, 7])
+def test_solve_matvec_keeps_the_batched_bits_for_any_batch_and_view(B):
+    """solve_psd's products go through the compiled matvec where a compiler exists (the
+    transposed factor read in place): the bits stay _batched.bmm's, a lone filter's too."""
+    from mcengine.predictors import ckernel
+    from mcengine.predictors._batched import bmm
+    from mcengine.predictors.analytic import _matvec
+    g = torch.Generator().manual_seed(B)
+    L = torch.randn(B, 45, 45, generator=g, dtype=torch.float64)
+    v = torch.randn(B, 45, generator=g, dtype=torch.float64)
+    for A in (L, L.mT):
+        assert torch.equal(_matvec(A, v), bmm(A, v.unsqueeze(-1))[..., 0])
+    if ckernel._compiler() is not None:
+        assert torch.equal(ckernel.matvec(L, v, transpose=True), _matvec(L.mT, v))

@@ -29,6 +29,7 @@ import torch
 from .._reproducible import one_mkl_thread
 from ..turbulence.von_karman import von_karman_covariance, von_karman_variance
 from ._batched import bmm
+from .ckernel import matvec
 from .regressors import band_columns, stack_lags
 
 __all__ = ["PatternClasses", "analytic_covariances", "analytic_predictor", "solve_patterns",
@@ -117,8 +118,14 @@ def analytic_covariances(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,
 def _matvec(A, v):
     """A v for a batch: A (B, n, n), v (B, n) -> (B, n), rounded alike whatever B is
     (:func:`mcengine.predictors._batched.bmm`): a filter solved alone — one new velocity of the
-    ideal, the one uncertified filter of a chunk — gets the bits it gets beside others."""
-    return bmm(A, v.unsqueeze(-1))[..., 0]
+    ideal, the one uncertified filter of a chunk — gets the bits it gets beside others.
+    On CPU the compiled :func:`~.ckernel.matvec` gives those bits (for a transposed view it
+    reads the matrix below it, without a copy)."""
+    fast = None
+    if A.ndim == 3:
+        fast = (matvec(A.mT, v, transpose=True) if A.stride(-2) == 1 and A.stride(-1) != 1
+                else matvec(A, v))
+    return bmm(A, v.unsqueeze(-1))[..., 0] if fast is None else fast
 
 
 def solve_psd(C, c, rcond=1e-13):
@@ -155,14 +162,19 @@ def solve_psd(C, c, rcond=1e-13):
     ok = info == 0
     a = torch.zeros_like(c64)
     if bool(ok.any()):
+        every = bool(ok.all())      # the usual case: no (B, n, n) copies by the mask
         eye = torch.eye(n, dtype=torch.float64, device=C64.device)
         with one_mkl_thread():      # an inverse: its rounding would follow the threads
-            Linv = torch.linalg.solve_triangular(L[ok], eye.expand(int(ok.sum()), n, n),
-                                                 upper=False)
+            Linv = torch.linalg.solve_triangular(L.contiguous() if every else L[ok],
+                                                 eye.expand(int(ok.sum()), n, n), upper=False)
         trace_inv = torch.linalg.matrix_norm(Linv).square()
         trace = torch.diagonal(C64, dim1=-2, dim2=-1).sum(-1)[ok]
         certified = 1.0 / trace_inv > rcond * trace
-        a[ok] = _matvec(Linv.mT, _matvec(Linv, c64[ok]))
+        solved = _matvec(Linv.mT, _matvec(Linv, c64 if every else c64[ok]))
+        if every:
+            a = solved
+        else:
+            a[ok] = solved
         ok[ok.clone()] = certified                     # the uncertified are redone below
     rest = ~ok
     if bool(rest.any()):
