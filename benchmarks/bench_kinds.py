@@ -33,7 +33,7 @@ from mcengine._alloc import keep_freed_memory  # noqa: E402
 from mcengine.config import parse_config  # noqa: E402
 from mcengine.engine import run_chunk  # noqa: E402
 from mcengine.plan import build_plan  # noqa: E402
-from mcengine.predictors import base, batch, regressors  # noqa: E402
+from mcengine.predictors import analytic, base, batch, regressors  # noqa: E402
 
 KINDS = {
     "analytic s1t1 (the loop alone)": {"kind": "analytic", "spatial": 1, "temporal": 1},
@@ -64,23 +64,23 @@ def torch_paths(on=True):
     if not on:
         yield
         return
-    saved = regressors._gathered_block, base.matvec, batch.matvec
+    saved = regressors._gathered_block, base.matvec, batch.matvec, analytic.matvec
     regressors._gathered_block = lambda *a, **k: None
-    base.matvec = batch.matvec = lambda *a, **k: None
+    base.matvec = batch.matvec = analytic.matvec = lambda *a, **k: None
     try:
         yield
     finally:
-        regressors._gathered_block, base.matvec, batch.matvec = saved
+        regressors._gathered_block, base.matvec, batch.matvec, analytic.matvec = saved
 
 
-def _ms_per_realisation_frame(case, R, start=64):
+def _ms_per_realisation_frame(case, R, start=64, clock=time.perf_counter):
     """Steady-state ms per realisation-frame: from the first block that starts at or after
     frame ``start`` (set-up, the regressor fill and the first trainings left out)."""
     marks, done = [], [0]
 
     def note(k):
         done[0] += k
-        marks.append((time.perf_counter(), done[0]))
+        marks.append((clock(), done[0]))
 
     run_chunk(case, tuple(range(R)), progress=note)
     first = next(i for i, (_, f) in enumerate(marks) if f >= start)
@@ -98,17 +98,23 @@ def main(argv=None):
     ap.add_argument("--dtypes", nargs="+", default=["float64"], choices=["float64", "float32"])
     ap.add_argument("--duration", type=float, default=0.25, help="seconds simulated (1 kHz)")
     ap.add_argument("--start", type=int, default=64, help="first frame timed")
+    ap.add_argument("--clock", choices=["wall", "cpu"], default="wall",
+                    help="cpu: the process's CPU time (all its threads), steadier than wall "
+                         "time on a loaded host; with one thread it is the work a quiet host "
+                         "would take as wall time")
     ap.add_argument("--kinds", nargs="+", default=None,
                     help="only the kinds whose label starts with one of these")
     args = ap.parse_args(argv)
     keep_freed_memory()                       # as the CLI runs
     R = 2
+    clock = time.process_time if args.clock == "cpu" else time.perf_counter
     kinds = {k: v for k, v in KINDS.items()
              if args.kinds is None or any(k.startswith(x) for x in args.kinds)}
     variants = [(dt, False) for dt in args.dtypes] + (
         [(dt, True) for dt in args.dtypes] if args.baseline else [])
     print(f"ms per realisation-frame, {args.n} x {args.n}, R = {R}, {args.threads} thread(s), "
-          f"median of {args.repeats}, frames {args.start}-{round(args.duration * 1e3)}; load "
+          f"median of {args.repeats}, frames {args.start}-{round(args.duration * 1e3)}, "
+          f"{args.clock} time; load "
           f"{os.getloadavg()[0]:.2f}")
     rows = {}
     for label, entry in kinds.items():
@@ -124,7 +130,8 @@ def main(argv=None):
         for _ in range(args.repeats):             # interleaved: load hits every variant alike
             for dt, old in variants:
                 with torch_paths(old):
-                    times[(dt, old)].append(_ms_per_realisation_frame(cases[dt], R, args.start))
+                    times[(dt, old)].append(_ms_per_realisation_frame(
+                        cases[dt], R, args.start, clock))
         ms = {v: statistics.median(t) for v, t in times.items()}
         rows[label] = ms
         case = cases[args.dtypes[0]]
