@@ -7,7 +7,10 @@ with the machine's C compiler (``$CC``, else ``cc``, ``gcc`` or ``clang``) and t
 CPU (``-march=native``), then cached (``$MCENGINE_CACHE``, else ``$XDG_CACHE_HOME/mcengine``
 or ``~/.cache/mcengine``) under a name that hashes the source, the compiler, the flags and
 the CPU. Without a working compiler :func:`rls_kernel` returns None and the caller uses the
-pure torch path; nothing else in the package needs a compiler. A ``$CC`` that is not a
+pure torch path; nothing else in the package needs a compiler. The same library carries two
+copies-and-products that give the torch paths' bits at memory speed, used where it loads and
+silently replaced by torch where not: the point-major regressor gather
+(:func:`regressor_kernel`) and batched matrix-vector products (:func:`matvec`). A ``$CC`` that is not a
 working compiler is reported as such, never replaced by another one.
 
 Code is never loaded from a place another user can write: the cache folder is created 0700
@@ -40,6 +43,7 @@ import subprocess
 import tempfile
 import threading
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import torch
@@ -346,6 +350,37 @@ def rls_kernel(n: int, dtype: torch.dtype, warn: bool = True):
     return fn
 
 
+_POOL = None
+
+
+def _over_slices(work, B, size):
+    """``work(slice)`` over the batch cut into slices of about ``size``, on torch's CPU threads.
+
+    With T > 1 intra-op threads the slices go to T Python threads (the GIL is released inside
+    operators) while torch's intra-op parallelism is set to 1, and restored afterwards.
+    """
+    global _POOL
+    threads = torch.get_num_threads()
+    parts = max(1, -(-B // max(1, size)))
+    if threads > 1 and parts > 1:
+        parts = -(-parts // threads) * threads     # whole rounds for the threads
+    edges = [B * i // parts for i in range(parts + 1)]
+    slices = [slice(edges[i], edges[i + 1]) for i in range(parts)]
+    if threads == 1 or parts == 1:
+        for sl in slices:
+            work(sl)
+        return
+    if _POOL is None or _POOL[0] != (os.getpid(), threads):   # a forked child needs its own
+        _POOL = ((os.getpid(), threads),
+                 ThreadPoolExecutor(threads, thread_name_prefix="mcengine-rls"))
+    torch.set_num_threads(1)
+    try:
+        for f in [_POOL[1].submit(work, sl) for sl in slices]:
+            f.result()
+    finally:
+        torch.set_num_threads(threads)
+
+
 def regressor_kernel(n: int, dtype: torch.dtype):
     """The compiled point-major regressor gather for n = Q·s² regressors, or None.
 
@@ -426,7 +461,6 @@ def matvec(A: torch.Tensor, x: torch.Tensor, transpose: bool = False):
     x = x.contiguous()
     out = torch.empty((B, c if transpose else r), dtype=A.dtype)
     fn = fns[1] if transpose else fns[0]
-    from .rls import _over_slices
     item = A.element_size()
 
     def work(sl):

@@ -29,6 +29,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .ckernel import _over_slices, regressor_kernel
+
 __all__ = ["regressor_index", "own_index", "regressor_block", "tap_block", "spatial_taps",
            "band_columns", "stack_lags", "tap_points", "availability", "FrameHistory"]
 
@@ -241,7 +243,6 @@ def _gathered_block(frames, s, Q):
     the cache on every element); the gather writes it once, in order."""
     if frames.device.type != "cpu" or frames.requires_grad:
         return None
-    from .ckernel import regressor_kernel
     fn = regressor_kernel(Q * s * s, frames.dtype)
     if fn is None:
         return None
@@ -250,7 +251,6 @@ def _gathered_block(frames, s, Q):
     K = T - Q + 1
     out = torch.empty((R, n * n, K, Q * s * s), dtype=frames.dtype)
     rows = R * n
-    from .rls import _over_slices
     _over_slices(lambda sl: fn(padded, out, s, Q, sl.start, sl.stop), rows,
                  -(-rows // torch.get_num_threads()))
     return out

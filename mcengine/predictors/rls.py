@@ -71,13 +71,11 @@ Implementation notes (why the code looks the way it does)
 from __future__ import annotations
 
 import math
-import os
-from concurrent.futures import ThreadPoolExecutor
 
 import torch
 
 from .._reproducible import one_mkl_thread
-from .ckernel import rls_kernel, unavailable
+from .ckernel import _over_slices, rls_kernel, unavailable
 
 __all__ = ["RLS", "KERNELS"]
 
@@ -417,37 +415,6 @@ def _upper_mask(k, dtype, device):
     if key not in _MASKS:
         _MASKS[key] = torch.ones((k, k), dtype=dtype, device=device).triu_()
     return _MASKS[key]
-
-
-_POOL = None
-
-
-def _over_slices(work, B, size):
-    """``work(slice)`` over the batch cut into slices of about ``size``, on torch's CPU threads.
-
-    With T > 1 intra-op threads the slices go to T Python threads (the GIL is released inside
-    operators) while torch's intra-op parallelism is set to 1, and restored afterwards.
-    """
-    global _POOL
-    threads = torch.get_num_threads()
-    parts = max(1, -(-B // max(1, size)))
-    if threads > 1 and parts > 1:
-        parts = -(-parts // threads) * threads     # whole rounds for the threads
-    edges = [B * i // parts for i in range(parts + 1)]
-    slices = [slice(edges[i], edges[i + 1]) for i in range(parts)]
-    if threads == 1 or parts == 1:
-        for sl in slices:
-            work(sl)
-        return
-    if _POOL is None or _POOL[0] != (os.getpid(), threads):   # a forked child needs its own
-        _POOL = ((os.getpid(), threads),
-                 ThreadPoolExecutor(threads, thread_name_prefix="mcengine-rls"))
-    torch.set_num_threads(1)
-    try:
-        for f in [_POOL[1].submit(work, sl) for sl in slices]:
-            f.result()
-    finally:
-        torch.set_num_threads(threads)
 
 
 #: The start-up tolerance of the default analysis window: it starts once a learning filter's
