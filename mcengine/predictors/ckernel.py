@@ -7,7 +7,10 @@ with the machine's C compiler (``$CC``, else ``cc``, ``gcc`` or ``clang``) and t
 CPU (``-march=native``), then cached (``$MCENGINE_CACHE``, else ``$XDG_CACHE_HOME/mcengine``
 or ``~/.cache/mcengine``) under a name that hashes the source, the compiler, the flags and
 the CPU. Without a working compiler :func:`rls_kernel` returns None and the caller uses the
-pure torch path; nothing else in the package needs a compiler. A ``$CC`` that is not a
+pure torch path; nothing else in the package needs a compiler. The same library carries two
+copies-and-products that give the torch paths' bits at memory speed, used where it loads and
+silently replaced by torch where not: the point-major regressor gather
+(:func:`regressor_kernel`) and batched matrix-vector products (:func:`matvec`). A ``$CC`` that is not a
 working compiler is reported as such, never replaced by another one.
 
 Code is never loaded from a place another user can write: the cache folder is created 0700
@@ -40,11 +43,12 @@ import subprocess
 import tempfile
 import threading
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import torch
 
-__all__ = ["rls_kernel", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
+__all__ = ["rls_kernel", "regressor_kernel", "matvec", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
 
 SOURCE = Path(__file__).with_name("_rls_kernel.c")
 FLAGS = ["-O3", "-std=c11", "-ffp-contract=fast", "-fno-math-errno", "-fPIC", "-shared"]
@@ -58,6 +62,8 @@ _ERRORS: dict = {}         # (n, dtype) -> why it is unavailable
 _COMPILER: list = []       # [(path, version line) or None] once looked up
 _COMPILER_WHY: list = []   # [why none was found]
 _WARNED: set = set()       # (n, dtype) already warned about
+_GATHER: dict = {}         # (n, dtype) -> ctypes regressor gather or None
+_MATVEC: dict = {}         # (n, dtype) -> (product, transposed product) ctypes functions or None
 _RECORD = threading.local()  # .used: the set of record_kernels() in this thread
 
 
@@ -342,6 +348,142 @@ def rls_kernel(n: int, dtype: torch.dtype, warn: bool = True):
     if rec is not None:
         rec.add(("compiled" if fn is not None else "torch", key[0], str(dtype).split(".")[-1]))
     return fn
+
+
+_POOL = None
+
+
+def _over_slices(work, B, size):
+    """``work(slice)`` over the batch cut into slices of about ``size``, on torch's CPU threads.
+
+    With T > 1 intra-op threads the slices go to T Python threads (the GIL is released inside
+    operators) while torch's intra-op parallelism is set to 1, and restored afterwards.
+    """
+    global _POOL
+    threads = torch.get_num_threads()
+    parts = max(1, -(-B // max(1, size)))
+    if threads > 1 and parts > 1:
+        parts = -(-parts // threads) * threads     # whole rounds for the threads
+    edges = [B * i // parts for i in range(parts + 1)]
+    slices = [slice(edges[i], edges[i + 1]) for i in range(parts)]
+    if threads == 1 or parts == 1:
+        for sl in slices:
+            work(sl)
+        return
+    if _POOL is None or _POOL[0] != (os.getpid(), threads):   # a forked child needs its own
+        _POOL = ((os.getpid(), threads),
+                 ThreadPoolExecutor(threads, thread_name_prefix="mcengine-rls"))
+    torch.set_num_threads(1)
+    try:
+        for f in [_POOL[1].submit(work, sl) for sl in slices]:
+            f.result()
+    finally:
+        torch.set_num_threads(threads)
+
+
+def regressor_kernel(n: int, dtype: torch.dtype):
+    """The compiled point-major regressor gather for n = Q·s² regressors, or None.
+
+    Returns
+    -------
+    callable or None
+        ``fn(padded, out, s, Q, row0, row1)``: fills grid rows ``row0 … row1 − 1`` (of the
+        R·n rows) of ``out`` (R, n², K, n_reg) contiguous from ``padded`` (R, T, m, m)
+        contiguous (:func:`mcengine.predictors.regressors.regressor_block`'s layout). A copy:
+        the values are the torch path's, so its absence is silent (the torch path runs). The
+        GIL is released while it runs.
+    """
+    key = (int(n), dtype)
+    if key not in _GATHER:
+        with _LOCK:
+            if key not in _GATHER:
+                fn = None
+                if dtype in _TYPES and 1 <= key[0] <= MAX_N:
+                    try:
+                        cfn = ctypes.CDLL(str(_build(*key))).mce_regressors
+                        fn = _wrap_gather(cfn)
+                    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
+                        fn = None
+                _GATHER[key] = fn
+    return _GATHER[key]
+
+
+def _matvec_functions(n, dtype):
+    key = (int(n), dtype)
+    if key not in _MATVEC:
+        with _LOCK:
+            if key not in _MATVEC:
+                fns = None
+                if dtype in _TYPES and 1 <= key[0] <= MAX_N:
+                    try:
+                        lib = ctypes.CDLL(str(_build(*key)))
+                        fns = (lib.mce_matvec, lib.mce_matvec_t)
+                        for f in fns:
+                            f.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_long] * 7
+                            f.restype = ctypes.c_int
+                    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
+                        fns = None
+                _MATVEC[key] = fns
+    return _MATVEC[key]
+
+
+def matvec(A: torch.Tensor, x: torch.Tensor, transpose: bool = False):
+    """Batched matrix-vector product, compiled, rounding as ``torch.bmm`` does under
+    :mod:`mcengine._reproducible` (sums in index order, no fused multiply-add); None where
+    it does not apply (another device or dtype, autograd, no compiler): use ``torch.bmm``.
+
+    Parameters
+    ----------
+    A : Tensor (B, r, c)
+        Last axis contiguous (other layouts are copied).
+    x : Tensor (B, c), or (B, r) with ``transpose``
+    transpose : bool
+        Aᵀ x instead of A x.
+
+    Returns
+    -------
+    Tensor (B, r), or (B, c) with ``transpose``; None when not compiled.
+
+    Notes
+    -----
+    torch.bmm hands each of the B small products to a GEMM call of its own (microseconds
+    each); here they run at the speed of reading A. The batch is shared out to torch's
+    threads in slices (a filter's arithmetic does not depend on them).
+    """
+    if (A.device.type != "cpu" or A.requires_grad or x.requires_grad or A.dtype != x.dtype
+            or A.ndim != 3):
+        return None
+    B, r, c = A.shape
+    fns = _matvec_functions(c, A.dtype)
+    if fns is None:
+        return None
+    A = _rows(A, A.dtype)
+    x = x.contiguous()
+    out = torch.empty((B, c if transpose else r), dtype=A.dtype)
+    fn = fns[1] if transpose else fns[0]
+    item = A.element_size()
+
+    def work(sl):
+        fn(A.data_ptr() + sl.start * A.stride(0) * item, x.data_ptr() + sl.start * x.stride(0) * item,
+           out.data_ptr() + sl.start * out.stride(0) * item, sl.stop - sl.start, r, c, A.stride(0),
+           A.stride(1), x.stride(0), out.stride(0))
+
+    _over_slices(work, B, -(-B // torch.get_num_threads()))
+    return out
+
+
+def _wrap_gather(cfn):
+    ptr, long_ = ctypes.c_void_p, ctypes.c_long
+    cfn.argtypes = [ptr, ptr] + [long_] * 7
+    cfn.restype = ctypes.c_int
+
+    def run(padded, out, s, Q, row0, row1):
+        R, T, m, _ = padded.shape
+        if cfn(padded.data_ptr(), out.data_ptr(), R, T, m - s + 1, s, Q, row0, row1) != 0:
+            raise ValueError(f"regressor kernel: expected Q s^2 regressors, got s = {s}, "
+                             f"Q = {Q}")
+
+    return run
 
 
 @contextlib.contextmanager
