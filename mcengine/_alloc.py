@@ -3,9 +3,8 @@
 glibc serves every allocation above its mmap threshold (at most 32 MB by default) with a fresh
 ``mmap`` and gives it back with ``munmap`` on free. The frame loop allocates tensors of
 10–500 MB every block (regressors, P products), so each block page-faults and zero-fills all of
-them again: on the 2-core reference machine that was a third of the paper-scale Table 2 run
-(sys time 20 s of 60 s; benchmarks/bench_table2.py, 134 → 100 ms per frame with this on).
-Raising the mmap and trim thresholds makes freed blocks reusable; the price is that the peak
+them again, and that kernel time is a large share of a paper-scale run
+(benchmarks/bench_table2.py measures it). Raising the mmap and trim thresholds makes freed blocks reusable; the price is that the peak
 resident memory stays reserved until the process exits.
 """
 from __future__ import annotations

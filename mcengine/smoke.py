@@ -126,8 +126,7 @@ def smoke_doc(doc) -> dict:
     rt = doc["runtime"]
     rt["smoke"] = True
     # Tiny batched kernels gain nothing from threads, and on a shared CI machine torch's
-    # OpenMP workers spin against each other (a batched 45 x 45 eigh ran 100x slower on 2
-    # threads than on 1 under load), so smoke runs use one thread.
+    # OpenMP workers spin against each other under load, so smoke runs use one thread.
     rt["threads"] = 1
     return doc
 

@@ -343,7 +343,7 @@ class PatternClasses:
         -------
         Tensor (R, S, k)
         """
-        # vecdot (multiply, then sum) measured 1.35× faster than einsum's batched product here
+        # vecdot (multiply, then sum): einsum would make this a batch of (1 × n)(n × 1) GEMMs
         out = torch.linalg.vecdot(w, A[:, :, self.main].unsqueeze(1))
         if self.others.numel():
             out[:, self.others] = torch.einsum("rekn,rken->rek", w[:, self.others],

@@ -182,7 +182,7 @@ class PooledMoments:
 
 
 #: output frames per GEMM of :func:`lag0_products` (more: fewer, larger GEMMs that compute
-#: more products nobody needs; measured best at s3t5)
+#: more products nobody needs; benchmarks/bench_pooled.py chose it at s3t5)
 GROUP = 4
 
 
@@ -231,7 +231,7 @@ def _solve(Rww, rwy, rcond):
     dead = diag <= rcond * scale
     A = Rww + torch.diag_embed(torch.where(dead, scale, rcond * scale))
     L, info = torch.linalg.cholesky_ex(A)
-    # two triangular solves: torch's cholesky_solve measured 8x slower for these small systems
+    # two triangular solves: torch's cholesky_solve has a large fixed cost per small system
     z = torch.linalg.solve_triangular(L, rwy.unsqueeze(-1), upper=False)
     a = torch.linalg.solve_triangular(L.mT, z, upper=True).squeeze(-1)
     if bool((info != 0).any()):  # pragma: no cover - only for pathological input

@@ -124,8 +124,8 @@ def spatial_taps(frames: torch.Tensor, s: int) -> torch.Tensor:
     padded = _padded(frames, s).contiguous()
     R, T, n, _ = frames.shape
     m = padded.shape[-1]
-    # all s² shifted windows as one strided view, then one copy (measured 1.3× faster than a
-    # copy per shift)
+    # all s² shifted windows as one strided view, then one copy: one pass over memory instead
+    # of one per shift
     view = padded.as_strided((R, T, s, s, n, n), (T * m * m, m * m, m, 1, m, 1),
                              padded.storage_offset())
     return view.reshape(R, T, s * s, n * n)
@@ -230,8 +230,8 @@ def regressor_block(frames: torch.Tensor, s: int, Q: int) -> torch.Tensor:
     taps = tap_block(frames, s, Q)                                  # (R, K, n_reg, S)
     R, K, n_reg, S = taps.shape
     # Tap-major first (whole-frame shifted copies, long contiguous rows), then one transpose to
-    # point-major: writing point-major directly from unfolded views copies runs of s elements
-    # and measured 1.3× slower for s3t5 on 74² points.
+    # point-major: writing point-major directly from unfolded views copies runs of only s
+    # elements at a time.
     return taps.reshape(R, K * n_reg, S).transpose(1, 2).contiguous().reshape(R, S, K, n_reg)
 
 

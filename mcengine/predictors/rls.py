@@ -38,15 +38,14 @@ Implementation notes (why the code looks the way it does)
   to as many Python threads as torch has intra-op threads, each running its operators on one
   thread. torch's batched Cholesky and triangular solve loop over matrices in the calling
   thread, so splitting each operator instead left them on one core; two threads run the block
-  update 1.6–2.0× faster than one. Bit-identical for any slicing and thread count (tested).
+  update nearly twice as fast as one (benchmarks/bench_rls.py). Bit-identical for any slicing and thread count (tested).
 * **Compiled kernel.** On CPU, :meth:`RLS.update` and :meth:`RLS.run_block` run by default
   (``kernel="auto"``) the frame recursion compiled from C (:mod:`.ckernel`): one filter at a
   time, its bordered state copied into a padded buffer that stays in L1 for all k frames, each
   update S ← S − g gᵀ fused with the product that gives the next frame's g, the next filter's
   state prefetched meanwhile. S then crosses memory once per block, as in the block update,
-  but without its k × k factorisation and the trips to memory between operators; measured
-  0.28–0.39× the torch block update's time, 85–91 % of the P-copy roofline frame by frame
-  (``benchmarks/bench_rls.py``, one thread). Without a C compiler the
+  but without its k × k factorisation and the trips to memory between operators
+  (``benchmarks/bench_rls.py`` compares the two against the P-copy roofline). Without a C compiler the
   torch path below runs (a warning says so); ``kernel="torch"`` asks for it. Same algebra,
   agreement to rounding (1e-10 in float64, tested both ways).
 * **float32 start-up.** The first updates shrink P from δ I to about (Σ w wᵀ)⁻¹, many orders
@@ -54,16 +53,10 @@ Implementation notes (why the code looks the way it does)
   amplitudes (δ |w|² ~ 10⁶). So a float32 filter runs its first ``warmup`` frames (default
   10 n) in float64 and then continues in float32, where each update changes P by a small
   relative amount and float32 is stable (tested over 10⁵ forgetting steps).
-* **Measured, torch path** (``benchmarks/bench_rls.py``, the shared 2-core machine while busy,
-  ranges over three runs; B = 5476 × R, n = 45, freed blocks kept in the heap as the engine does): frame by
-  frame 58–64 % of the P-copy roofline in float32, 69–78 % in float64 (one thread); blocks of
-  k = 16 at 2.4–3.0× the roofline per frame on one thread, 2.4–3.2× on two. Side by side with the
-  previous layout (a separate, one call per operator over the whole batch, two triangular
-  solves) the block update takes 0.80–0.84× the time on one thread and 0.60–0.70× on two.
-  k = 16 measured best (10 and 20–32 slower). What is left: a 16 × 16 Cholesky plus inverse
-  costs ≈ 1.3 µs per filter in LAPACK, and each operator's temporaries go out to memory
-  between operators (on a slice held in cache the same operators run in about half the time)
-  — which is what the compiled kernel avoids.
+* **Where the torch path's time goes** (``benchmarks/bench_rls.py`` measures it against the
+  P-copy roofline): a k × k Cholesky plus inverse per filter in LAPACK, and each operator's
+  temporaries going out to memory between operators — what the compiled kernel avoids. Blocks
+  of k = 16 frames (``runtime.block``) were the best size there.
 * **Unexcited directions.** With λ < 1 a regressor entry that is always zero (a neighbour
   outside the grid) has P growing like δ λ^{−t}; it never influences anything, but would
   overflow float32. Pass ``active`` and such entries are held at δ at every fold.
@@ -274,8 +267,8 @@ class RLS:
     # -- block -------------------------------------------------------------------------------
     #: filters per slice of the block update (None: as many as hold SLICE_BYTES of state).
     #: The slice's state and temporaries then stay near the cache, and the slices are what
-    #: the CPU threads share out; measured best at n = 45: ≈ 1400 filters in float32 and
-    #: ≈ 700 in float64 (12 % faster than 1400 there), i.e. about 12 MB of state.
+    #: the CPU threads share out (about 700 float64 filters of n = 45; benchmarks/bench_rls.py
+    #: chose the size).
     SLICE = None
     SLICE_BYTES = 12 * 2 ** 20
 
@@ -346,7 +339,7 @@ def _frame_update(S, scale, lam, w, y):
     """
     n = w.shape[1]
     # [wᵀ P_s, wᵀ a] in one row-vector GEMM over the first n rows (P_s symmetric; the row
-    # form streams P about 2× faster than the matrix-vector form on CPU): the one read of P.
+    # form streams P contiguously, the matrix-vector form strides it): the one read of P.
     g = torch.bmm(w.unsqueeze(1), S[:, :n]).squeeze(1)                 # (B, n + 1)
     u = g[:, :n]
     den = lam + scale * torch.linalg.vecdot(w, u)
@@ -387,16 +380,15 @@ def _block_update(S, scale, lam, w_update, y, w_predict):
     with one_mkl_thread():     # an inverse: its rounding would follow MKL's threads
         M = torch.linalg.solve_triangular(L, torch.eye(k, dtype=X.dtype, device=X.device)
                                           .expand_as(L), upper=False)   # L⁻¹: one GEMM below
-    # Row-vector products (1 × n)(n × k) with the transposed operand run ≈ 1.6× faster here
-    # than the matrix-vector form (k × n)(n × 1).
+    # Row-vector products (1 × n)(n × k) with the transposed operand: contiguous reads of the
+    # state, where the matrix-vector form (k × n)(n × 1) strides it.
     pred = torch.bmm(S[:, n:, :n], w_predict.mT)                         # a0ᵀ Wpᵀ  (B, 1, k)
     # Last column −r = W a0 − y; then Y = L⁻¹ X = [Vᵀ / scale | −z], where U = P0 Wᵀ =
     # scale (W P_s)ᵀ, Vᵀ = L⁻¹ Uᵀ and z = L⁻¹ r; a_j = a0 + V[:, :j] z[:j].
     X[..., n].sub_(y)
     Y = torch.bmm(M, X)
     # Prediction j uses only updates 1 … j: with Cᵀ = (Wp V)ᵀ / scale, its upper triangle.
-    # (A running sum over (B, k, n) is fewer flops but a strided cumsum that measured 3×
-    # slower on CPU.)
+    # (A running sum over (B, k, n) is fewer flops but a strided cumsum, slower on CPU.)
     Ct = torch.bmm(Y[..., :n], w_predict.mT).mul_(_upper_mask(k, X.dtype, X.device))
     pred.baddbmm_(Y[..., n].unsqueeze(1), Ct, alpha=-scale)
     # P_s·scale·λ⁻ᵏ = λ⁻ᵏ (scale P_s − V Vᵀ) ⇒ P_s ← P_s − V Vᵀ / scale, and a ← a + V z:

@@ -352,7 +352,7 @@ class PhaseScreens:
         # columns are independent, so they go in blocks: a whole C x (U/2 + 1) transform would
         # be a second spectrum-sized array (2.2 GB for 60 s at L0 = 80 m). The rows are laid
         # out column-major, as a whole transform along dim 0 leaves them: the irfft rounds
-        # differently on row-major input, and the screens stay those of earlier releases.
+        # differently on row-major input, and a realisation's screens must not change with it.
         C, H = spec.shape
         rows = torch.empty((H, self.n), dtype=spec.dtype).t()
         step = max(1, _COLUMN_BLOCK // C)

@@ -128,7 +128,7 @@ def _tempered_tail(d, lam, g_a, g_b, m0, maxlag):
     rho = math.exp(-lam)
     N = maxlag + int(math.ceil(25.0 / lam)) + 2      # the dominant solution dies as ρ^(2(N−m))
     hi, lo = 1 + rho * rho, rho
-    # plain floats: this loop is sequential, and numpy scalars would make it 30× slower
+    # plain floats: this loop is sequential, and numpy scalars cost far more per operation
     rev = [0.0, 1e-300]                               # γ(N+1), γ(N), then downwards
     gm, gm1 = 0.0, 1e-300
     for m in range(N + 1, m0 - 1, -1):               # γ(m − 2) from γ(m−1), γ(m)
