@@ -16,6 +16,7 @@ axes, in schema order. :meth:`ExperimentConfig.cases` yields one scalar configur
 """
 from __future__ import annotations
 
+import contextvars
 import copy
 import dataclasses
 import hashlib
@@ -30,8 +31,8 @@ import yaml
 
 from . import registry
 from ._threads import check_threads
-from .registry import (PluginError, declared_parameters, is_plugin, plugin_identities,
-                       plugin_search_dir, resolve_kind)
+from .registry import (PluginError, builtin_names, declared_parameters, is_named_plugin,
+                       is_plugin, plugin_identities, plugin_search_dir, resolve, resolve_kind)
 from .schema import (MISSING, ConfigError, Field, FrozenMap, _entry_values, _fail, _fmt,
                      _nonneg, _pos, _scalar, _unknown)
 
@@ -51,6 +52,7 @@ __all__ = [
     "SystemSection",
     "AtmosphereSection",
     "WindSection",
+    "wind_section",
     "EnsembleSection",
     "AnalysisSection",
     "OutputsSection",
@@ -194,7 +196,7 @@ def _check_layers(value, path):
                               f"e.g. {{model: constant, speed: 20, direction: 120}})")
         if not isinstance(wind, Mapping):
             _fail(f"{where}.wind", "a mapping of wind keys", wind)
-        fields = SCHEMA["wind"]
+        fields = _wind_spec(wind, f"{where}.wind", _SEARCH_DIR.get())
         data = {}
         for k, v in wind.items():
             if k not in fields:
@@ -203,14 +205,14 @@ def _check_layers(value, path):
                 _fail(f"{where}.wind.duration", "no duration in a layer (every layer runs for "
                       "the top-level wind.duration)", v)
             data[k] = _scalar(fields[k], v, f"{where}.wind.{k}")
-        if "measured" in (data.get("model"), data.get("direction_model")) \
-                and data.get("file") is None:
-            raise ConfigError(f"{where}.wind.file: expected a path to a CSV or netCDF wind "
-                              f"file for model 'measured', got null")
         for k, f in fields.items():
             if k not in data:
                 data[k] = f.default
-        out.append(Layer(fraction=frac, L0=L0, wind=WindSection(**data)))
+        for model in _wind_models(data, _SEARCH_DIR.get()):
+            if model.needs_file and data["file"] is None:
+                raise ConfigError(f"{where}.wind.file: expected a path to a CSV or netCDF wind "
+                                  f"file for model {model.name!r}, got null")
+        out.append(Layer(fraction=frac, L0=L0, wind=wind_section(data)))
     total = sum(l.fraction for l in out)
     if abs(total - 1.0) > 1e-6:
         _fail(path, "Cn2 fractions summing to 1", [l.fraction for l in out])
@@ -243,6 +245,42 @@ LAYER_KEYS: dict[str, Field] = {
                   "duration (speed model, direction model and their parameters), the "
                   "section's defaults for the rest."),
 }
+
+def _family_keys(out: dict, family) -> None:
+    """Add the keys every built-in class of ``family`` declares; a key two models read (the
+    night preset, the wind file) is declared alike by both."""
+    for name in builtin_names(family):
+        for key, f in declared_parameters(family[name]).items():
+            if out.setdefault(key, f) != f:
+                raise RuntimeError(f"{family.family} {name!r} declares wind.{key} unlike "
+                                   f"another model does")
+
+
+def _wind_keys() -> dict:
+    """The ``wind`` section: the section's own keys and every built-in model's
+    (:data:`mcengine.registry.wind_models`, :data:`~mcengine.registry.direction_models`)."""
+    speed = builtin_names(registry.wind_models)
+    turn = builtin_names(registry.direction_models)
+    out = {
+        "model": Field("choice", speed[0], f"one of {', '.join(speed)}", choices=speed,
+                       doc="Wind-speed model: constant, a jump v0 → v1, an ARTFIMA process, "
+                       "a synthetic night preset, a measured file, or a plugin's "
+                       "'module:Class' (docs/extending.md)."),
+        "duration": _pos("a positive run length in seconds", None, nullable=True, unit="s",
+                         time_like=True, doc="Run length; null: the section length for night "
+                         "and measured, twice t_jump for jump."),
+    }
+    _family_keys(out, registry.wind_models)
+    # Direction (mcengine.wind.direction); null direction = atmosphere.wind_direction.
+    out["direction_model"] = Field(
+        "choice", turn[0], f"one of {', '.join(turn)}", choices=turn, sweep=True,
+        doc="Wind-direction model: constant, a linear turn, an Ornstein–Uhlenbeck wander, the "
+        "night preset's, the measured file's direction column, or a plugin's 'module:Class'.")
+    out["direction"] = Field("float", None, "an angle in degrees", nullable=True, unit="deg",
+                             doc="Initial direction; null: atmosphere.wind_direction.")
+    _family_keys(out, registry.direction_models)
+    return out
+
 
 #: The schema: section -> key -> Field. Later work adds keys here, never elsewhere.
 SCHEMA: dict[str, dict[str, Field]] = {
@@ -331,85 +369,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                          doc="Realisations of the generator-statistics "
                                          "measurement."),
     },
-    "wind": {
-        "model": Field("choice", "constant", "one of constant, jump, artfima, night, measured",
-                       choices=("constant", "jump", "artfima", "night", "measured"),
-                       doc="Wind-speed model: constant, a jump v0 → v1, an ARTFIMA process, "
-                       "a synthetic night preset, or a measured file."),
-        "duration": _pos("a positive run length in seconds", None, nullable=True, unit="s",
-                         time_like=True, doc="Run length; null: the section length for night "
-                         "and measured, twice t_jump for jump."),
-        "speed": _nonneg("a non-negative speed in m/s", 12.0, sweep=True, unit="m/s",
-                         doc="Speed of the constant model."),
-        "v0": _nonneg("a non-negative speed in m/s", 5.0, unit="m/s",
-                      doc="Speed before the jump (model jump)."),
-        "v1": _nonneg("a non-negative speed in m/s", 12.0, sweep=True, unit="m/s",
-                      doc="Speed after the jump (model jump)."),
-        "t_jump": _nonneg("a non-negative time in seconds", 2.5, unit="s", time_like=True,
-                          doc="Time of the jump (model jump)."),
-        "mean": _nonneg("a non-negative mean speed in m/s", 10.0, sweep=True, unit="m/s",
-                        doc="Mean speed of the artfima model."),
-        "std": _nonneg("a non-negative standard deviation in m/s", 2.0, sweep=True, unit="m/s",
-                       doc="Standard deviation of the artfima model's speed (0: constant)."),
-        "d": Field("float", 0.91, "a fractional order d in (-1, 2)", low=-1.0, high=2.0,
-                   low_open=True, high_open=True,
-                   doc="Fractional differencing order of the artfima model."),
-        "lam": _nonneg("a non-negative tempering parameter", 0.016,
-                       doc="Tempering parameter λ of the artfima model."),
-        "phi": Field("floats", (0.999,), "a list of AR coefficients",
-                     doc="Autoregressive coefficients of the artfima model."),
-        "theta": Field("floats", (1.0047,), "a list of MA coefficients",
-                       doc="Moving-average coefficients of the artfima model."),
-        "fs": _pos("a positive model sampling rate in Hz", 20.0, unit="Hz",
-                   doc="Sampling rate of the artfima model (interpolated to the loop rate)."),
-        "night": Field("date", "2007-06-15", "a night preset 2007-06-15, 2008-05-09 or 2006-11-22",
-                       choices=("2007-06-15", "2008-05-09", "2006-11-22"), sweep=True,
-                       doc="Night preset of the night model (paper Table 1)."),
-        "section": _pos("a positive section length in seconds", 5.0, unit="s", time_like=True,
-                        doc="Length of the piece each realisation takes from the night or the "
-                        "measured record."),
-        # An offset into the night or the record, not a time of the run: --smoke keeps it.
-        "separation": _nonneg("a non-negative gap between sections in seconds", 600.0,
-                              unit="s", time_like=False,
-                              doc="Gap between the sections of consecutive realisations."),
-        "file": Field("str", None, "a path to a CSV or netCDF wind file", nullable=True,
-                      doc="Wind record of the measured models, relative to the experiment "
-                      "file."),
-        "filter": Field("bool", True, "true or false",
-                        doc="Low-pass filter the measured record before use."),
-        # Night length for model 'night' (sections are cut from it; see mcengine.wind.series).
-        "hours": _pos("a positive night length in hours", 8.0, unit="h", time_like=False,
-                      doc="Length of the synthetic night the sections are cut from."),
-        # Butterworth low-pass for measured files (removes the anemometer's 20 Hz artefact).
-        "filter_cutoff": _pos("a positive cut-off frequency in Hz", 10.0, unit="Hz",
-                              doc="Cut-off of the Butterworth low-pass for measured records."),
-        "filter_order": Field("int", 4, "a filter order between 1 and 12", low=1, high=12,
-                              doc="Order of the Butterworth low-pass for measured records."),
-        # Direction (mcengine.wind.direction); null direction = atmosphere.wind_direction.
-        "direction_model": Field("choice", "constant",
-                                 "one of constant, turn, wander, night, measured",
-                                 choices=("constant", "turn", "wander", "night", "measured"),
-                                 sweep=True,
-                                 doc="Wind-direction model: constant, a linear turn, an "
-                                 "Ornstein–Uhlenbeck wander, the night preset's, or the "
-                                 "measured file's direction column."),
-        "direction": Field("float", None, "an angle in degrees", nullable=True, unit="deg",
-                           doc="Initial direction; null: atmosphere.wind_direction."),
-        "direction_end": Field("float", 90.0, "an angle in degrees", unit="deg",
-                               doc="Direction after the turn (direction_model turn)."),
-        "t_turn": _nonneg("a non-negative time in seconds", 1.0, unit="s", time_like=True,
-                          doc="Start of the turn (direction_model turn)."),
-        "turn_time": _nonneg("a non-negative turn duration in seconds", 0.2, unit="s",
-                             time_like=True,
-                             doc="Duration of the turn; 0 turns at once (direction_model "
-                             "turn)."),
-        "direction_std": _nonneg("a non-negative standard deviation in degrees", 50.0,
-                                 unit="deg", doc="Stationary standard deviation of the wander "
-                                 "(direction_model wander)."),
-        "direction_tau": _pos("a positive correlation time in seconds", 10.0, unit="s",
-                              time_like=True, doc="Correlation time of the wander "
-                              "(direction_model wander)."),
-    },
+    # the keys of the speed and direction models are declared on their classes
+    "wind": _wind_keys(),
     "ensemble": {
         "realisations": Field("int", 6, "a positive integer", low=1,
                               doc="Independent realisations per case."),
@@ -544,13 +505,16 @@ def document_fields(doc, search_dir=None):
                     yield (*where, key), spec[key]
 
     for sec, spec in SCHEMA.items():
+        if sec == "wind":
+            spec = _wind_spec(doc.get(sec), sec, search_dir)
         yield from held(doc.get(sec), spec, (sec,))
     layers = (doc.get("atmosphere") or {}).get("layers") or ()
     for i, layer in enumerate(layers if isinstance(layers, (list, tuple)) else ()):
         where = ("atmosphere", "layers", i)
         yield from held(layer, LAYER_KEYS, where)
         if isinstance(layer, Mapping):
-            yield from held(layer.get("wind"), SCHEMA["wind"], (*where, "wind"))
+            yield from held(layer.get("wind"), _wind_spec(layer.get("wind"), "", search_dir),
+                            (*where, "wind"))
     for i, entry in enumerate(doc.get("predictors") or ()):
         if not isinstance(entry, Mapping):
             continue
@@ -564,7 +528,16 @@ _ANNOTATIONS = {"int": "int", "float": "float", "str": "str", "bool": "bool", "c
                 "floats": "tuple", "pairs": "tuple", "date": "str", "any": "Any"}
 
 
-def _section_type(section: str, class_name: str, summary: str):
+def _extra_key(self, key):
+    if key.startswith("__") or key == "extra":        # unpickling looks before extra is set
+        raise AttributeError(key)
+    extra = self.__dict__.get("extra") or {}
+    if key in extra:
+        return extra[key]
+    raise AttributeError(f"{type(self).__name__!r} object has no attribute {key!r}")
+
+
+def _section_type(section: str, class_name: str, summary: str, extra: bool = False):
     """A frozen dataclass with one field per key of ``SCHEMA[section]``, no defaults of its
     own (the validator fills them from the schema, the one place they live)."""
     spec = SCHEMA[section]
@@ -573,11 +546,17 @@ def _section_type(section: str, class_name: str, summary: str):
         default = "" if f.default is _MISSING else f" (default {f.default!r})"
         lines += [f"{key} : {_ANNOTATIONS[f.kind]}{' or None' if f.nullable else ''}",
                   f"    {f.expected}{default}."]
-    cls = dataclasses.make_dataclass(
-        class_name, [(key, _ANNOTATIONS[f.kind]) for key, f in spec.items()], frozen=True,
-        namespace={"__doc__": "\n".join(lines), "__section__": section,
-                   # hashed by the values' repr: a few values are lists of pairs or mappings
-                   "__hash__": lambda self: hash((section, repr(self)))})
+    fields = [(key, _ANNOTATIONS[f.kind]) for key, f in spec.items()]
+    namespace = {"__doc__": "\n".join(lines), "__section__": section,
+                 # hashed by the values' repr: a few values are lists of pairs or mappings
+                 "__hash__": lambda self: hash((section, repr(self)))}
+    if extra:
+        # keys a plugin declares: not in the schema, attributes all the same
+        fields.append(("extra", "FrozenMap", field(default=FrozenMap())))
+        namespace["__getattr__"] = _extra_key
+        lines += ["extra : FrozenMap", "    The keys a plugin model declares (also attributes)."]
+        namespace["__doc__"] = "\n".join(lines)
+    cls = dataclasses.make_dataclass(class_name, fields, frozen=True, namespace=namespace)
     cls.__module__ = __name__
     return cls
 
@@ -588,7 +567,8 @@ AtmosphereSection = _section_type("atmosphere", "AtmosphereSection",
                                   "The validated ``atmosphere`` section: turbulence and its "
                                   "generator.")
 WindSection = _section_type("wind", "WindSection",
-                            "The validated ``wind`` section: the speed and direction model.")
+                            "The validated ``wind`` section: the speed and direction model.",
+                            extra=True)
 EnsembleSection = _section_type("ensemble", "EnsembleSection",
                                 "The validated ``ensemble`` section: realisations, seed, chunk.")
 AnalysisSection = _section_type("analysis", "AnalysisSection",
@@ -763,7 +743,9 @@ def fingerprint(cfg: "ExperimentConfig") -> str:
 def _plain(obj):
     """Turn sections, layers, frozen mappings and tuples into plain dicts/lists for YAML."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        out = {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        out.update(out.pop("extra", None) or {})      # a plugin's keys sit beside the others
+        return out
     if isinstance(obj, Mapping):
         return {k: _plain(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -778,13 +760,67 @@ def _set_path(doc, path, value):
     node[path[-1]] = value
 
 
-def _section(name, doc, sweeps):
-    spec = SCHEMA[name]
+def _section(name, doc, sweeps, search_dir=None):
     if doc is None:
         doc = {}
     if not isinstance(doc, Mapping):
         _fail(name, "a mapping of keys", doc)
+    spec = _wind_spec(doc, name, search_dir) if name == "wind" else SCHEMA[name]
     return _entry_values(doc, spec, name, sweeps, (name,))
+
+
+#: the experiment file's folder while a document is parsed (``atmosphere.layers`` is checked
+#: by a Field, which is given the value and its path only)
+_SEARCH_DIR: contextvars.ContextVar = contextvars.ContextVar("search_dir", default=None)
+
+
+def _resolve_wind(family, name, path, search_dir):
+    """The class of a wind or direction model name (``path`` names the key in an error)."""
+    try:
+        return resolve(family, name, search_dir)
+    except PluginError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def _wind_models(data, search_dir) -> list:
+    """The speed model and direction model(s) a validated wind mapping names."""
+    dms = data["direction_model"]
+    return [resolve(registry.wind_models, data["model"], search_dir),
+            *(resolve(registry.direction_models, m, search_dir)
+              for m in (dms if isinstance(dms, tuple) else (dms,)))]
+
+
+def _wind_spec(doc, path, search_dir) -> dict:
+    """The keys of a wind mapping: :data:`SCHEMA` ``["wind"]``, and the keys of a plugin it
+    names as its model or direction model (``module:Class`` or an entry point's name), which
+    joins the choices."""
+    spec = SCHEMA["wind"]
+    if not isinstance(doc, Mapping):
+        return spec
+    for key, family in (("model", registry.wind_models),
+                        ("direction_model", registry.direction_models)):
+        value = doc.get(key)
+        names = value if isinstance(value, (list, tuple)) else (value,)
+        plugins = [n for n in names if is_named_plugin(family, n)]
+        if not plugins:
+            continue
+        spec = dict(spec)
+        for name in plugins:
+            cls = _resolve_wind(family, name, f"{path}.{key}", search_dir)
+            spec[key] = dataclasses.replace(spec[key], choices=(*spec[key].choices, name))
+            for k, f in declared_parameters(cls).items():
+                if k in spec and spec[k] != f:
+                    raise ConfigError(f"{path}.{key}: the plugin {name!r} declares {k!r} "
+                                      f"unlike the built-in key of that name")
+                spec[k] = f
+    return spec
+
+
+def wind_section(values: Mapping) -> "WindSection":
+    """A :class:`WindSection` of validated values; a plugin model's keys go to its
+    ``extra`` (read as attributes all the same: ``wind.gust_period``)."""
+    extra = {k: v for k, v in values.items() if k not in SCHEMA["wind"]}
+    return WindSection(**{k: values[k] for k in SCHEMA["wind"]}, extra=FrozenMap(extra))
 
 
 def _kind_class(kind, path, entry, search_dir):
@@ -882,7 +918,12 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     if not isinstance(description, str):
         _fail("description", TOP_KEYS["description"].expected, description)
     sweeps_raw: list = []
-    sections = {s: _section(s, doc.get(s), sweeps_raw) for s in SCHEMA}
+    token = _SEARCH_DIR.set(plugin_search_dir(source))
+    try:
+        sections = {s: _section(s, doc.get(s), sweeps_raw, plugin_search_dir(source))
+                    for s in SCHEMA}
+    finally:
+        _SEARCH_DIR.reset(token)
     # a plugin named 'module:Class' may be a module.py beside the experiment file
     predictors, preds_raw = _predictors(doc.get("predictors"), sweeps_raw,
                                         plugin_search_dir(source))
@@ -895,17 +936,21 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     if atm["layers"]:
         sections["wind"] = _layered_wind(sections["wind"])
     wind = sections["wind"]
-    if wind["model"] == "measured" and wind["file"] is None:
-        raise ConfigError("wind.file: expected a path to a CSV or netCDF wind file for "
-                          "model 'measured', got null")
+    search_dir = plugin_search_dir(source)
+    speed = _resolve_wind(registry.wind_models, wind["model"], "wind.model", search_dir)
+    if speed.needs_file and wind["file"] is None:
+        raise ConfigError(f"wind.file: expected {speed.needs_file} for model {speed.name!r}, "
+                          f"got null")
     dms = wind["direction_model"]
-    if "measured" in (dms if isinstance(dms, tuple) else (dms,)) and wind["file"] is None:
-        raise ConfigError("wind.file: expected a path to a CSV or netCDF wind file with a "
-                          "direction column for direction_model 'measured', got null")
-    moving = [wind["direction_model"]] if not isinstance(wind["direction_model"], tuple) \
-        else list(wind["direction_model"])
-    moving += [l.wind.direction_model for l in (atm["layers"] or ())]
-    if atm["backend"] != "torch" and (atm["layers"] or any(m != "constant" for m in moving)):
+    turns = [_resolve_wind(registry.direction_models, m, "wind.direction_model", search_dir)
+             for m in (dms if isinstance(dms, tuple) else (dms,))]
+    for turn in turns:
+        if turn.needs_file and wind["file"] is None:
+            raise ConfigError(f"wind.file: expected {turn.needs_file} for direction_model "
+                              f"{turn.name!r}, got null")
+    turns += [_resolve_wind(registry.direction_models, l.wind.direction_model, "", search_dir)
+              for l in (atm["layers"] or ())]
+    if atm["backend"] != "torch" and (atm["layers"] or any(t.moves for t in turns)):
         raise ConfigError(f"atmosphere.backend: expected torch for layers or a changing wind "
                           f"direction, got {atm['backend']!r}")
     raw = {"name": name, "description": description, **sections, "predictors": preds_raw}
@@ -924,7 +969,8 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
         sweeps.append(Sweep(tuple(path), label, tuple(values)))
     return ExperimentConfig(
         name=name, description=description,
-        **{s: SECTION_TYPES[s](**v) for s, v in sections.items()},
+        **{s: (wind_section(v) if s == "wind" else SECTION_TYPES[s](**v))
+           for s, v in sections.items()},
         predictors=predictors, sweeps=tuple(sweeps),
         raw=FrozenMap(raw), source=source)
 

@@ -6,10 +6,11 @@ plan look a name up here and never import the components themselves: a registry 
 family's built-in package (by name, :attr:`Registry.providers`) on the first look-up, the way
 xarray finds its own backends through the same mechanism as external ones.
 
-The predictor family (:data:`predictor_kinds`) is the one with plugins: :func:`resolve_kind`
-finds the class behind a kind — a registered name, a ``module:Class`` path, or an entry point
-of :data:`ENTRY_POINT_GROUP` — and :func:`declared_parameters` gives its keys as
-:class:`~mcengine.schema.Field` declarations (each class's ``parameters``).
+Every family takes plugins the same way: :func:`resolve` finds the class behind a name — a
+registered name, a ``module:Class`` path, or an entry point of the family's group
+(``mcengine.predictors``, ``mcengine.wind_models``, ``mcengine.direction_models``) — and
+:func:`declared_parameters` gives its keys as :class:`~mcengine.schema.Field` declarations
+(each class's ``parameters``). :func:`resolve_kind` is :func:`resolve` for predictor kinds.
 """
 from __future__ import annotations
 
@@ -27,9 +28,10 @@ from typing import Iterator, Mapping
 from .errors import InputError
 from .schema import Field
 
-__all__ = ["Registry", "BuiltinParameters", "predictor_kinds", "ENTRY_POINT_GROUP", "PluginError", "resolve_kind",
+__all__ = ["Registry", "BuiltinParameters", "predictor_kinds", "wind_models", "direction_models",
+           "ENTRY_POINT_GROUP", "PluginError", "resolve", "resolve_kind", "builtin_names",
            "declared_parameters", "register_class", "is_plugin", "plugin_identity",
-           "plugin_identities", "entry_point_kinds", "plugin_search_dir"]
+           "plugin_identities", "entry_point_kinds", "plugin_search_dir", "is_named_plugin"]
 
 
 class Registry(Mapping):
@@ -44,9 +46,14 @@ class Registry(Mapping):
         first look-up, so whoever looks up never imports them itself.
     """
 
-    def __init__(self, family: str, providers: tuple = ()):
+    def __init__(self, family: str, providers: tuple = (), group: str | None = None,
+                 check=None):
         self.family = family
         self.providers = tuple(providers)
+        #: the entry-point group through which installed packages add entries by name
+        self.group = group
+        #: ``check(cls, what) -> cls``: refuses a plugin class that cannot serve the family
+        self.check = check
         #: name -> component; filled by :meth:`register`
         self.entries: dict = {}
         self._loaded = False
@@ -101,23 +108,69 @@ class BuiltinParameters(Mapping):
         return len(self._builtins())
 
 
-#: Predictor kinds: ``kind -> Predictor subclass``; the built-ins register from
-#: :mod:`mcengine.predictors` (``@register("rls")``).
-predictor_kinds = Registry("predictor kind", ("mcengine.predictors",))
-PREDICTORS = predictor_kinds.entries
-
 #: The entry-point group through which installed packages register predictor kinds by name.
 ENTRY_POINT_GROUP = "mcengine.predictors"
 
 
 class PluginError(InputError):
-    """A predictor plugin that cannot be imported, built or run, in one line naming it."""
+    """A plugin that cannot be imported, built or run, in one line naming it."""
 
 
-#: classes handed over from Python (``mcengine.run(predictors=[MyClass])``): kind -> class.
-#: Looked up before anything is imported, so a class defined in a notebook cell or a function
-#: is found under its ``module:qualname`` without being importable.
-_CLASSES: dict = {}
+def _check_fields(cls, what, common=(), field="mcengine.schema.Field"):
+    params = declared_parameters(cls)
+    if not isinstance(params, dict) or not all(isinstance(f, Field) for f in params.values()):
+        raise PluginError(f"expected {what}.parameters to be a dict of {field}, got {params!r}")
+    clash = set(common) & set(params)
+    if clash:
+        raise PluginError(f"expected {what}.parameters to leave out the common keys, got "
+                          f"{', '.join(sorted(clash))}")
+    return cls
+
+
+def _check_class(cls, what):
+    if not isinstance(cls, type):
+        raise PluginError(f"expected {what} to be a class, got {type(cls).__name__} {cls!r}")
+    if not callable(getattr(cls, "step_block", None)):    # Predictor subclasses have it
+        raise PluginError(f"expected {what} to be a mcengine.predictors.Predictor subclass or "
+                          f"a class with step_block(M, wind_speed), got {cls.__name__}")
+    return _check_fields(cls, what, ("name", "kind", "spatial", "temporal"),
+                         "mcengine.predictors.Field")
+
+
+def _check_series_class(base):
+    """The check of a wind family: a class with ``series`` whose keys are Fields that leave
+    the section's own keys (``model``, ``duration``, ``direction_model``, ``direction``) alone."""
+    def check(cls, what):
+        if not isinstance(cls, type):
+            raise PluginError(f"expected {what} to be a class, got {type(cls).__name__} {cls!r}")
+        if not callable(getattr(cls, "series", None)):
+            raise PluginError(f"expected {what} to be a {base} subclass or a class with "
+                              f"series(...), got {cls.__name__}")
+        return _check_fields(cls, what, ("model", "duration", "direction_model", "direction"))
+    return check
+
+
+#: Predictor kinds: ``kind -> Predictor subclass``; the built-ins register from
+#: :mod:`mcengine.predictors` (``@register("rls")``).
+predictor_kinds = Registry("predictor kind", ("mcengine.predictors",), ENTRY_POINT_GROUP,
+                           _check_class)
+PREDICTORS = predictor_kinds.entries
+
+#: Wind-speed models (``wind.model``): name -> :class:`mcengine.wind.models.WindModel`
+#: subclass; the built-ins register from :mod:`mcengine.wind.models`.
+wind_models = Registry("wind model", ("mcengine.wind.models",), "mcengine.wind_models",
+                       _check_series_class("mcengine.wind.WindModel"))
+
+#: Wind-direction models (``wind.direction_model``): name ->
+#: :class:`mcengine.wind.direction.DirectionModel` subclass, from :mod:`mcengine.wind.direction`.
+direction_models = Registry("direction model", ("mcengine.wind.direction",),
+                            "mcengine.direction_models",
+                            _check_series_class("mcengine.wind.DirectionModel"))
+
+
+def builtin_names(family: Registry) -> tuple:
+    """The names of a family's entries that come from mcengine itself, in registration order."""
+    return tuple(k for k, c in family.items() if not is_plugin(c))
 
 
 #: classes handed over from Python (``mcengine.run(predictors=[MyClass])``): kind -> class.
@@ -140,9 +193,10 @@ def register_class(cls) -> str:
     return kind
 
 
-def entry_point_kinds() -> dict:
-    """Kinds registered by installed packages: name -> ``importlib.metadata.EntryPoint``."""
-    return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
+def entry_point_kinds(group: str = ENTRY_POINT_GROUP) -> dict:
+    """Names registered by installed packages in ``group``: name ->
+    ``importlib.metadata.EntryPoint``."""
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=group)}
 
 
 def _first_line(exc) -> str:
@@ -173,23 +227,6 @@ def _import_module(module, search_dir):
         return mod
 
 
-def _check_class(cls, what):
-    if not isinstance(cls, type):
-        raise PluginError(f"expected {what} to be a class, got {type(cls).__name__} {cls!r}")
-    if not callable(getattr(cls, "step_block", None)):    # Predictor subclasses have it
-        raise PluginError(f"expected {what} to be a mcengine.predictors.Predictor subclass or "
-                          f"a class with step_block(M, wind_speed), got {cls.__name__}")
-    params = declared_parameters(cls)
-    if not isinstance(params, dict) or not all(isinstance(f, Field) for f in params.values()):
-        raise PluginError(f"expected {what}.parameters to be a dict of "
-                          f"mcengine.predictors.Field, got {params!r}")
-    common = {"name", "kind", "spatial", "temporal"} & set(params)
-    if common:
-        raise PluginError(f"expected {what}.parameters to leave out the common keys, got "
-                          f"{', '.join(sorted(common))}")
-    return cls
-
-
 def plugin_search_dir(source: str | None) -> str | None:
     """Where a ``module:Class`` kind's ``module.py`` may lie for an experiment read from
     ``source``: that file's folder (None for a document built in memory)."""
@@ -198,15 +235,25 @@ def plugin_search_dir(source: str | None) -> str | None:
     return os.path.dirname(os.path.abspath(source))
 
 
-def resolve_kind(kind: str, search_dir: str | None = None):
-    """The class behind a predictor kind.
+def is_named_plugin(family: Registry, name) -> bool:
+    """Whether ``name`` asks for a plugin of ``family``: a ``module:Class`` path or an installed
+    entry point's name (not a registered name)."""
+    if not isinstance(name, str) or name in family:
+        return False
+    return ":" in name or (family.group is not None and name in entry_point_kinds(family.group))
+
+
+def resolve(family: Registry, name: str, search_dir: str | None = None):
+    """The class behind a name of ``family``.
 
     Parameters
     ----------
-    kind : str
-        A registered name (``rls``), a ``'module:Class'`` path (``module`` importable, or a
-        ``module.py`` in ``search_dir``), or the name of an entry point in the group
-        ``mcengine.predictors`` of an installed package.
+    family : Registry
+        :data:`predictor_kinds`, :data:`wind_models` or :data:`direction_models`.
+    name : str
+        A registered name (``rls``, ``artfima``), a ``'module:Class'`` path (``module``
+        importable, or a ``module.py`` in ``search_dir``), or the name of an entry point in
+        the family's group of an installed package.
     search_dir : str, optional
         Where files named by ``module:Class`` may lie (the experiment file's folder).
 
@@ -219,18 +266,17 @@ def resolve_kind(kind: str, search_dir: str | None = None):
     PluginError
         One line (without the key path) saying what could not be found or imported.
     """
-    if kind in predictor_kinds:
-        return predictor_kinds[kind]
-    if kind in _CLASSES:
-        return _CLASSES[kind]
-    if ":" in kind:
-        module, _, qualname = kind.partition(":")
+    if name in family:
+        return family[name]
+    check = family.check or (lambda cls, what: cls)
+    if ":" in name:
+        module, _, qualname = name.partition(":")
         if not module or not qualname:
-            raise PluginError(f"expected 'module:Class', got {kind!r}")
+            raise PluginError(f"expected 'module:Class', got {name!r}")
         try:
             obj = _import_module(module, search_dir)
         except Exception as exc:  # noqa: BLE001 - any failure of user code is its own line
-            raise PluginError(f"cannot import module {module!r} of {kind!r} "
+            raise PluginError(f"cannot import module {module!r} of {name!r} "
                               f"({_first_line(exc)})") from None
         for part in qualname.split("."):
             nxt = getattr(obj, part, None)
@@ -240,20 +286,28 @@ def resolve_kind(kind: str, search_dir: str | None = None):
                 hint = f"; did you mean '{module}:{near[0]}'?" if near else ""
                 raise PluginError(f"module {module!r} has no class {qualname!r}{hint}")
             obj = nxt
-        return _check_class(obj, kind)
-    eps = entry_point_kinds()
-    if kind in eps:
+        return check(obj, name)
+    eps = entry_point_kinds(family.group) if family.group else {}
+    if name in eps:
         try:
-            cls = eps[kind].load()
+            cls = eps[name].load()
         except Exception as exc:  # noqa: BLE001
-            raise PluginError(f"cannot load the plugin {kind!r} registered as "
-                              f"{eps[kind].value!r} ({_first_line(exc)})") from None
-        return _check_class(cls, f"plugin {kind!r} ({eps[kind].value})")
-    known = sorted(predictor_kinds) + sorted(eps)
-    near = difflib.get_close_matches(kind, known, n=1, cutoff=0.5)
+            raise PluginError(f"cannot load the plugin {name!r} registered as "
+                              f"{eps[name].value!r} ({_first_line(exc)})") from None
+        return check(cls, f"plugin {name!r} ({eps[name].value})")
+    known = sorted(family) + sorted(eps)
+    near = difflib.get_close_matches(name, known, n=1, cutoff=0.5)
     hint = f"; did you mean '{near[0]}'?" if near else ""
     raise PluginError(f"expected one of {', '.join(known)}, a 'module:Class' path or an "
-                      f"installed plugin's name, got {kind!r}{hint}")
+                      f"installed plugin's name, got {name!r}{hint}")
+
+
+def resolve_kind(kind: str, search_dir: str | None = None):
+    """The class behind a predictor kind: :func:`resolve` on :data:`predictor_kinds`, after
+    the classes handed over from Python (:func:`register_class`)."""
+    if kind not in predictor_kinds and kind in _CLASSES:
+        return _CLASSES[kind]
+    return resolve(predictor_kinds, kind, search_dir)
 
 
 def declared_parameters(cls) -> dict:

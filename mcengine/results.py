@@ -67,7 +67,8 @@ from .errors import InputError
 from .metrics import tracking_metrics
 from .predictors.statistics import statistics_source
 from .stats import LEVEL, METHOD_MEAN, METHOD_RATIO, mean_interval, ratio_interval
-from .wind.direction import start_direction
+from .wind.direction import direction_model, start_direction
+from .wind.series import speed_model
 
 __all__ = ["assemble", "summarise", "write_dataset", "open_dataset",
            "PAPER_TABLE2", "versions", "git_commit", "default_file_mode",
@@ -471,29 +472,17 @@ def _attributes(plan) -> dict:
         "threads": int(getattr(plan, "threads", cfg.runtime.threads)),
         "threads_rule": getattr(plan, "threads_rule", "runtime.threads"),
     }
-    if cfg.wind.model == "jump":
-        attrs["wind_jump_time_s"] = float(cfg.wind.t_jump)
+    if not cfg.atmosphere.layers:
+        attrs.update(speed_model(cfg.wind).attrs(cfg.wind))
     return attrs
 
 
 def _wind_phrase(wind, default_direction) -> str:
     """A wind section in a few words: its speed model and its direction path."""
 
-    m = wind.model
-    speed = {"constant": lambda: f"constant {wind.speed:g} m/s",
-             "jump": lambda: f"jump {wind.v0:g} -> {wind.v1:g} m/s at {wind.t_jump:g} s",
-             "artfima": lambda: f"ARTFIMA speed, mean {wind.mean:g} m/s, std {wind.std:g} m/s",
-             "night": lambda: f"night preset {wind.night} (synthetic)",
-             "measured": lambda: f"measured file {os.path.basename(str(wind.file))}"}[m]()
     th = start_direction(wind, default_direction)
-    dm = wind.direction_model
-    where = {"constant": lambda: f"toward {th:g} deg",
-             "turn": lambda: f"turning {th:g} -> {wind.direction_end:g} deg from "
-                             f"{wind.t_turn:g} s over {wind.turn_time:g} s",
-             "wander": lambda: f"wandering around {th:g} deg (std {wind.direction_std:g} deg, "
-                               f"tau {wind.direction_tau:g} s)",
-             "night": lambda: f"direction of night {wind.night} from {th:g} deg",
-             "measured": lambda: "measured direction"}[dm]()
+    speed = speed_model(wind).describe(wind)
+    where = direction_model(wind).describe(wind, th)
     return f"{speed}, {where}"
 
 
@@ -511,10 +500,7 @@ def _wind_note(cfg) -> str:
         return (f"{len(a.layers)} frozen-flow layer(s) - {each}; wind_speed is layer 0's (the "
                 f"speed the predictors are given), layer_wind_speed and layer_wind_direction "
                 f"hold every layer's")
-    if cfg.wind.model == "night":
-        return ("night presets are synthetic stand-ins drawn from the ARTFIMA model with each "
-                "class's mean and spread, not the measured TMT series")
-    return f"wind model '{cfg.wind.model}'"
+    return speed_model(cfg.wind).note(cfg.wind)
 
 
 def _ci_coord():
@@ -599,8 +585,9 @@ def summarise(ds: xr.Dataset) -> xr.Dataset:
         t_jump = ds.attrs.get("wind_jump_time_s")
         if t_jump is None and ds.attrs.get("config"):
             wind = (yaml.safe_load(ds.attrs["config"]) or {}).get("wind", {})
-            if wind.get("model") == "jump":  # datasets written before the attribute existed
-                t_jump = float(wind["t_jump"])
+            if "model" in wind:          # datasets written before the attribute existed
+                t_jump = speed_model(wind).attrs(wind).get("wind_jump_time_s")
+            if t_jump is not None:
                 ds.attrs["wind_jump_time_s"] = t_jump
         # settling needs the run after the jump; regret is over the analysis window
         track = tracking_metrics(rms, ref, t_jump=t_jump, window=(a, b))

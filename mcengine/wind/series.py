@@ -1,6 +1,7 @@
 """Wind-speed series for experiments: ``wind_series(wind, loop_rate, n_frames, keys)``.
 
-``wind.model`` selects one of
+``wind.model`` names a class of :data:`mcengine.registry.wind_models`
+(:mod:`mcengine.wind.models`, or a plugin's); the built-ins are
 
 ``constant``  ``speed`` for every frame;
 ``jump``      ``v0`` before ``t_jump`` seconds, ``v1`` from it on (frame k at t = k / loop_rate);
@@ -42,6 +43,7 @@ import numpy as np
 import torch
 
 from ..errors import InputError
+from ..registry import builtin_names, is_named_plugin, resolve, wind_models
 from ..schema import section_key
 from ..seeding import numpy_generator
 from .artfima import ARTFIMA
@@ -49,7 +51,7 @@ from .measured import butterworth_filter, read_wind_file
 from .presets import NIGHT_PRESETS, night_preset
 
 __all__ = ["wind_series", "wind_duration", "simulate_night", "section_start", "n_sections",
-           "wind_model", "layer_wind_keys", "LAYER_SEED_STEP"]
+           "wind_model", "speed_model", "layer_wind_keys", "LAYER_SEED_STEP"]
 
 #: Layer l of a layered run draws its wind from the realisation keys with the experiment seed
 #: offset by l · LAYER_SEED_STEP, so the layers' stochastic winds are independent (night and
@@ -69,18 +71,23 @@ def _get(wind, key):
     return section_key(wind, "wind", key)
 
 
+def speed_model(wind):
+    """The class of a wind section's speed model (:data:`mcengine.registry.wind_models`;
+    a plugin's ``module:Class`` path too)."""
+    name = _get(wind, "model")
+    if name not in wind_models and not is_named_plugin(wind_models, name):
+        raise InputError(f"wind.model: expected one of {', '.join(builtin_names(wind_models))}"
+                         f", got {name!r}")
+    return resolve(wind_models, name)
+
+
 def wind_duration(wind) -> float | None:
-    """The run length the wind section implies, in s: the section length for ``night`` and
+    """The run length the wind section implies, in s (the model's
+    :meth:`~mcengine.wind.models.WindModel.duration`): the section length for ``night`` and
     ``measured``, otherwise ``wind.duration``; a ``jump`` without a duration runs twice its
     jump time (the paper's layout: as long after the jump as before it); ``None`` when
     nothing sets it."""
-    model = _get(wind, "model")
-    if model in ("night", "measured"):
-        return float(_get(wind, "section"))
-    d = _get(wind, "duration")
-    if d is None and model == "jump" and _get(wind, "t_jump") > 0:
-        return 2.0 * float(_get(wind, "t_jump"))
-    return None if d is None else float(d)
+    return speed_model(wind).duration(wind)
 
 
 def wind_model(wind) -> ARTFIMA:
@@ -236,63 +243,5 @@ def wind_series(wind, loop_rate: float = 1000.0, n_frames: int | None = None,
     if not loop_rate > 0:
         raise InputError(f"loop_rate: expected a positive rate in Hz, got {loop_rate}")
     keys = [tuple(int(k) for k in key) for key in keys]
-    R = len(keys)
     times = np.arange(T) / float(loop_rate)
-    model = _get(wind, "model")
-    if model == "constant":
-        return torch.full((R, T), float(_get(wind, "speed")), dtype=dtype, device=device)
-    if model == "jump":
-        tj = float(_get(wind, "t_jump"))
-        row = torch.where(torch.as_tensor(times < tj - 1e-12, device=device),
-                          torch.tensor(float(_get(wind, "v0")), dtype=dtype, device=device),
-                          torch.tensor(float(_get(wind, "v1")), dtype=dtype, device=device))
-        return row.to(dtype).expand(R, T).clone()
-    if model == "artfima":
-        if float(_get(wind, "std")) == 0.0:
-            return torch.full((R, T), float(_get(wind, "mean")), dtype=dtype, device=device)
-        m = wind_model(wind)
-        n = int(math.floor(times[-1] * m.fs + 1e-9)) + 2
-        gens = [numpy_generator(*key, stream="wind") for key in keys]
-        x = m.simulate(n, R, seed=gens)
-        x += float(_get(wind, "mean"))
-        np.abs(x, out=x)
-        return _interp_regular(x, m.fs, times, dtype, device)
-    if model in ("night", "measured"):
-        section = float(_get(wind, "section"))
-        sep = float(_get(wind, "separation"))
-        if times[-1] > section + 1e-9:
-            raise InputError(f"wind.section: expected at least the run length "
-                             f"{times[-1]:g} s, got {section:g}")
-        out = np.empty((R, T))
-        for i, key in enumerate(keys):
-            if model == "night":
-                hours = float(_get(wind, "hours"))
-                # (seed, case, r): the night depends on the seed only (see the module notes)
-                t, v = simulate_night(_get(wind, "night"), hours, key[0])
-                where = "wind.hours"
-            else:
-                path = _get(wind, "file")
-                if not path:
-                    raise InputError("wind.file: expected a path to a CSV or netCDF wind file, "
-                                     "got null")
-                try:
-                    mtime = os.stat(path).st_mtime_ns
-                except OSError:
-                    mtime = None
-                t, v = _record_cached(os.fspath(path), mtime, bool(_get(wind, "filter")),
-                                      float(_get(wind, "filter_cutoff")),
-                                      int(_get(wind, "filter_order")))
-                where = f"{path}"
-            r = key[-1]
-            s0 = section_start(r, section, sep)
-            have = n_sections(t[-1] - t[0], section, sep)
-            if r >= have:
-                raise InputError(
-                    f"{where}: expected a record with at least {r + 1} section(s) of "
-                    f"{section:g} s every {section + sep:g} s "
-                    f"({section_start(r, section, sep) + section:g} s), got "
-                    f"{t[-1] - t[0]:g} s ({have} section(s))")
-            out[i] = np.interp(t[0] + s0 + times, t, v)
-        return torch.as_tensor(out, device=device).to(dtype)
-    raise InputError(f"wind.model: expected one of constant, jump, artfima, night, measured, "
-                     f"got {model!r}")
+    return speed_model(wind).series(wind, times, keys, dtype, device)
