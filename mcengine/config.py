@@ -208,10 +208,10 @@ def _check_layers(value, path):
         for k, f in fields.items():
             if k not in data:
                 data[k] = f.default
-        for model in _wind_models(data, _SEARCH_DIR.get()):
+        for name, model in _wind_models(data, _SEARCH_DIR.get()):
             if model.needs_file and data["file"] is None:
                 raise ConfigError(f"{where}.wind.file: expected a path to a CSV or netCDF wind "
-                                  f"file for model {model.name!r}, got null")
+                                  f"file for model {name!r}, got null")
         out.append(Layer(fraction=frac, L0=L0, wind=wind_section(data)))
     total = sum(l.fraction for l in out)
     if abs(total - 1.0) > 1e-6:
@@ -783,10 +783,11 @@ def _resolve_wind(family, name, path, search_dir):
 
 
 def _wind_models(data, search_dir) -> list:
-    """The speed model and direction model(s) a validated wind mapping names."""
+    """``(name, class)`` of the speed model and direction model(s) a validated wind mapping
+    names."""
     dms = data["direction_model"]
-    return [resolve(registry.wind_models, data["model"], search_dir),
-            *(resolve(registry.direction_models, m, search_dir)
+    return [(data["model"], resolve(registry.wind_models, data["model"], search_dir)),
+            *((m, resolve(registry.direction_models, m, search_dir))
               for m in (dms if isinstance(dms, tuple) else (dms,)))]
 
 
@@ -939,15 +940,16 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     search_dir = plugin_search_dir(source)
     speed = _resolve_wind(registry.wind_models, wind["model"], "wind.model", search_dir)
     if speed.needs_file and wind["file"] is None:
-        raise ConfigError(f"wind.file: expected {speed.needs_file} for model {speed.name!r}, "
-                          f"got null")
+        raise ConfigError(f"wind.file: expected {speed.needs_file} for model "
+                          f"{wind['model']!r}, got null")
     dms = wind["direction_model"]
+    chosen = dms if isinstance(dms, tuple) else (dms,)
     turns = [_resolve_wind(registry.direction_models, m, "wind.direction_model", search_dir)
-             for m in (dms if isinstance(dms, tuple) else (dms,))]
-    for turn in turns:
+             for m in chosen]
+    for model, turn in zip(chosen, turns):
         if turn.needs_file and wind["file"] is None:
             raise ConfigError(f"wind.file: expected {turn.needs_file} for direction_model "
-                              f"{turn.name!r}, got null")
+                              f"{model!r}, got null")
     turns += [_resolve_wind(registry.direction_models, l.wind.direction_model, "", search_dir)
               for l in (atm["layers"] or ())]
     if atm["backend"] != "torch" and (atm["layers"] or any(t.moves for t in turns)):

@@ -122,7 +122,7 @@ class DirectionModel:
     @classmethod
     def describe(cls, wind, theta0: float) -> str:
         """The direction path in a few words (the dataset's ``wind_note``)."""
-        return f"direction model '{cls.name}' from {theta0:g} deg"
+        return f"direction model '{_get(wind, 'direction_model')}' from {theta0:g} deg"
 
     @classmethod
     def warnings(cls, wind, key: str, last: float, where: str) -> list:

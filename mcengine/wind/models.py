@@ -97,12 +97,12 @@ class WindModel:
     @classmethod
     def describe(cls, wind) -> str:
         """The speed model in a few words (the dataset's ``wind_note``)."""
-        return f"wind model '{cls.name}'"
+        return f"wind model '{_get(wind, 'model')}'"
 
     @classmethod
     def note(cls, wind) -> str:
         """What the dataset says of a single-layer run's wind."""
-        return f"wind model '{cls.name}'"
+        return f"wind model '{_get(wind, 'model')}'"
 
     @classmethod
     def attrs(cls, wind) -> dict:
