@@ -35,9 +35,13 @@ import torch
 from .contrast import HaloAccumulator, window_frames
 from .errors import InputError
 from .predictors import Predictor, PredictorContext, build_predictor
-from .predictors.base import PluginError, is_plugin, plugin_search_dir, resolve_kind
+from .predictors.base import (PluginError, is_plugin, kind_traits, plugin_search_dir,
+                              resolve_kind)
 from .predictors.ckernel import cache_dir
 from .predictors.statistics import GeneratorStatistics, statistics_source
+from .records import (COEFFICIENTS, LAYER_WIND_DIRECTION, LAYER_WIND_SPEED, PREDICTOR_EXTRA,
+                      PROBE_HALF, PROBE_MEASUREMENT, PROBE_PHASE, PROBE_SIDE, RESIDUAL_RMS,
+                      WIND_SPEED)
 from .turbulence import LayeredScreens, MeasurementNoise, PhaseScreens
 from .turbulence.screens import speed_bound
 from .turbulence.von_karman import von_karman_variance
@@ -47,8 +51,6 @@ from .wind import (constant_direction, direction_series, layer_wind_keys, start_
 __all__ = ["Components", "run_chunk", "trial_plugins", "piston_removed_rms", "frame_blocks",
            "PROBE_HALF"]
 
-#: Probes record the (2·PROBE_HALF+1)² neighbourhood around each probe point.
-PROBE_HALF = 1
 
 
 def frame_blocks(T: int, block: int, cuts: Sequence[int] = ()) -> list:
@@ -169,7 +171,9 @@ class Components:
         """
         cfg = case.config
         a, s = cfg.atmosphere, cfg.system
-        tabled = [p for p in case.predictors if p.kind in ("ideal", "scheduled", "analytic")]
+        where = plugin_search_dir(cfg.source)
+        tabled = [p for p in case.predictors
+                  if kind_traits(resolve_kind(p.kind, where)).uses_statistics]
         if statistics_source(a) == "theory" or not tabled:
             return None
         top = max([float(p.params.get("max_speed", 0.0) or 0.0) for p in tabled]
@@ -531,7 +535,7 @@ class _Records:
         if self.probes:
             pidx, pok = _probe_index(self.probes, n)
             self.pidx, self.pok, self.pnan = pidx.to(device), pok, (~pok).to(device)
-            m_side = 2 * PROBE_HALF + 1
+            m_side = PROBE_SIDE
             shape = (R, T, len(self.probes), m_side, m_side)
             self.probe_phase = torch.full(shape, math.nan, dtype=torch.float64)
             self.probe_meas = torch.full(shape, math.nan, dtype=torch.float64)
@@ -599,17 +603,17 @@ class _Records:
         return c[:, self.snap_points].permute(1, 0, 2).cpu().double().numpy()
 
     def arrays(self) -> dict:
-        out = {"residual_rms": self.rms.numpy()}
+        out = {RESIDUAL_RMS.key(): self.rms.numpy()}
         if self.halo is not None:
             out["contrast_halo"] = self.halo.mean()
         for name, arr in self.extras.items():
-            out[f"extra:{name}"] = arr.numpy()
+            out[PREDICTOR_EXTRA.key(name)] = arr.numpy()
         if self.probes:
-            out["probe_phase"] = self.probe_phase.numpy()
-            out["probe_measurement"] = self.probe_meas.numpy()
+            out[PROBE_PHASE.key()] = self.probe_phase.numpy()
+            out[PROBE_MEASUREMENT.key()] = self.probe_meas.numpy()
         if self.snaps:
             for j, p in enumerate(self.entries):
-                out[f"coefficients:{p.name}"] = np.stack(self.coefs[j])
+                out[COEFFICIENTS.key(p.name)] = np.stack(self.coefs[j])
             out["coefficient_points"] = np.asarray(self.points, dtype=np.int64).reshape(-1, 2)
         return out
 
@@ -697,14 +701,14 @@ def _run_chunk(case, realisations, comp, progress, block=None):
 
     winds = {}
     if layers:      # the wind actually simulated: every layer's speed and direction
-        winds = {"layer_wind_speed": vl.cpu().double().numpy(),
-                 "layer_wind_direction": theta.cpu().double().numpy()}
+        winds = {LAYER_WIND_SPEED.key(): vl.cpu().double().numpy(),
+                 LAYER_WIND_DIRECTION.key(): theta.cpu().double().numpy()}
     return {
         **winds,
         "statistics_max_relative_se": np.asarray(
             statistics.describe()["statistics_max_relative_se"] if statistics is not None
             else 0.0),
-        "wind_speed": v.cpu().double().numpy(),
+        WIND_SPEED.key(): v.cpu().double().numpy(),
         "noise_rms": np.asarray(float(sigma)),
         "realisations": np.asarray(list(realisations), dtype=np.int64),
         **records.arrays(),

@@ -54,6 +54,8 @@ from .errors import InputError, RunError, write_failure
 from .plan import RunPlan, analysis_window, build_plan, print_warnings, run_duration
 from .predictors.base import plugin_identities
 from .predictors.ckernel import compiler_tag, record_kernels, rls_kernel, unavailable
+from .registry import predictor_kinds
+from .wind import speed_model
 
 __all__ = ["run_experiment", "try_plugins", "smoke_doc", "output_dir", "folder_state",
            "prepare_folder", "load_chunks", "code_fingerprint", "fingerprint",
@@ -192,11 +194,12 @@ def smoke_doc(doc) -> dict:
             node[path[-1]] = _scale(node[path[-1]], f,
                                     min_t if path[0] == "predictors" else None)
     wind = doc["wind"]
-    if wind["duration"] is None and wind["model"] not in ("night", "measured"):
+    if wind["duration"] is None and speed_model(wind).length_key == "duration":
         # the length the model implies (a jump's 2 t_jump), written out at its smoke size
         wind["duration"] = _scale(dur, f)
     for p in doc["predictors"]:
-        if p["kind"] in ("ideal", "scheduled"):
+        # built-in kinds only: a plugin's table, if any, is its own business
+        if getattr(predictor_kinds.get(p["kind"]), "needs_table", False):
             # The oracle's speed table dominates a smoke run's set-up; a coarse one will do.
             p["speed_step"] = max(float(p.get("speed_step", 0.05)), 0.5)
     ens = doc["ensemble"]

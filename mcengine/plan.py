@@ -69,17 +69,17 @@ import yaml
 from . import _reproducible, _threads, predictors as _pred
 from .config import ExperimentConfig, FrozenMap, PredictorConfig, _plain, fingerprint, parse_config
 from .errors import InputError
+from .records import PROBE_SIDE, values_per_frame
 from .predictors import ckernel
-from .predictors.base import PluginError, is_plugin, plugin_search_dir, resolve_kind
-from .predictors.baselines import AUTO_CANDIDATES, check_gain
+from .predictors.base import (PluginError, is_plugin, kind_traits, plugin_search_dir,
+                              resolve_kind)
 from .predictors.ideal import DEFAULT_MAX_SPEED
-from .predictors.rls import STARTUP_TOLERANCE
 from .turbulence import PhaseGrid, noise_rms, r0_at_wavelength
 from .turbulence.screens import speed_bound, strip_shape
 from .turbulence.spectral import spectral_memory
 from .turbulence.von_karman import von_karman_variance
-from .wind import layer_wind_keys, wind_duration, wind_series
-from .wind.direction import constant_direction, start_direction
+from .wind import layer_wind_keys, speed_model, wind_duration
+from .wind.direction import constant_direction, direction_model, start_direction
 from .wind.measured import read_wind_file, wind_file_layout
 
 __all__ = [
@@ -90,11 +90,9 @@ __all__ = [
     "check_probes", "highest_speed", "layer_speeds",
     # resources
     "estimate_memory", "input_bytes", "default_memory", "format_bytes",
-    "TABLE_KINDS", "FAST_WIND",
+    "FAST_WIND",
 ]
 
-#: Predictor kinds that interpolate a speed table.
-TABLE_KINDS = ("ideal", "scheduled")
 #: Wind speeds above this (m/s) are outside what ground-layer turbulence does: a warning.
 FAST_WIND = 50.0
 #: Resident memory of the interpreter with torch, numpy and scipy loaded, bytes.
@@ -103,15 +101,9 @@ BASE_BYTES = 400 * 2 ** 20
 #: (two threads, quiet host, compiled RLS kernel), from ``benchmarks/bench_kinds.py``: the
 #: frame loop itself (screens, noise, residuals) ...
 _SEC_LOOP = 3.7e-8
-#: ... each learning kind per n_reg² (moments, P updates, pooled solves) ...
-_SEC_PER_NREG2 = {"rls": 1.5e-10, "batch": 1.6e-10, "classical": 1.6e-10,
-                  "reset_batch": 2.0e-10, "pooled": 4e-11, "scheduled": 4e-11}
+#: ... each learning kind per n_reg² (its class's ``cost_per_nreg2``) ...
 #: ... and kinds that apply fixed coefficients (ideal, analytic) per n_reg; plugins too.
 _SEC_PER_NREG = 3.6e-9
-#: ... and the integrator's gain search per candidate loop, for the frames of its training
-#: (``benchmarks/bench_kinds.py`` on a busy host, 4.2 ms per realisation-frame for 64
-#: candidates at 74², scaled by that session's loop-alone ratio to ``_SEC_LOOP``, 4.9)
-_SEC_PER_CANDIDATE = 2.5e-9
 
 #: Bytes per sample (row) of a measured wind file while it is read and held
 #: (:mod:`mcengine.wind.measured`, :mod:`mcengine.wind.series`), from the resident peak of
@@ -132,7 +124,6 @@ _ROW_HELD = 24
 _CALIBRATED_THREADS = 2
 _ONE_THREAD = 1.8
 
-_BATCH_KINDS = ("batch", "classical", "reset_batch")
 _DTYPE_BYTES = {"float64": 8, "float32": 4}
 
 
@@ -435,9 +426,15 @@ def reference_predictor(cfg: ExperimentConfig) -> str | None:
             return ref
         return next((p.name for p in cfg.predictors if p.kind == ref), None)
     for p in cfg.predictors:
-        if p.kind == "ideal":
+        if _kind(p).oracle:
             return p.name
     return None
+
+
+def _kind(p: PredictorConfig):
+    """What the plan asks of a predictor entry's kind (:func:`~mcengine.predictors.base.
+    kind_traits`), never its name."""
+    return kind_traits(resolve_kind(p.kind))
 
 
 def analysis_window(cfg: ExperimentConfig, duration: float) -> tuple:
@@ -462,23 +459,8 @@ def analysis_window(cfg: ExperimentConfig, duration: float) -> tuple:
     return first, float(duration), "from the first predicted frame"
 
 
-#: kinds whose warm-up is the start-up of a forgetting memory (``forgetting``)
-_FORGETTING_KINDS = ("rls", "pooled", "scheduled")
-
-
 def _warmup_why(p: PredictorConfig, seconds: float) -> str:
-    if p.kind in _BATCH_KINDS:
-        return f"{p.kind}: its {'first ' if p.kind == 'reset_batch' else ''}training"
-    if p.kind in _FORGETTING_KINDS:
-
-        return (f"{p.kind}, forgetting {p.params['forgetting']:g}: its start-up adds under "
-                f"{100 * STARTUP_TOLERANCE:g} % to its RMS after {seconds:.3g} s")
-    if p.kind in ("ideal", "analytic", "hold"):
-        return f"{p.kind}: its regressor fill"
-    if p.kind == "integrator":
-        return (f"integrator: its gain search ({seconds:.3g} s)" if p.params["gain"] == "auto"
-                else f"integrator, gain {p.params['gain']:g}: its loop's start-up")
-    return f"{p.kind}: {seconds:.3g} s declared by its warmup_seconds"
+    return _kind(p).warmup_reason(p.params, seconds, p.kind)
 
 
 def _longest_warmup(cfg: ExperimentConfig):
@@ -541,9 +523,7 @@ def _check_structure(cfg: ExperimentConfig) -> None:
 def _check_integrators(case_cfg: ExperimentConfig) -> None:
     """A fixed integrator gain must keep the loop stable at the case's delay and leak."""
     for i, p in enumerate(case_cfg.predictors):
-        if p.kind == "integrator":
-            check_gain(p.params["gain"], p.params["leak"], case_cfg.system.delay,
-                       f"predictors[{i}].gain")
+        _kind(p).check_case(p.params, delay=case_cfg.system.delay, path=f"predictors[{i}].gain")
 
 
 def _check_contrast(case_cfg: ExperimentConfig) -> None:
@@ -564,8 +544,7 @@ def _check_layer_files(case_cfg: ExperimentConfig) -> None:
     """Every layer's measured wind file exists (one line naming the layer's key)."""
     for l, layer in enumerate(case_cfg.atmosphere.layers):
         path = layer.wind.file
-        if "measured" in (layer.wind.model, layer.wind.direction_model) \
-                and not os.path.isfile(path):
+        if _wind_files(layer.wind) and not os.path.isfile(path):
             raise InputError(f"atmosphere.layers[{l}].wind.file: expected an existing CSV or "
                              f"netCDF wind file, got '{path}' (no such file; a relative path "
                              f"in a YAML file is relative to that file's folder)")
@@ -584,7 +563,8 @@ def _check_kernel(cfg: ExperimentConfig) -> None:
     rt = cfg.runtime
     if rt.kernel != "compiled" or rt.device != "cpu":
         return
-    sizes = sorted({p.temporal * p.spatial ** 2 for p in cfg.predictors if p.kind == "rls"})
+    sizes = sorted({p.temporal * p.spatial ** 2 for p in cfg.predictors
+                    if _kind(p).compiled_kernel})
     if not sizes:
         return
 
@@ -636,22 +616,14 @@ def layer_speeds(case_cfg: ExperimentConfig, frames: int, keys) -> tuple:
 
 
 def _series_max(wind, rate: float, frames: int, keys) -> float:
-    """The highest speed of a wind section's series over ``keys``, m/s."""
-    if wind.model == "constant":
-        return float(wind.speed)
-    if wind.model == "jump":
-        last = (frames - 1) / rate    # frame k is at k / loop_rate
-        return float(max(wind.v0, wind.v1)) if last >= wind.t_jump - 1e-12 else float(wind.v0)
+    """The highest speed of a wind section's series over ``keys``, m/s (its model's
+    :meth:`~mcengine.wind.WindModel.max_speed`)."""
+    return speed_model(wind).max_speed(wind, rate, frames, keys)
 
 
-    # bounded temporaries: a few realisations' series at a time
-    step = max(1, int(4_000_000 // max(frames, 1)))
-    top = 0.0
-    for lo in range(0, len(keys), step):
-        v = wind_series(wind, loop_rate=rate, n_frames=frames, keys=keys[lo:lo + step],
-                        dtype=torch.float64)
-        top = max(top, float(v.max()))
-    return top
+def _wind_files(wind) -> tuple:
+    """The wind files a section's speed and direction models read."""
+    return speed_model(wind).files(wind) + direction_model(wind).files(wind)
 
 
 def _table_end(highest: float, step: float) -> float:
@@ -667,7 +639,7 @@ def _resolve_predictors(cfg: ExperimentConfig, highest: float, case_index: int):
     out, tables = [], {}
     for i, p in enumerate(cfg.predictors):
         params = dict(p.params)
-        if p.kind in TABLE_KINDS:
+        if _kind(p).needs_table:
             step = float(params["speed_step"])
             end = params.get("max_speed")
             if end is None:
@@ -709,11 +681,11 @@ def _window(cfg: ExperimentConfig, duration: float):
     longest = _longest_warmup(cfg)
     if longest is not None:
         seconds, i, p = longest
-        if p.kind in _BATCH_KINDS or (p.kind == "integrator" and p.params["gain"] == "auto"):
+        if _kind(p).trains(p.params):
             raise InputError(f"predictors[{i}].train: expected a training shorter than the "
                              f"run ({duration:g} s), so that the analysis window after it is "
                              f"not empty, got {p.params['train']:g}")
-        if p.kind in _FORGETTING_KINDS:
+        if _kind(p).warmup == "forgetting":
             raise InputError(f"predictors[{i}].forgetting: expected a start-up shorter than "
                              f"the run ({duration:g} s), so that the analysis window after "
                              f"it is not empty, got {p.params['forgetting']:g} ({p.kind} "
@@ -807,8 +779,8 @@ def input_bytes(case_cfg: ExperimentConfig) -> int:
     (:func:`mcengine.wind.measured.wind_file_layout`, :data:`_ROW_READ` and the others)."""
     held, reads, cached = 0, [0], set()
     for _, w in _winds(case_cfg):
-        for what, model in (("speed", w.model), ("direction", w.direction_model)):
-            if model != "measured" or not w.file:
+        for what, model in (("speed", speed_model(w)), ("direction", direction_model(w))):
+            if not model.files(w):
                 continue
             rows, k, fast = _file_layout(w.file)
             read = rows * k * (_ROW_READ + (0 if fast else _ROW_SLOW))
@@ -853,18 +825,18 @@ def _predictor_bytes(p: PredictorConfig, case_cfg: ExperimentConfig, S: int, R: 
 
 
 def _records(case_cfg: ExperimentConfig, predictors) -> int:
-    """float64 values kept per realisation and frame: residual RMS and extras (P each), the
+    """float64 values kept per realisation and frame (:func:`mcengine.records.values_per_frame`):
+    residual RMS and each per-frame output a kind declares (``frame_records``, P each), the
     wind (and each layer's speed and direction), the probe neighbourhoods."""
-    P = len(predictors)
-    extras = P if any(p.kind == "scheduled" for p in predictors) else 0
-    return (P + extras + 1 + 2 * len(case_cfg.atmosphere.layers)
-            + 2 * len(case_cfg.outputs.probes) * 9)
+    extras = {r for p in predictors for r in _kind(p).frame_records}
+    return values_per_frame(len(predictors), len(extras), len(case_cfg.atmosphere.layers),
+                            len(case_cfg.outputs.probes), PROBE_SIDE)
 
 
 def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors,
              threads: int = _CALIBRATED_THREADS) -> float:
     """Wall-time model: point-frames times the frame loop's own cost plus each predictor's
-    (:data:`_SEC_PER_NREG2` × n_reg² for the learning kinds, :data:`_SEC_PER_NREG` × n_reg
+    (the class's ``cost_per_nreg2`` × n_reg² for the learning kinds, :data:`_SEC_PER_NREG` × n_reg
     for fixed-coefficient ones and plugins), on a quiet host; :data:`_ONE_THREAD` times
     that on one thread (more than two threads were not measured: no gain assumed)."""
     S = case_cfg.system.n ** 2
@@ -872,11 +844,9 @@ def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors,
     search = 0.0
     for p in predictors:
         nr = p.temporal * p.spatial ** 2
-        per2 = _SEC_PER_NREG2.get(p.kind)
+        per2 = _kind(p).cost_per_nreg2
         work += per2 * nr * nr if per2 is not None else _SEC_PER_NREG * nr
-        if p.kind == "integrator" and p.params["gain"] == "auto":
-            searched = min(frames, round(p.params["train"] * case_cfg.system.loop_rate))
-            search += searched * AUTO_CANDIDATES * _SEC_PER_CANDIDATE
+        search += _kind(p).extra_seconds(p.params, frames, case_cfg.system.loop_rate)
     if threads < _CALIBRATED_THREADS:
         work *= _ONE_THREAD
         search *= _ONE_THREAD
@@ -924,18 +894,8 @@ def _warn_direction(cfg, c):
     out = []
     last = (c.frames - 1) / c.config.system.loop_rate      # frame k is at k / loop_rate
     for key, w in _winds(c.config):
-        if w.direction_model == "turn":
-            span = float(w.turn_time)
-            done = (min(max((last - w.t_turn) / span, 0.0), 1.0) if span > 0
-                    else float(last >= w.t_turn))
-            if done == 0.0:
-                out.append(f"{key}.t_turn: the turn{where} starts at {w.t_turn:g} s, after the "
-                           f"last frame of the run ({last:g} s); the direction never changes")
-            elif done < 1.0:
-                out.append(f"{key}.turn_time: the turn{where} ends at "
-                           f"{w.t_turn + span:g} s, after the last frame of the run "
-                           f"({last:g} s); it gets {done:.0%} of the way to direction_end")
-        if w.direction_model == "measured" and w.file:
+        out += direction_model(w).warnings(w, key, last, where)
+        if direction_model(w).files(w):
             lo, hi = _direction_range(w.file)
             if lo is not None and -2 * math.pi <= lo and hi <= 2 * math.pi:
                 out.append(f"{key}.file: every direction in {os.path.basename(w.file)} lies "
@@ -1025,7 +985,7 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
         if not staged:                 # one window for every case: the longest warm-up of all
             window = _window(cfg, duration)
         wind_file = None
-        if "measured" in (c.wind.model, c.wind.direction_model):
+        if _wind_files(c.wind):
             wind_file = os.path.abspath(c.wind.file)
             if not os.path.isfile(wind_file):
                 raise InputError(f"wind.file: expected an existing CSV or netCDF wind file, "

@@ -25,6 +25,7 @@ import numpy as np
 import yaml
 from scipy import signal
 
+from .registry import predictor_kinds
 from .results import PAPER_TABLE2
 from .stats import LEVEL, bootstrap_interval, ratio_interval, verdict
 from .turbulence import r0_at_wavelength
@@ -35,9 +36,6 @@ __all__ = ["make_report", "plot_rms_time", "plot_coefficients", "plot_wind_psd",
            "write_summary", "case_selections", "paper_value", "plot_contrast", "plot_halos",
            "plot_contrast_gain", "plot_contrast_figures"]
 
-_KIND_COLOURS = {"classical": "tab:red", "batch": "tab:green", "reset_batch": "tab:green",
-                 "rls": "black", "ideal": "tab:blue", "analytic": "tab:purple",
-                 "hold": "tab:gray", "integrator": "tab:orange"}
 _SPARE = ["tab:orange", "tab:cyan", "tab:brown", "tab:pink", "tab:olive", "tab:gray"]
 
 
@@ -67,15 +65,27 @@ def _label(sel) -> str:
                      for k, v in sel.items()) or "single case"
 
 
+def _builtin(kind):
+    """The built-in class of a kind named in a dataset, or None (a plugin's kind: its code
+    need not be importable where the report is made)."""
+    return predictor_kinds.get(kind) if isinstance(kind, str) else None
+
+
+def _paper_role(kind, spatial, temporal, forgetting=None):
+    cls = _builtin(kind)
+    return cls.paper_role(spatial, temporal, {"forgetting": forgetting}) if cls else None
+
+
 def _colours(ds) -> dict:
-    """The paper's colours by role: s1t1 classical red, batch green, RLS black, ideal blue."""
+    """The colours each kind declares (the paper's: s1t1 classical red, batch green, RLS
+    black, ideal blue); a spare one for the others and for a colour already taken."""
     out, used, spare = {}, set(), iter(_SPARE * 4)
     for name, kind, so, to in zip(ds["predictor"].values.tolist(),
                                   ds["predictor_kind"].values.tolist(),
                                   ds["spatial_order"].values.tolist(),
                                   ds["temporal_order"].values.tolist()):
-        role = "classical" if kind in ("batch", "classical") and so == 1 and to == 1 else kind
-        c = _KIND_COLOURS.get(role)
+        cls = _builtin(kind)
+        c = cls.plot_colour(so, to) if cls else None
         if c is None or c in used:
             c = next(spare)
         used.add(c)
@@ -368,13 +378,7 @@ def plot_wind_psd(ds, path: str) -> str:
 def _paper_name(name, kind, spatial, temporal, forgetting):
     if name in PAPER_TABLE2:
         return name
-    if kind in ("batch", "classical") and spatial == 1 and temporal == 1:
-        return "classical"
-    if kind == "reset_batch":
-        return "batch"
-    if kind == "rls" and forgetting is not None and forgetting < 1:
-        return "forgetting"
-    return None
+    return _paper_role(kind, spatial, temporal, forgetting)
 
 
 def paper_value(name, kind, spatial, temporal, forgetting, sel):
@@ -492,7 +496,7 @@ def write_summary(ds, path: str) -> str:
     if "ratio_to_ideal" in ds:
         ref = ds.attrs.get("reference_predictor", "")
         # the paper's ratios are to its ideal: beside another reference they would mislead
-        oracle = info(ref)[0] == "ideal"
+        oracle = getattr(_builtin(info(ref)[0]), "oracle", False)
         has_paper = oracle and any(paper_value(n, *info(n), {**fixed, **sel}) is not None
                                    for n in names for sel in sels)
         lines += [f"## Time-mean RMS over that of `{ref}` (paper Table 2)", ""]
@@ -585,12 +589,13 @@ def _conclusions(ds, preds, sels):
         return []
     kinds = {n: preds.get(n, {}).get("kind") for n in ds["predictor"].values.tolist()}
     ref = ds.attrs.get("reference_predictor", "")
-    if kinds.get(ref) != "ideal":       # they are claims about ratios to the oracle
-        return []
-    lmmse = [n for n, k in kinds.items() if k in ("reset_batch", "rls") and n != ref]
-    batch = [n for n, k in kinds.items() if k == "reset_batch"]
-    forget = [n for n, k in kinds.items() if k == "rls"
-              and (preds[n].get("forgetting") or 1.0) < 1.0]
+    if not getattr(_builtin(kinds.get(ref)), "oracle", False):
+        return []                       # they are claims about ratios to the oracle
+    lmmse = [n for n, k in kinds.items() if getattr(_builtin(k), "lmmse", False) and n != ref]
+    role = {n: _paper_role(k, preds[n].get("spatial"), preds[n].get("temporal"),
+                           preds[n].get("forgetting")) for n, k in kinds.items() if n in preds}
+    batch = [n for n in kinds if role.get(n) == "batch"]
+    forget = [n for n in kinds if role.get(n) == "forgetting"]
     if not lmmse:
         return []
     out = ["## The paper's conclusions, checked on these cases", "",

@@ -39,6 +39,7 @@ import yaml
 from .errors import InputError
 from .plots import _mpl
 from .predictors import analytic_predictor
+from .registry import predictor_kinds
 from .results import PAPER_TABLE2, open_dataset
 from .stats import bootstrap_interval, ratio_interval, verdict
 from .turbulence import r0_at_wavelength
@@ -54,11 +55,14 @@ def _roles(ds):
     cfg = yaml.safe_load(ds.attrs.get("config", "")) or {}
     preds = {p["name"]: p for p in cfg.get("predictors", [])}
     names = ds["predictor"].values.tolist()
-    kind = {n: preds.get(n, {}).get("kind") for n in names}
-    s1t1 = [n for n in names if kind[n] in ("batch", "classical")
-            and preds[n].get("spatial", 3) == 1 and preds[n].get("temporal", 1) == 1]
-    batch = [n for n in names if kind[n] == "reset_batch"]
-    forget = [n for n in names if kind[n] == "rls" and (preds[n].get("forgetting") or 1) < 1]
+    role = {}
+    for n in names:
+        p = preds.get(n, {})
+        cls = predictor_kinds.get(p.get("kind")) if isinstance(p.get("kind"), str) else None
+        role[n] = cls.paper_role(p.get("spatial", 3), p.get("temporal", 1), p) if cls else None
+    s1t1 = [n for n in names if role[n] == "classical"]
+    batch = [n for n in names if role[n] == "batch"]
+    forget = [n for n in names if role[n] == "forgetting"]
     ideal = ds.attrs.get("reference_predictor") or ""
     return s1t1, batch[:1], forget[:1], ideal
 

@@ -66,6 +66,8 @@ from .contrast import WEDGE_HALF_WIDTH, halo_axis, profiles, separations
 from .errors import InputError
 from .metrics import tracking_metrics
 from .predictors.statistics import statistics_source
+from .records import (COEFFICIENTS, LAYER_WIND_DIRECTION, LAYER_WIND_SPEED, PREDICTOR_EXTRA,
+                      PROBE_MEASUREMENT, PROBE_PHASE, RESIDUAL_RMS, WIND_SPEED)
 from .stats import LEVEL, METHOD_MEAN, METHOD_RATIO, mean_interval, ratio_interval
 from .wind.direction import direction_model, start_direction
 from .wind.series import speed_model
@@ -180,13 +182,13 @@ def assemble(plan, parts: dict) -> xr.Dataset:
 
     coords = _axes(cfg, g["T"], rate)
     data = {
-        "residual_rms": xr.Variable(sdims + ("predictor", "realisation", "time"),
-                                    shaped(g["rms"]), {
-            "units": "rad", "long_name": "residual RMS",
+        RESIDUAL_RMS.variable(): xr.Variable(sdims + RESIDUAL_RMS.dims, shaped(g["rms"]), {
+            "units": RESIDUAL_RMS.units, "long_name": RESIDUAL_RMS.long_name,
             "comment": "piston-removed RMS over the valid points of the phase minus the "
                        "prediction made delay frames earlier"}),
-        "wind_speed": xr.Variable(sdims + ("realisation", "time"), shaped(g["wind"]), {
-            "units": "m s-1", "long_name": "wind speed" if not cfg.atmosphere.layers else
+        WIND_SPEED.variable(): xr.Variable(sdims + WIND_SPEED.dims, shaped(g["wind"]), {
+            "units": WIND_SPEED.units,
+            "long_name": WIND_SPEED.long_name if not cfg.atmosphere.layers else
             "wind speed of layer 0 (the speed the predictors are given; every layer's is "
             "layer_wind_speed)"}),
         "noise_rms": xr.Variable(sdims, shaped(g["noise"]), {
@@ -197,9 +199,10 @@ def assemble(plan, parts: dict) -> xr.Dataset:
             "von Karman theory)"}),
     }
     for e, arr in g["extras"].items():
-        data[f"extra_{e}"] = xr.Variable(sdims + ("predictor", "realisation", "time"),
-                                         shaped(arr), {"units": "1",
-                                                       "long_name": f"predictor output '{e}'"})
+        data[PREDICTOR_EXTRA.variable(e)] = xr.Variable(
+            sdims + PREDICTOR_EXTRA.dims, shaped(arr),
+            {"units": PREDICTOR_EXTRA.units,
+             "long_name": PREDICTOR_EXTRA.long_name.format(member=e)})
     if g["layers"]:
         _layer_variables(plan, g["layers"], sdims, shaped, coords, data)
     if g["probe"]:
@@ -229,13 +232,13 @@ def _gather(cfg, parts, C):
                            f"realisation) {missing[0]}")
     names = [p.name for p in cfg.predictors]
     P = len(names)
-    T = next(iter(parts.values()))["residual_rms"].shape[-1]
+    T = next(iter(parts.values()))[RESIDUAL_RMS.key()].shape[-1]
     rms = np.full((C, P, R, T), np.nan)
     wind = np.full((C, R, T), np.nan)
     noise = np.full((C,), np.nan)
     stat_se = np.full((C,), np.nan)
-    extra_names = sorted({k.split(":", 1)[1] for a in parts.values() for k in a
-                          if k.startswith("extra:")})
+    extra_names = sorted({PREDICTOR_EXTRA.member(k) for a in parts.values() for k in a
+                          if PREDICTOR_EXTRA.member(k) is not None})
     extras = {e: np.full((C, P, R, T), np.nan) for e in extra_names}
     probe = {}
     coefs = {}
@@ -247,23 +250,23 @@ def _gather(cfg, parts, C):
             if halo is None:
                 halo = np.full((C, P, R) + a["contrast_halo"].shape[2:], np.nan)
             halo[case][:, ri] = a["contrast_halo"]
-        rms[case][:, ri] = a["residual_rms"]
-        wind[case][ri] = a["wind_speed"]
+        rms[case][:, ri] = a[RESIDUAL_RMS.key()]
+        wind[case][ri] = a[WIND_SPEED.key()]
         noise[case] = float(a["noise_rms"])
         stat_se[case] = float(a.get("statistics_max_relative_se", 0.0))
         for e in extra_names:
-            if f"extra:{e}" in a:
-                extras[e][case][:, ri] = a[f"extra:{e}"]
-        for key in ("layer_wind_speed", "layer_wind_direction"):
+            if PREDICTOR_EXTRA.key(e) in a:
+                extras[e][case][:, ri] = a[PREDICTOR_EXTRA.key(e)]
+        for key in (LAYER_WIND_SPEED.key(), LAYER_WIND_DIRECTION.key()):
             if key in a:        # (r, L, T) -> (C, L, R, T)
                 layers.setdefault(key, np.full((C, a[key].shape[1], R, T), np.nan))
                 layers[key][case][:, ri] = np.swapaxes(a[key], 0, 1)
-        for key in ("probe_phase", "probe_measurement"):
+        for key in (PROBE_PHASE.key(), PROBE_MEASUREMENT.key()):
             if key in a:
                 probe.setdefault(key, np.full((C, R) + a[key].shape[1:], np.nan))
                 probe[key][case][ri] = a[key]
         for p in names:
-            key = f"coefficients:{p}"
+            key = COEFFICIENTS.key(p)
             if key in a:
                 c = a[key]  # (n_snapshot, n_point, r, n_reg)
                 arr = coefs.setdefault(p, np.full((C,) + c.shape[:2] + (R,) + c.shape[3:],
@@ -422,7 +425,7 @@ def _coefficient_variables(coefs, times, sdims, shaped, coords, data) -> None:
         "units": "1", "long_name": "column index of the predicted point"})
     for p, arr in coefs.items():
         rdim = f"regressor_{p}"
-        data[f"coefficients_{p}"] = xr.Variable(
+        data[COEFFICIENTS.variable(p)] = xr.Variable(
             sdims + ("snapshot", "point", "realisation", rdim), shaped(arr), {
                 "units": "1", "long_name": f"prediction coefficients of '{p}' "
                 "(regressors ordered lag-major, then row-major in the s x s neighbourhood)"})

@@ -381,6 +381,9 @@ class AnalyticPredictor(Predictor):
     """
 
     #: the kind's own keys (beside name, kind, spatial, temporal)
+    uses_statistics = True
+    warmup = "fill"
+    colour = "tab:purple"
     parameters = {
         "speed": nonnegative("a non-negative design speed in m/s", None, nullable=True,
                              unit="m/s", doc="Design speed of the fixed optimal filter; null: "

@@ -196,6 +196,70 @@ class Predictor:
     #: plugins alike; :func:`declared_parameters`)
     parameters: dict = {}
 
+    # What the run needs to know of a kind, asked by the plan, the engine, the plots and the
+    # reconciliation, which never compare its name; the defaults are a plugin's.
+    #: whether it interpolates a speed table (``speed_step``, ``max_speed``)
+    needs_table = False
+    #: whether it reads the turbulence statistics (a table or a design speed of its own)
+    uses_statistics = False
+    #: whether it knows the true wind: the default reference is the first such predictor
+    oracle = False
+    #: whether it runs the RLS kernel that ``runtime.kernel: compiled`` must build
+    compiled_kernel = False
+    #: what its warm-up is: ``"fill"`` (the regressor fill), ``"training"`` or
+    #: ``"first training"`` (``train`` seconds of batch training), ``"forgetting"`` (the
+    #: start-up of a forgetting memory, ``forgetting``), None (whatever
+    #: :meth:`warmup_seconds` declares)
+    warmup = None
+    #: the time model's seconds per point-frame per n_reg² of its learning on the reference
+    #: machine (``benchmarks/bench_kinds.py``); None: fixed coefficients, per n_reg
+    cost_per_nreg2 = None
+    #: matplotlib colour of its curves (None: the plot's next colour)
+    colour = None
+    #: whether it converges to the LMMSE predictor (the paper's conclusion 2 compares those)
+    lmmse = False
+    #: per-frame records it writes beside the residual (names of
+    #: :data:`mcengine.records.PREDICTOR_EXTRAS`)
+    frame_records: tuple = ()
+
+    @classmethod
+    def trains(cls, params) -> bool:
+        """Whether its warm-up is a training of ``train`` seconds (a run must outlast it)."""
+        return cls.warmup in ("training", "first training")
+
+    @classmethod
+    def warmup_reason(cls, params, seconds: float, kind: str | None = None) -> str:
+        """Why its warm-up lasts ``seconds`` s, for the analysis-window rule (``kind``: the
+        name the experiment gave it, a plugin's ``module:Class``)."""
+        kind = kind or cls.kind
+        if cls.warmup in ("training", "first training"):
+            return f"{kind}: its {cls.warmup}"
+        if cls.warmup == "fill":
+            return f"{kind}: its regressor fill"
+        return f"{kind}: {seconds:.3g} s declared by its warmup_seconds"
+
+    @classmethod
+    def check_case(cls, params, *, delay: int, path: str) -> None:
+        """Refuse parameters that cannot work at the case's ``delay`` (one line naming
+        ``path``, the entry's key path); the default accepts any."""
+
+    @classmethod
+    def extra_seconds(cls, params, frames: int, loop_rate: float) -> float:
+        """Seconds per realisation-point beyond the per-frame cost (a gain search)."""
+        return 0.0
+
+    @classmethod
+    def plot_colour(cls, spatial: int, temporal: int):
+        """The colour of its curves at these orders (:attr:`colour` by default)."""
+        return cls.colour
+
+    @classmethod
+    def paper_role(cls, spatial: int, temporal: int, params) -> str:
+        """The predictor's column in the paper's Table 2 (``classical``, ``batch``,
+        ``forgetting``: :data:`mcengine.results.PAPER_TABLE2`) at these orders and
+        parameters, or None (the default)."""
+        return None
+
     def __init__(self, name, spatial, temporal, context: PredictorContext):
         if spatial < 1 or spatial % 2 != 1:
             raise ValueError(f"{name}: spatial order must be odd and >= 1, got {spatial}")
@@ -478,3 +542,25 @@ class Predictor:
 
     def __repr__(self):
         return f"{type(self).__name__}(name={self.name!r}, s={self.s}, Q={self.Q})"
+
+
+class _Traits:
+    """A plugin class that is not a :class:`Predictor` subclass (only ``step_block``), read
+    with the Predictor's defaults for what it does not declare."""
+
+    def __init__(self, cls):
+        self._cls = cls
+
+    def __getattr__(self, name):
+        if hasattr(self._cls, name):
+            return getattr(self._cls, name)
+        value = getattr(Predictor, name)
+        # the defaults' classmethods, as if the plugin had inherited them
+        return value.__func__.__get__(self) if hasattr(value, "__func__") else value
+
+
+def kind_traits(cls):
+    """What the run asks a predictor class (``needs_table``, ``warmup``, ``trains``, ...):
+    the class itself, or for a class outside the Predictor hierarchy the same questions with
+    the Predictor's answers where it gives none."""
+    return cls if isinstance(cls, type) and issubclass(cls, Predictor) else _Traits(cls)

@@ -43,6 +43,9 @@ __all__ = ["HoldPredictor", "IntegratorPredictor", "AUTO_CANDIDATES", "stable_ga
 #: candidate gains of ``gain: auto``, log-spaced over [g_max/100, 0.97 g_max]: 7.6 % apart,
 #: which costs under 0.2 % of residual variance at a quadratic minimum as wide as the gain
 AUTO_CANDIDATES = 64
+#: The plan's time model: seconds of the gain search per candidate loop and point-frame of
+#: its training on the reference machine (``benchmarks/bench_kinds.py``).
+SEC_PER_CANDIDATE = 2.5e-9
 
 #: a fixed-gain loop's warm-up: the frames after which its slowest closed-loop mode has
 #: decayed to this fraction of its start (amplitude)
@@ -117,6 +120,8 @@ class HoldPredictor(Predictor):
     """
 
     # point-wise, so its orders are fixed
+    warmup = "fill"
+    colour = "tab:gray"
     parameters = {
         "spatial": _one_order("spatial"),
         "temporal": _one_order("temporal"),
@@ -171,6 +176,29 @@ class IntegratorPredictor(Predictor):
     train : float
         Seconds of the ``auto`` search.
     """
+
+    colour = "tab:orange"
+
+    @classmethod
+    def trains(cls, params):
+        return params["gain"] == "auto"          # the gain search is its training
+
+    @classmethod
+    def warmup_reason(cls, params, seconds, kind=None):
+        if params["gain"] == "auto":
+            return f"integrator: its gain search ({seconds:.3g} s)"
+        return f"integrator, gain {params['gain']:g}: its loop's start-up"
+
+    @classmethod
+    def check_case(cls, params, *, delay, path):
+        check_gain(params["gain"], params["leak"], delay, path)
+
+    @classmethod
+    def extra_seconds(cls, params, frames, loop_rate):
+        if params["gain"] != "auto":
+            return 0.0
+        searched = min(frames, round(params["train"] * loop_rate))
+        return searched * AUTO_CANDIDATES * SEC_PER_CANDIDATE
 
     parameters = {
         "spatial": _one_order("spatial"),

@@ -75,6 +75,19 @@ class BatchPredictor(Predictor):
     """
 
     #: the kind's own keys (beside name, kind, spatial, temporal)
+    warmup = "training"
+    cost_per_nreg2 = 1.6e-10
+    colour = "tab:green"
+
+    @classmethod
+    def paper_role(cls, spatial, temporal, params):
+        # the paper's classical predictor is the s1t1 batch fit
+        return "classical" if spatial == 1 and temporal == 1 else None
+
+    @classmethod
+    def plot_colour(cls, spatial, temporal):
+        return "tab:red" if spatial == 1 and temporal == 1 else cls.colour
+
     parameters = {
         "train": positive("a positive training length in seconds", 2.5, unit="s", time_like=True,
                           doc="Length of the initial training, after which the filter is fixed."),
@@ -169,6 +182,8 @@ class ClassicalPredictor(BatchPredictor):
     """
 
     #: the kind's own keys (beside name, kind, spatial, temporal)
+    colour = "tab:red"
+
     parameters = {
         "train": positive("a positive training length in seconds", 0.05, unit="s", time_like=True,
                           doc="Length of the initial training of the per-point gain."),
@@ -214,6 +229,15 @@ class ResetBatchPredictor(Predictor):
     """
 
     #: the kind's own keys (beside name, kind, spatial, temporal)
+    warmup = "first training"
+    cost_per_nreg2 = 2.0e-10
+    colour = "tab:green"
+    lmmse = True
+
+    @classmethod
+    def paper_role(cls, spatial, temporal, params):
+        return "batch"                  # the paper's batch predictor (Table 2)
+
     parameters = {
         "train": positive("a positive training length in seconds", 2.5, unit="s", time_like=True,
                           doc="Length of the initial training."),

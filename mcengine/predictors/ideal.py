@@ -144,6 +144,11 @@ class IdealPredictor(Predictor):
     """
 
     #: the kind's own keys (beside name, kind, spatial, temporal)
+    needs_table = True
+    uses_statistics = True
+    oracle = True
+    warmup = "fill"
+    colour = "tab:blue"
     parameters = dict(TABLE_PARAMETERS)
 
     @classmethod

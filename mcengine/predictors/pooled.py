@@ -30,7 +30,7 @@ from .analytic import PatternClasses, pattern_index
 from .base import Predictor, register
 from .ideal import TABLE_PARAMETERS, SpeedTable, _patterns, table_bytes
 from .regressors import band_columns, own_index, spatial_taps, stack_lags, tap_points
-from .rls import startup_frames
+from .rls import forgetting_reason, startup_frames
 
 __all__ = ["PooledMoments", "PooledPredictor", "ScheduledPredictor"]
 
@@ -244,6 +244,13 @@ class _PooledBase(Predictor):
 
     shares_regressors = False
 
+    warmup = "forgetting"
+    cost_per_nreg2 = 4e-11
+
+    @classmethod
+    def warmup_reason(cls, params, seconds, kind=None):
+        return forgetting_reason(kind or cls.kind, params, seconds)
+
     @classmethod
     def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, block=16,
                      spatial=None):
@@ -379,6 +386,9 @@ class ScheduledPredictor(_PooledBase):
     """
 
     #: the kind's own keys (beside name, kind, spatial, temporal)
+    needs_table = True
+    uses_statistics = True
+    frame_records = ("estimated_speed",)
     parameters = {
         "forgetting": Field("float", 0.95, "a forgetting factor in (0, 1]", low=0.0, high=1.0,
                             low_open=True, sweep=True,

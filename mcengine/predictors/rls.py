@@ -489,6 +489,12 @@ from ..schema import Field, positive  # noqa: E402
 from .base import Predictor, apply_coefficients, register  # noqa: E402
 
 
+def forgetting_reason(kind: str, params, seconds: float) -> str:
+    """Why a forgetting kind's warm-up lasts ``seconds``: its start-up's share of the RMS."""
+    return (f"{kind}, forgetting {params['forgetting']:g}: its start-up adds under "
+            f"{100 * STARTUP_TOLERANCE:g} % to its RMS after {seconds:.3g} s")
+
+
 @register("rls")
 class RLSPredictor(Predictor):
     """Recursive (λ = 1) or forgetting (λ < 1) LMMSE predictor on every point.
@@ -510,6 +516,21 @@ class RLSPredictor(Predictor):
     """
 
     #: the kind's own keys (beside name, kind, spatial, temporal)
+    warmup = "forgetting"
+    cost_per_nreg2 = 1.5e-10
+    compiled_kernel = True
+    colour = "black"
+    lmmse = True
+
+    @classmethod
+    def paper_role(cls, spatial, temporal, params):
+        # the paper's RLS with forgetting (Table 2); without forgetting it is none of its
+        return "forgetting" if (params.get("forgetting") or 1.0) < 1.0 else None
+
+    @classmethod
+    def warmup_reason(cls, params, seconds, kind=None):
+        return forgetting_reason(kind or cls.kind, params, seconds)
+
     parameters = {
         "forgetting": Field("float", 1.0, "a forgetting factor in (0, 1]", low=0.0, high=1.0,
                             low_open=True, sweep=True,
