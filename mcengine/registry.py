@@ -366,15 +366,25 @@ def plugin_identity(cls) -> dict:
 
 
 def plugin_identities(cfg) -> dict:
-    """Predictor name -> ``{class, version, source}`` of every plugin (non-mcengine) kind.
+    """Predictor name -> ``{class, version, source}`` of every plugin (non-mcengine) kind, and
+    ``<wind key>.model=<name>`` (``.direction_model=``) -> the same of every wind plugin.
 
     Part of the fingerprint (:func:`mcengine.config.numbers_doc`): the package's own source is
     in :func:`mcengine.ensemble.code_fingerprint`, a plugin's is not, so editing or upgrading a plugin refuses a
     resume like a changed key.
     """
     out = {}
+    where = plugin_search_dir(cfg.source)
     for p in cfg.predictors:
-        cls = resolve_kind(p.kind, plugin_search_dir(cfg.source))
+        cls = resolve_kind(p.kind, where)
         if is_plugin(cls):
             out[p.name] = plugin_identity(cls)
+    winds = [("wind", cfg.wind)] + [(f"atmosphere.layers[{i}].wind", l.wind)
+                                    for i, l in enumerate(cfg.atmosphere.layers or ())]
+    for key, wind in winds:       # wind-model plugins, keyed by where they are named
+        for field, family in (("model", wind_models), ("direction_model", direction_models)):
+            names = getattr(wind, field)
+            for name in names if isinstance(names, tuple) else (names,):
+                if name not in family:
+                    out[f"{key}.{field}={name}"] = plugin_identity(resolve(family, name, where))
     return out
