@@ -817,6 +817,23 @@ def _wind_spec(doc, path, search_dir) -> dict:
     return spec
 
 
+def _check_wind_models(wind, atm, search_dir) -> None:
+    """What the chosen models need: the wind file of a model that reads one, and the torch
+    backend for layers or a direction that may change."""
+    models = _wind_models(wind, search_dir)
+    keys = ["model"] + ["direction_model"] * (len(models) - 1)
+    for key, (name, cls) in zip(keys, models):
+        if cls.needs_file and wind["file"] is None:
+            raise ConfigError(f"wind.file: expected {cls.needs_file} for {key} {name!r}, "
+                              f"got null")
+    turns = [cls for _, cls in models[1:]]
+    turns += [resolve(registry.direction_models, l.wind.direction_model, search_dir)
+              for l in (atm["layers"] or ())]
+    if atm["backend"] != "torch" and (atm["layers"] or any(t.moves for t in turns)):
+        raise ConfigError(f"atmosphere.backend: expected torch for layers or a changing wind "
+                          f"direction, got {atm['backend']!r}")
+
+
 def wind_section(values: Mapping) -> "WindSection":
     """A :class:`WindSection` of validated values; a plugin model's keys go to its
     ``extra`` (read as attributes all the same: ``wind.gust_period``)."""
@@ -937,24 +954,7 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     if atm["layers"]:
         sections["wind"] = _layered_wind(sections["wind"])
     wind = sections["wind"]
-    search_dir = plugin_search_dir(source)
-    speed = _resolve_wind(registry.wind_models, wind["model"], "wind.model", search_dir)
-    if speed.needs_file and wind["file"] is None:
-        raise ConfigError(f"wind.file: expected {speed.needs_file} for model "
-                          f"{wind['model']!r}, got null")
-    dms = wind["direction_model"]
-    chosen = dms if isinstance(dms, tuple) else (dms,)
-    turns = [_resolve_wind(registry.direction_models, m, "wind.direction_model", search_dir)
-             for m in chosen]
-    for model, turn in zip(chosen, turns):
-        if turn.needs_file and wind["file"] is None:
-            raise ConfigError(f"wind.file: expected {turn.needs_file} for direction_model "
-                              f"{model!r}, got null")
-    turns += [_resolve_wind(registry.direction_models, l.wind.direction_model, "", search_dir)
-              for l in (atm["layers"] or ())]
-    if atm["backend"] != "torch" and (atm["layers"] or any(t.moves for t in turns)):
-        raise ConfigError(f"atmosphere.backend: expected torch for layers or a changing wind "
-                          f"direction, got {atm['backend']!r}")
+    _check_wind_models(wind, atm, plugin_search_dir(source))
     raw = {"name": name, "description": description, **sections, "predictors": preds_raw}
     if atm["layers"]:        # what a layered run takes from the top-level wind: its length
         raw["wind"] = {"duration": wind["duration"]}
