@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 from scipy import signal
 
-from .registry import predictor_kinds
+from .registry import predictor_kinds, wind_models
 from .results import PAPER_TABLE2
 from .stats import LEVEL, bootstrap_interval, ratio_interval, verdict
 from .turbulence import r0_at_wavelength
@@ -477,11 +477,13 @@ def write_summary(ds, path: str) -> str:
     # A night or L0 that is not swept is still a Table 2 case: take it from the config.
     wind, atm = cfg.get("wind", {}), cfg.get("atmosphere", {})
     fixed = {}
-    if wind.get("model") == "night" and not isinstance(wind.get("night"), list):
+    # only the synthetic nights' cases are the paper's Table 2 cases (the model says so)
+    nights = getattr(wind_models.get(wind.get("model")), "paper_nights", False)
+    if nights and not isinstance(wind.get("night"), list):
         fixed["night"] = str(wind.get("night"))
     if not isinstance(atm.get("L0"), list):
         fixed["L0"] = atm.get("L0")
-    if wind.get("model") != "night":
+    if not nights:
         fixed["_night_model"] = 0
 
     def info(name):

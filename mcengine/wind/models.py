@@ -62,6 +62,9 @@ class WindModel:
     length_key: str = "duration"
     #: what ``wind.file`` must be for this model, or None when it reads no file
     needs_file: str | None = None
+    #: whether its cases are the paper's Table 2 nights (``wind.night``): the report then
+    #: sets the paper's values beside its own
+    paper_nights: bool = False
 
     @classmethod
     def duration(cls, wind) -> float | None:
@@ -278,6 +281,7 @@ class NightSpeed(_Sections):
     """A synthetic night (:data:`~mcengine.wind.presets.NIGHT_PRESETS`) of ``hours`` hours at
     20 Hz; the night depends on the experiment seed only, so every case sees the same one."""
 
+    paper_nights = True
     parameters = {
         "night": NIGHT_KEY_FIELD,
         **_SECTION_KEYS,
