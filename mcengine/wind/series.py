@@ -35,7 +35,6 @@ and the configuration — never on R, on the order of the keys or on chunking:
 from __future__ import annotations
 
 import math
-import os
 from functools import lru_cache
 from typing import Sequence
 
