@@ -69,8 +69,12 @@ from .contrast import WEDGE_HALF_WIDTH, halo_axis, profiles, separations
 from .errors import InputError
 from .metrics import tracking_metrics
 from .predictors.statistics import statistics_source
+from .records import (COEFFICIENTS, FRIED_PARAMETER, LAYER_WIND_DIRECTION, LAYER_WIND_SPEED,
+                      PREDICTOR_EXTRA, PROBE_MEASUREMENT, PROBE_PHASE, RESIDUAL_RMS,
+                      WIND_SPEED)
 from .stats import LEVEL, METHOD_MEAN, METHOD_RATIO, mean_interval, ratio_interval
-from .wind.direction import start_direction
+from .wind.direction import direction_model, start_direction
+from .wind.series import speed_model
 
 __all__ = ["assemble", "summarise", "write_dataset", "open_dataset",
            "PAPER_TABLE2", "versions", "git_commit", "default_file_mode",
@@ -184,13 +188,13 @@ def assemble(plan, parts: dict) -> xr.Dataset:
 
     coords = _axes(cfg, g["T"], rate)
     data = {
-        "residual_rms": xr.Variable(sdims + ("predictor", "realisation", "time"),
-                                    shaped(g["rms"]), {
-            "units": "rad", "long_name": "residual RMS",
+        RESIDUAL_RMS.variable(): xr.Variable(sdims + RESIDUAL_RMS.dims, shaped(g["rms"]), {
+            "units": RESIDUAL_RMS.units, "long_name": RESIDUAL_RMS.long_name,
             "comment": "piston-removed RMS over the valid points of the phase minus the "
                        "prediction made delay frames earlier"}),
-        "wind_speed": xr.Variable(sdims + ("realisation", "time"), shaped(g["wind"]), {
-            "units": "m s-1", "long_name": "wind speed" if not cfg.atmosphere.layers else
+        WIND_SPEED.variable(): xr.Variable(sdims + WIND_SPEED.dims, shaped(g["wind"]), {
+            "units": WIND_SPEED.units,
+            "long_name": WIND_SPEED.long_name if not cfg.atmosphere.layers else
             "wind speed of layer 0 (the speed the predictors are given; every layer's is "
             "layer_wind_speed)"}),
         "noise_rms": xr.Variable(sdims, shaped(g["noise"]), {
@@ -201,14 +205,14 @@ def assemble(plan, parts: dict) -> xr.Dataset:
             "von Karman theory)"}),
     }
     if g["seeing"] is not None:
-        data["fried_parameter"] = xr.Variable(sdims + ("realisation", "time"),
-                                              shaped(g["seeing"]), {
-            "units": "m", "long_name": "Fried parameter r0(t) at r0_wavelength "
-            "(atmosphere.r0_model; atmosphere.r0 is its median)"})
+        data[FRIED_PARAMETER.variable()] = xr.Variable(
+            sdims + FRIED_PARAMETER.dims, shaped(g["seeing"]),
+            {"units": FRIED_PARAMETER.units, "long_name": FRIED_PARAMETER.long_name})
     for e, arr in g["extras"].items():
-        data[f"extra_{e}"] = xr.Variable(sdims + ("predictor", "realisation", "time"),
-                                         shaped(arr), {"units": "1",
-                                                       "long_name": f"predictor output '{e}'"})
+        data[PREDICTOR_EXTRA.variable(e)] = xr.Variable(
+            sdims + PREDICTOR_EXTRA.dims, shaped(arr),
+            {"units": PREDICTOR_EXTRA.units,
+             "long_name": PREDICTOR_EXTRA.long_name.format(member=e)})
     if g["layers"]:
         _layer_variables(plan, g["layers"], sdims, shaped, coords, data)
     if g["probe"]:
@@ -238,13 +242,13 @@ def _gather(cfg, parts, C):
                            f"realisation) {missing[0]}")
     names = [p.name for p in cfg.predictors]
     P = len(names)
-    T = next(iter(parts.values()))["residual_rms"].shape[-1]
+    T = next(iter(parts.values()))[RESIDUAL_RMS.key()].shape[-1]
     rms = np.full((C, P, R, T), np.nan)
     wind = np.full((C, R, T), np.nan)
     noise = np.full((C,), np.nan)
     stat_se = np.full((C,), np.nan)
-    extra_names = sorted({k.split(":", 1)[1] for a in parts.values() for k in a
-                          if k.startswith("extra:")})
+    extra_names = sorted({PREDICTOR_EXTRA.member(k) for a in parts.values() for k in a
+                          if PREDICTOR_EXTRA.member(k) is not None})
     extras = {e: np.full((C, P, R, T), np.nan) for e in extra_names}
     probe = {}
     coefs = {}
@@ -256,27 +260,27 @@ def _gather(cfg, parts, C):
             if halo is None:
                 halo = np.full((C, P, R) + a["contrast_halo"].shape[2:], np.nan)
             halo[case][:, ri] = a["contrast_halo"]
-        rms[case][:, ri] = a["residual_rms"]
-        wind[case][ri] = a["wind_speed"]
+        rms[case][:, ri] = a[RESIDUAL_RMS.key()]
+        wind[case][ri] = a[WIND_SPEED.key()]
         noise[case] = float(a["noise_rms"])
         stat_se[case] = float(a.get("statistics_max_relative_se", 0.0))
         for e in extra_names:
-            if f"extra:{e}" in a:
-                extras[e][case][:, ri] = a[f"extra:{e}"]
-        for key in ("layer_wind_speed", "layer_wind_direction"):
+            if PREDICTOR_EXTRA.key(e) in a:
+                extras[e][case][:, ri] = a[PREDICTOR_EXTRA.key(e)]
+        for key in (LAYER_WIND_SPEED.key(), LAYER_WIND_DIRECTION.key()):
             if key in a:        # (r, L, T) -> (C, L, R, T)
                 layers.setdefault(key, np.full((C, a[key].shape[1], R, T), np.nan))
                 layers[key][case][:, ri] = np.swapaxes(a[key], 0, 1)
-        if "fried_parameter" in a:
+        if FRIED_PARAMETER.key() in a:
             if seeing is None:
                 seeing = np.full((C, R, T), np.nan)
-            seeing[case][ri] = a["fried_parameter"]
-        for key in ("probe_phase", "probe_measurement"):
+            seeing[case][ri] = a[FRIED_PARAMETER.key()]
+        for key in (PROBE_PHASE.key(), PROBE_MEASUREMENT.key()):
             if key in a:
                 probe.setdefault(key, np.full((C, R) + a[key].shape[1:], np.nan))
                 probe[key][case][ri] = a[key]
         for p in names:
-            key = f"coefficients:{p}"
+            key = COEFFICIENTS.key(p)
             if key in a:
                 c = a[key]  # (n_snapshot, n_point, r, n_reg)
                 arr = coefs.setdefault(p, np.full((C,) + c.shape[:2] + (R,) + c.shape[3:],
@@ -436,7 +440,7 @@ def _coefficient_variables(coefs, times, sdims, shaped, coords, data) -> None:
         "units": "1", "long_name": "column index of the predicted point"})
     for p, arr in coefs.items():
         rdim = f"regressor_{p}"
-        data[f"coefficients_{p}"] = xr.Variable(
+        data[COEFFICIENTS.variable(p)] = xr.Variable(
             sdims + ("snapshot", "point", "realisation", rdim), shaped(arr), {
                 "units": "1", "long_name": f"prediction coefficients of '{p}' "
                 "(regressors ordered lag-major, then row-major in the s x s neighbourhood)"})
@@ -486,8 +490,8 @@ def _attributes(plan) -> dict:
         "threads": int(getattr(plan, "threads", cfg.runtime.threads)),
         "threads_rule": getattr(plan, "threads_rule", "runtime.threads"),
     }
-    if cfg.wind.model == "jump":
-        attrs["wind_jump_time_s"] = float(cfg.wind.t_jump)
+    if not cfg.atmosphere.layers:
+        attrs.update(speed_model(cfg.wind).attrs(cfg.wind))
     m = cfg.atmosphere.r0_model
     if m is not None:       # only then: constant-r0 datasets keep their attributes
         attrs["seeing_note"] = (
@@ -500,21 +504,9 @@ def _attributes(plan) -> dict:
 def _wind_phrase(wind, default_direction) -> str:
     """A wind section in a few words: its speed model and its direction path."""
 
-    m = wind.model
-    speed = {"constant": lambda: f"constant {wind.speed:g} m/s",
-             "jump": lambda: f"jump {wind.v0:g} -> {wind.v1:g} m/s at {wind.t_jump:g} s",
-             "artfima": lambda: f"ARTFIMA speed, mean {wind.mean:g} m/s, std {wind.std:g} m/s",
-             "night": lambda: f"night preset {wind.night} (synthetic)",
-             "measured": lambda: f"measured file {os.path.basename(str(wind.file))}"}[m]()
     th = start_direction(wind, default_direction)
-    dm = wind.direction_model
-    where = {"constant": lambda: f"toward {th:g} deg",
-             "turn": lambda: f"turning {th:g} -> {wind.direction_end:g} deg from "
-                             f"{wind.t_turn:g} s over {wind.turn_time:g} s",
-             "wander": lambda: f"wandering around {th:g} deg (std {wind.direction_std:g} deg, "
-                               f"tau {wind.direction_tau:g} s)",
-             "night": lambda: f"direction of night {wind.night} from {th:g} deg",
-             "measured": lambda: "measured direction"}[dm]()
+    speed = speed_model(wind).describe(wind)
+    where = direction_model(wind).describe(wind, th)
     return f"{speed}, {where}"
 
 
@@ -532,10 +524,7 @@ def _wind_note(cfg) -> str:
         return (f"{len(a.layers)} frozen-flow layer(s) - {each}; wind_speed is layer 0's (the "
                 f"speed the predictors are given), layer_wind_speed and layer_wind_direction "
                 f"hold every layer's")
-    if cfg.wind.model == "night":
-        return ("night presets are synthetic stand-ins drawn from the ARTFIMA model with each "
-                "class's mean and spread, not the measured TMT series")
-    return f"wind model '{cfg.wind.model}'"
+    return speed_model(cfg.wind).note(cfg.wind)
 
 
 def _ci_coord():
@@ -620,8 +609,9 @@ def summarise(ds: xr.Dataset) -> xr.Dataset:
         t_jump = ds.attrs.get("wind_jump_time_s")
         if t_jump is None and ds.attrs.get("config"):
             wind = (yaml.safe_load(ds.attrs["config"]) or {}).get("wind", {})
-            if wind.get("model") == "jump":  # datasets written before the attribute existed
-                t_jump = float(wind["t_jump"])
+            if "model" in wind:          # datasets written before the attribute existed
+                t_jump = speed_model(wind).attrs(wind).get("wind_jump_time_s")
+            if t_jump is not None:
                 ds.attrs["wind_jump_time_s"] = t_jump
         # settling needs the run after the jump; regret is over the analysis window
         track = tracking_metrics(rms, ref, t_jump=t_jump, window=(a, b))

@@ -11,6 +11,8 @@ import dataclasses
 from .config import ExperimentConfig, _plain, document_fields, parse_config
 from .errors import InputError
 from .plan import analysis_window, run_duration
+from .registry import predictor_kinds
+from .wind import speed_model
 
 __all__ = ["smoke_doc", "SMOKE"]
 
@@ -89,11 +91,12 @@ def smoke_doc(doc) -> dict:
             node[path[-1]] = _scale(node[path[-1]], f,
                                     min_t if path[0] == "predictors" else None)
     wind = doc["wind"]
-    if wind["duration"] is None and wind["model"] not in ("night", "measured"):
+    if wind["duration"] is None and speed_model(wind).length_key == "duration":
         # the length the model implies (a jump's 2 t_jump), written out at its smoke size
         wind["duration"] = _scale(dur, f)
     for p in doc["predictors"]:
-        if p["kind"] in ("ideal", "scheduled"):
+        # built-in kinds only: a plugin's table, if any, is its own business
+        if getattr(predictor_kinds.get(p["kind"]), "needs_table", False):
             # The oracle's speed table dominates a smoke run's set-up; a coarse one will do.
             p["speed_step"] = max(float(p.get("speed_step", 0.05)), 0.5)
     ens = doc["ensemble"]
