@@ -13,6 +13,9 @@ and that phrase::
 A list given where a scalar is declared ``sweep=True`` (``atmosphere.L0: [24, 80]``,
 ``wind.night: [...]``) is a sweep axis; the experiment's cases are the cartesian product of its
 axes, in schema order. :meth:`ExperimentConfig.cases` yields one scalar configuration per case.
+
+The typed sections (:data:`SECTION_TYPES`) are source generated from the schema, so editors see
+their fields: ``python -m mcengine.gen_sections`` rewrites ``mcengine/_sections.py``.
 """
 from __future__ import annotations
 
@@ -31,6 +34,8 @@ from typing import Mapping
 import yaml
 
 from . import registry
+from ._sections import (AnalysisSection, AtmosphereSection, EnsembleSection, OutputsSection,
+                        RuntimeSection, SystemSection, WindSection)
 from ._threads import check_threads
 from .registry import (PluginError, builtin_names, declared_parameters, is_named_plugin,
                        is_plugin, plugin_identities, plugin_search_dir, resolve, resolve_kind)
@@ -630,60 +635,6 @@ def document_fields(doc, search_dir=None):
         yield from held(entry, spec, ("predictors", i))
 
 
-_ANNOTATIONS = {"int": "int", "float": "float", "str": "str", "bool": "bool", "choice": "str",
-                "floats": "tuple", "pairs": "tuple", "date": "str", "any": "Any"}
-
-
-def _extra_key(self, key):
-    if key.startswith("__") or key == "extra":        # unpickling looks before extra is set
-        raise AttributeError(key)
-    extra = self.__dict__.get("extra") or {}
-    if key in extra:
-        return extra[key]
-    raise AttributeError(f"{type(self).__name__!r} object has no attribute {key!r}")
-
-
-def _section_type(section: str, class_name: str, summary: str, extra: bool = False):
-    """A frozen dataclass with one field per key of ``SCHEMA[section]``, no defaults of its
-    own (the validator fills them from the schema, the one place they live)."""
-    spec = SCHEMA[section]
-    lines = [summary, "", "Attributes", "----------"]
-    for key, f in spec.items():
-        default = "" if f.default is _MISSING else f" (default {f.default!r})"
-        lines += [f"{key} : {_ANNOTATIONS[f.kind]}{' or None' if f.nullable else ''}",
-                  f"    {f.expected}{default}."]
-    fields = [(key, _ANNOTATIONS[f.kind]) for key, f in spec.items()]
-    namespace = {"__doc__": "\n".join(lines), "__section__": section,
-                 # hashed by the values' repr: a few values are lists of pairs or mappings
-                 "__hash__": lambda self: hash((section, repr(self)))}
-    if extra:
-        # keys a plugin declares: not in the schema, attributes all the same
-        fields.append(("extra", "FrozenMap", field(default=FrozenMap())))
-        namespace["__getattr__"] = _extra_key
-        lines += ["extra : FrozenMap", "    The keys a plugin model declares (also attributes)."]
-        namespace["__doc__"] = "\n".join(lines)
-    cls = dataclasses.make_dataclass(class_name, fields, frozen=True, namespace=namespace)
-    cls.__module__ = __name__
-    return cls
-
-
-SystemSection = _section_type("system", "SystemSection",
-                              "The validated ``system`` section: grid, timing and noise.")
-AtmosphereSection = _section_type("atmosphere", "AtmosphereSection",
-                                  "The validated ``atmosphere`` section: turbulence and its "
-                                  "generator.")
-WindSection = _section_type("wind", "WindSection",
-                            "The validated ``wind`` section: the speed and direction model.",
-                            extra=True)
-EnsembleSection = _section_type("ensemble", "EnsembleSection",
-                                "The validated ``ensemble`` section: realisations, seed, chunk.")
-AnalysisSection = _section_type("analysis", "AnalysisSection",
-                                "The validated ``analysis`` section: window and reference.")
-OutputsSection = _section_type("outputs", "OutputsSection",
-                               "The validated ``outputs`` section: folder, probes, snapshots.")
-RuntimeSection = _section_type("runtime", "RuntimeSection",
-                               "The validated ``runtime`` section: device, dtype, threads, "
-                               "kernel, memory.")
 #: section name -> its typed class
 SECTION_TYPES = {"system": SystemSection, "atmosphere": AtmosphereSection,
                  "wind": WindSection, "ensemble": EnsembleSection,

@@ -222,6 +222,8 @@ def test_schema_and_registry_are_leaves():
     assert _edges_of("mcengine.schema") <= {"mcengine.errors"}
     assert _edges_of("mcengine.errors") == set()
     assert _edges_of("mcengine.registry") <= {"mcengine.schema", "mcengine.errors"}
+    # the generated sections (mcengine.gen_sections) sit below config, beside the schema
+    assert _edges_of("mcengine._sections") <= {"mcengine.schema"}
 
 
 PHYSICS = ("mcengine.turbulence", "mcengine.wind", "mcengine.predictors")
