@@ -79,13 +79,18 @@ def _paper_role(kind, spatial, temporal, forgetting=None):
 def _colours(ds) -> dict:
     """The colours each kind declares (the paper's: s1t1 classical red, batch green, RLS
     black, ideal blue); a spare one for the others and for a colour already taken."""
-    out, used, spare = {}, set(), iter(_SPARE * 4)
-    for name, kind, so, to in zip(ds["predictor"].values.tolist(),
-                                  ds["predictor_kind"].values.tolist(),
-                                  ds["spatial_order"].values.tolist(),
-                                  ds["temporal_order"].values.tolist()):
+    rows = list(zip(ds["predictor"].values.tolist(), ds["predictor_kind"].values.tolist(),
+                    ds["spatial_order"].values.tolist(), ds["temporal_order"].values.tolist()))
+    declared = {}
+    for name, kind, so, to in rows:
         cls = _builtin(kind)
-        c = cls.plot_colour(so, to) if cls else None
+        declared[name] = cls.plot_colour(so, to) if cls else None
+    # a spare never takes a colour another predictor declares, even one later in the list
+    taken = {c for c in declared.values() if c is not None}
+    spare = iter([c for c in _SPARE if c not in taken] * 4 + _SPARE * 4)
+    out, used = {}, set()
+    for name, *_ in rows:
+        c = declared[name]
         if c is None or c in used:
             c = next(spare)
         used.add(c)
