@@ -90,7 +90,8 @@ def test_the_probe_sees_mkl_default_rounding_where_the_cpu_has_it():
 
 def _invariance_run(tmp_path, label, changes):
     digests = tmp_path / f"{label.replace(' ', '_')}.jsonl"
-    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "slow",
+    # the whole file, fast tests too: the boiling run records its digest from a fast test
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
            os.path.join(os.path.dirname(__file__), "test_realisation_invariance.py")]
     out = subprocess.run(cmd, env=_env(MCENGINE_DIGESTS=str(digests), **changes),
                          capture_output=True, text=True, timeout=900,
@@ -106,12 +107,13 @@ def _invariance_run(tmp_path, label, changes):
 @pytest.mark.slow
 def test_invariance_holds_and_agrees_on_other_machines(tmp_path):
     """tests/test_realisation_invariance.py's end-to-end tests (every built-in kind under five
-    chunkings and ensemble sizes, two dask workers, the layered and the turning experiment)
-    pass on each stand-in machine, and give the same digests of their numbers on each: across
+    chunkings and ensemble sizes, two dask workers, the layered and the turning experiment,
+    boiling screens and a changing r0) pass on each stand-in machine, and give the same digests of their numbers on each: across
     chunks, CPUs and thread counts alike."""
     runs = {label: _invariance_run(tmp_path, label, changes) for label, changes in _MACHINES}
     first, *others = runs
-    assert set(runs[first]) == {"every kind", "dask", "layers", "direction"}, runs[first]
+    assert set(runs[first]) == {"every kind", "dask", "layers", "direction", "boiling",
+                                "seeing"}, runs[first]
     for label in others:
         assert runs[label] == runs[first], f"{label} gives other numbers than {first}"
 
