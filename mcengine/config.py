@@ -40,7 +40,7 @@ from ._threads import check_threads
 from .registry import (PluginError, builtin_names, declared_parameters, is_named_plugin,
                        is_plugin, plugin_identities, plugin_search_dir, resolve, resolve_kind)
 from .schema import (MISSING, ConfigError, Field, FrozenMap, _entry_values, _fail, _fmt,
-                     _nonneg, _pos, _scalar, _unknown)
+                     _nonneg, _pos, _scalar, _unknown, sweep_values)
 
 _MISSING = MISSING
 
@@ -192,28 +192,29 @@ def _check_boiling(value, path):
     out = {k: _scalar(f, value.get(k, f.default), f"{path}.{k}")
            for k, f in BOILING_KEYS.items() if k != "timescale"}
     out["timescale"] = _boiling_timescale(value["timescale"], f"{path}.timescale",
-                                          sweep=path == "atmosphere.boiling")
+                                          sweepable=path == "atmosphere.boiling")
     return FrozenMap(out)
 
 
-def _boiling_timescale(value, path, sweep):
+_TIMESCALE = "a positive time in seconds or .inf"
+
+
+def _boiling_timescale(value, path, sweepable):
     """A boiling timescale: a positive number of seconds or ``.inf`` (the modes never
     decorrelate: frozen flow on the same spectral modes, the paired reference of a sweep over
     T); at ``atmosphere.boiling`` a list of distinct ones is a sweep axis
     (``boiling_timescale``)."""
-    expected = "a positive time in seconds or .inf"
-    if isinstance(value, (list, tuple)) and sweep is not None:
-        if not sweep:
-            _fail(path, expected + " (only atmosphere.boiling.timescale can be swept)", value)
-        if len(value) == 0:
-            _fail(path, expected + " or a non-empty list to sweep", value)
-        vals = tuple(_boiling_timescale(v, f"{path}[{i}]", None) for i, v in enumerate(value))
-        if len(set(vals)) != len(vals):
-            _fail(path, "a list of distinct values to sweep", list(value))
-        return vals
-    if isinstance(value, (list, tuple)) or isinstance(value, bool) \
-            or not isinstance(value, (int, float)) or math.isnan(value) or value <= 0:
-        _fail(path, expected, value)
+    if isinstance(value, (list, tuple)):
+        if not sweepable:
+            _fail(path, _TIMESCALE + " (only atmosphere.boiling.timescale can be swept)", value)
+        return sweep_values(value, path, _TIMESCALE, _one_timescale)
+    return _one_timescale(value, path)
+
+
+def _one_timescale(value, path):
+    if isinstance(value, (list, tuple, bool)) or not isinstance(value, (int, float)) \
+            or math.isnan(value) or value <= 0:
+        _fail(path, _TIMESCALE, value)
     return float(value)
 
 

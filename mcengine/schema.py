@@ -18,7 +18,7 @@ from .errors import InputError
 
 __all__ = ["ConfigError", "Field", "FrozenMap", "MISSING", "positive", "nonnegative",
            "check_scalar", "check_value", "check_entry", "fail", "unknown_key", "format_value",
-           "section_key"]
+           "section_key", "sweep_values"]
 
 
 class ConfigError(InputError):
@@ -217,14 +217,21 @@ def _value(f: Field, value, path, sweeps, sweep_path):
     if is_list:
         if not f.sweep:
             _fail(path, f.expected + " (this key cannot be swept)", value)
-        if len(value) == 0:
-            _fail(path, f.expected + " or a non-empty list to sweep", value)
-        vals = tuple(_scalar(f, v, f"{path}[{i}]") for i, v in enumerate(value))
-        if len(set(vals)) != len(vals):
-            _fail(path, "a list of distinct values to sweep", list(value))
+        vals = sweep_values(value, path, f.expected, lambda v, p: _scalar(f, v, p))
         sweeps.append((sweep_path, vals))
         return vals
     return _scalar(f, value, path)
+
+
+def sweep_values(value, path, expected, check) -> tuple:
+    """The values of a sweep list, each validated by ``check(value, path)``: a non-empty list
+    of distinct values, or a one-line ConfigError naming ``path``."""
+    if len(value) == 0:
+        _fail(path, expected + " or a non-empty list to sweep", value)
+    vals = tuple(check(v, f"{path}[{i}]") for i, v in enumerate(value))
+    if len(set(vals)) != len(vals):
+        _fail(path, "a list of distinct values to sweep", list(value))
+    return vals
 
 
 def _entry_values(entry, spec, path, sweeps, where):
