@@ -162,14 +162,20 @@ def render() -> str:
     return text
 
 
-def main(argv=None) -> int:
-    """Write :func:`render` to the path given (default :data:`DEFAULT_PATH`)."""
+def write_generated(text_of, default_path, argv=None) -> int:
+    """Write ``text_of()`` to the path in ``argv`` (default ``default_path``): the command of
+    each generated, checked-in file (this reference, ``mcengine/_sections.py``)."""
     argv = sys.argv[1:] if argv is None else argv
-    path = argv[0] if argv else DEFAULT_PATH
+    path = argv[0] if argv else default_path
     with open(path, "w", encoding="utf-8") as fh:
-        fh.write(render())
+        fh.write(text_of())
     print(f"wrote {path}")
     return 0
+
+
+def main(argv=None) -> int:
+    """Write :func:`render` to the path given (default :data:`DEFAULT_PATH`)."""
+    return write_generated(render, DEFAULT_PATH, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -13,6 +13,7 @@ import sys
 import textwrap
 
 from .config import SCHEMA
+from .docs_config import write_generated
 from .schema import MISSING
 
 __all__ = ["SECTIONS", "render", "main", "DEFAULT_PATH"]
@@ -133,12 +134,7 @@ def render() -> str:
 
 def main(argv=None) -> int:
     """Write :func:`render` to the path given (default :data:`DEFAULT_PATH`)."""
-    argv = sys.argv[1:] if argv is None else argv
-    path = argv[0] if argv else DEFAULT_PATH
-    with open(path, "w", encoding="utf-8") as fh:
-        fh.write(render())
-    print(f"wrote {path}")
-    return 0
+    return write_generated(render, DEFAULT_PATH, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover
