@@ -111,6 +111,8 @@ class AtmosphereSection:
         an integer number of frames, at least 20 (default 250).
     statistics_realisations : int
         an integer number of realisations, at least 2 (default 8).
+    extra : FrozenMap
+        The keys a plugin model declares (also attributes: ``atmosphere.scale``).
     """
 
     __section__ = "atmosphere"
@@ -130,6 +132,16 @@ class AtmosphereSection:
     statistics_step: float
     statistics_frames: int
     statistics_realisations: int
+    #: the keys a plugin model declares, not in the schema (read as attributes all the same)
+    extra: FrozenMap = FrozenMap()
+
+    def __getattr__(self, key):
+        if key.startswith("__") or key == "extra":    # unpickling looks before extra is set
+            raise AttributeError(key)
+        extra = self.__dict__.get("extra") or {}
+        if key in extra:
+            return extra[key]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {key!r}")
 
     def __hash__(self):
         # hashed by the values' repr: a few values are lists of pairs or mappings

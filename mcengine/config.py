@@ -378,6 +378,16 @@ def _wind_keys() -> dict:
     return out
 
 
+def _backend_key() -> Field:
+    """``atmosphere.backend``: the built-in screen backends
+    (:data:`mcengine.registry.screen_backends`); a plugin's name joins the choices."""
+    names = builtin_names(registry.screen_backends)
+    return Field("choice", names[0], f"one of {', '.join(names)}", choices=names,
+                 doc="Screen generator: mcengine's own (torch: the exact strip or the spectral "
+                 "sum), hcipy's infinite phase screen, or a plugin's 'module:Class' "
+                 "(docs/extending.md).")
+
+
 #: The schema: section -> key -> Field. Later work adds keys here, never elsewhere.
 SCHEMA: dict[str, dict[str, Field]] = {
     "system": {
@@ -447,9 +457,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "modes_per_octave": Field("int", 4, "a positive number of modes per octave", low=1,
                                   doc="Fourier modes per octave of the spectral sum that "
                                   "oblique, turning and layered runs use."),
-        "backend": Field("choice", "torch", "one of torch, hcipy", choices=("torch", "hcipy"),
-                         doc="Screen generator: mcengine's own (torch) or hcipy's infinite "
-                         "phase screen."),
+        "backend": _backend_key(),
         "resolution": _pos("a positive along-wind screen step in metres", 1e-3, unit="m",
                            doc="Along-wind step of the exact strip screen; a frame shows "
                            "the strip at the whole step nearest to the distance travelled."),
@@ -612,8 +620,8 @@ def document_fields(doc, search_dir=None):
                     yield (*where, key), spec[key]
 
     for sec, spec in SCHEMA.items():
-        if sec == "wind":
-            spec = _wind_spec(doc.get(sec), sec, search_dir)
+        if sec in _PLUGIN_SPECS:
+            spec = _PLUGIN_SPECS[sec](doc.get(sec), sec, search_dir)
         yield from held(doc.get(sec), spec, (sec,))
     layers = (doc.get("atmosphere") or {}).get("layers") or ()
     yield from held((doc.get("atmosphere") or {}).get("r0_model"), R0_MODEL_KEYS,
@@ -774,8 +782,10 @@ class ExperimentConfig:
     def _case(self, index, combo) -> "Case":
         sections = {s: {f.name: getattr(getattr(self, s), f.name)
                         for f in dataclasses.fields(getattr(self, s))} for s in SCHEMA}
-        # a plugin wind model's keys are values of the section like any other
-        sections["wind"].update(sections["wind"].pop("extra", None) or {})
+        # a plugin's keys (a wind model's, a screen generator's) are values of the section
+        # like any other
+        for sec in _PLUGIN_SPECS:
+            sections[sec].update(sections[sec].pop("extra", None) or {})
         preds_raw = [dict(entry) for entry in self.raw["predictors"]]
         coords = {}
         for sweep, value in zip(self.sweeps, combo):
@@ -848,7 +858,7 @@ def _section(name, doc, sweeps, search_dir=None):
         doc = {}
     if not isinstance(doc, Mapping):
         _fail(name, "a mapping of keys", doc)
-    spec = _wind_spec(doc, name, search_dir) if name == "wind" else SCHEMA[name]
+    spec = _PLUGIN_SPECS[name](doc, name, search_dir) if name in _PLUGIN_SPECS else SCHEMA[name]
     return _entry_values(doc, spec, name, sweeps, (name,))
 
 
@@ -858,7 +868,8 @@ _SEARCH_DIR: contextvars.ContextVar = contextvars.ContextVar("search_dir", defau
 
 
 def _resolve_wind(family, name, path, search_dir):
-    """The class of a wind or direction model name (``path`` names the key in an error)."""
+    """The class of a wind or direction model or screen backend name (``path`` names the key
+    in an error)."""
     try:
         return resolve(family, name, search_dir)
     except PluginError as exc:
@@ -900,9 +911,49 @@ def _wind_spec(doc, path, search_dir) -> dict:
     return spec
 
 
+def _atmosphere_spec(doc, path, search_dir) -> dict:
+    """The keys of the atmosphere section: :data:`SCHEMA` ``["atmosphere"]``, and the keys of
+    a plugin screen generator it names as its backend (``module:Class`` or an entry point's
+    name), which joins the choices."""
+    spec = SCHEMA["atmosphere"]
+    name = doc.get("backend") if isinstance(doc, Mapping) else None
+    if not is_named_plugin(registry.screen_backends, name):
+        return spec
+    cls = _resolve_wind(registry.screen_backends, name, f"{path}.backend", search_dir)
+    spec = dict(spec)
+    spec["backend"] = dataclasses.replace(spec["backend"],
+                                          choices=(*spec["backend"].choices, name))
+    for k, f in declared_parameters(cls).items():
+        if k in spec:
+            raise ConfigError(f"{path}.backend: expected the plugin {name!r} to declare keys "
+                              f"of its own, got {k!r}, a key of the atmosphere section")
+        spec[k] = f
+    return spec
+
+
+#: section -> the keys of a mapping of it that may name a plugin with keys of its own
+_PLUGIN_SPECS = {"atmosphere": _atmosphere_spec, "wind": _wind_spec}
+
+
+def _screen_generators(atm, search_dir) -> tuple:
+    """The generators (or the plugin class) of the validated atmosphere's backend, each with
+    ``can_turn`` and optionally ``layered`` (read from the registry: the configuration
+    imports no physics)."""
+    entry = _resolve_wind(registry.screen_backends, atm["backend"], "atmosphere.backend",
+                          search_dir)
+    return tuple(entry) if isinstance(entry, tuple) else (entry,)
+
+
+def _serves(gens, layers: bool, turns: bool) -> bool:
+    """Whether some generator of a backend can be a layer (if ``layers``) and follow a
+    changing direction (if ``turns``)."""
+    return any((g.can_turn or not turns) and (getattr(g, "layered", True) or not layers)
+               for g in gens)
+
+
 def _check_wind_models(wind, atm, search_dir) -> None:
-    """What the chosen models need: the wind file of a model that reads one, and the torch
-    backend for layers or a direction that may change."""
+    """What the chosen models need: the wind file of a model that reads one, and a backend
+    whose screens can be layers and turn for layers or a direction that may change."""
     models = _wind_models(wind, search_dir)
     keys = ["model"] + ["direction_model"] * (len(models) - 1)
     for key, (name, cls) in zip(keys, models):
@@ -912,16 +963,27 @@ def _check_wind_models(wind, atm, search_dir) -> None:
     turns = [cls for _, cls in models[1:]]
     turns += [resolve(registry.direction_models, l.wind.direction_model, search_dir)
               for l in (atm["layers"] or ())]
-    if atm["backend"] != "torch" and (atm["layers"] or any(t.moves for t in turns)):
-        raise ConfigError(f"atmosphere.backend: expected torch for layers or a changing wind "
-                          f"direction, got {atm['backend']!r}")
+    need = (bool(atm["layers"]), any(t.moves for t in turns))
+    if any(need) and not _serves(_screen_generators(atm, search_dir), *need):
+        able = [b for b in builtin_names(registry.screen_backends)
+                if _serves(registry.screen_backends[b], *need)]
+        raise ConfigError(f"atmosphere.backend: expected {', '.join(able)} for layers or a "
+                          f"changing wind direction, got {atm['backend']!r}")
 
 
 def wind_section(values: Mapping) -> "WindSection":
     """A :class:`WindSection` of validated values; a plugin model's keys go to its
     ``extra`` (read as attributes all the same: ``wind.gust_period``)."""
-    extra = {k: v for k, v in values.items() if k not in SCHEMA["wind"]}
-    return WindSection(**{k: values[k] for k in SCHEMA["wind"]}, extra=FrozenMap(extra))
+    return _typed_section("wind", values)
+
+
+def _typed_section(name: str, values: Mapping):
+    """The typed section ``name`` of validated values; in the sections that take a plugin's
+    keys (:data:`_PLUGIN_SPECS`) those go to its ``extra``."""
+    if name not in _PLUGIN_SPECS:
+        return SECTION_TYPES[name](**values)
+    extra = {k: v for k, v in values.items() if k not in SCHEMA[name]}
+    return SECTION_TYPES[name](**{k: values[k] for k in SCHEMA[name]}, extra=FrozenMap(extra))
 
 
 def _kind_class(kind, path, entry, search_dir):
@@ -1075,8 +1137,7 @@ def _joined_checks(name, description, sections, sys_doc, predictors, preds_raw, 
         sweeps.append(Sweep(tuple(path), label, tuple(values)))
     return ExperimentConfig(
         name=name, description=description,
-        **{s: (wind_section(v) if s == "wind" else SECTION_TYPES[s](**v))
-           for s, v in sections.items()},
+        **{s: _typed_section(s, v) for s, v in sections.items()},
         predictors=predictors, sweeps=tuple(sweeps),
         raw=FrozenMap(raw), source=source)
 

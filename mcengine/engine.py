@@ -44,8 +44,9 @@ from .predictors.statistics import (GeneratorStatistics, TheoryStatistics,
 from .records import (COEFFICIENTS, FRIED_PARAMETER, LAYER_WIND_DIRECTION, LAYER_WIND_SPEED,
                       PREDICTOR_EXTRA, PROBE_HALF, PROBE_MEASUREMENT, PROBE_PHASE, PROBE_SIDE,
                       RESIDUAL_RMS, WIND_SPEED)
-from .turbulence import LayeredScreens, MeasurementNoise, PhaseScreens
-from .turbulence.screens import screen_generator, speed_bound
+from .registry import plugin_identity
+from .turbulence import LayeredScreens, MeasurementNoise
+from .turbulence.screens import screen_generator, screen_options, speed_bound
 from .turbulence.seeing import phase_scale, r0_series
 from .turbulence.von_karman import von_karman_variance
 from .wind import (constant_direction, direction_series, layer_wind_keys, start_direction,
@@ -132,6 +133,7 @@ class Components:
         ``atmosphere.layers`` a :class:`~mcengine.turbulence.LayeredScreens` whose ``steps``
         takes (R, L, k) speeds and directions and ``max_speed`` (R, L)."""
         s, a = case.config.system, case.config.atmosphere
+        where = plugin_search_dir(case.config.source)
         common = dict(n=s.n, pitch=s.pitch, r0=r0, dt=1.0 / s.loop_rate,
                       realisations=len(keys), seed=keys, dtype=dtype, device=device,
                       duration=T / s.loop_rate, max_speed=max_speed, sampling=s.sampling,
@@ -139,20 +141,20 @@ class Components:
         if a.layers:
             boil = [boiling_of(a, l) for l in a.layers]
             dirs = [start_direction(l.wind, a.wind_direction) for l in a.layers]
+            gens = [screen_generator(a.backend, d, constant_direction(l.wind), b is not None,
+                                     search_dir=where)
+                    for l, d, b in zip(a.layers, dirs, boil)]
             return LayeredScreens(
                 L0=[a.L0 if l.L0 is None else l.L0 for l in a.layers],
                 fractions=[l.fraction for l in a.layers], wind_direction=dirs,
-                method=[screen_generator(a.backend, d, constant_direction(l.wind),
-                                         b is not None).name
-                        for l, d, b in zip(a.layers, dirs, boil)],
+                method=[g.make for g in gens], options=[screen_options(g, a) for g in gens],
                 **_boiling_args(boil), **common)
-        extra = {"oversampling": int(a.oversampling)} if a.backend == "hcipy" else {}
         wind, boil = case.config.wind, boiling_of(a)
         theta = start_direction(wind, a.wind_direction)
-        gen = screen_generator(a.backend, theta, constant_direction(wind), boil is not None)
-        return PhaseScreens(L0=a.L0, wind_direction=theta, backend=a.backend,
-                            method=gen.name if a.backend == "torch" else "auto",
-                            **_boiling_args([boil], single=True), **common, **extra)
+        gen = screen_generator(a.backend, theta, constant_direction(wind), boil is not None,
+                               search_dir=where)
+        return gen.make(L0=a.L0, wind_direction=theta, **_boiling_args([boil], single=True),
+                        **common, **screen_options(gen, a))
 
     def wind_direction(self, case, T, keys, dtype):
         """Wind direction, Tensor (R, T) degrees, or None for a constant direction."""
@@ -194,12 +196,13 @@ class Components:
         boil = [boiling_of(a, l) for l in a.layers] if a.layers else [boiling_of(a)]
         boil = [None if b is None else (b["timescale"], b["exponent"], b["reference"])
                 for b in boil]
-        if statistics_source(a) == "theory" and tabled and any(b is not None for b in boil):
+        source = statistics_source(a, where)
+        if source == "theory" and tabled and any(b is not None for b in boil):
             # boiling screens: the exact space-time covariance (docs/physics.md, "Boiling")
             return TheoryStatistics(s.pitch, r0, a.L0, 1.0 / s.loop_rate,
                                     start_direction(cfg.wind, a.wind_direction),
                                     boil if a.layers else boil[0])
-        if statistics_source(a) == "theory" or not tabled:
+        if source == "theory" or not tabled:
             return None
         top = max([float(p.params.get("max_speed", 0.0) or 0.0) for p in tabled]
                   + [float(p.params.get("speed") or 0.0) for p in tabled])
@@ -207,7 +210,10 @@ class Components:
         speeds = np.arange(int(np.ceil(top / step - 1e-9)) + 1) * step
         frames, reals = int(a.statistics_frames), int(a.statistics_realisations)
         dt = 1.0 / s.loop_rate
-        extra = {"oversampling": int(a.oversampling)} if a.backend == "hcipy" else {}
+        # the generator the run's (single-layer) screens come from, measured as it is built
+        gen = screen_generator(a.backend, a.wind_direction, True, boil[0] is not None,
+                               search_dir=where)
+        extra = screen_options(gen, a)
         if boil[0] is not None:
             # the measured screens boil as the run's (single-layer) screens do
             extra.update(boiling_timescale=boil[0][0], boiling_exponent=boil[0][1],
@@ -216,16 +222,19 @@ class Components:
 
         def make(v, R):
             keys = [(_STATISTICS_SEED, index[v], r) for r in range(R)]
-            return PhaseScreens(n=s.n, pitch=s.pitch, r0=r0, L0=a.L0, dt=dt, realisations=R,
-                                seed=keys, wind_direction=a.wind_direction,
-                                dtype=torch.float64, duration=(frames + 2) * dt,
-                                max_speed=max(v, 0.5), sampling=s.sampling, backend=a.backend,
-                                resolution=a.resolution, **extra)
+            return gen.make(n=s.n, pitch=s.pitch, r0=r0, L0=a.L0, dt=dt, realisations=R,
+                            seed=keys, wind_direction=a.wind_direction,
+                            dtype=torch.float64, duration=(frames + 2) * dt,
+                            max_speed=max(v, 0.5), sampling=s.sampling,
+                            resolution=a.resolution, **extra)
 
         key = {"backend": a.backend, "oversampling": int(a.oversampling), "n": s.n,
                "pitch": s.pitch, "r0": r0, "L0": a.L0, "dt": dt, "sampling": s.sampling,
                "direction": a.wind_direction, "resolution": a.resolution,
                "seed": _STATISTICS_SEED}
+        if is_plugin(gen.make):      # only then: built-in measurements keep their cache keys
+            key.update({k: v for k, v in screen_options(gen, a).items() if k not in key},
+                       plugin=plugin_identity(gen.make))
         if boil[0] is not None:          # only then: frozen runs keep their cached measurements
             key["boiling"] = list(boil[0])
         S = max(p.spatial for p in tabled) - 1

@@ -21,8 +21,8 @@ __all__ = ["SECTIONS", "render", "main", "DEFAULT_PATH"]
 #: The checked-in module, relative to the repository root.
 DEFAULT_PATH = os.path.join("mcengine", "_sections.py")
 
-#: section -> (class name, the docstring's first line); the wind section also holds a plugin
-#: model's keys (``extra``).
+#: section -> (class name, the docstring's first line); the wind and atmosphere sections also
+#: hold a plugin's keys (``extra``: a wind model's, a screen generator's).
 SECTIONS = {
     "system": ("SystemSection", "The validated ``system`` section: grid, timing and noise."),
     "atmosphere": ("AtmosphereSection",
@@ -36,7 +36,8 @@ SECTIONS = {
     "runtime": ("RuntimeSection",
                 "The validated ``runtime`` section: device, dtype, threads, kernel, memory."),
 }
-_WITH_EXTRA = "wind"
+#: section -> an example of a plugin's key read as an attribute, for the docstring
+_WITH_EXTRA = {"atmosphere": "atmosphere.scale", "wind": "wind.gust_period"}
 
 #: Field kind -> the attribute's type (a swept key holds a tuple of these until
 #: ``ExperimentConfig.cases`` yields its scalar cases).
@@ -106,9 +107,9 @@ def _class(section: str) -> str:
     doc = [f'    """{summary}', "", "    Attributes", "    ----------"]
     for key, f in spec.items():
         doc += _attribute(key, f)
-    if section == _WITH_EXTRA:
+    if section in _WITH_EXTRA:
         doc += ["    extra : FrozenMap", "        The keys a plugin model declares (also "
-                "attributes: ``wind.gust_period``)."]
+                f"attributes: ``{_WITH_EXTRA[section]}``)."]
     if any("\\" in line or '"""' in line for line in doc[1:]):
         # a schema phrase or default that would end or escape the docstring
         raise RuntimeError(f"{section}: a backslash or triple quote in a docstring line")
@@ -116,7 +117,7 @@ def _class(section: str) -> str:
              f'    __section__ = "{section}"', ""]
     lines += [f"    {key}: {_type(f)}" for key, f in spec.items()]
     body = "\n".join(lines) + "\n"
-    if section == _WITH_EXTRA:
+    if section in _WITH_EXTRA:
         body += _EXTRA
     return body + "\n" + _HASH.format(section=section)
 

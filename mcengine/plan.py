@@ -80,7 +80,7 @@ from .predictors.base import (PluginError, is_plugin, kind_traits, plugin_search
                               resolve_kind)
 from .predictors.ideal import DEFAULT_MAX_SPEED
 from .turbulence import PhaseGrid, noise_rms, r0_at_wavelength
-from .turbulence.screens import screen_generator, speed_bound
+from .turbulence.screens import screen_backend, screen_generator, speed_bound
 from .turbulence.seeing import seeing_bytes
 from .turbulence.von_karman import von_karman_variance
 from .wind import layer_wind_keys, speed_model, wind_duration
@@ -515,8 +515,9 @@ def _check_structure(cfg: ExperimentConfig) -> None:
         _check_contrast(case.config)
         a = case.config.atmosphere
         _check_screens(case.config)
-        # the exact strip has no pixels per pitch: a value there would be silently ignored
-        if a.backend != "hcipy" and a.oversampling != 1:
+        # a generator that takes no pixels per pitch would silently ignore a value there
+        gens = screen_backend(a.backend, plugin_search_dir(case.config.source))
+        if a.oversampling != 1 and not any("oversampling" in g.options for g in gens):
             raise InputError(f"atmosphere.oversampling: expected 1 with backend {a.backend!r} "
                              f"(it sets hcipy's pixels per pitch), got {a.oversampling}")
 
@@ -530,7 +531,8 @@ def _check_screens(case_cfg: ExperimentConfig) -> None:
         boil = boiling_of(a, layer)
         try:
             screen_generator(a.backend, start_direction(wind, a.wind_direction),
-                             constant_direction(wind), boil is not None)
+                             constant_direction(wind), boil is not None,
+                             search_dir=plugin_search_dir(case_cfg.source))
         except ValueError as exc:
             where = "atmosphere" if layer is None or layer.boiling is None \
                 else f"atmosphere.layers[{l}]"
@@ -756,7 +758,8 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
     for (wind, L0), top, layer in zip(sections, speeds, layers):
         boil = boiling_of(a, layer)
         gen = screen_generator(a.backend, start_direction(wind, a.wind_direction),
-                               constant_direction(wind), boil is not None)
+                               constant_direction(wind), boil is not None,
+                               search_dir=plugin_search_dir(case_cfg.source))
         once, one = gen.memory(n, s.pitch, L0, duration, top, k, a.resolution,
                                int(a.modes_per_octave), boil)
         fixed += once

@@ -8,7 +8,8 @@ xarray finds its own backends through the same mechanism as external ones.
 
 Every family takes plugins the same way: :func:`resolve` finds the class behind a name — a
 registered name, a ``module:Class`` path, or an entry point of the family's group
-(``mcengine.predictors``, ``mcengine.wind_models``, ``mcengine.direction_models``) — and
+(``mcengine.predictors``, ``mcengine.wind_models``, ``mcengine.direction_models``,
+``mcengine.screens``) — and
 :func:`declared_parameters` gives its keys as :class:`~mcengine.schema.Field` declarations
 (each class's ``parameters``). :func:`resolve_kind` is :func:`resolve` for predictor kinds.
 """
@@ -29,6 +30,7 @@ from .errors import InputError
 from .schema import Field
 
 __all__ = ["Registry", "BuiltinParameters", "predictor_kinds", "wind_models", "direction_models",
+           "screen_backends", "SCREEN_DECLARATIONS",
            "ENTRY_POINT_GROUP", "PluginError", "resolve", "resolve_kind", "builtin_names",
            "declared_parameters", "register_class", "is_plugin", "plugin_identity",
            "plugin_identities", "entry_point_kinds", "plugin_search_dir", "is_named_plugin"]
@@ -168,6 +170,34 @@ direction_models = Registry("direction model", ("mcengine.wind.direction",),
                             _check_series_class("mcengine.wind.DirectionModel"))
 
 
+#: What a screen generator class declares, besides ``steps`` and ``reset``.
+SCREEN_DECLARATIONS = ("can_boil", "can_turn", "exact_for", "memory")
+
+
+def _check_screen_class(cls, what):
+    """A screen generator plugin: a class with ``steps`` and ``reset`` that declares what the
+    plan asks of it (:data:`SCREEN_DECLARATIONS`) and whose ``parameters`` are Fields (the
+    configuration refuses one that clashes with a key of the ``atmosphere`` section)."""
+    if not isinstance(cls, type):
+        raise PluginError(f"expected {what} to be a class, got {type(cls).__name__} {cls!r}")
+    missing = [a for a in ("steps", "reset", "exact_for", "memory")
+               if not callable(getattr(cls, a, None))]
+    missing += [a for a in ("can_boil", "can_turn")
+                if not isinstance(getattr(cls, a, None), bool)]
+    if missing:
+        raise PluginError(f"expected {what} to be a screen generator (steps, reset and the "
+                          f"declarations {', '.join(SCREEN_DECLARATIONS)}; docs/extending.md), "
+                          f"got {cls.__name__} without {', '.join(missing)}")
+    return _check_fields(cls, what)
+
+
+#: Screen generators (``atmosphere.backend``): backend name -> its generators in order of
+#: preference (:class:`mcengine.turbulence.screens.ScreenBackend`), from
+#: :mod:`mcengine.turbulence.screens`; a plugin backend is one generator class.
+screen_backends = Registry("screen backend", ("mcengine.turbulence.screens",),
+                           "mcengine.screens", _check_screen_class)
+
+
 def builtin_names(family: Registry) -> tuple:
     """The names of a family's entries that come from mcengine itself, in registration order."""
     return tuple(k for k, c in family.items() if not is_plugin(c))
@@ -249,7 +279,8 @@ def resolve(family: Registry, name: str, search_dir: str | None = None):
     Parameters
     ----------
     family : Registry
-        :data:`predictor_kinds`, :data:`wind_models` or :data:`direction_models`.
+        :data:`predictor_kinds`, :data:`wind_models`, :data:`direction_models` or
+        :data:`screen_backends`.
     name : str
         A registered name (``rls``, ``artfima``), a ``'module:Class'`` path (``module``
         importable, or a ``module.py`` in ``search_dir``), or the name of an entry point in
@@ -366,8 +397,9 @@ def plugin_identity(cls) -> dict:
 
 
 def plugin_identities(cfg) -> dict:
-    """Predictor name -> ``{class, version, source}`` of every plugin (non-mcengine) kind, and
-    ``<wind key>.model=<name>`` (``.direction_model=``) -> the same of every wind plugin.
+    """Predictor name -> ``{class, version, source}`` of every plugin (non-mcengine) kind,
+    ``<wind key>.model=<name>`` (``.direction_model=``) -> the same of every wind plugin, and
+    ``atmosphere.backend=<name>`` -> the same of a screen generator plugin.
 
     Part of the fingerprint (:func:`mcengine.config.numbers_doc`): the package's own source is
     in :func:`mcengine.runs.code_fingerprint`, a plugin's is not, so editing or upgrading a plugin refuses a
@@ -387,4 +419,8 @@ def plugin_identities(cfg) -> dict:
             for name in names if isinstance(names, tuple) else (names,):
                 if name not in family:
                     out[f"{key}.{field}={name}"] = plugin_identity(resolve(family, name, where))
+    backend = cfg.atmosphere.backend
+    if backend not in screen_backends:       # a screen generator plugin
+        out[f"atmosphere.backend={backend}"] = plugin_identity(
+            resolve(screen_backends, backend, where))
     return out

@@ -69,6 +69,7 @@ from .contrast import WEDGE_HALF_WIDTH, halo_axis, profiles, separations
 from .errors import InputError
 from .metrics import tracking_metrics
 from .predictors.statistics import statistics_source
+from .registry import plugin_search_dir
 from .records import (COEFFICIENTS, FRIED_PARAMETER, LAYER_WIND_DIRECTION, LAYER_WIND_SPEED,
                       PREDICTOR_EXTRA, PROBE_MEASUREMENT, PROBE_PHASE, RESIDUAL_RMS,
                       WIND_SPEED)
@@ -153,7 +154,7 @@ def _table_statistics(cfg) -> str:
     """Where the ideal/scheduled/analytic covariances came from (atmosphere.statistics)."""
 
     a = cfg.atmosphere
-    if statistics_source(a) == "theory":
+    if statistics_source(a, plugin_search_dir(cfg.source)) == "theory":
         return "von Karman theory (analytic covariances)"
     return (f"measured on the {a.backend} generator: structure function at "
             f"{a.statistics_step:g} m/s steps, {a.statistics_frames} frames x "

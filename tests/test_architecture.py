@@ -307,8 +307,8 @@ def test_sections_are_typed_dataclasses_with_the_schema_keys():
     for name, cls in SECTION_TYPES.items():
         sec = getattr(cfg, name)
         assert type(sec) is cls and dataclasses.is_dataclass(sec)
-        # the wind section also holds the keys a plugin model declares, in ``extra``
-        extra = ["extra"] if name == "wind" else []
+        # the wind and atmosphere sections also hold the keys a plugin declares, in ``extra``
+        extra = ["extra"] if name in ("wind", "atmosphere") else []
         assert [f.name for f in dataclasses.fields(sec)] == list(SCHEMA[name]) + extra
         assert not hasattr(sec, "__getitem__")      # no dict-like access any more
         with pytest.raises(dataclasses.FrozenInstanceError):

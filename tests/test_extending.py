@@ -6,7 +6,9 @@ import os
 import numpy as np
 import pytest
 
-from mcengine.config import ConfigError, document_fields, parse_config
+import yaml
+
+from mcengine.config import ConfigError, document_fields, load_config, numbers_doc, parse_config
 from mcengine.engine import run_chunk
 from mcengine.smoke import smoke_doc
 from mcengine.plan import build_plan
@@ -33,7 +35,8 @@ def _doc(wind=None, predictors=None, **over):
 
 
 def _run(doc):
-    plan = build_plan(parse_config(doc))
+    cfg = doc if not isinstance(doc, dict) else parse_config(doc)
+    plan = build_plan(cfg)
     case = plan.cases[0]
     return plan, assemble(plan, {(0, (0, 1)): run_chunk(case, [0, 1])})
 
@@ -111,3 +114,25 @@ def test_per_frame_metric_prediction_rms_is_the_gain_times_the_phase_rms():
     np.testing.assert_allclose(metric.sel(predictor="half").values[:, d:],
                                0.5 * ds["residual_rms"].sel(predictor="zero").values[:, d:],
                                rtol=1e-9)
+
+
+def test_screen_generator_scaled_screens_is_the_spectral_sum_times_its_scale(tmp_path):
+    def run(atmosphere):       # from a YAML file, as `mcengine run` reads it
+        path = tmp_path / "scaled.yaml"
+        path.write_text(yaml.safe_dump(_doc(atmosphere={"wind_direction": 30.0, **atmosphere})))
+        return _run(load_config(str(path)))
+
+    _, ref = run({"backend": "torch"})          # an oblique wind: the built-in spectral sum
+    plan, one = run({"backend": "scaled_screens:ScaledScreens"})
+    _, three = run({"backend": "scaled_screens:ScaledScreens", "scale": 3.0})
+    hold = [ds["residual_rms"].sel(predictor="hold").values for ds in (ref, one, three)]
+    np.testing.assert_array_equal(hold[1], hold[0])           # scale 1: bit for bit
+    # the hold's residual φ(t) − φ(t − d) is linear in the phase: its mean square over the
+    # pupil, the structure function at lag d, is scale² times the built-in's
+    np.testing.assert_allclose(hold[2] ** 2, 9.0 * hold[0] ** 2, rtol=1e-12)
+    assert np.isfinite(hold[0][:, 2:]).all()
+    assert "atmosphere.backend=scaled_screens:ScaledScreens" in numbers_doc(plan.config)["plugins"]
+    with pytest.raises(ConfigError, match=r"^atmosphere\.scale: expected a positive factor"):
+        parse_config(_doc(atmosphere={"backend": "scaled_screens:ScaledScreens", "scale": 0}))
+    with pytest.raises(ConfigError, match=r"^atmosphere\.scale: unknown key"):
+        parse_config(_doc(atmosphere={"scale": 3.0}))         # its key only with it

@@ -24,19 +24,21 @@ import tempfile
 import numpy as np
 
 from .._version import __version__
+from ..turbulence.screens import screen_backend
 from ..turbulence.statistics import measure_structure
 from .analytic import _offsets, analytic_covariances
 
 __all__ = ["TheoryStatistics", "GeneratorStatistics", "statistics_source"]
 
 
-def statistics_source(atmosphere) -> str:
+def statistics_source(atmosphere, search_dir=None) -> str:
     """``'theory'`` or ``'generator'``: where the table and analytic kinds take their
-    covariances from (``atmosphere.statistics``; ``auto`` is the generator for hcipy, whose
-    layer does not have the von Kármán statistics, and the theory for the exact strip)."""
+    covariances from (``atmosphere.statistics``; ``auto`` is what the backend's preferred
+    generator declares: the theory for the exact strip, the generator for hcipy, whose layer
+    does not have the von Kármán statistics; ``search_dir``: where a plugin backend lies)."""
     mode = atmosphere.statistics
     if mode == "auto":
-        return "generator" if atmosphere.backend == "hcipy" else "theory"
+        return screen_backend(atmosphere.backend, search_dir)[0].statistics
     return mode
 
 

@@ -46,8 +46,12 @@ class LayeredScreens:
         Highest speed of each layer (sizes the strips).
     wind_direction : float or sequence of L floats
         Each layer's (initial) direction, degrees.
-    method : {'auto', 'strip', 'spectral'} or sequence of L
-        Per layer; a layer whose direction changes needs ``'spectral'``.
+    method : {'auto', 'strip', 'spectral'}, a screens class, or a sequence of L of them
+        Per layer; a layer whose direction changes needs ``'spectral'``. A class (the
+        generator :func:`~mcengine.turbulence.screens.screen_generator` chose) is built with
+        the arguments of :class:`PhaseScreens` and that layer's ``options``.
+    options : sequence of L dicts, optional
+        Further constructor arguments of each layer's class (a generator's own keys).
     modes_per_octave, k_max
         Spectral layers' mode grid.
     boiling_timescale : float, None or sequence of L
@@ -66,16 +70,19 @@ class LayeredScreens:
                  fractions=(1.0,), dtype=torch.float64, duration=10.0, max_speed=25.0,
                  device="cpu", sampling="point", wind_direction=0.0, method="auto",
                  modes_per_octave=4, k_max=2000.0, resolution=1e-3, boiling_timescale=None,
-                 boiling_exponent=0.0, boiling_reference=1.0):
+                 boiling_exponent=0.0, boiling_reference=1.0, options=None):
         f = check_fractions(fractions, "fractions")
         L = f.size
         R = int(realisations)
         keys = realisation_keys(seed, R)
         L0s = np.broadcast_to(np.asarray(L0, dtype=float), (L,))
         dirs = np.broadcast_to(np.asarray(wind_direction, dtype=float), (L,))
-        methods = [method] * L if isinstance(method, str) else list(method)
+        methods = [method] * L if isinstance(method, (str, type)) else list(method)
         if len(methods) != L:
             raise ValueError(f"method: expected one per layer ({L}), got {method!r}")
+        options = [{}] * L if options is None else list(options)
+        if len(options) != L:
+            raise ValueError(f"options: expected one mapping per layer ({L}), got {options!r}")
         names = ("boiling_timescale", "boiling_exponent", "boiling_reference")
         boil = []
         for name, x in zip(names, (boiling_timescale, boiling_exponent, boiling_reference)):
@@ -90,13 +97,16 @@ class LayeredScreens:
         self.layers = []
         for l in range(L):
             lk = keys if l == 0 else [(*k, l) for k in keys]
-            self.layers.append(PhaseScreens(
+            make, how = (methods[l], {}) if isinstance(methods[l], type) else \
+                (PhaseScreens, {"method": methods[l]})
+            self.layers.append(make(
                 n=n, pitch=pitch, r0=float(self.r0s[l]), L0=float(L0s[l]), dt=dt,
                 realisations=R, seed=lk, wind_direction=float(dirs[l]), dtype=dtype,
                 device=device, duration=duration, max_speed=vmax[:, l], sampling=sampling,
-                method=methods[l], modes_per_octave=modes_per_octave, k_max=k_max,
+                modes_per_octave=modes_per_octave, k_max=k_max,
                 resolution=resolution, boiling_timescale=boil[0][l],
-                boiling_exponent=boil[1][l], boiling_reference=boil[2][l]))
+                boiling_exponent=boil[1][l], boiling_reference=boil[2][l], **how,
+                **options[l]))
         self.frame = 0
 
     def reset(self):

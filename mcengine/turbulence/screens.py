@@ -45,7 +45,10 @@ The strip covers wind directions that are multiples of 90° and a constant direc
 angle, a direction that changes in time, or ``method='spectral'`` gives a
 :class:`~mcengine.turbulence.spectral.SpectralScreens` (a stratified spectral sum, exact in
 displacement for any path; its docstring states what is exact and what its mode count
-controls). Axis-aligned constant-direction screens stay on the strip, bit for bit.
+controls). Axis-aligned constant-direction screens stay on the strip, bit for bit. The choice
+is made in one place, :func:`screen_generator`, from the generators of ``atmosphere.backend``
+(:data:`mcengine.registry.screen_backends`: the built-in ``torch`` and ``hcipy``, or a plugin
+class that declares what it can do; docs/extending.md).
 """
 from __future__ import annotations
 
@@ -58,13 +61,15 @@ import numpy as np
 import torch
 from scipy import special
 
+from ..registry import PluginError, declared_parameters, resolve, screen_backends
 from ..seeding import realisation_keys, torch_generator
 from .hcipy_backend import HcipyScreens
 from .spectral import SpectralScreens, spectral_memory
 from .von_karman import von_karman_psd_constant
 
-__all__ = ["PhaseScreens", "SCREEN_GENERATORS", "ScreenGenerator", "folded_spectrum",
-           "screen_generator", "strip_shape", "speed_bound"]
+__all__ = ["PhaseScreens", "SCREEN_GENERATORS", "ScreenBackend", "ScreenGenerator",
+           "folded_spectrum", "screen_backend", "screen_generator", "screen_options",
+           "strip_shape", "speed_bound"]
 
 _FOLDS = 8  # explicit cross-wind fold terms each side; the rest is a closed-form tail
 
@@ -268,9 +273,10 @@ class PhaseScreens:
         Boiling (:class:`~mcengine.turbulence.spectral.SpectralScreens`): T in s or None
         (frozen flow), p, κ0 in cycles/m. Boiling screens are always the spectral sum (the strip
         cannot evolve); hcipy refuses them.
-    backend : {'torch', 'hcipy'}
-        ``'hcipy'`` returns :class:`~mcengine.turbulence.hcipy_backend.HcipyScreens`, hcipy's
-        infinite layer behind this interface (a reference; less faithful on this grid).
+    backend : str
+        ``'torch'``; ``'hcipy'`` returns :class:`~mcengine.turbulence.hcipy_backend.HcipyScreens`,
+        hcipy's infinite layer behind this interface (a reference; less faithful on this grid);
+        a plugin backend (:func:`screen_backend`) returns its class.
     resolution : float
         Along-wind lattice step in metres (1 mm); rounded so that pitch / resolution is whole.
 
@@ -484,14 +490,17 @@ def _spectral_memory(n, pitch, L0, duration, max_speed, block, resolution=1e-3,
 class ScreenGenerator:
     """What a screen generator can do, for the one place that picks it (:func:`screen_generator`).
 
+    A plugin generator (``atmosphere.backend: "module:Class"``, or an entry point of the group
+    ``mcengine.screens``) declares the same on its class (:meth:`of` reads them).
+
     Attributes
     ----------
     name : str
-        ``strip``, ``spectral``, ``hcipy``.
+        ``strip``, ``spectral``, ``hcipy``; a plugin's is its backend name.
     backend : str
         ``atmosphere.backend`` it belongs to.
     make : type
-        The class built (same constructor arguments as :class:`PhaseScreens`).
+        The class built (same constructor arguments as :class:`PhaseScreens`, and ``options``).
     can_boil, can_turn : bool
         Whether it evolves the screen (boiling) and follows a changing direction.
     exact_for : callable (direction in degrees, constant: bool) -> bool
@@ -499,6 +508,14 @@ class ScreenGenerator:
     memory : callable (n, pitch, L0, duration, max_speed, block, resolution,
         modes_per_octave, boiling) -> (fixed bytes, bytes per realisation)
         Its share of the plan's memory model.
+    options : tuple of str
+        The ``atmosphere`` keys it is also constructed with (hcipy's ``oversampling``, a
+        plugin's own ``parameters``).
+    layered : bool
+        Whether it can be one layer of ``atmosphere.layers`` (its ``steps`` takes directions).
+    statistics : {'theory', 'generator'}
+        What ``atmosphere.statistics: auto`` means for it: the von Kármán theory (its screens
+        have those statistics) or a measurement on the generator itself.
     """
 
     name: str
@@ -508,34 +525,86 @@ class ScreenGenerator:
     can_turn: bool
     exact_for: Callable
     memory: Callable
+    options: tuple = ()
+    layered: bool = True
+    statistics: str = "theory"
+
+    @classmethod
+    def of(cls, make: type, backend: str) -> "ScreenGenerator":
+        """The generator a plugin class declares: ``can_boil``, ``can_turn``, ``exact_for``,
+        ``memory``, optionally ``parameters`` (its own ``atmosphere`` keys, passed to it),
+        ``layered`` (default True) and ``statistics`` (default ``'generator'``: its
+        statistics are measured unless it says they are von Kármán's)."""
+        return cls(backend, backend, make, bool(make.can_boil), bool(make.can_turn),
+                   make.exact_for, make.memory, tuple(declared_parameters(make)),
+                   bool(getattr(make, "layered", True)),
+                   getattr(make, "statistics", "generator"))
 
 
-#: Screen generators per backend, in order of preference: the first that can do what the run
-#: needs and is exact for its wind (else the first that can do it) is used. A new generator
-#: joins by adding an entry here.
-SCREEN_GENERATORS = {
-    "torch": (
-        ScreenGenerator("strip", "torch", PhaseScreens, can_boil=False, can_turn=False,
-                        exact_for=lambda theta, constant: constant and _axis_aligned(theta),
-                        memory=_strip_memory),
-        ScreenGenerator("spectral", "torch", SpectralScreens, can_boil=True, can_turn=True,
-                        exact_for=lambda theta, constant: True, memory=_spectral_memory),
-    ),
-    # hcipy's layer: bounded by the strip's model in the plan (an upper bound at the pitch)
-    "hcipy": (
-        ScreenGenerator("hcipy", "hcipy", HcipyScreens, can_boil=False, can_turn=False,
-                        exact_for=lambda theta, constant: False, memory=_strip_memory),
-    ),
-}
+class ScreenBackend(tuple):
+    """An ``atmosphere.backend``: its :class:`ScreenGenerator` entries in order of preference
+    (the first that can do what the run needs and is exact for its wind, else the first that
+    can do it, is used)."""
 
 
-def screen_generator(backend="torch", direction=0.0, constant=True, boiling=False, method=None):
+#: Screen generators per backend: the built-in entries of
+#: :data:`mcengine.registry.screen_backends` (backend -> :class:`ScreenBackend`). A plugin
+#: joins by ``atmosphere.backend: "module:Class"`` or an entry point of ``mcengine.screens``
+#: (docs/extending.md); a Python session may also register a backend here.
+SCREEN_GENERATORS = screen_backends.entries
+screen_backends.register("torch", ScreenBackend((
+    ScreenGenerator("strip", "torch", PhaseScreens, can_boil=False, can_turn=False,
+                    exact_for=lambda theta, constant: constant and _axis_aligned(theta),
+                    memory=_strip_memory),
+    ScreenGenerator("spectral", "torch", SpectralScreens, can_boil=True, can_turn=True,
+                    exact_for=lambda theta, constant: True, memory=_spectral_memory),
+)))
+# hcipy's layer: bounded by the strip's model in the plan (an upper bound at the pitch); its
+# statistics are measured (the layer lacks the von Kármán statistics at the pitch)
+screen_backends.register("hcipy", ScreenBackend((
+    ScreenGenerator("hcipy", "hcipy", HcipyScreens, can_boil=False, can_turn=False,
+                    exact_for=lambda theta, constant: False, memory=_strip_memory,
+                    options=("oversampling",), layered=False, statistics="generator"),
+)))
+
+
+def screen_backend(backend: str = "torch", search_dir: str | None = None) -> tuple:
+    """The generators of ``atmosphere.backend`` in order of preference: a built-in backend's
+    entries, or the one generator of a plugin (:meth:`ScreenGenerator.of`).
+
+    Parameters
+    ----------
+    backend : str
+        A registered name, a ``'module:Class'`` path or an installed plugin's name.
+    search_dir : str, optional
+        Where a ``module.py`` named by ``module:Class`` may lie (the experiment's folder).
+
+    Raises
+    ------
+    ValueError
+        One line, ``backend: ...``, when the name is neither (with a suggestion).
+    """
+    try:
+        entry = resolve(screen_backends, backend, search_dir)
+    except PluginError as exc:
+        raise ValueError(f"backend: {exc}") from None
+    return tuple(entry) if isinstance(entry, tuple) else (ScreenGenerator.of(entry, backend),)
+
+
+def screen_options(generator: ScreenGenerator, atmosphere) -> dict:
+    """The constructor arguments a generator takes from the ``atmosphere`` section beside the
+    common ones (:attr:`ScreenGenerator.options`)."""
+    return {k: getattr(atmosphere, k) for k in generator.options}
+
+
+def screen_generator(backend="torch", direction=0.0, constant=True, boiling=False, method=None,
+                     search_dir=None):
     """The screen generator a run uses: the one place that decides it.
 
     Parameters
     ----------
     backend : str
-        ``atmosphere.backend``.
+        ``atmosphere.backend`` (:func:`screen_backend`).
     direction : float
         The (initial) wind direction, degrees.
     constant : bool
@@ -544,6 +613,8 @@ def screen_generator(backend="torch", direction=0.0, constant=True, boiling=Fals
         Whether the screen boils.
     method : str or None
         A generator asked for by name (``PhaseScreens(method=...)``); None: the choice above.
+    search_dir : str, optional
+        Where a plugin backend's ``module.py`` may lie.
 
     Returns
     -------
@@ -554,14 +625,12 @@ def screen_generator(backend="torch", direction=0.0, constant=True, boiling=Fals
     ValueError
         One line, when no generator of the backend can do what is asked.
     """
-    if backend not in SCREEN_GENERATORS:
-        raise ValueError(f"backend: expected one of {', '.join(SCREEN_GENERATORS)}, "
-                         f"got {backend!r}")
-    gens = SCREEN_GENERATORS[backend]
+    gens = screen_backend(backend, search_dir)
     if method is not None and backend != "hcipy":
+        allowed = gens
         gens = tuple(g for g in gens if g.name == method)
         if not gens:
-            names = ", ".join(g.name for g in SCREEN_GENERATORS[backend])
+            names = ", ".join(g.name for g in allowed)
             raise ValueError(f"method: expected one of auto, {names}, got {method!r}")
     able = [g for g in gens if (g.can_boil or not boiling) and (g.can_turn or constant)]
     if not able:
