@@ -183,6 +183,11 @@ def _edges_of(module):
     return EDGES[module]
 
 
+def _package(name):
+    """``name`` and, when it is a package, its modules (the configuration is one)."""
+    return [m for m in MODULES if m == name or m.startswith(name + ".")]
+
+
 def test_the_package_has_no_import_cycle():
     assert import_cycles(EDGES) == []
 
@@ -230,12 +235,14 @@ PHYSICS = ("mcengine.turbulence", "mcengine.wind", "mcengine.predictors")
 RUNNERS = {"mcengine.config", "mcengine.plan", "mcengine.engine", "mcengine.smoke",
            "mcengine.runs", "mcengine.runs.store", "mcengine.runs.task", "mcengine.runs.dask",
            "mcengine.runs.run", "mcengine.results", "mcengine.api", "mcengine.cli",
-           "mcengine.runner_cli", "mcengine.plots", "mcengine"}
+           "mcengine.runner_cli", "mcengine.plots", "mcengine"} | set(_package("mcengine.config"))
 
 
 def test_config_imports_no_physics():
-    """The configuration reaches the components through mcengine.registry only."""
-    bad = {t for t in _edges_of("mcengine.config") if t.startswith(PHYSICS)}
+    """The configuration (each of its modules) reaches the components through
+    mcengine.registry only."""
+    assert len(_package("mcengine.config")) > 1      # the package and its sections
+    bad = {t for m in _package("mcengine.config") for t in _edges_of(m) if t.startswith(PHYSICS)}
     assert not bad, bad
 
 
@@ -262,8 +269,10 @@ def test_built_in_keys_and_defaults_agree_with_the_schema():
 
 
 def _imports(module: str) -> set:
-    """The mcengine top-level modules ``module`` imports, at any depth of its code."""
-    return {t.split(".")[1] if "." in t else t for t in EDGES[f"mcengine.{module}"]}
+    """The mcengine top-level modules ``module`` (and, for a package, its modules) imports,
+    at any depth of its code."""
+    return {t.split(".")[1] if "." in t else t for m in _package(f"mcengine.{module}")
+            for t in EDGES[m]}
 
 
 @pytest.mark.parametrize("module,forbidden", [
