@@ -1,15 +1,19 @@
-"""A two-thread run beside busy processes: OpenMP's default wait policy against PASSIVE.
+"""A two-thread run beside busy processes: fixed threads with OpenMP's default wait policy or
+PASSIVE, against ``runtime.threads: auto`` (the default), whose threads follow the free cores.
 
 torch's OpenMP runtime (libgomp) lets an idle worker spin before it sleeps; on cores that other
-processes keep busy the spinning takes the time the working threads need. mcengine sets
-``OMP_WAIT_POLICY=PASSIVE`` on import (``mcengine/_reproducible.py``) unless the environment
-says otherwise. This script times the quickstart experiment at 32² on two threads (every chunk
-through :func:`mcengine.engine.run_chunk`, the compute alone: no imports, no files), each
-timing in its own process, quiet and beside ``--busy`` processes that spin
-(``python -c 'while True: pass'``), with libgomp's default policy and with PASSIVE, the four
-settings interleaved and repeated. It prints the median wall and CPU seconds of each and the
-ratios the goal is stated in (busy / quiet wall time with the same policy; passive / default
-quiet wall time). The host is shared, so look at the spread too: every timing is printed.
+processes keep busy the spinning takes the time the working threads need, while a passive wait
+makes every parallel region wake a sleeping worker, which costs an idle host. An ``auto`` run
+keeps libgomp's default and steps down to one thread while other work takes a core
+(:class:`mcengine._threads.Governor`, a look every two seconds). This script times the
+quickstart experiment at 32² (every chunk through :func:`mcengine.engine.run_chunk`, the
+compute alone: no imports, no files), each timing in its own process, quiet and beside
+``--busy`` processes that spin (``python -c 'while True: pass'``): ``default`` and ``PASSIVE``
+on ``--threads`` fixed threads, ``auto`` with that many as its ceiling (libgomp's default
+policy), the six settings interleaved and repeated. It prints the median wall and CPU seconds
+of each and the ratios the goal is stated in (busy / quiet wall time of the same setting; each
+quiet time over the default's). The host is shared, so look at the spread too: every timing is
+printed.
 
     python benchmarks/bench_load.py [--repeats 3] [--busy 2] [--n 32] [--threads 2]
         [--seconds 1] [--realisations 2]
@@ -34,7 +38,7 @@ _CHILD = r"""
 import json, os, sys, time
 sys.path.insert(0, sys.argv[1])
 policy = sys.argv[2]
-if policy == "default":
+if policy in ("default", "auto"):
     os.environ.pop("OMP_WAIT_POLICY", None)
     import torch
 else:
@@ -48,12 +52,16 @@ cfg = load_config(sys.argv[3], [f"system.n={n}", f"runtime.threads={threads}",
                                 f"ensemble.realisations={sys.argv[7]}",
                                 f"analysis.window=[0.6, {sys.argv[6]}]"])
 plan = build_plan(cfg)
+if policy == "auto":        # the governor, with the fixed count as its ceiling
+    import dataclasses
+    plan = dataclasses.replace(plan, cases=tuple(dataclasses.replace(c, follow_load=True)
+                                                 for c in plan.cases))
 run_chunk(plan.cases[0], plan.cases[0].chunks[0].realisations[:1])   # warm: kernels, caches
 t, c = time.perf_counter(), time.process_time()
 for case, reals in plan.chunks:
     run_chunk(plan.cases[case], reals)
 print(json.dumps({"wall": time.perf_counter() - t, "cpu": time.process_time() - c,
-                  "policy": os.environ.get("OMP_WAIT_POLICY", "default")}))
+                  "policy": policy}))
 """
 
 _SPIN = "while True: pass"
@@ -85,11 +93,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=1.0, help="simulated seconds (frames)")
     ap.add_argument("--realisations", type=int, default=2)
     args = ap.parse_args(argv)
-    settings = [(load, policy) for load in ("quiet", "busy") for policy in ("default", "PASSIVE")]
+    policies = ("default", "PASSIVE", "auto")
+    settings = [(load, policy) for load in ("quiet", "busy") for policy in policies]
     got = {s: [] for s in settings}
     for rep in range(args.repeats):
         # the order rotates so that no setting always follows another (cache, turbo, drift)
-        order = settings[rep % 4:] + settings[:rep % 4]
+        order = settings[rep % len(settings):] + settings[:rep % len(settings)]
         for load, policy in order:
             procs = _busy(args.busy) if load == "busy" else []
             try:
@@ -115,11 +124,12 @@ def main(argv=None) -> int:
         walls = ", ".join(f"{r['wall']:.2f}" for r in got[s])
         print(f"  {s[0]:5s} {s[1]:8s} wall {med[s]['wall']:6.2f} s  cpu {med[s]['cpu']:6.2f} s"
               f"  (walls {walls})")
-    for policy in ("default", "PASSIVE"):
+    for policy in policies:
         print(f"  busy / quiet, {policy:8s}: "
               f"{med[('busy', policy)]['wall'] / med[('quiet', policy)]['wall']:.2f}x")
-    print(f"  quiet PASSIVE / quiet default: "
-          f"{med[('quiet', 'PASSIVE')]['wall'] / med[('quiet', 'default')]['wall']:.3f}")
+    for policy in policies[1:]:
+        print(f"  quiet {policy} / quiet default: "
+              f"{med[('quiet', policy)]['wall'] / med[('quiet', 'default')]['wall']:.3f}")
     return 0
 
 

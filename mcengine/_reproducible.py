@@ -22,7 +22,7 @@ import contextlib
 import ctypes
 import os
 
-__all__ = ["DEFAULT", "WAIT_POLICY", "request", "mkl_mode", "check", "one_mkl_thread"]
+__all__ = ["DEFAULT", "request", "mkl_mode", "check", "one_mkl_thread"]
 
 #: The MKL_CBWR value mcengine asks for when the environment sets none.
 DEFAULT = "COMPATIBLE"
@@ -40,24 +40,17 @@ _MODE_CHANGE_FAILURE = -8
 _service = None
 
 
-#: The OpenMP wait policy mcengine asks for when the environment sets none.
-WAIT_POLICY = "PASSIVE"
-
-
 def request() -> None:
-    """Ask MKL for CNR and OpenMP for passive waiting through the environment, before either
-    starts (``import mcengine`` does).
+    """Ask MKL for CNR through the environment, before it starts (``import mcengine`` does).
 
-    torch's OpenMP runtime (libgomp) reads ``OMP_WAIT_POLICY`` once, when ``import torch``
-    loads it. Its default lets an idle worker thread spin for a while before it sleeps; on
-    cores shared with other busy processes the spinning threads take the time the working
-    ones need (``benchmarks/bench_load.py``: a two-thread 32² run beside two busy processes
-    took 3.4× its time without them with libgomp's default, 1.33× passive). A program that
-    imports torch before mcengine must set it itself (``OMP_WAIT_POLICY=PASSIVE`` in the
-    environment); an explicit value always wins.
+    OpenMP's wait policy is left to the environment: libgomp's default lets idle workers spin,
+    which is the fast setting on idle cores, and an ``auto`` run (the default) steps down to
+    one thread while other processes want the cores (:mod:`mcengine._threads`), where nothing
+    is left to spin. A fixed ``runtime.threads`` above one on cores shared with other busy
+    processes is the case for ``OMP_WAIT_POLICY=PASSIVE`` in the environment
+    (``benchmarks/bench_load.py`` measures both).
     """
     os.environ.setdefault("MKL_CBWR", DEFAULT)
-    os.environ.setdefault("OMP_WAIT_POLICY", WAIT_POLICY)
 
 
 def _mkl():

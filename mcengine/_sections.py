@@ -343,7 +343,7 @@ class RuntimeSection:
     dtype : str
         one of float64, float32 (default 'float64').
     threads : Any
-        a positive number of CPU threads or 'auto' (default 2).
+        a positive number of CPU threads or 'auto' (default 'auto').
     distributed : Any or None
         null, {local_workers: N} or {address: ...} (default None).
     block : int

@@ -1,25 +1,41 @@
-"""``runtime.threads: auto``: as many torch threads as this process has free cores.
+"""``runtime.threads: auto`` (the default): torch threads that follow the cores other work leaves free.
 
-A core counts as free when the host's one-minute load average leaves it idle: of the ``c``
-cores this process may run on (``os.sched_getaffinity``), ``round(load · c / host cores)``
-are taken as busy (the load average counts runnable processes over the whole host), and the
-run gets the rest, at least one. Read once, when the run is planned, so every chunk of a run
-uses the same count; the dataset records it (``threads``, ``threads_rule``).
+When the run is planned, a core counts as free when the host's one-minute load average leaves
+it idle: of the ``c`` cores this process may run on (``os.sched_getaffinity``),
+``round(load · c / host cores)`` are taken as busy (the load average counts runnable processes
+over the whole host), and the run gets the rest, at least one: that is the run's ceiling
+(``threads``, ``threads_rule`` in the plan and the dataset). During the run a
+:class:`Governor` looks again between blocks of frames, every :attr:`Governor.INTERVAL`
+seconds: the host's busy CPU time (``/proc/stat``) less this process's own is what other work
+takes, and the torch threads drop to the cores it leaves (at least one) and climb back to the
+ceiling when it goes.
 
-A thread count changes results only by rounding (BLAS reductions), so an ``auto`` run resumed
-on a busier host may mix chunks computed with another count; a number keeps a resumed dataset
-bit-identical to an uninterrupted one.
+Why follow the load instead of asking OpenMP to wait passively: torch's OpenMP workers spin
+between parallel regions, which is what makes two threads fast on idle cores and ruinous on
+cores other processes want (``benchmarks/bench_load.py``); a passive wait gives the cores back
+but costs the idle host 1.5-2× at 74² (every parallel region wakes a sleeping worker), more
+than one thread loses. One thread has no worker to spin, so a run that steps down to one
+thread while others are busy is as fair as a passive one and as fast as the default when the
+host is idle.
+
+A thread count does not change the numbers: MKL's conditional reproducibility (:mod:`mcengine._reproducible`) and single-threaded multi-column solves make every
+product, factorisation and reduction round the same on 1, 2, 3 or 4 threads (the invariance
+tests rerun on two threads, ``tests/test_reproducible.py``; a run switching between one and
+two threads between blocks, ``tests/test_threads.py``), so the count is not part of the
+experiment's fingerprint and a resumed run may mix chunks computed with other counts.
 
 Standard library only: :mod:`mcengine.config` validates the key with :func:`check_threads`
 (and :mod:`mcengine.schema` its error) without importing torch.
 """
 from __future__ import annotations
 
+import math
 import os
+import time
 
 from .schema import ConfigError
 
-__all__ = ["AUTO", "check_threads", "free_cores", "resolve"]
+__all__ = ["AUTO", "Governor", "check_threads", "free_cores", "host_busy_seconds", "resolve"]
 
 AUTO = "auto"
 
@@ -72,3 +88,112 @@ def resolve(value) -> tuple[int, str]:
     if value == AUTO:
         return free_cores()
     return int(value), "runtime.threads"
+
+
+def host_busy_seconds(path: str = "/proc/stat") -> float | None:
+    """CPU seconds every core of the host has spent busy since boot (user, nice, system,
+    irq, softirq, steal of ``/proc/stat``'s ``cpu`` line), or None where there is no such
+    file (not Linux) or it cannot be read."""
+    try:
+        with open(path, encoding="ascii") as fh:
+            fields = fh.readline().split()
+        ticks = os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if len(fields) < 9 or fields[0] != "cpu":
+        return None
+    try:
+        user, nice, system, _idle, _iowait, irq, softirq, steal = map(int, fields[1:9])
+    except ValueError:
+        return None
+    return (user + nice + system + irq + softirq + steal) / ticks
+
+
+class Governor:
+    """The torch threads of an ``auto`` run, re-decided between blocks from the cores other
+    work leaves free.
+
+    Parameters
+    ----------
+    ceiling : int
+        The most threads (the plan's ``auto`` count).
+    set_threads : callable(int)
+        Applies a count (``torch.set_num_threads``; this module does not import torch).
+    cores, host : int, optional
+        The cores this process may run on and the host's cores (default: the affinity and
+        ``os.cpu_count()``).
+    busy, own, clock : callable, optional
+        The host's busy CPU seconds (:func:`host_busy_seconds`), this process's CPU seconds
+        (``time.process_time``) and a wall clock (``time.monotonic``); tests pass fakes.
+
+    Attributes
+    ----------
+    threads : int
+        The count in force.
+    frames : dict
+        {thread count: realisation-frames computed with it} (run.log reports it).
+    """
+
+    #: seconds between two looks at the host (a look costs one small file read)
+    INTERVAL = 2.0
+    #: a core other work keeps busy this much of the time is taken as theirs
+    MARGIN = 0.25
+
+    def __init__(self, ceiling, set_threads, cores=None, host=None, busy=host_busy_seconds,
+                 own=time.process_time, clock=time.monotonic):
+        self.ceiling = max(1, int(ceiling))
+        self.cores = _affinity() if cores is None else int(cores)
+        self.host = max((os.cpu_count() or self.cores) if host is None else int(host),
+                        self.cores)
+        self._set, self._busy, self._own, self._clock = set_threads, busy, own, clock
+        self.threads = self.ceiling
+        self.frames: dict = {}
+        self._last = None
+
+    def start(self) -> None:
+        """Apply the count in force (a chunk starts) and take the first look's baseline."""
+        self._set(self.threads)
+        if self._last is None:
+            self._last = self._sample()
+
+    def _sample(self):
+        busy = self._busy()
+        return None if busy is None else (self._clock(), busy, self._own())
+
+    def others(self, then, now) -> float:
+        """Cores' worth of CPU other processes took on this process's cores between two
+        samples ``(wall, host busy, own)``."""
+        wall = now[0] - then[0]
+        other = max(0.0, (now[1] - then[1]) - (now[2] - then[2])) / wall
+        return other * self.cores / self.host     # spread evenly over the host's cores
+
+    def decide(self, others: float) -> int:
+        """The thread count that leaves ``others`` cores' worth of work its cores."""
+        return max(1, min(self.ceiling, math.floor(self.cores - others + self.MARGIN)))
+
+    def tick(self, frames: int = 0) -> None:
+        """After a block of ``frames`` realisation-frames: count them, and every
+        :attr:`INTERVAL` seconds look at the host and apply the count it leaves room for."""
+        self.frames[self.threads] = self.frames.get(self.threads, 0) + int(frames)
+        if self._last is None:
+            return                      # no /proc/stat here: the ceiling stays
+        now = self._clock()
+        if now - self._last[0] < self.INTERVAL:
+            return
+        sample = self._sample()
+        if sample is None:
+            return
+        want = self.decide(self.others(self._last, sample))
+        self._last = sample
+        if want != self.threads:
+            self.threads = want
+            self._set(want)
+
+    def summary(self) -> str:
+        """What the run.log says: the share of realisation-frames each count computed."""
+        total = sum(self.frames.values())
+        if not total:
+            return f"{self.threads} thread(s)"
+        return ", ".join(f"{t} thread{'s' if t != 1 else ''} for "
+                         f"{100 * f / total:.0f} %" for t, f in sorted(self.frames.items(),
+                                                                       reverse=True) if f)

@@ -534,11 +534,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
                         doc="Where torch computes."),
         "dtype": Field("choice", "float64", "one of float64, float32",
                        choices=("float64", "float32"), doc="Floating-point precision."),
-        "threads": Field("any", 2, "a positive number of CPU threads or 'auto'",
+        "threads": Field("any", "auto", "a positive number of CPU threads or 'auto'",
                          check=check_threads,
-                         doc="CPU threads torch uses (part of the fingerprint: reductions may "
-                         "round differently); auto: the cores the host's load leaves free, "
-                         "read when the run is planned."),
+                         doc="CPU threads torch uses (the numbers do not depend on it); auto: "
+                         "at most the cores the host's load leaves free when the run is "
+                         "planned, one fewer while other processes take a core during the "
+                         "run; a number: always that many."),
         "distributed": Field("any", None, "null, {local_workers: N} or {address: ...}",
                              check=_check_distributed, nullable=True,
                              doc="Run the chunks on dask.distributed: {local_workers: N, "
@@ -794,11 +795,12 @@ class ExperimentConfig:
 
 
 #: Keys that only change how a run is executed, not its numbers: left out of the fingerprint,
-#: so a serial run may be resumed on a cluster and vice versa. runtime.threads, dtype and
-#: device stay in: torch's reductions and BLAS may round differently with another thread
-#: count or device, and a resumed dataset must equal an uninterrupted one bit for bit.
+#: so a serial run may be resumed on a cluster and vice versa. runtime.threads is one: with
+#: MKL's conditional reproducibility every kind gives the same bits on 1 to 4 threads
+#: (tests/test_reproducible.py, tests/test_threads.py), which is what lets an auto run change
+#: its count between blocks. dtype and device stay in: they change the rounding.
 EXECUTION_ONLY = (("outputs", "dir"), ("outputs", "figures"), ("runtime", "progress"),
-                  ("runtime", "distributed"), ("runtime", "memory"))
+                  ("runtime", "distributed"), ("runtime", "memory"), ("runtime", "threads"))
 
 
 def numbers_doc(cfg: "ExperimentConfig") -> dict:

@@ -32,6 +32,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import torch
 
+from ._threads import Governor
 from .config import boiling_of
 from .contrast import HaloAccumulator, window_frames
 from .errors import InputError
@@ -424,15 +425,43 @@ def run_chunk(case, realisations: Sequence[int], components: Components | None =
         perfect-coronagraph halo averaged over the selected frames of the analysis window
         (:mod:`mcengine.contrast`).
     """
-    # Threads are part of the numbers (BLAS reductions may round differently), so the chunk
-    # runs with runtime.threads and gives the caller's setting back; the allocator tuning of
-    # mcengine._alloc is process-wide and left to the entry points (CLI, dask workers).
+    # The chunk runs with runtime.threads (an auto run: as many as the host leaves free, see
+    # mcengine._threads) and gives the caller's setting back; the count does not change the
+    # numbers. The allocator tuning of mcengine._alloc is process-wide and left to the entry
+    # points (CLI, dask workers).
     threads = torch.get_num_threads()
-    torch.set_num_threads(int(case.config.runtime.threads))
+    ceiling = int(case.config.runtime.threads)
+    if getattr(case, "follow_load", False):
+        gov = governor(ceiling)
+        gov.start()
+        progress = _governed(gov, progress, len(realisations))
+    else:
+        torch.set_num_threads(ceiling)
     try:
         return _run_chunk(case, realisations, components or Components(), progress, block)
     finally:
         torch.set_num_threads(threads)  # leave the caller's setting as it was
+
+
+#: this process's governors of auto runs, by ceiling: the count they settled on and the host's
+#: last sample carry over from chunk to chunk
+_GOVERNORS: dict = {}
+
+
+def governor(ceiling: int) -> Governor:
+    """The process's :class:`~mcengine._threads.Governor` for an ``auto`` run whose plan
+    allows ``ceiling`` threads."""
+    if ceiling not in _GOVERNORS:
+        _GOVERNORS[ceiling] = Governor(ceiling, torch.set_num_threads)
+    return _GOVERNORS[ceiling]
+
+
+def _governed(gov, progress, R):
+    def tick(k):
+        gov.tick(k * R)
+        if progress is not None:
+            progress(k)
+    return tick
 
 
 class _WhitePhase:

@@ -234,6 +234,9 @@ class CasePlan:
     resources : Resources
     layer_speeds : tuple of float
         With ``atmosphere.layers``: each layer's highest speed, m/s (empty otherwise).
+    follow_load : bool
+        ``runtime.threads: auto``: ``config.runtime.threads`` is the ceiling and the chunk's
+        threads follow the free cores between blocks (:class:`mcengine._threads.Governor`).
     """
 
     index: int
@@ -256,6 +259,7 @@ class CasePlan:
     resources: Resources
     doc: str = field(repr=False, default="")
     layer_speeds: tuple = ()
+    follow_load: bool = False
 
     @property
     def predictors(self) -> tuple:
@@ -1096,7 +1100,8 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
                       wind_file=st.wind_file, max_speed=st.max_speed, tables=st.tables,
                       grid=grid, r0=r0, noise_rms=sigma, phase_variance=var,
                       resources=st.resources, doc=yaml.safe_dump(resolved, sort_keys=False),
-                      layer_speeds=st.layer_speeds)
+                      layer_speeds=st.layer_speeds,
+                      follow_load=cfg.runtime.threads == _threads.AUTO)
         cases.append(cp)
         for w in (*_warn_speed(cfg, cp), _warn_noise(cfg, cp), *_warn_direction(cfg, cp)):
             if w and w not in warn:

@@ -3,7 +3,7 @@ import os
 
 import pytest
 
-import mcengine._alloc  # first: it sets OMP_WAIT_POLICY before torch loads libgomp
+import mcengine._alloc  # first: it sets MKL_CBWR before torch loads MKL
 import torch
 from mcengine.turbulence import screens
 

@@ -118,23 +118,22 @@ def test_invariance_holds_and_agrees_on_other_machines(tmp_path):
         assert runs[label] == runs[first], f"{label} gives other numbers than {first}"
 
 
-@pytest.mark.parametrize("given,policy,spin", [(None, "PASSIVE", "0"),
-                                               ("ACTIVE", "ACTIVE", None)])
-def test_openmp_waits_passively_unless_the_environment_says(given, policy, spin):
-    """torch's libgomp reads OMP_WAIT_POLICY when ``import torch`` loads it: importing
-    mcengine first must have set it (libgomp's own default spins 300000 times before it
-    sleeps; OMP_DISPLAY_ENV makes it print what it read)."""
+@pytest.mark.parametrize("given,spin", [(None, "300000"), ("PASSIVE", "0")])
+def test_openmp_wait_policy_is_left_to_the_environment(given, spin):
+    """mcengine no longer asks libgomp to wait passively (an idle host then pays for every
+    parallel region's wake-up; an auto run steps down to one thread under load instead):
+    importing it leaves OMP_WAIT_POLICY as the environment has it, and libgomp keeps its own
+    default (spin 300000 times, then sleep) or what the user set (OMP_DISPLAY_ENV makes it
+    print what it read)."""
     env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
     env["OMP_DISPLAY_ENV"] = "VERBOSE"
     if given is not None:
         env["OMP_WAIT_POLICY"] = given
     code = ("import os, sys, mcengine; assert 'torch' not in sys.modules; import torch; "
-            "print(os.environ.get('OMP_WAIT_POLICY'))")
+            "torch.ones(2); print(os.environ.get('OMP_WAIT_POLICY'))")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env=env, check=True)
-    assert res.stdout.strip() == policy
+    assert res.stdout.strip() == str(given)
     if "OPENMP DISPLAY ENVIRONMENT" not in res.stderr:
         pytest.skip("this torch's OpenMP runtime is not libgomp (it prints nothing)")
-    assert f"OMP_WAIT_POLICY = '{policy}'" in res.stderr
-    if spin is not None:
-        assert f"GOMP_SPINCOUNT = '{spin}'" in res.stderr
+    assert f"GOMP_SPINCOUNT = '{spin}'" in res.stderr

@@ -22,7 +22,7 @@ import sys
 import time
 
 from .._reproducible import mkl_mode
-from ..engine import trial_plugins
+from ..engine import governor, trial_plugins
 from ..errors import InputError, RunError, write_failure
 from ..plan import print_warnings
 from . import dask as _dask
@@ -239,7 +239,12 @@ def _run(plan, folder, components, progress, stop_after, results, kept):
         raise write_failure(exc, f"the dataset {path}", f"all {len(parts)} chunk(s) kept in "
                             f"{folder}/chunks", folder, "rerun the same command: it "
                             "assembles them without recomputing") from None
-    _log(os.path.join(folder, "run.log"), f"ran {len(todo)} chunk(s) in {elapsed:.1f} s",
+    ran = f"ran {len(todo)} chunk(s) in {elapsed:.1f} s"
+    if todo and cases[0].follow_load and cfg.runtime.distributed is None:
+        # which counts the auto run took as the host's load changed: wall-time facts, kept
+        # out of the (reproducible) dataset like the time itself
+        ran += f" on {governor(plan.threads).summary()} of the realisation-frames"
+    _log(os.path.join(folder, "run.log"), ran,
          f"the dataset {path} is complete", "rerun the same command: it recomputes nothing")
     return ds, path
 
