@@ -39,21 +39,15 @@ for 0 and 1 realisations: what a chunk holds once, what each realisation adds �
 state S (n_reg + 1)² b, each batch moment S (n_reg² + n_reg) · 8 and its solve's copies, the
 lookup tables; a plugin's own declaration); plus the interpreter with torch
 (:data:`BASE_BYTES`) and the measured wind files (:func:`input_bytes`: rows × columns, read
-and cached). Against the resident peak (VmHWM,
-allocator tuned as the CLI does) of single chunks on the 2-core reference machine it came out
-at −5 % to +15 %: 1600 MiB estimated / 1641 measured (74², R = 2, s1t1 classical + s3t5 batch,
-RLS and ideal), 1239 / 1294 (74², R = 4, s3t5 RLS), 1201 / 1195 (48², R = 3, batch + RLS,
-torch kernel; ``tests/test_plan.py`` checks this one and a long strip), 574 / 503 (24², tiny).
-The ensemble gives the heap back after every chunk, so a run of many cases does not carry one
-chunk's freed memory under the next.
+and cached). It is checked against measured resident peaks (``tests/test_plan.py``; the
+README gives the calibration). The ensemble gives the heap back after every chunk, so a run
+of many cases does not carry one chunk's freed memory under the next.
 
 The wall-time model (point-frames × the loop's cost plus a per-kind cost) is calibrated per
-kind by ``benchmarks/bench_kinds.py`` on a quiet host; against whole runs on a quiet host:
-``jump.yaml`` about 2.3 min estimated / 1.7 min of computing measured, ``table2_beyond.yaml``
-23 / 19 min, ``table2.yaml`` 15 / 13.5 min (the previous release). The estimate line says what it assumed
-(a quiet host, the run's threads; ``runtime.threads: auto`` resolved here by
-:mod:`mcengine._threads`); on a host other work loads, the progress lines' ETA, measured as
-the run goes, is the better figure.
+kind by ``benchmarks/bench_kinds.py`` on a quiet host (the README compares it with whole
+runs). The estimate line says what it assumed (a quiet host, the run's threads;
+``runtime.threads: auto`` resolved here by :mod:`mcengine._threads`); on a host other work
+loads, the progress lines' ETA, measured as the run goes, is the better figure.
 """
 from __future__ import annotations
 
