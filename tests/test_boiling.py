@@ -16,7 +16,8 @@ standard errors, and each check also bounds the standard error so the tolerance 
 are correlated over the whole grid and run; there, as in tests/test_atmosphere.py, the mean
 must lie within max(5 %, k s.e.), with k = 4 rather than 3 because 16 such heavy-tailed
 values underestimate their own spread (deviations of 3.7 estimated s.e. occurred in 60
-seed-lag pairs; ±5 % there would need about 20 times the sample). Every realisation is
+seed-lag pairs; ±5 % there would need about 20 times the sample, which
+tests/test_boiling_long_lags.py takes, strict ±5 %, for these lags alone). Every realisation is
 bounded too (single-realisation statistics, not only the mean). T = 0.2 s makes the boiling
 term 30–80 % of D at every lag, so frozen amplitudes (α ignored) fail every lag.
 """
