@@ -196,11 +196,12 @@ class ExperimentConfig:
 
 
 #: Keys that only change how a run is executed, not its numbers: left out of the fingerprint,
-#: so a serial run may be resumed on a cluster and vice versa. runtime.threads, dtype and
-#: device stay in: torch's reductions and BLAS may round differently with another thread
-#: count or device, and a resumed dataset must equal an uninterrupted one bit for bit.
+#: so a serial run may be resumed on a cluster and vice versa. runtime.threads is one: with
+#: MKL's conditional reproducibility every kind gives the same bits on 1 to 4 threads
+#: (tests/test_reproducible.py, tests/test_threads.py), which is what lets an auto run change
+#: its count between blocks. dtype and device stay in: they change the rounding.
 EXECUTION_ONLY = (("outputs", "dir"), ("outputs", "figures"), ("runtime", "progress"),
-                  ("runtime", "distributed"), ("runtime", "memory"))
+                  ("runtime", "distributed"), ("runtime", "memory"), ("runtime", "threads"))
 
 
 def numbers_doc(cfg: "ExperimentConfig") -> dict:

@@ -192,11 +192,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
                         doc="Where torch computes."),
         "dtype": Field("choice", "float64", "one of float64, float32",
                        choices=("float64", "float32"), doc="Floating-point precision."),
-        "threads": Field("any", 2, "a positive number of CPU threads or 'auto'",
+        "threads": Field("any", "auto", "a positive number of CPU threads or 'auto'",
                          check=check_threads,
-                         doc="CPU threads torch uses (part of the fingerprint: reductions may "
-                         "round differently); auto: the cores the host's load leaves free, "
-                         "read when the run is planned."),
+                         doc="CPU threads torch uses (the numbers do not depend on it); auto: "
+                         "at most the cores the host's load leaves free when the run is "
+                         "planned, fewer while other processes take cores during the run; a "
+                         "number: always that many."),
         "distributed": Field("any", None, "null, {local_workers: N} or {address: ...}",
                              check=_check_distributed, nullable=True,
                              doc="Run the chunks on dask.distributed: {local_workers: N, "
