@@ -216,3 +216,35 @@ def test_plan_counts_the_boiling_state():
     # at 0° the frozen run is on the strip, the boiling one on the spectral sum
     axis = parse_config(dict(base, atmosphere={"boiling": {"timescale": 0.1}}))
     assert estimate_memory(axis, 1000, 12.0, preds)[2]["strip"] == b
+
+
+def block_peak_bytes(screens, R, k):
+    """Peak live bytes torch allocates during one block of k frames (after a warm-up block)."""
+    from torch.profiler import ProfilerActivity, profile
+    v = torch.full((R, k), 12.0)
+    screens.steps(v)
+    with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
+        screens.steps(v)
+    events = sorted((e.start_ns(), e.nbytes()) for e in prof.profiler.kineto_results.events()
+                    if e.name() == "[memory]")
+    live = peak = 0
+    for _, nbytes in events:
+        live += nbytes
+        peak = max(peak, live)
+    return peak
+
+
+def test_boiling_block_holds_only_its_amplitudes():
+    """A boiling block allocates at most its frames' amplitudes, 8 R k K² bytes, beyond the
+    frozen block (the state, 24 R K², counted as headroom), which is what the plan's model adds:
+    the amplitudes are drawn in the GEMMs' order, not copied into it."""
+    from mcengine.turbulence.spectral import axis_cells, spectral_memory
+    R, k, n = 2, 8, 32
+    kw = dict(n=n, realisations=R, seed=1, wind_direction=30.0, dtype=torch.float32)
+    K = axis_cells(24.0).size - 1
+    frozen = block_peak_bytes(SpectralScreens(**kw), R, k)
+    boiling = block_peak_bytes(SpectralScreens(boiling_timescale=0.1, **kw), R, k)
+    model = 8 * R * k * K * K + 24 * R * K * K
+    assert spectral_memory(n, 24.0, R, block=k, boiling=True) - spectral_memory(n, 24.0, R, block=k) \
+        == model
+    assert 8 * R * k * K * K <= boiling - frozen <= model, (boiling - frozen, model)

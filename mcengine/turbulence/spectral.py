@@ -51,9 +51,11 @@ space-time covariance is Σ W |cell| α^{τ/dt} cos(2πκ·(Δx − Δc)) (docs/
 "Boiling"). Innovations come from each realisation's own ``boiling`` stream, one draw per
 frame, so a realisation's numbers do not depend on the block size, chunk or ensemble.
 Boiling adds 24 R K² bytes of state (the frame-0 amplitudes for ``reset``, α and the
-innovation scale per real and imaginary part) and 16 R k K² bytes per block (each frame's
-amplitudes, and their copy in realisation-major order for the GEMMs). The per-frame draw of
-2 K² normals and the update are what boiling adds to a frame's cost.
+innovation scale per real and imaginary part) and 8 R k K² bytes per block (each frame's
+amplitudes, drawn in the realisation-major order of the GEMMs, so never copied). A boiling
+frame does the frozen frame's multiply-adds, but as its own (K × K)(K × n) GEMM instead of a
+share of one (K × K)(K × k n) GEMM per realisation; the per-frame draw of 2 K² normals and the
+update (2 K² multiplies, 2 K² multiply-adds) are all it adds.
 
 What is exact and what is a parameter
 -------------------------------------
@@ -111,14 +113,14 @@ def spectral_memory(n, L0, realisations, block=16, k_max=2000.0, modes_per_octav
 
     ``8 L R (K² + 2 K n) + 8 R k (4 K n + 2 n²)`` with K = len(axis_cells) − 1 (L layers hold
     their state; one block's temporaries are live at a time); boiling adds ``24 L R K²``
-    (frame-0 amplitudes, α and the innovation scale) and ``16 R k K²`` (each frame's
-    amplitudes and their realisation-major copy).
+    (frame-0 amplitudes, α and the innovation scale) and ``8 R k K²`` (each frame's
+    amplitudes).
     """
     K = axis_cells(L0, k_max, modes_per_octave).size - 1
     R, k = int(realisations), int(block)
     total = 8 * layers * R * (K * K + 2 * K * n) + 8 * R * k * (4 * K * n + 2 * n * n)
     if boiling:
-        total += 24 * layers * R * K * K + 16 * R * k * K * K
+        total += 24 * layers * R * K * K + 8 * R * k * K * K
     return int(total)
 
 
@@ -379,21 +381,22 @@ class SpectralScreens:
         the numbers do not depend on how the frames are split into blocks.
         """
         R, K = self.realisations, self.kx.shape[1]
-        # frame-major, so that each frame's update runs over contiguous memory
-        W = torch.empty((k, R, K, K, 2), dtype=torch.float32)
+        # realisation-major, the layout of the per-frame GEMMs, so the block is never copied
+        W = torch.empty((R, k, K, K, 2), dtype=torch.float32)
         for r, g in enumerate(self._boil):
             for j in range(k):
-                W[j, r].normal_(generator=g)
+                W[r, j].normal_(generator=g)
         W = W.to(self.device)
+        W.mul_(self._scale[:, None])      # the innovations of every frame in one pass
         prev = torch.view_as_real(self._Z)
         for j in range(k):
             if self.frame + j > 0:         # frame 0 shows the frozen screen Z(0)
-                W[j].mul_(self._scale).addcmul_(prev, self._alpha)
+                W[:, j].addcmul_(prev, self._alpha)
             else:
-                W[j] = prev
-            prev = W[j]
-        self._Z = torch.view_as_complex(W[-1].clone())
-        return torch.view_as_complex(W).transpose(0, 1)
+                W[:, j] = prev
+            prev = W[:, j]
+        self._Z = torch.view_as_complex(W[:, -1].clone())
+        return torch.view_as_complex(W)
 
     @property
     def time(self) -> float:
@@ -426,9 +429,11 @@ class SpectralScreens:
         if Z is not None:
             # one amplitude matrix per frame: a batch of R k GEMMs of the same size
             Ex = (self._Ex[:, None] * rx[..., None]).reshape(R * k, K, n)
-            M = torch.bmm(Z.reshape(R * k, K, K), Ex).reshape(R, k, K, n)   # Z: a copy if strided
-            M = (M * ry[..., None]).permute(0, 2, 1, 3).reshape(R, K, k * n)
-            out = torch.bmm(self._EyT, M).real
+            M = torch.bmm(Z.reshape(R * k, K, K), Ex).reshape(R, k, K, n)
+            # the ramp written straight into the (R, Ky, k, cols) order of the Ey GEMM
+            P = torch.empty((R, K, k, n), dtype=M.dtype, device=M.device)
+            torch.mul(M, ry[..., None], out=P.transpose(1, 2))
+            out = torch.bmm(self._EyT, P.reshape(R, K, k * n)).real
             return out.reshape(R, n, k, n).permute(0, 2, 1, 3).to(self.dtype)
         # ramps folded into the bases (2 K n per frame), then one GEMM of each kind per block
         Ex = (self._Ex[:, :, None, :] * rx.transpose(1, 2)[..., None]).reshape(R, K, k * n)
