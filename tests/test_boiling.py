@@ -245,6 +245,6 @@ def test_boiling_block_holds_only_its_amplitudes():
     frozen = block_peak_bytes(SpectralScreens(**kw), R, k)
     boiling = block_peak_bytes(SpectralScreens(boiling_timescale=0.1, **kw), R, k)
     model = 8 * R * k * K * K + 24 * R * K * K
-    assert spectral_memory(n, 24.0, R, block=k, boiling=True) - spectral_memory(n, 24.0, R, block=k) \
-        == model
+    plan = spectral_memory(n, 24.0, R, block=k, boiling=True) - spectral_memory(n, 24.0, R, block=k)
+    assert plan == model
     assert 8 * R * k * K * K <= boiling - frozen <= model, (boiling - frozen, model)
