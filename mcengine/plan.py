@@ -99,10 +99,10 @@ BASE_BYTES = 400 * 2 ** 20
 #: The time model (:func:`_seconds`), seconds per point-frame on the 2-core reference machine
 #: (two threads, quiet host, compiled RLS kernel), from ``benchmarks/bench_kinds.py``: the
 #: frame loop itself (screens, noise, residuals) ...
-_SEC_LOOP = 3.7e-8
+_SEC_LOOP = 4.7e-8
 #: ... each learning kind per n_reg² (its class's ``cost_per_nreg2``) ...
 #: ... and kinds that apply fixed coefficients (ideal, analytic) per n_reg; plugins too.
-_SEC_PER_NREG = 3.6e-9
+_SEC_PER_NREG = 1.7e-9
 
 #: Bytes per sample (row) of a measured wind file while it is read and held
 #: (:mod:`mcengine.wind.measured`, :mod:`mcengine.wind.series`), from the resident peak of
@@ -119,9 +119,9 @@ _ROW_DIRECTION = 32
 _ROW_HELD = 24
 
 #: The thread count the time model's costs were measured at; one thread takes this much
-#: longer (table2.yaml's chunk: 39.2 against 21.9 ms per frame, ``bench_table2.py``).
+#: longer (``bench_kinds.py --threads 1`` against two: 1.07× for batch to 1.8× for scheduled).
 _CALIBRATED_THREADS = 2
-_ONE_THREAD = 1.8
+_ONE_THREAD = 1.5
 
 _DTYPE_BYTES = {"float64": 8, "float32": 4}
 

@@ -73,7 +73,7 @@ def test_the_plan_resolves_auto_once_and_says_what_it_assumed(monkeypatch):
     two = build_plan(parse_config({**TINY, "runtime": {"threads": 2, "progress": False}}))
     assert two.describe().splitlines()[-1].endswith("(quiet host, 2 threads)")
     # the time model was measured at two threads: one thread is estimated slower
-    assert plan.seconds > 1.5 * two.seconds
+    assert plan.seconds > 1.4 * two.seconds
 
 
 def test_the_dataset_records_the_threads_and_their_rule(monkeypatch):

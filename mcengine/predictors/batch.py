@@ -78,7 +78,7 @@ class BatchPredictor(Predictor):
 
     #: the kind's own keys (beside name, kind, spatial, temporal)
     warmup = "training"
-    cost_per_nreg2 = 1.6e-10
+    cost_per_nreg2 = 2.3e-10
     colour = "tab:green"
 
     @classmethod
@@ -232,7 +232,7 @@ class ResetBatchPredictor(Predictor):
 
     #: the kind's own keys (beside name, kind, spatial, temporal)
     warmup = "first training"
-    cost_per_nreg2 = 2.0e-10
+    cost_per_nreg2 = 5.4e-10
     colour = "tab:green"
     lmmse = True
 
