@@ -14,4 +14,4 @@ predictors:
   - {name: forgetting, kind: rls,         spatial: 3, temporal: 5, forgetting: 0.999}
   - {name: ideal,      kind: ideal,       spatial: 3, temporal: 5, speed_step: 0.25}
 outputs:  {dir: outputs/quickstart, figures: true, probes: [[16, 16]], snapshots: [1.0, 1.99]}
-runtime:  {device: cpu, dtype: float64, threads: 1, distributed: null}
+runtime:  {device: cpu, dtype: float64, threads: auto, distributed: null}

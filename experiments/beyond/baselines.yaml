@@ -19,4 +19,4 @@ predictors:
   - {name: ideal,      kind: ideal,      spatial: 3, temporal: 5, speed_step: 0.25}
 analysis: {reference: integrator}
 outputs:  {dir: outputs/baselines, figures: true, snapshots: [1.99], contrast: {every: 10}}
-runtime:  {device: cpu, dtype: float64, threads: 1, distributed: null}
+runtime:  {device: cpu, dtype: float64, threads: auto, distributed: null}

@@ -22,4 +22,4 @@ predictors:
   - {name: scheduled,  kind: scheduled,   spatial: 3, temporal: 5, forgetting: 0.95}
   - {name: ideal,      kind: ideal,       spatial: 3, temporal: 5}
 outputs:  {dir: outputs/boiling, figures: true}
-runtime:  {device: cpu, dtype: float64, threads: 1, distributed: null}
+runtime:  {device: cpu, dtype: float64, threads: auto, distributed: null}

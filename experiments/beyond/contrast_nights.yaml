@@ -20,4 +20,4 @@ predictors:
   - {name: ideal,      kind: ideal,       spatial: 3, temporal: 5}
 analysis: {reference: integrator}
 outputs:  {dir: outputs/contrast_nights, figures: true, contrast: {every: 10}}
-runtime:  {device: cpu, dtype: float64, threads: 1, distributed: null}
+runtime:  {device: cpu, dtype: float64, threads: auto, distributed: null}

@@ -20,4 +20,4 @@ predictors:
   - {name: scheduled,  kind: scheduled,   spatial: 3, temporal: 5, forgetting: 0.95}
   - {name: ideal,      kind: ideal,       spatial: 3, temporal: 5}
 outputs:  {dir: outputs/direction, figures: true}
-runtime:  {device: cpu, dtype: float64, threads: 2, distributed: null}
+runtime:  {device: cpu, dtype: float64, threads: auto, distributed: null}

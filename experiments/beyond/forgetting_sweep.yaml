@@ -25,4 +25,4 @@ predictors:
   - {name: ideal,       kind: ideal,  spatial: 3, temporal: 5}
 analysis: {window: [1.0, 3.0]}
 outputs:  {dir: outputs/forgetting_sweep, figures: true}
-runtime:  {device: cpu, dtype: float64, threads: 2, distributed: null}
+runtime:  {device: cpu, dtype: float64, threads: auto, distributed: null}

@@ -13,4 +13,4 @@ predictors:
   - {name: batch,      kind: reset_batch, spatial: 3, temporal: 5, train: 2.5, reset_every: 2.5}
   - {name: ideal,      kind: ideal,       spatial: 3, temporal: 5}
 outputs:  {dir: outputs/adaptive, figures: true}
-runtime:  {device: cpu, dtype: float64, threads: 2, distributed: null}
+runtime:  {device: cpu, dtype: float64, threads: auto, distributed: null}

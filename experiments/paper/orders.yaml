@@ -14,4 +14,4 @@ predictors:
   - {name: s3t5,      kind: rls,       spatial: 3, temporal: 5}
   - {name: s5t1,      kind: rls,       spatial: 5, temporal: 1}
 outputs:  {dir: outputs/orders, figures: true}
-runtime:  {device: cpu, dtype: float64, threads: 2, distributed: null}
+runtime:  {device: cpu, dtype: float64, threads: auto, distributed: null}

@@ -14,4 +14,4 @@ predictors:
   - {name: recursive, kind: rls,       spatial: 5, temporal: 1, forgetting: 1.0}
   - {name: ideal,     kind: ideal,     spatial: 3, temporal: 5}
 outputs:  {dir: outputs/stationary, figures: true, probes: [[37, 37]], snapshots: [4.99]}
-runtime:  {device: cpu, dtype: float64, threads: 2, distributed: null}
+runtime:  {device: cpu, dtype: float64, threads: auto, distributed: null}

@@ -10,4 +10,4 @@ predictors:
   - {name: forgetting, kind: rls,         spatial: 3, temporal: 5, forgetting: 0.999}
   - {name: ideal,      kind: ideal,       spatial: 3, temporal: 5}
 outputs:  {dir: outputs/table2, figures: true}
-runtime:  {device: cpu, dtype: float64, threads: 2, distributed: null}
+runtime:  {device: cpu, dtype: float64, threads: auto, distributed: null}

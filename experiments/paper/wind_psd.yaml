@@ -10,4 +10,4 @@ ensemble: {realisations: 6, seed: 3}
 predictors:
   - {name: classical, kind: classical, spatial: 1, temporal: 1, train: 5.0}
 outputs:  {dir: outputs/wind_psd, figures: true, wind_psd: true}
-runtime:  {device: cpu, dtype: float64, threads: 2, distributed: null, block: 2000}
+runtime:  {device: cpu, dtype: float64, threads: auto, distributed: null, block: 2000}

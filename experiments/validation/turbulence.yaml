@@ -11,4 +11,4 @@ ensemble: {realisations: 6, seed: 2}
 predictors:
   - {name: classical, kind: classical, spatial: 1, temporal: 1, train: 0.05}
 outputs:  {dir: outputs/turbulence, figures: true, turbulence: true}
-runtime:  {device: cpu, dtype: float64, threads: 1, distributed: null}
+runtime:  {device: cpu, dtype: float64, threads: auto, distributed: null}
