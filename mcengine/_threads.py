@@ -3,8 +3,9 @@
 When the run is planned, a core counts as free when the host's one-minute load average leaves
 it idle: of the ``c`` cores this process may run on (``os.sched_getaffinity``),
 ``round(load · c / host cores)`` are taken as busy (the load average counts runnable processes
-over the whole host), and the run gets the rest, at least one: that is the run's ceiling
-(``threads``, ``threads_rule`` in the plan and the dataset). During the run a
+over the whole host), and the run gets the rest, at least one: what the plan's time estimate
+assumes (``threads``, ``threads_rule`` in the plan and the dataset). The one-minute average
+lags, so the run's chunks get every core of the affinity as their ceiling and during the run a
 :class:`Governor` looks again between blocks of frames, every :attr:`Governor.INTERVAL`
 seconds: the host's busy CPU time (``/proc/stat``) less this process's own is what other work
 takes, and the torch threads drop to the cores it leaves (at least one) and climb back to the
@@ -35,7 +36,8 @@ import time
 
 from .schema import ConfigError
 
-__all__ = ["AUTO", "Governor", "check_threads", "free_cores", "host_busy_seconds", "resolve"]
+__all__ = ["AUTO", "Governor", "ceiling", "check_threads", "free_cores", "host_busy_seconds",
+           "resolve"]
 
 AUTO = "auto"
 
@@ -84,10 +86,18 @@ def free_cores(cores: int | None = None, load: float | None = None,
 
 
 def resolve(value) -> tuple[int, str]:
-    """``(threads, rule)`` for a validated ``runtime.threads``."""
+    """``(threads, rule)`` for a validated ``runtime.threads``: what the plan's time estimate
+    assumes (``auto``: the cores the load average leaves free now)."""
     if value == AUTO:
         return free_cores()
     return int(value), "runtime.threads"
+
+
+def ceiling(value) -> int:
+    """The most threads a chunk of a run with this ``runtime.threads`` uses: a number as it
+    is, ``auto`` every core of this process's affinity (its :class:`Governor` takes fewer
+    while other work takes cores)."""
+    return _affinity() if value == AUTO else int(value)
 
 
 def host_busy_seconds(path: str = "/proc/stat") -> float | None:

@@ -291,7 +291,9 @@ class RunPlan:
     warnings : tuple of str
         One line each (``wind.speed: 200 m/s is above ...``); recorded in the dataset.
     threads : int
-        torch threads every chunk runs with (``runtime.threads``, ``auto`` resolved here).
+        torch threads the time estimate assumes (``runtime.threads``; ``auto``: the cores the
+        load average leaves free now; its chunks run with the affinity's cores as the
+        ceiling and follow the live load).
     threads_rule : str
         Where ``threads`` came from (``runtime.threads``, ``auto, 1 of 2 cores free ...``).
     """
@@ -1088,8 +1090,12 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
         c = st.config
         grid, r0, sigma, var = _turbulence(c)
         resolved = _resolved_doc(c, st.predictors)
-        resolved.setdefault("runtime", {})["threads"] = threads
-        run_cfg = _run_config(c, st.predictors, threads)
+        # an auto run's chunks get every core of the affinity as their ceiling: the governor
+        # (mcengine._threads) decides from the live load, which the 1-minute load average
+        # read here lags; the estimate keeps the free count
+        ceiling = _threads.ceiling(cfg.runtime.threads)
+        resolved.setdefault("runtime", {})["threads"] = ceiling
+        run_cfg = _run_config(c, st.predictors, ceiling)
         cp = CasePlan(index=st.case.index, coords=st.case.coords, config=run_cfg, seed=seed,
                       duration=st.duration, frames=st.frames, window=st.window,
                       snapshot_frames=tuple(snapshot_frames(c, st.frames)), chunks=st.chunks,

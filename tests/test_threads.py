@@ -66,7 +66,8 @@ def test_the_plan_resolves_auto_once_and_says_what_it_assumed(monkeypatch):
     _host(monkeypatch, 2, 1.2)
     plan = build_plan(parse_config({**TINY, "runtime": {"threads": "auto", "progress": False}}))
     assert plan.threads == 1
-    assert all(c.config.runtime.threads == 1 for c in plan.cases)   # what the engine sets
+    # the chunks get every core as their ceiling: the governor follows the live load
+    assert all(c.config.runtime.threads == 2 and c.follow_load for c in plan.cases)
     assert plan.config.runtime.threads == "auto"       # the fingerprint keeps the user's word
     last = plan.describe().splitlines()[-1]
     assert last.endswith("(quiet host, 1 thread: auto, 1 of 2 cores free at 1-min load 1.20)")

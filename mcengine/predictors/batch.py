@@ -232,7 +232,10 @@ class ResetBatchPredictor(Predictor):
 
     #: the kind's own keys (beside name, kind, spatial, temporal)
     warmup = "first training"
-    cost_per_nreg2 = 5.4e-10
+    # its cost follows the retraining rate (each retraining solves every point and copies
+    # the moments): calibrated on the whole table2.yaml run (2.5 s windows every 1 s),
+    # between bench_kinds.py's one training in the timed frames and a retraining every 0.1 s
+    cost_per_nreg2 = 3.4e-10
     colour = "tab:green"
     lmmse = True
 

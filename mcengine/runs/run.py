@@ -243,7 +243,8 @@ def _run(plan, folder, components, progress, stop_after, results, kept):
     if todo and cases[0].follow_load and cfg.runtime.distributed is None:
         # which counts the auto run took as the host's load changed: wall-time facts, kept
         # out of the (reproducible) dataset like the time itself
-        ran += f" on {governor(plan.threads).summary()} of the realisation-frames"
+        ran += (f" on {governor(int(cases[0].config.runtime.threads)).summary()} of the "
+                f"realisation-frames")
     _log(os.path.join(folder, "run.log"), ran,
          f"the dataset {path} is complete", "rerun the same command: it recomputes nothing")
     return ds, path
