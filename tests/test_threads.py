@@ -254,6 +254,7 @@ def test_an_auto_run_switching_threads_between_blocks_gives_the_same_numbers(tmp
     clock = iter(range(10 ** 6))
     gov = _threads.Governor(2, apply, cores=2, host=2, busy=busy, own=lambda: 0.0,
                             clock=lambda: float(next(clock)))
+    gov.frames[1] = 999              # an earlier run in this process: not this run's
     saved = dict(engine._GOVERNORS)
     engine._GOVERNORS.clear()
     engine._GOVERNORS[2] = gov
@@ -268,6 +269,7 @@ def test_an_auto_run_switching_threads_between_blocks_gives_the_same_numbers(tmp
     three = run({**doc, "runtime": {"threads": 3, "progress": False, "block": 8}},
                 out=str(tmp_path / "three"))
     assert {1, 2} <= set(applied) and set(gov.frames) == {1, 2}, (applied, gov.frames)
+    assert sum(gov.frames.values()) == 3 * 120      # realisations × frames of this run
     for other in (one, three):
         for name, var in auto.data_vars.items():
             assert np.array_equal(var.values, other[name].values, equal_nan=True), name

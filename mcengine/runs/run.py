@@ -193,6 +193,9 @@ def _run(plan, folder, components, progress, stop_after, results, kept):
                     log=os.path.join(folder, "run.log"), kept=lambda: len(kept) + done)
     kernel = [next(iter(kept.values()))["kernel"]] if kept else []
     code = code_fingerprint()
+    if todo and cases[0].follow_load:
+        # the process's governor outlives a run (a notebook runs many): count this one's
+        governor(int(cases[0].config.runtime.threads)).frames.clear()
     t_start = time.perf_counter()
     try:
         dist = cfg.runtime.distributed
