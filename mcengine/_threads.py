@@ -4,8 +4,9 @@ When the run is planned, a core counts as free when the host's one-minute load a
 it idle: of the ``c`` cores this process may run on (``os.sched_getaffinity``),
 ``round(load · c / host cores)`` are taken as busy (the load average counts runnable processes
 over the whole host), and the run gets the rest, at least one: what the plan's time estimate
-assumes (``threads``, ``threads_rule`` in the plan and the dataset). The one-minute average
-lags, so the run's chunks get every core of the affinity as their ceiling and during the run a
+assumes (``threads``, ``threads_rule`` in the plan; the dataset records ``auto``). The
+one-minute average lags, so the run's chunks get every core of the affinity as their ceiling
+and during the run a
 :class:`Governor` looks again between blocks of frames, every :attr:`Governor.INTERVAL`
 seconds: the host's busy CPU time (``/proc/stat``) less this process's own is what other work
 takes, and the torch threads drop to the cores it leaves (at least one) and climb back to the

@@ -65,6 +65,7 @@ import numpy as np
 import xarray as xr
 import yaml
 
+from ._threads import AUTO
 from .contrast import WEDGE_HALF_WIDTH, halo_axis, profiles, separations
 from .errors import InputError
 from .metrics import tracking_metrics
@@ -148,6 +149,14 @@ def _sweep_coord(sweep):
         data = np.asarray(values, dtype=float)
     attrs = {"long_name": long} if data.dtype == object else {"units": units, "long_name": long}
     return xr.Variable(sweep.name, data, attrs)
+
+
+def _threads_attrs(threads) -> dict:
+    """``threads`` and ``threads_rule``: a fixed count as given; ``auto`` as such."""
+    if threads == AUTO:
+        return {"threads": AUTO, "threads_rule": "auto: at most the free cores, followed during "
+                "the run (run.log says how the realisation-frames were shared)"}
+    return {"threads": int(threads), "threads_rule": "runtime.threads"}
 
 
 def _table_statistics(cfg) -> str:
@@ -487,9 +496,10 @@ def _attributes(plan) -> dict:
         "reference_predictor": plan.reference or "",
         "smoke": int(bool(cfg.runtime.smoke)),
         "wind_note": _wind_note(cfg),
-        # torch's thread count (rounding may follow it) and where it came from (auto)
-        "threads": int(getattr(plan, "threads", cfg.runtime.threads)),
-        "threads_rule": getattr(plan, "threads_rule", "runtime.threads"),
+        # the numbers do not depend on it; an auto run's counts follow the host's load, which
+        # is not the dataset's business (run.log says how the frames were shared), so a
+        # resumed or repeated run gives an identical dataset
+        **_threads_attrs(cfg.runtime.threads),
     }
     if not cfg.atmosphere.layers:
         attrs.update(speed_model(cfg.wind).attrs(cfg.wind))

@@ -1,5 +1,5 @@
-"""``runtime.threads: auto``: the free cores, read when the run is planned, stated in the plan's
-time estimate and recorded in the dataset."""
+"""``runtime.threads: auto``: the free cores, read when the run is planned and stated in the plan's
+time estimate, then followed during the run (the governor); the dataset records the word."""
 import os
 
 import pytest
@@ -80,10 +80,16 @@ def test_the_plan_resolves_auto_once_and_says_what_it_assumed(monkeypatch):
 def test_the_dataset_records_the_threads_and_their_rule(monkeypatch):
     from mcengine import run
 
+    # auto: the word, not the load of the moment (an identical dataset on a resumed or
+    # repeated run; run.log has the counts)
     _host(monkeypatch, 2, 0.2)
     ds = run({**TINY, "runtime": {"threads": "auto", "progress": False}})
-    assert ds.attrs["threads"] == 2
-    assert ds.attrs["threads_rule"] == "auto, 2 of 2 cores free at 1-min load 0.20"
+    _host(monkeypatch, 2, 1.3)
+    again = run({**TINY, "runtime": {"threads": "auto", "progress": False}})
+    assert ds.attrs["threads"] == again.attrs["threads"] == "auto"
+    assert ds.attrs["threads_rule"] == again.attrs["threads_rule"] == (
+        "auto: at most the free cores, followed during the run (run.log says how the "
+        "realisation-frames were shared)")
     ds = run({**TINY, "runtime": {"threads": 1, "progress": False}})
     assert (ds.attrs["threads"], ds.attrs["threads_rule"]) == (1, "runtime.threads")
 
