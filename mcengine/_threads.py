@@ -1,4 +1,4 @@
-"""``runtime.threads: auto`` (the default): torch threads that follow the cores other work leaves free.
+"""``runtime.threads: auto`` (the default): torch threads that follow the free cores.
 
 When the run is planned, a core counts as free when the host's one-minute load average leaves
 it idle: of the ``c`` cores this process may run on (``os.sched_getaffinity``),
@@ -20,8 +20,9 @@ than one thread loses. One thread has no worker to spin, so a run that steps dow
 thread while others are busy is as fair as a passive one and as fast as the default when the
 host is idle.
 
-A thread count does not change the numbers: MKL's conditional reproducibility (:mod:`mcengine._reproducible`) and single-threaded multi-column solves make every
-product, factorisation and reduction round the same on 1, 2, 3 or 4 threads (the invariance
+A thread count does not change the numbers: MKL's conditional reproducibility
+(:mod:`mcengine._reproducible`) and single-threaded multi-column solves make every product,
+factorisation and reduction round the same on 1, 2, 3 or 4 threads (the invariance
 tests rerun on two threads, ``tests/test_reproducible.py``; a run switching between one and
 two threads between blocks, ``tests/test_threads.py``), so the count is not part of the
 experiment's fingerprint and a resumed run may mix chunks computed with other counts.
