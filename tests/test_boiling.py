@@ -26,12 +26,13 @@ import math
 import numpy as np
 import pytest
 import torch
+from _boiling_theory import (DT, L0, R0, T, V, cell_integral, closed_form, screen_frames,
+                             temporal_d as _temporal_d)
 
-from mcengine.turbulence import (LayeredScreens, PhaseScreens, von_karman_covariance,
-                                 von_karman_structure_function, von_karman_variance)
-from mcengine.turbulence.spectral import SpectralScreens, space_time_covariance
+from mcengine.turbulence import (LayeredScreens, PhaseScreens, von_karman_structure_function,
+                                 von_karman_variance)
+from mcengine.turbulence.spectral import SpectralScreens
 
-R0, L0, DT, V, T = 0.769, 8.0, 1e-3, 12.0, 0.2
 GRID = dict(modes_per_octave=2, k_max=500.0)
 LAGS = (1, 2, 5, 10, 50, 100)                   # frames = ms
 
@@ -49,30 +50,21 @@ def ratio_ok(ratios, label, short):
 
 
 def temporal_d(phi, lags=LAGS):
-    """Per-realisation D(τ): phi (R, F, n, n) -> (R, len(lags))."""
-    return np.stack([((phi[:, k:] - phi[:, :-k]) ** 2).mean(dim=(1, 2, 3)).numpy()
-                     for k in lags], 1)
+    return _temporal_d(phi, lags)
 
 
 def run(screens, R, frames=2000, layers=None):
-    v = torch.full((R, 500) if layers is None else (R, layers, 500), V)
-    return torch.cat([screens.steps(v) for _ in range(frames // 500)], 1).double()
+    return screen_frames(screens, (R,) if layers is None else (R, layers), V, frames)
 
 
 def theory_p0(theta_speed, T=T, r0=R0):
     """Closed form 2 [C(0) − e^{−τ/T} C(v τ)] at the LAGS; theta_speed: speed in m/s."""
-    tau = np.asarray(LAGS) * DT
-    return 2 * (von_karman_variance(r0, L0)
-                - np.exp(-tau / T) * von_karman_covariance(theta_speed * tau, r0, L0))
+    return closed_form(theta_speed, LAGS, T, r0)
 
 
 def theory_integral(theta, speed, boiling, r0=R0):
     """2 [C(0, 0) − C(v τ ê, τ/dt)] by quadrature over the generator's cells."""
-    tau = np.asarray(LAGS) * DT
-    e = np.array([math.cos(math.radians(theta)), math.sin(math.radians(theta))])
-    sep = speed * tau[:, None] * e
-    c0 = space_time_covariance([[0.0, 0.0]], 0, r0, L0, DT, None, **GRID)[0]
-    return 2 * (c0 - space_time_covariance(sep, np.asarray(LAGS), r0, L0, DT, boiling, **GRID))
+    return cell_integral(theta, speed, boiling, LAGS, GRID, r0)
 
 
 @pytest.mark.parametrize("theta", [0.0, 30.0])
@@ -120,8 +112,7 @@ def test_pure_boiling_at_zero_speed():
     R = 16
     s = PhaseScreens(n=8, r0=R0, L0=L0, realisations=R, seed=[(44, r) for r in range(R)],
                      dtype=torch.float32, boiling_timescale=T, **GRID)
-    phi = torch.cat([s.steps(torch.zeros(R, 500)) for _ in range(4)], 1).double()
-    d = temporal_d(phi)
+    d = temporal_d(screen_frames(s, (R,), 0.0, 2000))
     th = 2 * von_karman_variance(R0, L0) * (1 - np.exp(-np.asarray(LAGS) * DT / T))
     for i, k in enumerate(LAGS):
         ratio_ok(d[:, i] / th[i], k, short=k <= 10)

@@ -24,14 +24,14 @@ import math
 import numpy as np
 import pytest
 import torch
+from _boiling_theory import (DT, L0, R0, T, V, cell_integral, closed_form, screen_frames,
+                             temporal_d as _temporal_d)
 
-from mcengine.turbulence import (LayeredScreens, PhaseScreens, von_karman_covariance,
-                                 von_karman_variance)
+from mcengine.turbulence import LayeredScreens, PhaseScreens
 from mcengine.turbulence.spectral import space_time_covariance
 
 pytestmark = pytest.mark.slow
 
-R0, L0, DT, V, T = 0.769, 8.0, 1e-3, 12.0, 0.2
 GRID = dict(modes_per_octave=2, k_max=10.0)
 LAGS = (50, 100)                                 # frames = ms
 N, R, FRAMES = 16, 64, 2000
@@ -46,36 +46,22 @@ def check(ratios, label):
 
 
 def temporal_d(phi):
-    """Per-realisation D(τ): phi (R, F, n, n) -> (R, len(LAGS))."""
-    return np.stack([((phi[:, k:] - phi[:, :-k]) ** 2).mean(dim=(1, 2, 3)).numpy()
-                     for k in LAGS], 1)
+    return _temporal_d(phi, LAGS)
 
 
 def frames(screens, speed, layers=None):
-    shape = (R, 500) if layers is None else (R, layers, 500)
-    v = torch.full(shape, speed)
-    return torch.cat([screens.steps(v) for _ in range(FRAMES // 500)], 1).double()
-
-
-def closed_form(speed, r0=R0):
-    tau = np.asarray(LAGS) * DT
-    return 2 * (von_karman_variance(r0, L0)
-                - np.exp(-tau / T) * von_karman_covariance(speed * tau, r0, L0))
+    return screen_frames(screens, (R,) if layers is None else (R, layers), speed, FRAMES)
 
 
 def integral(theta, speed, boiling, r0=R0):
-    """2 [C(0, 0) − C(v τ ê, τ/dt)] over the generator's cells (k_max = 10 m⁻¹)."""
-    tau = np.asarray(LAGS) * DT
-    e = np.array([math.cos(math.radians(theta)), math.sin(math.radians(theta))])
-    c0 = space_time_covariance([[0.0, 0.0]], 0, r0, L0, DT, None, **GRID)[0]
-    return 2 * (c0 - space_time_covariance(speed * tau[:, None] * e, np.asarray(LAGS), r0,
-                                           L0, DT, boiling, **GRID))
+    """Over the generator's cells, k_max = 10 m⁻¹."""
+    return cell_integral(theta, speed, boiling, LAGS, GRID, r0)
 
 
 def test_the_cut_mode_grid_keeps_the_closed_form_at_long_lags():
     """What k_max = 10 m⁻¹ leaves out moves D(50-100 ms) by less than 0.3 %."""
     for theta in (0.0, 30.0):
-        assert np.allclose(integral(theta, V, (T, 0.0, 1.0)), closed_form(V), rtol=3e-3)
+        assert np.allclose(integral(theta, V, (T, 0.0, 1.0)), closed_form(V, LAGS), rtol=3e-3)
 
 
 @pytest.mark.parametrize("theta", [0.0, 30.0])
