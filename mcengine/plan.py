@@ -1016,8 +1016,11 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
     """
     _check_structure(cfg)
     _check_device(cfg)
-    # read once here, so every chunk of the run (and every dask worker) uses the same count
+    # what the time estimate assumes (auto: the cores the load average leaves free now); an
+    # auto run's chunks get every core of the affinity as their ceiling instead: the governor
+    # (mcengine._threads) decides from the live load, which the 1-minute average lags
     threads, threads_rule = _threads.resolve(cfg.runtime.threads)
+    ceiling = _threads.ceiling(cfg.runtime.threads)
     budget, rule = _memory_budget(cfg, memory)
     workers = _workers(cfg)
     per_worker = budget // workers
@@ -1090,10 +1093,6 @@ def build_plan(cfg: ExperimentConfig, memory: int | None = None) -> RunPlan:
         c = st.config
         grid, r0, sigma, var = _turbulence(c)
         resolved = _resolved_doc(c, st.predictors)
-        # an auto run's chunks get every core of the affinity as their ceiling: the governor
-        # (mcengine._threads) decides from the live load, which the 1-minute load average
-        # read here lags; the estimate keeps the free count
-        ceiling = _threads.ceiling(cfg.runtime.threads)
         resolved.setdefault("runtime", {})["threads"] = ceiling
         run_cfg = _run_config(c, st.predictors, ceiling)
         cp = CasePlan(index=st.case.index, coords=st.case.coords, config=run_cfg, seed=seed,

@@ -193,9 +193,11 @@ def _run(plan, folder, components, progress, stop_after, results, kept):
                     log=os.path.join(folder, "run.log"), kept=lambda: len(kept) + done)
     kernel = [next(iter(kept.values()))["kernel"]] if kept else []
     code = code_fingerprint()
-    if todo and cases[0].follow_load:
-        # the process's governor outlives a run (a notebook runs many): count this one's
-        governor(int(cases[0].config.runtime.threads)).frames.clear()
+    # an auto run's threads, in this process (dask workers have their own)
+    gov = (governor(int(cases[0].config.runtime.threads))
+           if todo and cases[0].follow_load and cfg.runtime.distributed is None else None)
+    if gov is not None:
+        gov.frames.clear()    # it outlives a run (a notebook runs many): count this one's
     t_start = time.perf_counter()
     try:
         dist = cfg.runtime.distributed
@@ -243,11 +245,10 @@ def _run(plan, folder, components, progress, stop_after, results, kept):
                             f"{folder}/chunks", folder, "rerun the same command: it "
                             "assembles them without recomputing") from None
     ran = f"ran {len(todo)} chunk(s) in {elapsed:.1f} s"
-    if todo and cases[0].follow_load and cfg.runtime.distributed is None:
+    if gov is not None:
         # which counts the auto run took as the host's load changed: wall-time facts, kept
         # out of the (reproducible) dataset like the time itself
-        ran += (f" on {governor(int(cases[0].config.runtime.threads)).summary()} of the "
-                f"realisation-frames")
+        ran += f" on {gov.summary()} of the realisation-frames"
     _log(os.path.join(folder, "run.log"), ran,
          f"the dataset {path} is complete", "rerun the same command: it recomputes nothing")
     return ds, path
