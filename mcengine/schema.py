@@ -147,6 +147,14 @@ def _unknown(path, key, allowed):
     raise ConfigError(f"{where}: unknown key{hint}")
 
 
+def _known(entry, path, allowed):
+    """Refuse the first key of the mapping ``entry`` that is not in ``allowed``
+    (:func:`_unknown`: one line, with the nearest valid key)."""
+    for key in entry:
+        if key not in allowed:
+            _unknown(path, key, allowed)
+
+
 def _scalar(f: Field, value, path):
     """Validate one scalar value against its Field; return the normalised value."""
     if value is None:
@@ -240,9 +248,7 @@ def _entry_values(entry, spec, path, sweeps, where):
     ``path`` prefixes error messages (``system``, ``predictors[2]``); ``where`` prefixes the
     sweep paths (``("system",)``, ``("predictors", 2)``).
     """
-    for key in entry:
-        if key not in spec:
-            _unknown(path, key, spec)
+    _known(entry, path, spec)
     values = {}
     for key, f in spec.items():
         if key in entry:

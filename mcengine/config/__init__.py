@@ -41,7 +41,7 @@ import yaml
 from .._sections import (AnalysisSection, AtmosphereSection, EnsembleSection, OutputsSection,
                          RuntimeSection, SystemSection, WindSection)
 from ..registry import plugin_identities, plugin_search_dir
-from ..schema import MISSING, ConfigError, Field, FrozenMap, _fail, _fmt, _unknown
+from ..schema import MISSING, ConfigError, Field, FrozenMap, _fail, _fmt, _known
 from .atmosphere import BOILING_KEYS, R0_MODEL_KEYS, boiling_of
 from .keys import (SCHEMA, SECTION_TYPES, TOP_KEYS, _PLUGIN_SPECS, _section, _typed_section,
                    document_fields, section_value)
@@ -268,9 +268,7 @@ def parse_config(doc, source: str = "<dict>") -> ExperimentConfig:
     if not isinstance(doc, Mapping):
         raise ConfigError(f"{source}: expected a YAML mapping of sections, got {_fmt(doc)}")
     top = {*TOP_KEYS, *SCHEMA}
-    for key in doc:
-        if key not in top:
-            _unknown("", key, top)
+    _known(doc, "", top)
     name = doc.get("name", _MISSING)
     if name is _MISSING:
         raise ConfigError("name: required key is missing (an experiment name)")

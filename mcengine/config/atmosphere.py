@@ -8,8 +8,8 @@ from typing import Mapping
 
 from .. import registry
 from ..registry import builtin_names
-from ..schema import (MISSING, Field, FrozenMap, _entry_values, _fail, _nonneg, _pos, _scalar,
-                      _unknown, sweep_values)
+from ..schema import (MISSING, Field, FrozenMap, _entry_values, _fail, _known, _nonneg, _pos,
+                      _scalar, sweep_values)
 from .checks import _resolve_named
 
 _MISSING = MISSING
@@ -24,9 +24,7 @@ def _check_boiling(value, path):
         return None
     if not isinstance(value, Mapping):
         _fail(path, "null or {timescale: T in s, exponent: p, reference: k0 in cycles/m}", value)
-    for k in value:
-        if k not in BOILING_KEYS:
-            _unknown(path, k, BOILING_KEYS)
+    _known(value, path, BOILING_KEYS)
     if "timescale" not in value:
         _fail(f"{path}.timescale", BOILING_KEYS["timescale"].expected, None)
     out = {k: _scalar(f, value.get(k, f.default), f"{path}.{k}")

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Mapping
 
 from ..registry import PluginError, resolve
-from ..schema import ConfigError, FrozenMap, _fail, _unknown
+from ..schema import ConfigError, FrozenMap, _fail, _known
 
 __all__: list = []
 
@@ -16,9 +16,7 @@ def _check_distributed(value, path):
     if not isinstance(value, Mapping):
         _fail(path, "null, {local_workers: N} or {address: 'tcp://host:port'}", value)
     allowed = {"local_workers", "address", "threads_per_worker"}
-    for k in value:
-        if k not in allowed:
-            _unknown(f"{path}", k, allowed)
+    _known(value, path, allowed)
     if ("local_workers" in value) == ("address" in value):
         _fail(path, "exactly one of local_workers or address", dict(value))
     out = dict(value)
@@ -53,9 +51,7 @@ def _check_contrast(value, path):
     if not isinstance(value, Mapping):
         _fail(path, "null or {every: k, pad: p, separation: [lo, hi]}", value)
     allowed = {"every", "pad", "separation"}
-    for k in value:
-        if k not in allowed:
-            _unknown(path, k, allowed)
+    _known(value, path, allowed)
     # every 10th frame: ~4 % of a paper-scale run's time, where every frame costs ~30 %
     # (benchmarks/bench_contrast.py)
     out = {"every": value.get("every", 10), "pad": value.get("pad", 2),

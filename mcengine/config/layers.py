@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Mapping
 
 from .._sections import WindSection
-from ..schema import MISSING, ConfigError, Field, _fail, _pos, _scalar, _unknown
+from ..schema import MISSING, ConfigError, Field, _fail, _known, _pos, _scalar, _unknown
 from .atmosphere import _check_boiling
 from .wind import _wind_models, _wind_spec, wind_section
 
@@ -72,9 +72,7 @@ def _check_layers(value, path):
         where = f"{path}[{i}]"
         if not isinstance(layer, Mapping):
             _fail(where, "a mapping {fraction, L0, wind}", layer)
-        for k in layer:
-            if k not in LAYER_KEYS:
-                _unknown(where, k, LAYER_KEYS)
+        _known(layer, where, LAYER_KEYS)
         if "fraction" not in layer:
             _fail(f"{where}.fraction", LAYER_KEYS["fraction"].expected, None)
         frac = _scalar(LAYER_KEYS["fraction"], layer["fraction"], f"{where}.fraction")
