@@ -237,3 +237,40 @@ NO_CONTRACT_ATTR int mce_matvec_t(const real *restrict A, const real *restrict x
     }
     return 0;
 }
+
+/* Lagged cross-products of whole frames, the batch fits' training moments
+ * (mcengine/predictors/lagmoments.py): for every plane rk = r * K + c of acc (R, K, n, n)
+ * contiguous, and u = u0 .. u1 - 1 in order,
+ *     acc[r, c, y, x] += F[r, u, pad + y, pad + x] * F[r, u - lag[c], pad + y + dy[c], pad + x + dx[c]]
+ * with F (R, T, m, m) contiguous, m = n + 2 pad; each product rounded before its add (no FMA
+ * contraction), so the torch path in lagmoments.py gives the same bits. Planes rk0 .. rk1 - 1
+ * only (the caller shares planes out to threads); an element's sums do not depend on that. */
+NO_CONTRACT_ATTR int mce_lag_sums(const real *restrict F, real *restrict acc, long T, long n,
+                                  long pad, long u0, long u1, long K, const long *restrict dy,
+                                  const long *restrict dx, const long *restrict lag, long rk0,
+                                  long rk1)
+{
+    NO_CONTRACT
+    const long m = n + 2 * pad;
+    for (long rk = rk0; rk < rk1; rk++) {
+        const long r = rk / K, c = rk % K;
+        if (u0 - lag[c] < 0 || u1 > T || pad + dy[c] < 0 || pad + dx[c] < 0
+                || dy[c] > pad || dx[c] > pad)
+            return -1;
+        real *restrict A = acc + rk * n * n;
+        const real *Fr = F + r * T * m * m;
+        for (long u = u0; u < u1; u++) {
+            const real *a = Fr + u * m * m + pad * m + pad;
+            const real *b = Fr + (u - lag[c]) * m * m + (pad + dy[c]) * m + pad + dx[c];
+            for (long y = 0; y < n; y++) {
+                const real *ay = a + y * m, *by = b + y * m;
+                real *restrict Ay = A + y * n;
+                for (long x = 0; x < n; x++) {
+                    const real p = ay[x] * by[x];
+                    Ay[x] = Ay[x] + p;
+                }
+            }
+        }
+    }
+    return 0;
+}

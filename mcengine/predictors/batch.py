@@ -1,8 +1,9 @@
 """Batch LMMSE predictors: trained once (``batch``, ``classical``) or retrained (``reset_batch``).
 
 Training accumulates, for every point and realisation, the sample moments
-C = Σ w(t − d) w(t − d)ᵀ and c = Σ w(t − d) m(t) over the training pairs and solves C a = c by
-the eigen-pseudo-inverse :func:`~mcengine.predictors.analytic.solve_psd` with the documented
+C = Σ w(t − d) w(t − d)ᵀ and c = Σ w(t − d) m(t) over the training pairs — as the running sums
+of lagged frame products they are made of (:mod:`.lagmoments`), 143 per point for s3t5
+instead of C's 2025 entries — and solves C a = c by the eigen-pseudo-inverse :func:`~mcengine.predictors.analytic.solve_psd` with the documented
 cut-off: eigenvalues below ``rcond`` × the largest are discarded (edge points' structurally zero
 regressors have eigenvalue 0 and get coefficient 0). A model trained on the pairs of frames
 t < T is used from the prediction made at frame T − 1 on (update first, then predict, as for
@@ -16,9 +17,9 @@ import math
 import torch
 
 from ..schema import Field, positive
-from .analytic import pattern_index, solve_psd
+from .analytic import pattern_index
 from .base import Predictor, apply_coefficients, register
-from .ckernel import matvec
+from .lagmoments import FrameTail, LagLayout, lag_sums, solve_window
 
 __all__ = ["BatchPredictor", "ClassicalPredictor", "ResetBatchPredictor"]
 
@@ -27,42 +28,38 @@ def _frames(seconds, dt):
     return max(1, int(round(seconds / dt)))
 
 
-class _Moments:
-    """Running sample moments of B filters: C (B, n, n) and c (B, n)."""
+def _sums_per_point(n_reg, spatial, delay):
+    """K, the lagged sums per point of an sNtM fit (:class:`~.lagmoments.LagLayout`)."""
+    s = int(spatial) if spatial else 1
+    Q = max(1, int(n_reg) // (s * s))
+    d = int(delay)
+    return (2 * s - 1) ** 2 * Q + s * s * max(0, d + Q - max(Q, d))
 
-    def __init__(self, B, n, dtype, device):
-        self.C = torch.zeros((B, n, n), dtype=dtype, device=device)
-        self.c = torch.zeros((B, n), dtype=dtype, device=device)
 
-    def add(self, w, y):
-        """Add pairs: w Tensor (B, k, n), y Tensor (B, k)."""
-        self.C.baddbmm_(w.mT, w)
-        c = matvec(w, y, transpose=True)      # the same bits as the bmm, compiled
-        self.c.add_(torch.bmm(w.mT, y.unsqueeze(2)).squeeze(2) if c is None else c)
+class _LagTraining:
+    """What both batch kinds keep to train: the layout of the lagged sums and the frames."""
 
-    def copy(self):
-        out = _Moments.__new__(_Moments)
-        out.C, out.c = self.C.clone(), self.c.clone()
-        return out
+    def _init_lags(self):
+        self._layout = LagLayout(self.s, self.Q, self.d)
+        self._tail = FrameTail(self._layout, self.R, self.n, self.dtype, self.device)
 
-    def sub_(self, other):
-        """Subtract another set in place (``other`` None = zero)."""
-        if other is not None:
-            self.C.sub_(other.C)
-            self.c.sub_(other.c)
-        return self
+    def _frames_of(self, y):
+        """The chunk's masked frames (R, k, n, n) from its targets y (B, k)."""
+        k = y.shape[1]
+        return y.reshape(self.R, self.S, k).transpose(1, 2).reshape(self.R, k, self.n, self.n)
 
-    def solve(self, rcond, active):
-        """Tensor (B, n): the least-squares coefficients.
+    def _new_sums(self):
+        return torch.zeros((self.R, self._layout.combos.shape[0], self.n, self.n),
+                           dtype=self.dtype, device=self.device)
 
-        ``active`` (B, n) 0/1 zeroes the structurally absent taps exactly (the pseudo-inverse
-        leaves them at rounding level only).
-        """
-        return solve_psd(self.C, self.c, rcond) * active
+    def _add(self, G, F, k):
+        """Add the chunk's k frames (the last k of the padded F) to the sums G."""
+        D = self._layout.kept
+        lag_sums(self._layout, F, G, D, D + k)
 
 
 @register("batch")
-class BatchPredictor(Predictor):
+class BatchPredictor(_LagTraining, Predictor):
     """Batch LMMSE: trained on the first ``train`` seconds of pairs, then static.
 
     Parameters
@@ -106,13 +103,15 @@ class BatchPredictor(Predictor):
         self._reset_state()
 
     @classmethod
-    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, **_):
-        """Coefficients plus the float64 training moments C (B, n, n), c (B, n) and the
-        eigen-solve's copies of them at the end of a training (4 sets in all: measured peaks,
-        docs in :mod:`mcengine.plan`); one set per realisation with ``pool``."""
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, spatial=None,
+                     delay=2, **_):
+        """Coefficients, the training's lagged sums (R, K, S) (:func:`_sums_per_point`) and, at
+        the end of the training, one realisation's moments C (S, n, n), c (S, n) with the
+        eigen-solve's copies of them (4 sets, float64)."""
         R, S = int(realisations), int(points)
-        sets = R if (params or {}).get("pool") else S * R
-        return S * R * n_reg * int(itemsize) + sets * (n_reg * n_reg + n_reg) * 8 * 4
+        K = _sums_per_point(n_reg, spatial, delay)
+        return (S * R * (n_reg + K) * int(itemsize)
+                + S * (n_reg * n_reg + n_reg) * 8 * 4)
 
     @classmethod
     def warmup_seconds(cls, params, dt, **_):
@@ -125,7 +124,8 @@ class BatchPredictor(Predictor):
 
     def _reset_state(self):
         self.a = self.zoh_coefficients()
-        self._moments = None
+        self._sums = None           # (G (R, K, n, n), the padded frames before its start)
+        self._init_lags()
         self.moments = None
         self.trained = False
 
@@ -135,34 +135,36 @@ class BatchPredictor(Predictor):
     def _boundaries(self, t0, t1):
         return (self.train_frames,)
 
-    def _pool_moments(self):
-        """Replace each point's moments by the sum over the points of its realisation that
-        share its availability pattern (one filter per realisation and pattern)."""
-
+    def _pool_moments(self, C, c):
+        """One realisation's moments (S filters), each point's replaced by the sum over the
+        points that share its availability pattern (one filter per pattern)."""
         _, idx = pattern_index(self.available)
         P = int(idx.max()) + 1
-        n, R, S = self.n_reg, self.R, self.S
-        for name in ("C", "c"):
-            x = getattr(self._moments, name)
-            x = x.reshape(R, S, -1)
-            sums = torch.zeros((R, P, x.shape[-1]), dtype=x.dtype, device=x.device)
-            sums.index_add_(1, idx, x)
-            pooled = sums[:, idx].reshape((R * S,) + ((n, n) if name == "C" else (n,)))
-            setattr(self._moments, name, pooled)
+        out = []
+        for x in (C, c):
+            flat = x.reshape(self.S, -1)
+            sums = torch.zeros((P, flat.shape[-1]), dtype=x.dtype, device=x.device)
+            sums.index_add_(0, idx, flat)
+            out.append(sums[idx].reshape(x.shape))
+        return tuple(out)
 
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
         yhat = apply_coefficients(w_predict, self.a)
+        if self.trained:
+            return yhat
+        k = y.shape[1]
+        F = self._tail.extend(self._frames_of(y))
         if learn and t0 < self.train_frames:
-            if self._moments is None:
-                self._moments = _Moments(self.R * self.S, self.n_reg, self.dtype, self.device)
-            self._moments.add(w_update, y)
-            if t0 + y.shape[1] == self.train_frames:
-                if self.pool:
-                    self._pool_moments()
-                self.a = self._moments.solve(self.rcond, self._active)
-                if self.keep_moments:
-                    self.moments = (self._moments.C, self._moments.c)
-                self._moments = None
+            if self._sums is None:
+                self._sums = (self._new_sums(), F[:, :self._layout.kept].clone())
+            G, start = self._sums
+            self._add(G, F, k)
+            if t0 + k == self.train_frames:
+                solved = solve_window(self._layout, G, start, F[:, k:], self.n, self.rcond,
+                                      self._active, self._pool_moments if self.pool else None,
+                                      keep=self.keep_moments)
+                self.a, self.moments = solved if self.keep_moments else (solved, None)
+                self._sums = None
                 self.trained = True
                 yhat[:, -1] = torch.linalg.vecdot(w_predict[:, -1], self.a)
         return yhat
@@ -201,7 +203,7 @@ class ClassicalPredictor(BatchPredictor):
 
 
 @register("reset_batch")
-class ResetBatchPredictor(Predictor):
+class ResetBatchPredictor(_LagTraining, Predictor):
     """Batch LMMSE retrained at regular intervals on the most recent window.
 
     First model at T_0 = round(train / dt) frames, trained on the pairs of frames
@@ -210,9 +212,9 @@ class ResetBatchPredictor(Predictor):
     output is the zero-order hold.
 
     No history of regressors is stored, and overlapping windows do not each accumulate every
-    pair: one running sum since a base frame gets each chunk's pairs once, a copy of it is kept
-    at every pending window's start, and a window's moments are the running sum minus its
-    start's copy. After each training the base moves to the oldest pending start (the copies
+    pair: one running set of lagged sums (:mod:`.lagmoments`) since a base frame gets each
+    chunk's frames once, a copy of it (and of the frames before it) is kept at every pending
+    window's start, and a window's sums are the running ones minus its start's copy. After each training the base moves to the oldest pending start (the copies
     are re-based by subtraction), so the sums never span more than W + reset and the difference
     loses no more precision than summing the window directly. At most ⌈W / reset⌉ + 1 moment
     sets are live; the pair products cost one accumulation per chunk instead of one per window.
@@ -269,16 +271,17 @@ class ResetBatchPredictor(Predictor):
         self._reset_state()
 
     @classmethod
-    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, **_):
-        """Coefficients plus at most ⌈W / reset⌉ + 1 live float64 moment sets (C, c) and, at
-        a retraining, the solve's 3 copies of one (as :class:`BatchPredictor`'s 4 sets).
-        Measured at 74², R = 6, W = 2.5 s, reset 1 s: 6.85 GiB with the other Table 2
-        kinds, 6.6 GiB estimated (max(4, sets) had given 5.0)."""
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, spatial=None,
+                     delay=2, **_):
+        """Coefficients, at most ⌈W / reset⌉ + 1 live sets of lagged sums (R, K, S) and, at a
+        retraining, one realisation's float64 moments with the solve's copies (4 sets)."""
         p = dict(params or {})
         window = p.get("window") or p.get("train", 2.5)
-        sets = math.ceil(float(window) / float(p.get("reset_every", 1.0))) + 1 + 3
-        B = int(points) * int(realisations)
-        return B * n_reg * int(itemsize) + sets * B * (n_reg * n_reg + n_reg) * 8
+        sets = math.ceil(float(window) / float(p.get("reset_every", 1.0))) + 1
+        R, S = int(realisations), int(points)
+        K = _sums_per_point(n_reg, spatial, delay)
+        return (S * R * (n_reg + sets * K) * int(itemsize)
+                + S * (n_reg * n_reg + n_reg) * 8 * 4)
 
     @classmethod
     def warmup_seconds(cls, params, dt, **_):
@@ -287,9 +290,10 @@ class ResetBatchPredictor(Predictor):
 
     def _reset_state(self):
         self.a = self.zoh_coefficients()
-        self._run = None          # _Moments of the pairs since the base frame
-        self._starts = {}         # window j -> _Moments of the run at its start (None: zero)
-        self.trainings = 0
+        self._init_lags()
+        self._run = None          # lagged sums (R, K, n, n) of the frames since the base frame
+        self._starts = {}         # window j -> (the run's sums at its start (None: zero),
+        self.trainings = 0        #              the padded frames before its start)
 
     def _coefficients(self):
         return self.a
@@ -311,26 +315,29 @@ class ResetBatchPredictor(Predictor):
 
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
         yhat = apply_coefficients(w_predict, self.a)
+        k = y.shape[1]
+        F = self._tail.extend(self._frames_of(y))      # every chunk: a later window's edge
         if not learn:
             return yhat
-        k = y.shape[1]
         # Windows j with T_j − W ≤ t0 < T_j; the chunk never crosses a window edge. A window
-        # that starts before the first usable pair starts from zero.
+        # that starts before the first usable pair starts from zero there.
         j_lo = max(0, math.floor((t0 - self.T0) / self.Tr) + 1)
         j_hi = math.floor((t0 + self.Tw - self.T0) / self.Tr)
         for j in range(j_lo, j_hi + 1):
             if j not in self._starts:
-                self._starts[j] = None if self._run is None else self._run.copy()
+                self._starts[j] = (None if self._run is None else self._run.clone(),
+                                   F[:, :self._layout.kept].clone())
         if not self._starts:
             return yhat
         if self._run is None:
-            self._run = _Moments(self.R * self.S, self.n_reg, self.dtype, self.device)
-        self._run.add(w_update, y)
+            self._run = self._new_sums()
+        self._add(self._run, F, k)
         for j in sorted(self._starts):
             if self.retrain_time(j) == t0 + k:
-                start = self._starts.pop(j)
-                window = self._run if start is None else self._run.copy().sub_(start)
-                self.a = window.solve(self.rcond, self._active)
+                start, frames = self._starts.pop(j)
+                G = self._run if start is None else self._run - start
+                self.a = solve_window(self._layout, G, frames, F[:, k:], self.n, self.rcond,
+                                      self._active)
                 self.trainings += 1
                 yhat[:, -1] = torch.linalg.vecdot(w_predict[:, -1], self.a)
                 self._rebase()
@@ -342,12 +349,12 @@ class ResetBatchPredictor(Predictor):
             self._run = None
             return
         oldest = min(self._starts)
-        base = self._starts[oldest]
+        base = self._starts[oldest][0]
         if base is None:
             return
         # Only the oldest start can be None (zero at the base), so every later one is a copy.
         self._run.sub_(base)
-        for j, start in self._starts.items():
+        for j, (start, _) in self._starts.items():
             if j != oldest:
                 start.sub_(base)
-        self._starts[oldest] = None
+        self._starts[oldest] = (None, self._starts[oldest][1])

@@ -48,7 +48,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["rls_kernel", "regressor_kernel", "matvec", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
+__all__ = ["rls_kernel", "regressor_kernel", "matvec", "lag_sums", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
 
 SOURCE = Path(__file__).with_name("_rls_kernel.c")
 FLAGS = ["-O3", "-std=c11", "-ffp-contract=fast", "-fno-math-errno", "-fPIC", "-shared"]
@@ -64,6 +64,7 @@ _COMPILER_WHY: list = []   # [why none was found]
 _WARNED: set = set()       # (n, dtype) already warned about
 _GATHER: dict = {}         # (n, dtype) -> ctypes regressor gather or None
 _MATVEC: dict = {}         # (n, dtype) -> (product, transposed product) ctypes functions or None
+_LAGS: dict = {}           # (n, dtype) -> lagged frame products ctypes function or None
 _RECORD = threading.local()  # .used: the set of record_kernels() in this thread
 
 
@@ -470,6 +471,66 @@ def matvec(A: torch.Tensor, x: torch.Tensor, transpose: bool = False):
 
     _over_slices(work, B, -(-B // torch.get_num_threads()))
     return out
+
+
+def _lag_function(n, dtype):
+    key = (int(n), dtype)
+    if key not in _LAGS:
+        with _LOCK:
+            if key not in _LAGS:
+                fn = None
+                if dtype in _TYPES and 1 <= key[0] <= MAX_N:
+                    try:
+                        fn = ctypes.CDLL(str(_build(*key))).mce_lag_sums
+                        fn.argtypes = [ctypes.c_void_p] * 2 + [ctypes.c_long] * 6 + \
+                            [ctypes.c_void_p] * 3 + [ctypes.c_long] * 2
+                        fn.restype = ctypes.c_int
+                    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
+                        fn = None
+                _LAGS[key] = fn
+    return _LAGS[key]
+
+
+def lag_sums(F: torch.Tensor, acc: torch.Tensor, pad: int, u0: int, u1: int,
+             combos: torch.Tensor, n_reg: int):
+    """Add the lagged frame products of frames u0 … u1 − 1 to ``acc``, compiled; False where
+    it does not apply (another device or dtype, no compiler): use the torch path
+    (:func:`mcengine.predictors.lagmoments.lag_sums`, the same bits).
+
+    Parameters
+    ----------
+    F : Tensor (R, T, m, m)
+        Frames zero-padded by ``pad`` on every side, m = n + 2 pad; contiguous.
+    acc : Tensor (R, K, n, n)
+        Contiguous; ``acc[r, c] += Σ_u F[r, u] F[r, u − lag_c]`` shifted by (dy_c, dx_c),
+        each product rounded, then added, u in order.
+    combos : Tensor (K, 3) long
+        (dy, dx, lag) of each plane.
+    n_reg : int
+        Which compiled library to use (the predictor's; every one carries this function).
+
+    Returns
+    -------
+    bool
+    """
+    if F.device.type != "cpu" or acc.dtype != F.dtype or not (F.is_contiguous()
+                                                               and acc.is_contiguous()):
+        return False
+    fn = _lag_function(n_reg, F.dtype)
+    if fn is None:
+        return False
+    R, T, m, _ = F.shape
+    K, n = acc.shape[1], acc.shape[-1]
+    cols = [c.contiguous() for c in combos.to(torch.long).unbind(1)]
+
+    def work(sl):
+        if fn(F.data_ptr(), acc.data_ptr(), T, n, pad, u0, u1, K, cols[0].data_ptr(),
+              cols[1].data_ptr(), cols[2].data_ptr(), sl.start, sl.stop) != 0:
+            raise ValueError(f"lag kernel: frames {u0}-{u1} with lags up to "
+                             f"{int(cols[2].max())} or shifts beyond the padding {pad}")
+
+    _over_slices(work, R * K, -(-R * K // torch.get_num_threads()))
+    return True
 
 
 def _wrap_gather(cfn):

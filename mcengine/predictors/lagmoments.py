@@ -1,0 +1,242 @@
+"""The batch fits' training moments from lagged products of whole frames.
+
+An sNtM regressor holds m(p + o_i, t − q_i) for its taps i = (q_i, o_i)
+(:mod:`.regressors`). Over the pairs t ∈ [t_a, t_b) of a training window, entry (i, j) of
+C = Σ_t w(t − d) w(t − d)ᵀ is, for q_i ≤ q_j (the others by symmetry),
+
+    C_ij(p) = Σ_{u ∈ [t_a − e_i, t_b − e_i)} m(x, u) m(x + δ, u − ℓ),
+              x = p + o_i,  δ = o_j − o_i,  ℓ = q_j − q_i,  e_i = d + q_i,
+
+and c_i(p) = Σ_t m(p, t) m(p + o_i, t − d − q_i) is the same product with x = p, δ = o_i,
+ℓ = d + q_i over u ∈ [t_a, t_b). Every entry of every point is thus one of the sums
+G(x, δ, ℓ) = Σ_u m(x, u) m(x + δ, u − ℓ), read at another point x: (2s − 1)² Q of them for C
+and s² per lag of c beyond Q − 1 — 143 per point for s3t5, against the n_reg² + n_reg = 2070
+entries of C and c that a product of regressor blocks accumulates. Training keeps the running
+sums of G over u ∈ [t_a, t_b) (one product per point, (δ, ℓ) and frame); a row's shift e_i is
+put right when the window is solved, from the frames at its two edges:
+− Σ_{u ∈ [t_b − e, t_b)} + Σ_{u ∈ [t_a − e, t_a)}, e ≤ d + Q − 1 frames each, which needs the
+last d + 2(Q − 1) frames before each edge and nothing else.
+
+Rounding: the sums run frame by frame in order, each product rounded before its add (no
+fused multiply-add), compiled (:func:`~.ckernel.lag_sums`) or in torch with the same bits, so
+a moment does not depend on how the frames were blocked, on threads or on the path; it
+differs from Σ w wᵀ summed as a matrix product by rounding only (``tests/test_lagmoments.py``).
+"""
+from __future__ import annotations
+
+import torch
+
+from .._reproducible import one_mkl_thread
+from . import ckernel
+from .analytic import solve_psd
+
+__all__ = ["LagLayout", "FrameTail", "lag_sums", "window_moments", "solve_window"]
+
+
+class LagLayout:
+    """Which sums G(x, δ, ℓ) the moments of one sNtM predictor need, and where each entry of
+    C and c reads.
+
+    Parameters
+    ----------
+    s, Q : int
+        Spatial (odd) and temporal order.
+    d : int
+        Delay in frames (pairs (w(t − d), m(t))).
+
+    Attributes
+    ----------
+    combos : Tensor (K, 3) long
+        (dy, dx, ℓ) of each sum: first the C part, |dy|, |dx| ≤ s − 1 and ℓ < Q (``K_C`` of
+        them, shift-major, lags ascending), then c's lags ℓ ≥ Q on the s × s stencil.
+    pad : int
+        s − 1: the largest shift, the frames' zero padding.
+    kept : int
+        d + 2(Q − 1): frames kept before each window edge for the shift corrections.
+    """
+
+    def __init__(self, s: int, Q: int, d: int):
+        self.s, self.Q, self.d = int(s), int(Q), int(d)
+        h = self.s // 2
+        self.pad = 2 * h
+        self.kept = self.d + 2 * (self.Q - 1)
+        P = self.pad
+        combos = [(dy, dx, l) for dy in range(-P, P + 1) for dx in range(-P, P + 1)
+                  for l in range(self.Q)]
+        self.K_C = len(combos)
+        combos += [(dy, dx, l) for dy in range(-h, h + 1) for dx in range(-h, h + 1)
+                   for l in range(max(self.Q, self.d), self.d + self.Q)]
+        self.combos = torch.tensor(combos, dtype=torch.long)
+        index = {c: k for k, c in enumerate(combos)}
+        taps = [(q, a - h, b - h) for q in range(self.Q) for a in range(self.s)
+                for b in range(self.s)]               # index q·s² + a·s + b
+        self.taps = taps
+        #: per tap i: (the taps j with q_j ≥ q_i, the sums they read at x = p + o_i)
+        self.rows = []
+        for q, oy, ox in taps:
+            js = [j for j, (qj, _, _) in enumerate(taps) if qj >= q]
+            ks = [index[(taps[j][1] - oy, taps[j][2] - ox, taps[j][0] - q)] for j in js]
+            self.rows.append((torch.tensor(js), torch.tensor(ks)))
+        #: the sum c_i reads at x = p
+        self.c_index = torch.tensor([index[(oy, ox, self.d + q)] for q, oy, ox in taps])
+        self._groups = {}
+
+    @property
+    def n_reg(self):
+        return len(self.taps)
+
+    def groups(self, K):
+        """The runs of the first K sums that share a shift (dy, dx): (k0, k1, dy, dx, lags)."""
+        if K not in self._groups:
+            out, c = [], self.combos[:K].tolist()
+            k0 = 0
+            for k in range(1, K + 1):
+                if k == K or c[k][:2] != c[k0][:2]:
+                    out.append((k0, k, c[k0][0], c[k0][1],
+                                torch.tensor([x[2] for x in c[k0:k]], dtype=torch.long)))
+                    k0 = k
+            self._groups[K] = out
+        return self._groups[K]
+
+
+def lag_sums(layout: LagLayout, F: torch.Tensor, acc: torch.Tensor, u0: int, u1: int) -> None:
+    """Add Σ_{u ∈ [u0, u1)} F(x, u) F(x + δ, u − ℓ) of the first ``acc.shape[1]`` sums to ``acc``.
+
+    Parameters
+    ----------
+    layout : LagLayout
+    F : Tensor (R, T, m, m)
+        Masked frames padded by ``layout.pad`` with zeros, m = n + 2 pad, contiguous; u indexes
+        its second axis (u − ℓ ≥ 0 for every sum).
+    acc : Tensor (R, K, n, n)
+        Contiguous; added to in place, frame after frame.
+    u0, u1 : int
+    """
+    K, n, P = acc.shape[1], acc.shape[-1], layout.pad
+    if u1 <= u0:
+        return
+    if ckernel.lag_sums(F, acc, P, u0, u1, layout.combos[:K], layout.n_reg):
+        return
+    for u in range(u0, u1):                     # the same order and roundings as the kernel
+        a = F[:, u, P:P + n, P:P + n].unsqueeze(1)
+        for k0, k1, dy, dx, lags in layout.groups(K):
+            b = F.index_select(1, (u - lags).to(F.device))
+            acc[:, k0:k1].add_(a * b[:, :, P + dy:P + dy + n, P + dx:P + dx + n])
+
+
+class FrameTail:
+    """The last ``layout.kept`` masked frames, padded, and each chunk's frames after them.
+
+    Parameters
+    ----------
+    layout : LagLayout
+    R, n : int
+    dtype, device
+    """
+
+    def __init__(self, layout, R, n, dtype, device):
+        self.layout, self.n = layout, int(n)
+        m = self.n + 2 * layout.pad
+        self.frames = torch.zeros((R, layout.kept, m, m), dtype=dtype, device=device)
+
+    def extend(self, M: torch.Tensor) -> torch.Tensor:
+        """Tensor (R, kept + k, m, m): the kept frames, then ``M`` (R, k, n, n) padded; keeps
+        the newest ``kept`` of them."""
+        P = self.layout.pad
+        new = torch.nn.functional.pad(M, (P, P, P, P)) if P else M
+        F = torch.cat([self.frames, new], dim=1).contiguous()
+        self.frames = F[:, F.shape[1] - self.layout.kept:].clone()
+        return F
+
+
+def window_moments(layout, G, start, end, n):
+    """C and c of a window from its sums and the frames at its edges.
+
+    Parameters
+    ----------
+    layout : LagLayout
+    G : Tensor (R, K, n, n)
+        The sums over u ∈ [t_a, t_b).
+    start, end : Tensor (R, kept, m, m)
+        The padded frames [t_a − kept, t_a) and [t_b − kept, t_b).
+
+    Returns
+    -------
+    C : Tensor (R·S, n_reg, n_reg)
+    c : Tensor (R·S, n_reg)
+        Realisation-major, S = n² points.
+    """
+    R, K_C, P, D = G.shape[0], layout.K_C, layout.pad, layout.kept
+    S, N = n * n, layout.n_reg
+    C = torch.empty((R, S, N, N), dtype=G.dtype, device=G.device)
+    for q in range(layout.Q):
+        e = layout.d + q
+        shifted = G[:, :K_C].clone()
+        for edge, sign in ((end, -1.0), (start, 1.0)):
+            T = torch.zeros((R, K_C, n, n), dtype=G.dtype, device=G.device)
+            lag_sums(layout, edge, T, D - e, D)
+            shifted = shifted - T if sign < 0 else shifted + T
+        shifted = torch.nn.functional.pad(shifted, (P, P, P, P)) if P else shifted
+        for i, (qi, oy, ox) in enumerate(layout.taps):
+            if qi != q:
+                continue
+            js, ks = layout.rows[i]
+            blk = shifted[:, ks.to(G.device), P + oy:P + oy + n, P + ox:P + ox + n]
+            blk = blk.reshape(R, -1, S).transpose(1, 2)            # (R, S, len(js))
+            C[:, :, i, js] = blk
+            C[:, :, js, i] = blk
+    c = G[:, layout.c_index.to(G.device)].reshape(R, N, S).transpose(1, 2)
+    return C.reshape(R * S, N, N), c.reshape(R * S, N)
+
+
+def _solve(C, c, rcond):
+    """:func:`~.analytic.solve_psd` over torch's threads, a slice of the filters each: LAPACK
+    runs the batch's small factorisations one after another on one core, and a filter's
+    solution does not depend on the slice it is solved in (MKL's CNR, one MKL thread)."""
+    if C.device.type != "cpu" or torch.get_num_threads() == 1:
+        return solve_psd(C, c, rcond)
+    out = torch.empty(c.shape, dtype=C.dtype, device=C.device)
+
+    def work(sl):
+        with one_mkl_thread():
+            out[sl] = solve_psd(C[sl], c[sl], rcond)
+
+    ckernel._over_slices(work, C.shape[0], -(-C.shape[0] // torch.get_num_threads()))
+    return out
+
+
+def solve_window(layout, G, start, end, n, rcond, active, pool=None, keep=False):
+    """The least-squares coefficients of a window, one realisation at a time.
+
+    Parameters
+    ----------
+    layout, G, start, end, n
+        As for :func:`window_moments`.
+    rcond : float
+        Cut-off of :func:`~.analytic.solve_psd`.
+    active : Tensor (R·S, n_reg)
+        0/1: zeroes the structurally absent taps exactly.
+    pool : callable, optional
+        ``pool(C, c) -> (C, c)`` applied to one realisation's moments (S filters) before the
+        solve.
+    keep : bool
+        Also return the moments.
+
+    Returns
+    -------
+    Tensor (R·S, n_reg), or (a, (C, c)) with ``keep``
+        Solved a realisation at a time, so the moments of one, not of all, are ever assembled.
+    """
+    R, S = G.shape[0], n * n
+    out, kept = [], []
+    for r in range(R):
+        C, c = window_moments(layout, G[r:r + 1], start[r:r + 1], end[r:r + 1], n)
+        if pool is not None:
+            C, c = pool(C, c)
+        out.append(_solve(C, c, rcond) * active[r * S:(r + 1) * S])
+        if keep:
+            kept.append((C, c))
+    a = torch.cat(out)
+    if keep:
+        return a, (torch.cat([k[0] for k in kept]), torch.cat([k[1] for k in kept]))
+    return a

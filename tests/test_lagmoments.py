@@ -1,0 +1,171 @@
+"""The batch kinds' training moments from lagged frame products (mcengine/predictors/lagmoments.py).
+
+Reference: the definition, C = Σ_t w(t − d) w(t − d)ᵀ and c = Σ_t w(t − d) m(t) over the
+window's pairs, with the regressors w gathered by ``regressor_block`` (an independent code path:
+shifted copies of the frames, no lag algebra). On random frames (unit variance, 60–90 frames,
+9–10 points across, so every window mixes interior, edge and corner points and windows that
+start at the first usable pair or later) the two agree to 1e-12 of the largest entry: both are
+sums of the same ≤ 90 products per entry in float64, so rounding is ~1e-15 relative; a wrong
+shift, lag or edge correction is an O(1) error. The sums run frame by frame in order, so the
+compiled and torch paths and every blocking of the frames give the same bits.
+"""
+import math
+
+import pytest
+import torch
+
+from mcengine.config import PredictorConfig
+from mcengine.predictors import PredictorContext, build_predictor, ckernel, lagmoments
+from mcengine.predictors.analytic import solve_psd
+from mcengine.predictors.lagmoments import FrameTail, LagLayout, lag_sums, window_moments
+from mcengine.predictors.regressors import regressor_block
+from mcengine.turbulence import PhaseGrid
+
+TOL = 1e-12
+
+
+def _frames(R, T, n, seed=3, mask=None):
+    g = torch.Generator().manual_seed(seed)
+    m = torch.randn((R, T, n, n), generator=g, dtype=torch.float64)
+    return m if mask is None else m * mask
+
+
+def _direct(m, s, Q, d, ta, tb):
+    """C (R·S, n_reg, n_reg), c (R·S, n_reg) over the pairs t ∈ [ta, tb) by definition."""
+    R, T, n, _ = m.shape
+    hist = torch.cat([torch.zeros((R, Q - 1, n, n), dtype=m.dtype), m], 1)
+    W = regressor_block(hist, s, Q)                    # (R, S, T, n_reg): w(t) at [.., t, :]
+    w = W[:, :, ta - d:tb - d]                         # w(t − d)
+    y = m[:, ta:tb].reshape(R, tb - ta, n * n).transpose(1, 2)
+    C = torch.einsum("rpti,rptj->rpij", w, w)
+    c = torch.einsum("rpti,rpt->rpi", w, y)
+    N = W.shape[-1]
+    return C.reshape(-1, N, N), c.reshape(-1, N)
+
+
+def _lagged(m, s, Q, d, ta, tb, block=7):
+    """The same window through FrameTail / lag_sums / window_moments, in blocks."""
+    R, T, n, _ = m.shape
+    lay = LagLayout(s, Q, d)
+    tail = FrameTail(lay, R, n, m.dtype, m.device)
+    G = torch.zeros((R, lay.combos.shape[0], n, n), dtype=m.dtype)
+    start = end = None
+    edges = sorted({0, ta, tb, T} | set(range(0, T, block)))
+    for t0, t1 in zip(edges[:-1], edges[1:]):
+        F = tail.extend(m[:, t0:t1])
+        if t0 == ta:
+            start = F[:, :lay.kept].clone()
+        if ta <= t0 < tb:
+            lag_sums(lay, F, G, lay.kept, lay.kept + t1 - t0)
+        if t1 == tb:
+            end = F[:, t1 - t0:].clone()
+    return window_moments(lay, G, start, end, n)
+
+
+@pytest.mark.parametrize("s,Q,d", [(1, 1, 2), (3, 1, 1), (3, 2, 2), (3, 5, 2), (5, 2, 3),
+                                   (1, 4, 0), (3, 3, 4)])
+@pytest.mark.parametrize("window", ["first", "later"])
+def test_window_moments_equal_the_definition(s, Q, d, window):
+    n, T = 9, 70
+    m = _frames(2, T, n)
+    f = d + Q - 1                                      # the first usable pair
+    ta, tb = (f, 45) if window == "first" else (23, 61)
+    C, c = _lagged(m, s, Q, d, ta, tb)
+    Cr, cr = _direct(m, s, Q, d, ta, tb)
+    scale = float(Cr.abs().max())
+    assert float((C - Cr).abs().max()) <= TOL * scale
+    assert float((c - cr).abs().max()) <= TOL * scale
+    assert torch.equal(C, C.mT)                        # symmetric by construction, exactly
+
+
+def test_torch_path_and_blocking_give_the_same_bits(monkeypatch):
+    m = _frames(2, 60, 10)
+    ref = _lagged(m, 3, 5, 2, 30, 55, block=16)
+    for block in (1, 5):
+        got = _lagged(m, 3, 5, 2, 30, 55, block=block)
+        assert all(torch.equal(a, b) for a, b in zip(ref, got)), block
+    monkeypatch.setattr(ckernel, "lag_sums", lambda *a, **k: False)
+    got = _lagged(m, 3, 5, 2, 30, 55, block=16)
+    assert all(torch.equal(a, b) for a, b in zip(ref, got))
+
+
+def test_the_compiled_path_is_the_one_that_runs():
+    """Where a compiler works the kernel must be taken (else the speed claims are the torch
+    path's); the no-compiler case is the monkeypatched test above."""
+    if ckernel.unavailable(45, torch.float64):
+        pytest.skip("no compiled kernel on this machine")
+    lay = LagLayout(3, 5, 2)
+    F = torch.zeros((1, lay.kept + 3, 13, 13), dtype=torch.float64)
+    acc = torch.zeros((1, lay.combos.shape[0], 9, 9), dtype=torch.float64)
+    assert ckernel.lag_sums(F, acc, lay.pad, lay.kept, lay.kept + 3, lay.combos, 45)
+
+
+def _ctx(n, R, aperture="square", block=16):
+    grid = PhaseGrid(n=n, pitch=0.5, aperture=aperture)
+    return PredictorContext(grid=grid, realisations=R, delay=2, dt=1e-3, r0=0.2, L0=24.0,
+                            noise_variance=0.0, block=block)
+
+
+@pytest.mark.parametrize("pool", [False, True])
+def test_batch_predictor_moments_and_coefficients(pool):
+    """A batch fit's kept moments are the definition's; its coefficients solve them (with
+    ``pool``: summed over the points of each availability pattern)."""
+    n, R, train = 9, 2, 0.04
+    m = _frames(R, 60, n, seed=8)
+    p = build_predictor(PredictorConfig("b", "batch", 3, 2, {"train": train, "rcond": 1e-10}),
+                        _ctx(n, R, block=16))
+    p.pool = pool
+    p.keep_moments = True
+    p.step_block(m)
+    assert p.trained
+    Cr, cr = _direct(m, 3, 2, 2, p.first_update, 40)
+    C, c = p.moments
+    if pool:
+        C2, c2 = [], []
+        for r in range(R):
+            a, b = p._pool_moments(Cr[r * n * n:(r + 1) * n * n], cr[r * n * n:(r + 1) * n * n])
+            C2.append(a)
+            c2.append(b)
+        Cr, cr = torch.cat(C2), torch.cat(c2)
+    scale = float(Cr.abs().max())
+    assert float((C - Cr).abs().max()) <= TOL * scale
+    assert float((c - cr).abs().max()) <= TOL * scale
+    a = solve_psd(Cr, cr, 1e-10) * p._active
+    assert float((p.a - a).abs().max()) <= 1e-8 * float(a.abs().max())
+
+
+def test_reset_batch_windows_against_the_definition():
+    """Overlapping windows (W = 30, retrained every 12 frames, the first at 20 starting before
+    the first usable pair) on a circular aperture: each model solves its window's moments."""
+    n, R = 10, 2
+    mask = PhaseGrid(n=n, pitch=0.5, aperture="circular").mask
+    assert 0 < mask.sum() < n * n
+    m = _frames(R, 70, n, seed=11, mask=torch.tensor(mask, dtype=torch.float64))
+    p = build_predictor(PredictorConfig("r", "reset_batch", 3, 3,
+                                        {"train": 0.02, "reset_every": 0.012, "window": 0.03,
+                                         "rcond": 1e-10}), _ctx(n, R, "circular", block=5))
+    seen = []
+    for t in range(0, 70, 5):
+        p.step_block(m[:, t:t + 5])
+        if p.trainings > len(seen):
+            seen.append((p.t, p.a.clone()))
+    assert len(seen) >= 4
+    for j, (tb, a) in enumerate(seen):
+        tb = p.retrain_time(j)
+        Cr, cr = _direct(m, 3, 3, 2, max(p.first_update, tb - p.Tw), tb)
+        ref = solve_psd(Cr, cr, 1e-10) * p._active
+        assert float((a - ref).abs().max()) <= 1e-8 * float(ref.abs().max()), j
+
+
+def test_memory_estimate_counts_the_sums():
+    """The plan's bytes for s3t5 at 74², R = 6: the sums (K = 143 per point and live set), not
+    n_reg² moments per point; within 1 % of the count written out here."""
+    from mcengine.predictors.batch import BatchPredictor, ResetBatchPredictor, _sums_per_point
+    assert _sums_per_point(45, 3, 2) == len(LagLayout(3, 5, 2).combos) == 143
+    assert _sums_per_point(1, 1, 2) == len(LagLayout(1, 1, 2).combos) == 2
+    S, R = 74 * 74, 6
+    got = ResetBatchPredictor.memory_bytes(S, R, 45, 8, {"train": 2.5, "reset_every": 1.0},
+                                           spatial=3, delay=2)
+    want = S * R * (45 + 4 * 143) * 8 + S * (45 * 45 + 45) * 8 * 4
+    assert math.isclose(got, want, rel_tol=0.01)
+    assert BatchPredictor.memory_bytes(S, R, 45, 8, {}, spatial=3, delay=2) < got
