@@ -17,7 +17,8 @@ import torch
 from mcengine.config import PredictorConfig
 from mcengine.predictors import PredictorContext, build_predictor, ckernel, lagmoments
 from mcengine.predictors.analytic import solve_psd
-from mcengine.predictors.lagmoments import FrameTail, LagLayout, lag_sums, window_moments
+from mcengine.predictors.lagmoments import (FrameTail, LagLayout, _psd_solve_torch, filter_major,
+                                            lag_sums, psd_solve, window_moments)
 from mcengine.predictors.regressors import regressor_block
 from mcengine.turbulence import PhaseGrid
 
@@ -44,7 +45,7 @@ def _direct(m, s, Q, d, ta, tb):
 
 
 def _lagged(m, s, Q, d, ta, tb, block=7):
-    """The same window through FrameTail / lag_sums / window_moments, in blocks."""
+    """The same window through FrameTail / lag_sums / window_moments, in blocks (filter-major)."""
     R, T, n, _ = m.shape
     lay = LagLayout(s, Q, d)
     tail = FrameTail(lay, R, n, m.dtype, m.device)
@@ -59,7 +60,7 @@ def _lagged(m, s, Q, d, ta, tb, block=7):
             lag_sums(lay, F, G, lay.kept, lay.kept + t1 - t0)
         if t1 == tb:
             end = F[:, t1 - t0:].clone()
-    return window_moments(lay, G, start, end, n)
+    return filter_major(*window_moments(lay, G, start, end, n))
 
 
 @pytest.mark.parametrize("s,Q,d", [(1, 1, 2), (3, 1, 1), (3, 2, 2), (3, 5, 2), (5, 2, 3),
@@ -122,10 +123,12 @@ def test_batch_predictor_moments_and_coefficients(pool):
     C, c = p.moments
     if pool:
         C2, c2 = [], []
+        S = n * n
         for r in range(R):
-            a, b = p._pool_moments(Cr[r * n * n:(r + 1) * n * n], cr[r * n * n:(r + 1) * n * n])
-            C2.append(a)
-            c2.append(b)
+            a, b = p._pool_moments(Cr[r * S:(r + 1) * S].permute(1, 2, 0),
+                                   cr[r * S:(r + 1) * S].T)
+            C2.append(a.permute(2, 0, 1))
+            c2.append(b.T)
         Cr, cr = torch.cat(C2), torch.cat(c2)
     scale = float(Cr.abs().max())
     assert float((C - Cr).abs().max()) <= TOL * scale
@@ -169,3 +172,50 @@ def test_memory_estimate_counts_the_sums():
     want = S * R * (45 + 4 * 143) * 8 + S * (45 * 45 + 45) * 8 * 4
     assert math.isclose(got, want, rel_tol=0.01)
     assert BatchPredictor.memory_bytes(S, R, 45, 8, {}, spatial=3, delay=2) < got
+
+
+def _systems(S=37, N=12, seed=4):
+    """S random SPD systems (tap-major), a third with structurally absent taps (zero rows and
+    columns), one rank-deficient with every tap active, one indefinite."""
+    g = torch.Generator().manual_seed(seed)
+    W = torch.randn((S, 3 * N, N), generator=g, dtype=torch.float64)
+    act = torch.ones((S, N), dtype=torch.float64)
+    act[::3, N // 2:] = 0
+    W = W * act[:, None, :]
+    C = W.mT @ W
+    C[5] = W[5, :4].mT @ W[5, :4]                     # rank 4 of 12, all taps active
+    C[6] = C[6] - 2 * torch.linalg.eigvalsh(C[6])[-1] * torch.eye(N, dtype=torch.float64) * \
+        (torch.arange(N) == 3).double()                # one negative eigenvalue
+    c = torch.einsum("sij,sj->si", C, torch.randn((S, N), generator=g, dtype=torch.float64))
+    return C.permute(1, 2, 0).contiguous(), c.T.contiguous(), act.T.contiguous()
+
+
+def test_psd_solve_is_the_pseudo_inverse_solution():
+    """Against analytic.solve_psd (Cholesky or eigh by MKL): the same solutions to 1e-9 of
+    their size (condition numbers here ~1e3–1e5); the rank-deficient and indefinite systems
+    go to the eigen-path (compared exactly as solve_psd's own fallback does)."""
+    C, c, act = _systems()
+    a = psd_solve(C, c, act, 1e-10)
+    ref = solve_psd(C.permute(2, 0, 1), c.T, 1e-10) * act.T
+    err = (a - ref).abs().max(1).values / ref.abs().max(1).values
+    assert float(err.max()) < 1e-9
+    assert torch.all(a[act.T == 0] == 0)
+
+
+def test_psd_solve_paths_lanes_and_threads_give_the_same_bits():
+    C, c, act = _systems(S=37)
+    got = ckernel.psd_solve(C, c, act, 1e-10)
+    ref = _psd_solve_torch(C.clone(), c, act, 1e-10)
+    if got is not None:
+        assert torch.equal(got[0], ref[0]) and torch.equal(got[1], ref[1])
+    assert not bool(ref[1][5]) and not bool(ref[1][6])     # left for the eigen-path
+    whole = psd_solve(C, c, act, 1e-10)
+    for lo, hi in ((0, 1), (3, 20), (29, 37)):             # other lanes, groups and S
+        part = psd_solve(C[:, :, lo:hi], c[:, lo:hi], act[:, lo:hi], 1e-10)
+        assert torch.equal(part, whole[lo:hi])
+    old = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        assert torch.equal(psd_solve(C, c, act, 1e-10), whole)
+    finally:
+        torch.set_num_threads(old)

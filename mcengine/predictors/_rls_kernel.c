@@ -259,12 +259,12 @@ NO_CONTRACT_ATTR int mce_lag_sums(const real *restrict F, real *restrict acc, lo
             return -1;
         real *restrict A = acc + rk * n * n;
         const real *Fr = F + r * T * m * m;
-        for (long u = u0; u < u1; u++) {
-            const real *a = Fr + u * m * m + pad * m + pad;
-            const real *b = Fr + (u - lag[c]) * m * m + (pad + dy[c]) * m + pad + dx[c];
-            for (long y = 0; y < n; y++) {
-                const real *ay = a + y * m, *by = b + y * m;
-                real *restrict Ay = A + y * n;
+        const long shift = -lag[c] * m * m + dy[c] * m + dx[c];
+        /* row by row: a row of sums stays in registers / L1 across the frames */
+        for (long y = 0; y < n; y++) {
+            real *restrict Ay = A + y * n;
+            for (long u = u0; u < u1; u++) {
+                const real *ay = Fr + u * m * m + (pad + y) * m + pad, *by = ay + shift;
                 for (long x = 0; x < n; x++) {
                     const real p = ay[x] * by[x];
                     Ay[x] = Ay[x] + p;
@@ -272,5 +272,126 @@ NO_CONTRACT_ATTR int mce_lag_sums(const real *restrict F, real *restrict acc, lo
             }
         }
     }
+    return 0;
+}
+
+/* Certified LDL^T solves of S symmetric n x n systems (the batch fits' least squares;
+ * mcengine/predictors/lagmoments.py has the argument and the torch path with the same bits).
+ * Per filter, with A = C on the active taps (act 0/1) and the identity on the others:
+ *   A = L D L^T right-looking (unit L; each entry's updates in column order), X = L^-1 by
+ *   forward substitution, tr = sum over active (k, q) of X_kq^2 / D_k (rows accumulated per
+ *   column, then the columns in order) = trace of C_act^-1, t = trace of C_act; if every
+ *   D_k > 0 and 1 / tr > rcond * t, every eigenvalue of C_act is above the cut: a = X^T D^-1 X c
+ *   on the active taps, ok = 1; otherwise ok = 0, a = 0, for the caller's eigen-pseudo-inverse.
+ *   Only + - * / (no square root: torch's is not correctly rounded), each product rounded
+ *   before its add (no FMA). Always double.
+ * Layout: tap-major, C (n, n, S), c, act and a (n, S): DV consecutive filters fill the lanes
+ * of one vector, so every step is a whole-vector operation whatever n (lanes are independent:
+ * a filter's bits do not depend on its neighbours, on S or on the groups g0 .. g1 - 1 given). */
+enum { DV = 8 };
+typedef double dvec __attribute__((vector_size(DV * sizeof(double))));
+typedef long lvec __attribute__((vector_size(DV * sizeof(long))));
+
+NO_CONTRACT_ATTR int mce_psd_solve(const double *restrict C, const double *restrict c,
+                                   const double *restrict act, double *restrict a,
+                                   unsigned char *restrict ok, long n, long S, double rcond,
+                                   long g0, long g1)
+{
+    NO_CONTRACT
+    dvec *L = aligned_alloc(64, sizeof(dvec) * (size_t)(2 * n * n + 6 * n));
+    if (!L)
+        return -1;
+    dvec *X = L + n * n, *z = X + n * n, *acc = z + n, *cv = acc + n, *w = cv + n,
+         *D = w + n, *ab = D + n;
+    const dvec zero = {0}, one = zero + 1.0;
+    for (long g = g0; g < g1; g++) {
+        const long b = g * DV, nb = S - b < DV ? S - b : DV;
+        for (long i = 0; i < n; i++) {                   /* lanes past S: A = I, c = 0 */
+            dvec v = one;
+            memcpy(&v, act + i * S + b, sizeof(double) * nb);
+            ab[i] = v;
+            v = zero;
+            memcpy(&v, c + i * S + b, sizeof(double) * nb);
+            cv[i] = ab[i] * v;
+        }
+        dvec t = zero;
+        for (long i = 0; i < n; i++) {
+            for (long j = 0; j < n; j++) {
+                dvec v = i == j ? one : zero;
+                memcpy(&v, C + (i * n + j) * S + b, sizeof(double) * nb);
+                L[i * n + j] = ab[i] * ab[j] * v;
+            }
+            t = t + L[i * n + i];
+            L[i * n + i] = L[i * n + i] + (one - ab[i]);
+        }
+        lvec good = (lvec)(zero == zero);
+        for (long j = 0; j < n; j++) {                  /* right-looking L D L^T */
+            const dvec d = L[j * n + j];
+            good = good & (lvec)(d > zero);
+            D[j] = d;
+            for (long i = j + 1; i < n; i++) {
+                w[i] = L[i * n + j];
+                L[i * n + j] = w[i] / d;
+            }
+            for (long i = j + 1; i < n; i++) {
+                const dvec lij = L[i * n + j];
+                dvec *Li = L + i * n;
+                for (long k = j + 1; k <= i; k++) {
+                    const dvec p = lij * w[k];
+                    Li[k] = Li[k] - p;
+                }
+            }
+        }
+        for (long i = 0; i < n * n; i++)                 /* X = L^-1 (unit lower) */
+            X[i] = zero;
+        for (long i = 0; i < n; i++)
+            X[i * n + i] = one;
+        for (long j = 0; j < n; j++) {
+            const dvec *Xj = X + j * n;
+            for (long i = j + 1; i < n; i++) {
+                const dvec lij = L[i * n + j];
+                dvec *Xi = X + i * n;
+                for (long q = 0; q <= j; q++) {
+                    const dvec p = lij * Xj[q];
+                    Xi[q] = Xi[q] - p;
+                }
+            }
+        }
+        for (long q = 0; q < n; q++)
+            acc[q] = zero;
+        for (long k = 0; k < n; k++)
+            for (long q = 0; q < n; q++) {
+                const dvec x = ab[k] * ab[q] * X[k * n + q];
+                const dvec p = x * x / D[k];
+                acc[q] = acc[q] + p;
+            }
+        dvec tr = zero;
+        for (long q = 0; q < n; q++)
+            tr = tr + acc[q];
+        good = good & (lvec)(one / tr > rcond * t);
+        for (long i = 0; i < n; i++)
+            z[i] = zero;
+        for (long j = 0; j < n; j++)                    /* z = X c, column after column */
+            for (long i = 0; i < n; i++) {
+                const dvec p = X[i * n + j] * cv[j];
+                z[i] = z[i] + p;
+            }
+        for (long i = 0; i < n; i++)
+            z[i] = z[i] / D[i];
+        for (long q = 0; q < n; q++)
+            acc[q] = zero;
+        for (long i = 0; i < n; i++)                    /* a = X^T z, row after row */
+            for (long q = 0; q < n; q++) {
+                const dvec p = X[i * n + q] * z[i];
+                acc[q] = acc[q] + p;
+            }
+        for (long q = 0; q < n; q++) {
+            const dvec out = (dvec)((lvec)(ab[q] * acc[q]) & good);   /* 0 where not ok */
+            memcpy(a + q * S + b, &out, sizeof(double) * nb);
+        }
+        for (long l = 0; l < nb; l++)
+            ok[b + l] = good[l] != 0;
+    }
+    free(L);
     return 0;
 }

@@ -34,7 +34,7 @@ from .ckernel import matvec
 from .regressors import band_columns, stack_lags
 
 __all__ = ["PatternClasses", "analytic_covariances", "analytic_predictor", "solve_patterns",
-           "solve_psd"]
+           "solve_psd", "eigen_solve"]
 
 
 def _offsets(s, Q):
@@ -198,13 +198,19 @@ def solve_psd(C, c, rcond=1e-13):
         ok[ok.clone()] = certified                     # the uncertified are redone below
     rest = ~ok
     if bool(rest.any()):
-        evals, evecs = torch.linalg.eigh(C64[rest])
-        cut = rcond * evals[..., -1:].clamp_min(0)
-        inv = torch.where(evals > cut,
-                          1.0 / torch.where(evals > cut, evals, torch.ones_like(evals)),
-                          torch.zeros_like(evals))
-        a[rest] = _matvec(evecs, inv * _matvec(evecs.mT, c64[rest]))
+        a[rest] = eigen_solve(C64[rest], c64[rest], rcond)
     return a.to(dtype)
+
+
+def eigen_solve(C, c, rcond):
+    """The eigen-pseudo-inverse solution of C a = c (C (B, n, n) symmetric PSD, float64):
+    eigenvalues below ``rcond`` × the largest are discarded."""
+    evals, evecs = torch.linalg.eigh(C)
+    cut = rcond * evals[..., -1:].clamp_min(0)
+    inv = torch.where(evals > cut,
+                      1.0 / torch.where(evals > cut, evals, torch.ones_like(evals)),
+                      torch.zeros_like(evals))
+    return _matvec(evecs, inv * _matvec(evecs.mT, c))
 
 
 def analytic_predictor(s, Q, pitch, r0, L0, speeds, dt, delay, direction=0.0,

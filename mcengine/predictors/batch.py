@@ -136,16 +136,16 @@ class BatchPredictor(_LagTraining, Predictor):
         return (self.train_frames,)
 
     def _pool_moments(self, C, c):
-        """One realisation's moments (S filters), each point's replaced by the sum over the
-        points that share its availability pattern (one filter per pattern)."""
+        """One realisation's tap-major moments (N, N, S), (N, S), each point's replaced by the
+        sum over the points that share its availability pattern (one filter per pattern)."""
         _, idx = pattern_index(self.available)
         P = int(idx.max()) + 1
         out = []
         for x in (C, c):
-            flat = x.reshape(self.S, -1)
-            sums = torch.zeros((P, flat.shape[-1]), dtype=x.dtype, device=x.device)
-            sums.index_add_(0, idx, flat)
-            out.append(sums[idx].reshape(x.shape))
+            flat = x.reshape(-1, self.S)
+            sums = torch.zeros((flat.shape[0], P), dtype=x.dtype, device=x.device)
+            sums.index_add_(1, idx, flat)
+            out.append(sums[:, idx].reshape(x.shape))
         return tuple(out)
 
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):

@@ -48,7 +48,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["rls_kernel", "regressor_kernel", "matvec", "lag_sums", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
+__all__ = ["rls_kernel", "regressor_kernel", "matvec", "lag_sums", "psd_solve", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
 
 SOURCE = Path(__file__).with_name("_rls_kernel.c")
 FLAGS = ["-O3", "-std=c11", "-ffp-contract=fast", "-fno-math-errno", "-fPIC", "-shared"]
@@ -65,6 +65,7 @@ _WARNED: set = set()       # (n, dtype) already warned about
 _GATHER: dict = {}         # (n, dtype) -> ctypes regressor gather or None
 _MATVEC: dict = {}         # (n, dtype) -> (product, transposed product) ctypes functions or None
 _LAGS: dict = {}           # (n, dtype) -> lagged frame products ctypes function or None
+_SOLVES: dict = {}         # n -> certified Cholesky solve ctypes function or None
 _RECORD = threading.local()  # .used: the set of record_kernels() in this thread
 
 
@@ -531,6 +532,65 @@ def lag_sums(F: torch.Tensor, acc: torch.Tensor, pad: int, u0: int, u1: int,
 
     _over_slices(work, R * K, -(-R * K // torch.get_num_threads()))
     return True
+
+
+def _solve_function(n):
+    key = int(n)
+    if key not in _SOLVES:
+        with _LOCK:
+            if key not in _SOLVES:
+                fn = None
+                if 1 <= key <= MAX_N:
+                    try:
+                        fn = ctypes.CDLL(str(_build(key, torch.float64))).mce_psd_solve
+                        fn.argtypes = [ctypes.c_void_p] * 5 + [ctypes.c_long, ctypes.c_long,
+                                                               ctypes.c_double, ctypes.c_long,
+                                                               ctypes.c_long]
+                        fn.restype = ctypes.c_int
+                    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
+                        fn = None
+                _SOLVES[key] = fn
+    return _SOLVES[key]
+
+
+#: filters per vector in the compiled solve (DV in the C source)
+SOLVE_LANES = 8
+
+
+def psd_solve(C: torch.Tensor, c: torch.Tensor, active: torch.Tensor, rcond: float):
+    """The certified solves of :func:`mcengine.predictors.lagmoments.psd_solve`, compiled
+    (the same bits); None where it does not apply (another device, no compiler).
+
+    Parameters
+    ----------
+    C : Tensor (n, n, S) float64
+        Tap-major: the S filters' entry (i, j) side by side.
+    c, active : Tensor (n, S) float64
+    rcond : float
+
+    Returns
+    -------
+    (Tensor (n, S) float64, Tensor (S,) bool) or None
+        The solutions and which filters were solved (the others are zero).
+    """
+    if C.device.type != "cpu" or C.dtype != torch.float64:
+        return None
+    n, _, S = C.shape
+    fn = _solve_function(n)
+    if fn is None:
+        return None
+    C, c, active = C.contiguous(), c.contiguous(), active.contiguous()
+    a = torch.empty((n, S), dtype=torch.float64)
+    ok = torch.empty(S, dtype=torch.uint8)
+    groups = -(-S // SOLVE_LANES)
+
+    def work(sl):
+        if fn(C.data_ptr(), c.data_ptr(), active.data_ptr(), a.data_ptr(), ok.data_ptr(), n, S,
+              float(rcond), sl.start, sl.stop) != 0:
+            raise MemoryError("solve kernel: could not allocate its work buffer")
+
+    _over_slices(work, groups, -(-groups // torch.get_num_threads()))
+    return a, ok.bool()
 
 
 def _wrap_gather(cfn):

@@ -26,11 +26,10 @@ from __future__ import annotations
 
 import torch
 
-from .._reproducible import one_mkl_thread
 from . import ckernel
-from .analytic import solve_psd
+from .analytic import eigen_solve
 
-__all__ = ["LagLayout", "FrameTail", "lag_sums", "window_moments", "solve_window"]
+__all__ = ["LagLayout", "FrameTail", "lag_sums", "window_moments", "psd_solve", "solve_window"]
 
 
 class LagLayout:
@@ -150,7 +149,7 @@ class FrameTail:
 
 
 def window_moments(layout, G, start, end, n):
-    """C and c of a window from its sums and the frames at its edges.
+    """C and c of a window from its sums and the frames at its edges, tap-major.
 
     Parameters
     ----------
@@ -162,13 +161,14 @@ def window_moments(layout, G, start, end, n):
 
     Returns
     -------
-    C : Tensor (R·S, n_reg, n_reg)
-    c : Tensor (R·S, n_reg)
-        Realisation-major, S = n² points.
+    C : Tensor (R, n_reg, n_reg, S)
+    c : Tensor (R, n_reg, S)
+        Entry (i, j) of every point side by side (S = n² points, row-major), the layout the
+        solve reads; :func:`filter_major` gives (R·S, n_reg, n_reg).
     """
     R, K_C, P, D = G.shape[0], layout.K_C, layout.pad, layout.kept
     S, N = n * n, layout.n_reg
-    C = torch.empty((R, S, N, N), dtype=G.dtype, device=G.device)
+    C = torch.empty((R, N, N, S), dtype=G.dtype, device=G.device)
     for q in range(layout.Q):
         e = layout.d + q
         shifted = G[:, :K_C].clone()
@@ -182,27 +182,108 @@ def window_moments(layout, G, start, end, n):
                 continue
             js, ks = layout.rows[i]
             blk = shifted[:, ks.to(G.device), P + oy:P + oy + n, P + ox:P + ox + n]
-            blk = blk.reshape(R, -1, S).transpose(1, 2)            # (R, S, len(js))
-            C[:, :, i, js] = blk
-            C[:, :, js, i] = blk
-    c = G[:, layout.c_index.to(G.device)].reshape(R, N, S).transpose(1, 2)
-    return C.reshape(R * S, N, N), c.reshape(R * S, N)
+            blk = blk.reshape(R, -1, S)                            # (R, len(js), S)
+            C[:, i, js] = blk
+            C[:, js, i] = blk
+    c = G[:, layout.c_index.to(G.device)].reshape(R, N, S)
+    return C, c
 
 
-def _solve(C, c, rcond):
-    """:func:`~.analytic.solve_psd` over torch's threads, a slice of the filters each: LAPACK
-    runs the batch's small factorisations one after another on one core, and a filter's
-    solution does not depend on the slice it is solved in (MKL's CNR, one MKL thread)."""
-    if C.device.type != "cpu" or torch.get_num_threads() == 1:
-        return solve_psd(C, c, rcond)
-    out = torch.empty(c.shape, dtype=C.dtype, device=C.device)
+def filter_major(C, c):
+    """(R, N, N, S), (R, N, S) tap-major moments as (R·S, N, N), (R·S, N)."""
+    R, N, _, S = C.shape
+    return (C.permute(0, 3, 1, 2).reshape(R * S, N, N),
+            c.permute(0, 2, 1).reshape(R * S, N))
 
-    def work(sl):
-        with one_mkl_thread():
-            out[sl] = solve_psd(C[sl], c[sl], rcond)
 
-    ckernel._over_slices(work, C.shape[0], -(-C.shape[0] // torch.get_num_threads()))
-    return out
+def psd_solve(C, c, active, rcond):
+    """The least-squares coefficients a of C a = c on the active taps, zero on the others.
+
+    The same solution as :func:`~.analytic.solve_psd` (the eigen-pseudo-inverse with
+    eigenvalues below ``rcond`` × the largest discarded), got by an LDLᵀ factorisation
+    wherever it provably equals it. With A = C on the active taps and the identity on the
+    structurally absent ones (whose rows and columns of C are zero: their regressors are the
+    zero padding), A = L D Lᵀ and X = L⁻¹: Σ_k X_kq² / D_k over the active block is
+    trace C_act⁻¹ = Σ 1/λ_i ≥ 1/λ_min and trace C_act ≥ λ_max, so 1 / that > rcond · trace C_act
+    puts every eigenvalue above the cut, and then a = Xᵀ D⁻¹ X c is the pseudo-inverse
+    solution (no square root: torch's is not correctly rounded, the C library's is). The
+    others (not positive definite, or not so certified: condition numbers within n² of
+    1/rcond) go through :func:`~.analytic.eigen_solve`. Edge points thus need no
+    eigen-decomposition.
+
+    The factorisation, inverse and sums run in a stated order, each product rounded before
+    its add (compiled: :func:`~.ckernel.psd_solve`, 8 filters to a vector; here in torch,
+    one column at a time over the whole batch, the same bits), so the result depends neither
+    on the BLAS nor on MKL's code path, the batch or the threads.
+
+    Parameters
+    ----------
+    C : Tensor (N, N, S)
+        Tap-major (:func:`window_moments`).
+    c, active : Tensor (N, S)
+        ``active`` 0/1.
+    rcond : float
+
+    Returns
+    -------
+    Tensor (S, N)
+        Filter-major, in the dtype of ``C``; computed in float64.
+    """
+    dtype = C.dtype
+    C64, c64 = C.to(torch.float64).contiguous(), c.to(torch.float64).contiguous()
+    act = active.to(device=C.device, dtype=torch.float64).contiguous()
+    got = ckernel.psd_solve(C64, c64, act, rcond)
+    a, ok = got if got is not None else _psd_solve_torch(C64, c64, act, rcond)
+    a = a.T.contiguous()
+    rest = (~ok).nonzero().squeeze(1)
+    if rest.numel():
+        a[rest] = eigen_solve(C64[:, :, rest].permute(2, 0, 1), c64[:, rest].T,
+                              rcond) * act[:, rest].T
+    return a.to(dtype)
+
+
+def _psd_solve_torch(C, c, act, rcond):
+    """:func:`~.ckernel.psd_solve` in torch, operation for operation (see the C source);
+    tap-major C (N, N, S), c and act (N, S)."""
+    N, _, S = C.shape
+    L = (act[:, None, :] * act[None, :, :]) * C
+    t = torch.zeros(S, dtype=C.dtype, device=C.device)
+    for i in range(N):
+        t = t + L[i, i]
+    idx = torch.arange(N, device=C.device)
+    L[idx, idx] = L[idx, idx] + (1.0 - act)
+    cv = act * c
+    good = torch.ones(S, dtype=torch.bool, device=C.device)
+    D = torch.empty((N, S), dtype=C.dtype, device=C.device)
+    for j in range(N):                                   # right-looking L D Lᵀ
+        d = L[j, j].clone()
+        good &= d > 0
+        D[j] = d
+        w = L[j + 1:, j].clone()
+        L[j + 1:, j] = w / d
+        col = L[j + 1:, j]
+        L[j + 1:, j + 1:] = L[j + 1:, j + 1:] - col[:, None] * w[None, :]
+    X = torch.zeros_like(L)
+    X[idx, idx] = 1.0
+    for j in range(N):                                   # X = L⁻¹, forward substitution
+        X[j + 1:, :j + 1] = X[j + 1:, :j + 1] - L[j + 1:, j, None] * X[j, None, :j + 1]
+    acc = torch.zeros((N, S), dtype=C.dtype, device=C.device)
+    for k in range(N):
+        x = (act[k] * act) * X[k]
+        acc = acc + x * x / D[k]
+    tr = torch.zeros(S, dtype=C.dtype, device=C.device)
+    for q in range(N):
+        tr = tr + acc[q]
+    ok = good & (1.0 / tr > rcond * t)
+    z = torch.zeros((N, S), dtype=C.dtype, device=C.device)
+    for j in range(N):                                   # z = X c, column after column
+        z = z + X[:, j] * cv[j]
+    z = z / D
+    a = torch.zeros((N, S), dtype=C.dtype, device=C.device)
+    for i in range(N):                                   # a = Xᵀ z, row after row
+        a = a + X[i] * z[i]
+    a = act * a
+    return torch.where(ok, a, torch.zeros_like(a)), ok
 
 
 def solve_window(layout, G, start, end, n, rcond, active, pool=None, keep=False):
@@ -213,14 +294,14 @@ def solve_window(layout, G, start, end, n, rcond, active, pool=None, keep=False)
     layout, G, start, end, n
         As for :func:`window_moments`.
     rcond : float
-        Cut-off of :func:`~.analytic.solve_psd`.
+        Cut-off of the pseudo-inverse (:func:`psd_solve`).
     active : Tensor (R·S, n_reg)
-        0/1: zeroes the structurally absent taps exactly.
+        0/1: the structurally available taps; the others get exactly zero.
     pool : callable, optional
-        ``pool(C, c) -> (C, c)`` applied to one realisation's moments (S filters) before the
-        solve.
+        ``pool(C, c) -> (C, c)`` applied to one realisation's tap-major moments
+        (N, N, S), (N, S) before the solve.
     keep : bool
-        Also return the moments.
+        Also return the moments, filter-major (R·S, N, N), (R·S, N).
 
     Returns
     -------
@@ -231,11 +312,12 @@ def solve_window(layout, G, start, end, n, rcond, active, pool=None, keep=False)
     out, kept = [], []
     for r in range(R):
         C, c = window_moments(layout, G[r:r + 1], start[r:r + 1], end[r:r + 1], n)
+        C, c = C[0], c[0]
         if pool is not None:
             C, c = pool(C, c)
-        out.append(_solve(C, c, rcond) * active[r * S:(r + 1) * S])
+        out.append(psd_solve(C, c, active[r * S:(r + 1) * S].T, rcond))
         if keep:
-            kept.append((C, c))
+            kept.append(filter_major(C[None], c[None]))
     a = torch.cat(out)
     if keep:
         return a, (torch.cat([k[0] for k in kept]), torch.cat([k[1] for k in kept]))
