@@ -330,7 +330,7 @@ def test_spectral_screens_memory_is_in_the_plan():
            "wind": {"model": "constant", "speed": 10.0, "duration": 0.1},
            "predictors": [{"name": "i", "kind": "ideal", "spatial": 3, "temporal": 2}]}
     parts = build_plan(parse_config(doc)).cases[0].resources.parts
-    assert parts["strip"] == spectral_memory(24, 24.0, 1, block=16)
+    assert parts["strip"] == spectral_memory(24, 24.0, 1, block=32)   # runtime.block's default
     doc["atmosphere"]["wind_direction"] = 90.0
     strip = build_plan(parse_config(doc)).cases[0].resources.parts["strip"]
     assert strip != parts["strip"] and strip > 24 * 24 * 100

@@ -203,7 +203,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
                              doc="Run the chunks on dask.distributed: {local_workers: N, "
                              "threads_per_worker: M} or {address: 'tcp://host:port'}; null: "
                              "in this process."),
-        "block": Field("int", 16, "a positive number of frames per block update", low=1,
+        "block": Field("int", 32, "a positive number of frames per block update", low=1,
                        unit="frames", doc="Most frames a predictor processes in one block "
                        "update."),
         "kernel": Field("choice", "auto", "one of auto, compiled, torch",

@@ -112,7 +112,7 @@ class PredictorContext:
     device: Any = "cpu"
     dtype: Any = torch.float64
     # the schema's runtime.block and runtime.kernel defaults (tests/test_architecture.py)
-    block: int = 16
+    block: int = 32
     kernel: str = "auto"
     statistics: Any = None
     #: the realisations' seed keys ``(experiment seed, case, realisation)``, R of them
@@ -331,7 +331,7 @@ class Predictor:
 
     @classmethod
     def memory_bytes(cls, points: int, realisations: int, n_reg: int, itemsize: int,
-                     params=None, *, block: int = 16, spatial: int | None = None) -> int:
+                     params=None, *, block: int = 32, spatial: int | None = None) -> int:
         """Bytes of state one predictor of this kind holds (for the run plan).
 
         Parameters

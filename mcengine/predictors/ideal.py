@@ -152,7 +152,7 @@ class IdealPredictor(Predictor):
     parameters = dict(TABLE_PARAMETERS)
 
     @classmethod
-    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, block=16,
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, block=32,
                      spatial=None):
         """The speed table (once per chunk), each realisation's interpolated block of it and
         its coefficients."""

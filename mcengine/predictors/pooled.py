@@ -252,7 +252,7 @@ class _PooledBase(Predictor):
         return forgetting_reason(kind or cls.kind, params, seconds)
 
     @classmethod
-    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, block=16,
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, block=32,
                      spatial=None):
         """Each realisation's pooled moments (the running ones and a block of per-frame
         ones, per pattern class) and its coefficients."""
@@ -403,7 +403,7 @@ class ScheduledPredictor(_PooledBase):
     }
 
     @classmethod
-    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, block=16,
+    def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, block=32,
                      spatial=None):
         """The pooled moments, plus the speed table and each realisation's block of it."""
         pat = _patterns(n_reg, spatial)

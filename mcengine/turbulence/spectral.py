@@ -107,7 +107,7 @@ def axis_cells(L0, k_max=2000.0, modes_per_octave=4):
     return np.concatenate([-pos[::-1], pos])
 
 
-def spectral_memory(n, L0, realisations, block=16, k_max=2000.0, modes_per_octave=4, layers=1,
+def spectral_memory(n, L0, realisations, block=32, k_max=2000.0, modes_per_octave=4, layers=1,
                     boiling=False):
     """Bytes held by :class:`SpectralScreens` (state plus one block's temporaries).
 
