@@ -877,7 +877,10 @@ def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors,
         nr = p.temporal * p.spatial ** 2
         per2 = _kind(p).cost_per_nreg2
         work += per2 * nr * nr if per2 is not None else _SEC_PER_NREG * nr
-        search += _kind(p).extra_seconds(p.params, frames, case_cfg.system.loop_rate)
+        extra = _kind(p).extra_seconds
+        takes = inspect.signature(extra).parameters
+        search += extra(p.params, frames, case_cfg.system.loop_rate,
+                        **({"n_reg": nr} if "n_reg" in takes else {}))
     if threads < _CALIBRATED_THREADS:
         work *= _ONE_THREAD
         search *= _ONE_THREAD

@@ -248,7 +248,8 @@ class Predictor:
 
     @classmethod
     def extra_seconds(cls, params, frames: int, loop_rate: float) -> float:
-        """Seconds per realisation-point beyond the per-frame cost (a gain search)."""
+        """Seconds per realisation-point beyond the per-frame cost (a gain search, the
+        trainings' solves); the plan passes ``n_reg=`` too where the method takes it."""
         return 0.0
 
     @classmethod

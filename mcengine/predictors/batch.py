@@ -28,6 +28,20 @@ def _frames(seconds, dt):
     return max(1, int(round(seconds / dt)))
 
 
+#: Seconds per filter and n_reg³ of one training's assembly and solve (two threads, quiet
+#: host; ``benchmarks/bench_kinds.py``'s trainings at 74², s3t5), for the plan's time model
+SEC_TRAIN_PER_NREG3 = 1.0e-10
+
+
+def _trainings(frames, loop_rate, first, every=None):
+    """How many trainings a run of ``frames`` holds: the first at ``first`` s, then one every
+    ``every`` s."""
+    T0 = _frames(first, 1.0 / loop_rate)
+    if frames < T0:
+        return 0
+    return 1 if every is None else 1 + (frames - T0) // _frames(every, 1.0 / loop_rate)
+
+
 def _sums_per_point(n_reg, spatial, delay):
     """K, the lagged sums per point of an sNtM fit (:class:`~.lagmoments.LagLayout`)."""
     s = int(spatial) if spatial else 1
@@ -117,6 +131,12 @@ class BatchPredictor(_LagTraining, Predictor):
     def warmup_seconds(cls, params, dt, **_):
         """Its training: the zero-order hold until then, a static model after."""
         return float(dict(params)["train"])
+
+    @classmethod
+    def extra_seconds(cls, params, frames, loop_rate, n_reg=1):
+        """Its one training's assembly and solve, per realisation-point."""
+        return _trainings(frames, loop_rate, dict(params)["train"]) * SEC_TRAIN_PER_NREG3 * \
+            int(n_reg) ** 3
 
     #: keep the training moments after solving (``moments``: C (B, n, n), c (B, n)); off by
     #: default since for 74² points they are as large as the RLS P matrices
@@ -287,6 +307,13 @@ class ResetBatchPredictor(_LagTraining, Predictor):
     def warmup_seconds(cls, params, dt, **_):
         """Its first training (the zero-order hold until then)."""
         return float(dict(params)["train"])
+
+    @classmethod
+    def extra_seconds(cls, params, frames, loop_rate, n_reg=1):
+        """Its trainings' assembly and solves, per realisation-point."""
+        p = dict(params)
+        return _trainings(frames, loop_rate, p["train"], p["reset_every"]) * \
+            SEC_TRAIN_PER_NREG3 * int(n_reg) ** 3
 
     def _reset_state(self):
         self.a = self.zoh_coefficients()
