@@ -219,3 +219,24 @@ def test_psd_solve_paths_lanes_and_threads_give_the_same_bits():
         assert torch.equal(psd_solve(C, c, act, 1e-10), whole)
     finally:
         torch.set_num_threads(old)
+
+
+def test_predictions_from_frames_are_the_gathered_products(monkeypatch):
+    """The batch kinds predict from the frames (no regressor block): the same bits as
+    apply_coefficients on the block regressor_block gathers, compiled and torch paths."""
+    from mcengine.predictors.base import apply_coefficients
+    from mcengine.predictors.regressors import regressor_block
+
+    n, R, k = 11, 2, 9
+    p = build_predictor(PredictorConfig("b", "batch", 3, 5, {"train": 0.03}), _ctx(n, R))
+    g = torch.Generator().manual_seed(2)
+    p.a = torch.randn((R * n * n, p.n_reg), generator=g, dtype=torch.float64) * p._active
+    m = _frames(R, 40, n, seed=5)
+    F = p._tail.extend(m[:, :31])
+    F = p._tail.extend(m[:, 31:31 + k])
+    hist = m[:, 31 - (p.Q - 1):31 + k]
+    ref = apply_coefficients(regressor_block(hist, 3, 5).reshape(R * n * n, k, p.n_reg), p.a)
+    assert torch.equal(p._predict(F, k, p.a), ref)
+    assert torch.equal(p._predict(F, k, p.a, last=True), ref[:, -1:])
+    monkeypatch.setattr(ckernel, "apply_frames", lambda *a, **kw: None)
+    assert torch.equal(p._predict(F, k, p.a), ref)

@@ -22,7 +22,7 @@ TINY = {"name": "tiny", "system": {"n": 8, "noise_ratio": 0.02},
         "outputs": {"figures": False},
         # the forgetting filter's start-up (0.25 s) outlasts this run: a window of its own
         "analysis": {"window": [0.05, 0.2]},
-        "runtime": {"threads": 1, "progress": False}}
+        "runtime": {"threads": 1, "progress": False, "block": 16}}   # the frames named below
 
 # Hostile and broken plugins. ``FROM`` is the first frame at which a late one misbehaves: after
 # the few frames validate tries, so only the run itself meets it.
@@ -213,12 +213,17 @@ def test_every_built_in_kind_leaves_its_inputs_alone(monkeypatch):
     assert sorted({name for name, _ in seen}) == sorted(PREDICTOR_KINDS)
     assert len(seen) == blocks * len(PREDICTOR_KINDS)
     # the measurements, the wind speed and direction are watched for each; the s3t2 group's
-    # shared block for each member (pooled and scheduled build their own point-major layout)
+    # shared block for each member (pooled and scheduled build their own point-major layout,
+    # the batch kinds learn and predict from the frames)
     assert all({"the measurements M", "the wind speed", "the wind direction"} <= set(whats)
                for _, whats in seen)
-    group = {"batch", "rls", "reset_batch", "ideal", "analytic"}
+    group = {"rls", "ideal", "analytic"}
     handed = {name for name, whats in seen if engine._REGRESSORS in whats}
     assert group <= handed and not handed & {"pooled", "scheduled"}
+    # the batch kinds are never handed one (they watch the group's while it is alive)
+    from mcengine.predictors import PREDICTORS
+    assert not any(PREDICTORS[k].shares_regressors for k in ("batch", "reset_batch",
+                                                                "classical"))
 
 
 def test_the_check_costs_no_numbers():

@@ -26,7 +26,7 @@ TINY = {"name": "tiny", "system": {"n": 8, "noise_ratio": 0.02},
                         "speed": 10.0}],
         "analysis": {"reference": "ideal"},
         "outputs": {"figures": False},
-        "runtime": {"threads": 1, "progress": False}}
+        "runtime": {"threads": 1, "progress": False, "block": 16}}   # the frames named below
 
 PLUGIN = '''
 import os

@@ -395,3 +395,41 @@ NO_CONTRACT_ATTR int mce_psd_solve(const double *restrict C, const double *restr
     free(L);
     return 0;
 }
+
+/* Predictions a^T w(t) of every point straight from the padded frames, without the regressor
+ * block: out[r, j, y, x] = sum_i A[r, i, y, x] * F[r, j0 + j - q_i, pad + y + a_i - h,
+ * pad + x + b_i - h] for taps i = q s^2 + a s + b in index order, the first product the
+ * start of the sum, each product rounded before its add: the bits of mce_matvec on the
+ * gathered regressors. F (R, T, m, m), m = n + 2 pad; A tap-major (R, s^2 Q, n, n);
+ * out (R, k, n, n); all contiguous. Rows rk0 .. rk1 - 1 of the R * n (realisation, row) pairs. */
+NO_CONTRACT_ATTR int mce_apply_frames(const real *restrict F, const real *restrict A,
+                                      real *restrict out, long T, long n, long pad, long s,
+                                      long Q, long j0, long k, long rk0, long rk1)
+{
+    NO_CONTRACT
+    const long m = n + 2 * pad, h = s / 2, N = s * s * Q;
+    if (s < 1 || s % 2 != 1 || h > pad || j0 - (Q - 1) < 0 || j0 + k > T || n > 4096)
+        return -1;
+    real acc[4096];
+    for (long rk = rk0; rk < rk1; rk++) {
+        const long r = rk / n, y = rk % n;
+        const real *Fr = F + r * T * m * m, *Ar = A + r * N * n * n;
+        for (long j = 0; j < k; j++) {
+            for (long i = 0; i < N; i++) {
+                const long q = i / (s * s), a = (i / s) % s, b = i % s;
+                const real *f = Fr + (j0 + j - q) * m * m + (pad + y + a - h) * m + pad + b - h;
+                const real *c = Ar + i * n * n + y * n;
+                if (i == 0)
+                    for (long x = 0; x < n; x++)
+                        acc[x] = f[x] * c[x];
+                else
+                    for (long x = 0; x < n; x++) {
+                        const real p = f[x] * c[x];
+                        acc[x] = acc[x] + p;
+                    }
+            }
+            memcpy(out + ((r * k + j) * n + y) * n, acc, sizeof(real) * n);
+        }
+    }
+    return 0;
+}

@@ -195,6 +195,10 @@ class Predictor:
     #: whether the kind consumes the point-major block of :meth:`regressors` (the engine only
     #: shares it between kinds that do)
     shares_regressors = True
+    #: whether :meth:`process` gets the point-major regressor blocks; a kind that predicts and
+    #: learns from the frames themselves (the batch kinds) sets False and gets None for
+    #: ``w_update`` and ``w_predict``, its chunk's frames being ``y``
+    gathers_regressors = True
     #: the kind's own configuration keys, name -> :class:`~mcengine.schema.Field` (built-ins and
     #: plugins alike; :func:`declared_parameters`)
     parameters: dict = {}
@@ -501,11 +505,13 @@ class Predictor:
     def _chunk(self, M, wind_speed, W=None):
         k = M.shape[1]
         frames = self._history.extend(M)                  # (R, Q − 1 + d + k, n, n)
-        if W is None:
+        if W is None and self.gathers_regressors:
             W = regressor_block(frames, self.s, self.Q)    # (R, S, d + k, n_reg)
         B = self.R * self.S
-        W = W.reshape(B, self.d + k, self.n_reg)
-        w_update, w_predict = W[:, :k], W[:, self.d:]
+        w_update = w_predict = None
+        if W is not None:
+            W = W.reshape(B, self.d + k, self.n_reg)
+            w_update, w_predict = W[:, :k], W[:, self.d:]
         y = (M * self.mask).reshape(self.R, k, self.S).transpose(1, 2).reshape(B, k)
         learn = self.t >= self.first_update
         t0 = self.t

@@ -17,9 +17,11 @@ import math
 import torch
 
 from ..schema import Field, positive
+from . import ckernel
 from .analytic import pattern_index
 from .base import Predictor, apply_coefficients, register
 from .lagmoments import FrameTail, LagLayout, lag_sums, solve_window
+from .regressors import regressor_block
 
 __all__ = ["BatchPredictor", "ClassicalPredictor", "ResetBatchPredictor"]
 
@@ -51,11 +53,33 @@ def _sums_per_point(n_reg, spatial, delay):
 
 
 class _LagTraining:
-    """What both batch kinds keep to train: the layout of the lagged sums and the frames."""
+    """What both batch kinds keep to train and predict: the layout of the lagged sums and the
+    last frames; they learn from the frames and predict from them too, so no regressor
+    block is gathered for them (:attr:`~.base.Predictor.gathers_regressors`)."""
+
+    shares_regressors = False
+    gathers_regressors = False
 
     def _init_lags(self):
         self._layout = LagLayout(self.s, self.Q, self.d)
         self._tail = FrameTail(self._layout, self.R, self.n, self.dtype, self.device)
+        self._taps = (None, None)       # (coefficients, their tap-major copy)
+
+    def _predict(self, F, k, a, last=False):
+        """Predictions (B, k) aᵀ w(t) of the chunk's frames from the padded frames F
+        (R, kept + k, m, m) — or (B, 1) of its last frame only, with ``last``. The bits of
+        :func:`~.base.apply_coefficients` on the gathered regressors (compiled, or that)."""
+        lay, R, S, N, n = self._layout, self.R, self.S, self.n_reg, self.n
+        j0, kk = (lay.kept + k - 1, 1) if last else (lay.kept, k)
+        if self._taps[0] is not a:
+            self._taps = (a, a.reshape(R, S, N).transpose(1, 2).reshape(R, N, n, n).contiguous())
+        out = ckernel.apply_frames(F, self._taps[1], lay.pad, self.s, self.Q, j0, kk)
+        if out is None:
+            P = lay.pad
+            frames = F[:, j0 - (self.Q - 1):j0 + kk, P:P + n, P:P + n]
+            W = regressor_block(frames.contiguous(), self.s, self.Q).reshape(R * S, kk, N)
+            return apply_coefficients(W, a)
+        return out.reshape(R, kk, S).transpose(1, 2).reshape(R * S, kk)
 
     def _frames_of(self, y):
         """The chunk's masked frames (R, k, n, n) from its targets y (B, k)."""
@@ -169,11 +193,11 @@ class BatchPredictor(_LagTraining, Predictor):
         return tuple(out)
 
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
-        yhat = apply_coefficients(w_predict, self.a)
-        if self.trained:
-            return yhat
         k = y.shape[1]
         F = self._tail.extend(self._frames_of(y))
+        yhat = self._predict(F, k, self.a)
+        if self.trained:
+            return yhat
         if learn and t0 < self.train_frames:
             if self._sums is None:
                 self._sums = (self._new_sums(), F[:, :self._layout.kept].clone())
@@ -186,7 +210,7 @@ class BatchPredictor(_LagTraining, Predictor):
                 self.a, self.moments = solved if self.keep_moments else (solved, None)
                 self._sums = None
                 self.trained = True
-                yhat[:, -1] = torch.linalg.vecdot(w_predict[:, -1], self.a)
+                yhat[:, -1:] = self._predict(F, k, self.a, last=True)
         return yhat
 
 
@@ -341,9 +365,9 @@ class ResetBatchPredictor(_LagTraining, Predictor):
         return out
 
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
-        yhat = apply_coefficients(w_predict, self.a)
         k = y.shape[1]
         F = self._tail.extend(self._frames_of(y))      # every chunk: a later window's edge
+        yhat = self._predict(F, k, self.a)
         if not learn:
             return yhat
         # Windows j with T_j − W ≤ t0 < T_j; the chunk never crosses a window edge. A window
@@ -366,7 +390,7 @@ class ResetBatchPredictor(_LagTraining, Predictor):
                 self.a = solve_window(self._layout, G, frames, F[:, k:], self.n, self.rcond,
                                       self._active)
                 self.trainings += 1
-                yhat[:, -1] = torch.linalg.vecdot(w_predict[:, -1], self.a)
+                yhat[:, -1:] = self._predict(F, k, self.a, last=True)
                 self._rebase()
         return yhat
 

@@ -48,7 +48,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["rls_kernel", "regressor_kernel", "matvec", "lag_sums", "psd_solve", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
+__all__ = ["rls_kernel", "regressor_kernel", "matvec", "lag_sums", "psd_solve", "apply_frames", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
 
 SOURCE = Path(__file__).with_name("_rls_kernel.c")
 FLAGS = ["-O3", "-std=c11", "-ffp-contract=fast", "-fno-math-errno", "-fPIC", "-shared"]
@@ -66,6 +66,7 @@ _GATHER: dict = {}         # (n, dtype) -> ctypes regressor gather or None
 _MATVEC: dict = {}         # (n, dtype) -> (product, transposed product) ctypes functions or None
 _LAGS: dict = {}           # (n, dtype) -> lagged frame products ctypes function or None
 _SOLVES: dict = {}         # n -> certified Cholesky solve ctypes function or None
+_APPLY: dict = {}          # (n, dtype) -> predictions-from-frames ctypes function or None
 _RECORD = threading.local()  # .used: the set of record_kernels() in this thread
 
 
@@ -591,6 +592,58 @@ def psd_solve(C: torch.Tensor, c: torch.Tensor, active: torch.Tensor, rcond: flo
 
     _over_slices(work, groups, -(-groups // torch.get_num_threads()))
     return a, ok.bool()
+
+
+def apply_frames(F: torch.Tensor, A: torch.Tensor, pad: int, s: int, Q: int, j0: int, k: int):
+    """Predictions aᵀ w(t) of every point from the padded frames, compiled, with the bits of
+    :func:`apply_coefficients` on the gathered regressors; None where it does not apply
+    (another device or dtype, no compiler): gather and use that.
+
+    Parameters
+    ----------
+    F : Tensor (R, T, m, m)
+        Masked frames padded by ``pad`` ≥ s // 2, contiguous; frame ``j0 + j`` is the newest
+        of prediction j's regressor.
+    A : Tensor (R, Q·s², n, n)
+        Coefficients, tap-major, contiguous.
+    s, Q, j0, k : int
+
+    Returns
+    -------
+    Tensor (R, k, n, n) or None
+    """
+    if F.device.type != "cpu" or A.dtype != F.dtype or A.requires_grad:
+        return None
+    N = A.shape[1]
+    key = (int(N), F.dtype)
+    if key not in _APPLY:
+        with _LOCK:
+            if key not in _APPLY:
+                fn = None
+                if F.dtype in _TYPES and 1 <= key[0] <= MAX_N:
+                    try:
+                        fn = ctypes.CDLL(str(_build(*key))).mce_apply_frames
+                        fn.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_long] * 9
+                        fn.restype = ctypes.c_int
+                    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
+                        fn = None
+                _APPLY[key] = fn
+    fn = _APPLY[key]
+    if fn is None:
+        return None
+    F, A = F.contiguous(), A.contiguous()
+    R, T, _, _ = F.shape
+    n = A.shape[-1]
+    out = torch.empty((R, k, n, n), dtype=F.dtype)
+
+    def work(sl):
+        if fn(F.data_ptr(), A.data_ptr(), out.data_ptr(), T, n, pad, s, Q, j0, k, sl.start,
+              sl.stop) != 0:
+            raise ValueError(f"apply kernel: s = {s}, Q = {Q}, pad {pad}, frames {j0}+{k} "
+                             f"of {T}")
+
+    _over_slices(work, R * n, -(-R * n // torch.get_num_threads()))
+    return out
 
 
 def _wrap_gather(cfn):
