@@ -359,7 +359,7 @@ class RuntimeSection:
     distributed : Any or None
         null, {local_workers: N} or {address: ...} (default None).
     block : int
-        a positive number of frames per block update (default 16).
+        a positive number of frames per block update (default 32).
     kernel : str
         one of auto, compiled, torch (default 'auto').
     progress : bool

@@ -241,8 +241,8 @@ def test_the_plan_counts_the_accumulators():
     on = build_plan(parse_config(_contrast_doc({"every": 1, "pad": 3}, n=16)))
     off = build_plan(parse_config(_contrast_doc(None, n=16)))
     parts = on.cases[0].resources.parts
-    # one predictor: its float64 sums (48² per realisation) and one block's FFT work
-    assert parts["contrast"] == 48 ** 2 * 8 + 16 * 48 ** 2 * 28
+    # one predictor: its float64 sums (48² per realisation) and one block's FFT work (32 frames)
+    assert parts["contrast"] == 48 ** 2 * 8 + 32 * 48 ** 2 * 28
     assert "contrast" not in off.cases[0].resources.parts
     assert (on.cases[0].resources.per_realisation - off.cases[0].resources.per_realisation
             == parts["contrast"])

@@ -169,7 +169,7 @@ def test_memory_estimate_counts_the_sums():
     S, R = 74 * 74, 6
     got = ResetBatchPredictor.memory_bytes(S, R, 45, 8, {"train": 2.5, "reset_every": 1.0},
                                            spatial=3, delay=2)
-    want = S * R * (45 + 4 * 143) * 8 + S * (45 * 45 + 45) * 8 * 4
+    want = S * R * (45 + 4 * 143) * 8 + S * (45 * 45 + 45) * 8
     assert math.isclose(got, want, rel_tol=0.01)
     assert BatchPredictor.memory_bytes(S, R, 45, 8, {}, spatial=3, delay=2) < got
 

@@ -144,12 +144,13 @@ class BatchPredictor(_LagTraining, Predictor):
     def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, spatial=None,
                      delay=2, **_):
         """Coefficients, the training's lagged sums (R, K, S) (:func:`_sums_per_point`) and, at
-        the end of the training, one realisation's moments C (S, n, n), c (S, n) with the
-        eigen-solve's copies of them (4 sets, float64)."""
+        the end of the training, one realisation's moments C (n, n, S), c (n, S) — the solve
+        works on them in place; ``pool`` adds the pooled copy."""
         R, S = int(realisations), int(points)
         K = _sums_per_point(n_reg, spatial, delay)
+        sets = 2 if (params or {}).get("pool") else 1
         return (S * R * (n_reg + K) * int(itemsize)
-                + S * (n_reg * n_reg + n_reg) * 8 * 4)
+                + S * (n_reg * n_reg + n_reg) * 8 * sets)
 
     @classmethod
     def warmup_seconds(cls, params, dt, **_):
@@ -318,14 +319,14 @@ class ResetBatchPredictor(_LagTraining, Predictor):
     def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, *, spatial=None,
                      delay=2, **_):
         """Coefficients, at most ⌈W / reset⌉ + 1 live sets of lagged sums (R, K, S) and, at a
-        retraining, one realisation's float64 moments with the solve's copies (4 sets)."""
+        retraining, one realisation's moments (the solve works on them in place)."""
         p = dict(params or {})
         window = p.get("window") or p.get("train", 2.5)
         sets = math.ceil(float(window) / float(p.get("reset_every", 1.0))) + 1
         R, S = int(realisations), int(points)
         K = _sums_per_point(n_reg, spatial, delay)
         return (S * R * (n_reg + sets * K) * int(itemsize)
-                + S * (n_reg * n_reg + n_reg) * 8 * 4)
+                + S * (n_reg * n_reg + n_reg) * 8)
 
     @classmethod
     def warmup_seconds(cls, params, dt, **_):
