@@ -99,10 +99,10 @@ BASE_BYTES = 400 * 2 ** 20
 #: The time model (:func:`_seconds`), seconds per point-frame on the 2-core reference machine
 #: (two threads, quiet host, compiled RLS kernel), from ``benchmarks/bench_kinds.py``: the
 #: frame loop itself (screens, noise, residuals) ...
-_SEC_LOOP = 4.7e-8
+_SEC_LOOP = 3.5e-8
 #: ... each learning kind per n_reg² (its class's ``cost_per_nreg2``) ...
 #: ... and kinds that apply fixed coefficients (ideal, analytic) per n_reg; plugins too.
-_SEC_PER_NREG = 1.7e-9
+_SEC_PER_NREG = 1.1e-9
 
 #: Bytes per sample (row) of a measured wind file while it is read and held
 #: (:mod:`mcengine.wind.measured`, :mod:`mcengine.wind.series`), from the resident peak of

@@ -113,7 +113,7 @@ class BatchPredictor(_LagTraining, Predictor):
 
     #: the kind's own keys (beside name, kind, spatial, temporal)
     warmup = "training"
-    cost_per_nreg2 = 2.3e-10
+    cost_per_nreg2 = 1.5e-11
     colour = "tab:green"
 
     @classmethod
@@ -279,10 +279,9 @@ class ResetBatchPredictor(_LagTraining, Predictor):
 
     #: the kind's own keys (beside name, kind, spatial, temporal)
     warmup = "first training"
-    # its cost follows the retraining rate (each retraining solves every point and copies
-    # the moments): calibrated on the whole table2.yaml run (2.5 s windows every 1 s),
-    # between bench_kinds.py's one training in the timed frames and a retraining every 0.1 s
-    cost_per_nreg2 = 3.4e-10
+    # per frame the lagged sums and the predictions (bench_kinds.py, its trainings taken out:
+    # those are extra_seconds, each ∝ n_reg³)
+    cost_per_nreg2 = 3.2e-11
     colour = "tab:green"
     lmmse = True
 

@@ -245,7 +245,7 @@ class _PooledBase(Predictor):
     shares_regressors = False
 
     warmup = "forgetting"
-    cost_per_nreg2 = 9.5e-11
+    cost_per_nreg2 = 7.8e-11
 
     @classmethod
     def warmup_reason(cls, params, seconds, kind=None):
@@ -390,7 +390,7 @@ class ScheduledPredictor(_PooledBase):
     uses_statistics = True
     frame_records = ("estimated_speed",)
     # its speed estimate and table look-up on top of the pooled learning
-    cost_per_nreg2 = 1.1e-10
+    cost_per_nreg2 = 8.7e-11
     parameters = {
         "forgetting": Field("float", 0.95, "a forgetting factor in (0, 1]", low=0.0, high=1.0,
                             low_open=True, sweep=True,

@@ -476,7 +476,7 @@ class RLSPredictor(Predictor):
 
     #: the kind's own keys (beside name, kind, spatial, temporal)
     warmup = "forgetting"
-    cost_per_nreg2 = 1.2e-10
+    cost_per_nreg2 = 7.8e-11
     compiled_kernel = True
     colour = "black"
     lmmse = True
