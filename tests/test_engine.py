@@ -163,6 +163,26 @@ def test_real_subsystems_do_not_depend_on_the_block(block):
     np.testing.assert_allclose(b["residual_rms"], a["residual_rms"], rtol=1e-9)
 
 
+@pytest.mark.parametrize("direction", [0.0, 30.0])        # the strip and the spectral sum
+def test_screens_do_not_depend_on_the_block_at_a_wind_jump(direction):
+    """Constant speeds put the strip's displacement on exact half-steps of its resolution,
+    where round() follows the last bit: the displacement is one frame-by-frame sum, so the
+    screens — and the hold's and the ideal's residuals — are the same bits at any block (a
+    sum per block once moved the 74² jump experiments' residuals by 0.7 % after the jump)."""
+    out = {}
+    for block in (7, 16, 32):
+        doc = {"name": "j", "system": {"n": 12}, "atmosphere": {"wind_direction": direction},
+               "wind": {"model": "jump", "v0": 5.0, "v1": 12.0, "t_jump": 0.1,
+                        "duration": 0.2},
+               "ensemble": {"realisations": 2}, "analysis": {"window": [0.0, 0.2]},
+               "predictors": [{"name": "i", "kind": "ideal", "spatial": 3, "temporal": 2},
+                              {"name": "h", "kind": "hold"}],
+               "runtime": {"threads": 1, "progress": False, "block": block}}
+        out[block] = run_chunk(case_plan(parse_config(doc)), [0, 1])["residual_rms"]
+    assert np.array_equal(out[7], out[16], equal_nan=True)
+    assert np.array_equal(out[16], out[32], equal_nan=True)
+
+
 def test_rls_kernel_changes_nothing_beyond_rounding():
     """runtime.kernel: the compiled RLS recursion and torch's block update give one result."""
     from mcengine.predictors import ckernel

@@ -416,7 +416,11 @@ class PhaseScreens:
         increments = 0.5 * (both[:, 1:] + both[:, :-1]) * self.dt
         if self._last_speed is None:
             increments[:, 0] = 0.0  # frame 0 is at s = 0
-        s = self.displacement[:, None] + torch.cumsum(increments, dim=1)  # (R, k)
+        # one running sum from the previous block's end, frame after frame (torch's CPU cumsum
+        # is sequential): the rounding, and so which way round() takes an exact half-step tie
+        # (constant speeds make them), do not depend on how the frames are blocked
+        s = torch.cumsum(torch.cat([self.displacement[:, None], increments], dim=1),
+                         dim=1)[:, 1:]                                     # (R, k)
         steps = torch.round(s / self.resolution).to(torch.long)
         over = steps.max(dim=1).values.cpu() > self._start
         if bool(over.any()):

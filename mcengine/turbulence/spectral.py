@@ -248,7 +248,8 @@ def wind_path(c0, v_prev, speed, direction, dt, first):
     inc = 0.5 * (both[:, 1:] + both[:, :-1]) * dt
     if first:
         inc[:, 0] = 0.0
-    return c0[:, None] + torch.cumsum(inc, dim=1), v[:, -1].clone()
+    # one running sum from c0, frame after frame: the same bits however the frames are blocked
+    return torch.cumsum(torch.cat([c0[:, None], inc], dim=1), dim=1)[:, 1:], v[:, -1].clone()
 
 
 def check_wind(v, direction, R, default):
