@@ -7,11 +7,13 @@ with the machine's C compiler (``$CC``, else ``cc``, ``gcc`` or ``clang``) and t
 CPU (``-march=native``), then cached (``$MCENGINE_CACHE``, else ``$XDG_CACHE_HOME/mcengine``
 or ``~/.cache/mcengine``) under a name that hashes the source, the compiler, the flags and
 the CPU. Without a working compiler :func:`rls_kernel` returns None and the caller uses the
-pure torch path; nothing else in the package needs a compiler. The same library carries two
-copies-and-products that give the torch paths' bits at memory speed, used where it loads and
-silently replaced by torch where not: the point-major regressor gather
-(:func:`regressor_kernel`) and batched matrix-vector products (:func:`matvec`). A ``$CC`` that is not a
-working compiler is reported as such, never replaced by another one.
+pure torch path; nothing else in the package needs a compiler. The same library carries
+copies and products that give their torch paths' bits, used where it loads and silently
+replaced by torch where not: the point-major regressor gather (:func:`regressor_kernel`),
+batched matrix-vector products (:func:`matvec`), and for the batch kinds the lagged frame
+products of their moments (:func:`lag_sums`), their certified solves (:func:`psd_solve`) and
+their predictions from the frames (:func:`apply_frames`). A ``$CC`` that is not a working
+compiler is reported as such, never replaced by another one.
 
 Code is never loaded from a place another user can write: the cache folder is created 0700
 and refused (the kernel is then unavailable, saying why) if it or its parent is another
