@@ -614,8 +614,8 @@ def apply_frames(F: torch.Tensor, A: torch.Tensor, pad: int, s: int, Q: int, j0:
     -------
     Tensor (R, k, n, n) or None
     """
-    if F.device.type != "cpu" or A.dtype != F.dtype or A.requires_grad:
-        return None
+    if F.device.type != "cpu" or A.dtype != F.dtype or A.requires_grad or A.shape[-1] > 4096:
+        return None                      # (the kernel's row buffer holds 4096 points)
     N = A.shape[1]
     key = (int(N), F.dtype)
     if key not in _APPLY:
