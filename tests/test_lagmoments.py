@@ -240,3 +240,31 @@ def test_predictions_from_frames_are_the_gathered_products(monkeypatch):
     assert torch.equal(p._predict(F, k, p.a, last=True), ref[:, -1:])
     monkeypatch.setattr(ckernel, "apply_frames", lambda *a, **kw: None)
     assert torch.equal(p._predict(F, k, p.a), ref)
+
+
+def test_the_ideal_predicts_from_the_frames(monkeypatch):
+    """The ideal's interior class as one stencil per frame, its edge points from their own
+    regressors: against the per-class application to the gathered regressor block (the
+    rounding of a different summation order only, 1e-13 of the prediction's scale), and the
+    compiled stencil against its torch path bit for bit."""
+    from mcengine.predictors.regressors import frame_stencil, regressor_block
+
+    n, R, k = 12, 2, 9
+    ctx = _ctx(n, R, "circular")
+    p = build_predictor(PredictorConfig("i", "ideal", 3, 4, {"max_speed": 20.0}), ctx)
+    m = _frames(R, 40, n, seed=21, mask=torch.tensor(ctx.grid.mask, dtype=torch.float64))
+    A = p.table.lookup(torch.full((R, k), 9.3, dtype=torch.float64), p._a_table)
+    S, N = n * n, p.n_reg
+    p._from_frames(m[:, :31].reshape(R, 31, S).transpose(1, 2).reshape(R * S, 31),
+                   p.table.lookup(torch.full((R, 31), 9.3, dtype=torch.float64), p._a_table))
+    blk = m[:, 31:31 + k]
+    got = p._from_frames(blk.reshape(R, k, S).transpose(1, 2).reshape(R * S, k), A)
+    W = regressor_block(m[:, 31 - (p.Q - 1):31 + k], 3, 4)               # (R, S, k, N)
+    ref = p.classes.apply(W, A).reshape(R * S, k)
+    assert float((got - ref).abs().max()) <= 1e-13 * float(ref.abs().max())
+    h = 1
+    F = torch.nn.functional.pad(m[:, 20:31 + k], (h, h, h, h)).contiguous()
+    a = torch.randn((R, k, N), dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    fast = frame_stencil(F, a, h, 3, 4, 11, k)
+    monkeypatch.setattr(ckernel, "stencil", lambda *x, **kw: None)
+    assert torch.equal(frame_stencil(F, a, h, 3, 4, 11, k), fast)

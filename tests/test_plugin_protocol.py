@@ -217,13 +217,14 @@ def test_every_built_in_kind_leaves_its_inputs_alone(monkeypatch):
     # the batch kinds learn and predict from the frames)
     assert all({"the measurements M", "the wind speed", "the wind direction"} <= set(whats)
                for _, whats in seen)
-    group = {"rls", "ideal", "analytic"}
+    group = {"rls", "analytic"}
     handed = {name for name, whats in seen if engine._REGRESSORS in whats}
     assert group <= handed and not handed & {"pooled", "scheduled"}
-    # the batch kinds are never handed one (they watch the group's while it is alive)
+    # the batch kinds and the ideal are never handed one (they work from the frames; they
+    # watch the group's while it is alive)
     from mcengine.predictors import PREDICTORS
     assert not any(PREDICTORS[k].shares_regressors for k in ("batch", "reset_batch",
-                                                                "classical"))
+                                                                "classical", "ideal"))
 
 
 def test_the_check_costs_no_numbers():

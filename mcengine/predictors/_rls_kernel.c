@@ -408,27 +408,87 @@ NO_CONTRACT_ATTR int mce_apply_frames(const real *restrict F, const real *restri
 {
     NO_CONTRACT
     const long m = n + 2 * pad, h = s / 2, N = s * s * Q;
-    if (s < 1 || s % 2 != 1 || h > pad || j0 - (Q - 1) < 0 || j0 + k > T || n > 4096)
+    if (s < 1 || s % 2 != 1 || h > pad || j0 - (Q - 1) < 0 || j0 + k > T || N > 1024)
         return -1;
-    real acc[4096];
+    long off[1024];                     /* tap i's place relative to the point's newest value */
+    for (long i = 0; i < N; i++)
+        off[i] = -(i / (s * s)) * m * m + ((i / s) % s - h) * m + (i % s - h);
     for (long rk = rk0; rk < rk1; rk++) {
         const long r = rk / n, y = rk % n;
-        const real *Fr = F + r * T * m * m, *Ar = A + r * N * n * n;
+        const real *Fr = F + r * T * m * m, *Ar = A + r * N * n * n + y * n;
         for (long j = 0; j < k; j++) {
-            for (long i = 0; i < N; i++) {
-                const long q = i / (s * s), a = (i / s) % s, b = i % s;
-                const real *f = Fr + (j0 + j - q) * m * m + (pad + y + a - h) * m + pad + b - h;
-                const real *c = Ar + i * n * n + y * n;
-                if (i == 0)
-                    for (long x = 0; x < n; x++)
-                        acc[x] = f[x] * c[x];
-                else
-                    for (long x = 0; x < n; x++) {
-                        const real p = f[x] * c[x];
-                        acc[x] = acc[x] + p;
-                    }
+            const real *f0 = Fr + (j0 + j) * m * m + (pad + y) * m + pad;
+            real *o = out + ((r * k + j) * n + y) * n;
+            long x = 0;
+            for (; x + VLEN <= n; x += VLEN) {  /* a vector of points in registers over the taps */
+                vec acc, fv, cv;
+                memcpy(&fv, f0 + off[0] + x, sizeof fv);
+                memcpy(&cv, Ar + x, sizeof cv);
+                acc = fv * cv;
+                for (long i = 1; i < N; i++) {
+                    memcpy(&fv, f0 + off[i] + x, sizeof fv);
+                    memcpy(&cv, Ar + i * n * n + x, sizeof cv);
+                    const vec p = fv * cv;
+                    acc = acc + p;
+                }
+                memcpy(o + x, &acc, sizeof acc);
             }
-            memcpy(out + ((r * k + j) * n + y) * n, acc, sizeof(real) * n);
+            for (; x < n; x++) {
+                real acc = f0[off[0] + x] * Ar[x];
+                for (long i = 1; i < N; i++) {
+                    const real p = f0[off[i] + x] * Ar[i * n * n + x];
+                    acc = acc + p;
+                }
+                o[x] = acc;
+            }
+        }
+    }
+    return 0;
+}
+
+/* Shift-invariant predictions from the padded frames: out[r, j, y, x] = sum_i a[r, j, i] *
+ * F[r, j0 + j - q_i, pad + y + a_i - h, pad + x + b_i - h] (one coefficient vector per
+ * realisation and frame, taps i = q s^2 + a s + b in index order, the first product the start
+ * of the sum, each product rounded before its add). F (R, T, m, m), m = n + 2 pad; a (R, k, N);
+ * out (R, k, n, n); all contiguous. Rows rk0 .. rk1 - 1 of the R * n (realisation, row) pairs. */
+NO_CONTRACT_ATTR int mce_stencil(const real *restrict F, const real *restrict coef,
+                                 real *restrict out, long T, long n, long pad, long s, long Q,
+                                 long j0, long k, long rk0, long rk1)
+{
+    NO_CONTRACT
+    const long m = n + 2 * pad, h = s / 2, N = s * s * Q;
+    if (s < 1 || s % 2 != 1 || h > pad || j0 - (Q - 1) < 0 || j0 + k > T || N > 1024)
+        return -1;
+    long off[1024];
+    for (long i = 0; i < N; i++)
+        off[i] = -(i / (s * s)) * m * m + ((i / s) % s - h) * m + (i % s - h);
+    for (long rk = rk0; rk < rk1; rk++) {
+        const long r = rk / n, y = rk % n;
+        const real *Fr = F + r * T * m * m;
+        for (long j = 0; j < k; j++) {
+            const real *cj = coef + (r * k + j) * N;
+            const real *f0 = Fr + (j0 + j) * m * m + (pad + y) * m + pad;
+            real *o = out + ((r * k + j) * n + y) * n;
+            long x = 0;
+            for (; x + VLEN <= n; x += VLEN) {
+                vec acc, fv;
+                memcpy(&fv, f0 + off[0] + x, sizeof fv);
+                acc = fv * cj[0];
+                for (long i = 1; i < N; i++) {
+                    memcpy(&fv, f0 + off[i] + x, sizeof fv);
+                    const vec p = fv * cj[i];
+                    acc = acc + p;
+                }
+                memcpy(o + x, &acc, sizeof acc);
+            }
+            for (; x < n; x++) {
+                real acc = f0[off[0] + x] * cj[0];
+                for (long i = 1; i < N; i++) {
+                    const real p = f0[off[i] + x] * cj[i];
+                    acc = acc + p;
+                }
+                o[x] = acc;
+            }
         }
     }
     return 0;

@@ -50,7 +50,8 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["rls_kernel", "regressor_kernel", "matvec", "lag_sums", "psd_solve", "apply_frames", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
+__all__ = ["rls_kernel", "regressor_kernel", "matvec", "lag_sums", "psd_solve", "apply_frames",
+           "stencil", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
 
 SOURCE = Path(__file__).with_name("_rls_kernel.c")
 FLAGS = ["-O3", "-std=c11", "-ffp-contract=fast", "-fno-math-errno", "-fPIC", "-shared"]
@@ -69,6 +70,7 @@ _MATVEC: dict = {}         # (n, dtype) -> (product, transposed product) ctypes 
 _LAGS: dict = {}           # (n, dtype) -> lagged frame products ctypes function or None
 _SOLVES: dict = {}         # n -> certified Cholesky solve ctypes function or None
 _APPLY: dict = {}          # (n, dtype) -> predictions-from-frames ctypes function or None
+_STENCIL: dict = {}        # (n, dtype) -> shift-invariant predictions ctypes function or None
 _RECORD = threading.local()  # .used: the set of record_kernels() in this thread
 
 
@@ -614,7 +616,7 @@ def apply_frames(F: torch.Tensor, A: torch.Tensor, pad: int, s: int, Q: int, j0:
     -------
     Tensor (R, k, n, n) or None
     """
-    if F.device.type != "cpu" or A.dtype != F.dtype or A.requires_grad or A.shape[-1] > 4096:
+    if F.device.type != "cpu" or A.dtype != F.dtype or A.requires_grad:
         return None                      # (the kernel's row buffer holds 4096 points)
     N = A.shape[1]
     key = (int(N), F.dtype)
@@ -642,6 +644,57 @@ def apply_frames(F: torch.Tensor, A: torch.Tensor, pad: int, s: int, Q: int, j0:
         if fn(F.data_ptr(), A.data_ptr(), out.data_ptr(), T, n, pad, s, Q, j0, k, sl.start,
               sl.stop) != 0:
             raise ValueError(f"apply kernel: s = {s}, Q = {Q}, pad {pad}, frames {j0}+{k} "
+                             f"of {T}")
+
+    _over_slices(work, R * n, -(-R * n // torch.get_num_threads()))
+    return out
+
+
+def stencil(F: torch.Tensor, a: torch.Tensor, pad: int, s: int, Q: int, j0: int, k: int):
+    """Shift-invariant predictions from the padded frames, compiled, with the bits of
+    :func:`mcengine.predictors.regressors.frame_stencil`'s torch path; None where it does not
+    apply (another device or dtype, no compiler).
+
+    Parameters
+    ----------
+    F : Tensor (R, T, m, m)
+        As for :func:`apply_frames`.
+    a : Tensor (R, k, Q·s²)
+        One coefficient vector per realisation and frame, contiguous.
+    pad, s, Q, j0, k : int
+
+    Returns
+    -------
+    Tensor (R, k, n, n) or None
+    """
+    n = F.shape[-1] - 2 * pad
+    if F.device.type != "cpu" or a.dtype != F.dtype or a.requires_grad:
+        return None
+    N = a.shape[-1]
+    key = (int(N), F.dtype)
+    if key not in _STENCIL:
+        with _LOCK:
+            if key not in _STENCIL:
+                fn = None
+                if F.dtype in _TYPES and 1 <= key[0] <= MAX_N:
+                    try:
+                        fn = ctypes.CDLL(str(_build(*key))).mce_stencil
+                        fn.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_long] * 9
+                        fn.restype = ctypes.c_int
+                    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
+                        fn = None
+                _STENCIL[key] = fn
+    fn = _STENCIL[key]
+    if fn is None:
+        return None
+    F, a = F.contiguous(), a.contiguous()
+    R, T = F.shape[:2]
+    out = torch.empty((R, k, n, n), dtype=F.dtype)
+
+    def work(sl):
+        if fn(F.data_ptr(), a.data_ptr(), out.data_ptr(), T, n, pad, s, Q, j0, k, sl.start,
+              sl.stop) != 0:
+            raise ValueError(f"stencil kernel: s = {s}, Q = {Q}, pad {pad}, frames {j0}+{k} "
                              f"of {T}")
 
     _over_slices(work, R * n, -(-R * n // torch.get_num_threads()))

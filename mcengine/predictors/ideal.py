@@ -26,6 +26,7 @@ import torch
 from ..schema import positive
 from .analytic import PatternClasses, analytic_predictor, pattern_index, solve_patterns
 from .base import Predictor, register
+from .regressors import frame_stencil, tap_points
 from .statistics import TheoryStatistics
 
 __all__ = ["IdealPredictor", "SpeedTable", "DEFAULT_MAX_SPEED", "DIRECTION_STEP"]
@@ -147,6 +148,10 @@ class IdealPredictor(Predictor):
     needs_table = True
     uses_statistics = True
     oracle = True
+    # predicts from the frames (the interior class as one stencil per frame, the few edge
+    # points from their own regressors): no regressor block is gathered for it
+    shares_regressors = False
+    gathers_regressors = False
     warmup = "fill"
     colour = "tab:blue"
     parameters = dict(TABLE_PARAMETERS)
@@ -177,6 +182,10 @@ class IdealPredictor(Predictor):
         self._last_speed = None
         self._wind = None
         self._last_a = None
+        h = self.s // 2
+        # the last Q − 1 masked frames, padded by s // 2 (a tap outside the grid reads zero)
+        self._frames = torch.zeros((self.R, self.Q - 1, self.n + 2 * h, self.n + 2 * h),
+                                   dtype=self.dtype, device=self.device)
         self._designs = {}     # rounded velocities -> coefficients (P, n_reg), kept across runs
 
     def observe_wind(self, speed, direction, fractions=None, L0=None):
@@ -267,5 +276,25 @@ class IdealPredictor(Predictor):
             A = self.table.lookup(wind_speed, self._a_table)          # (R, k, P, n_reg)
             self._last_a = None
         self._last_speed = wind_speed[:, -1]
-        wp = w_predict.reshape(self.R, self.S, k, self.n_reg)
-        return self.classes.apply(wp, A).reshape(self.R * self.S, k)
+        # from the frames even when a regressor block is handed over: the same bits either way
+        return self._from_frames(y, A)
+
+    def _from_frames(self, y, A):
+        """Predictions (B, k) from the chunk's masked frames y (B, k) and the per-class
+        coefficients A (R, k, P, n_reg): the main class as one stencil per frame
+        (:func:`~.regressors.frame_stencil`), the edge classes from their own regressors."""
+        R, S, n, k, h, Q = self.R, self.S, self.n, y.shape[1], self.s // 2, self.Q
+        M = y.reshape(R, S, k).transpose(1, 2).reshape(R, k, n, n)
+        padded = torch.nn.functional.pad(M, (h, h, h, h)) if h else M
+        F = torch.cat([self._frames, padded], dim=1).contiguous()       # (R, Q − 1 + k, m, m)
+        self._frames = F[:, F.shape[1] - (Q - 1):].clone()
+        main = A[:, :, self.classes.main].contiguous()                  # (R, k, n_reg)
+        out = frame_stencil(F, main, h, self.s, Q, Q - 1, k).reshape(R, k, S).transpose(1, 2)
+        out = out.contiguous()
+        cl = self.classes
+        if cl.others.numel():
+            frames = F[:, :, h:h + n, h:h + n]
+            w = tap_points(frames, self.s, Q, cl.others)               # (R, k, n_reg, S_edge)
+            out[:, cl.others] = torch.einsum("rekn,rken->rek", w.permute(0, 3, 1, 2),
+                                             A[:, :, cl._others_class])
+        return out.reshape(R * S, k)

@@ -29,9 +29,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from . import ckernel
 from .ckernel import _over_slices, regressor_kernel
 
 __all__ = ["regressor_index", "own_index", "regressor_block", "tap_block", "spatial_taps",
+           "frame_stencil",
            "band_columns", "stack_lags", "tap_points", "availability", "FrameHistory"]
 
 
@@ -324,3 +326,34 @@ class FrameHistory:
         if self.length and advance:
             self._buf = frames[:, frames.shape[1] - self.length:].clone()
         return frames
+
+
+def frame_stencil(F: torch.Tensor, a: torch.Tensor, pad: int, s: int, Q: int, j0: int,
+                  k: int) -> torch.Tensor:
+    """Predictions aᵀ w_p(t) of every point with one coefficient vector per realisation and
+    frame (shift-invariant kinds' main class), straight from the frames: no regressor block.
+
+    Parameters
+    ----------
+    F : Tensor (R, T, m, m)
+        Masked frames zero-padded by ``pad`` ≥ s // 2; prediction j's newest frame is
+        ``F[:, j0 + j]``.
+    a : Tensor (R, k, Q·s²)
+    pad, s, Q, j0, k : int
+
+    Returns
+    -------
+    Tensor (R, k, n, n)
+        Σ_i a_i m(p + o_i, t − q_i), taps in index order, each product rounded before its add
+        (compiled: :func:`~.ckernel.stencil`, the same bits).
+    """
+    out = ckernel.stencil(F, a, pad, s, Q, j0, k)
+    if out is not None:
+        return out
+    n, h = F.shape[-1] - 2 * pad, s // 2
+    for i in range(Q * s * s):
+        q, dy, dx = i // (s * s), (i // s) % s - h, i % s - h
+        f = F[:, j0 - q:j0 - q + k, pad + dy:pad + dy + n, pad + dx:pad + dx + n]
+        p = f * a[:, :, i, None, None]
+        out = p if out is None else out + p
+    return out
