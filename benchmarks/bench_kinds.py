@@ -33,7 +33,7 @@ from mcengine._alloc import keep_freed_memory  # noqa: E402
 from mcengine.config import parse_config  # noqa: E402
 from mcengine.engine import run_chunk  # noqa: E402
 from mcengine.plan import build_plan  # noqa: E402
-from mcengine.predictors import analytic, base, ckernel, regressors  # noqa: E402
+from mcengine.predictors import analytic, base, framekernels, regressors  # noqa: E402
 
 KINDS = {
     "analytic s1t1 (the loop alone)": {"kind": "analytic", "spatial": 1, "temporal": 1},
@@ -64,14 +64,14 @@ def torch_paths(on=True):
     if not on:
         yield
         return
-    saved = regressors._gathered_block, base.matvec, analytic.matvec, ckernel.lag_sums
+    saved = regressors._gathered_block, base.matvec, analytic.matvec, framekernels.lag_sums
     regressors._gathered_block = lambda *a, **k: None
     base.matvec = analytic.matvec = lambda *a, **k: None
-    ckernel.lag_sums = lambda *a, **k: False
+    framekernels.lag_sums = lambda *a, **k: False
     try:
         yield
     finally:
-        regressors._gathered_block, base.matvec, analytic.matvec, ckernel.lag_sums = saved
+        regressors._gathered_block, base.matvec, analytic.matvec, framekernels.lag_sums = saved
 
 
 def _ms_per_realisation_frame(case, R, start=64, clock=time.perf_counter):

@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from mcengine.config import PredictorConfig
-from mcengine.predictors import PredictorContext, build_predictor, ckernel, lagmoments
+from mcengine.predictors import PredictorContext, build_predictor, ckernel, framekernels, lagmoments
 from mcengine.predictors.analytic import solve_psd
 from mcengine.predictors.lagmoments import (FrameTail, LagLayout, _psd_solve_torch, filter_major,
                                             lag_sums, psd_solve, window_moments)
@@ -85,7 +85,7 @@ def test_torch_path_and_blocking_give_the_same_bits(monkeypatch):
     for block in (1, 5):
         got = _lagged(m, 3, 5, 2, 30, 55, block=block)
         assert all(torch.equal(a, b) for a, b in zip(ref, got)), block
-    monkeypatch.setattr(ckernel, "lag_sums", lambda *a, **k: False)
+    monkeypatch.setattr(framekernels, "lag_sums", lambda *a, **k: False)
     got = _lagged(m, 3, 5, 2, 30, 55, block=16)
     assert all(torch.equal(a, b) for a, b in zip(ref, got))
 
@@ -98,7 +98,7 @@ def test_the_compiled_path_is_the_one_that_runs():
     lay = LagLayout(3, 5, 2)
     F = torch.zeros((1, lay.kept + 3, 13, 13), dtype=torch.float64)
     acc = torch.zeros((1, lay.combos.shape[0], 9, 9), dtype=torch.float64)
-    assert ckernel.lag_sums(F, acc, lay.pad, lay.kept, lay.kept + 3, lay.combos, 45)
+    assert framekernels.lag_sums(F, acc, lay.pad, lay.kept, lay.kept + 3, lay.combos, 45)
 
 
 def _ctx(n, R, aperture="square", block=16):
@@ -204,7 +204,7 @@ def test_psd_solve_is_the_pseudo_inverse_solution():
 
 def test_psd_solve_paths_lanes_and_threads_give_the_same_bits():
     C, c, act = _systems(S=37)
-    got = ckernel.psd_solve(C, c, act, 1e-10)
+    got = framekernels.psd_solve(C, c, act, 1e-10)
     ref = _psd_solve_torch(C.clone(), c, act, 1e-10)
     if got is not None:
         assert torch.equal(got[0], ref[0]) and torch.equal(got[1], ref[1])
@@ -238,7 +238,7 @@ def test_predictions_from_frames_are_the_gathered_products(monkeypatch):
     ref = apply_coefficients(regressor_block(hist, 3, 5).reshape(R * n * n, k, p.n_reg), p.a)
     assert torch.equal(p._predict(F, k, p.a), ref)
     assert torch.equal(p._predict(F, k, p.a, last=True), ref[:, -1:])
-    monkeypatch.setattr(ckernel, "apply_frames", lambda *a, **kw: None)
+    monkeypatch.setattr(framekernels, "apply_frames", lambda *a, **kw: None)
     assert torch.equal(p._predict(F, k, p.a), ref)
 
 
@@ -266,5 +266,5 @@ def test_the_ideal_predicts_from_the_frames(monkeypatch):
     F = torch.nn.functional.pad(m[:, 20:31 + k], (h, h, h, h)).contiguous()
     a = torch.randn((R, k, N), dtype=torch.float64, generator=torch.Generator().manual_seed(3))
     fast = frame_stencil(F, a, h, 3, 4, 11, k)
-    monkeypatch.setattr(ckernel, "stencil", lambda *x, **kw: None)
+    monkeypatch.setattr(framekernels, "stencil", lambda *x, **kw: None)
     assert torch.equal(frame_stencil(F, a, h, 3, 4, 11, k), fast)

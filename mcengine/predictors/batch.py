@@ -17,7 +17,7 @@ import math
 import torch
 
 from ..schema import Field, positive
-from . import ckernel
+from . import framekernels
 from .analytic import pattern_index
 from .base import Predictor, apply_coefficients, register
 from .lagmoments import FrameTail, LagLayout, lag_sums, solve_window
@@ -73,7 +73,7 @@ class _LagTraining:
         j0, kk = (lay.kept + k - 1, 1) if last else (lay.kept, k)
         if self._taps[0] is not a:
             self._taps = (a, a.reshape(R, S, N).transpose(1, 2).reshape(R, N, n, n).contiguous())
-        out = ckernel.apply_frames(F, self._taps[1], lay.pad, self.s, self.Q, j0, kk)
+        out = framekernels.apply_frames(F, self._taps[1], lay.pad, self.s, self.Q, j0, kk)
         if out is None:
             P = lay.pad
             frames = F[:, j0 - (self.Q - 1):j0 + kk, P:P + n, P:P + n]

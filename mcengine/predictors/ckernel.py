@@ -10,10 +10,9 @@ the CPU. Without a working compiler :func:`rls_kernel` returns None and the call
 pure torch path; nothing else in the package needs a compiler. The same library carries
 copies and products that give their torch paths' bits, used where it loads and silently
 replaced by torch where not: the point-major regressor gather (:func:`regressor_kernel`),
-batched matrix-vector products (:func:`matvec`), and for the batch kinds the lagged frame
-products of their moments (:func:`lag_sums`), their certified solves (:func:`psd_solve`) and
-their predictions from the frames (:func:`apply_frames`). A ``$CC`` that is not a working
-compiler is reported as such, never replaced by another one.
+batched matrix-vector products (:func:`matvec`), and the frame kernels of
+:mod:`.framekernels` (the batch kinds' moments, solves and predictions, the ideal's stencil).
+A ``$CC`` that is not a working compiler is reported as such, never replaced by another one.
 
 Code is never loaded from a place another user can write: the cache folder is created 0700
 and refused (the kernel is then unavailable, saying why) if it or its parent is another
@@ -50,8 +49,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["rls_kernel", "regressor_kernel", "matvec", "lag_sums", "psd_solve", "apply_frames",
-           "stencil", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
+__all__ = ["rls_kernel", "regressor_kernel", "matvec", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
 
 SOURCE = Path(__file__).with_name("_rls_kernel.c")
 FLAGS = ["-O3", "-std=c11", "-ffp-contract=fast", "-fno-math-errno", "-fPIC", "-shared"]
@@ -67,10 +65,6 @@ _COMPILER_WHY: list = []   # [why none was found]
 _WARNED: set = set()       # (n, dtype) already warned about
 _GATHER: dict = {}         # (n, dtype) -> ctypes regressor gather or None
 _MATVEC: dict = {}         # (n, dtype) -> (product, transposed product) ctypes functions or None
-_LAGS: dict = {}           # (n, dtype) -> lagged frame products ctypes function or None
-_SOLVES: dict = {}         # n -> certified Cholesky solve ctypes function or None
-_APPLY: dict = {}          # (n, dtype) -> predictions-from-frames ctypes function or None
-_STENCIL: dict = {}        # (n, dtype) -> shift-invariant predictions ctypes function or None
 _RECORD = threading.local()  # .used: the set of record_kernels() in this thread
 
 
@@ -476,228 +470,6 @@ def matvec(A: torch.Tensor, x: torch.Tensor, transpose: bool = False):
            A.stride(1), x.stride(0), out.stride(0))
 
     _over_slices(work, B, -(-B // torch.get_num_threads()))
-    return out
-
-
-def _lag_function(n, dtype):
-    key = (int(n), dtype)
-    if key not in _LAGS:
-        with _LOCK:
-            if key not in _LAGS:
-                fn = None
-                if dtype in _TYPES and 1 <= key[0] <= MAX_N:
-                    try:
-                        fn = ctypes.CDLL(str(_build(*key))).mce_lag_sums
-                        fn.argtypes = [ctypes.c_void_p] * 2 + [ctypes.c_long] * 6 + \
-                            [ctypes.c_void_p] * 3 + [ctypes.c_long] * 2
-                        fn.restype = ctypes.c_int
-                    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
-                        fn = None
-                _LAGS[key] = fn
-    return _LAGS[key]
-
-
-def lag_sums(F: torch.Tensor, acc: torch.Tensor, pad: int, u0: int, u1: int,
-             combos: torch.Tensor, n_reg: int):
-    """Add the lagged frame products of frames u0 … u1 − 1 to ``acc``, compiled; False where
-    it does not apply (another device or dtype, no compiler): use the torch path
-    (:func:`mcengine.predictors.lagmoments.lag_sums`, the same bits).
-
-    Parameters
-    ----------
-    F : Tensor (R, T, m, m)
-        Frames zero-padded by ``pad`` on every side, m = n + 2 pad; contiguous.
-    acc : Tensor (R, K, n, n)
-        Contiguous; ``acc[r, c] += Σ_u F[r, u] F[r, u − lag_c]`` shifted by (dy_c, dx_c),
-        each product rounded, then added, u in order.
-    combos : Tensor (K, 3) long
-        (dy, dx, lag) of each plane.
-    n_reg : int
-        Which compiled library to use (the predictor's; every one carries this function).
-
-    Returns
-    -------
-    bool
-    """
-    if F.device.type != "cpu" or acc.dtype != F.dtype or not (F.is_contiguous()
-                                                               and acc.is_contiguous()):
-        return False
-    fn = _lag_function(n_reg, F.dtype)
-    if fn is None:
-        return False
-    R, T, m, _ = F.shape
-    K, n = acc.shape[1], acc.shape[-1]
-    cols = [c.contiguous() for c in combos.to(torch.long).unbind(1)]
-
-    def work(sl):
-        if fn(F.data_ptr(), acc.data_ptr(), T, n, pad, u0, u1, K, cols[0].data_ptr(),
-              cols[1].data_ptr(), cols[2].data_ptr(), sl.start, sl.stop) != 0:
-            raise ValueError(f"lag kernel: frames {u0}-{u1} with lags up to "
-                             f"{int(cols[2].max())} or shifts beyond the padding {pad}")
-
-    _over_slices(work, R * K, -(-R * K // torch.get_num_threads()))
-    return True
-
-
-def _solve_function(n):
-    key = int(n)
-    if key not in _SOLVES:
-        with _LOCK:
-            if key not in _SOLVES:
-                fn = None
-                if 1 <= key <= MAX_N:
-                    try:
-                        fn = ctypes.CDLL(str(_build(key, torch.float64))).mce_psd_solve
-                        fn.argtypes = [ctypes.c_void_p] * 5 + [ctypes.c_long, ctypes.c_long,
-                                                               ctypes.c_double, ctypes.c_long,
-                                                               ctypes.c_long]
-                        fn.restype = ctypes.c_int
-                    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
-                        fn = None
-                _SOLVES[key] = fn
-    return _SOLVES[key]
-
-
-#: filters per vector in the compiled solve (DV in the C source)
-SOLVE_LANES = 8
-
-
-def psd_solve(C: torch.Tensor, c: torch.Tensor, active: torch.Tensor, rcond: float):
-    """The certified solves of :func:`mcengine.predictors.lagmoments.psd_solve`, compiled
-    (the same bits); None where it does not apply (another device, no compiler).
-
-    Parameters
-    ----------
-    C : Tensor (n, n, S) float64
-        Tap-major: the S filters' entry (i, j) side by side.
-    c, active : Tensor (n, S) float64
-    rcond : float
-
-    Returns
-    -------
-    (Tensor (n, S) float64, Tensor (S,) bool) or None
-        The solutions and which filters were solved (the others are zero).
-    """
-    if C.device.type != "cpu" or C.dtype != torch.float64:
-        return None
-    n, _, S = C.shape
-    fn = _solve_function(n)
-    if fn is None:
-        return None
-    C, c, active = C.contiguous(), c.contiguous(), active.contiguous()
-    a = torch.empty((n, S), dtype=torch.float64)
-    ok = torch.empty(S, dtype=torch.uint8)
-    groups = -(-S // SOLVE_LANES)
-
-    def work(sl):
-        if fn(C.data_ptr(), c.data_ptr(), active.data_ptr(), a.data_ptr(), ok.data_ptr(), n, S,
-              float(rcond), sl.start, sl.stop) != 0:
-            raise MemoryError("solve kernel: could not allocate its work buffer")
-
-    _over_slices(work, groups, -(-groups // torch.get_num_threads()))
-    return a, ok.bool()
-
-
-def apply_frames(F: torch.Tensor, A: torch.Tensor, pad: int, s: int, Q: int, j0: int, k: int):
-    """Predictions aᵀ w(t) of every point from the padded frames, compiled, with the bits of
-    :func:`apply_coefficients` on the gathered regressors; None where it does not apply
-    (another device or dtype, no compiler): gather and use that.
-
-    Parameters
-    ----------
-    F : Tensor (R, T, m, m)
-        Masked frames padded by ``pad`` ≥ s // 2, contiguous; frame ``j0 + j`` is the newest
-        of prediction j's regressor.
-    A : Tensor (R, Q·s², n, n)
-        Coefficients, tap-major, contiguous.
-    s, Q, j0, k : int
-
-    Returns
-    -------
-    Tensor (R, k, n, n) or None
-    """
-    if F.device.type != "cpu" or A.dtype != F.dtype or A.requires_grad:
-        return None                      # (the kernel's row buffer holds 4096 points)
-    N = A.shape[1]
-    key = (int(N), F.dtype)
-    if key not in _APPLY:
-        with _LOCK:
-            if key not in _APPLY:
-                fn = None
-                if F.dtype in _TYPES and 1 <= key[0] <= MAX_N:
-                    try:
-                        fn = ctypes.CDLL(str(_build(*key))).mce_apply_frames
-                        fn.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_long] * 9
-                        fn.restype = ctypes.c_int
-                    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
-                        fn = None
-                _APPLY[key] = fn
-    fn = _APPLY[key]
-    if fn is None:
-        return None
-    F, A = F.contiguous(), A.contiguous()
-    R, T, _, _ = F.shape
-    n = A.shape[-1]
-    out = torch.empty((R, k, n, n), dtype=F.dtype)
-
-    def work(sl):
-        if fn(F.data_ptr(), A.data_ptr(), out.data_ptr(), T, n, pad, s, Q, j0, k, sl.start,
-              sl.stop) != 0:
-            raise ValueError(f"apply kernel: s = {s}, Q = {Q}, pad {pad}, frames {j0}+{k} "
-                             f"of {T}")
-
-    _over_slices(work, R * n, -(-R * n // torch.get_num_threads()))
-    return out
-
-
-def stencil(F: torch.Tensor, a: torch.Tensor, pad: int, s: int, Q: int, j0: int, k: int):
-    """Shift-invariant predictions from the padded frames, compiled, with the bits of
-    :func:`mcengine.predictors.regressors.frame_stencil`'s torch path; None where it does not
-    apply (another device or dtype, no compiler).
-
-    Parameters
-    ----------
-    F : Tensor (R, T, m, m)
-        As for :func:`apply_frames`.
-    a : Tensor (R, k, Q·s²)
-        One coefficient vector per realisation and frame, contiguous.
-    pad, s, Q, j0, k : int
-
-    Returns
-    -------
-    Tensor (R, k, n, n) or None
-    """
-    n = F.shape[-1] - 2 * pad
-    if F.device.type != "cpu" or a.dtype != F.dtype or a.requires_grad:
-        return None
-    N = a.shape[-1]
-    key = (int(N), F.dtype)
-    if key not in _STENCIL:
-        with _LOCK:
-            if key not in _STENCIL:
-                fn = None
-                if F.dtype in _TYPES and 1 <= key[0] <= MAX_N:
-                    try:
-                        fn = ctypes.CDLL(str(_build(*key))).mce_stencil
-                        fn.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_long] * 9
-                        fn.restype = ctypes.c_int
-                    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
-                        fn = None
-                _STENCIL[key] = fn
-    fn = _STENCIL[key]
-    if fn is None:
-        return None
-    F, a = F.contiguous(), a.contiguous()
-    R, T = F.shape[:2]
-    out = torch.empty((R, k, n, n), dtype=F.dtype)
-
-    def work(sl):
-        if fn(F.data_ptr(), a.data_ptr(), out.data_ptr(), T, n, pad, s, Q, j0, k, sl.start,
-              sl.stop) != 0:
-            raise ValueError(f"stencil kernel: s = {s}, Q = {Q}, pad {pad}, frames {j0}+{k} "
-                             f"of {T}")
-
-    _over_slices(work, R * n, -(-R * n // torch.get_num_threads()))
     return out
 
 

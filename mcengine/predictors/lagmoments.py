@@ -18,7 +18,7 @@ put right when the window is solved, from the frames at its two edges:
 last d + 2(Q − 1) frames before each edge and nothing else.
 
 Rounding: the sums run frame by frame in order, each product rounded before its add (no
-fused multiply-add), compiled (:func:`~.ckernel.lag_sums`) or in torch with the same bits, so
+fused multiply-add), compiled (:func:`~.framekernels.lag_sums`) or in torch with the same bits, so
 a moment does not depend on how the frames were blocked, on threads or on the path; it
 differs from Σ w wᵀ summed as a matrix product by rounding only (``tests/test_lagmoments.py``).
 """
@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import torch
 
-from . import ckernel
+from . import framekernels
 from .analytic import eigen_solve
 
 __all__ = ["LagLayout", "FrameTail", "lag_sums", "window_moments", "psd_solve", "solve_window"]
@@ -114,7 +114,7 @@ def lag_sums(layout: LagLayout, F: torch.Tensor, acc: torch.Tensor, u0: int, u1:
     K, n, P = acc.shape[1], acc.shape[-1], layout.pad
     if u1 <= u0:
         return
-    if ckernel.lag_sums(F, acc, P, u0, u1, layout.combos[:K], layout.n_reg):
+    if framekernels.lag_sums(F, acc, P, u0, u1, layout.combos[:K], layout.n_reg):
         return
     for u in range(u0, u1):                     # the same order and roundings as the kernel
         a = F[:, u, P:P + n, P:P + n].unsqueeze(1)
@@ -212,7 +212,7 @@ def psd_solve(C, c, active, rcond):
     eigen-decomposition.
 
     The factorisation, inverse and sums run in a stated order, each product rounded before
-    its add (compiled: :func:`~.ckernel.psd_solve`, 8 filters to a vector; here in torch,
+    its add (compiled: :func:`~.framekernels.psd_solve`, 8 filters to a vector; here in torch,
     one column at a time over the whole batch, the same bits), so the result depends neither
     on the BLAS nor on MKL's code path, the batch or the threads.
 
@@ -232,7 +232,7 @@ def psd_solve(C, c, active, rcond):
     dtype = C.dtype
     C64, c64 = C.to(torch.float64).contiguous(), c.to(torch.float64).contiguous()
     act = active.to(device=C.device, dtype=torch.float64).contiguous()
-    got = ckernel.psd_solve(C64, c64, act, rcond)
+    got = framekernels.psd_solve(C64, c64, act, rcond)
     a, ok = got if got is not None else _psd_solve_torch(C64, c64, act, rcond)
     a = a.T.contiguous()
     rest = (~ok).nonzero().squeeze(1)
@@ -243,7 +243,7 @@ def psd_solve(C, c, active, rcond):
 
 
 def _psd_solve_torch(C, c, act, rcond):
-    """:func:`~.ckernel.psd_solve` in torch, operation for operation (see the C source);
+    """:func:`~.framekernels.psd_solve` in torch, operation for operation (see the C source);
     tap-major C (N, N, S), c and act (N, S)."""
     N, _, S = C.shape
     L = (act[:, None, :] * act[None, :, :]) * C

@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from . import ckernel
+from . import framekernels
 from .ckernel import _over_slices, regressor_kernel
 
 __all__ = ["regressor_index", "own_index", "regressor_block", "tap_block", "spatial_taps",
@@ -345,9 +345,9 @@ def frame_stencil(F: torch.Tensor, a: torch.Tensor, pad: int, s: int, Q: int, j0
     -------
     Tensor (R, k, n, n)
         Σ_i a_i m(p + o_i, t − q_i), taps in index order, each product rounded before its add
-        (compiled: :func:`~.ckernel.stencil`, the same bits).
+        (compiled: :func:`~.framekernels.stencil`, the same bits).
     """
-    out = ckernel.stencil(F, a, pad, s, Q, j0, k)
+    out = framekernels.stencil(F, a, pad, s, Q, j0, k)
     if out is not None:
         return out
     n, h = F.shape[-1] - 2 * pad, s // 2

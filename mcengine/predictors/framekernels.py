@@ -1,0 +1,203 @@
+"""Compiled frame kernels: the batch kinds' moments, solves and predictions, the ideal's stencil.
+
+Functions of the library :mod:`.ckernel` builds (``_rls_kernel.c``), each giving the bits of
+its torch path in :mod:`.lagmoments` or :mod:`.regressors` — every product rounded before its
+add, sums in a stated order — so a missing compiler changes speed, never numbers. Each returns
+None (or False) where it does not apply (another device or dtype, no compiler); the caller then
+takes the torch path. Work is shared out to torch's CPU threads in slices whose arithmetic does
+not depend on them (:func:`.ckernel._over_slices`).
+"""
+from __future__ import annotations
+
+import ctypes
+import subprocess
+
+import torch
+
+from . import ckernel
+from .ckernel import _over_slices
+
+__all__ = ["lag_sums", "psd_solve", "apply_frames", "stencil", "SOLVE_LANES"]
+
+_CACHE: dict = {}           # (symbol, n, dtype) -> ctypes function or None
+_P, _L, _D = ctypes.c_void_p, ctypes.c_long, ctypes.c_double
+_ARGS = {"mce_lag_sums": [_P] * 2 + [_L] * 6 + [_P] * 3 + [_L] * 2,
+         "mce_psd_solve": [_P] * 5 + [_L, _L, _D, _L, _L],
+         "mce_apply_frames": [_P] * 3 + [_L] * 9,
+         "mce_stencil": [_P] * 3 + [_L] * 9}
+
+
+def _function(symbol, n, dtype):
+    """The library's ``symbol`` for n regressors in ``dtype``, or None (no compiler, a size
+    or type the library is not built for)."""
+    key = (symbol, int(n), dtype)
+    if key not in _CACHE:
+        with ckernel._LOCK:
+            if key not in _CACHE:
+                fn = None
+                if dtype in ckernel._TYPES and 1 <= key[1] <= ckernel.MAX_N:
+                    try:
+                        fn = getattr(ctypes.CDLL(str(ckernel._build(key[1], dtype))), symbol)
+                        fn.argtypes = _ARGS[symbol]
+                        fn.restype = ctypes.c_int
+                    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
+                        fn = None
+                _CACHE[key] = fn
+    return _CACHE[key]
+
+
+def lag_sums(F: torch.Tensor, acc: torch.Tensor, pad: int, u0: int, u1: int,
+             combos: torch.Tensor, n_reg: int):
+    """Add the lagged frame products of frames u0 … u1 − 1 to ``acc``, compiled; False where
+    it does not apply (another device or dtype, no compiler): use the torch path
+    (:func:`mcengine.predictors.lagmoments.lag_sums`, the same bits).
+
+    Parameters
+    ----------
+    F : Tensor (R, T, m, m)
+        Frames zero-padded by ``pad`` on every side, m = n + 2 pad; contiguous.
+    acc : Tensor (R, K, n, n)
+        Contiguous; ``acc[r, c] += Σ_u F[r, u] F[r, u − lag_c]`` shifted by (dy_c, dx_c),
+        each product rounded, then added, u in order.
+    combos : Tensor (K, 3) long
+        (dy, dx, lag) of each plane.
+    n_reg : int
+        Which compiled library to use (the predictor's; every one carries this function).
+
+    Returns
+    -------
+    bool
+    """
+    if F.device.type != "cpu" or acc.dtype != F.dtype or not (F.is_contiguous()
+                                                               and acc.is_contiguous()):
+        return False
+    fn = _function("mce_lag_sums", n_reg, F.dtype)
+    if fn is None:
+        return False
+    R, T, m, _ = F.shape
+    K, n = acc.shape[1], acc.shape[-1]
+    cols = [c.contiguous() for c in combos.to(torch.long).unbind(1)]
+
+    def work(sl):
+        if fn(F.data_ptr(), acc.data_ptr(), T, n, pad, u0, u1, K, cols[0].data_ptr(),
+              cols[1].data_ptr(), cols[2].data_ptr(), sl.start, sl.stop) != 0:
+            raise ValueError(f"lag kernel: frames {u0}-{u1} with lags up to "
+                             f"{int(cols[2].max())} or shifts beyond the padding {pad}")
+
+    _over_slices(work, R * K, -(-R * K // torch.get_num_threads()))
+    return True
+
+
+#: filters per vector in the compiled solve (DV in the C source)
+SOLVE_LANES = 8
+
+
+def psd_solve(C: torch.Tensor, c: torch.Tensor, active: torch.Tensor, rcond: float):
+    """The certified solves of :func:`mcengine.predictors.lagmoments.psd_solve`, compiled
+    (the same bits); None where it does not apply (another device, no compiler).
+
+    Parameters
+    ----------
+    C : Tensor (n, n, S) float64
+        Tap-major: the S filters' entry (i, j) side by side.
+    c, active : Tensor (n, S) float64
+    rcond : float
+
+    Returns
+    -------
+    (Tensor (n, S) float64, Tensor (S,) bool) or None
+        The solutions and which filters were solved (the others are zero).
+    """
+    if C.device.type != "cpu" or C.dtype != torch.float64:
+        return None
+    n, _, S = C.shape
+    fn = _function("mce_psd_solve", n, torch.float64)
+    if fn is None:
+        return None
+    C, c, active = C.contiguous(), c.contiguous(), active.contiguous()
+    a = torch.empty((n, S), dtype=torch.float64)
+    ok = torch.empty(S, dtype=torch.uint8)
+    groups = -(-S // SOLVE_LANES)
+
+    def work(sl):
+        if fn(C.data_ptr(), c.data_ptr(), active.data_ptr(), a.data_ptr(), ok.data_ptr(), n, S,
+              float(rcond), sl.start, sl.stop) != 0:
+            raise MemoryError("solve kernel: could not allocate its work buffer")
+
+    _over_slices(work, groups, -(-groups // torch.get_num_threads()))
+    return a, ok.bool()
+
+
+def apply_frames(F: torch.Tensor, A: torch.Tensor, pad: int, s: int, Q: int, j0: int, k: int):
+    """Predictions aᵀ w(t) of every point from the padded frames, compiled, with the bits of
+    :func:`~.base.apply_coefficients` on the gathered regressors; None where it does not apply
+    (another device or dtype, no compiler): gather and use that.
+
+    Parameters
+    ----------
+    F : Tensor (R, T, m, m)
+        Masked frames padded by ``pad`` ≥ s // 2, contiguous; frame ``j0 + j`` is the newest
+        of prediction j's regressor.
+    A : Tensor (R, Q·s², n, n)
+        Coefficients, tap-major, contiguous.
+    s, Q, j0, k : int
+
+    Returns
+    -------
+    Tensor (R, k, n, n) or None
+    """
+    if F.device.type != "cpu" or A.dtype != F.dtype or A.requires_grad:
+        return None                      # (the kernel's row buffer holds 4096 points)
+    fn = _function("mce_apply_frames", A.shape[1], F.dtype)
+    if fn is None:
+        return None
+    F, A = F.contiguous(), A.contiguous()
+    R, T, _, _ = F.shape
+    n = A.shape[-1]
+    out = torch.empty((R, k, n, n), dtype=F.dtype)
+
+    def work(sl):
+        if fn(F.data_ptr(), A.data_ptr(), out.data_ptr(), T, n, pad, s, Q, j0, k, sl.start,
+              sl.stop) != 0:
+            raise ValueError(f"apply kernel: s = {s}, Q = {Q}, pad {pad}, frames {j0}+{k} "
+                             f"of {T}")
+
+    _over_slices(work, R * n, -(-R * n // torch.get_num_threads()))
+    return out
+
+
+def stencil(F: torch.Tensor, a: torch.Tensor, pad: int, s: int, Q: int, j0: int, k: int):
+    """Shift-invariant predictions from the padded frames, compiled, with the bits of
+    :func:`mcengine.predictors.regressors.frame_stencil`'s torch path; None where it does not
+    apply (another device or dtype, no compiler).
+
+    Parameters
+    ----------
+    F : Tensor (R, T, m, m)
+        As for :func:`apply_frames`.
+    a : Tensor (R, k, Q·s²)
+        One coefficient vector per realisation and frame, contiguous.
+    pad, s, Q, j0, k : int
+
+    Returns
+    -------
+    Tensor (R, k, n, n) or None
+    """
+    n = F.shape[-1] - 2 * pad
+    if F.device.type != "cpu" or a.dtype != F.dtype or a.requires_grad:
+        return None
+    fn = _function("mce_stencil", a.shape[-1], F.dtype)
+    if fn is None:
+        return None
+    F, a = F.contiguous(), a.contiguous()
+    R, T = F.shape[:2]
+    out = torch.empty((R, k, n, n), dtype=F.dtype)
+
+    def work(sl):
+        if fn(F.data_ptr(), a.data_ptr(), out.data_ptr(), T, n, pad, s, Q, j0, k, sl.start,
+              sl.stop) != 0:
+            raise ValueError(f"stencil kernel: s = {s}, Q = {Q}, pad {pad}, frames {j0}+{k} "
+                             f"of {T}")
+
+    _over_slices(work, R * n, -(-R * n // torch.get_num_threads()))
+    return out
