@@ -48,7 +48,7 @@ def _lagged(m, s, Q, d, ta, tb, block=7):
     """The same window through FrameTail / lag_sums / window_moments, in blocks (filter-major)."""
     R, T, n, _ = m.shape
     lay = LagLayout(s, Q, d)
-    tail = FrameTail(lay, R, n, m.dtype, m.device)
+    tail = FrameTail(lay.pad, lay.kept, R, n, m.dtype, m.device)
     G = torch.zeros((R, lay.combos.shape[0], n, n), dtype=m.dtype)
     start = end = None
     edges = sorted({0, ta, tb, T} | set(range(0, T, block)))

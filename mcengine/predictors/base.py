@@ -527,6 +527,12 @@ class Predictor:
         out = yhat.reshape(self.R, self.S, k).transpose(1, 2).reshape(self.R, k, self.n, self.n)
         return out * self.mask
 
+    def _frames_of(self, y):
+        """The chunk's masked frames (R, k, n, n) from its targets ``y`` (B, k), for kinds that
+        work from the frames (:attr:`gathers_regressors` False)."""
+        k = y.shape[1]
+        return y.reshape(self.R, self.S, k).transpose(1, 2).reshape(self.R, k, self.n, self.n)
+
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
         """Update (if ``learn``) and predict a chunk with uniform behaviour.
 

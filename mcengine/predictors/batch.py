@@ -3,9 +3,10 @@
 Training accumulates, for every point and realisation, the sample moments
 C = Σ w(t − d) w(t − d)ᵀ and c = Σ w(t − d) m(t) over the training pairs — as the running sums
 of lagged frame products they are made of (:mod:`.lagmoments`), 143 per point for s3t5
-instead of C's 2025 entries — and solves C a = c by the eigen-pseudo-inverse :func:`~mcengine.predictors.analytic.solve_psd` with the documented
-cut-off: eigenvalues below ``rcond`` × the largest are discarded (edge points' structurally zero
-regressors have eigenvalue 0 and get coefficient 0). A model trained on the pairs of frames
+instead of C's 2025 entries — and solves C a = c for the eigen-pseudo-inverse solution with the
+documented cut-off, eigenvalues below ``rcond`` × the largest discarded, by a certified LDLᵀ
+where that provably is the same solution (:func:`~.lagmoments.psd_solve`; edge points'
+structurally zero regressors get coefficient 0). A model trained on the pairs of frames
 t < T is used from the prediction made at frame T − 1 on (update first, then predict, as for
 RLS: the last pair, (w(T − 1 − d), m(T − 1)), is available when that prediction is made);
 before the first model the output is the zero-order hold.
@@ -47,9 +48,7 @@ def _trainings(frames, loop_rate, first, every=None):
 def _sums_per_point(n_reg, spatial, delay):
     """K, the lagged sums per point of an sNtM fit (:class:`~.lagmoments.LagLayout`)."""
     s = int(spatial) if spatial else 1
-    Q = max(1, int(n_reg) // (s * s))
-    d = int(delay)
-    return (2 * s - 1) ** 2 * Q + s * s * max(0, d + Q - max(Q, d))
+    return LagLayout.count(s, max(1, int(n_reg) // (s * s)), int(delay))
 
 
 class _LagTraining:
@@ -62,7 +61,8 @@ class _LagTraining:
 
     def _init_lags(self):
         self._layout = LagLayout(self.s, self.Q, self.d)
-        self._tail = FrameTail(self._layout, self.R, self.n, self.dtype, self.device)
+        self._tail = FrameTail(self._layout.pad, self._layout.kept, self.R, self.n,
+                               self.dtype, self.device)
         self._taps = (None, None)       # (coefficients, their tap-major copy)
 
     def _predict(self, F, k, a, last=False):
@@ -80,11 +80,6 @@ class _LagTraining:
             W = regressor_block(frames.contiguous(), self.s, self.Q).reshape(R * S, kk, N)
             return apply_coefficients(W, a)
         return out.reshape(R, kk, S).transpose(1, 2).reshape(R * S, kk)
-
-    def _frames_of(self, y):
-        """The chunk's masked frames (R, k, n, n) from its targets y (B, k)."""
-        k = y.shape[1]
-        return y.reshape(self.R, self.S, k).transpose(1, 2).reshape(self.R, k, self.n, self.n)
 
     def _new_sums(self):
         return torch.zeros((self.R, self._layout.combos.shape[0], self.n, self.n),

@@ -146,24 +146,7 @@ def apply_frames(F: torch.Tensor, A: torch.Tensor, pad: int, s: int, Q: int, j0:
     -------
     Tensor (R, k, n, n) or None
     """
-    if F.device.type != "cpu" or A.dtype != F.dtype or A.requires_grad:
-        return None                      # (the kernel's row buffer holds 4096 points)
-    fn = _function("mce_apply_frames", A.shape[1], F.dtype)
-    if fn is None:
-        return None
-    F, A = F.contiguous(), A.contiguous()
-    R, T, _, _ = F.shape
-    n = A.shape[-1]
-    out = torch.empty((R, k, n, n), dtype=F.dtype)
-
-    def work(sl):
-        if fn(F.data_ptr(), A.data_ptr(), out.data_ptr(), T, n, pad, s, Q, j0, k, sl.start,
-              sl.stop) != 0:
-            raise ValueError(f"apply kernel: s = {s}, Q = {Q}, pad {pad}, frames {j0}+{k} "
-                             f"of {T}")
-
-    _over_slices(work, R * n, -(-R * n // torch.get_num_threads()))
-    return out
+    return _over_rows("mce_apply_frames", F, A, A.shape[1], pad, s, Q, j0, k)
 
 
 def stencil(F: torch.Tensor, a: torch.Tensor, pad: int, s: int, Q: int, j0: int, k: int):
@@ -183,21 +166,27 @@ def stencil(F: torch.Tensor, a: torch.Tensor, pad: int, s: int, Q: int, j0: int,
     -------
     Tensor (R, k, n, n) or None
     """
-    n = F.shape[-1] - 2 * pad
-    if F.device.type != "cpu" or a.dtype != F.dtype or a.requires_grad:
+    return _over_rows("mce_stencil", F, a, a.shape[-1], pad, s, Q, j0, k)
+
+
+def _over_rows(symbol, F, coef, N, pad, s, Q, j0, k):
+    """Run the predictions-from-frames kernel ``symbol`` (coefficients ``coef`` for N taps)
+    over the R·n (realisation, grid row) pairs on torch's threads; None where it does not
+    apply."""
+    if F.device.type != "cpu" or coef.dtype != F.dtype or coef.requires_grad:
         return None
-    fn = _function("mce_stencil", a.shape[-1], F.dtype)
+    fn = _function(symbol, N, F.dtype)
     if fn is None:
         return None
-    F, a = F.contiguous(), a.contiguous()
-    R, T = F.shape[:2]
+    F, coef = F.contiguous(), coef.contiguous()
+    R, T, m = F.shape[0], F.shape[1], F.shape[-1]
+    n = m - 2 * pad
     out = torch.empty((R, k, n, n), dtype=F.dtype)
 
     def work(sl):
-        if fn(F.data_ptr(), a.data_ptr(), out.data_ptr(), T, n, pad, s, Q, j0, k, sl.start,
+        if fn(F.data_ptr(), coef.data_ptr(), out.data_ptr(), T, n, pad, s, Q, j0, k, sl.start,
               sl.stop) != 0:
-            raise ValueError(f"stencil kernel: s = {s}, Q = {Q}, pad {pad}, frames {j0}+{k} "
-                             f"of {T}")
+            raise ValueError(f"{symbol}: s = {s}, Q = {Q}, pad {pad}, frames {j0}+{k} of {T}")
 
     _over_slices(work, R * n, -(-R * n // torch.get_num_threads()))
     return out

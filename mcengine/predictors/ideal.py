@@ -26,6 +26,7 @@ import torch
 from ..schema import positive
 from .analytic import PatternClasses, analytic_predictor, pattern_index, solve_patterns
 from .base import Predictor, register
+from .lagmoments import FrameTail
 from .regressors import frame_stencil, tap_points
 from .statistics import TheoryStatistics
 
@@ -182,10 +183,9 @@ class IdealPredictor(Predictor):
         self._last_speed = None
         self._wind = None
         self._last_a = None
-        h = self.s // 2
         # the last Q − 1 masked frames, padded by s // 2 (a tap outside the grid reads zero)
-        self._frames = torch.zeros((self.R, self.Q - 1, self.n + 2 * h, self.n + 2 * h),
-                                   dtype=self.dtype, device=self.device)
+        self._tail = FrameTail(self.s // 2, self.Q - 1, self.R, self.n, self.dtype,
+                               self.device)
         self._designs = {}     # rounded velocities -> coefficients (P, n_reg), kept across runs
 
     def observe_wind(self, speed, direction, fractions=None, L0=None):
@@ -284,10 +284,7 @@ class IdealPredictor(Predictor):
         coefficients A (R, k, P, n_reg): the main class as one stencil per frame
         (:func:`~.regressors.frame_stencil`), the edge classes from their own regressors."""
         R, S, n, k, h, Q = self.R, self.S, self.n, y.shape[1], self.s // 2, self.Q
-        M = y.reshape(R, S, k).transpose(1, 2).reshape(R, k, n, n)
-        padded = torch.nn.functional.pad(M, (h, h, h, h)) if h else M
-        F = torch.cat([self._frames, padded], dim=1).contiguous()       # (R, Q − 1 + k, m, m)
-        self._frames = F[:, F.shape[1] - (Q - 1):].clone()
+        F = self._tail.extend(self._frames_of(y))                       # (R, Q − 1 + k, m, m)
         main = A[:, :, self.classes.main].contiguous()                  # (R, k, n_reg)
         out = frame_stencil(F, main, h, self.s, Q, Q - 1, k).reshape(R, k, S).transpose(1, 2)
         out = out.contiguous()

@@ -64,7 +64,7 @@ class LagLayout:
                   for l in range(self.Q)]
         self.K_C = len(combos)
         combos += [(dy, dx, l) for dy in range(-h, h + 1) for dx in range(-h, h + 1)
-                   for l in range(max(self.Q, self.d), self.d + self.Q)]
+                   for l in self._c_lags(self.Q, self.d)]
         self.combos = torch.tensor(combos, dtype=torch.long)
         index = {c: k for k, c in enumerate(combos)}
         taps = [(q, a - h, b - h) for q in range(self.Q) for a in range(self.s)
@@ -79,6 +79,16 @@ class LagLayout:
         #: the sum c_i reads at x = p
         self.c_index = torch.tensor([index[(oy, ox, self.d + q)] for q, oy, ox in taps])
         self._groups = {}
+
+    @staticmethod
+    def _c_lags(Q, d):
+        """c's lags beyond the C part's 0 … Q − 1."""
+        return range(max(Q, d), d + Q)
+
+    @classmethod
+    def count(cls, s, Q, d):
+        """K, the sums per point, without building the layout (the plan's memory model)."""
+        return (2 * s - 1) ** 2 * Q + s * s * len(cls._c_lags(Q, d))
 
     @property
     def n_reg(self):
@@ -124,27 +134,28 @@ def lag_sums(layout: LagLayout, F: torch.Tensor, acc: torch.Tensor, u0: int, u1:
 
 
 class FrameTail:
-    """The last ``layout.kept`` masked frames, padded, and each chunk's frames after them.
+    """The last ``kept`` masked frames, zero-padded by ``pad``, and each chunk's frames after
+    them (the batch kinds: ``LagLayout.pad`` and ``.kept``; the ideal: s // 2 and Q − 1).
 
     Parameters
     ----------
-    layout : LagLayout
+    pad, kept : int
     R, n : int
     dtype, device
     """
 
-    def __init__(self, layout, R, n, dtype, device):
-        self.layout, self.n = layout, int(n)
-        m = self.n + 2 * layout.pad
-        self.frames = torch.zeros((R, layout.kept, m, m), dtype=dtype, device=device)
+    def __init__(self, pad, kept, R, n, dtype, device):
+        self.pad, self.kept, self.n = int(pad), int(kept), int(n)
+        m = self.n + 2 * self.pad
+        self.frames = torch.zeros((R, self.kept, m, m), dtype=dtype, device=device)
 
     def extend(self, M: torch.Tensor) -> torch.Tensor:
         """Tensor (R, kept + k, m, m): the kept frames, then ``M`` (R, k, n, n) padded; keeps
         the newest ``kept`` of them."""
-        P = self.layout.pad
+        P = self.pad
         new = torch.nn.functional.pad(M, (P, P, P, P)) if P else M
         F = torch.cat([self.frames, new], dim=1).contiguous()
-        self.frames = F[:, F.shape[1] - self.layout.kept:].clone()
+        self.frames = F[:, F.shape[1] - self.kept:].clone()
         return F
 
 
