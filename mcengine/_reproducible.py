@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import os
+import sys
 
 __all__ = ["DEFAULT", "request", "mkl_mode", "check", "one_mkl_thread"]
 
@@ -109,14 +110,18 @@ def check() -> str | None:
     """None when MKL rounds reproducibly (or there is no MKL), else a one-line warning.
 
     Where MKL started without CNR and can still be switched (nothing computed yet), it is
-    switched to :data:`DEFAULT` here.
+    switched to :data:`DEFAULT` here. Before torch is imported its MKL has not started, so the
+    mode it will start in is the one ``MKL_CBWR`` names: that is checked instead, and
+    ``mcengine validate`` needs no torch.
     """
-    mode = mkl_mode()
-    if mode != "OFF":
-        return None
     wanted = os.environ.get("MKL_CBWR", DEFAULT).split(",")[0].strip().upper()
     code = _CODES.get(wanted)
-    if code is not None and _mkl()[1](code) == 0:
+    if "torch" in sys.modules:
+        if mkl_mode() != "OFF":
+            return None
+        if code is not None and _mkl()[1](code) == 0:
+            return None
+    elif code is not None:
         return None
     if wanted == "OFF":
         why = "MKL_CBWR=OFF is set"

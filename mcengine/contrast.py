@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import torch
+from ._torch import torch
 
 from .turbulence.von_karman import von_karman_covariance
 

@@ -30,7 +30,7 @@ from dataclasses import replace
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
-import torch
+from ._torch import torch
 
 from ._threads import Governor
 from .config import boiling_of
@@ -272,8 +272,6 @@ class Components:
         where = plugin_search_dir(cfg.source)
         return [build_predictor(p, ctx, where) for p in case.predictors]
 
-
-_DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 #: Seed of the screens measured for generator statistics: fixed, so the measurement (and its
 #: cache) is shared by every experiment on the same generator.
@@ -703,7 +701,7 @@ class _Records:
 def _run_chunk(case, realisations, comp, progress, block=None):
     cfg = case.config
     rt, s = cfg.runtime, cfg.system
-    dtype, device = _DTYPES[rt.dtype], torch.device(rt.device)
+    dtype, device = getattr(torch, rt.dtype), torch.device(rt.device)   # float64 or float32
     keys = case.keys(realisations)
     R, n, d = len(keys), s.n, s.delay
     T = case.frames

@@ -61,7 +61,7 @@ import warnings as _warnings
 from dataclasses import dataclass, field
 from typing import Any, Mapping, NamedTuple
 
-import torch
+from ._torch import torch
 import yaml
 
 from . import _reproducible, _threads
@@ -589,17 +589,14 @@ def _check_kernel(cfg: ExperimentConfig) -> None:
                     if _kind(p).compiled_kernel})
     if not sizes:
         return
-
-
-    dtype = {"float64": torch.float64, "float32": torch.float32}[rt.dtype]
     for n in sizes:
         with _warnings.catch_warnings():
-            # the refusal below is the one line; the kernel's own warning would be a second
+            # the refusal below is the one line; a rebuild's warning would be a second
             _warnings.simplefilter("ignore", RuntimeWarning)
-            ok = ckernel.rls_kernel(n, dtype) is not None
-        if not ok:
+            why = ckernel.load_problem(n, rt.dtype)
+        if why:
             raise InputError(f"runtime.kernel: expected a C compiler that builds the RLS "
-                             f"kernel for 'compiled', got: {ckernel.unavailable(n, dtype)}; "
+                             f"kernel for 'compiled', got: {why}; "
                              f"set CC to a working C compiler, or use auto (falls back to "
                              f"torch) or torch")
 

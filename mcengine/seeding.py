@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
-import torch
+from ._torch import torch
 
 __all__ = ["STREAMS", "seed_sequence", "torch_generator", "numpy_generator", "realisation_keys"]
 

@@ -134,6 +134,12 @@ LAZY_EXTERNAL = {
 LAZY_LISTED = {
     ("mcengine._reproducible", "torch"):
         "MKL_CBWR must be in the environment before torch loads MKL",
+    ("mcengine._torch", "torch"):
+        "the package's torch, imported on first use: planning a run (`mcengine validate`, "
+        "tests/test_startup.py) needs no torch",
+    ("mcengine.wind.artfima", "scipy.fft"):
+        "scipy.fft's import is a fifth of `mcengine validate`'s time; only a night's or an "
+        "ARTFIMA draw needs it",
     ("mcengine.wind.cli", "numpy"):
         "its add_commands builds part of `mcengine --help`, which loads no numerical library "
         "(tests/test_startup.py); numpy only when a wind command runs",

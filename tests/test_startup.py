@@ -48,15 +48,42 @@ def test_help_and_version_load_no_numerical_library(args):
     assert out["loaded"] == [], out["loaded"]
 
 
-def test_validate_loads_no_plotting_netcdf_or_signal_library():
-    """validate builds the plan (torch: the predictor kinds, the wind series the table
-    follows), nothing that only a run, a fit or a report needs."""
+def test_validate_loads_no_torch_plotting_netcdf_or_signal_library():
+    """validate builds the plan (the predictor kinds, the wind series the tables follow),
+    nothing that only a run, a fit or a report needs: torch's import alone is a second."""
     out = _loaded(["validate", "experiments/paper/table2.yaml"])
     assert out["code"] == 0
-    assert "torch" in out["loaded"]          # the probe sees what validate does load
-    for name in ("xarray", "matplotlib", "netCDF4", "dask", "hcipy", "scipy.signal",
+    assert "scipy.fft" in out["loaded"]      # the probe sees what validate does load
+    for name in ("torch", "xarray", "matplotlib", "netCDF4", "dask", "hcipy", "scipy.signal",
                  "scipy.stats", "scipy.optimize"):
         assert name not in out["loaded"], out["loaded"]
+
+
+# Validates every experiment in one interpreter, then says whether torch was ever imported.
+_EVERY = r"""
+import glob, json, sys
+from mcengine.cli import main
+codes = {}
+for path in sorted(glob.glob("experiments/**/*.yaml", recursive=True)):
+    try:
+        main(["validate", path])
+        codes[path] = 0
+    except SystemExit as exc:
+        codes[path] = exc.code
+print(json.dumps({"codes": codes, "torch": "torch" in sys.modules}))
+"""
+
+
+def test_no_experiment_needs_torch_to_validate():
+    """Every wind model, direction model, screen generator and predictor kind the experiments
+    use is declared and planned without torch (a module that imports torch at its top, or a
+    default argument that reads a torch dtype, fails this)."""
+    res = subprocess.run([sys.executable, "-c", _EVERY], capture_output=True, text=True,
+                         cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert len(out["codes"]) >= 10 and set(out["codes"].values()) == {0}, out["codes"]
+    assert out["torch"] is False
 
 
 def test_import_mcengine_is_lazy_and_the_public_names_resolve():
@@ -88,3 +115,16 @@ def test_the_autocovariance_convolution_matches_scipy_bit_for_bit(n, m):
     a, b = rng.standard_normal(n), rng.standard_normal(m)
     np.testing.assert_array_equal(_fftconvolve_valid(a, b),
                                   signal.fftconvolve(a, b, mode="valid"))
+
+
+def test_the_package_torch_is_torch_once_used():
+    """``mcengine._torch.torch`` imports torch on its first attribute read and is then torch's
+    namespace: the same objects, and names torch sets on itself later are still found."""
+    code = ("import sys, mcengine._torch as T; a = 'torch' in sys.modules; "
+            "t = T.torch; f = t.float64; import torch; "
+            "torch.mce_probe_name = 1; "
+            "print(a, T.is_tensor(1.0), f is torch.float64, t.Tensor is torch.Tensor, "
+            "t.linalg is torch.linalg, t.mce_probe_name, T.is_tensor(t.zeros(1)))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, check=True)
+    assert res.stdout.split() == ["False", "False", "True", "True", "True", "1", "True"]

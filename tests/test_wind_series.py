@@ -167,3 +167,31 @@ def test_interpolation_fast_and_general_paths(rate, T):
     n = int(math.floor(t[-1] * m.fs + 1e-9)) + 2
     x = np.abs(10.0 + m.simulate(n, 1, seed=[numpy_generator(1, 0, 0, stream="wind")])[0])
     np.testing.assert_allclose(v[0].numpy(), np.interp(t, np.arange(n) / m.fs, x), rtol=1e-12)
+
+
+@pytest.mark.parametrize("rate,T", [(1000.0, 1234), (333.0, 400)])
+def test_float32_series_is_interpolated_in_float32(rate, T):
+    """A float32 run's speeds are the interpolation done in float32 (each operation rounded
+    once there): within a few float32 ulps of the float64 series, not its rounding."""
+    w = section(model="artfima", mean=10.0, std=2.0)
+    v64 = wind_series(w, rate, T, KEYS)
+    v32 = wind_series(w, rate, T, KEYS, dtype=torch.float32)
+    assert v32.dtype == torch.float32
+    err = (v32.double() - v64).abs() / v64.abs().clamp_min(1.0)
+    assert 0 < float(err.max()) < 4 * 2.0 ** -23
+
+
+@pytest.mark.parametrize("model,extra", [("artfima", {"mean": 9.0, "std": 3.0}),
+                                         ("artfima", {"mean": 9.0, "std": 0.0}),
+                                         ("night", {"night": "2007-06-15"}),
+                                         ("jump", {}), ("constant", {})])
+@pytest.mark.parametrize("frames", [1000, 1237])
+def test_the_plans_highest_speed_is_the_series_highest(model, extra, frames):
+    """The plan takes each case's highest speed without torch (``max_speed``); it is the
+    highest value of the very series a run draws, bit for bit, on the regular and the
+    gathering paths of the interpolation (1237 frames end between two model samples)."""
+    from mcengine.wind import speed_model
+    w = section(model=model, **extra)
+    keys = [(5, 2, r) for r in range(4)]
+    got = speed_model(w).max_speed(w, 1000.0, frames, keys)
+    assert got == float(wind_series(w, 1000.0, frames, keys).max())

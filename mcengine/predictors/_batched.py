@@ -10,7 +10,7 @@ can be one); a batch of R·S points can never be one.
 """
 from __future__ import annotations
 
-import torch
+from .._torch import torch
 
 __all__ = ["bmm", "matmul"]
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 
 import numpy as np
-import torch
+from .._torch import torch
 
 from .._reproducible import one_mkl_thread
 from ..turbulence.spectral import space_time_covariance

@@ -25,11 +25,11 @@ registered name, a ``module:Class`` path, or an entry point of :data:`ENTRY_POIN
 from __future__ import annotations
 
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import torch
+from .._torch import torch
 
 from ..errors import InputError
 from ..registry import (ENTRY_POINT_GROUP, PluginError, _first_line, declared_parameters,
@@ -110,7 +110,7 @@ class PredictorContext:
     noise_variance: float = 0.0
     wind_direction: float = 0.0
     device: Any = "cpu"
-    dtype: Any = torch.float64
+    dtype: Any = field(default_factory=lambda: torch.float64)
     # the schema's runtime.block and runtime.kernel defaults (tests/test_architecture.py)
     block: int = 32
     kernel: str = "auto"

@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import torch
+from .._torch import torch
 
 from ..errors import InputError
 from ..schema import Field, fail, positive

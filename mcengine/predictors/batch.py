@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 
-import torch
+from .._torch import torch
 
 from ..schema import Field, positive
 from . import framekernels

@@ -47,13 +47,14 @@ import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-import torch
+from .._torch import torch
 
 __all__ = ["rls_kernel", "regressor_kernel", "matvec", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
 
 SOURCE = Path(__file__).with_name("_rls_kernel.c")
 FLAGS = ["-O3", "-std=c11", "-ffp-contract=fast", "-fno-math-errno", "-fPIC", "-shared"]
-_TYPES = {torch.float32: ("float", "sqrtf"), torch.float64: ("double", "sqrt")}
+#: the C type and square root for a dtype, by its name (:func:`_type_name`)
+_TYPES = {"float32": ("float", "sqrtf"), "float64": ("double", "sqrt")}
 #: largest regressor count compiled (the work buffer is (n + 1)² values per call)
 MAX_N = 1024
 
@@ -65,6 +66,7 @@ _COMPILER_WHY: list = []   # [why none was found]
 _WARNED: set = set()       # (n, dtype) already warned about
 _GATHER: dict = {}         # (n, dtype) -> ctypes regressor gather or None
 _MATVEC: dict = {}         # (n, dtype) -> (product, transposed product) ctypes functions or None
+_LOADS: dict = {}          # (n, dtype name) -> why the library does not load ("" when it does)
 _RECORD = threading.local()  # .used: the set of record_kernels() in this thread
 
 
@@ -250,7 +252,7 @@ def _cpu_tag() -> str:
     return tag
 
 
-def _build(n: int, dtype: torch.dtype) -> Path:
+def _build(n: int, dtype) -> Path:
     """Compile (or find verified in the cache) the kernel for n regressors; returns its path.
 
     The cache folder must be private (:func:`_check_private`); a cached library that fails
@@ -262,7 +264,7 @@ def _build(n: int, dtype: torch.dtype) -> Path:
     if comp is None:
         raise RuntimeError(_no_compiler())
     cc, version = comp
-    real, sqrt = _TYPES[dtype]
+    real, sqrt = _TYPES[_type_name(dtype)]
     defines = [f"-DNREG={n}", f"-DREAL={real}", f"-DSQRT={sqrt}"]
     source = SOURCE.read_bytes()
     folder = _check_private(cache_dir())
@@ -330,7 +332,7 @@ def rls_kernel(n: int, dtype: torch.dtype, warn: bool = True):
         with _LOCK:
             if key not in _CACHE:
                 fn = None
-                if dtype in _TYPES and 1 <= key[0] <= MAX_N:
+                if _type_name(dtype) in _TYPES and 1 <= key[0] <= MAX_N:
                     try:
                         fn = _wrap(ctypes.CDLL(str(_build(*key))).mce_rls_block, dtype)
                     except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
@@ -399,7 +401,7 @@ def regressor_kernel(n: int, dtype: torch.dtype):
         with _LOCK:
             if key not in _GATHER:
                 fn = None
-                if dtype in _TYPES and 1 <= key[0] <= MAX_N:
+                if _type_name(dtype) in _TYPES and 1 <= key[0] <= MAX_N:
                     try:
                         cfn = ctypes.CDLL(str(_build(*key))).mce_regressors
                         fn = _wrap_gather(cfn)
@@ -415,7 +417,7 @@ def _matvec_functions(n, dtype):
         with _LOCK:
             if key not in _MATVEC:
                 fns = None
-                if dtype in _TYPES and 1 <= key[0] <= MAX_N:
+                if _type_name(dtype) in _TYPES and 1 <= key[0] <= MAX_N:
                     try:
                         lib = ctypes.CDLL(str(_build(*key)))
                         fns = (lib.mce_matvec, lib.mce_matvec_t)
@@ -516,11 +518,38 @@ def unavailable(n: int, dtype: torch.dtype) -> str:
     return _ERRORS.get((int(n), dtype), "unknown")
 
 
-def kernel_status(n: int = 45, dtype: torch.dtype = torch.float64) -> str:
-    """One line: whether the compiled kernel is in use for (n, dtype), and if not, why."""
+def kernel_status(n: int = 45, dtype=None) -> str:
+    """One line: whether the compiled kernel is in use for (n, dtype), and if not, why
+    (dtype None: float64)."""
+    dtype = torch.float64 if dtype is None else dtype
     if rls_kernel(n, dtype, warn=False) is not None:
         return f"compiled ({compiler_tag()})"
     return f"torch (compiled kernel unavailable: {_ERRORS.get((int(n), dtype), 'unknown')})"
+
+
+def _type_name(dtype) -> str:
+    """"float32" or "float64" for a torch dtype or its name: the C library needs no torch."""
+    return str(dtype).rpartition(".")[2]
+
+
+def load_problem(n: int, dtype) -> str:
+    """Why the library for n regressors in ``dtype`` (a torch dtype or its name) cannot be built
+    and loaded, "" when it can. Without torch: the plan refuses ``runtime.kernel: compiled``
+    with it before a run imports torch."""
+    key = (int(n), _type_name(dtype))
+    if key not in _LOADS:
+        with _LOCK:
+            if key not in _LOADS:
+                why = f"no kernel for n = {n} in {key[1]}"
+                if key[1] in _TYPES and 1 <= key[0] <= MAX_N:
+                    try:
+                        ctypes.CDLL(str(_build(*key))).mce_rls_block
+                        why = ""
+                    except (OSError, RuntimeError, subprocess.SubprocessError,
+                            AttributeError) as exc:
+                        why = str(exc)
+                _LOADS[key] = why
+    return _LOADS[key]
 
 
 def _wrap(cfn, dtype):

@@ -12,7 +12,7 @@ from __future__ import annotations
 import ctypes
 import subprocess
 
-import torch
+from .._torch import torch
 
 from . import ckernel
 from .ckernel import _over_slices
@@ -35,7 +35,7 @@ def _function(symbol, n, dtype):
         with ckernel._LOCK:
             if key not in _CACHE:
                 fn = None
-                if dtype in ckernel._TYPES and 1 <= key[1] <= ckernel.MAX_N:
+                if ckernel._type_name(dtype) in ckernel._TYPES and 1 <= key[1] <= ckernel.MAX_N:
                     try:
                         fn = getattr(ctypes.CDLL(str(ckernel._build(key[1], dtype))), symbol)
                         fn.argtypes = _ARGS[symbol]

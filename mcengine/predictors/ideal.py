@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import torch
+from .._torch import torch
 
 from ..schema import positive
 from .analytic import PatternClasses, analytic_predictor, pattern_index, solve_patterns

@@ -24,7 +24,7 @@ differs from Σ w wᵀ summed as a matrix product by rounding only (``tests/test
 """
 from __future__ import annotations
 
-import torch
+from .._torch import torch
 
 from . import framekernels
 from .analytic import eigen_solve

@@ -22,7 +22,7 @@ Before the first solve both output the zero-order hold, like every kind.
 """
 from __future__ import annotations
 
-import torch
+from .._torch import torch
 
 from ..schema import Field, positive
 from ._batched import bmm, matmul

@@ -27,7 +27,7 @@ copies once, the Q lags of a regressor being views of consecutive frames.
 from __future__ import annotations
 
 import numpy as np
-import torch
+from .._torch import torch
 
 from . import framekernels
 from .ckernel import _over_slices, regressor_kernel

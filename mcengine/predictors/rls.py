@@ -65,7 +65,7 @@ from __future__ import annotations
 
 import math
 
-import torch
+from .._torch import torch
 
 from .._reproducible import one_mkl_thread
 from .ckernel import _over_slices, rls_kernel, unavailable
@@ -110,7 +110,7 @@ class RLS:
     FOLD = 1e3
     FOLD_EVERY = 4096
 
-    def __init__(self, batch, n, forgetting=1.0, delta=1e3, dtype=torch.float64, device=None,
+    def __init__(self, batch, n, forgetting=1.0, delta=1e3, dtype=None, device=None,
                  initial=None, active=None, warmup=None, kernel="auto"):
         if not 0.0 < forgetting <= 1.0:
             raise ValueError(f"forgetting: expected a factor in (0, 1], got {forgetting!r}")

@@ -30,7 +30,7 @@ import tempfile
 import warnings
 
 import numpy as np
-import torch
+from .._torch import torch
 
 from .._reproducible import mkl_mode
 from ..config import ExperimentConfig, numbers_doc as _numbers_doc

@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import torch
+from .._torch import torch
 
 from ..seeding import realisation_keys, seed_sequence
 
@@ -51,7 +51,7 @@ class HcipyScreens:
     """
 
     def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
-                 wind_direction=0.0, dtype=torch.float64, device="cpu", duration=None,
+                 wind_direction=0.0, dtype=None, device="cpu", duration=None,
                  max_speed=None, sampling="point", resolution=None, oversampling=1,
                  backend="hcipy", modes_per_octave=None, k_max=None, boiling_timescale=None,
                  boiling_exponent=0.0, boiling_reference=1.0):
@@ -66,7 +66,7 @@ class HcipyScreens:
         self.realisations = int(realisations)
         self.keys = realisation_keys(seed, self.realisations)
         self.oversampling = int(oversampling)
-        self.dtype, self.device = dtype, torch.device(device)
+        self.dtype, self.device = torch.float64 if dtype is None else dtype, torch.device(device)
         self._direction = np.array([math.cos(math.radians(wind_direction)),
                                     math.sin(math.radians(wind_direction))])
         npix = self.n * self.oversampling

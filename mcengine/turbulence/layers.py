@@ -12,7 +12,7 @@ from __future__ import annotations
 
 
 import numpy as np
-import torch
+from .._torch import torch
 
 from ..seeding import realisation_keys
 from .screens import PhaseScreens
@@ -67,7 +67,7 @@ class LayeredScreens:
     """
 
     def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
-                 fractions=(1.0,), dtype=torch.float64, duration=10.0, max_speed=25.0,
+                 fractions=(1.0,), dtype=None, duration=10.0, max_speed=25.0,
                  device="cpu", sampling="point", wind_direction=0.0, method="auto",
                  modes_per_octave=4, k_max=2000.0, resolution=1e-3, boiling_timescale=None,
                  boiling_exponent=0.0, boiling_reference=1.0, options=None):

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Mapping
 
-import torch
+from .._torch import torch
 
 from ..errors import InputError
 from ..schema import section_key
@@ -75,7 +75,7 @@ class MeasurementNoise:
     #: frames per generator draw (10: the engine's former block, so earlier results stand)
     UNIT = 10
 
-    def __init__(self, shape, rms, keys, dtype=torch.float64, device="cpu", realisations=None):
+    def __init__(self, shape, rms, keys, dtype=None, device="cpu", realisations=None):
         self.shape = tuple(int(s) for s in shape)
         self.rms = float(rms)
         if not self.rms >= 0:
@@ -83,7 +83,7 @@ class MeasurementNoise:
         if realisations is None:
             realisations = 1 if isinstance(keys, int) else len(keys)
         self.keys = realisation_keys(keys, realisations)
-        self.dtype, self.device = dtype, torch.device(device)
+        self.dtype, self.device = torch.float64 if dtype is None else dtype, torch.device(device)
         self._gens = [torch_generator(*k, stream="noise") for k in self.keys]
         self._buffer = torch.empty((len(self._gens), 0, *self.shape), dtype=torch.float64)
 

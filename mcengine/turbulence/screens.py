@@ -58,7 +58,7 @@ from functools import lru_cache
 from typing import Callable
 
 import numpy as np
-import torch
+from .._torch import torch
 from scipy import special
 
 from ..registry import PluginError, declared_parameters, resolve, screen_backends
@@ -297,7 +297,7 @@ class PhaseScreens:
         return super().__new__(cls)
 
     def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
-                 wind_direction=0.0, dtype=torch.float64, device="cpu", duration=10.0,
+                 wind_direction=0.0, dtype=None, device="cpu", duration=10.0,
                  max_speed=25.0, sampling="point", backend="torch", resolution=1e-3,
                  method="auto", modes_per_octave=4, k_max=2000.0, boiling_timescale=None,
                  boiling_exponent=0.0, boiling_reference=1.0):
@@ -322,7 +322,7 @@ class PhaseScreens:
         self.keys = realisation_keys(seed, self.realisations)
         self.wind_direction = float(wind_direction)
         self._quadrant = int(round(q)) % 4
-        self.dtype, self.device = dtype, torch.device(device)
+        self.dtype, self.device = torch.float64 if dtype is None else dtype, torch.device(device)
         self.duration, self.sampling = float(duration), sampling
         self.max_speed = float(speeds.max()) if speeds.size else 0.0
         shapes = [strip_shape(self.n, self.pitch, self.L0, resolution, self.duration, float(v))

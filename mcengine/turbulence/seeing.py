@@ -26,7 +26,7 @@ import math
 from typing import Sequence
 
 import numpy as np
-import torch
+from .._torch import torch
 
 from ..seeding import numpy_generator
 
@@ -73,10 +73,10 @@ def r0_series(model, r0: float, dt: float, T: int, keys) -> np.ndarray | None:
     return float(r0) * np.exp(x)
 
 
-def phase_scale(r0_t, r0: float, dtype=torch.float64, device="cpu") -> torch.Tensor:
+def phase_scale(r0_t, r0: float, dtype=None, device="cpu") -> torch.Tensor:
     """s(t) = (r0(t)/r0)^(−5/6): the factor on each frame's phase, Tensor (R, T)."""
     r = torch.as_tensor(np.asarray(r0_t, dtype=np.float64) / float(r0))
-    return r.pow(-5.0 / 6.0).to(device=device, dtype=dtype)
+    return r.pow(-5.0 / 6.0).to(device=device, dtype=torch.float64 if dtype is None else dtype)
 
 
 def scale_correlation(tau, timescale: float, spread: float):

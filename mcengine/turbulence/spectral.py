@@ -70,7 +70,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import torch
+from .._torch import torch
 
 from ..seeding import realisation_keys, torch_generator
 from .von_karman import von_karman_psd_constant
@@ -300,7 +300,7 @@ class SpectralScreens:
     """
 
     def __init__(self, n=74, pitch=0.5, r0=0.769, L0=24.0, dt=1e-3, realisations=1, seed=0,
-                 wind_direction=0.0, dtype=torch.float64, device="cpu", duration=None,
+                 wind_direction=0.0, dtype=None, device="cpu", duration=None,
                  max_speed=None, sampling="point", backend="torch", resolution=None,
                  modes_per_octave=4, k_max=2000.0, boiling_timescale=None, boiling_exponent=0.0,
                  boiling_reference=1.0):
@@ -317,7 +317,7 @@ class SpectralScreens:
         self.realisations = R = int(realisations)
         self.keys = realisation_keys(seed, R)
         self.wind_direction = float(wind_direction)
-        self.dtype, self.device = dtype, torch.device(device)
+        self.dtype, self.device = torch.float64 if dtype is None else dtype, torch.device(device)
         self.sampling = sampling
         self.modes_per_octave, self.k_max = int(modes_per_octave), float(k_max)
         edges = axis_cells(self.L0, self.k_max, self.modes_per_octave)

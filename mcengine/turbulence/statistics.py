@@ -25,7 +25,7 @@ piston-removed residual discards.
 from __future__ import annotations
 
 import numpy as np
-import torch
+from .._torch import torch
 
 __all__ = ["measure_structure"]
 

@@ -8,7 +8,7 @@ mean and 1σ band across realisations). ``experiments/validation/turbulence.yaml
 from __future__ import annotations
 
 import numpy as np
-import torch
+from .._torch import torch
 
 from .screens import PhaseScreens
 from .von_karman import von_karman_structure_function

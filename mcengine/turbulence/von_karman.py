@@ -18,7 +18,7 @@ References
 from __future__ import annotations
 
 import numpy as np
-import torch
+from .._torch import is_tensor, torch
 from scipy import special
 
 __all__ = [
@@ -43,7 +43,7 @@ von_karman_psd_constant = _G(11.0 / 6.0) ** 2 / (2.0 * np.pi ** (11.0 / 3.0)) * 
 
 def _to_numpy(x):
     """Return (ndarray float64, restore) where restore maps a result back to x's kind."""
-    if isinstance(x, torch.Tensor):
+    if is_tensor(x):
         dtype = x.dtype if x.is_floating_point() else torch.float64
         device = x.device
         arr = x.detach().cpu().to(torch.float64).numpy()

@@ -22,8 +22,7 @@ from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
-from scipy import fft as sp_fft, special
-from scipy.fft import next_fast_len
+from scipy import special
 
 # scipy.signal and scipy.optimize cost more to import than the whole plan takes to build; they
 # are imported where used (a fit, a filter), so planning a run does not pay for them.
@@ -581,6 +580,8 @@ def _fftconvolve_valid(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
     a : ndarray (N,), b : ndarray (M,) -> ndarray (N - M + 1,)
     """
+    from scipy import fft as sp_fft   # here: its import is a fifth of `mcengine validate`
+
     full = a.size + b.size - 1
     n = sp_fft.next_fast_len(full, True)
     spectrum = sp_fft.rfftn(a, [n], axes=[0]) * sp_fft.rfftn(b, [n], axes=[0])
@@ -592,6 +593,8 @@ def _fftconvolve_valid(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 @lru_cache(maxsize=8)
 def _embedding_cached(d, lam, phi, theta, n):
+    from scipy.fft import next_fast_len
+
     M = max(2, next_fast_len(max(2 * (n - 1), 2), real=True))
     M += M % 2
     have, g_all = -1, None

@@ -25,7 +25,7 @@ import math
 from typing import Sequence
 
 import numpy as np
-import torch
+from .._torch import torch
 
 from ..errors import InputError
 from ..registry import builtin_names, direction_models, is_named_plugin, resolve
@@ -280,7 +280,7 @@ DIRECTION_MODELS = builtin_names(direction_models)
 
 
 def direction_series(wind, start: float, loop_rate: float, n_frames: int,
-                     keys: Sequence[Sequence[int]], dtype=torch.float64, device="cpu"):
+                     keys: Sequence[Sequence[int]], dtype=None, device="cpu"):
     """Wind direction of every frame, or None for a constant direction.
 
     Parameters
@@ -307,4 +307,5 @@ def direction_series(wind, start: float, loop_rate: float, n_frames: int,
     x = cls.series(wind, theta0, t, keys)
     if x is None:
         return None
-    return torch.as_tensor(np.array(x, dtype=float), device=device).to(dtype)
+    return torch.as_tensor(np.array(x, dtype=float), device=device).to(
+        torch.float64 if dtype is None else dtype)

@@ -17,14 +17,14 @@ import os
 from typing import Sequence
 
 import numpy as np
-import torch
+from .._torch import torch
 
 from ..errors import InputError
 from ..registry import wind_models
 from ..schema import Field, nonnegative, positive, section_key
 from ..seeding import numpy_generator
 from .presets import NIGHT_PRESETS
-from .series import (_artfima_draws, _interp_regular, _record_cached, n_sections, section_start,
+from .series import (_artfima_draws, interp_regular, _record_cached, n_sections, section_start,
                      simulate_night, wind_model)
 
 __all__ = ["WindModel", "ConstantSpeed", "JumpSpeed", "ArtfimaSpeed", "NightSpeed",
@@ -86,9 +86,18 @@ class WindModel:
         top = 0.0
         times = np.arange(int(n_frames)) / float(loop_rate)
         for lo in range(0, len(keys), step):
-            v = cls.series(wind, times, keys[lo:lo + step], torch.float64, "cpu")
+            v = cls.numpy_series(wind, times, keys[lo:lo + step], np.float64)
+            if v is None:
+                v = cls.series(wind, times, keys[lo:lo + step], torch.float64, "cpu")
             top = max(top, float(v.max()))
         return top
+
+    @classmethod
+    def numpy_series(cls, wind, times: np.ndarray, keys: Sequence[tuple], dtype):
+        """:meth:`series` as ``ndarray (R, T)`` in numpy's ``dtype`` (float32 or float64), or
+        None where the model has only the torch series. With it the plan finds the highest
+        speed without importing torch; :meth:`series` may then convert these values."""
+        return None
 
     @classmethod
     def series(cls, wind, times: np.ndarray, keys: Sequence[tuple], dtype,
@@ -111,6 +120,11 @@ class WindModel:
     def attrs(cls, wind) -> dict:
         """Dataset attributes the model adds (``wind_jump_time_s`` for a jump)."""
         return {}
+
+
+def _numpy_dtype(dtype):
+    """numpy's float32 or float64 for the torch dtype of a run."""
+    return np.float32 if dtype == torch.float32 else np.float64
 
 
 @register_wind_model("constant")
@@ -207,14 +221,19 @@ class ArtfimaSpeed(WindModel):
     }
 
     @classmethod
-    def series(cls, wind, times, keys, dtype, device):
+    def numpy_series(cls, wind, times, keys, dtype):
         R, T = len(keys), len(times)
         if float(_get(wind, "std")) == 0.0:
-            return torch.full((R, T), float(_get(wind, "mean")), dtype=dtype, device=device)
+            return np.full((R, T), float(_get(wind, "mean")), dtype=dtype)
         m = wind_model(wind)
         n = int(math.floor(times[-1] * m.fs + 1e-9)) + 2
         x = _artfima_draws(m, float(_get(wind, "mean")), n, keys)
-        return _interp_regular(x, m.fs, times, dtype, device)
+        return interp_regular(x, m.fs, times, dtype)
+
+    @classmethod
+    def series(cls, wind, times, keys, dtype, device):
+        return torch.as_tensor(cls.numpy_series(wind, times, keys, _numpy_dtype(dtype)),
+                               device=device)
 
     @classmethod
     def describe(cls, wind):
@@ -246,6 +265,11 @@ class _Sections(WindModel):
 
     @classmethod
     def series(cls, wind, times, keys, dtype, device):
+        return torch.as_tensor(cls.numpy_series(wind, times, keys, _numpy_dtype(dtype)),
+                               device=device)
+
+    @classmethod
+    def numpy_series(cls, wind, times, keys, dtype):
         section = float(_get(wind, "section"))
         sep = float(_get(wind, "separation"))
         if times[-1] > section + 1e-9:
@@ -264,7 +288,7 @@ class _Sections(WindModel):
                     f"({section_start(r, section, sep) + section:g} s), got "
                     f"{t[-1] - t[0]:g} s ({have} section(s))")
             out[i] = np.interp(t[0] + s0 + times, t, v)
-        return torch.as_tensor(out, device=device).to(dtype)
+        return out.astype(dtype)
 
 
 #: the night preset key, read by the night speed model and the night direction model alike

@@ -42,7 +42,7 @@ from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
-import torch
+from .._torch import torch
 
 from ..errors import InputError
 from ..registry import builtin_names, is_named_plugin, resolve, wind_models
@@ -209,21 +209,24 @@ def _record_cached(path, mtime, filt, cutoff, order):
     return rec.t, v
 
 
-def _interp_regular(x, fs, times, dtype, device):
-    """Linear interpolation of (R, n) samples at rate fs onto ``times`` (T,) -> Tensor (R, T).
+def interp_regular(x, fs, times, dtype=np.float64) -> np.ndarray:
+    """Linear interpolation of (R, n) samples at rate fs onto ``times`` (T,) -> ndarray (R, T),
+    computed in ``dtype`` (numpy's float32 or float64: the run's precision).
 
     When ``times`` is the loop's regular grid k / loop_rate and loop_rate / fs is an integer q
     (1000 / 20 = 50 in the paper), frame k = j q + i is x_j + (x_(j+1) − x_j) i / q: written
-    in place as an (R, n, q) broadcast, which is several times faster than gathering.
+    in place as an (R, n, q) broadcast, which is several times faster than gathering. Each
+    operation is one rounding in ``dtype``, as torch's would be: the plan takes the highest
+    speed from here without torch, the run converts the same values.
     """
+    x = np.asarray(x).astype(dtype)
     n = x.shape[1]
     times = np.asarray(times, float)
     T = times.size
-    xt = torch.as_tensor(x, device=device).to(dtype)
     if n == 1:
-        return xt[:, :1].expand(-1, T).clone()
-    dx = xt[:, 1:] - xt[:, :-1]
-    out = torch.empty((x.shape[0], T), dtype=dtype, device=device)
+        return np.repeat(x[:, :1], T, axis=1)
+    dx = x[:, 1:] - x[:, :-1]
+    out = np.empty((x.shape[0], T), dtype=dtype)
     done = 0
     if T > 1:
         q = 1.0 / ((times[1] - times[0]) * fs)
@@ -234,24 +237,19 @@ def _interp_regular(x, fs, times, dtype, device):
         else:
             nseg = 0
         if nseg > 0:
-            view = out[:, :nseg * qi].view(-1, nseg, qi)
-            frac = torch.arange(qi, dtype=dtype, device=device) / qi
-            torch.mul(dx[:, :nseg, None], frac, out=view)
-            view.add_(xt[:, :nseg, None])
+            frac = np.arange(qi, dtype=dtype) / dtype(qi)
             done = nseg * qi
+            out[:, :done] = (dx[:, :nseg, None] * frac + x[:, :nseg, None]).reshape(-1, done)
     if done < T:
         pos = times[done:] * fs
         i0 = np.clip(np.floor(pos + 1e-9).astype(np.int64), 0, n - 2)
-        w = torch.as_tensor(pos - i0, dtype=dtype, device=device)
-        i0 = torch.as_tensor(i0, device=device)
-        rest = torch.index_select(xt, 1, i0)
-        rest.addcmul_(torch.index_select(dx, 1, i0), w)
-        out[:, done:] = rest
+        w = (pos - i0).astype(dtype)
+        out[:, done:] = x[:, i0] + dx[:, i0] * w
     return out
 
 
 def wind_series(wind, loop_rate: float = 1000.0, n_frames: int | None = None,
-                keys: Sequence[Sequence[int]] = ((0, 0, 0),), dtype=torch.float64,
+                keys: Sequence[Sequence[int]] = ((0, 0, 0),), dtype=None,
                 device="cpu") -> torch.Tensor:
     """Wind speed for every frame of every realisation.
 
@@ -266,7 +264,7 @@ def wind_series(wind, loop_rate: float = 1000.0, n_frames: int | None = None,
         T, frames per realisation.
     keys : sequence of R tuples
         ``(seed, case, realisation)`` per realisation.
-    dtype, device : torch dtype and device of the result.
+    dtype, device : torch dtype (None: float64) and device of the result.
 
     Returns
     -------
@@ -285,4 +283,5 @@ def wind_series(wind, loop_rate: float = 1000.0, n_frames: int | None = None,
         raise InputError(f"loop_rate: expected a positive rate in Hz, got {loop_rate}")
     keys = [tuple(int(k) for k in key) for key in keys]
     times = np.arange(T) / float(loop_rate)
-    return speed_model(wind).series(wind, times, keys, dtype, device)
+    return speed_model(wind).series(wind, times, keys,
+                                    torch.float64 if dtype is None else dtype, device)
