@@ -66,7 +66,6 @@ _COMPILER_WHY: list = []   # [why none was found]
 _WARNED: set = set()       # (n, dtype) already warned about
 _GATHER: dict = {}         # (n, dtype) -> ctypes regressor gather or None
 _MATVEC: dict = {}         # (n, dtype) -> (product, transposed product) ctypes functions or None
-_LOADS: dict = {}          # (n, dtype name) -> why the library does not load ("" when it does)
 _RECORD = threading.local()  # .used: the set of record_kernels() in this thread
 
 
@@ -535,21 +534,17 @@ def _type_name(dtype) -> str:
 def load_problem(n: int, dtype) -> str:
     """Why the library for n regressors in ``dtype`` (a torch dtype or its name) cannot be built
     and loaded, "" when it can. Without torch: the plan refuses ``runtime.kernel: compiled``
-    with it before a run imports torch."""
-    key = (int(n), _type_name(dtype))
-    if key not in _LOADS:
+    with it before a run imports torch. Not cached: a cached library is found and verified
+    in about a millisecond."""
+    name = _type_name(dtype)
+    if name not in _TYPES or not 1 <= int(n) <= MAX_N:
+        return f"no kernel for n = {n} in {name}"
+    try:
         with _LOCK:
-            if key not in _LOADS:
-                why = f"no kernel for n = {n} in {key[1]}"
-                if key[1] in _TYPES and 1 <= key[0] <= MAX_N:
-                    try:
-                        ctypes.CDLL(str(_build(*key))).mce_rls_block
-                        why = ""
-                    except (OSError, RuntimeError, subprocess.SubprocessError,
-                            AttributeError) as exc:
-                        why = str(exc)
-                _LOADS[key] = why
-    return _LOADS[key]
+            ctypes.CDLL(str(_build(int(n), name))).mce_rls_block
+    except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError) as exc:
+        return str(exc)
+    return ""
 
 
 def _wrap(cfn, dtype):
