@@ -170,6 +170,10 @@ LAZY_MODULES = {
     "mcengine.cli": "the console script: `mcengine --help` builds its parser without "
                     "importing the runners and the physics",
     "mcengine.wind.cli": "its add_commands builds part of that parser (mcengine.cli)",
+    "mcengine.turbulence.spectral": "its frames' products are compiled into the library the "
+                                    "predictors' kernel module builds; importing the predictors "
+                                    "package inside the turbulence package's own import would "
+                                    "run the two into each other",
     "mcengine.runner_cli": "its add_commands builds the run/validate/report part of that "
                            "parser (mcengine.cli); the runners load when a command runs, and "
                            "`validate` loads no plotting or results code (tests/test_startup.py)",

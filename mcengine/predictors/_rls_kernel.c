@@ -493,3 +493,134 @@ NO_CONTRACT_ATTR int mce_stencil(const real *restrict F, const real *restrict co
     }
     return 0;
 }
+
+/* Batched float32 products C = A B of row-major matrices, A (M, P), B (P, N), C (M, N) per
+ * batch entry (entry strides sA, sB, sC in elements): every entry summed over p = 0 .. P - 1
+ * in order, the first product the start of the sum, each product rounded before its add. So
+ * the bits depend on neither the CPU nor the vector width nor how the rows are shared out
+ * (MKL's products change with its code path and version). Used by the spectral screens
+ * (mcengine/turbulence/spectral.py), independent of REAL. Rows rw0 .. rw1 - 1 of the batch *
+ * M (entry, row) pairs; four rows by 32 columns at a time, eight vector sums. */
+typedef float f16v __attribute__((vector_size(64)));
+
+/* One block of ROWS rows by W columns (W a multiple of 16): B row p at BP + p * LDB, the A
+ * entry of row r and inner index p AV(r, p); the sums go to C row r at CP + r * N, their
+ * first WIDTH columns (W, or fewer for the last columns). */
+#define GEMM_COLS(W, ROWS, AV, BP, LDB, CP, WIDTH)                                             \
+    do {                                                                                       \
+        f16v acc[ROWS][W / 16], bv[W / 16];                                                    \
+        for (int q = 0; q < W / 16; q++)                                                       \
+            memcpy(&bv[q], (BP) + 16 * q, sizeof bv[q]);                                       \
+        for (int r = 0; r < ROWS; r++)                                                         \
+            for (int q = 0; q < W / 16; q++)                                                   \
+                acc[r][q] = AV(r, 0) * bv[q];                                                  \
+        for (long p = 1; p < P; p++) {                                                         \
+            for (int q = 0; q < W / 16; q++)                                                   \
+                memcpy(&bv[q], (BP) + p * (LDB) + 16 * q, sizeof bv[q]);                       \
+            for (int r = 0; r < ROWS; r++)                                                     \
+                for (int q = 0; q < W / 16; q++) {                                             \
+                    const f16v t = AV(r, p) * bv[q];                                           \
+                    acc[r][q] = acc[r][q] + t;                                                 \
+                }                                                                              \
+        }                                                                                      \
+        for (int r = 0; r < ROWS; r++) {                                                       \
+            float row_[W];                                                                     \
+            memcpy(row_, acc[r], sizeof row_);                                                 \
+            memcpy((CP) + r * N, row_, sizeof(float) * (WIDTH));                               \
+        }                                                                                      \
+    } while (0)
+
+/* The rows rw0 .. rw1 - 1 of the batch * M (entry, row) pairs, four at a time, with the A
+ * entries of row r at inner index p given by AV(r, p) after SETUP(r, row) has run for each of
+ * the block's rows (row = the row's index in its entry); fewer than four rows one by one
+ * (ONE_ROW(0, p): row r0's entries). The last N mod 16 columns are copied once per entry into
+ * zero-padded rows of 16 (tail, P x 16) and summed the same way: the same sums. */
+#define GEMM_ROWS(SETUP, AV)                                                                   \
+    const long w_ = N % 16, full_ = N - w_;                                                    \
+    float *tail = w_ ? aligned_alloc(64, sizeof(float) * 16 * (size_t)P) : NULL;               \
+    if (w_ && !tail)                                                                           \
+        return -1;                                                                             \
+    if (tail)                                                                                  \
+        memset(tail, 0, sizeof(float) * 16 * (size_t)P);                                       \
+    long tail_e = -1;                                                                          \
+    for (long rw = rw0; rw < rw1;) {                                                           \
+        const long e = rw / M, i = rw % M;                                                     \
+        const long left = (M - i) < (rw1 - rw) ? (M - i) : (rw1 - rw);                         \
+        const long rows = left < 4 ? left : 4;                                                 \
+        const float *Bb = B + e * sB;                                                          \
+        float *Ce = C + e * sC + i * N;                                                        \
+        for (int r = 0; r < rows; r++)                                                         \
+            SETUP(r, i + r);                                                                   \
+        if (tail && tail_e != e) {                                                             \
+            for (long p = 0; p < P; p++)                                                       \
+                memcpy(tail + 16 * p, Bb + p * N + full_, sizeof(float) * w_);                 \
+            tail_e = e;                                                                        \
+        }                                                                                      \
+        if (rows == 4) {                                                                       \
+            long j = 0;                                                                        \
+            for (; j + 32 <= full_; j += 32)                                                   \
+                GEMM_COLS(32, 4, AV, Bb + j, N, Ce + j, 32);                                   \
+            for (; j < full_; j += 16)                                                         \
+                GEMM_COLS(16, 4, AV, Bb + j, N, Ce + j, 16);                                   \
+            if (tail)                                                                          \
+                GEMM_COLS(16, 4, AV, tail, 16, Ce + full_, w_);                                \
+        } else {                                                                               \
+            for (int r0 = 0; r0 < rows; r0++) {                                                \
+                for (long j = 0; j < full_; j += 16)                                           \
+                    GEMM_COLS(16, 1, ONE_ROW, Bb + j, N, Ce + r0 * N + j, 16);                 \
+                if (tail)                                                                      \
+                    GEMM_COLS(16, 1, ONE_ROW, tail, 16, Ce + r0 * N + full_, w_);              \
+            }                                                                                  \
+        }                                                                                      \
+        rw += rows;                                                                            \
+    }                                                                                          \
+    free(tail);
+
+/* Real A (M, P) rows. */
+#define REAL_SETUP(r, row) (arow[r] = A + e * sA + (row) * P)
+#define REAL_AV(r, p) (arow[r][p])
+
+NO_CONTRACT_ATTR int mce_gemm(const float *restrict A, const float *restrict B,
+                              float *restrict C, long M, long N, long P, long sA, long sB,
+                              long sC, long rw0, long rw1)
+{
+    NO_CONTRACT
+    if (M < 1 || N < 1 || P < 1)
+        return -1;
+    const float *arow[4];
+#define ONE_ROW(r, p) REAL_AV(r0, p)
+    GEMM_ROWS(REAL_SETUP, REAL_AV)
+#undef ONE_ROW
+    return 0;
+}
+
+/* The same product with A = [[Re Z, -Im Z], [Im Z, Re Z]] (2K, 2K) read from complex Z (K, K)
+ * stored interleaved (re, im), entry stride sA floats, never written out: M = 2K, P = 2K.
+ * Row i < K (the real part of row i of Z X) takes Re Z[i, p] for p < K, then -Im Z[i, p - K];
+ * row K + i takes Im Z[i, p], then Re Z[i, p - K] (a product with -x is minus the product with
+ * x, exactly). */
+#define CPLX_SETUP(r, row)                                                                     \
+    do {                                                                                       \
+        const long part = (row) >= K, b = (row) - part * K;                                    \
+        const float *zr = A + e * sA + 2 * b * K;                                              \
+        first[r] = zr + part;                                                                  \
+        second[r] = zr + 1 - part;                                                             \
+        sign[r] = part ? 1.0f : -1.0f;                                                         \
+    } while (0)
+#define CPLX_AV(r, p) ((p) < K ? first[r][2 * (p)] : sign[r] * second[r][2 * ((p) - K)])
+
+NO_CONTRACT_ATTR int mce_gemm_complex(const float *restrict A, const float *restrict B,
+                                      float *restrict C, long K, long N, long sA, long sB,
+                                      long sC, long rw0, long rw1)
+{
+    NO_CONTRACT
+    if (K < 1 || N < 1)
+        return -1;
+    const long M = 2 * K, P = 2 * K;
+    const float *first[4], *second[4];
+    float sign[4];
+#define ONE_ROW(r, p) CPLX_AV(r0, p)
+    GEMM_ROWS(CPLX_SETUP, CPLX_AV)
+#undef ONE_ROW
+    return 0;
+}

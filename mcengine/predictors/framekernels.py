@@ -17,14 +17,17 @@ from .._torch import torch
 from . import ckernel
 from .ckernel import _over_slices
 
-__all__ = ["lag_sums", "psd_solve", "apply_frames", "stencil", "SOLVE_LANES"]
+__all__ = ["lag_sums", "psd_solve", "apply_frames", "stencil", "gemm", "gemm_complex",
+           "SOLVE_LANES"]
 
 _CACHE: dict = {}           # (symbol, n, dtype) -> ctypes function or None
 _P, _L, _D = ctypes.c_void_p, ctypes.c_long, ctypes.c_double
 _ARGS = {"mce_lag_sums": [_P] * 2 + [_L] * 6 + [_P] * 3 + [_L] * 2,
          "mce_psd_solve": [_P] * 5 + [_L, _L, _D, _L, _L],
          "mce_apply_frames": [_P] * 3 + [_L] * 9,
-         "mce_stencil": [_P] * 3 + [_L] * 9}
+         "mce_stencil": [_P] * 3 + [_L] * 9,
+         "mce_gemm": [_P] * 3 + [_L] * 8,
+         "mce_gemm_complex": [_P] * 3 + [_L] * 7}
 
 
 def _function(symbol, n, dtype):
@@ -190,3 +193,92 @@ def _over_rows(symbol, F, coef, N, pad, s, Q, j0, k):
 
     _over_slices(work, R * n, -(-R * n // torch.get_num_threads()))
     return out
+
+
+def gemm(A: torch.Tensor, B: torch.Tensor):
+    """Batched float32 products ``A @ B`` in a fixed order, compiled; None where it does not
+    apply (another device or dtype, autograd, no compiler).
+
+    Every entry is summed over the inner index in order, the first product the start of the
+    sum, each product rounded before its add: the same bits on every CPU, vector width and
+    thread count, and from one product per frame as from one per block of frames (the
+    spectral screens' frozen and boiling paths). There is no torch path with these bits (a
+    BLAS sums in blocks that follow its code path); the caller's fallback is ``torch.bmm``.
+
+    Parameters
+    ----------
+    A : Tensor (E, M, P) or (1, M, P)
+        float32; a batch of one is shared by every entry of ``B``.
+    B : Tensor (E, P, N)
+        float32.
+
+    Returns
+    -------
+    Tensor (E, M, N) or None
+    """
+    if (A.device.type != "cpu" or B.device.type != "cpu" or A.dtype != torch.float32
+            or B.dtype != torch.float32 or A.requires_grad or B.requires_grad
+            or A.dim() != 3 or B.dim() != 3 or A.shape[2] != B.shape[1]
+            or A.shape[0] not in (1, B.shape[0])):
+        return None
+    fn = _function("mce_gemm", 1, torch.float32)
+    if fn is None:
+        return None
+    A, B = A.contiguous(), B.contiguous()
+    E, P, N = B.shape
+    M = A.shape[1]
+    if P == 0:
+        return torch.zeros((E, M, N), dtype=torch.float32)
+    C = torch.empty((E, M, N), dtype=torch.float32)
+    sA = 0 if A.shape[0] == 1 else M * P
+
+    def work(sl):
+        if fn(A.data_ptr(), B.data_ptr(), C.data_ptr(), M, N, P, sA, P * N, M * N,
+              sl.start, sl.stop) != 0:
+            raise MemoryError(f"gemm: no memory for the kernel's work buffer ({tuple(A.shape)} "
+                              f"@ {tuple(B.shape)})")
+
+    rows = E * M
+    if rows:
+        _over_slices(work, rows, -(-rows // torch.get_num_threads()))
+    return C
+
+
+def gemm_complex(Z: torch.Tensor, B: torch.Tensor):
+    """:func:`gemm` with A = [[Re Z, −Im Z], [Im Z, Re Z]] for complex Z, read in place (never
+    written out), so ``[Re M; Im M]`` of M = Z X from ``B = [Re X; Im X]``; None where it does
+    not apply.
+
+    Parameters
+    ----------
+    Z : Tensor (E, K, K) complex64
+    B : Tensor (E, 2K, N) float32
+
+    Returns
+    -------
+    Tensor (E, 2K, N) float32 or None
+        The bits of :func:`gemm` of the written-out A.
+    """
+    if (Z.device.type != "cpu" or B.device.type != "cpu" or Z.dtype != torch.complex64
+            or B.dtype != torch.float32 or Z.requires_grad or B.requires_grad
+            or Z.dim() != 3 or B.dim() != 3 or Z.shape[1] != Z.shape[2]
+            or B.shape[1] != 2 * Z.shape[1] or Z.shape[0] != B.shape[0]):
+        return None
+    fn = _function("mce_gemm_complex", 1, torch.float32)
+    if fn is None:
+        return None
+    Z, B = Z.contiguous(), B.contiguous()
+    E, K, N = B.shape[0], Z.shape[1], B.shape[2]
+    C = torch.empty((E, 2 * K, N), dtype=torch.float32)
+
+    def work(sl):
+        if fn(Z.data_ptr(), B.data_ptr(), C.data_ptr(), K, N, 2 * K * K, 2 * K * N, 2 * K * N,
+              sl.start, sl.stop) != 0:
+            raise MemoryError(f"gemm_complex: no memory for the kernel's work buffer "
+                              f"({tuple(Z.shape)}, {tuple(B.shape)})")
+
+    rows = E * 2 * K
+    if rows:
+        _over_slices(work, rows, -(-rows // torch.get_num_threads()))
+    return C
+

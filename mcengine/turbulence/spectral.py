@@ -427,6 +427,24 @@ class SpectralScreens:
                          .to(torch.float32))                              # (R, k, Kx)
         ry = torch.polar(one, (-two_pi * torch.frac(self.ky[:, None, :] * c[..., 1:2]))
                          .to(torch.float32))                              # (R, k, Ky)
+        kernels = _kernels() if self.device.type == "cpu" else None
+        if kernels is not None:
+            out = torch.empty((R, k, n, n), dtype=self.dtype)
+            # the realisations side by side on torch's threads, every operation of one on one
+            # thread (torch's own workers, spinning after a parallel operator, would hold the
+            # cores the products need); with fewer realisations than threads the products
+            # share out their rows instead
+            threads = torch.get_num_threads()
+            per = 1 if R >= threads else R
+
+            def work(sl):
+                if per == 1 and threads > 1:
+                    torch.set_num_threads(1)     # OpenMP's count is this thread's own
+                out[sl] = self._frames_real(kernels, sl, rx[sl], ry[sl],
+                                            None if Z is None else Z[sl])
+
+            kernels._over_slices(work, R, per)
+            return out
         if Z is not None:
             # one amplitude matrix per frame: a batch of R k GEMMs of the same size
             Ex = (self._Ex[:, None] * rx[..., None]).reshape(R * k, K, n)
@@ -442,6 +460,42 @@ class SpectralScreens:
         M = (M * ry.transpose(1, 2)[..., None]).reshape(R, K, k * n)
         out = torch.bmm(self._EyT, M).real                                # (R, rows, k cols)
         return out.reshape(R, n, k, n).permute(0, 2, 1, 3).to(self.dtype)
+
+    def _frames_real(self, kernels, sl, rx, ry, Z):
+        """:meth:`frames_at` as real products in a fixed order (:func:`~mcengine.predictors.
+        framekernels.gemm`): with M = Z Ex, [Re M; Im M] = [[Re Z, −Im Z], [Im Z, Re Z]]
+        [Re Ex; Im Ex], and the frame Re(Ey M) = [Re Ey, −Im Ey] [Re M; Im M], half the
+        complex product's multiply-adds. For the realisations ``sl``: rx (R, k, Kx), ry (R, k,
+        Ky) complex64 and Z as for :meth:`frames_at`, of those R. Returns Tensor (R, k, n, n)
+        float32."""
+        gemm, gemm_complex = kernels.gemm, kernels.gemm_complex
+        R, k, K, n = rx.shape[0], rx.shape[1], rx.shape[2], self.n
+        Ex = self._Ex[sl]
+        Exr, Exi = Ex.real[:, :, None, :], Ex.imag[:, :, None, :]       # (R, Kx, 1, cols)
+        cx, sx = rx.real.transpose(1, 2)[..., None], rx.imag.transpose(1, 2)[..., None]
+        B = torch.empty((R, 2, K, k, n), dtype=torch.float32)   # [Re; Im] of each frame's Ex
+        torch.sub(Exr * cx, Exi * sx, out=B[:, 0])
+        torch.add(Exr * sx, Exi * cx, out=B[:, 1])
+        if Z is None:
+            M = gemm_complex(self._Z[sl], B.reshape(R, 2 * K, k * n)).reshape(R, 2, K, k, n)
+        else:
+            # one amplitude matrix per frame: the same sums as one product per block
+            Bf = B.permute(0, 3, 1, 2, 4).reshape(R * k, 2 * K, n)
+            M = gemm_complex(Z.reshape(R * k, K, K), Bf)
+            M = M.reshape(R, k, 2, K, n).permute(0, 2, 3, 1, 4)       # (R, 2, Ky, k, cols)
+        cy, sy = ry.real.transpose(1, 2)[..., None], ry.imag.transpose(1, 2)[..., None]
+        P = torch.empty((R, 2, K, k, n), dtype=torch.float32)
+        torch.sub(M[:, 0] * cy, M[:, 1] * sy, out=P[:, 0])
+        torch.add(M[:, 0] * sy, M[:, 1] * cy, out=P[:, 1])
+        out = gemm(self._ey_real[sl], P.reshape(R, 2 * K, k * n))      # (R, rows, k cols)
+        return out.reshape(R, n, k, n).permute(0, 2, 1, 3)
+
+    @property
+    def _ey_real(self):
+        """[Re Ey, −Im Ey] (R, rows, 2 Ky) float32: Re(Ey M) as one real product."""
+        if getattr(self, "_ey_cache", None) is None:
+            self._ey_cache = torch.cat([self._EyT.real, -self._EyT.imag], dim=2).contiguous()
+        return self._ey_cache
 
     def steps(self, wind_speed, wind_direction=None):
         """Advance k frames along the path of the given velocities.
@@ -473,3 +527,15 @@ class SpectralScreens:
         th = None if wind_direction is None else \
             torch.as_tensor(wind_direction, dtype=torch.float64).reshape(-1, 1)
         return self.steps(v, th)[:, 0]
+
+
+def _kernels():
+    """:mod:`mcengine.predictors.framekernels` where its fixed-order float32 products load,
+    else None (no compiler: frames come from ``torch.bmm``, whose bits follow the BLAS's code
+    path)."""
+    from ..predictors import framekernels
+
+    ok = all(framekernels._function(f, 1, torch.float32) is not None
+             for f in ("mce_gemm", "mce_gemm_complex"))
+    return framekernels if ok else None
+
