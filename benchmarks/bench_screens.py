@@ -10,8 +10,12 @@ Target: mcengine >= 20x hcipy's 74 x 74 throughput while D(2 ms)/theory stays at
 R = 10, frames in blocks of 16 as the engine streams them): one layer at 0 deg (strip) and at
 30 deg (spectral sum), three layers with different directions, a turning wind, and hcipy's
 MultiLayerAtmosphere with three InfiniteAtmosphericLayers (74 x 74 pixels) for comparison.
+``--blas`` adds, for each spectral row, the same frames from ``torch.bmm`` (the path taken
+without a C compiler) in the same run; ``--threads 1`` is how the peers were compared
+(issue 23: every generator single-threaded).
 
 Usage: python benchmarks/bench_screens.py [--frames 5000] [--repeats 3] [--atmosphere]
+    [--blas] [--threads 2]
 """
 import argparse
 import statistics
@@ -19,6 +23,7 @@ import time
 
 import torch
 
+from mcengine._alloc import keep_freed_memory
 from mcengine.turbulence import PhaseScreens, von_karman_structure_function
 
 R0, L0, V = 0.769, 24.0, 12.0
@@ -59,16 +64,24 @@ def bench_hcipy(frames, repeats, oversampling, R=2):
     return statistics.median(times), ratio
 
 
-def bench_atmosphere(frames, repeats, R=10, block=16):
+def bench_atmosphere(frames, repeats, R=10, block=16, blas=False):
     """Rows of issue 15: (label, ms per realisation-frame, D(2 ms)/theory or None)."""
-    from mcengine.turbulence import LayeredScreens
+    from mcengine.turbulence import LayeredScreens, spectral
 
     rows = []
+    real_kernels = spectral._kernels
     fr = (0.5, 0.3, 0.2)
     layered_theory = sum(von_karman_structure_function(v * 2e-3, R0 * f ** -0.6, L0)
                          for f, v in zip(fr, (12.0, 8.0, 20.0)))
 
-    def timed(make, step, theory):
+    def timed(make, step, theory, bmm=False):
+        spectral._kernels = (lambda: None) if bmm else real_kernels
+        try:
+            return _timed(make, step, theory)
+        finally:
+            spectral._kernels = real_kernels
+
+    def _timed(make, step, theory):
         best, ratio = [], None
         for _ in range(repeats):
             s = make()
@@ -83,21 +96,26 @@ def bench_atmosphere(frames, repeats, R=10, block=16):
 
     d12 = von_karman_structure_function(2 * V * 1e-3, R0, L0)
     const = torch.full((R, block), V)
+    def both(label, make, step, theory, spectral_sum=True):
+        rows.append((label, *timed(make, step, theory)))
+        if blas and spectral_sum:
+            rows.append((label + " torch.bmm", *timed(make, step, theory, bmm=True)))
+
     for label, theta in (("1 layer, 0 deg (strip)", 0.0), ("1 layer, 30 deg (spectral)", 30.0)):
-        rows.append((label, *timed(
-            lambda: PhaseScreens(n=74, r0=R0, L0=L0, realisations=R, seed=0, wind_direction=theta,
-                                 duration=frames / 1000, max_speed=V, dtype=torch.float32),
-            lambda s, i: s.steps(const), d12)))
+        both(label, lambda: PhaseScreens(n=74, r0=R0, L0=L0, realisations=R, seed=0,
+                                         wind_direction=theta, duration=frames / 1000,
+                                         max_speed=V, dtype=torch.float32),
+             lambda s, i: s.steps(const), d12, spectral_sum=theta != 0.0)
     turn = torch.clamp(torch.arange(frames, dtype=torch.float64) / frames, 0, 1) * 90.0
-    rows.append(("1 layer, turning 0->90 deg (spectral)", *timed(
-        lambda: PhaseScreens(n=74, r0=R0, L0=L0, realisations=R, seed=0, method="spectral",
-                             dtype=torch.float32),
-        lambda s, i: s.steps(const, turn[None, i:i + block].expand(R, block)), d12)))
+    both("1 layer, turning 0->90 deg (spectral)",
+         lambda: PhaseScreens(n=74, r0=R0, L0=L0, realisations=R, seed=0, method="spectral",
+                              dtype=torch.float32),
+         lambda s, i: s.steps(const, turn[None, i:i + block].expand(R, block)), d12)
     v3 = torch.tensor([12.0, 8.0, 20.0])[None, :, None].expand(R, 3, block)
-    rows.append(("3 layers, 10/60/135 deg (spectral)", *timed(
-        lambda: LayeredScreens(n=74, r0=R0, L0=L0, realisations=R, seed=0, fractions=fr,
-                               wind_direction=(10.0, 60.0, 135.0), dtype=torch.float32),
-        lambda s, i: s.steps(v3), layered_theory)))
+    both("3 layers, 10/60/135 deg (spectral)",
+         lambda: LayeredScreens(n=74, r0=R0, L0=L0, realisations=R, seed=0, fractions=fr,
+                                wind_direction=(10.0, 60.0, 135.0), dtype=torch.float32),
+         lambda s, i: s.steps(v3), layered_theory)
     rows.append(("hcipy layer 74x74, 1 layer 0 deg", *bench_hcipy(max(20, frames // 25), repeats,
                                                                  1)))
     rows.append(("hcipy MultiLayerAtmosphere, 3 layers 74x74", *bench_hcipy_layers(
@@ -138,16 +156,23 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--atmosphere", action="store_true", help="issue 15 rows (layers, angles)")
     ap.add_argument("--only-atmosphere", action="store_true", help="just those rows")
+    ap.add_argument("--blas", action="store_true", help="spectral rows from torch.bmm too")
+    ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
-    torch.set_num_threads(2)
+    keep_freed_memory()                 # as a run does (the engine's allocation settings)
+    torch.set_num_threads(args.threads)
     if args.atmosphere or args.only_atmosphere:
-        rows = bench_atmosphere(args.frames, args.repeats)
+        rows = bench_atmosphere(args.frames, args.repeats, blas=args.blas)
         print(f"{'atmosphere (R=10 mcengine, 74x74)':<44}{'ms/realisation-frame':>22}"
               f"{'D(2 ms)/theory':>16}")
         for label, ms, ratio in rows:
             print(f"{label:<44}{ms:>22.4f}{ratio:>16.3f}")
         base, hc1, hc3 = rows[0][1], rows[-2][1], rows[-1][1]
         for label, ms, _ in rows[1:-2]:
+            if label.endswith("torch.bmm"):
+                fast = next(m for lab, m, _ in rows if lab == label[:-len(" torch.bmm")])
+                print(f"{label}: {ms / fast:.2f}x the fixed-order products' time")
+                continue
             layers = 3 if label.startswith("3 layers") else 1
             print(f"{label}: {ms / base / layers:.1f}x the strip per layer, "
                   f"{(hc3 if layers == 3 else hc1) / ms:.1f}x faster than hcipy's "

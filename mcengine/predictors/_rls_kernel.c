@@ -12,7 +12,9 @@
  * Strides are in elements; the last axis of w_update / w_predict is contiguous.
  *
  * The same library carries mce_regressors, the point-major regressor block gathered straight
- * from the padded frames (a copy, no arithmetic), for regressors.regressor_block.
+ * from the padded frames (a copy, no arithmetic), for regressors.regressor_block; the frame
+ * kernels of predictors/framekernels.py (the batch kinds' and the ideal's); and mce_gemm /
+ * mce_gemm_complex, the spectral screens' fixed-order float32 products (at the end).
  */
 #include <math.h>
 #include <stdlib.h>

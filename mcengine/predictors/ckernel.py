@@ -7,11 +7,13 @@ with the machine's C compiler (``$CC``, else ``cc``, ``gcc`` or ``clang``) and t
 CPU (``-march=native``), then cached (``$MCENGINE_CACHE``, else ``$XDG_CACHE_HOME/mcengine``
 or ``~/.cache/mcengine``) under a name that hashes the source, the compiler, the flags and
 the CPU. Without a working compiler :func:`rls_kernel` returns None and the caller uses the
-pure torch path; nothing else in the package needs a compiler. The same library carries
+pure torch path; nothing in the package needs a compiler. The same library carries
 copies and products that give their torch paths' bits, used where it loads and silently
 replaced by torch where not: the point-major regressor gather (:func:`regressor_kernel`),
 batched matrix-vector products (:func:`matvec`), and the frame kernels of
-:mod:`.framekernels` (the batch kinds' moments, solves and predictions, the ideal's stencil).
+:mod:`.framekernels` (the batch kinds' moments, solves and predictions, the ideal's stencil);
+and the fixed-order float32 products of the spectral screens, whose torch fallback
+(``torch.bmm``) rounds differently.
 A ``$CC`` that is not a working compiler is reported as such, never replaced by another one.
 
 Code is never loaded from a place another user can write: the cache folder is created 0700

@@ -1,10 +1,14 @@
-"""Compiled frame kernels: the batch kinds' moments, solves and predictions, the ideal's stencil.
+"""Compiled frame kernels: the batch kinds' moments, solves and predictions, the ideal's stencil,
+and the spectral screens' fixed-order products.
 
-Functions of the library :mod:`.ckernel` builds (``_rls_kernel.c``), each giving the bits of
-its torch path in :mod:`.lagmoments` or :mod:`.regressors` — every product rounded before its
-add, sums in a stated order — so a missing compiler changes speed, never numbers. Each returns
-None (or False) where it does not apply (another device or dtype, no compiler); the caller then
-takes the torch path. Work is shared out to torch's CPU threads in slices whose arithmetic does
+Functions of the library :mod:`.ckernel` builds (``_rls_kernel.c``). The frame kernels give the
+bits of their torch paths in :mod:`.lagmoments` or :mod:`.regressors` — every product rounded
+before its add, sums in a stated order — so a missing compiler changes their speed, never
+numbers. The products (:func:`gemm`, :func:`gemm_complex`) follow the same rule, but no fast
+torch path has their order: without a compiler the screens fall back to ``torch.bmm``, the same
+frames to float32 rounding (:mod:`mcengine.turbulence.spectral`). Each returns None (or False)
+where it does not apply (another device or dtype, no compiler); the caller then takes the torch
+path. Work is shared out to torch's CPU threads in slices whose arithmetic does
 not depend on them (:func:`.ckernel._over_slices`).
 """
 from __future__ import annotations

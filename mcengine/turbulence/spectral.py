@@ -37,8 +37,22 @@ With K modes per axis (:func:`axis_cells`; K = 133 at L0 = 24 m, 4 per octave, k
 2000 m⁻¹: 17 689 modes), the state is R K² complex64 plus the bases, 8 R (K² + 2 K n) bytes
 (0.22 MB per realisation at 74 × 74), and a block of k frames needs about
 8 R k (4 K n + 2 n²) bytes of temporaries (:func:`spectral_memory` gives the total, per layer
-for the state). A frame costs 8 (K² n + K n²) real flops per realisation (16 Mflop at
-74 × 74). Nothing depends on the run length or the speed: no strip, no wrap, any path.
+for the state). Nothing depends on the run length or the speed: no strip, no wrap, any path.
+
+The products are real and in a fixed order. With M = Z Ex_c, [Re M; Im M] is the real
+(2K × 2K) matrix [[Re Z, −Im Z], [Im Z, Re Z]] (read in place from Z) times [Re Ex_c; Im Ex_c],
+and the frame Re(Ey_cᵀ M) is [Re Ey_cᵀ, −Im Ey_cᵀ] times [Re M; Im M]: 8 K² n + 4 K n² real
+flops per realisation-frame (13 Mflop at 74 × 74, K = 133; the complex product of the real
+part needs 16). They run in the compiled ``mce_gemm`` / ``mce_gemm_complex``
+(:func:`mcengine.predictors.framekernels.gemm`): every entry summed over its inner index in
+order, each product rounded before its add, so a frame has the same bits on any CPU, vector
+width, thread count and blocking, and a boiling frame's own product sums exactly as its share
+of a block's. MKL's complex GEMM under ``MKL_CBWR=COMPATIBLE`` (the reproducible branch, see
+:mod:`mcengine._reproducible`) ran these at 38 GF/s on one AMD EPYC core, the compiled products
+at 45–90 (``benchmarks/bench_screens.py``). Without a C compiler the frames come from
+``torch.bmm``: the same frames to float32 rounding (2e-5 of their RMS at most,
+tests/test_fixed_order_products.py), other bits — the code fingerprint records the compiler,
+so a dataset never mixes the two. On another device, ``torch.bmm``.
 
 Boiling
 -------
