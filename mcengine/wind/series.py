@@ -215,9 +215,10 @@ def interp_regular(x, fs, times, dtype=np.float64) -> np.ndarray:
 
     When ``times`` is the loop's regular grid k / loop_rate and loop_rate / fs is an integer q
     (1000 / 20 = 50 in the paper), frame k = j q + i is x_j + (x_(j+1) − x_j) i / q: written
-    in place as an (R, n, q) broadcast, which is several times faster than gathering. Each
-    operation is one rounding in ``dtype``, as torch's would be: the plan takes the highest
-    speed from here without torch, the run converts the same values.
+    as an (R, n, q) broadcast, which is several times faster than gathering. Each product and
+    sum is rounded once in ``dtype`` (no fused multiply-add), so the values depend on no
+    library's code path; the plan takes the highest speed from here without torch, and the run
+    converts the same values.
     """
     x = np.asarray(x).astype(dtype)
     n = x.shape[1]
