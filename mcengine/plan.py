@@ -865,10 +865,12 @@ def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors,
              threads: int = _CALIBRATED_THREADS) -> float:
     """Wall-time model: point-frames times the frame loop's own cost plus each predictor's
     (the class's ``cost_per_nreg2`` × n_reg² for the learning kinds, :data:`_SEC_PER_NREG` × n_reg
-    for fixed-coefficient ones and plugins), on a quiet host; :data:`_ONE_THREAD` times
-    that on one thread (more than two threads were not measured: no gain assumed)."""
+    for fixed-coefficient ones and plugins), plus realisation-frames times each screen
+    generator's own cost beyond the loop's (:attr:`~mcengine.turbulence.screens.
+    ScreenGenerator.seconds`: the spectral sum's products), on a quiet host; :data:`_ONE_THREAD`
+    times that on one thread (more than two threads were not measured: no gain assumed)."""
     S = case_cfg.system.n ** 2
-    work = _SEC_LOOP
+    work = _SEC_LOOP + _screen_seconds(case_cfg) / S
     search = 0.0
     for p in predictors:
         nr = p.temporal * p.spatial ** 2
@@ -882,6 +884,25 @@ def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors,
         work *= _ONE_THREAD
         search *= _ONE_THREAD
     return float(R * frames * S * work + R * S * search)
+
+
+def _screen_seconds(case_cfg: ExperimentConfig) -> float:
+    """Seconds per realisation-frame the case's screens add to the frame loop's own: each
+    layer's generator (the one the engine builds) as it states it."""
+    a = case_cfg.atmosphere
+    layers = a.layers or (None,)
+    sections = ([(l.wind, a.L0 if l.L0 is None else l.L0) for l in a.layers]
+                or [(case_cfg.wind, a.L0)])
+    total = 0.0
+    for (wind, L0), layer in zip(sections, layers):
+        boil = boiling_of(a, layer)
+        gen = screen_generator(a.backend, start_direction(wind, a.wind_direction),
+                               constant_direction(wind), boil is not None,
+                               search_dir=plugin_search_dir(case_cfg.source))
+        if gen.seconds is not None:
+            total += float(gen.seconds(int(case_cfg.system.n), L0, int(a.modes_per_octave),
+                                       boil is not None))
+    return total
 
 
 def _memory_budget(cfg: ExperimentConfig, memory):

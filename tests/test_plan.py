@@ -457,3 +457,30 @@ def test_an_absolute_noise_rms_plans_and_is_the_noise_run():
            "runtime": {"threads": 1}}
     case = build_plan(parse_config(doc)).cases[0]
     assert case.noise_rms == pytest.approx(0.2)
+
+
+def test_the_time_model_counts_the_spectral_sums_products():
+    """An oblique wind (the spectral sum) costs the plan its products' flops beyond the strip
+    case's loop, and boiling its innovations too: the generator's own statement
+    (mcengine.turbulence.spectral.spectral_seconds), realisation-frames times it."""
+    from mcengine.turbulence.spectral import axis_cells, spectral_seconds
+
+    def seconds(direction, boiling=None):
+        atm = {"wind_direction": direction, "L0": 24.0}
+        if boiling is not None:
+            atm["boiling"] = {"timescale": boiling}
+        doc = {"name": "t", "system": {"n": 16}, "atmosphere": atm,
+               "wind": {"model": "constant", "speed": 10.0, "duration": 0.2},
+               "ensemble": {"realisations": 3}, "analysis": {"window": [0.0, 0.2]},
+               "predictors": [{"name": "h", "kind": "hold"}], "runtime": {"threads": 2}}
+        case = build_plan(parse_config(doc)).cases[0]
+        return case.resources.seconds, case.frames
+
+    strip, T = seconds(0.0)
+    oblique, _ = seconds(30.0)
+    boiling, _ = seconds(30.0, boiling=0.1)
+    per = spectral_seconds(16, 24.0)
+    assert oblique - strip == pytest.approx(3 * T * per, rel=1e-9)
+    K = axis_cells(24.0).size - 1
+    assert boiling - oblique == pytest.approx(3 * T * 2 * K * K * 7.0e-9, rel=1e-9)
+    assert per == pytest.approx((8 * K * K * 16 + 4 * K * 16 * 16) * 1.2e-11)

@@ -64,7 +64,7 @@ from scipy import special
 from ..registry import PluginError, declared_parameters, resolve, screen_backends
 from ..seeding import realisation_keys, torch_generator
 from .hcipy_backend import HcipyScreens
-from .spectral import SpectralScreens, spectral_memory
+from .spectral import SpectralScreens, spectral_memory, spectral_seconds
 from .von_karman import von_karman_psd_constant
 
 __all__ = ["PhaseScreens", "SCREEN_GENERATORS", "ScreenBackend", "ScreenGenerator",
@@ -512,6 +512,9 @@ class ScreenGenerator:
     memory : callable (n, pitch, L0, duration, max_speed, block, resolution,
         modes_per_octave, boiling) -> (fixed bytes, bytes per realisation)
         Its share of the plan's memory model.
+    seconds : callable (n, L0, modes_per_octave, boiling: bool) -> float, or None
+        Its seconds per realisation-frame beyond the frame loop's own, in the plan's time
+        model (two threads on the reference machine); None: counted in the loop's (the strip).
     options : tuple of str
         The ``atmosphere`` keys it is also constructed with (hcipy's ``oversampling``, a
         plugin's own ``parameters``).
@@ -532,17 +535,18 @@ class ScreenGenerator:
     options: tuple = ()
     layered: bool = True
     statistics: str = "theory"
+    seconds: Callable | None = None
 
     @classmethod
     def of(cls, make: type, backend: str) -> "ScreenGenerator":
         """The generator a plugin class declares: ``can_boil``, ``can_turn``, ``exact_for``,
         ``memory``, optionally ``parameters`` (its own ``atmosphere`` keys, passed to it),
-        ``layered`` (default True) and ``statistics`` (default ``'generator'``: its
-        statistics are measured unless it says they are von Kármán's)."""
+        ``layered`` (default True), ``statistics`` (default ``'generator'``: its
+        statistics are measured unless it says they are von Kármán's) and ``seconds``."""
         return cls(backend, backend, make, bool(make.can_boil), bool(make.can_turn),
                    make.exact_for, make.memory, tuple(declared_parameters(make)),
                    bool(getattr(make, "layered", True)),
-                   getattr(make, "statistics", "generator"))
+                   getattr(make, "statistics", "generator"), getattr(make, "seconds", None))
 
 
 class ScreenBackend(tuple):
@@ -561,7 +565,9 @@ screen_backends.register("torch", ScreenBackend((
                     exact_for=lambda theta, constant: constant and _axis_aligned(theta),
                     memory=_strip_memory),
     ScreenGenerator("spectral", "torch", SpectralScreens, can_boil=True, can_turn=True,
-                    exact_for=lambda theta, constant: True, memory=_spectral_memory),
+                    exact_for=lambda theta, constant: True, memory=_spectral_memory,
+                    seconds=lambda n, L0, modes_per_octave, boiling: spectral_seconds(
+                        n, L0, modes_per_octave=int(modes_per_octave), boiling=boiling)),
 )))
 # hcipy's layer: bounded by the strip's model in the plan (an upper bound at the pitch); its
 # statistics are measured (the layer lacks the von Kármán statistics at the pitch)

@@ -121,6 +121,23 @@ def axis_cells(L0, k_max=2000.0, modes_per_octave=4):
     return np.concatenate([-pos[::-1], pos])
 
 
+#: Seconds per flop of a frame's products and per boiling innovation (its normal draw and
+#: update) on the 2-core reference machine, two threads, quiet host: 0.16 ms per
+#: realisation-frame for 13.4 Mflop at 74², K = 133 (``benchmarks/bench_screens.py``), and
+#: boiling's 0.26 ms over the frozen frame for 2 K² innovations (``benchmarks/bench_boiling.py``)
+SEC_PER_FLOP = 1.2e-11
+SEC_PER_INNOVATION = 7.0e-9
+
+
+def spectral_seconds(n, L0, k_max=2000.0, modes_per_octave=4, boiling=False) -> float:
+    """Seconds per realisation-frame of one :class:`SpectralScreens` layer beyond the frame
+    loop's own (the plan's time model): its products' 8 K² n + 4 K n² flops, and with boiling
+    the 2 K² innovations per frame."""
+    K = axis_cells(L0, k_max, modes_per_octave).size - 1
+    s = (8 * K * K * n + 4 * K * n * n) * SEC_PER_FLOP
+    return s + (2 * K * K * SEC_PER_INNOVATION if boiling else 0.0)
+
+
 def spectral_memory(n, L0, realisations, block=32, k_max=2000.0, modes_per_octave=4, layers=1,
                     boiling=False):
     """Bytes held by :class:`SpectralScreens` (state plus one block's temporaries).
