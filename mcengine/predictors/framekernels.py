@@ -53,6 +53,17 @@ def _function(symbol, n, dtype):
     return _CACHE[key]
 
 
+def _shared(fn, count, args, error):
+    """``fn(*args, start, stop)`` over ``[0, count)``, one slice per torch thread; ``error()``
+    (an exception) is raised where it returns nonzero."""
+    def work(sl):
+        if fn(*args, sl.start, sl.stop) != 0:
+            raise error()
+
+    if count:
+        _over_slices(work, count, -(-count // torch.get_num_threads()))
+
+
 def lag_sums(F: torch.Tensor, acc: torch.Tensor, pad: int, u0: int, u1: int,
              combos: torch.Tensor, n_reg: int):
     """Add the lagged frame products of frames u0 … u1 − 1 to ``acc``, compiled; False where
@@ -84,14 +95,10 @@ def lag_sums(F: torch.Tensor, acc: torch.Tensor, pad: int, u0: int, u1: int,
     R, T, m, _ = F.shape
     K, n = acc.shape[1], acc.shape[-1]
     cols = [c.contiguous() for c in combos.to(torch.long).unbind(1)]
-
-    def work(sl):
-        if fn(F.data_ptr(), acc.data_ptr(), T, n, pad, u0, u1, K, cols[0].data_ptr(),
-              cols[1].data_ptr(), cols[2].data_ptr(), sl.start, sl.stop) != 0:
-            raise ValueError(f"lag kernel: frames {u0}-{u1} with lags up to "
-                             f"{int(cols[2].max())} or shifts beyond the padding {pad}")
-
-    _over_slices(work, R * K, -(-R * K // torch.get_num_threads()))
+    _shared(fn, R * K, (F.data_ptr(), acc.data_ptr(), T, n, pad, u0, u1, K, cols[0].data_ptr(),
+                        cols[1].data_ptr(), cols[2].data_ptr()),
+            lambda: ValueError(f"lag kernel: frames {u0}-{u1} with lags up to "
+                               f"{int(cols[2].max())} or shifts beyond the padding {pad}"))
     return True
 
 
@@ -124,14 +131,9 @@ def psd_solve(C: torch.Tensor, c: torch.Tensor, active: torch.Tensor, rcond: flo
     C, c, active = C.contiguous(), c.contiguous(), active.contiguous()
     a = torch.empty((n, S), dtype=torch.float64)
     ok = torch.empty(S, dtype=torch.uint8)
-    groups = -(-S // SOLVE_LANES)
-
-    def work(sl):
-        if fn(C.data_ptr(), c.data_ptr(), active.data_ptr(), a.data_ptr(), ok.data_ptr(), n, S,
-              float(rcond), sl.start, sl.stop) != 0:
-            raise MemoryError("solve kernel: could not allocate its work buffer")
-
-    _over_slices(work, groups, -(-groups // torch.get_num_threads()))
+    _shared(fn, -(-S // SOLVE_LANES), (C.data_ptr(), c.data_ptr(), active.data_ptr(),
+                                       a.data_ptr(), ok.data_ptr(), n, S, float(rcond)),
+            lambda: MemoryError("solve kernel: could not allocate its work buffer"))
     return a, ok.bool()
 
 
@@ -189,13 +191,8 @@ def _over_rows(symbol, F, coef, N, pad, s, Q, j0, k):
     R, T, m = F.shape[0], F.shape[1], F.shape[-1]
     n = m - 2 * pad
     out = torch.empty((R, k, n, n), dtype=F.dtype)
-
-    def work(sl):
-        if fn(F.data_ptr(), coef.data_ptr(), out.data_ptr(), T, n, pad, s, Q, j0, k, sl.start,
-              sl.stop) != 0:
-            raise ValueError(f"{symbol}: s = {s}, Q = {Q}, pad {pad}, frames {j0}+{k} of {T}")
-
-    _over_slices(work, R * n, -(-R * n // torch.get_num_threads()))
+    _shared(fn, R * n, (F.data_ptr(), coef.data_ptr(), out.data_ptr(), T, n, pad, s, Q, j0, k),
+            lambda: ValueError(f"{symbol}: s = {s}, Q = {Q}, pad {pad}, frames {j0}+{k} of {T}"))
     return out
 
 
@@ -235,16 +232,9 @@ def gemm(A: torch.Tensor, B: torch.Tensor):
         return torch.zeros((E, M, N), dtype=torch.float32)
     C = torch.empty((E, M, N), dtype=torch.float32)
     sA = 0 if A.shape[0] == 1 else M * P
-
-    def work(sl):
-        if fn(A.data_ptr(), B.data_ptr(), C.data_ptr(), M, N, P, sA, P * N, M * N,
-              sl.start, sl.stop) != 0:
-            raise MemoryError(f"gemm: no memory for the kernel's work buffer ({tuple(A.shape)} "
-                              f"@ {tuple(B.shape)})")
-
-    rows = E * M
-    if rows:
-        _over_slices(work, rows, -(-rows // torch.get_num_threads()))
+    _shared(fn, E * M, (A.data_ptr(), B.data_ptr(), C.data_ptr(), M, N, P, sA, P * N, M * N),
+            lambda: MemoryError(f"gemm: no memory for the kernel's work buffer "
+                                f"({tuple(A.shape)} @ {tuple(B.shape)})"))
     return C
 
 
@@ -274,15 +264,9 @@ def gemm_complex(Z: torch.Tensor, B: torch.Tensor):
     Z, B = Z.contiguous(), B.contiguous()
     E, K, N = B.shape[0], Z.shape[1], B.shape[2]
     C = torch.empty((E, 2 * K, N), dtype=torch.float32)
-
-    def work(sl):
-        if fn(Z.data_ptr(), B.data_ptr(), C.data_ptr(), K, N, 2 * K * K, 2 * K * N, 2 * K * N,
-              sl.start, sl.stop) != 0:
-            raise MemoryError(f"gemm_complex: no memory for the kernel's work buffer "
-                              f"({tuple(Z.shape)}, {tuple(B.shape)})")
-
-    rows = E * 2 * K
-    if rows:
-        _over_slices(work, rows, -(-rows // torch.get_num_threads()))
+    _shared(fn, E * 2 * K, (Z.data_ptr(), B.data_ptr(), C.data_ptr(), K, N, 2 * K * K,
+                            2 * K * N, 2 * K * N),
+            lambda: MemoryError(f"gemm_complex: no memory for the kernel's work buffer "
+                                f"({tuple(Z.shape)}, {tuple(B.shape)})"))
     return C
 
