@@ -744,19 +744,12 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
     T = frames
     duration = frames / s.loop_rate
 
-    # Which screens the engine builds: screen_generator's choice per layer, each stating its
-    # own memory
-    layers = a.layers or (None,)
-    sections = ([(l.wind, a.L0 if l.L0 is None else l.L0) for l in a.layers]
-                or [(case_cfg.wind, a.L0)])
-    speeds = list(layer_speeds) if layer_speeds else [max_speed] * len(sections)
+    # Which screens the engine builds, each stating its own memory
+    screens = _screen_generators(case_cfg)
+    speeds = list(layer_speeds) if layer_speeds else [max_speed] * len(screens)
     parts = {"strip": 0}
     fixed = BASE_BYTES
-    for (wind, L0), top, layer in zip(sections, speeds, layers):
-        boil = boiling_of(a, layer)
-        gen = screen_generator(a.backend, start_direction(wind, a.wind_direction),
-                               constant_direction(wind), boil is not None,
-                               search_dir=plugin_search_dir(case_cfg.source))
+    for (gen, L0, boil), top in zip(screens, speeds):
         once, one = gen.memory(n, s.pitch, L0, duration, top, k, a.resolution,
                                int(a.modes_per_octave), boil)
         fixed += once
@@ -886,23 +879,29 @@ def _seconds(case_cfg: ExperimentConfig, frames: int, R: int, predictors,
     return float(R * frames * S * work + R * S * search)
 
 
-def _screen_seconds(case_cfg: ExperimentConfig) -> float:
-    """Seconds per realisation-frame the case's screens add to the frame loop's own: each
-    layer's generator (the one the engine builds) as it states it."""
+def _screen_generators(case_cfg: ExperimentConfig) -> list:
+    """``(generator, L0, boiling)`` of every screen the engine builds for a case, one per layer
+    (or the one screen): :func:`~mcengine.turbulence.screens.screen_generator`'s choice."""
     a = case_cfg.atmosphere
     layers = a.layers or (None,)
     sections = ([(l.wind, a.L0 if l.L0 is None else l.L0) for l in a.layers]
                 or [(case_cfg.wind, a.L0)])
-    total = 0.0
+    out = []
     for (wind, L0), layer in zip(sections, layers):
         boil = boiling_of(a, layer)
         gen = screen_generator(a.backend, start_direction(wind, a.wind_direction),
                                constant_direction(wind), boil is not None,
                                search_dir=plugin_search_dir(case_cfg.source))
-        if gen.seconds is not None:
-            total += float(gen.seconds(int(case_cfg.system.n), L0, int(a.modes_per_octave),
-                                       boil is not None))
-    return total
+        out.append((gen, L0, boil))
+    return out
+
+
+def _screen_seconds(case_cfg: ExperimentConfig) -> float:
+    """Seconds per realisation-frame the case's screens add to the frame loop's own, as each
+    generator states it."""
+    n, mpo = int(case_cfg.system.n), int(case_cfg.atmosphere.modes_per_octave)
+    return sum(float(gen.seconds(n, L0, mpo, boil is not None))
+               for gen, L0, boil in _screen_generators(case_cfg) if gen.seconds is not None)
 
 
 def _memory_budget(cfg: ExperimentConfig, memory):
