@@ -34,8 +34,9 @@ average of a plane wave.
 Memory and cost
 ---------------
 With K modes per axis (:func:`axis_cells`; K = 133 at L0 = 24 m, 4 per octave, k_max =
-2000 m⁻¹: 17 689 modes), the state is R K² complex64 plus the bases, 8 R (K² + 2 K n) bytes
-(0.22 MB per realisation at 74 × 74), and a block of k frames needs about
+2000 m⁻¹: 17 689 modes), the state is R K² complex64 plus the bases (complex, and the real
+[Re Ey, −Im Ey] of the products below), 8 R (K² + 3 K n) bytes (0.38 MB per realisation at
+74 × 74), and a block of k frames needs about
 8 R k (4 K n + 2 n²) bytes of temporaries (:func:`spectral_memory` gives the total, per layer
 for the state). Nothing depends on the run length or the speed: no strip, no wrap, any path.
 
@@ -142,14 +143,14 @@ def spectral_memory(n, L0, realisations, block=32, k_max=2000.0, modes_per_octav
                     boiling=False):
     """Bytes held by :class:`SpectralScreens` (state plus one block's temporaries).
 
-    ``8 L R (K² + 2 K n) + 8 R k (4 K n + 2 n²)`` with K = len(axis_cells) − 1 (L layers hold
+    ``8 L R (K² + 3 K n) + 8 R k (4 K n + 2 n²)`` with K = len(axis_cells) − 1 (L layers hold
     their state; one block's temporaries are live at a time); boiling adds ``24 L R K²``
     (frame-0 amplitudes, α and the innovation scale) and ``8 R k K²`` (each frame's
     amplitudes).
     """
     K = axis_cells(L0, k_max, modes_per_octave).size - 1
     R, k = int(realisations), int(block)
-    total = 8 * layers * R * (K * K + 2 * K * n) + 8 * R * k * (4 * K * n + 2 * n * n)
+    total = 8 * layers * R * (K * K + 3 * K * n) + 8 * R * k * (4 * K * n + 2 * n * n)
     if boiling:
         total += 24 * layers * R * K * K + 8 * R * k * K * K
     return int(total)
@@ -394,6 +395,8 @@ class SpectralScreens:
                                * x)).to(torch.float32)).to(self.device)        # (R, Kx, cols)
         self._EyT = torch.polar(one, (2 * math.pi * torch.frac(torch.from_numpy(ky)[:, None, :]
                                 * x[:, None])).to(torch.float32)).to(self.device)  # (R, rows, Ky)
+        # [Re Ey, −Im Ey] (R, rows, 2 Ky): a frame's real part Re(Ey M) as one real product
+        self._ey_real = torch.cat([self._EyT.real, -self._EyT.imag], dim=2).contiguous()
         self.reset()
 
     def reset(self):
@@ -520,13 +523,6 @@ class SpectralScreens:
         torch.add(M[:, 0] * sy, M[:, 1] * cy, out=P[:, 1])
         out = gemm(self._ey_real[sl], P.reshape(R, 2 * K, k * n))      # (R, rows, k cols)
         return out.reshape(R, n, k, n).permute(0, 2, 1, 3)
-
-    @property
-    def _ey_real(self):
-        """[Re Ey, −Im Ey] (R, rows, 2 Ky) float32: Re(Ey M) as one real product."""
-        if getattr(self, "_ey_cache", None) is None:
-            self._ey_cache = torch.cat([self._EyT.real, -self._EyT.imag], dim=2).contiguous()
-        return self._ey_cache
 
     def steps(self, wind_speed, wind_direction=None):
         """Advance k frames along the path of the given velocities.
