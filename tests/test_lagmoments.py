@@ -99,6 +99,12 @@ def test_the_compiled_path_is_the_one_that_runs():
     F = torch.zeros((1, lay.kept + 3, 13, 13), dtype=torch.float64)
     acc = torch.zeros((1, lay.combos.shape[0], 9, 9), dtype=torch.float64)
     assert framekernels.lag_sums(F, acc, lay.pad, lay.kept, lay.kept + 3, lay.combos, 45)
+    planes = torch.empty((lay.Q, lay.K_C, 13, 13), dtype=torch.float64)
+    assert framekernels.edge_planes(acc[0, :lay.K_C].contiguous(), F[0, :lay.kept],
+                                    F[0, 3:], planes, lay.pad, lay.d, lay.combos[:lay.K_C], 45)
+    off = lay.entry_offsets(13)
+    c = torch.ones((45, 81), dtype=torch.float64)
+    assert framekernels.psd_solve_planes(planes, off, c, c, 1e-10) is not None
 
 
 def _ctx(n, R, aperture="square", block=16):
@@ -202,8 +208,9 @@ def test_psd_solve_is_the_pseudo_inverse_solution():
     assert torch.all(a[act.T == 0] == 0)
 
 
-def test_psd_solve_paths_lanes_and_threads_give_the_same_bits():
-    C, c, act = _systems(S=37)
+@pytest.mark.parametrize("N", [12, 13, 45])           # factorisation panels of 4: whole, short
+def test_psd_solve_paths_lanes_and_threads_give_the_same_bits(N):
+    C, c, act = _systems(S=37, N=N)
     got = framekernels.psd_solve(C, c, act, 1e-10)
     ref = _psd_solve_torch(C.clone(), c, act, 1e-10)
     if got is not None:
@@ -219,6 +226,71 @@ def test_psd_solve_paths_lanes_and_threads_give_the_same_bits():
         assert torch.equal(psd_solve(C, c, act, 1e-10), whole)
     finally:
         torch.set_num_threads(old)
+
+
+def _window_pieces(m, s, Q, d, ta, tb):
+    """The sums and edge frames of the window [ta, tb) (whole frames at once)."""
+    R, T, n, _ = m.shape
+    lay = LagLayout(s, Q, d)
+    tail = FrameTail(lay.pad, lay.kept, R, n, m.dtype, m.device)
+    tail.extend(m[:, :ta])
+    F = tail.extend(m[:, ta:tb])
+    G = torch.zeros((R, lay.combos.shape[0], n, n), dtype=m.dtype)
+    lag_sums(lay, F, G, lay.kept, lay.kept + tb - ta)
+    return lay, G, F[:, :lay.kept].clone(), F[:, tb - ta:].clone()
+
+
+@pytest.mark.parametrize("s,Q,d,n", [(3, 5, 2, 11), (3, 2, 2, 9), (1, 3, 2, 13), (5, 1, 1, 10)])
+def test_solves_read_from_the_planes_are_those_of_the_assembled_moments(monkeypatch, s, Q, d, n):
+    """window_planes' planes compiled and in torch are the same; psd_solve_planes reads C in
+    place from them (groups of 8 points that
+    cross a row of the grid, the last group short, taps 45 % 4 ≠ 0 so a short factorisation
+    panel): the bits of psd_solve on the moments gather_moments assembles, compiled and in
+    torch; and solve_window (which takes it) gives keep=True's (assembled) coefficients. Two
+    windows: one long enough to certify the interior filters, one shorter than the taps (every
+    filter to the eigen-path)."""
+    T = 130
+    m = _frames(2, T, n, seed=11)
+    N = s * s * Q
+    act = torch.ones((2 * n * n, N), dtype=torch.float64)
+    act[::5, N // 3:] = 0
+    for ta, tb in ((d + Q, T), (T - max(1, N - 3), T)):
+        lay, G, start, end = _window_pieces(m, s, Q, d, ta, tb)
+        planes, c = lagmoments.window_planes(lay, G, start, end, n)
+        with monkeypatch.context() as mp:                 # the planes' torch path
+            mp.setattr(framekernels, "edge_planes", lambda *a, **k: False)
+            assert torch.equal(lagmoments.window_planes(lay, G, start, end, n)[0], planes)
+        C = lagmoments.gather_moments(lay, planes, n)
+        assert torch.equal(C, window_moments(lay, G, start, end, n)[0])
+        for r in range(2):
+            A = act[r * n * n:(r + 1) * n * n].T
+            ref = psd_solve(C[r], c[r], A, 1e-10)
+            got = lagmoments.psd_solve_planes(lay, planes[r], c[r], n, A, 1e-10)
+            assert torch.equal(got, ref) and torch.equal(torch.signbit(got), torch.signbit(ref))
+        a, _ = lagmoments.solve_window(lay, G, start, end, n, 1e-10, act, keep=True)
+        assert torch.equal(lagmoments.solve_window(lay, G, start, end, n, 1e-10, act), a)
+        if tb - ta > 3 * N and s > 1:                   # edge points' absent taps: uncertified
+            ok = framekernels.psd_solve_planes(planes[0].contiguous(), lay.entry_offsets(
+                planes.shape[-1]), c[0].contiguous(), act[:n * n].T.contiguous(), 1e-10)
+            assert ok is None or 0 < int(ok[1].sum()) < n * n   # both kinds of filter
+    with monkeypatch.context() as mp:                     # no compiler: the torch path
+        mp.setattr(framekernels, "psd_solve_planes", lambda *a, **k: None)
+        mp.setattr(framekernels, "psd_solve", lambda *a, **k: None)
+        assert torch.equal(lagmoments.solve_window(lay, G, start, end, n, 1e-10, act), a)
+
+
+def test_solves_from_the_planes_refuse_offsets_outside_them():
+    lay = LagLayout(3, 2, 2)
+    n = 9
+    planes = torch.zeros((2, lay.K_C, n + 4, n + 4), dtype=torch.float64)
+    off = lay.entry_offsets(n + 4).clone()
+    c = torch.zeros((lay.n_reg, n * n), dtype=torch.float64)
+    off[3, 2] = planes.numel()
+    with pytest.raises(ValueError, match="outside the planes"):
+        framekernels.psd_solve_planes(planes, off, c, torch.ones_like(c), 1e-10)
+    with pytest.raises(ValueError, match="not a square grid"):
+        framekernels.psd_solve_planes(planes, lay.entry_offsets(n + 4), c[:, :80],
+                                      torch.ones_like(c[:, :80]), 1e-10)
 
 
 def test_predictions_from_frames_are_the_gathered_products(monkeypatch):

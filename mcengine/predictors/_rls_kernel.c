@@ -34,7 +34,26 @@ enum {
     MP = NV * VLEN,                     /* padded row length */
 };
 
-/* Rows are NV vectors: unrolled, the per-row vectors (g and the accumulators) live in registers. */
+/* The machine's own vector, for kernels whose lanes never mix (each output element its own
+ * sum in a stated order, so the width changes no bit): a generic vector wider than the
+ * registers (vec on AVX2) is split by the compiler through the stack, several times slower. */
+#if defined(__AVX512F__)
+#define NATIVE_BYTES 64
+#else
+#define NATIVE_BYTES 32
+#endif
+typedef real nvec __attribute__((vector_size(NATIVE_BYTES)));
+enum { NL = NATIVE_BYTES / sizeof(real), NB = 4 };  /* lanes per vector; vectors per block */
+#define EACH _Pragma("GCC unroll 4") for (int b = 0; b < NB; b++)
+
+/* Rows are NV vectors: unrolled, the per-row vectors (g and the accumulators) live in registers
+ * where there are 32 of 64 bytes (AVX-512); elsewhere the recursion runs a column of vectors at
+ * a time, the same operations on every element in the same order (so the same bits). */
+#if defined(__AVX512F__)
+#define ROWS_IN_REGISTERS 1
+#else
+#define ROWS_IN_REGISTERS 0
+#endif
 #define ROW _Pragma("GCC unroll 16") for (int v = 0; v < NV; v++)
 
 /* A tree sum: a serial one is a 16-deep chain of dependent adds on every frame's critical path. */
@@ -48,6 +67,7 @@ static inline real hsum(vec x)
     return t[0];
 }
 
+#if ROWS_IN_REGISTERS
 /* Returns 0, or -1 if the work buffer could not be allocated (nothing is changed then).
  * w_predict may be NULL (updates only; out is not written). */
 int mce_rls_block(real *restrict S, const real *restrict w_update, const real *restrict y,
@@ -138,6 +158,126 @@ int mce_rls_block(real *restrict S, const real *restrict w_update, const real *r
     free(s);
     return 0;
 }
+#else
+/* The same recursion, operation for operation, on machines without 32 registers of 64 bytes:
+ * the compiler splits a 64-byte vector into narrower ones through the stack, so here every
+ * lane-wise step runs on the machine's own vectors (NH of them per 64-byte vector, the state's
+ * layout unchanged) a column at a time (g's column and its two sums stay in registers; a
+ * column's next g needs only that column), and the two lane-mixing steps (the dots' 64-byte
+ * lanes summed by hsum) gather the halves back into the 64-byte vector first. Same bits. */
+enum { NH = 64 / NATIVE_BYTES, NVN = NV * NH };
+
+static inline nvec nload(const real *p)
+{
+    nvec v;
+    memcpy(&v, p, sizeof v);
+    return v;
+}
+
+static inline void nstore(real *p, nvec v)
+{
+    memcpy(p, &v, sizeof v);
+}
+
+/* hsum of the 64-byte lanes of sum_v x[v] * y[v], the products added in v order per lane */
+static inline real ndot(const real *restrict x, const real *restrict y)
+{
+    real t[VLEN];
+    for (int h = 0; h < NH; h++) {
+        nvec acc = (nvec){0};
+        for (int v = 0; v < NV; v++)
+            acc += nload(x + (v * NH + h) * NL) * nload(y + (v * NH + h) * NL);
+        memcpy(t + h * NL, &acc, sizeof acc);
+    }
+    vec a;
+    memcpy(&a, t, sizeof a);
+    return hsum(a);
+}
+
+int mce_rls_block(real *restrict S, const real *restrict w_update, const real *restrict y,
+                  const real *restrict w_predict, real *restrict out, long B, long k,
+                  long wu_sb, long wu_sf, long y_sb, long wp_sb, long wp_sf,
+                  const double *restrict scales, double lam)
+{
+    if (B <= 0 || k <= 0)
+        return 0;
+    vec *sv = aligned_alloc(64, sizeof(vec) * (size_t)(M * NV + 3 * NV));
+    if (!sv)
+        return -1;
+    real *s = (real *)sv;                              /* row i at s + i * MP */
+    real *wrow = s + M * MP, *g = wrow + MP, *gs = g + MP;
+    memset(sv, 0, sizeof(vec) * (size_t)(M * NV + 3 * NV));
+    const long lines = ((long)sizeof(real) * M * M + 63) / 64, per = (lines + k - 1) / k;
+
+    for (long b = 0; b < B; b++) {
+        real *restrict Sb = S + b * M * M;
+        const real *W = w_update + b * wu_sb, *yb = y + b * y_sb;
+        for (int i = 0; i < M; i++)
+            memcpy(s + i * MP, Sb + (long)i * M, sizeof(real) * M);
+
+        /* g = w_0^T [P_s | a] over the first n rows; two accumulators halve the add chain */
+        for (int u = 0; u < NVN; u++) {
+            nvec gv = (nvec){0}, hv = (nvec){0};
+            for (int i = 0; i + 1 < NREG; i += 2) {
+                gv += W[i] * nload(s + i * MP + u * NL);
+                hv += W[i + 1] * nload(s + (i + 1) * MP + u * NL);
+            }
+            if (NREG % 2)
+                gv += W[NREG - 1] * nload(s + (NREG - 1) * MP + u * NL);
+            nstore(g + u * NL, gv + hv);
+        }
+
+        for (long j = 0; j < k; j++) {
+            if (b + 1 < B) {
+                const char *next = (const char *)(Sb + M * M);
+                for (long q = j * per; q < (j + 1) * per && q < lines; q++)
+                    __builtin_prefetch(next + 64 * q, 1, 3);
+            }
+            const real sc = (real)scales[j];
+            memcpy(wrow, W + j * wu_sf, sizeof(real) * NREG);
+            const real wta = g[NREG];                          /* w^T a: a priori prediction */
+            const real den = (real)lam + sc * ndot(wrow, g);
+            const real c = SQRT(sc / den);
+            const real err = yb[j] - wta;
+            for (int u = 0; u < NVN; u++)
+                nstore(g + u * NL, nload(g + u * NL) * c);
+            g[NREG] = -err * c;
+            memcpy(gs, g, sizeof(real) * MP);
+            const real *wn = W + (j + 1 < k ? j + 1 : j) * wu_sf;
+            for (int u = 0; u < NVN; u++) {
+                const nvec gv = nload(gs + u * NL);
+                nvec a0 = (nvec){0}, a1 = (nvec){0};
+                for (int i = 0; i + 1 < NREG; i += 2) {
+                    real *si = s + i * MP + u * NL;
+                    const nvec r0 = nload(si) - gs[i] * gv;
+                    const nvec r1 = nload(si + MP) - gs[i + 1] * gv;
+                    nstore(si, r0);
+                    nstore(si + MP, r1);
+                    a0 += wn[i] * r0;
+                    a1 += wn[i + 1] * r1;
+                }
+                if (NREG % 2) {
+                    real *si = s + (NREG - 1) * MP + u * NL;
+                    const nvec r0 = nload(si) - gs[NREG - 1] * gv;
+                    nstore(si, r0);
+                    a0 += wn[NREG - 1] * r0;
+                }
+                real *sa = s + NREG * MP + u * NL;             /* the a row */
+                nstore(sa, nload(sa) - gs[NREG] * gv);
+                nstore(g + u * NL, a0 + a1);
+            }
+            if (w_predict) {
+                memcpy(wrow, w_predict + b * wp_sb + j * wp_sf, sizeof(real) * NREG);
+                out[b * k + j] = ndot(s + NREG * MP, wrow);
+            }
+        }
+        for (int i = 0; i < M; i++)
+            memcpy(Sb + (long)i * M, s + i * MP, sizeof(real) * M);
+    }
+    free(sv);
+    return 0;
+}
+#endif
 
 /* One grid row's regressors (see mce_regressors); inlined with s a constant, so the s-long
  * runs become a few moves instead of loops of unknown length. */
@@ -241,12 +381,15 @@ NO_CONTRACT_ATTR int mce_matvec_t(const real *restrict A, const real *restrict x
 }
 
 /* Lagged cross-products of whole frames, the batch fits' training moments
- * (mcengine/predictors/lagmoments.py): for every plane rk = r * K + c of acc (R, K, n, n)
- * contiguous, and u = u0 .. u1 - 1 in order,
+ * (mcengine/predictors/lagmoments.py): for every plane c of acc (R, K, n, n) contiguous, and
+ * u = u0 .. u1 - 1 in order,
  *     acc[r, c, y, x] += F[r, u, pad + y, pad + x] * F[r, u - lag[c], pad + y + dy[c], pad + x + dx[c]]
  * with F (R, T, m, m) contiguous, m = n + 2 pad; each product rounded before its add (no FMA
- * contraction), so the torch path in lagmoments.py gives the same bits. Planes rk0 .. rk1 - 1
- * only (the caller shares planes out to threads); an element's sums do not depend on that. */
+ * contraction), so the torch path in lagmoments.py gives the same bits. Rows rk0 .. rk1 - 1 of
+ * the R * n (realisation, row y) pairs, every plane of each (the caller shares rows out to
+ * threads; an element's sums do not depend on that): a row's frames, a few rows across, stay
+ * in the cache while all K planes read them. Nothing is changed if a lag or shift is out of
+ * range (-1). */
 NO_CONTRACT_ATTR int mce_lag_sums(const real *restrict F, real *restrict acc, long T, long n,
                                   long pad, long u0, long u1, long K, const long *restrict dy,
                                   const long *restrict dx, const long *restrict lag, long rk0,
@@ -254,22 +397,103 @@ NO_CONTRACT_ATTR int mce_lag_sums(const real *restrict F, real *restrict acc, lo
 {
     NO_CONTRACT
     const long m = n + 2 * pad;
-    for (long rk = rk0; rk < rk1; rk++) {
-        const long r = rk / K, c = rk % K;
+    for (long c = 0; c < K; c++)
         if (u0 - lag[c] < 0 || u1 > T || pad + dy[c] < 0 || pad + dx[c] < 0
                 || dy[c] > pad || dx[c] > pad)
             return -1;
-        real *restrict A = acc + rk * n * n;
-        const real *Fr = F + r * T * m * m;
-        const long shift = -lag[c] * m * m + dy[c] * m + dx[c];
-        /* row by row: a row of sums stays in registers / L1 across the frames */
-        for (long y = 0; y < n; y++) {
-            real *restrict Ay = A + y * n;
+    for (long rk = rk0; rk < rk1; rk++) {
+        const long r = rk / n, y = rk % n;
+        const real *row = F + r * T * m * m + (pad + y) * m + pad;
+        for (long c = 0; c < K; c++) {
+            real *restrict Ay = acc + ((r * K + c) * n + y) * n;
+            const long shift = -lag[c] * m * m + dy[c] * m + dx[c];
+            /* NB vectors of sums stay in registers across the frames, added to in frame order */
+            long x = 0;
+            for (; x + NB * NL <= n; x += NB * NL) {
+                nvec sum[NB], av, bv;
+                EACH memcpy(&sum[b], Ay + x + b * NL, sizeof sum[b]);
+                for (long u = u0; u < u1; u++) {
+                    const real *ay = row + u * m * m + x, *by = ay + shift;
+                    EACH {
+                        memcpy(&av, ay + b * NL, sizeof av);
+                        memcpy(&bv, by + b * NL, sizeof bv);
+                        const nvec p = av * bv;
+                        sum[b] = sum[b] + p;
+                    }
+                }
+                EACH memcpy(Ay + x + b * NL, &sum[b], sizeof sum[b]);
+            }
+            for (; x + NL <= n; x += NL) {
+                nvec sum, av, bv;
+                memcpy(&sum, Ay + x, sizeof sum);
+                for (long u = u0; u < u1; u++) {
+                    const real *ay = row + u * m * m + x;
+                    memcpy(&av, ay, sizeof av);
+                    memcpy(&bv, ay + shift, sizeof bv);
+                    const nvec p = av * bv;
+                    sum = sum + p;
+                }
+                memcpy(Ay + x, &sum, sizeof sum);
+            }
             for (long u = u0; u < u1; u++) {
-                const real *ay = Fr + u * m * m + (pad + y) * m + pad, *by = ay + shift;
-                for (long x = 0; x < n; x++) {
-                    const real p = ay[x] * by[x];
-                    Ay[x] = Ay[x] + p;
+                const real *ay = row + u * m * m, *by = ay + shift;
+                for (long xx = x; xx < n; xx++) {
+                    const real p = ay[xx] * by[xx];
+                    Ay[xx] = Ay[xx] + p;
+                }
+            }
+        }
+    }
+    return 0;
+}
+
+/* The planes a window's moments are read from (lagmoments.window_planes): for row lag q and
+ * sum k of the C part, out[q, k] = (G[k] - T_end) + T_start on the n x n points, zero on the
+ * pad-wide border, where T_edge = sum over u in [D - e, D), e = d + q, of
+ * E[u, x] E[u - lag_k, x + shift_k] over that edge's D padded frames E (m x m), summed from 0
+ * in u order, each product rounded before its add: the bits of mce_lag_sums into a zeroed
+ * plane, then the two rounded differences. G (K_C, n, n), start / end (D, m, m), out
+ * (Q, K_C, m, m). Rows qk0 .. qk1 - 1 of the Q K_C (lag, sum) pairs. */
+NO_CONTRACT_ATTR int mce_edge_planes(const real *restrict G, const real *restrict Fs,
+                                     const real *restrict Fe, real *restrict out, long D, long n,
+                                     long pad, long KC, long d, const long *restrict dy,
+                                     const long *restrict dx, const long *restrict lag,
+                                     long qk0, long qk1)
+{
+    NO_CONTRACT
+    enum { XB = 64 };
+    const long m = n + 2 * pad;
+    for (long qk = qk0; qk < qk1; qk++) {
+        const long q = qk / KC, c = qk % KC, e = d + q;
+        if (D - e - lag[c] < 0 || e > D || pad + dy[c] < 0 || pad + dx[c] < 0
+                || dy[c] > pad || dx[c] > pad)
+            return -1;
+        const long shift = -lag[c] * m * m + dy[c] * m + dx[c];
+        real *restrict o = out + qk * m * m;
+        const real *restrict g = G + c * n * n;
+        memset(o, 0, sizeof(real) * (size_t)(pad * m));
+        memset(o + (pad + n) * m, 0, sizeof(real) * (size_t)(pad * m));
+        for (long y = 0; y < n; y++) {
+            real *restrict oy = o + (pad + y) * m;
+            for (long x = 0; x < pad; x++)
+                oy[x] = oy[pad + n + x] = 0;
+            for (long x0 = 0; x0 < n; x0 += XB) {
+                const long nx = n - x0 < XB ? n - x0 : XB;
+                real te[XB], ts[XB];
+                for (long x = 0; x < nx; x++)
+                    te[x] = ts[x] = 0;
+                for (long u = D - e; u < D; u++) {
+                    const long at = u * m * m + (pad + y) * m + pad + x0;
+                    const real *ae = Fe + at, *be = ae + shift, *as = Fs + at, *bs = as + shift;
+                    for (long x = 0; x < nx; x++) {
+                        const real pe = ae[x] * be[x], ps = as[x] * bs[x];
+                        te[x] = te[x] + pe;
+                        ts[x] = ts[x] + ps;
+                    }
+                }
+                for (long x = 0; x < nx; x++) {
+                    const real r = g[y * n + x0 + x] - te[x];
+                    oy[pad + x0 + x] = r + ts[x];
                 }
             }
         }
@@ -289,80 +513,191 @@ NO_CONTRACT_ATTR int mce_lag_sums(const real *restrict F, real *restrict acc, lo
  *   before its add (no FMA). Always double.
  * Layout: tap-major, C (n, n, S), c, act and a (n, S): DV consecutive filters fill the lanes
  * of one vector, so every step is a whole-vector operation whatever n (lanes are independent:
- * a filter's bits do not depend on its neighbours, on S or on the groups g0 .. g1 - 1 given). */
+ * a filter's bits do not depend on its neighbours, on S, on DV or on the groups g0 .. g1 - 1
+ * of GROUP filters given).
+ * mce_psd_solve_planes reads C's lower triangle straight from the planes the moments are
+ * gathered from (lagmoments.window_planes): entry (i, j) of point p = y n_side + x is
+ * P[off[i n + j] + y m + x], so the (n, n, S) moments, 16 kB per filter, are never written.
+ * Both factorise in panels of PB columns: every entry still gets its updates one column
+ * after another, in column order (the bits of the column-at-a-time loop), but a trailing
+ * entry is loaded and stored once per panel instead of once per column. */
+/* GROUP filters per call unit (framekernels.SOLVE_LANES); each group runs as vectors of DV
+ * lanes, the machine's widest (a wider generic vector than the registers is split by the
+ * compiler through the stack): lanes never mix, so DV changes no bit. */
+#if defined(__AVX512F__)
 enum { DV = 8 };
+#else
+enum { DV = 4 };
+#endif
+enum { GROUP = 8, PB = 4 };
 typedef double dvec __attribute__((vector_size(DV * sizeof(double))));
 typedef long lvec __attribute__((vector_size(DV * sizeof(long))));
 
-NO_CONTRACT_ATTR int mce_psd_solve(const double *restrict C, const double *restrict c,
-                                   const double *restrict act, double *restrict a,
-                                   unsigned char *restrict ok, long n, long S, double rcond,
-                                   long g0, long g1)
+static inline __attribute__((always_inline)) dvec
+gather_lanes(const double *restrict C, const double *restrict P, long at, long S, long b,
+             long nb, const long *restrict lane, int contiguous, dvec v, long next)
+{
+    /* the next vector's entry, into L2: n^2 / 2 scattered lines a group, too many streams
+     * for the hardware prefetcher */
+    if (next >= 0)
+        __builtin_prefetch(C ? C + at * S + next : P + at + next, 0, 2);
+    if (nb == DV && (C || contiguous))             /* a whole vector: one load */
+        memcpy(&v, C ? C + at * S + b : P + at + lane[0], sizeof v);
+    else if (C)
+        memcpy(&v, C + at * S + b, sizeof(double) * nb);
+    else if (contiguous)
+        memcpy(&v, P + at + lane[0], sizeof(double) * nb);
+    else
+        for (long l = 0; l < nb; l++)
+            v[l] = P[at + lane[l]];
+    return v;
+}
+
+NO_CONTRACT_ATTR static int psd_groups(const double *restrict C, const double *restrict P,
+                                       const long *restrict off, long side, long m,
+                                       const double *restrict c, const double *restrict act,
+                                       double *restrict a, unsigned char *restrict ok, long n,
+                                       long S, double rcond, long g0, long g1)
 {
     NO_CONTRACT
-    dvec *L = aligned_alloc(64, sizeof(dvec) * (size_t)(2 * n * n + 6 * n));
+    dvec *L = aligned_alloc(64, sizeof(dvec) * (size_t)(2 * n * n + (5 + PB) * n));
     if (!L)
         return -1;
-    dvec *X = L + n * n, *z = X + n * n, *acc = z + n, *cv = acc + n, *w = cv + n,
-         *D = w + n, *ab = D + n;
+    dvec *X = L + n * n, *z = X + n * n, *acc = z + n, *cv = acc + n, *D = cv + n,
+         *ab = D + n, *w = ab + n;                       /* w: the panel's PB columns */
     const dvec zero = {0}, one = zero + 1.0;
-    for (long g = g0; g < g1; g++) {
-        const long b = g * DV, nb = S - b < DV ? S - b : DV;
+    long lane[DV];
+    for (long gl = g0 * (GROUP / DV); gl < g1 * (GROUP / DV); gl++) {
+        const long b = gl * DV, nb = S - b < DV ? S - b : DV;
+        if (nb <= 0)
+            break;
+        int contiguous = 0;
+        long next = b + DV < S ? b + DV : -1;
+        if (!C) {                                        /* each lane's place in a plane */
+            for (long l = 0; l < nb; l++)
+                lane[l] = (b + l) / side * m + (b + l) % side;
+            contiguous = b % side + nb <= side;
+            next = next < 0 ? -1 : next / side * m + next % side;
+        }
         for (long i = 0; i < n; i++) {                   /* lanes past S: A = I, c = 0 */
-            dvec v = one;
-            memcpy(&v, act + i * S + b, sizeof(double) * nb);
+            dvec v = one, u = zero;
+            if (nb == DV) {
+                memcpy(&v, act + i * S + b, sizeof v);
+                memcpy(&u, c + i * S + b, sizeof u);
+            } else {
+                memcpy(&v, act + i * S + b, sizeof(double) * nb);
+                memcpy(&u, c + i * S + b, sizeof(double) * nb);
+            }
             ab[i] = v;
-            v = zero;
-            memcpy(&v, c + i * S + b, sizeof(double) * nb);
-            cv[i] = ab[i] * v;
+            cv[i] = ab[i] * u;
         }
         dvec t = zero;
-        for (long i = 0; i < n; i++) {
-            for (long j = 0; j < n; j++) {
-                dvec v = i == j ? one : zero;
-                memcpy(&v, C + (i * n + j) * S + b, sizeof(double) * nb);
+        for (long i = 0; i < n; i++) {                   /* the lower triangle (all L D L^T reads) */
+            for (long j = 0; j <= i; j++) {
+                const dvec v = gather_lanes(C, P, C ? i * n + j : off[i * n + j], S, b, nb,
+                                            lane, contiguous, i == j ? one : zero, next);
                 L[i * n + j] = ab[i] * ab[j] * v;
             }
             t = t + L[i * n + i];
             L[i * n + i] = L[i * n + i] + (one - ab[i]);
         }
         lvec good = (lvec)(zero == zero);
-        for (long j = 0; j < n; j++) {                  /* right-looking L D L^T */
-            const dvec d = L[j * n + j];
-            good = good & (lvec)(d > zero);
-            D[j] = d;
-            for (long i = j + 1; i < n; i++) {
-                w[i] = L[i * n + j];
-                L[i * n + j] = w[i] / d;
+        for (long j0 = 0; j0 < n; j0 += PB) {           /* right-looking L D L^T, by panels */
+            const long j1 = j0 + PB < n ? j0 + PB : n;
+            for (long j = j0; j < j1; j++) {             /* the panel, a column at a time */
+                const dvec d = L[j * n + j];
+                dvec *wj = w + (j - j0) * n;
+                good = good & (lvec)(d > zero);
+                D[j] = d;
+                for (long i = j + 1; i < n; i++) {
+                    wj[i] = L[i * n + j];
+                    L[i * n + j] = wj[i] / d;
+                }
+                for (long i = j + 1; i < n; i++) {       /* its updates inside the panel */
+                    const dvec lij = L[i * n + j];
+                    const long k1 = i < j1 - 1 ? i : j1 - 1;
+                    for (long k = j + 1; k <= k1; k++) {
+                        const dvec p = lij * wj[k];
+                        L[i * n + k] = L[i * n + k] - p;
+                    }
+                }
             }
-            for (long i = j + 1; i < n; i++) {
-                const dvec lij = L[i * n + j];
+            for (long i = j1; i < n; i++) {              /* the trailing entries, its columns in order */
                 dvec *Li = L + i * n;
-                for (long k = j + 1; k <= i; k++) {
-                    const dvec p = lij * w[k];
-                    Li[k] = Li[k] - p;
+                if (j1 - j0 == PB) {
+                    const dvec l0 = Li[j0], l1 = Li[j0 + 1], l2 = Li[j0 + 2], l3 = Li[j0 + 3];
+                    const dvec *w0 = w, *w1 = w + n, *w2 = w + 2 * n, *w3 = w + 3 * n;
+                    for (long k = j1; k <= i; k++) {
+                        dvec x = Li[k];
+                        const dvec p0 = l0 * w0[k];
+                        x = x - p0;
+                        const dvec p1 = l1 * w1[k];
+                        x = x - p1;
+                        const dvec p2 = l2 * w2[k];
+                        x = x - p2;
+                        const dvec p3 = l3 * w3[k];
+                        Li[k] = x - p3;
+                    }
+                } else {
+                    for (long j = j0; j < j1; j++) {
+                        const dvec lij = Li[j], *wj = w + (j - j0) * n;
+                        for (long k = j1; k <= i; k++) {
+                            const dvec p = lij * wj[k];
+                            Li[k] = Li[k] - p;
+                        }
+                    }
                 }
             }
         }
-        for (long i = 0; i < n * n; i++)                 /* X = L^-1 (unit lower) */
+        for (long i = 0; i < n * n; i++)                 /* X = L^-1 (unit lower), by panels */
             X[i] = zero;
         for (long i = 0; i < n; i++)
             X[i * n + i] = one;
-        for (long j = 0; j < n; j++) {
-            const dvec *Xj = X + j * n;
-            for (long i = j + 1; i < n; i++) {
-                const dvec lij = L[i * n + j];
-                dvec *Xi = X + i * n;
-                for (long q = 0; q <= j; q++) {
-                    const dvec p = lij * Xj[q];
-                    Xi[q] = Xi[q] - p;
+        for (long j0 = 0; j0 < n; j0 += PB) {
+            const long j1 = j0 + PB < n ? j0 + PB : n;
+            for (long j = j0; j < j1; j++) {             /* the panel's own rows */
+                const dvec *Xj = X + j * n;
+                for (long i = j + 1; i < j1; i++) {
+                    const dvec lij = L[i * n + j];
+                    dvec *Xi = X + i * n;
+                    for (long q = 0; q <= j; q++) {
+                        const dvec p = lij * Xj[q];
+                        Xi[q] = Xi[q] - p;
+                    }
                 }
+            }
+            for (long i = j1; i < n; i++) {              /* the rows below: row j's term, j in order */
+                dvec *Xi = X + i * n;
+                const dvec *Li = L + i * n;
+                long q = 0;
+                if (j1 - j0 == PB) {
+                    const dvec l0 = Li[j0], l1 = Li[j0 + 1], l2 = Li[j0 + 2], l3 = Li[j0 + 3];
+                    const dvec *x0 = X + j0 * n, *x1 = x0 + n, *x2 = x1 + n, *x3 = x2 + n;
+                    for (; q <= j0; q++) {               /* q <= j0: all four terms */
+                        dvec x = Xi[q];
+                        const dvec p0 = l0 * x0[q];
+                        x = x - p0;
+                        const dvec p1 = l1 * x1[q];
+                        x = x - p1;
+                        const dvec p2 = l2 * x2[q];
+                        x = x - p2;
+                        const dvec p3 = l3 * x3[q];
+                        Xi[q] = x - p3;
+                    }
+                }
+                for (; q < j1; q++)                      /* the terms j >= q only */
+                    for (long j = q > j0 ? q : j0; j < j1; j++) {
+                        const dvec p = Li[j] * X[j * n + q];
+                        Xi[q] = Xi[q] - p;
+                    }
             }
         }
         for (long q = 0; q < n; q++)
             acc[q] = zero;
+        /* X_kq = 0 for q > k: x^2 / D_k adds +0 there, which leaves acc (>= +0 wherever
+         * D > 0, the only lanes whose a is kept) unchanged, so those terms are skipped. */
         for (long k = 0; k < n; k++)
-            for (long q = 0; q < n; q++) {
+            for (long q = 0; q <= k; q++) {
                 const dvec x = ab[k] * ab[q] * X[k * n + q];
                 const dvec p = x * x / D[k];
                 acc[q] = acc[q] + p;
@@ -389,13 +724,35 @@ NO_CONTRACT_ATTR int mce_psd_solve(const double *restrict C, const double *restr
             }
         for (long q = 0; q < n; q++) {
             const dvec out = (dvec)((lvec)(ab[q] * acc[q]) & good);   /* 0 where not ok */
-            memcpy(a + q * S + b, &out, sizeof(double) * nb);
+            if (nb == DV)
+                memcpy(a + q * S + b, &out, sizeof out);
+            else
+                memcpy(a + q * S + b, &out, sizeof(double) * nb);
         }
         for (long l = 0; l < nb; l++)
             ok[b + l] = good[l] != 0;
     }
     free(L);
     return 0;
+}
+
+int mce_psd_solve(const double *restrict C, const double *restrict c, const double *restrict act,
+                  double *restrict a, unsigned char *restrict ok, long n, long S, double rcond,
+                  long g0, long g1)
+{
+    return psd_groups(C, NULL, NULL, 1, 1, c, act, a, ok, n, S, rcond, g0, g1);
+}
+
+/* The same solves with C gathered from the planes P: side x side points (S = side^2), planes
+ * of m x m; entry (i, j) of point (y, x) at P[off[i n + j] + y m + x]. */
+int mce_psd_solve_planes(const double *restrict P, const long *restrict off,
+                         const double *restrict c, const double *restrict act,
+                         double *restrict a, unsigned char *restrict ok, long n, long side,
+                         long m, double rcond, long g0, long g1)
+{
+    if (side < 1 || m < side)
+        return -2;
+    return psd_groups(NULL, P, off, side, m, c, act, a, ok, n, side * side, rcond, g0, g1);
 }
 
 /* Predictions a^T w(t) of every point straight from the padded frames, without the regressor
@@ -422,15 +779,33 @@ NO_CONTRACT_ATTR int mce_apply_frames(const real *restrict F, const real *restri
             const real *f0 = Fr + (j0 + j) * m * m + (pad + y) * m + pad;
             real *o = out + ((r * k + j) * n + y) * n;
             long x = 0;
-            for (; x + VLEN <= n; x += VLEN) {  /* a vector of points in registers over the taps */
-                vec acc, fv, cv;
+            for (; x + NB * NL <= n; x += NB * NL) {    /* NB vectors of points over the taps */
+                nvec acc[NB], fv, cv;
+                EACH {
+                    memcpy(&fv, f0 + off[0] + x + b * NL, sizeof fv);
+                    memcpy(&cv, Ar + x + b * NL, sizeof cv);
+                    acc[b] = fv * cv;
+                }
+                for (long i = 1; i < N; i++) {
+                    const real *fi = f0 + off[i] + x, *ai = Ar + i * n * n + x;
+                    EACH {
+                        memcpy(&fv, fi + b * NL, sizeof fv);
+                        memcpy(&cv, ai + b * NL, sizeof cv);
+                        const nvec p = fv * cv;
+                        acc[b] = acc[b] + p;
+                    }
+                }
+                EACH memcpy(o + x + b * NL, &acc[b], sizeof acc[b]);
+            }
+            for (; x + NL <= n; x += NL) {
+                nvec acc, fv, cv;
                 memcpy(&fv, f0 + off[0] + x, sizeof fv);
                 memcpy(&cv, Ar + x, sizeof cv);
                 acc = fv * cv;
                 for (long i = 1; i < N; i++) {
                     memcpy(&fv, f0 + off[i] + x, sizeof fv);
                     memcpy(&cv, Ar + i * n * n + x, sizeof cv);
-                    const vec p = fv * cv;
+                    const nvec p = fv * cv;
                     acc = acc + p;
                 }
                 memcpy(o + x, &acc, sizeof acc);
@@ -472,13 +847,29 @@ NO_CONTRACT_ATTR int mce_stencil(const real *restrict F, const real *restrict co
             const real *f0 = Fr + (j0 + j) * m * m + (pad + y) * m + pad;
             real *o = out + ((r * k + j) * n + y) * n;
             long x = 0;
-            for (; x + VLEN <= n; x += VLEN) {
-                vec acc, fv;
+            for (; x + NB * NL <= n; x += NB * NL) {
+                nvec acc[NB], fv;
+                EACH {
+                    memcpy(&fv, f0 + off[0] + x + b * NL, sizeof fv);
+                    acc[b] = fv * cj[0];
+                }
+                for (long i = 1; i < N; i++) {
+                    const real *fi = f0 + off[i] + x;
+                    EACH {
+                        memcpy(&fv, fi + b * NL, sizeof fv);
+                        const nvec p = fv * cj[i];
+                        acc[b] = acc[b] + p;
+                    }
+                }
+                EACH memcpy(o + x + b * NL, &acc[b], sizeof acc[b]);
+            }
+            for (; x + NL <= n; x += NL) {
+                nvec acc, fv;
                 memcpy(&fv, f0 + off[0] + x, sizeof fv);
                 acc = fv * cj[0];
                 for (long i = 1; i < N; i++) {
                     memcpy(&fv, f0 + off[i] + x, sizeof fv);
-                    const vec p = fv * cj[i];
+                    const nvec p = fv * cj[i];
                     acc = acc + p;
                 }
                 memcpy(o + x, &acc, sizeof acc);

@@ -4,7 +4,7 @@
 bordered state (see the file), so the state crosses memory once per block and no k × k
 factorisation is needed. It is compiled on first use for each (regressor count, precision)
 with the machine's C compiler (``$CC``, else ``cc``, ``gcc`` or ``clang``) and tuned to this
-CPU (``-march=native``), then cached (``$MCENGINE_CACHE``, else ``$XDG_CACHE_HOME/mcengine``
+CPU (``-march=native``; ``$MCENGINE_MARCH`` names another), then cached (``$MCENGINE_CACHE``, else ``$XDG_CACHE_HOME/mcengine``
 or ``~/.cache/mcengine``) under a name that hashes the source, the compiler, the flags and
 the CPU. Without a working compiler :func:`rls_kernel` returns None and the caller uses the
 pure torch path; nothing in the package needs a compiler. The same library carries
@@ -253,6 +253,17 @@ def _cpu_tag() -> str:
     return tag
 
 
+def _march() -> str:
+    """``-march`` of the kernels: ``native``, or ``$MCENGINE_MARCH`` (a stand-in for another
+    CPU: ``x86-64-v3`` is an AVX2 machine, ``x86-64-v2`` one without AVX; the tests build
+    the frame kernels for each and compare their bits)."""
+    value = os.environ.get("MCENGINE_MARCH", "").strip() or "native"
+    if not value.replace("-", "").replace("_", "").replace(".", "").isalnum():
+        raise RuntimeError(f"MCENGINE_MARCH={value!r} is not a -march name "
+                           f"(e.g. native, x86-64-v3)")
+    return value
+
+
 def _build(n: int, dtype) -> Path:
     """Compile (or find verified in the cache) the kernel for n regressors; returns its path.
 
@@ -270,7 +281,7 @@ def _build(n: int, dtype) -> Path:
     source = SOURCE.read_bytes()
     folder = _check_private(cache_dir())
     last = ""
-    for arch in (["-march=native"], []):          # a compiler without -march=native: generic
+    for arch in ([f"-march={_march()}"], []):    # a compiler without -march=native: generic
         flags = FLAGS + arch + defines
         key = hashlib.sha256(b"\0".join([source, version.encode(), " ".join(flags).encode(),
                                          _cpu_tag().encode()])).hexdigest()[:16]
@@ -509,7 +520,10 @@ def record_kernels():
 def compiler_tag() -> str:
     """The compiler the kernels are built with (its ``--version`` line), or why there is none."""
     comp = _compiler()
-    return (comp[1] or comp[0]) if comp else f"no C compiler ({_no_compiler()})"
+    if not comp:
+        return f"no C compiler ({_no_compiler()})"
+    march = _march()
+    return (comp[1] or comp[0]) + ("" if march == "native" else f", -march={march}")
 
 
 def unavailable(n: int, dtype: torch.dtype) -> str:

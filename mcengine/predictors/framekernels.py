@@ -21,13 +21,15 @@ from .._torch import torch
 from . import ckernel
 from .ckernel import _over_slices
 
-__all__ = ["lag_sums", "psd_solve", "apply_frames", "stencil", "gemm", "gemm_complex",
+__all__ = ["lag_sums", "edge_planes", "psd_solve", "psd_solve_planes", "apply_frames", "stencil", "gemm", "gemm_complex",
            "SOLVE_LANES"]
 
 _CACHE: dict = {}           # (symbol, n, dtype) -> ctypes function or None
 _P, _L, _D = ctypes.c_void_p, ctypes.c_long, ctypes.c_double
 _ARGS = {"mce_lag_sums": [_P] * 2 + [_L] * 6 + [_P] * 3 + [_L] * 2,
          "mce_psd_solve": [_P] * 5 + [_L, _L, _D, _L, _L],
+         "mce_psd_solve_planes": [_P] * 6 + [_L, _L, _L, _D, _L, _L],
+         "mce_edge_planes": [_P] * 4 + [_L] * 5 + [_P] * 3 + [_L] * 2,
          "mce_apply_frames": [_P] * 3 + [_L] * 9,
          "mce_stencil": [_P] * 3 + [_L] * 9,
          "mce_gemm": [_P] * 3 + [_L] * 8,
@@ -95,10 +97,52 @@ def lag_sums(F: torch.Tensor, acc: torch.Tensor, pad: int, u0: int, u1: int,
     R, T, m, _ = F.shape
     K, n = acc.shape[1], acc.shape[-1]
     cols = [c.contiguous() for c in combos.to(torch.long).unbind(1)]
-    _shared(fn, R * K, (F.data_ptr(), acc.data_ptr(), T, n, pad, u0, u1, K, cols[0].data_ptr(),
+    _shared(fn, R * n, (F.data_ptr(), acc.data_ptr(), T, n, pad, u0, u1, K, cols[0].data_ptr(),
                         cols[1].data_ptr(), cols[2].data_ptr()),
             lambda: ValueError(f"lag kernel: frames {u0}-{u1} with lags up to "
                                f"{int(cols[2].max())} or shifts beyond the padding {pad}"))
+    return True
+
+
+def edge_planes(G: torch.Tensor, start: torch.Tensor, end: torch.Tensor, out: torch.Tensor,
+                pad: int, d: int, combos: torch.Tensor, n_reg: int):
+    """Fill ``out`` with a window's planes, compiled (the bits of
+    :func:`mcengine.predictors.lagmoments.window_planes`' torch path); False where it does not
+    apply.
+
+    Parameters
+    ----------
+    G : Tensor (K_C, n, n)
+        One realisation's sums of the C part.
+    start, end : Tensor (D, m, m)
+        The padded frames before the window's two edges.
+    out : Tensor (Q, K_C, m, m)
+        Written whole (border zeros included).
+    pad, d : int
+    combos : Tensor (K_C, 3) long
+    n_reg : int
+
+    Returns
+    -------
+    bool
+    """
+    tensors = (G, start, end, out)
+    if any(t.device.type != "cpu" or t.dtype != G.dtype or not t.is_contiguous()
+           for t in tensors):
+        return False
+    fn = _function("mce_edge_planes", n_reg, G.dtype)
+    if fn is None:
+        return False
+    Q, K, m, _ = out.shape
+    D, n = start.shape[0], G.shape[-1]
+    if G.shape[0] != K or combos.shape[0] != K or end.shape != start.shape or m != n + 2 * pad:
+        raise ValueError(f"edge planes: sums {tuple(G.shape)}, frames {tuple(start.shape)}, "
+                         f"planes {tuple(out.shape)} and {combos.shape[0]} sums do not fit")
+    cols = [c.contiguous() for c in combos.to(torch.long).unbind(1)]
+    _shared(fn, Q * K, (G.data_ptr(), start.data_ptr(), end.data_ptr(), out.data_ptr(), D, n,
+                        pad, K, d, cols[0].data_ptr(), cols[1].data_ptr(), cols[2].data_ptr()),
+            lambda: ValueError(f"edge planes: lags up to {int(cols[2].max())} and shifts "
+                               f"e ≤ {d + Q - 1} need more than {D} frames or pad {pad}"))
     return True
 
 
@@ -133,6 +177,51 @@ def psd_solve(C: torch.Tensor, c: torch.Tensor, active: torch.Tensor, rcond: flo
     ok = torch.empty(S, dtype=torch.uint8)
     _shared(fn, -(-S // SOLVE_LANES), (C.data_ptr(), c.data_ptr(), active.data_ptr(),
                                        a.data_ptr(), ok.data_ptr(), n, S, float(rcond)),
+            lambda: MemoryError("solve kernel: could not allocate its work buffer"))
+    return a, ok.bool()
+
+
+def psd_solve_planes(P: torch.Tensor, off: torch.Tensor, c: torch.Tensor, active: torch.Tensor,
+                     rcond: float):
+    """:func:`psd_solve` with the moments read from the planes they are gathered from
+    (:func:`mcengine.predictors.lagmoments.window_planes`) instead of an assembled (n, n, S)
+    block: the same bits; None where it does not apply.
+
+    Parameters
+    ----------
+    P : Tensor (..., m, m) float64
+        Contiguous planes of side m; entry (i, j) of the point (y, x) of the side × side grid
+        (S = side², row-major) is ``P.flatten()[off[i, j] + y m + x]``.
+    off : Tensor (n, n) long
+        Symmetric; only its lower triangle is read.
+    c, active : Tensor (n, S) float64
+
+    Returns
+    -------
+    (Tensor (n, S) float64, Tensor (S,) bool) or None
+    """
+    if P.device.type != "cpu" or P.dtype != torch.float64:
+        return None
+    n, S = c.shape
+    m = P.shape[-1]
+    side = int(round(S ** 0.5))
+    if side * side != S or m < side or off.shape != (n, n):
+        raise ValueError(f"solve kernel: {S} points are not a square grid inside planes of "
+                         f"side {m}, or offsets {tuple(off.shape)} are not ({n}, {n})")
+    lo, hi = int(off.min()), int(off.max()) + (side - 1) * (m + 1)
+    if lo < 0 or hi >= P.numel():
+        raise ValueError(f"solve kernel: offsets {lo}..{hi} outside the planes' "
+                         f"{P.numel()} values")
+    fn = _function("mce_psd_solve_planes", n, torch.float64)
+    if fn is None:
+        return None
+    P, off = P.contiguous(), off.to(torch.long).contiguous()
+    c, active = c.contiguous(), active.contiguous()
+    a = torch.empty((n, S), dtype=torch.float64)
+    ok = torch.empty(S, dtype=torch.uint8)
+    _shared(fn, -(-S // SOLVE_LANES), (P.data_ptr(), off.data_ptr(), c.data_ptr(),
+                                       active.data_ptr(), a.data_ptr(), ok.data_ptr(), n, side,
+                                       m, float(rcond)),
             lambda: MemoryError("solve kernel: could not allocate its work buffer"))
     return a, ok.bool()
 

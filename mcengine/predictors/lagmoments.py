@@ -29,7 +29,8 @@ from .._torch import torch
 from . import framekernels
 from .analytic import eigen_solve
 
-__all__ = ["LagLayout", "FrameTail", "lag_sums", "window_moments", "psd_solve", "solve_window"]
+__all__ = ["LagLayout", "FrameTail", "lag_sums", "window_planes", "gather_moments",
+           "window_moments", "psd_solve", "psd_solve_planes", "solve_window"]
 
 
 class LagLayout:
@@ -79,6 +80,26 @@ class LagLayout:
         #: the sum c_i reads at x = p
         self.c_index = torch.tensor([index[(oy, ox, self.d + q)] for q, oy, ox in taps])
         self._groups = {}
+        self._offsets = {}
+
+    def entry_offsets(self, m):
+        """Tensor (n_reg, n_reg) long: where entry (i, j) of C sits in the planes of
+        :func:`window_planes` (Q, K_C, m, m), relative to its point's place y m + x.
+
+        C_ij for q_i ≤ q_j is the row-lag-q_i plane of the sum (o_j − o_i, q_j − q_i) read at
+        p + o_i; for q_i = q_j both i and j give it (the same products, commuted) and the
+        larger index's is used, as the rows were once written one after another."""
+        if m not in self._offsets:
+            N, P, K_C = self.n_reg, self.pad, self.K_C
+            off = torch.empty((N, N), dtype=torch.long)
+            for i, (q, oy, ox) in enumerate(self.taps):
+                js, ks = self.rows[i]
+                base = q * K_C * m * m + (P + oy) * m + (P + ox)
+                for j, k in zip(js.tolist(), ks.tolist()):
+                    if self.taps[j][0] > q or j <= i:      # row i holds (i, j) and (j, i)
+                        off[i, j] = off[j, i] = base + k * m * m
+            self._offsets[m] = off
+        return self._offsets[m]
 
     @staticmethod
     def _c_lags(Q, d):
@@ -159,8 +180,8 @@ class FrameTail:
         return F
 
 
-def window_moments(layout, G, start, end, n):
-    """C and c of a window from its sums and the frames at its edges, tap-major.
+def window_planes(layout, G, start, end, n):
+    """The planes every entry of a window's C is read from, and its c.
 
     Parameters
     ----------
@@ -172,14 +193,21 @@ def window_moments(layout, G, start, end, n):
 
     Returns
     -------
-    C : Tensor (R, n_reg, n_reg, S)
+    planes : Tensor (R, Q, K_C, m, m)
+        For each row lag q the C part's sums with the row's shift e = d + q put right at the
+        two edges, zero-padded by ``layout.pad``: C_ij(p) is
+        ``planes[r].flatten()[layout.entry_offsets(m)[i, j] + y m + x]``.
     c : Tensor (R, n_reg, S)
-        Entry (i, j) of every point side by side (S = n² points, row-major), the layout the
-        solve reads; :func:`filter_major` gives (R·S, n_reg, n_reg).
     """
     R, K_C, P, D = G.shape[0], layout.K_C, layout.pad, layout.kept
-    S, N = n * n, layout.n_reg
-    C = torch.empty((R, N, N, S), dtype=G.dtype, device=G.device)
+    S, N, m = n * n, layout.n_reg, n + 2 * layout.pad
+    c = G[:, layout.c_index.to(G.device)].reshape(R, N, S)
+    planes = torch.empty((R, layout.Q, K_C, m, m), dtype=G.dtype, device=G.device)
+    if all(framekernels.edge_planes(G[r, :K_C].contiguous(), start[r].contiguous(),
+                                    end[r].contiguous(), planes[r], P, layout.d,
+                                    layout.combos[:K_C], N) for r in range(R)):
+        return planes, c
+    planes.zero_()
     for q in range(layout.Q):
         e = layout.d + q
         shifted = G[:, :K_C].clone()
@@ -187,17 +215,49 @@ def window_moments(layout, G, start, end, n):
             T = torch.zeros((R, K_C, n, n), dtype=G.dtype, device=G.device)
             lag_sums(layout, edge, T, D - e, D)
             shifted = shifted - T if sign < 0 else shifted + T
-        shifted = torch.nn.functional.pad(shifted, (P, P, P, P)) if P else shifted
-        for i, (qi, oy, ox) in enumerate(layout.taps):
-            if qi != q:
-                continue
-            js, ks = layout.rows[i]
-            blk = shifted[:, ks.to(G.device), P + oy:P + oy + n, P + ox:P + ox + n]
-            blk = blk.reshape(R, -1, S)                            # (R, len(js), S)
-            C[:, i, js] = blk
-            C[:, js, i] = blk
-    c = G[:, layout.c_index.to(G.device)].reshape(R, N, S)
-    return C, c
+        planes[:, q, :, P:P + n, P:P + n] = shifted
+    return planes, c
+
+
+def _point_places(n, m, device):
+    """Tensor (n²,) long: y m + x of each point of the n × n grid, row-major."""
+    y = torch.arange(n, device=device)
+    return (y[:, None] * m + y[None, :]).reshape(-1)
+
+
+def gather_moments(layout, planes, n, points=None):
+    """C (R, n_reg, n_reg, S') tap-major from :func:`window_planes`'s planes, for every point
+    or for the flat indices ``points`` (Tensor (S',) long)."""
+    R, m = planes.shape[0], planes.shape[-1]
+    off = layout.entry_offsets(m).to(planes.device)
+    places = _point_places(n, m, planes.device)
+    if points is not None:
+        places = places[points]
+    flat = planes.reshape(R, -1)
+    N = layout.n_reg
+    C = torch.empty((R, N, N, places.numel()), dtype=planes.dtype, device=planes.device)
+    for i in range(N):                         # a row at a time: no (N², S) index
+        C[:, i] = flat[:, off[i][:, None] + places[None, :]]
+    return C
+
+
+def window_moments(layout, G, start, end, n):
+    """C and c of a window from its sums and the frames at its edges, tap-major.
+
+    Parameters
+    ----------
+    layout, G, start, end
+        As for :func:`window_planes`.
+
+    Returns
+    -------
+    C : Tensor (R, n_reg, n_reg, S)
+    c : Tensor (R, n_reg, S)
+        Entry (i, j) of every point side by side (S = n² points, row-major), the layout the
+        solve reads; :func:`filter_major` gives (R·S, n_reg, n_reg).
+    """
+    planes, c = window_planes(layout, G, start, end, n)
+    return gather_moments(layout, planes, n), c
 
 
 def filter_major(C, c):
@@ -245,12 +305,49 @@ def psd_solve(C, c, active, rcond):
     act = active.to(device=C.device, dtype=torch.float64).contiguous()
     got = framekernels.psd_solve(C64, c64, act, rcond)
     a, ok = got if got is not None else _psd_solve_torch(C64, c64, act, rcond)
+    return _uncertified(a, ok, lambda rest: C64[:, :, rest], c64, act, rcond).to(dtype)
+
+
+def psd_solve_planes(layout, planes, c, n, active, rcond):
+    """:func:`psd_solve` of ``gather_moments(layout, planes[None], n)[0]``: compiled, the
+    moments are read from the planes in place and never assembled (the same bits).
+
+    Parameters
+    ----------
+    layout : LagLayout
+    planes : Tensor (Q, K_C, m, m)
+        One realisation's (:func:`window_planes`).
+    c, active : Tensor (n_reg, S)
+    n : int
+        The grid's side (S = n²).
+    rcond : float
+
+    Returns
+    -------
+    Tensor (S, n_reg)
+    """
+    dtype = planes.dtype
+    P64 = planes.to(torch.float64).contiguous()
+    c64 = c.to(torch.float64).contiguous()
+    act = active.to(device=planes.device, dtype=torch.float64).contiguous()
+    got = framekernels.psd_solve_planes(P64, layout.entry_offsets(planes.shape[-1]), c64, act,
+                                        rcond)
+    if got is None:
+        return psd_solve(gather_moments(layout, P64[None], n)[0], c64, act, rcond).to(dtype)
+    return _uncertified(got[0], got[1], lambda rest: gather_moments(layout, P64[None], n,
+                                                                    rest)[0],
+                        c64, act, rcond).to(dtype)
+
+
+def _uncertified(a, ok, moments, c, act, rcond):
+    """Filter-major a (S, N) from the certified solves' tap-major (N, S), the filters not
+    certified (``ok`` False) solved by :func:`~.analytic.eigen_solve` on ``moments(rest)``
+    (N, N, len(rest))."""
     a = a.T.contiguous()
     rest = (~ok).nonzero().squeeze(1)
     if rest.numel():
-        a[rest] = eigen_solve(C64[:, :, rest].permute(2, 0, 1), c64[:, rest].T,
-                              rcond) * act[:, rest].T
-    return a.to(dtype)
+        a[rest] = eigen_solve(moments(rest).permute(2, 0, 1), c[:, rest].T, rcond) * act[:, rest].T
+    return a
 
 
 def _psd_solve_torch(C, c, act, rcond):
@@ -322,6 +419,11 @@ def solve_window(layout, G, start, end, n, rcond, active, pool=None, keep=False)
     R, S = G.shape[0], n * n
     out, kept = [], []
     for r in range(R):
+        if pool is None and not keep:           # the moments read in place, never assembled
+            planes, c = window_planes(layout, G[r:r + 1], start[r:r + 1], end[r:r + 1], n)
+            out.append(psd_solve_planes(layout, planes[0], c[0], n,
+                                        active[r * S:(r + 1) * S].T, rcond))
+            continue
         C, c = window_moments(layout, G[r:r + 1], start[r:r + 1], end[r:r + 1], n)
         C, c = C[0], c[0]
         if pool is not None:
