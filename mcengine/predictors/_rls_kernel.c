@@ -893,26 +893,29 @@ NO_CONTRACT_ATTR int mce_stencil(const real *restrict F, const real *restrict co
  * the bits depend on neither the CPU nor the vector width nor how the rows are shared out
  * (MKL's products change with its code path and version). Used by the spectral screens
  * (mcengine/turbulence/spectral.py), independent of REAL. Rows rw0 .. rw1 - 1 of the batch *
- * M (entry, row) pairs; four rows by 32 columns at a time, eight vector sums. */
-typedef float f16v __attribute__((vector_size(64)));
+ * M (entry, row) pairs; four rows by GW columns at a time, eight vector sums. */
+/* The machine's own float vectors (FL lanes); a block is four rows by GW columns, eight
+ * vector sums: as many as the registers hold beside B's row (16 on AVX2, 32 on AVX-512). */
+typedef float fnv __attribute__((vector_size(NATIVE_BYTES)));
+enum { FL = NATIVE_BYTES / sizeof(float), GW = 2 * FL };
 
-/* One block of ROWS rows by W columns (W a multiple of 16): B row p at BP + p * LDB, the A
+/* One block of ROWS rows by W columns (W a multiple of FL): B row p at BP + p * LDB, the A
  * entry of row r and inner index p AV(r, p); the sums go to C row r at CP + r * N, their
  * first WIDTH columns (W, or fewer for the last columns). */
 #define GEMM_COLS(W, ROWS, AV, BP, LDB, CP, WIDTH)                                             \
     do {                                                                                       \
-        f16v acc[ROWS][W / 16], bv[W / 16];                                                    \
-        for (int q = 0; q < W / 16; q++)                                                       \
-            memcpy(&bv[q], (BP) + 16 * q, sizeof bv[q]);                                       \
+        fnv acc[ROWS][W / FL], bv[W / FL];                                                     \
+        for (int q = 0; q < W / FL; q++)                                                       \
+            memcpy(&bv[q], (BP) + FL * q, sizeof bv[q]);                                       \
         for (int r = 0; r < ROWS; r++)                                                         \
-            for (int q = 0; q < W / 16; q++)                                                   \
+            for (int q = 0; q < W / FL; q++)                                                   \
                 acc[r][q] = AV(r, 0) * bv[q];                                                  \
         for (long p = 1; p < P; p++) {                                                         \
-            for (int q = 0; q < W / 16; q++)                                                   \
-                memcpy(&bv[q], (BP) + p * (LDB) + 16 * q, sizeof bv[q]);                       \
+            for (int q = 0; q < W / FL; q++)                                                   \
+                memcpy(&bv[q], (BP) + p * (LDB) + FL * q, sizeof bv[q]);                       \
             for (int r = 0; r < ROWS; r++)                                                     \
-                for (int q = 0; q < W / 16; q++) {                                             \
-                    const f16v t = AV(r, p) * bv[q];                                           \
+                for (int q = 0; q < W / FL; q++) {                                             \
+                    const fnv t = AV(r, p) * bv[q];                                            \
                     acc[r][q] = acc[r][q] + t;                                                 \
                 }                                                                              \
         }                                                                                      \
@@ -951,8 +954,8 @@ typedef float f16v __attribute__((vector_size(64)));
         }                                                                                      \
         if (rows == 4) {                                                                       \
             long j = 0;                                                                        \
-            for (; j + 32 <= full_; j += 32)                                                   \
-                GEMM_COLS(32, 4, AV, Bb + j, N, Ce + j, 32);                                   \
+            for (; j + GW <= full_; j += GW)                                                   \
+                GEMM_COLS(GW, 4, AV, Bb + j, N, Ce + j, GW);                                   \
             for (; j < full_; j += 16)                                                         \
                 GEMM_COLS(16, 4, AV, Bb + j, N, Ce + j, 16);                                   \
             if (tail)                                                                          \
