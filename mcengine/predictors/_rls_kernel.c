@@ -380,6 +380,44 @@ NO_CONTRACT_ATTR int mce_matvec_t(const real *restrict A, const real *restrict x
     return 0;
 }
 
+/* L planes c .. c + L - 1 that share a shift with lags l, l + 1, ..., l + L - 1, for one
+ * grid row: each frame's row is loaded once for all of them and 2 L vector sums stay in
+ * registers across the frames (each sum still added to in frame order). */
+#define LAG_RUN(L)                                                                             \
+    do {                                                                                       \
+        long x = 0;                                                                            \
+        for (; x + 2 * NL <= n; x += 2 * NL) {                                                 \
+            nvec sum[L][2], av[2], bv;                                                         \
+            for (int l = 0; l < L; l++)                                                        \
+                for (int h = 0; h < 2; h++)                                                    \
+                    memcpy(&sum[l][h], A0 + l * n * n + x + h * NL, sizeof bv);                \
+            for (long u = u0; u < u1; u++) {                                                   \
+                const real *ay = row + u * m * m + x, *by = ay + shift;                        \
+                memcpy(&av[0], ay, sizeof bv);                                                 \
+                memcpy(&av[1], ay + NL, sizeof bv);                                            \
+                for (int l = 0; l < L; l++)                                                    \
+                    for (int h = 0; h < 2; h++) {                                              \
+                        memcpy(&bv, by - l * m * m + h * NL, sizeof bv);                       \
+                        const nvec p = av[h] * bv;                                             \
+                        sum[l][h] = sum[l][h] + p;                                             \
+                    }                                                                          \
+            }                                                                                  \
+            for (int l = 0; l < L; l++)                                                        \
+                for (int h = 0; h < 2; h++)                                                    \
+                    memcpy(A0 + l * n * n + x + h * NL, &sum[l][h], sizeof bv);                \
+        }                                                                                      \
+        for (int l = 0; l < L; l++) {                                                          \
+            real *restrict Ay = A0 + l * n * n;                                                \
+            for (long u = u0; u < u1; u++) {                                                   \
+                const real *ay = row + u * m * m, *by = ay + shift - l * m * m;                \
+                for (long xx = x; xx < n; xx++) {                                              \
+                    const real p = ay[xx] * by[xx];                                            \
+                    Ay[xx] = Ay[xx] + p;                                                       \
+                }                                                                              \
+            }                                                                                  \
+        }                                                                                      \
+    } while (0)
+
 /* Lagged cross-products of whole frames, the batch fits' training moments
  * (mcengine/predictors/lagmoments.py): for every plane c of acc (R, K, n, n) contiguous, and
  * u = u0 .. u1 - 1 in order,
@@ -388,14 +426,16 @@ NO_CONTRACT_ATTR int mce_matvec_t(const real *restrict A, const real *restrict x
  * contraction), so the torch path in lagmoments.py gives the same bits. Rows rk0 .. rk1 - 1 of
  * the R * n (realisation, row y) pairs, every plane of each (the caller shares rows out to
  * threads; an element's sums do not depend on that): a row's frames, a few rows across, stay
- * in the cache while all K planes read them. Nothing is changed if a lag or shift is out of
- * range (-1). */
+ * in the cache while all K planes read them, and planes of one shift with consecutive lags
+ * (LagLayout's order) share each frame's loads (LAG_RUN). Nothing is changed if a lag or shift
+ * is out of range (-1). */
 NO_CONTRACT_ATTR int mce_lag_sums(const real *restrict F, real *restrict acc, long T, long n,
                                   long pad, long u0, long u1, long K, const long *restrict dy,
                                   const long *restrict dx, const long *restrict lag, long rk0,
                                   long rk1)
 {
     NO_CONTRACT
+    enum { LMAX = 5 };                  /* 2 LMAX sums, two row vectors and a third: 13 registers */
     const long m = n + 2 * pad;
     for (long c = 0; c < K; c++)
         if (u0 - lag[c] < 0 || u1 > T || pad + dy[c] < 0 || pad + dx[c] < 0
@@ -404,44 +444,21 @@ NO_CONTRACT_ATTR int mce_lag_sums(const real *restrict F, real *restrict acc, lo
     for (long rk = rk0; rk < rk1; rk++) {
         const long r = rk / n, y = rk % n;
         const real *row = F + r * T * m * m + (pad + y) * m + pad;
-        for (long c = 0; c < K; c++) {
-            real *restrict Ay = acc + ((r * K + c) * n + y) * n;
+        for (long c = 0; c < K;) {
+            int L = 1;
+            while (L < LMAX && c + L < K && dy[c + L] == dy[c] && dx[c + L] == dx[c]
+                   && lag[c + L] == lag[c] + L)
+                L++;
+            real *restrict A0 = acc + ((r * K + c) * n + y) * n;
             const long shift = -lag[c] * m * m + dy[c] * m + dx[c];
-            /* NB vectors of sums stay in registers across the frames, added to in frame order */
-            long x = 0;
-            for (; x + NB * NL <= n; x += NB * NL) {
-                nvec sum[NB], av, bv;
-                EACH memcpy(&sum[b], Ay + x + b * NL, sizeof sum[b]);
-                for (long u = u0; u < u1; u++) {
-                    const real *ay = row + u * m * m + x, *by = ay + shift;
-                    EACH {
-                        memcpy(&av, ay + b * NL, sizeof av);
-                        memcpy(&bv, by + b * NL, sizeof bv);
-                        const nvec p = av * bv;
-                        sum[b] = sum[b] + p;
-                    }
-                }
-                EACH memcpy(Ay + x + b * NL, &sum[b], sizeof sum[b]);
+            switch (L) {
+            case 5: LAG_RUN(5); break;
+            case 4: LAG_RUN(4); break;
+            case 3: LAG_RUN(3); break;
+            case 2: LAG_RUN(2); break;
+            default: LAG_RUN(1); break;
             }
-            for (; x + NL <= n; x += NL) {
-                nvec sum, av, bv;
-                memcpy(&sum, Ay + x, sizeof sum);
-                for (long u = u0; u < u1; u++) {
-                    const real *ay = row + u * m * m + x;
-                    memcpy(&av, ay, sizeof av);
-                    memcpy(&bv, ay + shift, sizeof bv);
-                    const nvec p = av * bv;
-                    sum = sum + p;
-                }
-                memcpy(Ay + x, &sum, sizeof sum);
-            }
-            for (long u = u0; u < u1; u++) {
-                const real *ay = row + u * m * m, *by = ay + shift;
-                for (long xx = x; xx < n; xx++) {
-                    const real p = ay[xx] * by[xx];
-                    Ay[xx] = Ay[xx] + p;
-                }
-            }
+            c += L;
         }
     }
     return 0;
