@@ -14,11 +14,11 @@ AVX-512, and the clock ``--ghz``), so ``floor`` says how far from the arithmetic
 - the predictions from the frames and the ideal's stencil: 45 per point-frame;
 - the spectral screens' fixed-order float32 products: 2 M P N flops per product.
 
-Run it under another checkout's code for a same-run A/B (``PYTHONPATH=<checkout>``): the
-kernels an older checkout lacks are left out.
+``--code <checkout>`` runs another checkout's kernels (an older release, for a same-run A/B
+in one session; what it lacks is left out) and prints which code ran.
 
     python benchmarks/bench_kernels.py [--threads 1] [--repeats 5] [--ghz 2.45]
-        [--vector-bytes 32]
+        [--vector-bytes 32] [--code <checkout>]
 """
 from __future__ import annotations
 
@@ -29,7 +29,17 @@ import statistics
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir))
+def _code_from_argv(argv):
+    """The checkout ``--code DIR`` names (else this one's), read before mcengine is imported."""
+    for i, a in enumerate(argv):
+        if a == "--code" and i + 1 < len(argv):
+            return os.path.abspath(argv[i + 1])
+        if a.startswith("--code="):
+            return os.path.abspath(a.split("=", 1)[1])
+    return os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir)
+
+
+sys.path.insert(0, _code_from_argv(sys.argv[1:]))
 
 import torch  # noqa: E402
 
@@ -64,6 +74,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--ghz", type=float, default=2.45, help="core clock for the floor")
     ap.add_argument("--vector-bytes", type=int, default=32, choices=(16, 32, 64))
+    ap.add_argument("--code", default=None, help="checkout whose mcengine to run")
     args = ap.parse_args(argv)
     keep_freed_memory()                       # as the CLI runs
     torch.set_num_threads(args.threads)
@@ -73,7 +84,7 @@ def main(argv=None):
     peak = {b: 2 * lanes[b] * args.ghz * 1e9 * args.threads for b in lanes}  # multiply-adds/s
     print(f"74 x 74, s3t5, {args.threads} thread(s), median of {args.repeats}; floor at "
           f"{args.ghz} GHz, two {args.vector_bytes}-byte multiply-add pipes per core; "
-          f"load {os.getloadavg()[0]:.2f}")
+          f"load {os.getloadavg()[0]:.2f}; code {os.path.dirname(os.path.dirname(ckernel.__file__))}")
 
     def row(label, seconds, madds, itemsize, unit, digest):
         floor = madds / peak[itemsize]
