@@ -146,7 +146,8 @@ def edge_planes(G: torch.Tensor, start: torch.Tensor, end: torch.Tensor, out: to
     return True
 
 
-#: filters per vector in the compiled solve (DV in the C source)
+#: filters per call unit of the compiled solve (GROUP in the C source; it runs them as vectors of
+#: 4 or 8 lanes, the CPU's width, with the same bits)
 SOLVE_LANES = 8
 
 
