@@ -127,5 +127,6 @@ def test_a_march_that_is_not_a_name_is_refused(monkeypatch):
     monkeypatch.setenv("MCENGINE_MARCH", "native -fno-strict-aliasing")
     with pytest.raises(RuntimeError, match="MCENGINE_MARCH"):
         ckernel._march()
+    assert "not a name" in ckernel.compiler_tag()       # the fingerprint still says what ran
     monkeypatch.setenv("MCENGINE_MARCH", "")
     assert ckernel._march() == "native"

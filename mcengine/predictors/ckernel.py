@@ -256,7 +256,9 @@ def _cpu_tag() -> str:
 def _march() -> str:
     """``-march`` of the kernels: ``native``, or ``$MCENGINE_MARCH`` (a stand-in for another
     CPU: ``x86-64-v3`` is an AVX2 machine, ``x86-64-v2`` one without AVX; the tests build
-    the frame kernels for each and compare their bits)."""
+    the frame kernels for each and compare their bits). It must name instructions this CPU
+    has (``x86-64-v4`` on a CPU without AVX-512 stops the process with SIGILL); a name the
+    compiler rejects gives the generic build, as a compiler without ``-march=native`` does."""
     value = os.environ.get("MCENGINE_MARCH", "").strip() or "native"
     if not value.replace("-", "").replace("_", "").replace(".", "").isalnum():
         raise RuntimeError(f"MCENGINE_MARCH={value!r} is not a -march name "
@@ -522,7 +524,10 @@ def compiler_tag() -> str:
     comp = _compiler()
     if not comp:
         return f"no C compiler ({_no_compiler()})"
-    march = _march()
+    try:
+        march = _march()
+    except RuntimeError:                 # the kernels are unavailable; say what was asked
+        march = f"<not a name: {os.environ.get('MCENGINE_MARCH')!r}>"
     return (comp[1] or comp[0]) + ("" if march == "native" else f", -march={march}")
 
 
