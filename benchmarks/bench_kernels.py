@@ -84,7 +84,8 @@ def main(argv=None):
     peak = {b: 2 * lanes[b] * args.ghz * 1e9 * args.threads for b in lanes}  # multiply-adds/s
     print(f"74 x 74, s3t5, {args.threads} thread(s), median of {args.repeats}; floor at "
           f"{args.ghz} GHz, two {args.vector_bytes}-byte multiply-add pipes per core; "
-          f"load {os.getloadavg()[0]:.2f}; code {os.path.dirname(os.path.dirname(ckernel.__file__))}")
+          f"load {os.getloadavg()[0]:.2f}; code "
+          f"{os.path.dirname(os.path.dirname(ckernel.__file__))}")
 
     def row(label, seconds, madds, itemsize, unit, digest):
         floor = madds / peak[itemsize]

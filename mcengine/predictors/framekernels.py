@@ -21,8 +21,8 @@ from .._torch import torch
 from . import ckernel
 from .ckernel import _over_slices
 
-__all__ = ["lag_sums", "edge_planes", "psd_solve", "psd_solve_planes", "apply_frames", "stencil", "gemm", "gemm_complex",
-           "SOLVE_LANES"]
+__all__ = ["lag_sums", "edge_planes", "psd_solve", "psd_solve_planes", "apply_frames",
+           "stencil", "gemm", "gemm_complex", "SOLVE_LANES"]
 
 _CACHE: dict = {}           # (symbol, n, dtype) -> ctypes function or None
 _P, _L, _D = ctypes.c_void_p, ctypes.c_long, ctypes.c_double

@@ -283,9 +283,9 @@ def psd_solve(C, c, active, rcond):
     eigen-decomposition.
 
     The factorisation, inverse and sums run in a stated order, each product rounded before
-    its add (compiled: :func:`~.framekernels.psd_solve`, a vector of filters side by side; here in torch,
-    one column at a time over the whole batch, the same bits), so the result depends neither
-    on the BLAS nor on MKL's code path, the batch or the threads.
+    its add (compiled: :func:`~.framekernels.psd_solve`, a vector of filters side by side;
+    here in torch, one column at a time over the whole batch, the same bits), so the result
+    depends neither on the BLAS nor on MKL's code path, the batch or the threads.
 
     Parameters
     ----------
