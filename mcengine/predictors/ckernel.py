@@ -5,8 +5,8 @@ bordered state (see the file), so the state crosses memory once per block and no
 factorisation is needed. It is compiled on first use for each (regressor count, precision)
 with the machine's C compiler (``$CC``, else ``cc``, ``gcc`` or ``clang``) and tuned to this
 CPU (``-march=native``; ``$MCENGINE_MARCH`` names another CPU), then cached
-(``$MCENGINE_CACHE``, else ``$XDG_CACHE_HOME/mcengine`` or ``~/.cache/mcengine``) under a name that hashes the source, the compiler, the flags and
-the CPU. Without a working compiler :func:`rls_kernel` returns None and the caller uses the
+(``$MCENGINE_CACHE``, else ``$XDG_CACHE_HOME/mcengine`` or ``~/.cache/mcengine``) under a
+name that hashes the source, the compiler, the flags and the CPU. Without a working compiler :func:`rls_kernel` returns None and the caller uses the
 pure torch path; nothing in the package needs a compiler. The same library carries
 copies and products that give their torch paths' bits, used where it loads and silently
 replaced by torch where not: the point-major regressor gather (:func:`regressor_kernel`),
