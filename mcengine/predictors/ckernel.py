@@ -6,8 +6,9 @@ factorisation is needed. It is compiled on first use for each (regressor count, 
 with the machine's C compiler (``$CC``, else ``cc``, ``gcc`` or ``clang``) and tuned to this
 CPU (``-march=native``; ``$MCENGINE_MARCH`` names another CPU), then cached
 (``$MCENGINE_CACHE``, else ``$XDG_CACHE_HOME/mcengine`` or ``~/.cache/mcengine``) under a
-name that hashes the source, the compiler, the flags and the CPU. Without a working compiler :func:`rls_kernel` returns None and the caller uses the
-pure torch path; nothing in the package needs a compiler. The same library carries
+name that hashes the source, the compiler, the flags and the CPU. Without a working compiler
+:func:`rls_kernel` returns None and the caller uses the pure torch path; nothing in the
+package needs a compiler. The same library carries
 copies and products that give their torch paths' bits, used where it loads and silently
 replaced by torch where not: the point-major regressor gather (:func:`regressor_kernel`),
 batched matrix-vector products (:func:`matvec`), and the frame kernels of
