@@ -570,6 +570,22 @@ gather_lanes(const double *restrict C, const double *restrict P, long at, long S
     return v;
 }
 
+/* ((((x - l0 a0) - l1 a1) - l2 a2) - l3 a3), each product rounded: one entry's updates from a
+ * whole panel of four columns, in column order (the factorisation's and the inverse's). */
+static inline __attribute__((always_inline)) NO_CONTRACT_ATTR dvec
+minus_panel(dvec x, dvec l0, dvec l1, dvec l2, dvec l3, dvec a0, dvec a1, dvec a2, dvec a3)
+{
+    NO_CONTRACT
+    const dvec p0 = l0 * a0;
+    x = x - p0;
+    const dvec p1 = l1 * a1;
+    x = x - p1;
+    const dvec p2 = l2 * a2;
+    x = x - p2;
+    const dvec p3 = l3 * a3;
+    return x - p3;
+}
+
 NO_CONTRACT_ATTR static int psd_groups(const double *restrict C, const double *restrict P,
                                        const long *restrict off, long side, long m,
                                        const double *restrict c, const double *restrict act,
@@ -644,17 +660,8 @@ NO_CONTRACT_ATTR static int psd_groups(const double *restrict C, const double *r
                 if (j1 - j0 == PB) {
                     const dvec l0 = Li[j0], l1 = Li[j0 + 1], l2 = Li[j0 + 2], l3 = Li[j0 + 3];
                     const dvec *w0 = w, *w1 = w + n, *w2 = w + 2 * n, *w3 = w + 3 * n;
-                    for (long k = j1; k <= i; k++) {
-                        dvec x = Li[k];
-                        const dvec p0 = l0 * w0[k];
-                        x = x - p0;
-                        const dvec p1 = l1 * w1[k];
-                        x = x - p1;
-                        const dvec p2 = l2 * w2[k];
-                        x = x - p2;
-                        const dvec p3 = l3 * w3[k];
-                        Li[k] = x - p3;
-                    }
+                    for (long k = j1; k <= i; k++)
+                        Li[k] = minus_panel(Li[k], l0, l1, l2, l3, w0[k], w1[k], w2[k], w3[k]);
                 } else {
                     for (long j = j0; j < j1; j++) {
                         const dvec lij = Li[j], *wj = w + (j - j0) * n;
@@ -690,17 +697,8 @@ NO_CONTRACT_ATTR static int psd_groups(const double *restrict C, const double *r
                 if (j1 - j0 == PB) {
                     const dvec l0 = Li[j0], l1 = Li[j0 + 1], l2 = Li[j0 + 2], l3 = Li[j0 + 3];
                     const dvec *x0 = X + j0 * n, *x1 = x0 + n, *x2 = x1 + n, *x3 = x2 + n;
-                    for (; q <= j0; q++) {               /* q <= j0: all four terms */
-                        dvec x = Xi[q];
-                        const dvec p0 = l0 * x0[q];
-                        x = x - p0;
-                        const dvec p1 = l1 * x1[q];
-                        x = x - p1;
-                        const dvec p2 = l2 * x2[q];
-                        x = x - p2;
-                        const dvec p3 = l3 * x3[q];
-                        Xi[q] = x - p3;
-                    }
+                    for (; q <= j0; q++)                 /* q <= j0: all four terms */
+                        Xi[q] = minus_panel(Xi[q], l0, l1, l2, l3, x0[q], x1[q], x2[q], x3[q]);
                 }
                 for (; q < j1; q++)                      /* the terms j >= q only */
                     for (long j = q > j0 ? q : j0; j < j1; j++) {

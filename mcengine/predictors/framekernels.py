@@ -66,6 +66,12 @@ def _shared(fn, count, args, error):
         _over_slices(work, count, -(-count // torch.get_num_threads()))
 
 
+def _columns(combos):
+    """The (dy, dx, lag) columns of a sum layout as the three contiguous long arrays the
+    lag kernels read."""
+    return [c.contiguous() for c in combos.to(torch.long).unbind(1)]
+
+
 def lag_sums(F: torch.Tensor, acc: torch.Tensor, pad: int, u0: int, u1: int,
              combos: torch.Tensor, n_reg: int):
     """Add the lagged frame products of frames u0 … u1 − 1 to ``acc``, compiled; False where
@@ -96,7 +102,7 @@ def lag_sums(F: torch.Tensor, acc: torch.Tensor, pad: int, u0: int, u1: int,
         return False
     R, T, m, _ = F.shape
     K, n = acc.shape[1], acc.shape[-1]
-    cols = [c.contiguous() for c in combos.to(torch.long).unbind(1)]
+    cols = _columns(combos)
     _shared(fn, R * n, (F.data_ptr(), acc.data_ptr(), T, n, pad, u0, u1, K, cols[0].data_ptr(),
                         cols[1].data_ptr(), cols[2].data_ptr()),
             lambda: ValueError(f"lag kernel: frames {u0}-{u1} with lags up to "
@@ -138,7 +144,7 @@ def edge_planes(G: torch.Tensor, start: torch.Tensor, end: torch.Tensor, out: to
     if G.shape[0] != K or combos.shape[0] != K or end.shape != start.shape or m != n + 2 * pad:
         raise ValueError(f"edge planes: sums {tuple(G.shape)}, frames {tuple(start.shape)}, "
                          f"planes {tuple(out.shape)} and {combos.shape[0]} sums do not fit")
-    cols = [c.contiguous() for c in combos.to(torch.long).unbind(1)]
+    cols = _columns(combos)
     _shared(fn, Q * K, (G.data_ptr(), start.data_ptr(), end.data_ptr(), out.data_ptr(), D, n,
                         pad, K, d, cols[0].data_ptr(), cols[1].data_ptr(), cols[2].data_ptr()),
             lambda: ValueError(f"edge planes: lags up to {int(cols[2].max())} and shifts "
