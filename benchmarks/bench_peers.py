@@ -7,7 +7,8 @@ mcengine), interleaved with mcengine's rows, each ``--repeats`` times; the media
 per-run means (SPECULA's rare row extrusions are part of its cost, so every frame counts). The
 settings are issue 23's: 12 m/s (three layers 12/8/20 m/s at 10/60/135 deg), L0 = 24 m, 0.5 m
 pixels. mcengine runs R = 10 realisations in blocks of 16 frames (its cost per realisation-
-frame), float32, one torch thread.
+frame), float32, one torch thread; its construction (the strip's FFT, the wind-frame sum's
+fields) is timed apart, per realisation.
 
     python benchmarks/bench_peers.py --peer-python /path/to/venv/bin/python [--repeats 3]
 """
@@ -68,6 +69,7 @@ def mcengine_ms(dirs, speeds, frames, R=10, block=16):
     import torch
     from mcengine.turbulence import LayeredScreens, PhaseScreens
 
+    t0 = time.perf_counter()
     if len(dirs) == 1:
         s = PhaseScreens(n=74, r0=0.769, L0=24.0, realisations=R, seed=0,
                          wind_direction=dirs[0], duration=frames / 1000 + 0.1,
@@ -79,11 +81,12 @@ def mcengine_ms(dirs, speeds, frames, R=10, block=16):
                            fractions=[1.0 / n] * n, wind_direction=tuple(dirs),
                            dtype=torch.float32)
         v = torch.tensor(speeds)[None, :, None].expand(R, n, block)
+    setup = (time.perf_counter() - t0) / R * 1e3
     s.steps(v)
     t = time.perf_counter()
     for _ in range(frames // block):
         s.steps(v)
-    return (time.perf_counter() - t) / (frames // block * block * R) * 1e3
+    return (time.perf_counter() - t) / (frames // block * block * R) * 1e3, setup
 
 
 def main(argv=None):
@@ -99,13 +102,16 @@ def main(argv=None):
     torch.set_num_threads(1)
     print(f"ms per frame, 74 x 74, one thread; medians of {args.repeats} interleaved runs")
     for label, dirs, speeds in SETTINGS:
-        ours, theirs = [], []
+        ours, setups, theirs = [], [], []
         for _ in range(args.repeats):
-            ours.append(mcengine_ms(dirs, speeds, args.frames))
+            ms, setup = mcengine_ms(dirs, speeds, args.frames)
+            ours.append(ms)
+            setups.append(setup)
             theirs.append(specula_ms(args.peer_python, dirs, speeds, args.frames))
         a, b = statistics.median(ours), statistics.median(theirs)
         print(f"  {label:<26} mcengine {a:.3f}   SPECULA {b:.3f}   SPECULA / mcengine {b / a:.2f} "
-              f"(goal >= 3)")
+              f"(goal >= 3); mcengine's construction {statistics.median(setups):.1f} ms per "
+              f"realisation")
 
 
 if __name__ == "__main__":

@@ -66,20 +66,21 @@ def bench_hcipy(frames, repeats, oversampling, R=2):
 
 def bench_atmosphere(frames, repeats, R=10, block=16, blas=False):
     """Rows of issue 15: (label, ms per realisation-frame, D(2 ms)/theory or None)."""
-    from mcengine.turbulence import LayeredScreens, spectral
+    from mcengine.turbulence import LayeredScreens, rotated, spectral
 
     rows = []
-    real_kernels = spectral._kernels
+    real_kernels, real_product = spectral._kernels, rotated._product
     fr = (0.5, 0.3, 0.2)
     layered_theory = sum(von_karman_structure_function(v * 2e-3, R0 * f ** -0.6, L0)
                          for f, v in zip(fr, (12.0, 8.0, 20.0)))
 
     def timed(make, step, theory, bmm=False):
         spectral._kernels = (lambda: None) if bmm else real_kernels
+        rotated._product = torch.bmm if bmm else real_product
         try:
             return _timed(make, step, theory)
         finally:
-            spectral._kernels = real_kernels
+            spectral._kernels, rotated._product = real_kernels, real_product
 
     def _timed(make, step, theory):
         best, ratio = [], None
@@ -101,10 +102,12 @@ def bench_atmosphere(frames, repeats, R=10, block=16, blas=False):
         if blas and spectral_sum:
             rows.append((label + " torch.bmm", *timed(make, step, theory, bmm=True)))
 
-    for label, theta in (("1 layer, 0 deg (strip)", 0.0), ("1 layer, 30 deg (spectral)", 30.0)):
+    for label, theta, method in (("1 layer, 0 deg (strip)", 0.0, "auto"),
+                                 ("1 layer, 30 deg (rotated)", 30.0, "auto"),
+                                 ("1 layer, 30 deg (spectral, axis grid)", 30.0, "spectral")):
         both(label, lambda: PhaseScreens(n=74, r0=R0, L0=L0, realisations=R, seed=0,
                                          wind_direction=theta, duration=frames / 1000,
-                                         max_speed=V, dtype=torch.float32),
+                                         max_speed=V, dtype=torch.float32, method=method),
              lambda s, i: s.steps(const), d12, spectral_sum=theta != 0.0)
     turn = torch.clamp(torch.arange(frames, dtype=torch.float64) / frames, 0, 1) * 90.0
     both("1 layer, turning 0->90 deg (spectral)",
@@ -112,10 +115,12 @@ def bench_atmosphere(frames, repeats, R=10, block=16, blas=False):
                               dtype=torch.float32),
          lambda s, i: s.steps(const, turn[None, i:i + block].expand(R, block)), d12)
     v3 = torch.tensor([12.0, 8.0, 20.0])[None, :, None].expand(R, 3, block)
-    both("3 layers, 10/60/135 deg (spectral)",
-         lambda: LayeredScreens(n=74, r0=R0, L0=L0, realisations=R, seed=0, fractions=fr,
-                                wind_direction=(10.0, 60.0, 135.0), dtype=torch.float32),
-         lambda s, i: s.steps(v3), layered_theory)
+    for label, method in (("3 layers, 10/60/135 deg (rotated)", "auto"),
+                          ("3 layers, 10/60/135 deg (spectral, axis grid)", "spectral")):
+        both(label, lambda: LayeredScreens(n=74, r0=R0, L0=L0, realisations=R, seed=0,
+                                           fractions=fr, wind_direction=(10.0, 60.0, 135.0),
+                                           dtype=torch.float32, method=method),
+             lambda s, i: s.steps(v3), layered_theory)
     rows.append(("hcipy layer 74x74, 1 layer 0 deg", *bench_hcipy(max(20, frames // 25), repeats,
                                                                  1)))
     rows.append(("hcipy MultiLayerAtmosphere, 3 layers 74x74", *bench_hcipy_layers(

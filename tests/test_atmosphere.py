@@ -15,6 +15,7 @@ import torch
 from mcengine.turbulence import (PhaseScreens, von_karman_covariance,
                                  von_karman_structure_function, von_karman_variance)
 from mcengine.turbulence.screens import PhaseScreens as StripClass
+from mcengine.turbulence.rotated import RotatedScreens
 from mcengine.turbulence.spectral import SpectralScreens, wind_path
 
 R0, L0 = 0.769, 24.0
@@ -38,6 +39,8 @@ def ratio_ok(ratios, tol, sem_max, each, label):
 
 def test_any_angle_dispatches_and_axis_angles_stay_on_the_strip():
     s = PhaseScreens(n=8, realisations=2, seed=1, wind_direction=30.0, duration=0.1)
+    assert isinstance(s, RotatedScreens)          # a constant oblique wind: the wind's frame
+    s = PhaseScreens(n=8, realisations=2, seed=1, wind_direction=30.0, method="spectral")
     assert isinstance(s, SpectralScreens)
     a = PhaseScreens(n=8, realisations=2, seed=1, wind_direction=90.0, duration=0.1)
     assert type(a) is StripClass

@@ -145,7 +145,9 @@ def test_screen_generator_is_chosen_in_one_place(monkeypatch):
     assert pick("torch", 90.0, True, False).name == "strip"
     assert pick("torch", 90.0, True, True).name == "spectral"
     assert pick("torch", 90.0, False, False).name == "spectral"
-    assert pick("torch", 30.0, True, False).name == "spectral"
+    assert pick("torch", 30.0, True, False).name == "rotated"
+    assert pick("torch", 30.0, False, False).name == "spectral"
+    assert pick("torch", 30.0, True, True).name == "spectral"
     assert pick("hcipy", 0.0, True, False).name == "hcipy"
     with pytest.raises(ValueError, match="^boiling: the screens of backend 'hcipy' cannot boil"):
         pick("hcipy", 0.0, True, True)
@@ -202,9 +204,12 @@ def test_plan_counts_the_boiling_state():
     boiling = parse_config(dict(base, atmosphere={"wind_direction": 30.0,
                                                   "boiling": {"timescale": 0.1}}))
     preds = frozen.predictors
+    from mcengine.turbulence.rotated import rotated_memory
     f = estimate_memory(frozen, 1000, 12.0, preds)[2]["strip"]
     b = estimate_memory(boiling, 1000, 12.0, preds)[2]["strip"]
-    assert b - f == spectral_memory(20, 24.0, 1, boiling=True) - spectral_memory(20, 24.0, 1) > 0
+    # frozen at a constant 30°: the wind-frame sum; boiling: the axis grid with its state
+    assert f == rotated_memory(20, 24.0, 1)[1]
+    assert b == spectral_memory(20, 24.0, 1, boiling=True) > spectral_memory(20, 24.0, 1)
     # at 0° the frozen run is on the strip, the boiling one on the spectral sum
     axis = parse_config(dict(base, atmosphere={"boiling": {"timescale": 0.1}}))
     assert estimate_memory(axis, 1000, 12.0, preds)[2]["strip"] == b

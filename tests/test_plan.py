@@ -323,14 +323,21 @@ def test_every_shipped_experiment_plans(repo_root):
 
 
 def test_spectral_screens_memory_is_in_the_plan():
-    """An oblique wind runs on the spectral sum: the plan counts its state, not a strip."""
+    """An oblique wind runs on a spectral sum (the wind's frame for a constant direction, the
+    axis grid for a turning one): the plan counts its state, not a strip."""
+    from mcengine.turbulence.rotated import rotated_memory
     from mcengine.turbulence.spectral import spectral_memory
 
     doc = {"name": "o", "system": {"n": 24}, "atmosphere": {"wind_direction": 30.0},
            "wind": {"model": "constant", "speed": 10.0, "duration": 0.1},
            "predictors": [{"name": "i", "kind": "ideal", "spatial": 3, "temporal": 2}]}
     parts = build_plan(parse_config(doc)).cases[0].resources.parts
-    assert parts["strip"] == spectral_memory(24, 24.0, 1, block=32)   # runtime.block's default
+    assert parts["strip"] == rotated_memory(24, 24.0, 1, block=32)[1]   # runtime.block's default
+    turning = dict(doc, wind={"model": "constant", "speed": 10.0, "duration": 0.1,
+                              "direction_model": "wander", "direction": 30.0,
+                              "direction_std": 30.0, "direction_tau": 0.2})
+    parts = build_plan(parse_config(turning)).cases[0].resources.parts
+    assert parts["strip"] == spectral_memory(24, 24.0, 1, block=32)
     doc["atmosphere"]["wind_direction"] = 90.0
     strip = build_plan(parse_config(doc)).cases[0].resources.parts["strip"]
     assert strip != parts["strip"] and strip > 24 * 24 * 100
@@ -460,9 +467,11 @@ def test_an_absolute_noise_rms_plans_and_is_the_noise_run():
 
 
 def test_the_time_model_counts_the_spectral_sums_products():
-    """An oblique wind (the spectral sum) costs the plan its products' flops beyond the strip
-    case's loop, and boiling its innovations too: the generator's own statement
-    (mcengine.turbulence.spectral.spectral_seconds), realisation-frames times it."""
+    """An oblique wind costs the plan its spectral sum's products beyond the strip case's loop
+    (a constant one the wind-frame sum's 4 K n² flops, a boiling one the axis grid's and its
+    innovations): the generators' own statements (mcengine.turbulence.rotated.rotated_seconds,
+    mcengine.turbulence.spectral.spectral_seconds), realisation-frames times them."""
+    from mcengine.turbulence import rotated
     from mcengine.turbulence.spectral import axis_cells, spectral_seconds
 
     def seconds(direction, boiling=None):
@@ -480,7 +489,9 @@ def test_the_time_model_counts_the_spectral_sums_products():
     oblique, _ = seconds(30.0)
     boiling, _ = seconds(30.0, boiling=0.1)
     per = spectral_seconds(16, 24.0)
-    assert oblique - strip == pytest.approx(3 * T * per, rel=1e-9)
     K = axis_cells(24.0).size - 1
-    assert boiling - oblique == pytest.approx(3 * T * 2 * K * K * 7.0e-9, rel=1e-9)
+    assert oblique - strip == pytest.approx(3 * T * rotated.rotated_seconds(16, 24.0), rel=1e-9)
+    assert rotated.rotated_seconds(16, 24.0) == pytest.approx(
+        4 * K * 16 * 16 * rotated.SEC_PER_FLOP)
+    assert boiling - strip == pytest.approx(3 * T * (per + 2 * K * K * 7.0e-9), rel=1e-9)
     assert per == pytest.approx((8 * K * K * 16 + 4 * K * 16 * 16) * 1.2e-11)

@@ -2,6 +2,7 @@
 from .grid import PhaseGrid
 from .noise import MeasurementNoise, noise_rms
 from .layers import LayeredScreens
+from .rotated import RotatedScreens
 from .screens import PhaseScreens
 from .spectral import SpectralScreens
 from .von_karman import (
@@ -15,6 +16,7 @@ from .von_karman import (
 __all__ = [
     "PhaseScreens",
     "SpectralScreens",
+    "RotatedScreens",
     "LayeredScreens",
     "PhaseGrid",
     "MeasurementNoise",

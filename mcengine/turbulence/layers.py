@@ -4,7 +4,8 @@ Layer l carries the Cn² fraction fₗ (Σ fₗ = 1), so r0ₗ = r0 · fₗ^(−
 layers independent, C_total = Σₗ C(·; r0ₗ, L0ₗ) and D_total = Σₗ D(·; r0ₗ, L0ₗ), each with
 its own displacement cₗ(t) − cₗ(t′) (physics.md, "Wind vectors and layers"). Each layer is a
 :class:`~mcengine.turbulence.screens.PhaseScreens` (the strip when its direction is a constant
-multiple of 90°, else the spectral sum) with what that class makes exact; memory is the sum
+multiple of 90°, the spectral sum in the wind's frame for another constant angle, else the
+spectral sum) with what that class makes exact; memory is the sum
 of the layers'. A layer may boil (its own T, p, κ0; always the spectral sum). Layer 0 of realisation key k draws from k itself, layer l > 0 from (*k, l),
 so a one-layer LayeredScreens equals PhaseScreens.
 """
@@ -46,7 +47,7 @@ class LayeredScreens:
         Highest speed of each layer (sizes the strips).
     wind_direction : float or sequence of L floats
         Each layer's (initial) direction, degrees.
-    method : {'auto', 'strip', 'spectral'}, a screens class, or a sequence of L of them
+    method : {'auto', 'strip', 'rotated', 'spectral'}, a screens class, or a sequence of L of them
         Per layer; a layer whose direction changes needs ``'spectral'``. A class (the
         generator :func:`~mcengine.turbulence.screens.screen_generator` chose) is built with
         the arguments of :class:`PhaseScreens` and that layer's ``options``.

@@ -42,7 +42,9 @@ error, 1e-7 of the phase, is far below D at one lattice step). Generation costs 
 strip per realisation; frames are then a gather, a few microseconds per realisation-frame.
 
 The strip covers wind directions that are multiples of 90° and a constant direction. Any other
-angle, a direction that changes in time, or ``method='spectral'`` gives a
+constant angle gives a :class:`~mcengine.turbulence.rotated.RotatedScreens` (the spectral sum
+with its wavevector grid turned into the wind's frame, a quarter of the axis grid's flops per
+frame), a direction that changes in time, boiling, or ``method='spectral'`` a
 :class:`~mcengine.turbulence.spectral.SpectralScreens` (a stratified spectral sum, exact in
 displacement for any path; its docstring states what is exact and what its mode count
 controls). Axis-aligned constant-direction screens stay on the strip, bit for bit. The choice
@@ -64,6 +66,7 @@ from scipy import special
 from ..registry import PluginError, declared_parameters, resolve, screen_backends
 from ..seeding import realisation_keys, torch_generator
 from .hcipy_backend import HcipyScreens
+from .rotated import RotatedScreens, rotated_memory, rotated_seconds
 from .spectral import SpectralScreens, spectral_memory, spectral_seconds
 from .von_karman import von_karman_psd_constant
 
@@ -264,9 +267,10 @@ class PhaseScreens:
         one per realisation; a realisation's screen depends only on its own value.
     sampling : {'point', 'subaperture'}
         Point samples or subaperture averages.
-    method : {'auto', 'strip', 'spectral'}
-        ``auto``: the strip for multiples of 90°, the spectral sum for any other angle. Screens
-        whose direction will change (``steps(..., wind_direction=...)``) need ``spectral``.
+    method : {'auto', 'strip', 'rotated', 'spectral'}
+        ``auto``: the strip for multiples of 90°, the spectral sum in the wind's frame
+        (``rotated``) for any other angle. Screens whose direction will change
+        (``steps(..., wind_direction=...)``) need ``spectral``.
     modes_per_octave, k_max
         Mode grid of the spectral sum (:class:`~mcengine.turbulence.spectral.SpectralScreens`).
     boiling_timescale, boiling_exponent, boiling_reference
@@ -490,6 +494,12 @@ def _spectral_memory(n, pitch, L0, duration, max_speed, block, resolution=1e-3,
                               boiling=boiling is not None)
 
 
+def _rotated_memory(n, pitch, L0, duration, max_speed, block, resolution=1e-3,
+                    modes_per_octave=4, boiling=None):
+    """(fixed, per-realisation) bytes of the rotated spectral sum (:func:`rotated_memory`)."""
+    return rotated_memory(n, L0, 1, block=block, modes_per_octave=int(modes_per_octave))
+
+
 @dataclass(frozen=True)
 class ScreenGenerator:
     """What a screen generator can do, for the one place that picks it (:func:`screen_generator`).
@@ -500,7 +510,7 @@ class ScreenGenerator:
     Attributes
     ----------
     name : str
-        ``strip``, ``spectral``, ``hcipy``; a plugin's is its backend name.
+        ``strip``, ``rotated``, ``spectral``, ``hcipy``; a plugin's is its backend name.
     backend : str
         ``atmosphere.backend`` it belongs to.
     make : type
@@ -564,6 +574,10 @@ screen_backends.register("torch", ScreenBackend((
     ScreenGenerator("strip", "torch", PhaseScreens, can_boil=False, can_turn=False,
                     exact_for=lambda theta, constant: constant and _axis_aligned(theta),
                     memory=_strip_memory),
+    ScreenGenerator("rotated", "torch", RotatedScreens, can_boil=False, can_turn=False,
+                    exact_for=lambda theta, constant: constant, memory=_rotated_memory,
+                    seconds=lambda n, L0, modes_per_octave, boiling: rotated_seconds(
+                        n, L0, modes_per_octave=int(modes_per_octave))),
     ScreenGenerator("spectral", "torch", SpectralScreens, can_boil=True, can_turn=True,
                     exact_for=lambda theta, constant: True, memory=_spectral_memory,
                     seconds=lambda n, L0, modes_per_octave, boiling: spectral_seconds(
