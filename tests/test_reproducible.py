@@ -88,19 +88,32 @@ def test_the_probe_sees_mkl_default_rounding_where_the_cpu_has_it():
     assert {"solve", "bmm"} & set(got["moved"]), got
 
 
-def _invariance_run(tmp_path, label, changes):
-    digests = tmp_path / f"{label.replace(' ', '_')}.jsonl"
-    # the whole file, fast tests too: the boiling run records its digest from a fast test
-    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-           os.path.join(os.path.dirname(__file__), "test_realisation_invariance.py")]
-    out = subprocess.run(cmd, env=_env(MCENGINE_DIGESTS=str(digests), **changes),
-                         capture_output=True, text=True, timeout=900,
-                         cwd=os.path.dirname(os.path.dirname(__file__)))
-    tail = "\n".join(out.stdout.strip().splitlines()[-15:])
-    assert out.returncode == 0, f"the invariance tests fail on {label}:\n{tail}"
+def _invariance_runs(tmp_path, machines):
+    """The invariance file under each stand-in, the subprocesses side by side (each is mostly
+    one core's work; a realisation's numbers do not depend on the load or the threads)."""
+    runs = {}
+    for label, changes in machines:
+        digests = tmp_path / f"{label.replace(' ', '_')}.jsonl"
+        # the whole file, fast tests too: the boiling run records its digest from a fast test
+        cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+               os.path.join(os.path.dirname(__file__), "test_realisation_invariance.py")]
+        runs[label] = (digests, subprocess.Popen(
+            cmd, env=_env(MCENGINE_DIGESTS=str(digests), **changes), stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True, cwd=os.path.dirname(os.path.dirname(__file__))))
     found = {}
-    for line in digests.read_text().splitlines():
-        found.update(json.loads(line))
+    try:
+        for label, (digests, proc) in runs.items():
+            stdout, _ = proc.communicate(timeout=900)
+            tail = "\n".join(stdout.strip().splitlines()[-15:])
+            assert proc.returncode == 0, f"the invariance tests fail on {label}:\n{tail}"
+            found[label] = {}
+            for line in digests.read_text().splitlines():
+                found[label].update(json.loads(line))
+    finally:
+        for _, proc in runs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
     return found
 
 
@@ -110,7 +123,7 @@ def test_invariance_holds_and_agrees_on_other_machines(tmp_path):
     chunkings and ensemble sizes, two dask workers, the layered and the turning experiment,
     boiling screens and a changing r0) pass on each stand-in machine, and give the same digests of their numbers on each: across
     chunks, CPUs and thread counts alike."""
-    runs = {label: _invariance_run(tmp_path, label, changes) for label, changes in _MACHINES}
+    runs = _invariance_runs(tmp_path, _MACHINES)
     first, *others = runs
     assert set(runs[first]) == {"every kind", "dask", "layers", "direction", "boiling",
                                 "seeing"}, runs[first]
