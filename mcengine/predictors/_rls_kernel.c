@@ -914,6 +914,17 @@ NO_CONTRACT_ATTR int mce_stencil(const real *restrict F, const real *restrict co
 typedef float fnv __attribute__((vector_size(NATIVE_BYTES)));
 enum { FL = NATIVE_BYTES / sizeof(float), GW = 2 * FL };
 
+/* B's vectors are loaded once per inner index and kept in registers: left to itself GCC folds
+ * them into every multiply as a memory operand, one load per row, and the loads, not the
+ * multiplies, set the pace (three per cycle on Zen 3). An empty asm that names the vector as
+ * its register operand stops the fold; it changes no arithmetic. Without AVX a 32-byte vector
+ * is two SSE registers, which the constraint cannot name: there it is left out. */
+#if defined(__GNUC__) && defined(__AVX__)      /* a native vector is one register there */
+#define IN_REGISTER(v) __asm__("" : "+x"(v))
+#else
+#define IN_REGISTER(v) ((void)0)
+#endif
+
 /* One block of ROWS rows by W columns (W a multiple of FL): B row p at BP + p * LDB, the A
  * entry of row r and inner index p AV(r, p); the sums go to C row r at CP + r * N, their
  * first WIDTH columns (W, or fewer for the last columns). */
@@ -926,8 +937,10 @@ enum { FL = NATIVE_BYTES / sizeof(float), GW = 2 * FL };
             for (int q = 0; q < W / FL; q++)                                                   \
                 acc[r][q] = AV(r, 0) * bv[q];                                                  \
         for (long p = 1; p < P; p++) {                                                         \
-            for (int q = 0; q < W / FL; q++)                                                   \
+            for (int q = 0; q < W / FL; q++) {                                                 \
                 memcpy(&bv[q], (BP) + p * (LDB) + FL * q, sizeof bv[q]);                       \
+                IN_REGISTER(bv[q]);                                                            \
+            }                                                                                  \
             for (int r = 0; r < ROWS; r++)                                                     \
                 for (int q = 0; q < W / FL; q++) {                                             \
                     const fnv t = AV(r, p) * bv[q];                                            \
