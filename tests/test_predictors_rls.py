@@ -156,11 +156,15 @@ def _float32_vs_64(T, k, lam=0.999, kernel="auto"):
     for dt in (torch.float32, f64):
         rls = RLS(B, n, lam, 1e3, dt, kernel=kernel)
         wu, yy, wp = w[:, :T].to(dt), y[:, :T].to(dt), w[:, 1:].to(dt)
-        if k == 1:
+        # float32 takes the path under test; float64 is the reference, whose residuals do not
+        # depend on the path to 1e-10 (test_block_equals_frame_by_frame): blocks of 50, a
+        # fraction of the frame-by-frame path's time
+        step = k if dt == torch.float32 else max(k, 50)
+        if step == 1:
             pred = rls.run_frames(wu, yy, wp)
         else:
-            pred = torch.cat([rls.run_block(wu[:, i:i + k], yy[:, i:i + k], wp[:, i:i + k])
-                              for i in range(0, T, k)], 1)
+            pred = torch.cat([rls.run_block(wu[:, i:i + step], yy[:, i:i + step],
+                                            wp[:, i:i + step]) for i in range(0, T, step)], 1)
         e = (y[:, 1:T + 1] - pred.to(f64))[:, T // 10:]        # a-priori residual of y(t+1)
         res[dt] = (e.pow(2).mean().sqrt().item(), rls.P.to(f64))
     return res
