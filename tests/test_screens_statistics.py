@@ -138,16 +138,26 @@ def test_temporal_predictor_gain_matches_theory(temporal_sample):
     T = phi.shape[1]
     # The least-squares fit of y on its Q lagged copies, from their (Q, Q) Gram matrix in
     # float64: the same solution as lstsq on the (37 M, Q) regressor matrix, whose copies
-    # (W, lstsq's workspace, W @ a) took 4.5 GB; the residual is still summed point by point.
-    y = phi[:, Q - 1 + d:].double()
-    lag = [phi[:, Q - 1 - q:T - d - q] for q in range(Q)]          # (R, T', n, n) views
-    G = torch.tensor([[float((lag[q].double() * lag[p]).sum()) for p in range(Q)]
-                      for q in range(Q)], dtype=torch.float64)
-    b = torch.tensor([float((lag[q].double() * y).sum()) for q in range(Q)], dtype=torch.float64)
+    # (W, lstsq's workspace, W @ a) took 4.5 GB; one realisation's (Q, 4.6 M) copies at a time
+    # (370 MB), each a product, and the residual still summed point by point.
+    R = phi.shape[0]
+
+    def regressors(r):
+        X = torch.stack([phi[r, Q - 1 - q:T - d - q].reshape(-1) for q in range(Q)])
+        return X, phi[r, Q - 1 + d:].reshape(-1)
+
+    G = torch.zeros((Q, Q), dtype=torch.float64)
+    b = torch.zeros(Q, dtype=torch.float64)
+    for r in range(R):
+        X, y = regressors(r)
+        G += X @ X.T
+        b += X @ y
     a = torch.linalg.solve(G, b)
-    fit = sum(float(a[q]) * lag[q].double() for q in range(Q))
-    resid = float(((y - fit) ** 2).mean())
-    zoh = float(((y - lag[0]) ** 2).mean())
+    resid = zoh = 0.0
+    for r in range(R):
+        X, y = regressors(r)
+        resid += float(((y - a @ X) ** 2).sum())
+        zoh += float(((y - X[0]) ** 2).sum())
     assert zoh / resid == pytest.approx(gain, rel=0.05)
 
 
