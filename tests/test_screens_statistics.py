@@ -105,7 +105,7 @@ def test_regressor_covariances(temporal_sample):
             for dx in (-1, 0, 1):
                 w = phi[:, 5 - k:T - 2 - k, 1 + dy:phi.shape[2] - 1 + dy,
                         1 + dx:phi.shape[3] - 1 + dx]
-                d_emp = ((y - w) ** 2).mean(dim=(1, 2, 3)).numpy()
+                d_emp = torch.sub(y, w).square_().mean(dim=(1, 2, 3)).numpy()
                 # φ(x, t+2) = φ0(x − s(t+2)), φ(x+δ, t−k) = φ0(x + δ − s(t−k)): they are
                 # |δ + (s(t+2) − s(t−k)) ê| apart (docs/physics.md, with δ = x_j − x_i)
                 sep = np.hypot(dx * 0.5 + v * 1e-3 * (2 + k), dy * 0.5)
