@@ -174,6 +174,8 @@ LAZY_MODULES = {
                                     "predictors' kernel module builds; importing the predictors "
                                     "package inside the turbulence package's own import would "
                                     "run the two into each other",
+    "mcengine.turbulence.rotated": "its frames' products are the same compiled library's (as "
+                                   "mcengine.turbulence.spectral)",
     "mcengine.runner_cli": "its add_commands builds the run/validate/report part of that "
                            "parser (mcengine.cli); the runners load when a command runs, and "
                            "`validate` loads no plotting or results code (tests/test_startup.py)",
