@@ -117,12 +117,17 @@ def test_per_frame_metric_prediction_rms_is_the_gain_times_the_phase_rms():
 
 
 def test_screen_generator_scaled_screens_is_the_spectral_sum_times_its_scale(tmp_path):
+    # a turning wind: the built-in spectral sum on the grid's axes (a constant oblique one
+    # would run on the sum in the wind's frame, other realisations)
+    turn = {"direction_model": "turn", "direction": 30.0, "t_turn": 0.01, "turn_time": 0.02,
+            "direction_end": 60.0}
+
     def run(atmosphere):       # from a YAML file, as `mcengine run` reads it
         path = tmp_path / "scaled.yaml"
-        path.write_text(yaml.safe_dump(_doc(atmosphere={"wind_direction": 30.0, **atmosphere})))
+        path.write_text(yaml.safe_dump(_doc(wind=turn, atmosphere=atmosphere)))
         return _run(load_config(str(path)))
 
-    _, ref = run({"backend": "torch"})          # an oblique wind: the built-in spectral sum
+    _, ref = run({"backend": "torch"})
     plan, one = run({"backend": "scaled_screens:ScaledScreens"})
     _, three = run({"backend": "scaled_screens:ScaledScreens", "scale": 3.0})
     hold = [ds["residual_rms"].sel(predictor="hold").values for ds in (ref, one, three)]
