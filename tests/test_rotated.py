@@ -91,10 +91,14 @@ def test_spatial_structure_function_inside_frames_at_oblique_angles():
 
 def test_frames_depend_on_the_key_and_the_path_only():
     """Blocks of 1, 7 or 40 frames, a realisation alone or among others, one or two threads:
-    the same bits (every frame its own fixed-order sum)."""
+    the same bits (every frame its own fixed-order sum), laid out frame by frame."""
     R, n, theta = 3, 9, 33.0
     v = _speeds(R, 40, seed=2)
     whole = RotatedScreens(n=n, realisations=R, seed=5, wind_direction=theta).steps(v)
+    # frame-major memory too: reductions over a strided view would round by the block
+    assert whole.is_contiguous()
+    assert RotatedScreens(n=n, realisations=R, wind_direction=theta, dtype=torch.float32
+                          ).steps(v[:, :7]).is_contiguous()
     for k in (1, 7):
         s = RotatedScreens(n=n, realisations=R, seed=5, wind_direction=theta)
         got = torch.cat([s.steps(v[:, i:i + k]) for i in range(0, 40, k)], 1)
@@ -145,3 +149,19 @@ def test_memory_model_bounds_what_it_holds():
     fixed, per = rotated_memory(n, L0, 1, block=k)
     assert state <= R * per < 1.5 * state + R * k * (8 * n * n + 8 * s.k_along.shape[1])
     assert fixed == 40 * s.k_along.shape[1] * n * n
+
+
+def test_without_the_compiled_products_the_frames_are_torchs_to_float32_rounding(monkeypatch):
+    """No C compiler (or another device): both products are torch's, the same frames to the
+    float32 rounding of other sums (measured 1e-6 of the largest value), still laid out frame
+    by frame."""
+    from mcengine.predictors import framekernels
+
+    v = _speeds(2, 20, seed=6)
+    ours = RotatedScreens(n=10, realisations=2, seed=8, wind_direction=75.0).steps(v)
+    monkeypatch.setattr(framekernels, "gemm", lambda A, B: None)
+    monkeypatch.setattr(framekernels, "gemm_complex", lambda Z, B: None)
+    blas = RotatedScreens(n=10, realisations=2, seed=8, wind_direction=75.0).steps(v)
+    err = float((ours - blas).abs().max())
+    assert 0 < err < 2e-5 * float(ours.abs().max()), err
+    assert blas.is_contiguous()

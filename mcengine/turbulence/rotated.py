@@ -231,7 +231,9 @@ class RotatedScreens:
         # the frame's ramp e as the rows [Re e; −Im e]: Re(e M) = Re e Re M − Im e Im M
         E = torch.cat([torch.cos(ph), -torch.sin(ph)], 1)                     # (R, 2K, k)
         out = _product(self._G, E)                                            # (R, n², k)
-        return out.transpose(1, 2).reshape(R, k, n, n).to(self.dtype)
+        # written out frame-major: a strided view's sums downstream would follow the block
+        frames = torch.empty((R, k, n * n), dtype=self.dtype, device=out.device)
+        return frames.copy_(out.transpose(1, 2)).reshape(R, k, n, n)
 
     def steps(self, wind_speed, wind_direction=None):
         """Advance k frames.

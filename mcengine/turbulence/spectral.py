@@ -487,13 +487,13 @@ class SpectralScreens:
             P = torch.empty((R, K, k, n), dtype=M.dtype, device=M.device)
             torch.mul(M, ry[..., None], out=P.transpose(1, 2))
             out = torch.bmm(self._EyT, P.reshape(R, K, k * n)).real
-            return out.reshape(R, n, k, n).permute(0, 2, 1, 3).to(self.dtype)
+            return out.reshape(R, n, k, n).permute(0, 2, 1, 3).to(self.dtype).contiguous()
         # ramps folded into the bases (2 K n per frame), then one GEMM of each kind per block
         Ex = (self._Ex[:, :, None, :] * rx.transpose(1, 2)[..., None]).reshape(R, K, k * n)
         M = torch.bmm(self._Z, Ex).reshape(R, K, k, n)                    # (R, Ky, k, cols)
         M = (M * ry.transpose(1, 2)[..., None]).reshape(R, K, k * n)
         out = torch.bmm(self._EyT, M).real                                # (R, rows, k cols)
-        return out.reshape(R, n, k, n).permute(0, 2, 1, 3).to(self.dtype)
+        return out.reshape(R, n, k, n).permute(0, 2, 1, 3).to(self.dtype).contiguous()
 
     def _frames_real(self, kernels, sl, rx, ry, Z):
         """:meth:`frames_at` as real products in a fixed order (:func:`~mcengine.predictors.
