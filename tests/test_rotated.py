@@ -165,3 +165,25 @@ def test_without_the_compiled_products_the_frames_are_torchs_to_float32_rounding
     err = float((ours - blas).abs().max())
     assert 0 < err < 2e-5 * float(ours.abs().max()), err
     assert blas.is_contiguous()
+
+
+@pytest.mark.parametrize("make", [
+    lambda: PhaseScreens(n=4, realisations=2, duration=0.1),
+    lambda: RotatedScreens(n=4, realisations=2, wind_direction=30.0),
+    lambda: SpectralScreens(n=4, realisations=2, wind_direction=30.0, boiling_timescale=0.1)],
+    ids=["strip", "rotated", "spectral"])
+def test_no_frames_are_no_frames_and_move_nothing(make):
+    """A call for zero frames returns (R, 0, n, n) and leaves the path where it was: the next
+    frames are those of a run that never made the call."""
+    v = _speeds(2, 6, seed=3)
+    ref = make().steps(v)
+    s = make()
+    first = s.steps(v[:, :3])
+    assert s.steps(v[:, :0]).shape == (2, 0, 4, 4)
+    assert torch.equal(torch.cat([first, s.steps(v[:, 3:])], 1), ref)
+
+
+def test_a_boolean_direction_is_refused():
+    for cls in (RotatedScreens, SpectralScreens):
+        with pytest.raises(ValueError, match=r"^wind_direction: expected an angle"):
+            cls(n=4, wind_direction=True)

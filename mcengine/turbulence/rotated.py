@@ -129,7 +129,8 @@ class RotatedScreens:
                             ("k_max", k_max)):
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
-        if not (isinstance(wind_direction, (int, float)) and math.isfinite(wind_direction)):
+        if isinstance(wind_direction, bool) or not (
+                isinstance(wind_direction, (int, float)) and math.isfinite(wind_direction)):
             raise ValueError(f"wind_direction: expected an angle in degrees, got {wind_direction!r}")
         if sampling not in ("point", "subaperture"):
             raise ValueError(f"sampling: expected one of point, subaperture, got {sampling!r}")
@@ -267,6 +268,9 @@ class RotatedScreens:
                                  f"{tuple(th.shape)} values from {float(th.min()):g} to "
                                  f"{float(th.max()):g}")
         v = v.to(self.device)
+        if v.shape[1] == 0:                      # no frames: nothing moves
+            return torch.empty((self.realisations, 0, self.n, self.n), dtype=self.dtype,
+                               device=self.device)
         prev = v[:, :1] if self._last_speed is None else self._last_speed[:, None]
         both = torch.cat([prev, v], dim=1)
         inc = 0.5 * (both[:, 1:] + both[:, :-1]) * self.dt

@@ -415,6 +415,9 @@ class PhaseScreens:
                              f"got shape {tuple(v.shape)}")
         if torch.any(v < 0) or not torch.all(torch.isfinite(v)):
             raise ValueError("wind_speed: expected finite speeds >= 0 m/s")
+        if v.shape[1] == 0:                      # no frames: nothing moves
+            return torch.empty((self.realisations, 0, self.n, self.n), dtype=self.dtype,
+                               device=self.device)
         prev = v[:, :1] if self._last_speed is None else self._last_speed[:, None]
         both = torch.cat([prev, v], dim=1)
         increments = 0.5 * (both[:, 1:] + both[:, :-1]) * self.dt

@@ -341,7 +341,8 @@ class SpectralScreens:
                             ("k_max", k_max)):
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
-        if not (isinstance(wind_direction, (int, float)) and math.isfinite(wind_direction)):
+        if isinstance(wind_direction, bool) or not (
+                isinstance(wind_direction, (int, float)) and math.isfinite(wind_direction)):
             raise ValueError(f"wind_direction: expected an angle in degrees, got {wind_direction!r}")
         if sampling not in ("point", "subaperture"):
             raise ValueError(f"sampling: expected one of point, subaperture, got {sampling!r}")
@@ -541,6 +542,9 @@ class SpectralScreens:
         """
         v, th = check_wind(wind_speed, wind_direction, self.realisations, self.wind_direction)
         v, th = v.to(self.device), th.to(self.device)
+        if v.shape[1] == 0:                      # no frames: nothing moves, nothing boils
+            return torch.empty((self.realisations, 0, self.n, self.n), dtype=self.dtype,
+                               device=self.device)
         c, self._last_velocity = wind_path(self.displacement, self._last_velocity, v, th,
                                            self.dt, first=self.frame == 0)
         self.displacement = c[:, -1].clone()
