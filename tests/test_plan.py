@@ -293,6 +293,18 @@ _CHUNKS = {
         "ensemble": {"realisations": 1},
         "predictors": [{"name": "c", "kind": "classical", "spatial": 1, "temporal": 1}],
         "runtime": {"threads": 1, "progress": False, "block": 64}},
+    # the wind-frame sums' fields dominate: three constant oblique layers, 8 realisations
+    "wind-frame sums, 3 layers, 74 x 74": {
+        "name": "w", "system": {"n": 74},
+        "atmosphere": {"layers": [
+            {"fraction": 0.5, "wind": {"model": "constant", "speed": 12.0, "direction": 10.0}},
+            {"fraction": 0.3, "wind": {"model": "constant", "speed": 8.0, "direction": 60.0}},
+            {"fraction": 0.2, "wind": {"model": "constant", "speed": 20.0,
+                                       "direction": 135.0}}]},
+        "wind": {"duration": 0.064},
+        "ensemble": {"realisations": 8},
+        "predictors": [{"name": "h", "kind": "hold"}],
+        "runtime": {"threads": 1, "progress": False}},
 }
 
 
