@@ -54,7 +54,8 @@ import numpy as np
 from .._torch import torch
 
 from ..seeding import realisation_keys, torch_generator
-from .spectral import axis_cells
+from .spectral import (along_wind_path, axis_cells, check_constant_direction,
+                       check_speeds, check_sum_arguments)
 from .von_karman import von_karman_psd_constant
 
 __all__ = ["RotatedScreens", "rotated_memory", "rotated_seconds"]
@@ -125,15 +126,7 @@ class RotatedScreens:
             raise ValueError(f"boiling_timescale: the rotated spectral sum cannot boil "
                              f"(expected None; method 'spectral' boils), got "
                              f"{boiling_timescale!r}")
-        for name, value in (("pitch", pitch), ("r0", r0), ("L0", L0), ("dt", dt),
-                            ("k_max", k_max)):
-            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
-                raise ValueError(f"{name}: expected a positive number, got {value!r}")
-        if isinstance(wind_direction, bool) or not (
-                isinstance(wind_direction, (int, float)) and math.isfinite(wind_direction)):
-            raise ValueError(f"wind_direction: expected an angle in degrees, got {wind_direction!r}")
-        if sampling not in ("point", "subaperture"):
-            raise ValueError(f"sampling: expected one of point, subaperture, got {sampling!r}")
+        check_sum_arguments(pitch, r0, L0, dt, k_max, wind_direction, sampling)
         self.n, self.pitch, self.r0, self.L0, self.dt = int(n), float(pitch), float(r0), float(L0), float(dt)
         self.realisations = R = int(realisations)
         self.keys = realisation_keys(seed, R)
@@ -252,32 +245,13 @@ class RotatedScreens:
         Tensor (R, k, n, n)
             Phase in rad.
         """
-        v = torch.as_tensor(wind_speed, dtype=torch.float64)
-        if v.ndim != 2 or v.shape[0] != self.realisations:
-            raise ValueError(f"wind_speed: expected a Tensor (R={self.realisations}, k), "
-                             f"got shape {tuple(v.shape)}")
-        if torch.any(v < 0) or not torch.all(torch.isfinite(v)):
-            raise ValueError("wind_speed: expected finite speeds >= 0 m/s")
-        if wind_direction is not None:
-            th = torch.as_tensor(wind_direction, dtype=torch.float64)
-            off = torch.remainder(th - self.wind_direction + 180.0, 360.0) - 180.0
-            if th.shape != v.shape or bool((off.abs() > 1e-9).any()):
-                raise ValueError(f"wind_direction: expected the screens' constant "
-                                 f"{self.wind_direction:g} degrees in shape {tuple(v.shape)} "
-                                 f"(a changing direction needs method='spectral'), got "
-                                 f"{tuple(th.shape)} values from {float(th.min()):g} to "
-                                 f"{float(th.max()):g}")
+        v = check_speeds(wind_speed, self.realisations)
+        check_constant_direction(wind_direction, v.shape, self.wind_direction, "the screens'")
         v = v.to(self.device)
         if v.shape[1] == 0:                      # no frames: nothing moves
             return torch.empty((self.realisations, 0, self.n, self.n), dtype=self.dtype,
                                device=self.device)
-        prev = v[:, :1] if self._last_speed is None else self._last_speed[:, None]
-        both = torch.cat([prev, v], dim=1)
-        inc = 0.5 * (both[:, 1:] + both[:, :-1]) * self.dt
-        if self._last_speed is None:
-            inc[:, 0] = 0.0                      # frame 0 is at s = 0
-        # one running sum from the previous block's end: the same bits however frames are blocked
-        s = torch.cumsum(torch.cat([self.displacement[:, None], inc], dim=1), dim=1)[:, 1:]
+        s = along_wind_path(self.displacement, self._last_speed, v, self.dt)
         self.displacement = s[:, -1].clone()
         self._last_speed = v[:, -1].clone()
         self.frame += v.shape[1]

@@ -67,7 +67,8 @@ from ..registry import PluginError, declared_parameters, resolve, screen_backend
 from ..seeding import realisation_keys, torch_generator
 from .hcipy_backend import HcipyScreens
 from .rotated import RotatedScreens, rotated_memory, rotated_seconds
-from .spectral import SpectralScreens, spectral_memory, spectral_seconds
+from .spectral import (SpectralScreens, along_wind_path, check_constant_direction,
+                       check_speeds, spectral_memory, spectral_seconds)
 from .von_karman import von_karman_psd_constant
 
 __all__ = ["PhaseScreens", "SCREEN_GENERATORS", "ScreenBackend", "ScreenGenerator",
@@ -401,33 +402,12 @@ class PhaseScreens:
             Phase in rad at the phase points, frames t..t+k-1.
         """
         v = torch.as_tensor(wind_speed, dtype=torch.float64, device=self.device)
-        if wind_direction is not None:
-            th = torch.as_tensor(wind_direction, dtype=torch.float64)
-            off = torch.remainder(th - self.wind_direction + 180.0, 360.0) - 180.0
-            if th.shape != v.shape or bool((off.abs() > 1e-9).any()):
-                raise ValueError(f"wind_direction: expected the strip's constant "
-                                 f"{self.wind_direction:g} degrees in shape {tuple(v.shape)} "
-                                 f"(a changing direction needs method='spectral'), got "
-                                 f"{tuple(th.shape)} values from {float(th.min()):g} to "
-                                 f"{float(th.max()):g}")
-        if v.ndim != 2 or v.shape[0] != self.realisations:
-            raise ValueError(f"wind_speed: expected a Tensor (R={self.realisations}, k), "
-                             f"got shape {tuple(v.shape)}")
-        if torch.any(v < 0) or not torch.all(torch.isfinite(v)):
-            raise ValueError("wind_speed: expected finite speeds >= 0 m/s")
+        check_constant_direction(wind_direction, v.shape, self.wind_direction, "the strip's")
+        v = check_speeds(v, self.realisations, self.device)
         if v.shape[1] == 0:                      # no frames: nothing moves
             return torch.empty((self.realisations, 0, self.n, self.n), dtype=self.dtype,
                                device=self.device)
-        prev = v[:, :1] if self._last_speed is None else self._last_speed[:, None]
-        both = torch.cat([prev, v], dim=1)
-        increments = 0.5 * (both[:, 1:] + both[:, :-1]) * self.dt
-        if self._last_speed is None:
-            increments[:, 0] = 0.0  # frame 0 is at s = 0
-        # one running sum from the previous block's end, frame after frame (torch's CPU cumsum
-        # is sequential): the rounding, and so which way round() takes an exact half-step tie
-        # (constant speeds make them), do not depend on how the frames are blocked
-        s = torch.cumsum(torch.cat([self.displacement[:, None], increments], dim=1),
-                         dim=1)[:, 1:]                                     # (R, k)
+        s = along_wind_path(self.displacement, self._last_speed, v, self.dt)     # (R, k)
         steps = torch.round(s / self.resolution).to(torch.long)
         over = steps.max(dim=1).values.cpu() > self._start
         if bool(over.any()):

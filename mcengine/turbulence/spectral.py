@@ -284,13 +284,20 @@ def wind_path(c0, v_prev, speed, direction, dt, first):
     return torch.cumsum(torch.cat([c0[:, None], inc], dim=1), dim=1)[:, 1:], v[:, -1].clone()
 
 
-def check_wind(v, direction, R, default):
-    """Validate speeds (R, k) and directions (R, k) or None; returns float64 tensors."""
-    v = torch.as_tensor(v, dtype=torch.float64)
+def check_speeds(v, R, device=None):
+    """Validated speeds: a float64 Tensor (R, k) of finite values >= 0 m/s; ValueError naming
+    ``wind_speed``."""
+    v = torch.as_tensor(v, dtype=torch.float64, device=device)
     if v.ndim != 2 or v.shape[0] != R:
         raise ValueError(f"wind_speed: expected a Tensor (R={R}, k), got shape {tuple(v.shape)}")
     if torch.any(v < 0) or not torch.all(torch.isfinite(v)):
         raise ValueError("wind_speed: expected finite speeds >= 0 m/s")
+    return v
+
+
+def check_wind(v, direction, R, default):
+    """Validate speeds (R, k) and directions (R, k) or None; returns float64 tensors."""
+    v = check_speeds(v, R)
     if direction is None:
         th = torch.full_like(v, float(default))
     else:
@@ -301,6 +308,65 @@ def check_wind(v, direction, R, default):
         if not torch.all(torch.isfinite(th)):
             raise ValueError("wind_direction: expected finite angles in degrees")
     return v, th
+
+
+def check_sum_arguments(pitch, r0, L0, dt, k_max, wind_direction, sampling):
+    """The constructor arguments the spectral sums share (this one and
+    :class:`~mcengine.turbulence.rotated.RotatedScreens`); ValueError naming the key."""
+    for name, value in (("pitch", pitch), ("r0", r0), ("L0", L0), ("dt", dt),
+                        ("k_max", k_max)):
+        if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+            raise ValueError(f"{name}: expected a positive number, got {value!r}")
+    if isinstance(wind_direction, bool) or not (
+            isinstance(wind_direction, (int, float)) and math.isfinite(wind_direction)):
+        raise ValueError(f"wind_direction: expected an angle in degrees, got {wind_direction!r}")
+    if sampling not in ("point", "subaperture"):
+        raise ValueError(f"sampling: expected one of point, subaperture, got {sampling!r}")
+
+
+def check_constant_direction(wind_direction, shape, constant, what):
+    """Directions given to a generator that follows one constant direction only (the strip,
+    the wind-frame sum): None, or a Tensor of the speeds' ``shape`` equal to ``constant``
+    degrees modulo 360 (to 1e-9); anything else a ValueError saying ``what`` cannot turn."""
+    if wind_direction is None:
+        return
+    th = torch.as_tensor(wind_direction, dtype=torch.float64)
+    off = torch.remainder(th - constant + 180.0, 360.0) - 180.0
+    if th.shape != shape or bool((off.abs() > 1e-9).any()):
+        raise ValueError(f"wind_direction: expected {what} constant {constant:g} degrees in "
+                         f"shape {tuple(shape)} (a changing direction needs "
+                         f"method='spectral'), got {tuple(th.shape)} values from "
+                         f"{float(th.min()):g} to {float(th.max()):g}")
+
+
+def along_wind_path(s0, last_speed, speed, dt):
+    """Trapezoid distances along one constant direction.
+
+    Parameters
+    ----------
+    s0 : Tensor (R,) float64
+        Distance of the previous frame, m.
+    last_speed : Tensor (R,) or None
+        Speed of the previous frame (None: the run's first call, whose frame 0 is at s = 0).
+    speed : Tensor (R, k) float64
+        m/s.
+    dt : float
+        Frame interval, s.
+
+    Returns
+    -------
+    Tensor (R, k)
+        Distances of the k frames. One running sum from the previous block's end, frame after
+        frame (torch's CPU cumsum is sequential): the rounding, and so which way the strip's
+        round() takes an exact half-step tie (constant speeds make them), do not depend on how
+        the frames are blocked.
+    """
+    prev = speed[:, :1] if last_speed is None else last_speed[:, None]
+    both = torch.cat([prev, speed], dim=1)
+    increments = 0.5 * (both[:, 1:] + both[:, :-1]) * dt
+    if last_speed is None:
+        increments[:, 0] = 0.0
+    return torch.cumsum(torch.cat([s0[:, None], increments], dim=1), dim=1)[:, 1:]
 
 
 class SpectralScreens:
@@ -337,15 +403,7 @@ class SpectralScreens:
                  modes_per_octave=4, k_max=2000.0, boiling_timescale=None, boiling_exponent=0.0,
                  boiling_reference=1.0):
         boiling = check_boiling(boiling_timescale, boiling_exponent, boiling_reference)
-        for name, value in (("pitch", pitch), ("r0", r0), ("L0", L0), ("dt", dt),
-                            ("k_max", k_max)):
-            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
-                raise ValueError(f"{name}: expected a positive number, got {value!r}")
-        if isinstance(wind_direction, bool) or not (
-                isinstance(wind_direction, (int, float)) and math.isfinite(wind_direction)):
-            raise ValueError(f"wind_direction: expected an angle in degrees, got {wind_direction!r}")
-        if sampling not in ("point", "subaperture"):
-            raise ValueError(f"sampling: expected one of point, subaperture, got {sampling!r}")
+        check_sum_arguments(pitch, r0, L0, dt, k_max, wind_direction, sampling)
         self.n, self.pitch, self.r0, self.L0, self.dt = int(n), float(pitch), float(r0), float(L0), float(dt)
         self.realisations = R = int(realisations)
         self.keys = realisation_keys(seed, R)
