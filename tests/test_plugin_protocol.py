@@ -212,14 +212,19 @@ def test_every_built_in_kind_leaves_its_inputs_alone(monkeypatch):
                                      case.snapshot_frames))
     assert sorted({name for name, _ in seen}) == sorted(PREDICTOR_KINDS)
     assert len(seen) == blocks * len(PREDICTOR_KINDS)
-    # the measurements, the wind speed and direction are watched for each; the s3t2 group's
+    # the measurements, the wind speed and direction are watched for each; the s1t1 group's
     # shared block for each member (pooled and scheduled build their own point-major layout,
-    # the batch kinds learn and predict from the frames)
+    # the batch kinds learn and predict from the frames, the compiled RLS reads its
+    # regressors from the frames, which leaves the analytic alone at s3t2)
     assert all({"the measurements M", "the wind speed", "the wind direction"} <= set(whats)
                for _, whats in seen)
-    group = {"rls", "analytic"}
+    import torch
+    from mcengine.predictors.ckernel import rls_frames_kernel
+    group = {"hold", "integrator"}
+    if rls_frames_kernel(18, torch.float64) is None:        # the torch RLS takes the block
+        group |= {"rls", "analytic"}
     handed = {name for name, whats in seen if engine._REGRESSORS in whats}
-    assert group <= handed and not handed & {"pooled", "scheduled"}
+    assert handed == group
     # the batch kinds and the ideal are never handed one (they work from the frames; they
     # watch the group's while it is alive)
     from mcengine.predictors import PREDICTORS

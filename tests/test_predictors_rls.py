@@ -271,3 +271,58 @@ def test_without_a_working_compiler_auto_falls_back_and_compiled_says_why(tmp_pa
     assert list(tmp_path.rglob("*.so")) == []
     with pytest.raises(ValueError, match="kernel: expected one of auto, compiled, torch"):
         RLS(B, n, kernel="numba")
+
+
+@pytest.mark.parametrize("s, Q, d, dtype", [(3, 5, 2, f64), (3, 2, 1, f64), (1, 3, 0, f64),
+                                            (1, 3, 2, torch.float32)])
+@pytest.mark.parametrize("threads, size", [(1, None), (2, 37)])
+def test_frames_kernel_reads_the_regressors_of_the_gathered_block(s, Q, d, dtype, threads,
+                                                                  size):
+    """The compiled RLS that gathers each filter's regressors from the padded frames gives
+    the bits of the same kernel fed the point-major block regressor_block builds: predictions,
+    coefficients and P after several blocks, on slices of the batch (the offset b0 into the
+    realisation-major points) and threads, and across a float32 filter's float64 warm-up
+    (3 regressors: 30 frames)."""
+    from mcengine.predictors.regressors import regressor_block
+
+    if ckernel.rls_frames_kernel(Q * s * s, dtype) is None:
+        pytest.skip("no C compiler on this machine: the compiled kernel cannot be built")
+    R, N, k, blocks = 2, 9, 13, 4
+    n, h, m, kept = Q * s * s, s // 2, N + s - 1, Q - 1 + d
+    g = torch.Generator().manual_seed(11)
+    frames = torch.randn(R, kept + k * blocks, N, N, generator=g, dtype=f64).to(dtype)
+    frames[:, :kept] = 0                                  # the zero history before frame 0
+    padded = torch.nn.functional.pad(frames, (h, h, h, h))
+    old = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        ref, new = (RLS(R * N * N, n, 0.99, 1e3, dtype, kernel="compiled") for _ in range(2))
+        new.SLICE = ref.SLICE = size
+        assert new.frames_kernel()
+        for b in range(blocks):
+            F = padded[:, b * k:b * k + kept + k].contiguous()
+            y = frames[:, kept + b * k:kept + (b + 1) * k].reshape(R, k, N * N)
+            y = y.transpose(1, 2).reshape(R * N * N, k) * 0.7
+            W = regressor_block(F[:, :, h:h + N, h:h + N], s, Q).reshape(R * N * N, d + k, n)
+            p_ref = ref.run_block(W[:, :k], y, W[:, d:])
+            p_new = new.run_block_frames(F, y, s, Q, d)
+            assert p_new.dtype == dtype and torch.equal(p_new, p_ref), b
+            assert torch.equal(new.coefficients, ref.coefficients)
+            assert torch.equal(new.P, ref.P)
+    finally:
+        torch.set_num_threads(old)
+    if dtype == torch.float32:
+        assert new._S.dtype == torch.float32          # the warm-up was crossed
+
+
+def test_frames_kernel_refuses_frames_of_another_shape():
+    if ckernel.rls_frames_kernel(45, f64) is None:
+        pytest.skip("no C compiler on this machine: the compiled kernel cannot be built")
+    rls = RLS(2 * 16, 45, 0.99, 1e3, f64, kernel="compiled")
+    F = torch.zeros(2, 4 + 2 + 8 - 1, 6, 6, dtype=f64)          # one frame short
+    with pytest.raises(ValueError, match=r"do not hold Q - 1 \+ d \+ k = 14 frames"):
+        rls.run_block_frames(F, torch.zeros(32, 8, dtype=f64), 3, 5, 2)
+    assert torch.equal(rls.coefficients, RLS(32, 45, 0.99, 1e3, f64).coefficients)
+    with pytest.raises(ValueError, match=r"filters 0-31 outside the 1 x 4\^2 points"):
+        rls.run_block_frames(torch.zeros(1, 14, 6, 6, dtype=f64), torch.zeros(32, 8, dtype=f64),
+                             3, 5, 2)

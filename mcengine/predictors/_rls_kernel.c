@@ -67,19 +67,54 @@ static inline real hsum(vec x)
     return t[0];
 }
 
+/* Where a filter's regressors are read from when they are not handed over as a block: the
+ * zero-padded masked frames F (R, T, m, m) contiguous, m = nside + s - 1, T = Q - 1 + d + k,
+ * filter b of the call being point b0 + b of the (R nside^2) realisation-major points. */
+struct frames {
+    const real *F;
+    long b0, T, m, nside, s, Q, d;
+};
+
+/* Filter b's d + k regressor rows into w: row kk, entry (q s + a) s + c is
+ * F[r, kk + Q - 1 - q, i + a, x + c] for point (i, x) of realisation r, the entries of
+ * mce_regressors' block (a copy: the same values, so the same bits downstream). */
+static void gather(const struct frames *fr, long b, long k, real *restrict w)
+{
+    const long nn = fr->nside * fr->nside, g = fr->b0 + b, r = g / nn, p = g % nn;
+    const long i = p / fr->nside, x = p % fr->nside, s = fr->s, Q = fr->Q, m = fr->m;
+    const real *base = fr->F + (r * fr->T * m + i) * m + x;
+    for (long kk = 0; kk < fr->d + k; kk++)
+        for (long q = 0; q < Q; q++) {
+            const real *f = base + (kk + Q - 1 - q) * m * m;
+            real *o = w + kk * NREG + q * s * s;
+            for (long a = 0; a < s; a++)
+                for (long c = 0; c < s; c++)
+                    o[a * s + c] = f[a * m + c];
+        }
+}
+
 #if ROWS_IN_REGISTERS
-/* Returns 0, or -1 if the work buffer could not be allocated (nothing is changed then).
- * w_predict may be NULL (updates only; out is not written). */
-int mce_rls_block(real *restrict S, const real *restrict w_update, const real *restrict y,
-                  const real *restrict w_predict, real *restrict out, long B, long k,
-                  long wu_sb, long wu_sf, long y_sb, long wp_sb, long wp_sf,
-                  const double *restrict scales, double lam)
+/* mce_rls_block's recursion; with fr, each filter's rows gathered from the frames instead
+ * (mce_rls_frames). */
+static int rls_run(real *restrict S, const real *restrict w_update, const real *restrict y,
+                   const real *restrict w_predict, real *restrict out, long B, long k,
+                   long wu_sb, long wu_sf, long y_sb, long wp_sb, long wp_sf,
+                   const double *restrict scales, double lam, const struct frames *fr)
 {
     if (B <= 0 || k <= 0)
         return 0;
+    real *wloc = NULL;
+    if (fr) {
+        wloc = aligned_alloc(64, (sizeof(real) * (size_t)((fr->d + k) * NREG) + 63) / 64 * 64);
+        if (!wloc)
+            return -1;
+        wu_sf = wp_sf = NREG;
+    }
     vec *s = aligned_alloc(64, sizeof(vec) * (size_t)(M * NV + NV));
-    if (!s)
+    if (!s) {
+        free(wloc);
         return -1;
+    }
     /* regressor rows padded with zeros: the dots below run over whole vectors */
     real *wrow = (real *)(s + M * NV);
     memset(s, 0, sizeof(vec) * (size_t)(M * NV + NV));
@@ -87,7 +122,15 @@ int mce_rls_block(real *restrict S, const real *restrict w_update, const real *r
 
     for (long b = 0; b < B; b++) {
         real *restrict Sb = S + b * M * M;
-        const real *W = w_update + b * wu_sb, *yb = y + b * y_sb;
+        const real *W, *WP, *yb = y + b * y_sb;
+        if (fr) {
+            gather(fr, b, k, wloc);
+            W = wloc;
+            WP = wloc + fr->d * NREG;
+        } else {
+            W = w_update + b * wu_sb;
+            WP = w_predict ? w_predict + b * wp_sb : NULL;
+        }
         for (int i = 0; i < M; i++)
             memcpy(s + i * NV, Sb + (long)i * M, sizeof(real) * M);
 
@@ -144,8 +187,8 @@ int mce_rls_block(real *restrict S, const real *restrict w_update, const real *r
                     a0[v] += wn[NREG - 1] * r0;
                 }
             ROW s[NREG * NV + v] -= gs[NREG] * g[v];   /* the a row */
-            if (w_predict) {
-                memcpy(wrow, w_predict + b * wp_sb + j * wp_sf, sizeof(real) * NREG);
+            if (WP) {
+                memcpy(wrow, WP + j * wp_sf, sizeof(real) * NREG);
                 vec p = (vec){0};
                 ROW p += s[NREG * NV + v] * ((const vec *)wrow)[v];
                 out[b * k + j] = hsum(p);
@@ -156,6 +199,7 @@ int mce_rls_block(real *restrict S, const real *restrict w_update, const real *r
             memcpy(Sb + (long)i * M, s + i * NV, sizeof(real) * M);
     }
     free(s);
+    free(wloc);
     return 0;
 }
 #else
@@ -194,16 +238,25 @@ static inline real ndot(const real *restrict x, const real *restrict y)
     return hsum(a);
 }
 
-int mce_rls_block(real *restrict S, const real *restrict w_update, const real *restrict y,
-                  const real *restrict w_predict, real *restrict out, long B, long k,
-                  long wu_sb, long wu_sf, long y_sb, long wp_sb, long wp_sf,
-                  const double *restrict scales, double lam)
+static int rls_run(real *restrict S, const real *restrict w_update, const real *restrict y,
+                   const real *restrict w_predict, real *restrict out, long B, long k,
+                   long wu_sb, long wu_sf, long y_sb, long wp_sb, long wp_sf,
+                   const double *restrict scales, double lam, const struct frames *fr)
 {
     if (B <= 0 || k <= 0)
         return 0;
+    real *wloc = NULL;
+    if (fr) {
+        wloc = aligned_alloc(64, (sizeof(real) * (size_t)((fr->d + k) * NREG) + 63) / 64 * 64);
+        if (!wloc)
+            return -1;
+        wu_sf = wp_sf = NREG;
+    }
     vec *sv = aligned_alloc(64, sizeof(vec) * (size_t)(M * NV + 3 * NV));
-    if (!sv)
+    if (!sv) {
+        free(wloc);
         return -1;
+    }
     real *s = (real *)sv;                              /* row i at s + i * MP */
     real *wrow = s + M * MP, *g = wrow + MP, *gs = g + MP;
     memset(sv, 0, sizeof(vec) * (size_t)(M * NV + 3 * NV));
@@ -211,7 +264,15 @@ int mce_rls_block(real *restrict S, const real *restrict w_update, const real *r
 
     for (long b = 0; b < B; b++) {
         real *restrict Sb = S + b * M * M;
-        const real *W = w_update + b * wu_sb, *yb = y + b * y_sb;
+        const real *W, *WP, *yb = y + b * y_sb;
+        if (fr) {
+            gather(fr, b, k, wloc);
+            W = wloc;
+            WP = wloc + fr->d * NREG;
+        } else {
+            W = w_update + b * wu_sb;
+            WP = w_predict ? w_predict + b * wp_sb : NULL;
+        }
         for (int i = 0; i < M; i++)
             memcpy(s + i * MP, Sb + (long)i * M, sizeof(real) * M);
 
@@ -266,8 +327,8 @@ int mce_rls_block(real *restrict S, const real *restrict w_update, const real *r
                 nstore(sa, nload(sa) - gs[NREG] * gv);
                 nstore(g + u * NL, a0 + a1);
             }
-            if (w_predict) {
-                memcpy(wrow, w_predict + b * wp_sb + j * wp_sf, sizeof(real) * NREG);
+            if (WP) {
+                memcpy(wrow, WP + j * wp_sf, sizeof(real) * NREG);
                 out[b * k + j] = ndot(s + NREG * MP, wrow);
             }
         }
@@ -275,9 +336,37 @@ int mce_rls_block(real *restrict S, const real *restrict w_update, const real *r
             memcpy(Sb + (long)i * M, s + i * MP, sizeof(real) * M);
     }
     free(sv);
+    free(wloc);
     return 0;
 }
 #endif
+
+/* Returns 0, or -1 if the work buffer could not be allocated (nothing is changed then).
+ * w_predict may be NULL (updates only; out is not written). */
+int mce_rls_block(real *restrict S, const real *restrict w_update, const real *restrict y,
+                  const real *restrict w_predict, real *restrict out, long B, long k,
+                  long wu_sb, long wu_sf, long y_sb, long wp_sb, long wp_sf,
+                  const double *restrict scales, double lam)
+{
+    return rls_run(S, w_update, y, w_predict, out, B, k, wu_sb, wu_sf, y_sb, wp_sb, wp_sf,
+                   scales, lam, NULL);
+}
+
+/* The same k frames with each filter's regressors gathered from the padded frames F (see
+ * struct frames) into a small buffer that stays in L1, instead of read from a point-major
+ * block: that block (B (d + k) NREG values, 2 MB per realisation-frame at 74^2 s3t5) was
+ * written and read back through memory every block. Filters b0 .. b0 + B - 1; returns 0 or
+ * -1 (allocation failed; nothing changed) or -2 (Q s^2 is not NREG). */
+int mce_rls_frames(real *restrict S, const real *restrict F, const real *restrict y,
+                   real *restrict out, long B, long k, long y_sb, long b0, long T, long m,
+                   long nside, long s, long Q, long d, const double *restrict scales,
+                   double lam)
+{
+    if (Q * s * s != NREG || T != Q - 1 + d + k || m != nside + s - 1)
+        return -2;
+    const struct frames fr = {F, b0, T, m, nside, s, Q, d};
+    return rls_run(S, NULL, y, NULL, out, B, k, 0, 0, y_sb, 0, 0, scales, lam, &fr);
+}
 
 /* One grid row's regressors (see mce_regressors); inlined with s a constant, so the s-long
  * runs become a few moves instead of loops of unknown length. */

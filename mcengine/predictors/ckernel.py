@@ -52,7 +52,7 @@ from pathlib import Path
 
 from .._torch import torch
 
-__all__ = ["rls_kernel", "regressor_kernel", "matvec", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
+__all__ = ["rls_kernel", "rls_frames_kernel", "regressor_kernel", "matvec", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
 
 SOURCE = Path(__file__).with_name("_rls_kernel.c")
 FLAGS = ["-O3", "-std=c11", "-ffp-contract=fast", "-fno-math-errno", "-fPIC", "-shared"]
@@ -68,6 +68,7 @@ _COMPILER: list = []       # [(path, version line) or None] once looked up
 _COMPILER_WHY: list = []   # [why none was found]
 _WARNED: set = set()       # (n, dtype) already warned about
 _GATHER: dict = {}         # (n, dtype) -> ctypes regressor gather or None
+_FRAMES: dict = {}         # (n, dtype) -> the RLS reading the frames, or None
 _MATVEC: dict = {}         # (n, dtype) -> (product, transposed product) ctypes functions or None
 _RECORD = threading.local()  # .used: the set of record_kernels() in this thread
 
@@ -366,6 +367,71 @@ def rls_kernel(n: int, dtype: torch.dtype, warn: bool = True):
     if rec is not None:
         rec.add(("compiled" if fn is not None else "torch", key[0], str(dtype).split(".")[-1]))
     return fn
+
+
+def rls_frames_kernel(n: int, dtype: torch.dtype):
+    """The compiled block recursion with each filter's regressors gathered from the frames, or
+    None where :func:`rls_kernel` is unavailable (it never warns: the caller then gathers a
+    block and runs :func:`rls_kernel`, which does).
+
+    Returns
+    -------
+    callable or None
+        ``fn(S, F, y, b0, s, Q, d, scales, lam) -> Tensor (B, k)``: :func:`rls_kernel`'s k
+        frames and predictions for the filters b0 … b0 + B − 1 of ``S`` (B, n + 1, n + 1)
+        contiguous, the B = R·N² realisation-major points of ``F`` (R, Q − 1 + d + k, m, m)
+        contiguous, the zero-padded masked frames (m = N + s − 1), with the regressors of
+        :func:`mcengine.predictors.regressors.regressor_block` (a copy: the same values), the
+        update rows w(t − d) and the prediction rows w(t); ``y`` (B, k). The GIL is released
+        while it runs.
+    """
+    key = (int(n), dtype)
+    if rls_kernel(n, dtype, warn=False) is None:
+        return None
+    if key not in _FRAMES:
+        with _LOCK:
+            if key not in _FRAMES:
+                try:
+                    fn = _wrap_frames(ctypes.CDLL(str(_build(*key))).mce_rls_frames, dtype)
+                except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError):
+                    fn = None
+                _FRAMES[key] = fn
+    fn = _FRAMES[key]
+    rec = getattr(_RECORD, "used", None)
+    if rec is not None and fn is not None:
+        rec.add(("compiled", key[0], str(dtype).split(".")[-1]))
+    return fn
+
+
+def _wrap_frames(cfn, dtype):
+    ptr, long_ = ctypes.c_void_p, ctypes.c_long
+    cfn.argtypes = [ptr] * 4 + [long_] * 10 + [ptr, ctypes.c_double]
+    cfn.restype = ctypes.c_int
+
+    def run(S, F, y, b0, s, Q, d, scales, lam):
+        B, k = y.shape
+        R, T, m, _ = F.shape
+        if not (S.is_contiguous() and S.dtype == dtype and F.is_contiguous()
+                and F.dtype == dtype):
+            raise ValueError(f"rls kernel: S and F must be contiguous {dtype} tensors")
+        y = _rows(y, dtype)
+        nside = m - s + 1
+        if not (0 <= b0 and b0 + B <= R * nside * nside):
+            raise ValueError(f"rls kernel: filters {b0}-{b0 + B - 1} outside the {R} x "
+                             f"{nside}^2 points of the frames")
+        sc = torch.as_tensor(scales, dtype=torch.float64)
+        out = torch.empty((B, k), dtype=dtype)
+        rc = cfn(S.data_ptr(), F.data_ptr(), y.data_ptr(), out.data_ptr(), B, k, y.stride(0),
+                 b0, T, m, nside, s, Q, d, sc.data_ptr(), float(lam))
+        if rc == -2:
+            raise ValueError(f"rls kernel: frames {tuple(F.shape)} do not hold Q - 1 + d + k "
+                             f"= {Q - 1 + d + k} frames of the s = {s} padding for Q s^2 "
+                             f"regressors")
+        if rc != 0:
+            raise MemoryError("rls kernel: could not allocate its work buffer")
+        return out
+
+    return run
 
 
 _POOL = None

@@ -45,7 +45,11 @@ Implementation notes (why the code looks the way it does)
   update S ← S − g gᵀ fused with the product that gives the next frame's g, the next filter's
   state prefetched meanwhile. S then crosses memory once per block, as in the block update,
   but without its k × k factorisation and the trips to memory between operators
-  (``benchmarks/bench_rls.py`` compares the two against the P-copy roofline). Without a C compiler the
+  (``benchmarks/bench_rls.py`` compares the two against the P-copy roofline). In the engine
+  the kernel also gathers each filter's d + k regressor rows from the padded frames itself
+  (:meth:`RLS.run_block_frames`): the point-major block, 2 MB per realisation-frame at 74²
+  s3t5, was written and read back through memory every block (29 % of a Table 2 frame on an
+  AVX2 host, and a third of its CPU time in page faults). Without a C compiler the
   torch path below runs (a warning says so); ``kernel="torch"`` asks for it. Same algebra,
   agreement to rounding (1e-10 in float64, tested both ways).
 * **float32 start-up.** The first updates shrink P from δ I to about (Σ w wᵀ)⁻¹, many orders
@@ -68,7 +72,7 @@ import math
 from .._torch import torch
 
 from .._reproducible import one_mkl_thread
-from .ckernel import _over_slices, rls_kernel, unavailable
+from .ckernel import _over_slices, rls_frames_kernel, rls_kernel, unavailable
 
 __all__ = ["RLS", "KERNELS"]
 
@@ -327,6 +331,53 @@ class RLS:
         return out.to(self.dtype)
 
 
+    def frames_kernel(self):
+        """Whether :meth:`run_block_frames` can run (the compiled kernel, on CPU, for both
+        precisions the filter works in)."""
+        if self.kernel == "torch" or self.device.type != "cpu":
+            return False
+        dtypes = {self._S.dtype, self.dtype} if self.dtype is not None else {self._S.dtype}
+        return all(rls_frames_kernel(self.n, dt) is not None for dt in dtypes)
+
+    def run_block_frames(self, F, y, s, Q, d):
+        """:meth:`run_block` with every filter's regressors read from the frames by the
+        compiled kernel instead of a point-major block: the same values, so the same bits.
+
+        Parameters
+        ----------
+        F : Tensor (R, Q − 1 + d + k, m, m)
+            Zero-padded masked frames, m = N + s − 1: the Q − 1 + d frames before the chunk,
+            then its k; the B = R·N² filters are the realisation-major points.
+        y : Tensor (B, k)
+        s, Q, d : int
+            Spatial and temporal orders (Q s² = n) and the delay.
+
+        Returns
+        -------
+        Tensor (B, k), or None where the compiled kernel does not run (:meth:`frames_kernel`):
+        then gather the block and call :meth:`run_block`.
+        """
+        if self.kernel == "torch" or self.device.type != "cpu":
+            return None
+        fn = rls_frames_kernel(self.n, self._S.dtype)
+        if fn is None:
+            return None
+        B, k = y.shape
+        F = F.to(self._S.dtype).contiguous()
+        (y,) = self._work(y)
+        lam, scale = self.forgetting, self._scale
+        out = torch.empty((B, k), dtype=self._S.dtype)
+        scales_t = torch.tensor([scale * lam ** -j for j in range(k)], dtype=torch.float64)
+
+        def work(sl):
+            out[sl] = fn(self._S[sl], F, y[sl], sl.start, s, Q, d, scales_t, lam)
+
+        _over_slices(work, B, self._slice_size())
+        self._scale = scale * lam ** (-k)
+        self._after(k, symmetrise=True)
+        return out.to(self.dtype)
+
+
 def _frame_update(S, scale, lam, w, y):
     """One RLS step on the bordered state ``S = [[P_s, a], [aᵀ, ·]]`` in place (P = scale P_s).
 
@@ -446,6 +497,8 @@ def startup_frames(n_reg: int, forgetting: float, tolerance: float = STARTUP_TOL
 from ..errors import InputError  # noqa: E402
 from ..schema import Field, positive  # noqa: E402
 from .base import Predictor, apply_coefficients, register  # noqa: E402
+from .lagmoments import FrameTail  # noqa: E402
+from .regressors import regressor_block  # noqa: E402
 
 
 def forgetting_reason(kind: str, params, seconds: float) -> str:
@@ -514,6 +567,15 @@ class RLSPredictor(Predictor):
                                  f"kernel for 'compiled', got: {exc}; set CC to a working C "
                                  f"compiler, or use auto (falls back to torch) or torch") \
                     from None
+        # The compiled kernel reads each filter's regressors from the frames (its own padded
+        # tail of them): no point-major block is gathered or shared for it. The torch path
+        # (another device, no compiler) takes the block as the other kinds do.
+        frames = self.rls.frames_kernel()
+        self.gathers_regressors = self.shares_regressors = not frames
+        self._tail = None
+        if frames:
+            self._tail = FrameTail(self.s // 2, self.Q - 1 + self.d, self.R, self.n,
+                                   self.dtype, self.device)
 
     @classmethod
     def memory_bytes(cls, points, realisations, n_reg, itemsize, params=None, **_):
@@ -530,11 +592,24 @@ class RLSPredictor(Predictor):
 
     def _reset_state(self):
         self.rls.reset()
+        if getattr(self, "_tail", None) is not None:
+            self._tail = FrameTail(self.s // 2, self.Q - 1 + self.d, self.R, self.n,
+                                   self.dtype, self.device)
 
     def _coefficients(self):
         return self.rls.coefficients
 
     def _process(self, w_update, y, w_predict, learn, t0, wind_speed):
+        if self._tail is not None:
+            F = self._tail.extend(self._frames_of(y))           # (R, Q − 1 + d + k, m, m)
+            if learn:
+                out = self.rls.run_block_frames(F, y, self.s, self.Q, self.d)
+                if out is not None:
+                    return out
+            h, n = self.s // 2, self.n
+            W = regressor_block(F[:, :, h:h + n, h:h + n], self.s, self.Q)
+            W = W.reshape(y.shape[0], W.shape[2], self.n_reg)
+            w_update, w_predict = W[:, :y.shape[1]], W[:, self.d:]
         if not learn:
             return apply_coefficients(w_predict, self.rls.coefficients)
         return self.rls.run_block(w_update, y, w_predict)
