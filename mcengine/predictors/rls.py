@@ -48,10 +48,10 @@ Implementation notes (why the code looks the way it does)
   (``benchmarks/bench_rls.py`` compares the two against the P-copy roofline). In the engine
   the kernel also gathers each filter's d + k regressor rows from the padded frames itself
   (:meth:`RLS.run_block_frames`): the point-major block, 2 MB per realisation-frame at 74²
-  s3t5, was written and read back through memory every block (29 % of a Table 2 frame on an
-  AVX2 host, and a third of its CPU time in page faults). Without a C compiler the
-  torch path below runs (a warning says so); ``kernel="torch"`` asks for it. Same algebra,
-  agreement to rounding (1e-10 in float64, tested both ways).
+  s3t5, was written and read back through memory every block (a Table 2 frame on an AVX2
+  host is 29 % faster without it; its page faults were most of the run's system time).
+  Without a C compiler the torch path below runs (a warning says so); ``kernel="torch"``
+  asks for it. Same algebra, agreement to rounding (1e-10 in float64, tested both ways).
 * **float32 start-up.** The first updates shrink P from δ I to about (Σ w wᵀ)⁻¹, many orders
   of magnitude, by subtraction: in float32 that cancellation loses P's definiteness at phase
   amplitudes (δ |w|² ~ 10⁶). So a float32 filter runs its first ``warmup`` frames (default
@@ -329,7 +329,6 @@ class RLS:
         self._scale = scale * lam ** (-k)
         self._after(k, symmetrise=True)
         return out.to(self.dtype)
-
 
     def frames_kernel(self):
         """Whether :meth:`run_block_frames` can run (the compiled kernel, on CPU, for both
