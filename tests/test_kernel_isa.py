@@ -59,6 +59,9 @@ A = torch.randn((R, 45, n, n), generator=g, dtype=torch.float64)
 out["apply_frames"] = digest(framekernels.apply_frames(F, A, lay.pad, 3, 5, 30, 7))
 coef = torch.randn((R, 7, 45), generator=g, dtype=torch.float64)
 out["stencil"] = digest(framekernels.stencil(F, coef, lay.pad, 3, 5, 30, 7))
+Ac = torch.randn((R, 7, 3, 45), generator=g, dtype=torch.float64)
+pts, cls = torch.tensor([0, 5, 17, 120]), torch.tensor([2, 0, 1, 2])
+out["apply_points"] = digest(framekernels.apply_points(F, Ac, pts, cls, lay.pad, 3, 5, 30, 7))
 X = torch.randn((3, 37, 29), generator=g)
 Y = torch.randn((3, 29, 45), generator=g)
 out["gemm"] = digest(framekernels.gemm(X, Y))
@@ -71,12 +74,17 @@ for dt in (torch.float64, torch.float32):
     y = torch.randn((13, 40), generator=g).to(dt)
     pred = fn(S, w, y, w, [1.0] * 40, 0.999)
     out[f"rls {dt}"] = digest(S, pred)
+    S = torch.eye(46, dtype=dt).repeat(2 * n * n, 1, 1) * 10.0
+    Fr = F[:, 20:20 + 4 + 2 + 16, 1:1 + n + 2, 1:1 + n + 2].to(dt).contiguous()
+    yf = torch.randn((2 * n * n, 16), generator=g).to(dt)
+    pred = ckernel.rls_frames_kernel(45, dt)(S, Fr, yf, 0, 3, 5, 2, [1.0] * 16, 0.999)
+    out[f"rls frames {dt}"] = digest(S, pred)
 out["tag"] = ckernel.compiler_tag()
 print(json.dumps(out))
 """
 
 _FRAME_KERNELS = ("lag_sums", "edge_planes", "psd_solve_planes", "psd_solve", "apply_frames",
-                  "stencil", "gemm", "gemm_complex")
+                  "stencil", "apply_points", "gemm", "gemm_complex")
 
 
 def _flags():
@@ -116,7 +124,9 @@ def test_frame_kernels_give_the_same_bits_for_other_instruction_sets(tmp_path):
             continue
         other = _digests(tmp_path, march)
         assert f"-march={march}" in other["tag"]     # in the code fingerprint, so datasets say
-        for name in _FRAME_KERNELS + (("rls torch.float64", "rls torch.float32") if rls else ()):
+        rls_names = ("rls torch.float64", "rls torch.float32", "rls frames torch.float64",
+                     "rls frames torch.float32")
+        for name in _FRAME_KERNELS + (rls_names if rls else ()):
             assert other[name] == native[name], (march, name)
         ran += 1
     assert ran, "this CPU can run neither stand-in"

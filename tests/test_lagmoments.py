@@ -317,26 +317,67 @@ def test_predictions_from_frames_are_the_gathered_products(monkeypatch):
 def test_the_ideal_predicts_from_the_frames(monkeypatch):
     """The ideal's interior class as one stencil per frame, its edge points from their own
     regressors: against the per-class application to the gathered regressor block (the
-    rounding of a different summation order only, 1e-13 of the prediction's scale), and the
-    compiled stencil against its torch path bit for bit."""
+    rounding of a different summation order only, 1e-13 of the prediction's scale); the
+    compiled stencil against its torch path, and the compiled edge points against their
+    einsum, bit for bit."""
+    from mcengine.predictors import ideal
     from mcengine.predictors.regressors import frame_stencil, regressor_block
 
     n, R, k = 12, 2, 9
     ctx = _ctx(n, R, "circular")
-    p = build_predictor(PredictorConfig("i", "ideal", 3, 4, {"max_speed": 20.0}), ctx)
     m = _frames(R, 40, n, seed=21, mask=torch.tensor(ctx.grid.mask, dtype=torch.float64))
-    A = p.table.lookup(torch.full((R, k), 9.3, dtype=torch.float64), p._a_table)
-    S, N = n * n, p.n_reg
-    p._from_frames(m[:, :31].reshape(R, 31, S).transpose(1, 2).reshape(R * S, 31),
-                   p.table.lookup(torch.full((R, 31), 9.3, dtype=torch.float64), p._a_table))
-    blk = m[:, 31:31 + k]
-    got = p._from_frames(blk.reshape(R, k, S).transpose(1, 2).reshape(R * S, k), A)
+    S = n * n
+
+    def predicted():
+        p = build_predictor(PredictorConfig("i", "ideal", 3, 4, {"max_speed": 20.0}), ctx)
+        A = p.table.lookup(torch.full((R, k), 9.3, dtype=torch.float64), p._a_table)
+        p._from_frames(m[:, :31].reshape(R, 31, S).transpose(1, 2).reshape(R * S, 31),
+                       p.table.lookup(torch.full((R, 31), 9.3, dtype=torch.float64),
+                                      p._a_table))
+        blk = m[:, 31:31 + k]
+        return p, A, p._from_frames(blk.reshape(R, k, S).transpose(1, 2).reshape(R * S, k), A)
+
+    p, A, got = predicted()
+    N = p.n_reg
+    assert p.classes.others.numel() > 0
     W = regressor_block(m[:, 31 - (p.Q - 1):31 + k], 3, 4)               # (R, S, k, N)
     ref = p.classes.apply(W, A).reshape(R * S, k)
     assert float((got - ref).abs().max()) <= 1e-13 * float(ref.abs().max())
+    if framekernels.apply_points(torch.zeros(1, 4, 3, 3, dtype=torch.float64),
+                                 torch.zeros(1, 1, 1, N, dtype=torch.float64),
+                                 torch.zeros(1, dtype=torch.long),
+                                 torch.zeros(1, dtype=torch.long), 1, 3, 4, 3, 1) is not None:
+        monkeypatch.setattr(ideal, "apply_points", lambda *x, **kw: None)
+        assert torch.equal(predicted()[2], got)
+        monkeypatch.undo()
     h = 1
     F = torch.nn.functional.pad(m[:, 20:31 + k], (h, h, h, h)).contiguous()
     a = torch.randn((R, k, N), dtype=torch.float64, generator=torch.Generator().manual_seed(3))
     fast = frame_stencil(F, a, h, 3, 4, 11, k)
     monkeypatch.setattr(framekernels, "stencil", lambda *x, **kw: None)
     assert torch.equal(frame_stencil(F, a, h, 3, 4, 11, k), fast)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_compiled_edge_points_are_the_einsum_of_their_regressors(dtype):
+    """A few points with per-class coefficients straight from the padded frames: the bits of
+    the ideal's einsum over their gathered regressors (its sums in tap order, each product
+    rounded), for several orders and paddings; a point outside the grid is refused."""
+    from mcengine.predictors.regressors import tap_points
+
+    g = torch.Generator().manual_seed(1)
+    for R, k, n, s, Q, P in [(2, 7, 9, 3, 4, 3), (1, 5, 6, 1, 2, 2), (3, 4, 8, 5, 3, 4)]:
+        h = s // 2
+        F = torch.nn.functional.pad(torch.randn(R, Q - 1 + k, n, n, generator=g,
+                                                dtype=torch.float64), (h, h, h, h)).to(dtype)
+        points = torch.randperm(n * n, generator=g)[:7]
+        classes = torch.randint(0, P, (7,), generator=g)
+        A = torch.randn(R, k, P, Q * s * s, generator=g, dtype=torch.float64).to(dtype)
+        got = framekernels.apply_points(F, A, points, classes, h, s, Q, Q - 1, k)
+        if got is None:
+            pytest.skip("no C compiler on this machine: the compiled kernel cannot be built")
+        w = tap_points(F[:, :, h:h + n, h:h + n], s, Q, points)       # (R, k, n_reg, E)
+        ref = torch.einsum("rekn,rken->rek", w.permute(0, 3, 1, 2), A[:, :, classes])
+        assert torch.equal(got, ref), (R, k, n, s, Q)
+    with pytest.raises(ValueError, match="1 points of 8\\^2 in 4 classes"):
+        framekernels.apply_points(F, A, torch.tensor([n * n]), classes[:1], h, s, Q, Q - 1, k)

@@ -927,6 +927,44 @@ NO_CONTRACT_ATTR int mce_apply_frames(const real *restrict F, const real *restri
     return 0;
 }
 
+/* Predictions of a few points (the ideal's edge classes) straight from the padded frames:
+ * out[r, e, j] = sum_i coef[r, j, cls[e], i] * F[r, j0 + j - q_i, pad + y_e + a_i - h,
+ * pad + x_e + b_i - h] for taps i = q s^2 + a s + b in index order, point e at
+ * pts[e] = y_e n + x_e; the first product the start of the sum, each product rounded before
+ * its add: the bits of the einsum over their gathered regressors (torch.bmm's order here).
+ * F (R, T, m, m), coef (R, k, P, Q s^2), out (R, E, k); all contiguous. Pairs
+ * re0 .. re1 - 1 of the R E (realisation, point) pairs. */
+NO_CONTRACT_ATTR int mce_apply_points(const real *restrict F, const real *restrict coef,
+                                      const long *restrict pts, const long *restrict cls,
+                                      real *restrict out, long T, long n, long pad, long s,
+                                      long Q, long j0, long k, long P, long E, long re0,
+                                      long re1)
+{
+    NO_CONTRACT
+    const long m = n + 2 * pad, h = s / 2, N = s * s * Q;
+    if (s < 1 || s % 2 != 1 || h > pad || j0 - (Q - 1) < 0 || j0 + k > T || N > 1024)
+        return -1;
+    long off[1024];
+    for (long i = 0; i < N; i++)
+        off[i] = -(i / (s * s)) * m * m + ((i / s) % s - h) * m + (i % s - h);
+    for (long re = re0; re < re1; re++) {
+        const long r = re / E, e = re % E, c = cls[e];
+        if (pts[e] < 0 || pts[e] >= n * n || c < 0 || c >= P)
+            return -2;
+        const real *f0 = F + r * T * m * m + (pad + pts[e] / n) * m + pad + pts[e] % n;
+        for (long j = 0; j < k; j++) {
+            const real *cj = coef + ((r * k + j) * P + c) * N, *fj = f0 + (j0 + j) * m * m;
+            real acc = fj[off[0]] * cj[0];
+            for (long i = 1; i < N; i++) {
+                const real p = fj[off[i]] * cj[i];
+                acc = acc + p;
+            }
+            out[(r * E + e) * k + j] = acc;
+        }
+    }
+    return 0;
+}
+
 /* Shift-invariant predictions from the padded frames: out[r, j, y, x] = sum_i a[r, j, i] *
  * F[r, j0 + j - q_i, pad + y + a_i - h, pad + x + b_i - h] (one coefficient vector per
  * realisation and frame, taps i = q s^2 + a s + b in index order, the first product the start

@@ -22,7 +22,7 @@ from . import ckernel
 from .ckernel import _over_slices
 
 __all__ = ["lag_sums", "edge_planes", "psd_solve", "psd_solve_planes", "apply_frames",
-           "stencil", "gemm", "gemm_complex", "SOLVE_LANES"]
+           "stencil", "apply_points", "gemm", "gemm_complex", "SOLVE_LANES"]
 
 _CACHE: dict = {}           # (symbol, n, dtype) -> ctypes function or None
 _P, _L, _D = ctypes.c_void_p, ctypes.c_long, ctypes.c_double
@@ -32,6 +32,7 @@ _ARGS = {"mce_lag_sums": [_P] * 2 + [_L] * 6 + [_P] * 3 + [_L] * 2,
          "mce_edge_planes": [_P] * 4 + [_L] * 5 + [_P] * 3 + [_L] * 2,
          "mce_apply_frames": [_P] * 3 + [_L] * 9,
          "mce_stencil": [_P] * 3 + [_L] * 9,
+         "mce_apply_points": [_P] * 5 + [_L] * 11,
          "mce_gemm": [_P] * 3 + [_L] * 8,
          "mce_gemm_complex": [_P] * 3 + [_L] * 7}
 
@@ -272,6 +273,47 @@ def stencil(F: torch.Tensor, a: torch.Tensor, pad: int, s: int, Q: int, j0: int,
     Tensor (R, k, n, n) or None
     """
     return _over_rows("mce_stencil", F, a, a.shape[-1], pad, s, Q, j0, k)
+
+
+def apply_points(F: torch.Tensor, A: torch.Tensor, points: torch.Tensor,
+                 classes: torch.Tensor, pad: int, s: int, Q: int, j0: int, k: int):
+    """Predictions of a few points from the padded frames with per-class coefficients,
+    compiled, with the bits of the einsum over their gathered regressors (the ideal's edge
+    classes: :func:`~.regressors.tap_points` and ``einsum("rekn,rken->rek")``, whose sums
+    run in tap order, each product rounded, under :mod:`mcengine._reproducible`); None where
+    it does not apply (another device or dtype, no compiler).
+
+    Parameters
+    ----------
+    F : Tensor (R, T, m, m)
+        As for :func:`apply_frames`.
+    A : Tensor (R, k, P, Q·s²)
+        Coefficients of the P classes for each frame.
+    points, classes : Tensor (E,) long
+        Flattened point indices ``y n + x`` and each point's class.
+    pad, s, Q, j0, k : int
+
+    Returns
+    -------
+    Tensor (R, E, k) or None
+    """
+    if F.device.type != "cpu" or A.dtype != F.dtype or A.requires_grad:
+        return None
+    N = A.shape[-1]
+    fn = _function("mce_apply_points", N, F.dtype)
+    if fn is None:
+        return None
+    F, A = F.contiguous(), A.contiguous()
+    pts = points.to(torch.long).contiguous()
+    cls = classes.to(torch.long).contiguous()
+    R, T, m = F.shape[0], F.shape[1], F.shape[-1]
+    n, E, P = m - 2 * pad, pts.numel(), A.shape[2]
+    out = torch.empty((R, E, k), dtype=F.dtype)
+    _shared(fn, R * E, (F.data_ptr(), A.data_ptr(), pts.data_ptr(), cls.data_ptr(),
+                        out.data_ptr(), T, n, pad, s, Q, j0, k, P, E),
+            lambda: ValueError(f"mce_apply_points: s = {s}, Q = {Q}, pad {pad}, frames "
+                               f"{j0}+{k} of {T}, {E} points of {n}^2 in {P} classes"))
+    return out
 
 
 def _over_rows(symbol, F, coef, N, pad, s, Q, j0, k):

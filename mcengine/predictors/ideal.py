@@ -26,6 +26,7 @@ from .._torch import torch
 from ..schema import positive
 from .analytic import PatternClasses, analytic_predictor, pattern_index, solve_patterns
 from .base import Predictor, register
+from .framekernels import apply_points
 from .lagmoments import FrameTail
 from .regressors import frame_stencil, tap_points
 from .statistics import TheoryStatistics
@@ -290,8 +291,13 @@ class IdealPredictor(Predictor):
         out = out.contiguous()
         cl = self.classes
         if cl.others.numel():
-            frames = F[:, :, h:h + n, h:h + n]
-            w = tap_points(frames, self.s, Q, cl.others)               # (R, k, n_reg, S_edge)
-            out[:, cl.others] = torch.einsum("rekn,rken->rek", w.permute(0, 3, 1, 2),
-                                             A[:, :, cl._others_class])
+            # compiled from the frames (torch's einsum ran a bmm per point and frame: ~10 %
+            # of a Table 2 frame for its 292 edge points); the same bits
+            edge = apply_points(F, A, cl.others, cl._others_class, h, self.s, Q, Q - 1, k)
+            if edge is None:
+                frames = F[:, :, h:h + n, h:h + n]
+                w = tap_points(frames, self.s, Q, cl.others)           # (R, k, n_reg, S_edge)
+                edge = torch.einsum("rekn,rken->rek", w.permute(0, 3, 1, 2),
+                                    A[:, :, cl._others_class])
+            out[:, cl.others] = edge
         return out.reshape(R * S, k)
