@@ -291,8 +291,8 @@ class IdealPredictor(Predictor):
         out = out.contiguous()
         cl = self.classes
         if cl.others.numel():
-            # compiled from the frames: torch's einsum ran a bmm per point and frame, about a
-            # fifth of a Table 2 frame for its 292 edge points; the same bits
+            # compiled from the frames (torch's einsum runs a small product per point and
+            # frame); the same bits
             edge = apply_points(F, A, cl.others, cl._others_class, h, self.s, Q, Q - 1, k)
             if edge is None:
                 frames = F[:, :, h:h + n, h:h + n]
