@@ -45,19 +45,25 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path):
     ref = tmp_path / "ref"
     assert main(["run", str(f), "--out", str(ref)]) == 0      # uninterrupted, in-process
 
-    out = tmp_path / "run"
-    proc = subprocess.Popen(_cmd(f, out), cwd=REPO, env=_env(), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    chunks = out / "chunks"
-    deadline = time.time() + 300
-    while time.time() < deadline and proc.poll() is None:
-        if chunks.exists() and _finished(chunks):
+    # The kill is aimed by polling for the first checkpoint; on a loaded host the poller can be
+    # descheduled past the last chunk (a chunk here is a fraction of a second), which tests
+    # nothing, so such a miss is tried again in a fresh directory.
+    for attempt in range(4):
+        out = tmp_path / f"run{attempt}"
+        proc = subprocess.Popen(_cmd(f, out), cwd=REPO, env=_env(), stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        chunks = out / "chunks"
+        deadline = time.time() + 300
+        while time.time() < deadline and proc.poll() is None:
+            if chunks.exists() and _finished(chunks):
+                break
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        done = _finished(chunks) if chunks.exists() else []
+        if 1 <= len(done) < 4:
             break
-        time.sleep(0.01)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    done = _finished(chunks)
-    assert 1 <= len(done) < 4, "the run was not interrupted between chunks"
+    assert 1 <= len(done) < 4, "the run was not interrupted between chunks in 4 tries"
     assert not (out / "resume.nc").exists()
 
     subprocess.run(_cmd(f, out), check=True, cwd=REPO, env=_env(), capture_output=True)
