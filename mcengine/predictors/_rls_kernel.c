@@ -75,10 +75,10 @@ struct frames {
     long b0, T, m, nside, s, Q, d;
 };
 
-/* Filter b's d + k regressor rows into w: row kk, entry (q s + a) s + c is
+/* Filter b's d + k regressor rows into w, row kk at w + kk stride: entry (q s + a) s + c is
  * F[r, kk + Q - 1 - q, i + a, x + c] for point (i, x) of realisation r, the entries of
  * mce_regressors' block (a copy: the same values, so the same bits downstream). */
-static void gather(const struct frames *fr, long b, long k, real *restrict w)
+static void gather(const struct frames *fr, long b, long k, real *restrict w, long stride)
 {
     const long nn = fr->nside * fr->nside, g = fr->b0 + b, r = g / nn, p = g % nn;
     const long i = p / fr->nside, x = p % fr->nside, s = fr->s, Q = fr->Q, m = fr->m;
@@ -86,7 +86,7 @@ static void gather(const struct frames *fr, long b, long k, real *restrict w)
     for (long kk = 0; kk < fr->d + k; kk++)
         for (long q = 0; q < Q; q++) {
             const real *f = base + (kk + Q - 1 - q) * m * m;
-            real *o = w + kk * NREG + q * s * s;
+            real *o = w + kk * stride + q * s * s;
             for (long a = 0; a < s; a++)
                 for (long c = 0; c < s; c++)
                     o[a * s + c] = f[a * m + c];
@@ -124,7 +124,7 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
         real *restrict Sb = S + b * M * M;
         const real *W, *WP, *yb = y + b * y_sb;
         if (fr) {
-            gather(fr, b, k, wloc);
+            gather(fr, b, k, wloc, NREG);
             W = wloc;
             WP = wloc + fr->d * NREG;
         } else {
@@ -245,12 +245,15 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
 {
     if (B <= 0 || k <= 0)
         return 0;
+    /* gathered rows are MP long, zero-padded, so the dots read them in place */
     real *wloc = NULL;
     if (fr) {
-        wloc = aligned_alloc(64, (sizeof(real) * (size_t)((fr->d + k) * NREG) + 63) / 64 * 64);
+        const size_t bytes = sizeof(real) * (size_t)((fr->d + k) * MP);
+        wloc = aligned_alloc(64, (bytes + 63) / 64 * 64);
         if (!wloc)
             return -1;
-        wu_sf = wp_sf = NREG;
+        memset(wloc, 0, bytes);
+        wu_sf = wp_sf = MP;
     }
     vec *sv = aligned_alloc(64, sizeof(vec) * (size_t)(M * NV + 3 * NV));
     if (!sv) {
@@ -266,9 +269,9 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
         real *restrict Sb = S + b * M * M;
         const real *W, *WP, *yb = y + b * y_sb;
         if (fr) {
-            gather(fr, b, k, wloc);
+            gather(fr, b, k, wloc, MP);
             W = wloc;
-            WP = wloc + fr->d * NREG;
+            WP = wloc + fr->d * MP;
         } else {
             W = w_update + b * wu_sb;
             WP = w_predict ? w_predict + b * wp_sb : NULL;
@@ -295,15 +298,23 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
                     __builtin_prefetch(next + 64 * q, 1, 3);
             }
             const real sc = (real)scales[j];
-            memcpy(wrow, W + j * wu_sf, sizeof(real) * NREG);
+            const real *wr = W + j * wu_sf;
+            if (!fr) {                                         /* zero padding for the dot */
+                memcpy(wrow, wr, sizeof(real) * NREG);
+                wr = wrow;
+            }
             const real wta = g[NREG];                          /* w^T a: a priori prediction */
-            const real den = (real)lam + sc * ndot(wrow, g);
+            const real den = (real)lam + sc * ndot(wr, g);
             const real c = SQRT(sc / den);
             const real err = yb[j] - wta;
             for (int u = 0; u < NVN; u++)
                 nstore(g + u * NL, nload(g + u * NL) * c);
             g[NREG] = -err * c;
-            memcpy(gs, g, sizeof(real) * MP);
+            {                          /* this frame's g is read while the next one is written */
+                real *t = gs;
+                gs = g;
+                g = t;
+            }
             const real *wn = W + (j + 1 < k ? j + 1 : j) * wu_sf;
             for (int u = 0; u < NVN; u++) {
                 const nvec gv = nload(gs + u * NL);
@@ -328,8 +339,12 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
                 nstore(g + u * NL, a0 + a1);
             }
             if (WP) {
-                memcpy(wrow, WP + j * wp_sf, sizeof(real) * NREG);
-                out[b * k + j] = ndot(s + NREG * MP, wrow);
+                const real *wp = WP + j * wp_sf;
+                if (!fr) {
+                    memcpy(wrow, wp, sizeof(real) * NREG);
+                    wp = wrow;
+                }
+                out[b * k + j] = ndot(s + NREG * MP, wp);
             }
         }
         for (int i = 0; i < M; i++)
