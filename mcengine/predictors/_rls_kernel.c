@@ -226,16 +226,24 @@ static inline void nstore(real *p, nvec v)
 /* hsum of the 64-byte lanes of sum_v x[v] * y[v], the products added in v order per lane */
 static inline real ndot(const real *restrict x, const real *restrict y)
 {
-    real t[VLEN];
+    nvec acc[NH];
     for (int h = 0; h < NH; h++) {
-        nvec acc = (nvec){0};
+        acc[h] = (nvec){0};
         for (int v = 0; v < NV; v++)
-            acc += nload(x + (v * NH + h) * NL) * nload(y + (v * NH + h) * NL);
-        memcpy(t + h * NL, &acc, sizeof acc);
+            acc[h] += nload(x + (v * NH + h) * NL) * nload(y + (v * NH + h) * NL);
     }
-    vec a;
-    memcpy(&a, t, sizeof a);
-    return hsum(a);
+    /* hsum's tree, kept in registers: its levels with w >= NL add whole native vectors (lane q
+     * of half h + m onto lane q of half h), the rest run within the first; the 64-byte vector
+     * went through the stack on every frame's critical path */
+    for (int m = NH / 2; m >= 1; m /= 2)
+        for (int h = 0; h < m; h++)
+            acc[h] += acc[h + m];
+    real t[NL];
+    memcpy(t, &acc[0], sizeof t);
+    for (int w = NL / 2; w >= 1; w /= 2)
+        for (int q = 0; q < w; q++)
+            t[q] += t[q + w];
+    return t[0];
 }
 
 static int rls_run(real *restrict S, const real *restrict w_update, const real *restrict y,
