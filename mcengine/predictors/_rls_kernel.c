@@ -75,10 +75,10 @@ struct frames {
     long b0, T, m, nside, s, Q, d;
 };
 
-/* Filter b's d + k regressor rows into w, row kk at w + kk stride: entry (q s + a) s + c is
+/* Filter b's d + k regressor rows into w, row kk at w + kk MP: entry (q s + a) s + c is
  * F[r, kk + Q - 1 - q, i + a, x + c] for point (i, x) of realisation r, the entries of
  * mce_regressors' block (a copy: the same values, so the same bits downstream). */
-static void gather(const struct frames *fr, long b, long k, real *restrict w, long stride)
+static void gather(const struct frames *fr, long b, long k, real *restrict w)
 {
     const long nn = fr->nside * fr->nside, g = fr->b0 + b, r = g / nn, p = g % nn;
     const long i = p / fr->nside, x = p % fr->nside, s = fr->s, Q = fr->Q, m = fr->m;
@@ -86,11 +86,38 @@ static void gather(const struct frames *fr, long b, long k, real *restrict w, lo
     for (long kk = 0; kk < fr->d + k; kk++)
         for (long q = 0; q < Q; q++) {
             const real *f = base + (kk + Q - 1 - q) * m * m;
-            real *o = w + kk * stride + q * s * s;
+            real *o = w + kk * MP + q * s * s;
             for (long a = 0; a < s; a++)
                 for (long c = 0; c < s; c++)
                     o[a * s + c] = f[a * m + c];
         }
+}
+
+/* The buffer gather fills for k frames: rows MP long and zero-padded, so a dot over whole
+ * vectors reads them in place. NULL if it could not be allocated. */
+static real *gather_buffer(const struct frames *fr, long k)
+{
+    const size_t bytes = sizeof(real) * (size_t)((fr->d + k) * MP);
+    real *w = aligned_alloc(64, (bytes + 63) / 64 * 64);
+    if (w)
+        memset(w, 0, bytes);
+    return w;
+}
+
+/* Filter b's update rows *W and prediction rows *WP (NULL: no predictions): gathered into
+ * wloc from the frames with fr, else read from the caller's blocks. */
+static void filter_rows(const struct frames *fr, long b, long k, real *wloc,
+                        const real *w_update, long wu_sb, const real *w_predict, long wp_sb,
+                        const real **W, const real **WP)
+{
+    if (fr) {
+        gather(fr, b, k, wloc);
+        *W = wloc;
+        *WP = wloc + fr->d * MP;
+    } else {
+        *W = w_update + b * wu_sb;
+        *WP = w_predict ? w_predict + b * wp_sb : NULL;
+    }
 }
 
 #if ROWS_IN_REGISTERS
@@ -105,10 +132,9 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
         return 0;
     real *wloc = NULL;
     if (fr) {
-        wloc = aligned_alloc(64, (sizeof(real) * (size_t)((fr->d + k) * NREG) + 63) / 64 * 64);
-        if (!wloc)
+        if (!(wloc = gather_buffer(fr, k)))
             return -1;
-        wu_sf = wp_sf = NREG;
+        wu_sf = wp_sf = MP;
     }
     vec *s = aligned_alloc(64, sizeof(vec) * (size_t)(M * NV + NV));
     if (!s) {
@@ -123,14 +149,7 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
     for (long b = 0; b < B; b++) {
         real *restrict Sb = S + b * M * M;
         const real *W, *WP, *yb = y + b * y_sb;
-        if (fr) {
-            gather(fr, b, k, wloc, NREG);
-            W = wloc;
-            WP = wloc + fr->d * NREG;
-        } else {
-            W = w_update + b * wu_sb;
-            WP = w_predict ? w_predict + b * wp_sb : NULL;
-        }
+        filter_rows(fr, b, k, wloc, w_update, wu_sb, w_predict, wp_sb, &W, &WP);
         for (int i = 0; i < M; i++)
             memcpy(s + i * NV, Sb + (long)i * M, sizeof(real) * M);
 
@@ -253,14 +272,10 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
 {
     if (B <= 0 || k <= 0)
         return 0;
-    /* gathered rows are MP long, zero-padded, so the dots read them in place */
     real *wloc = NULL;
     if (fr) {
-        const size_t bytes = sizeof(real) * (size_t)((fr->d + k) * MP);
-        wloc = aligned_alloc(64, (bytes + 63) / 64 * 64);
-        if (!wloc)
+        if (!(wloc = gather_buffer(fr, k)))
             return -1;
-        memset(wloc, 0, bytes);
         wu_sf = wp_sf = MP;
     }
     vec *sv = aligned_alloc(64, sizeof(vec) * (size_t)(M * NV + 3 * NV));
@@ -276,14 +291,7 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
     for (long b = 0; b < B; b++) {
         real *restrict Sb = S + b * M * M;
         const real *W, *WP, *yb = y + b * y_sb;
-        if (fr) {
-            gather(fr, b, k, wloc, MP);
-            W = wloc;
-            WP = wloc + fr->d * MP;
-        } else {
-            W = w_update + b * wu_sb;
-            WP = w_predict ? w_predict + b * wp_sb : NULL;
-        }
+        filter_rows(fr, b, k, wloc, w_update, wu_sb, w_predict, wp_sb, &W, &WP);
         for (int i = 0; i < M; i++)
             memcpy(s + i * MP, Sb + (long)i * M, sizeof(real) * M);
 

@@ -170,6 +170,10 @@ class FrameTail:
         m = self.n + 2 * self.pad
         self.frames = torch.zeros((R, self.kept, m, m), dtype=dtype, device=device)
 
+    def clear(self) -> None:
+        """Back to the zero history before the first frame (as newly made)."""
+        self.frames.zero_()
+
     def extend(self, M: torch.Tensor) -> torch.Tensor:
         """Tensor (R, kept + k, m, m): the kept frames, then ``M`` (R, k, n, n) padded; keeps
         the newest ``kept`` of them."""

@@ -307,7 +307,7 @@ class RLS:
         out = torch.empty((B, k), dtype=self._S.dtype, device=self.device)
 
         fn = self._compiled()
-        scales = [scale * lam ** -j for j in range(k)]
+        scales = self._frame_scales(k)
         scales_t = torch.tensor(scales, dtype=torch.float64) if fn is not None else None
 
         def work(sl):
@@ -326,7 +326,16 @@ class RLS:
                 out[sl] = pred
 
         _over_slices(work, B, self._slice_size() if self.device.type == "cpu" else B)
-        self._scale = scale * lam ** (-k)
+        return self._end_block(k, out)
+
+    def _frame_scales(self, k):
+        """The P scales of a block's k frames, scale λ⁻ʲ (list of float)."""
+        return [self._scale * self.forgetting ** -j for j in range(k)]
+
+    def _end_block(self, k, out):
+        """After a block's k frames: the scale moved on by λ⁻ᵏ, the state's bookkeeping
+        (:meth:`_after`); ``out`` in the filter's dtype."""
+        self._scale = self._scale * self.forgetting ** (-k)
         self._after(k, symmetrise=True)
         return out.to(self.dtype)
 
@@ -364,17 +373,14 @@ class RLS:
         B, k = y.shape
         F = F.to(self._S.dtype).contiguous()
         (y,) = self._work(y)
-        lam, scale = self.forgetting, self._scale
         out = torch.empty((B, k), dtype=self._S.dtype)
-        scales_t = torch.tensor([scale * lam ** -j for j in range(k)], dtype=torch.float64)
+        scales_t = torch.tensor(self._frame_scales(k), dtype=torch.float64)
 
         def work(sl):
-            out[sl] = fn(self._S[sl], F, y[sl], sl.start, s, Q, d, scales_t, lam)
+            out[sl] = fn(self._S[sl], F, y[sl], sl.start, s, Q, d, scales_t, self.forgetting)
 
         _over_slices(work, B, self._slice_size())
-        self._scale = scale * lam ** (-k)
-        self._after(k, symmetrise=True)
-        return out.to(self.dtype)
+        return self._end_block(k, out)
 
 
 def _frame_update(S, scale, lam, w, y):
@@ -591,9 +597,8 @@ class RLSPredictor(Predictor):
 
     def _reset_state(self):
         self.rls.reset()
-        if getattr(self, "_tail", None) is not None:
-            self._tail = FrameTail(self.s // 2, self.Q - 1 + self.d, self.R, self.n,
-                                   self.dtype, self.device)
+        if getattr(self, "_tail", None) is not None:      # set after the base class's reset
+            self._tail.clear()
 
     def _coefficients(self):
         return self.rls.coefficients
