@@ -30,7 +30,7 @@ from _boiling_theory import (DT, L0, R0, T, V, cell_integral, closed_form, scree
 from mcengine.turbulence import LayeredScreens, PhaseScreens
 from mcengine.turbulence.spectral import space_time_covariance
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.exclusive]
 
 GRID = dict(modes_per_octave=2, k_max=10.0)
 LAGS = (50, 100)                                 # frames = ms

@@ -105,6 +105,7 @@ def _check(halo, sigma2, label):
 
 
 @pytest.mark.slow
+@pytest.mark.exclusive
 def test_integrator_halo_is_the_rejection_at_the_tone_times_turbulence_plus_noise():
     """Noise-free, then with σ = 0.3 rad white noise per point and frame (N_g = 0.6 at g = 0.5,
     d = 2: its flat σ² N_g term then carries most of the halo across the wind at 20 λ/D): each

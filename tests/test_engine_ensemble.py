@@ -122,6 +122,7 @@ def test_local_cluster_of_two_workers_equals_serial(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.exclusive
 def test_scheduler_address_with_real_subsystems_equals_serial(tmp_path):
     """`{address: ...}` on an external cluster, the real screens/wind/predictors."""
     distributed = pytest.importorskip("distributed")

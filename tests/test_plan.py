@@ -311,6 +311,7 @@ _CHUNKS = {
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="VmHWM is in Linux /proc only")
 @pytest.mark.parametrize("what", list(_CHUNKS))
+@pytest.mark.exclusive
 def test_memory_estimate_against_a_measured_chunk(repo_root, what):
     """The estimate of a chunk against the resident peak of a fresh process running it
     (interpreter included): within a factor 0.8-1.5."""

@@ -91,6 +91,7 @@ def test_chunking_and_ensemble_size_leave_realisations_unchanged(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.exclusive
 def test_dask_workers_leave_realisations_unchanged(tmp_path):
     pytest.importorskip("distributed")
     serial, _ = run_experiment(parse_config(_doc(realisations=3, chunk=2)), str(tmp_path / "s"))

@@ -118,6 +118,7 @@ def _invariance_runs(tmp_path, machines):
 
 
 @pytest.mark.slow
+@pytest.mark.exclusive
 def test_invariance_holds_and_agrees_on_other_machines(tmp_path):
     """tests/test_realisation_invariance.py's end-to-end tests (every built-in kind under five
     chunkings and ensemble sizes, two dask workers, the layered and the turning experiment,

@@ -15,7 +15,7 @@ import torch
 from mcengine.turbulence import (PhaseScreens, von_karman_covariance,
                                  von_karman_structure_function, von_karman_variance)
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.exclusive]
 R0 = 0.769
 
 

@@ -181,6 +181,7 @@ def test_host_busy_seconds_reads_proc_stat(tmp_path):
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/stat"), reason="needs Linux's /proc/stat")
+@pytest.mark.exclusive
 def test_the_governor_sees_a_busy_process_and_not_this_one():
     """Against the real host: a spinning child is seen as other work (at least what its own
     CPU time says it took), this process's own spinning is not."""
