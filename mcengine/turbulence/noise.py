@@ -96,12 +96,13 @@ class MeasurementNoise:
         have = self._buffer.shape[1]
         if have < k:
             units = -(-(k - have) // self.UNIT)
-            new = torch.empty((len(self._gens), units * self.UNIT, *self.shape),
+            new = torch.empty((len(self._gens), have + units * self.UNIT, *self.shape),
                               dtype=torch.float64)
+            new[:, :have] = self._buffer
             for r, g in enumerate(self._gens):
                 for u in range(units):
-                    new[r, u * self.UNIT:(u + 1) * self.UNIT] = torch.randn(
-                        (self.UNIT, *self.shape), generator=g, dtype=torch.float64)
-            self._buffer = torch.cat([self._buffer, new], 1)
+                    # randn's own fill (normal_ on a contiguous unit), in place: no copy
+                    new[r, have + u * self.UNIT:have + (u + 1) * self.UNIT].normal_(generator=g)
+            self._buffer = new
         out, self._buffer = self._buffer[:, :k], self._buffer[:, k:]
         return (out * self.rms).to(device=self.device, dtype=self.dtype)
