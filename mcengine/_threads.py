@@ -39,7 +39,7 @@ import time
 from .schema import ConfigError
 
 __all__ = ["AUTO", "Governor", "ceiling", "check_threads", "free_cores", "host_busy_seconds",
-           "resolve"]
+           "map_threads", "resolve"]
 
 AUTO = "auto"
 
@@ -209,3 +209,37 @@ class Governor:
         return ", ".join(f"{t} thread{'s' if t != 1 else ''} for "
                          f"{100 * f / total:.0f} %" for t, f in sorted(self.frames.items(),
                                                                        reverse=True) if f)
+
+
+_POOL = None
+
+
+def map_threads(work, items) -> None:
+    """``work(item)`` for every item, on as many Python threads as torch has intra-op threads.
+
+    For work that runs on one core with the GIL released and whose result does not depend on
+    which thread runs it (a compiled kernel over a slice of filters, one realisation's
+    generator drawing its noise): torch's own parallelism is set to 1 meanwhile, so the two
+    levels do not oversubscribe the cores, and restored after. One thread or one item: a loop.
+    Exceptions reach the caller.
+    """
+    global _POOL
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ._torch import torch
+
+    items = list(items)
+    threads = torch.get_num_threads()
+    if threads == 1 or len(items) <= 1:
+        for item in items:
+            work(item)
+        return
+    if _POOL is None or _POOL[0] != (os.getpid(), threads):   # a forked child needs its own
+        _POOL = ((os.getpid(), threads),
+                 ThreadPoolExecutor(threads, thread_name_prefix="mcengine"))
+    torch.set_num_threads(1)
+    try:
+        for f in [_POOL[1].submit(work, item) for item in items]:
+            f.result()
+    finally:
+        torch.set_num_threads(threads)
