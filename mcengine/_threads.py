@@ -27,15 +27,18 @@ tests rerun on two threads, ``tests/test_reproducible.py``; a run switching betw
 two threads between blocks, ``tests/test_threads.py``), so the count is not part of the
 experiment's fingerprint and a resumed run may mix chunks computed with other counts.
 
-Standard library only: :mod:`mcengine.config` validates the key with :func:`check_threads`
-(and :mod:`mcengine.schema` its error) without importing torch.
+:mod:`mcengine.config` validates the key with :func:`check_threads` (and :mod:`mcengine.schema`
+its error) without importing torch: ``torch`` here is :mod:`mcengine._torch`'s proxy, which
+imports it on first use (:func:`map_threads`).
 """
 from __future__ import annotations
 
 import math
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 
+from ._torch import torch
 from .schema import ConfigError
 
 __all__ = ["AUTO", "Governor", "ceiling", "check_threads", "free_cores", "host_busy_seconds",
@@ -130,7 +133,7 @@ class Governor:
     ceiling : int
         The most threads (the plan's ``auto`` count).
     set_threads : callable(int)
-        Applies a count (``torch.set_num_threads``; this module does not import torch).
+        Applies a count (``torch.set_num_threads``, passed in: the governor never touches torch).
     cores, host : int, optional
         The cores this process may run on and the host's cores (default: the affinity and
         ``os.cpu_count()``).
@@ -224,10 +227,6 @@ def map_threads(work, items) -> None:
     Exceptions reach the caller.
     """
     global _POOL
-    from concurrent.futures import ThreadPoolExecutor
-
-    from ._torch import torch
-
     items = list(items)
     threads = torch.get_num_threads()
     if threads == 1 or len(items) <= 1:
