@@ -221,8 +221,8 @@ def map_threads(work, items) -> None:
     """``work(item)`` for every item, on as many Python threads as torch has intra-op threads.
 
     For work that runs on one core with the GIL released and whose result does not depend on
-    which thread runs it (a compiled kernel over a slice of filters, one realisation's
-    generator drawing its noise): torch's own parallelism is set to 1 meanwhile, so the two
+    which thread runs it (the compiled RLS kernel over a slice of filters): torch's own
+    parallelism is set to 1 meanwhile, so the two
     levels do not oversubscribe the cores, and restored after. One thread or one item: a loop.
     Exceptions reach the caller.
     """

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 from typing import Mapping
 
-from .._threads import map_threads
 from .._torch import torch
 
 from ..errors import InputError
@@ -65,9 +64,10 @@ class MeasurementNoise:
 
     Notes
     -----
-    The per-realisation draws (side by side on torch's threads, one generator each) are whole
-    units of frames: that makes realisation r's noise independent of how many realisations
-    share the batch, and of the threads.
+    The per-realisation loop is over RNG draws only, each a whole unit of frames: it is what
+    makes realisation r's noise independent of how many realisations share the batch. (Drawing
+    the realisations side by side on two threads halved a draw alone, 0.115 to 0.063 ms per
+    realisation-frame at 74², but not in the frame loop, 0.12-0.15 ms either way: not done.)
     Draws are made in fixed units of :attr:`UNIT` frames and served from a buffer, so the
     stream is also independent of how many frames each call asks for (the engine's block):
     torch's normal sampler consumes its generator differently for different draw sizes
@@ -101,15 +101,10 @@ class MeasurementNoise:
             new = torch.empty((len(self._gens), have + units * self.UNIT, *self.shape),
                               dtype=torch.float64)
             new[:, :have] = self._buffer
-
-            def draw(r):
-                # randn's own fill (normal_ on a contiguous unit), in place: no copy
+            for r, g in enumerate(self._gens):
                 for u in range(units):
-                    new[r, have + u * self.UNIT:have + (u + 1) * self.UNIT].normal_(
-                        generator=self._gens[r])
-
-            # one generator per realisation, so the realisations draw side by side
-            map_threads(draw, range(len(self._gens)))
+                    # randn's own fill (normal_ on a contiguous unit), in place: no copy
+                    new[r, have + u * self.UNIT:have + (u + 1) * self.UNIT].normal_(generator=g)
             self._buffer = new
         out, self._buffer = self._buffer[:, :k], self._buffer[:, k:]
         return (out * self.rms).to(device=self.device, dtype=self.dtype)
