@@ -27,22 +27,19 @@ tests rerun on two threads, ``tests/test_reproducible.py``; a run switching betw
 two threads between blocks, ``tests/test_threads.py``), so the count is not part of the
 experiment's fingerprint and a resumed run may mix chunks computed with other counts.
 
-:mod:`mcengine.config` validates the key with :func:`check_threads` (and :mod:`mcengine.schema`
-its error) without importing torch: ``torch`` here is :mod:`mcengine._torch`'s proxy, which
-imports it on first use (:func:`map_threads`).
+Standard library only: :mod:`mcengine.config` validates the key with :func:`check_threads`
+(and :mod:`mcengine.schema` its error) without importing torch.
 """
 from __future__ import annotations
 
 import math
 import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 
-from ._torch import torch
 from .schema import ConfigError
 
 __all__ = ["AUTO", "Governor", "ceiling", "check_threads", "free_cores", "host_busy_seconds",
-           "map_threads", "resolve"]
+           "resolve"]
 
 AUTO = "auto"
 
@@ -133,7 +130,7 @@ class Governor:
     ceiling : int
         The most threads (the plan's ``auto`` count).
     set_threads : callable(int)
-        Applies a count (``torch.set_num_threads``, passed in: the governor never touches torch).
+        Applies a count (``torch.set_num_threads``; this module does not import torch).
     cores, host : int, optional
         The cores this process may run on and the host's cores (default: the affinity and
         ``os.cpu_count()``).
@@ -212,33 +209,3 @@ class Governor:
         return ", ".join(f"{t} thread{'s' if t != 1 else ''} for "
                          f"{100 * f / total:.0f} %" for t, f in sorted(self.frames.items(),
                                                                        reverse=True) if f)
-
-
-_POOL = None
-
-
-def map_threads(work, items) -> None:
-    """``work(item)`` for every item, on as many Python threads as torch has intra-op threads.
-
-    For work that runs on one core with the GIL released and whose result does not depend on
-    which thread runs it (the compiled RLS kernel over a slice of filters): torch's own
-    parallelism is set to 1 meanwhile, so the two
-    levels do not oversubscribe the cores, and restored after. One thread or one item: a loop.
-    Exceptions reach the caller.
-    """
-    global _POOL
-    items = list(items)
-    threads = torch.get_num_threads()
-    if threads == 1 or len(items) <= 1:
-        for item in items:
-            work(item)
-        return
-    if _POOL is None or _POOL[0] != (os.getpid(), threads):   # a forked child needs its own
-        _POOL = ((os.getpid(), threads),
-                 ThreadPoolExecutor(threads, thread_name_prefix="mcengine"))
-    torch.set_num_threads(1)
-    try:
-        for f in [_POOL[1].submit(work, item) for item in items]:
-            f.result()
-    finally:
-        torch.set_num_threads(threads)

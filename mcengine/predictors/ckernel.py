@@ -47,9 +47,9 @@ import subprocess
 import tempfile
 import threading
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from .._threads import map_threads
 from .._torch import torch
 
 __all__ = ["rls_kernel", "rls_frames_kernel", "regressor_kernel", "matvec", "kernel_status", "unavailable", "compiler_tag", "cache_dir", "record_kernels"]
@@ -434,19 +434,35 @@ def _wrap_frames(cfn, dtype):
     return run
 
 
+_POOL = None
+
+
 def _over_slices(work, B, size):
     """``work(slice)`` over the batch cut into slices of about ``size``, on torch's CPU threads.
 
     With T > 1 intra-op threads the slices go to T Python threads (the GIL is released inside
-    operators) while torch's intra-op parallelism is set to 1, and restored afterwards
-    (:func:`mcengine._threads.map_threads`).
+    operators) while torch's intra-op parallelism is set to 1, and restored afterwards.
     """
+    global _POOL
     threads = torch.get_num_threads()
     parts = max(1, -(-B // max(1, size)))
     if threads > 1 and parts > 1:
         parts = -(-parts // threads) * threads     # whole rounds for the threads
     edges = [B * i // parts for i in range(parts + 1)]
-    map_threads(work, [slice(edges[i], edges[i + 1]) for i in range(parts)])
+    slices = [slice(edges[i], edges[i + 1]) for i in range(parts)]
+    if threads == 1 or parts == 1:
+        for sl in slices:
+            work(sl)
+        return
+    if _POOL is None or _POOL[0] != (os.getpid(), threads):   # a forked child needs its own
+        _POOL = ((os.getpid(), threads),
+                 ThreadPoolExecutor(threads, thread_name_prefix="mcengine-rls"))
+    torch.set_num_threads(1)
+    try:
+        for f in [_POOL[1].submit(work, sl) for sl in slices]:
+            f.result()
+    finally:
+        torch.set_num_threads(threads)
 
 
 def regressor_kernel(n: int, dtype: torch.dtype):
