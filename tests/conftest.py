@@ -29,6 +29,11 @@ def pytest_configure(config):
     torch.set_num_threads(_THREADS)
 
 
+def _release_memory():
+    gc.collect()
+    mcengine._alloc.release_freed_memory()
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _return_freed_memory():
     """After each test file: drop its cycles, its cached strip spectra (``screens._amplitude``
@@ -37,8 +42,7 @@ def _return_freed_memory():
     yield
     from mcengine.turbulence import screens
     screens._amplitude.cache_clear()
-    gc.collect()
-    mcengine._alloc.release_freed_memory()
+    _release_memory()
 
 
 @pytest.fixture
@@ -63,11 +67,6 @@ def one_thread():
 # on files named by the run: `gate`, which a waiting exclusive test holds so that no other
 # test starts, and `work`, shared by the others and held alone by an exclusive one.
 _turnstile = {"files": None, "held": None}
-
-
-def _release_memory():
-    gc.collect()
-    mcengine._alloc.release_freed_memory()
 
 
 def _lock(f, mode):
@@ -116,15 +115,13 @@ def pytest_runtest_protocol(item, nextitem):
     try:
         return (yield)
     finally:
-        if _turnstile["held"] == "shared":
-            try:                       # is an exclusive test waiting? (it holds the gate)
-                fcntl.flock(gate, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:    # then this worker's heap goes back before it starts,
-                _release_memory()      # not under its first second (the governor test's)
-            fcntl.flock(gate, fcntl.LOCK_UN)
-            fcntl.flock(work, fcntl.LOCK_UN)
-            _turnstile["held"] = None
-        elif not _exclusive(nextitem):
+        shared = _turnstile["held"] == "shared"
+        if shared or not _exclusive(nextitem):
+            if shared:
+                try:                   # is an exclusive test waiting? (it holds the gate)
+                    fcntl.flock(gate, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:    # then this worker's heap goes back before it
+                    _release_memory()      # starts, not under its first second (the governor test)
             fcntl.flock(work, fcntl.LOCK_UN)
             fcntl.flock(gate, fcntl.LOCK_UN)
             _turnstile["held"] = None
