@@ -32,6 +32,8 @@ def halo_axis(n: int, pad: int) -> np.ndarray:
 def _pupil(pupil, n, device, dtype):
     if pupil is None:
         return torch.ones((n, n), dtype=dtype, device=device)
+    if isinstance(pupil, torch.Tensor):
+        return pupil.to(device=device, dtype=dtype)
     # a copy: the grid's mask, which the pupil usually is, is read-only
     return torch.tensor(np.asarray(pupil), device=device).to(dtype)
 
@@ -43,8 +45,9 @@ def coronagraphic_halo(e, pupil=None, pad: int = 2, small_phase: bool = False, d
     ----------
     e : Tensor (..., n, n)
         Residual phase in rad (any finite values off the pupil are ignored).
-    pupil : array_like (n, n) of bool, optional
-        Valid points (the full square by default).
+    pupil : array_like or Tensor (n, n) of bool, optional
+        Valid points (the full square by default); a Tensor already on e's device is not
+        copied there again.
     pad : int
         Zero-padding factor (≥ 2, so that the circular autocorrelation of the padded field is
         the linear one and the halo is sampled at 1/pad λ/D).
@@ -298,6 +301,11 @@ class HaloAccumulator:
         N = int(pad) * int(n)
         self.pad, self.frames = int(pad), np.asarray(frames, dtype=bool)
         self.pupil = np.asarray(pupil, dtype=bool)
+        # on the run's device once, with the selected frames' indices: on an accelerator a
+        # copy per block and predictor is a wait for the device
+        self._pupil = torch.tensor(self.pupil, device=device)
+        self._where = np.flatnonzero(self.frames)
+        self._frames = torch.as_tensor(self._where, device=device)
         self.sum = torch.zeros((P, R, N, N), dtype=torch.float64, device=device)
 
     def add(self, j, t0, t1, residual):
@@ -305,11 +313,11 @@ class HaloAccumulator:
 
         residual : Tensor (R, k, n, n) rad
         """
-        idx = np.flatnonzero(self.frames[t0:t1])
-        if idx.size == 0:
+        a, b = np.searchsorted(self._where, (t0, t1))
+        if a == b:
             return
-        e = residual.index_select(1, torch.as_tensor(idx, device=residual.device))
-        self.sum[j] += coronagraphic_halo(e, self.pupil, self.pad, dtype=torch.float32
+        e = residual.index_select(1, self._frames[a:b] - t0)
+        self.sum[j] += coronagraphic_halo(e, self._pupil, self.pad, dtype=torch.float32
                                           ).to(torch.float64).sum(1)
 
     def mean(self) -> np.ndarray:

@@ -367,8 +367,9 @@ class _ReadOnly:
 
 
 def _check_prediction(pred, entry, y, shape, dtype, device, t0):
-    """The contract on a block's predictions: a finite Tensor of ``shape`` (R, k, n, n); cast
-    to the run's dtype and device."""
+    """The contract on a block's predictions: a Tensor of ``shape`` (R, k, n, n), floating
+    point; cast to the run's dtype and device. Whether its values are finite is looked at
+    for all predictors of a block at once (:func:`_check_finite`)."""
 
     if not isinstance(y, torch.Tensor):
         raise PluginError(f"{_who(pred, entry)}: step_block returned {type(y).__name__}, "
@@ -380,20 +381,32 @@ def _check_prediction(pred, entry, y, shape, dtype, device, t0):
     if not (y.is_floating_point()):
         raise PluginError(f"{_who(pred, entry)}: step_block returned dtype {y.dtype}, "
                           f"expected a floating-point Tensor")
-    y = y.to(device=device, dtype=dtype)
-    # One read, no (R, k, n, n) temporaries: the sum is finite when every value is; a sum of
-    # finite values that overflows is looked at in full and passes.
-    if math.isfinite(float(y.sum())):
-        return y
-    finite = torch.isfinite(y)
-    if not bool(finite.all()):
-        r, f = (int(i) for i in (~finite).reshape(shape[0], shape[1], -1).any(-1)
-                .nonzero()[0])
+    return y.to(device=device, dtype=dtype)
+
+
+def _check_finite(blocks, t0):
+    """Refuse the first predictor whose block of predictions holds a NaN or inf.
+
+    ``blocks`` lists (pred, entry, y) with y (R, k, n, n), every y in the run's dtype. The
+    values are read back once per block for all predictors — the sum of their sums, finite
+    when every value is (on an accelerator each read is a wait for the device); a sum of
+    finite values that overflows is looked at in full and passes.
+    """
+    if not blocks:
+        return
+    sums = torch.stack([y.sum() for _, _, y in blocks])
+    if math.isfinite(float(sums.sum())):
+        return
+    for pred, entry, y in blocks:
+        finite = torch.isfinite(y)
+        if bool(finite.all()):
+            continue
+        R, k = y.shape[:2]
+        r, f = (int(i) for i in (~finite).reshape(R, k, -1).any(-1).nonzero()[0])
         what = "NaN" if bool(torch.isnan(y[r, f]).any()) else "inf"
         raise PluginError(f"{_who(pred, entry)}: step_block returned {what} for frame "
                           f"{t0 + f} (realisation index {r} of the chunk); expected finite "
                           f"predictions")
-    return y
 
 
 def run_chunk(case, realisations: Sequence[int], components: Components | None = None,
@@ -609,7 +622,10 @@ class _Records:
         n = case.config.system.n
         self.entries, self.R, self.T, self.n = entries, R, T, n
         P = len(entries)
-        self.rms = torch.full((P, R, T), math.nan, dtype=torch.float64)
+        # Kept where the run computes and copied to the host once, at the end: on an
+        # accelerator a copy per block and predictor is a wait for the device.
+        self.device = device
+        self.rms = torch.full((P, R, T), math.nan, dtype=torch.float64, device=device)
         self.extras: dict = {}
         self.probes = case.config.outputs.probes
         if self.probes:
@@ -617,12 +633,13 @@ class _Records:
             self.pidx, self.pok, self.pnan = pidx.to(device), pok, (~pok).to(device)
             m_side = PROBE_SIDE
             shape = (R, T, len(self.probes), m_side, m_side)
-            self.probe_phase = torch.full(shape, math.nan, dtype=torch.float64)
-            self.probe_meas = torch.full(shape, math.nan, dtype=torch.float64)
+            self.probe_phase = torch.full(shape, math.nan, dtype=torch.float64, device=device)
+            self.probe_meas = torch.full(shape, math.nan, dtype=torch.float64, device=device)
         self.snaps = list(case.snapshot_frames)
         # Coefficients are kept at the probe points, or at the centre point without probes.
         self.points = list(self.probes) or [(n // 2, n // 2)]
         self.snap_points = [r * n + c for r, c in self.points]
+        self.snap_index = torch.tensor(self.snap_points, dtype=torch.long, device=device)
         self.coefs = [[None] * len(self.snaps) for _ in entries]
         self.halo = None
         con = case.config.outputs.contrast
@@ -639,14 +656,14 @@ class _Records:
         for out, x in ((self.probe_phase, phi), (self.probe_meas, m)):
             x = x.reshape(R, k, n * n).index_select(-1, self.pidx).reshape(R, k,
                                                                            *self.pok.shape)
-            out[:, t0:t1] = x.masked_fill(self.pnan, math.nan).cpu().double()
+            out[:, t0:t1] = x.masked_fill(self.pnan, math.nan)
 
     def predictor(self, j, pred, t0, t1, residual, index):
         """Predictor j's RMS of frames t0..t1-1 (``residual`` (R, k, n, n) rad, ``index`` the
         valid points or None), its halo (``outputs.contrast``), its extras and, at snapshot
         frames, its coefficients (both optional members: NaN for a predictor without them)."""
         entry, R, k = self.entries[j], self.R, t1 - t0
-        self.rms[j, :, t0:t1] = piston_removed_rms(residual, index).cpu().double()
+        self.rms[j, :, t0:t1] = piston_removed_rms(residual, index)
         if self.halo is not None:
             self.halo.add(j, t0, t1, residual)
         extras = (_guarded(pred, entry, "extra_outputs", t0, t1, pred.extra_outputs)
@@ -659,10 +676,12 @@ class _Records:
                                         f"Tensor (R, k) = ({R}, {k}) at frames {t0}-{t1 - 1}")
         for name, val in extras.items():
             arr = self.extras.setdefault(name, torch.full((len(self.entries), R, self.T),
-                                                          math.nan, dtype=torch.float64))
+                                                          math.nan, dtype=torch.float64,
+                                                          device=self.device))
             arr[j, :, t0:t1] = _guarded(
                 pred, entry, f"extra output {name!r} (expected R x k = {R} x {k} values)",
-                t0, t1, lambda: torch.as_tensor(val).reshape(R, k).cpu().double())
+                t0, t1, lambda: torch.as_tensor(val, device=self.device).reshape(R, k)
+                .to(torch.float64))
         for i, f in enumerate(self.snaps):
             if f == t1 - 1:
                 self.coefs[j][i] = self._coefficients(pred, entry, t0, t1)
@@ -680,17 +699,19 @@ class _Records:
             raise _contract_error(pred, f"{_who(pred, entry)}: coefficients returned {got}, "
                                         f"expected a Tensor of shape ({R}, {S}, n_reg) "
                                         f"(R, S, n_reg) at frame {t1 - 1}")
-        return c[:, self.snap_points].permute(1, 0, 2).cpu().double().numpy()
+        return c.index_select(1, self.snap_index.to(c.device)).permute(1, 0, 2).cpu().double(
+        ).numpy()
 
     def arrays(self) -> dict:
-        out = {RESIDUAL_RMS.key(): self.rms.numpy()}
+        host = lambda t: t.cpu().numpy()       # noqa: E731
+        out = {RESIDUAL_RMS.key(): host(self.rms)}
         if self.halo is not None:
             out["contrast_halo"] = self.halo.mean()
         for name, arr in self.extras.items():
-            out[PREDICTOR_EXTRA.key(name)] = arr.numpy()
+            out[PREDICTOR_EXTRA.key(name)] = host(arr)
         if self.probes:
-            out[PROBE_PHASE.key()] = self.probe_phase.numpy()
-            out[PROBE_MEASUREMENT.key()] = self.probe_meas.numpy()
+            out[PROBE_PHASE.key()] = host(self.probe_phase)
+            out[PROBE_MEASUREMENT.key()] = host(self.probe_meas)
         if self.snaps:
             for j, p in enumerate(self.entries):
                 out[COEFFICIENTS.key(p.name)] = np.stack(self.coefs[j])
@@ -752,7 +773,7 @@ def _run_chunk(case, realisations, comp, progress, block=None):
         records.frames(t0, t1, phi, m)
         inputs = _ReadOnly([("the measurements M", m), ("the wind speed", v),
                             ("the wind direction", theta), ("the layers' wind speeds", vl)])
-        shared = {}
+        shared, made = {}, []
         for j, pred in enumerate(preds):
             entry = entries[j]
             watched, before = inputs.start((_REGRESSORS, W) for W in shared.values())
@@ -777,10 +798,12 @@ def _run_chunk(case, realisations, comp, progress, block=None):
             # Predictions for frames t0 .. t1-1+d: the ring's d, then this block's k.
             every = torch.cat([ring[j], y], dim=1)
             ring[j] = every[:, k:]
+            made.append((pred, entry, every[:, d:]))
             records.predictor(j, pred, t0, t1, phi - every[:, :k], index)
             _ReadOnly.check(watched, before, pred, entry, t0, t1)
             if handed[j] and groups[j][-1] == j:
                 del shared[groups[j][0]]           # free it as soon as the group is done
+        _check_finite(made, t0)
         if progress is not None:
             progress(k)
 

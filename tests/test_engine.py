@@ -228,19 +228,22 @@ def test_real_subsystems_do_not_depend_on_the_chunk():
 
 
 def test_prediction_check_passes_finite_values_whose_sum_overflows():
-    """The finiteness check reads a block's sum first; finite predictions whose sum overflows
-    to inf are still accepted, and a single NaN or inf is still refused."""
+    """The finiteness check reads the sum of a block's sums first (once for all predictors);
+    finite predictions whose sum overflows to inf are still accepted, and a single NaN or inf
+    is still refused, naming the predictor that returned it."""
     import math
     import types
 
-    from mcengine.engine import _check_prediction
+    from mcengine.engine import _check_finite
     from mcengine.registry import PluginError
 
+    good = types.SimpleNamespace(name="good", kind="x")
     entry = types.SimpleNamespace(name="p", kind="x")
     big = torch.full((2, 3, 4, 4), 1e308, dtype=torch.float64)
-    assert _check_prediction(object(), entry, big, big.shape, torch.float64, "cpu", 0) is big
+    _check_finite([(object(), good, big), (object(), entry, big)], 0)
     for bad, word in ((math.nan, "NaN"), (math.inf, "inf")):
         y = torch.zeros(2, 3, 4, 4, dtype=torch.float64)
         y[1, 2, 0, 3] = bad
-        with pytest.raises(PluginError, match=f"returned {word} for frame 2 .realisation index 1"):
-            _check_prediction(object(), entry, y, y.shape, torch.float64, "cpu", 0)
+        with pytest.raises(PluginError, match=f"'p'.*returned {word} for frame 2 .realisation "
+                                              f"index 1"):
+            _check_finite([(object(), good, big), (object(), entry, y)], 0)

@@ -197,9 +197,11 @@ class IdealPredictor(Predictor):
         speed, direction : Tensor (R, k) or (R, L, k)
             m/s and degrees; (R, L, k) with ``fractions`` (L,) Cn² fractions and ``L0`` (L,).
         """
-        v = torch.as_tensor(speed, dtype=torch.float64).cpu()
-        self._wind = (self.t, v.shape[-1], v, torch.as_tensor(direction, dtype=torch.float64).cpu(),
-                      fractions, L0)
+        # designed on the host: speed and direction come back in one copy
+        v = torch.as_tensor(speed, dtype=torch.float64)
+        th = torch.as_tensor(direction, dtype=torch.float64, device=v.device)
+        v, th = torch.stack([v, th]).cpu() if v.shape == th.shape else (v.cpu(), th.cpu())
+        self._wind = (self.t, v.shape[-1], v, th, fractions, L0)
 
     def _observed(self, t0, k):
         """Whether observe_wind covered frames t0 .. t0 + k − 1."""

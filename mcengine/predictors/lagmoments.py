@@ -81,6 +81,7 @@ class LagLayout:
         self.c_index = torch.tensor([index[(oy, ox, self.d + q)] for q, oy, ox in taps])
         self._groups = {}
         self._offsets = {}
+        self._on = {}
 
     def entry_offsets(self, m):
         """Tensor (n_reg, n_reg) long: where entry (i, j) of C sits in the planes of
@@ -115,8 +116,24 @@ class LagLayout:
     def n_reg(self):
         return len(self.taps)
 
-    def groups(self, K):
-        """The runs of the first K sums that share a shift (dy, dx): (k0, k1, dy, dx, lags)."""
+    def on(self, key, index, device):
+        """``index`` on ``device``, copied there once per layout and device: on an accelerator
+        a copy per frame or window is a host round trip."""
+        device = torch.device(device)
+        if device.type == "cpu":
+            return index
+        if (key, device) not in self._on:
+            self._on[key, device] = index.to(device)
+        return self._on[key, device]
+
+    def groups(self, K, device="cpu"):
+        """The runs of the first K sums that share a shift (dy, dx): (k0, k1, dy, dx, lags),
+        the lags on ``device``."""
+        if torch.device(device).type != "cpu":
+            # every group's lags in one copy, each group a view of it
+            host = self.groups(K)
+            lags = self.on(("lags", K), torch.cat([g[4] for g in host]), device)
+            return [(k0, k1, dy, dx, lags[k0:k1]) for k0, k1, dy, dx, _ in host]
         if K not in self._groups:
             out, c = [], self.combos[:K].tolist()
             k0 = 0
@@ -147,10 +164,11 @@ def lag_sums(layout: LagLayout, F: torch.Tensor, acc: torch.Tensor, u0: int, u1:
         return
     if framekernels.lag_sums(F, acc, P, u0, u1, layout.combos[:K], layout.n_reg):
         return
+    groups = layout.groups(K, F.device)
     for u in range(u0, u1):                     # the same order and roundings as the kernel
         a = F[:, u, P:P + n, P:P + n].unsqueeze(1)
-        for k0, k1, dy, dx, lags in layout.groups(K):
-            b = F.index_select(1, (u - lags).to(F.device))
+        for k0, k1, dy, dx, lags in groups:
+            b = F.index_select(1, u - lags)
             acc[:, k0:k1].add_(a * b[:, :, P + dy:P + dy + n, P + dx:P + dx + n])
 
 
@@ -205,7 +223,7 @@ def window_planes(layout, G, start, end, n):
     """
     R, K_C, P, D = G.shape[0], layout.K_C, layout.pad, layout.kept
     S, N, m = n * n, layout.n_reg, n + 2 * layout.pad
-    c = G[:, layout.c_index.to(G.device)].reshape(R, N, S)
+    c = G[:, layout.on("c", layout.c_index, G.device)].reshape(R, N, S)
     planes = torch.empty((R, layout.Q, K_C, m, m), dtype=G.dtype, device=G.device)
     if all(framekernels.edge_planes(G[r, :K_C].contiguous(), start[r].contiguous(),
                                     end[r].contiguous(), planes[r], P, layout.d,
@@ -233,7 +251,7 @@ def gather_moments(layout, planes, n, points=None):
     """C (R, n_reg, n_reg, S') tap-major from :func:`window_planes`'s planes, for every point
     or for the flat indices ``points`` (Tensor (S',) long)."""
     R, m = planes.shape[0], planes.shape[-1]
-    off = layout.entry_offsets(m).to(planes.device)
+    off = layout.on(("offsets", m), layout.entry_offsets(m), planes.device)
     places = _point_places(n, m, planes.device)
     if points is not None:
         places = places[points]

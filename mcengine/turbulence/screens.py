@@ -67,8 +67,9 @@ from ..registry import PluginError, declared_parameters, resolve, screen_backend
 from ..seeding import realisation_keys, torch_generator
 from .hcipy_backend import HcipyScreens
 from .rotated import RotatedScreens, rotated_memory, rotated_seconds
-from .spectral import (SpectralScreens, along_wind_path, check_constant_direction,
-                       check_speeds, spectral_memory, spectral_seconds)
+from .spectral import (SPEED_ERROR, SpectralScreens, along_wind_path,
+                       check_constant_direction, check_speeds, spectral_memory,
+                       spectral_seconds)
 from .von_karman import von_karman_psd_constant
 
 __all__ = ["PhaseScreens", "SCREEN_GENERATORS", "ScreenBackend", "ScreenGenerator",
@@ -403,13 +404,19 @@ class PhaseScreens:
         """
         v = torch.as_tensor(wind_speed, dtype=torch.float64, device=self.device)
         check_constant_direction(wind_direction, v.shape, self.wind_direction, "the strip's")
-        v = check_speeds(v, self.realisations, self.device)
+        v, bad = check_speeds(v, self.realisations, self.device, defer=True)
         if v.shape[1] == 0:                      # no frames: nothing moves
+            if bool(bad):
+                raise ValueError(SPEED_ERROR)
             return torch.empty((self.realisations, 0, self.n, self.n), dtype=self.dtype,
                                device=self.device)
         s = along_wind_path(self.displacement, self._last_speed, v, self.dt)     # (R, k)
         steps = torch.round(s / self.resolution).to(torch.long)
-        over = steps.max(dim=1).values.cpu() > self._start
+        # the speeds' check and each realisation's farthest step read back together
+        look = torch.cat([steps.max(dim=1).values, bad.reshape(1)]).cpu()
+        if bool(look[-1]):
+            raise ValueError(SPEED_ERROR)
+        over = look[:-1] > self._start
         if bool(over.any()):
             r = int(torch.nonzero(over)[0])
             raise RuntimeError(

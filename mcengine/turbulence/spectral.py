@@ -284,29 +284,46 @@ def wind_path(c0, v_prev, speed, direction, dt, first):
     return torch.cumsum(torch.cat([c0[:, None], inc], dim=1), dim=1)[:, 1:], v[:, -1].clone()
 
 
-def check_speeds(v, R, device=None):
+#: what check_speeds refuses
+SPEED_ERROR = "wind_speed: expected finite speeds >= 0 m/s"
+
+
+def check_speeds(v, R, device=None, *, defer=False):
     """Validated speeds: a float64 Tensor (R, k) of finite values >= 0 m/s; ValueError naming
-    ``wind_speed``."""
+    ``wind_speed``.
+
+    With ``defer`` the values are not read: returns ``(v, bad)``, ``bad`` a long Tensor ()
+    on v's device counting the values that fail (raise ``ValueError(SPEED_ERROR)`` when it
+    is not 0), for a caller that reads it back together with its own checks — on an
+    accelerator each read is a wait for the device."""
     v = torch.as_tensor(v, dtype=torch.float64, device=device)
     if v.ndim != 2 or v.shape[0] != R:
         raise ValueError(f"wind_speed: expected a Tensor (R={R}, k), got shape {tuple(v.shape)}")
-    if torch.any(v < 0) or not torch.all(torch.isfinite(v)):
-        raise ValueError("wind_speed: expected finite speeds >= 0 m/s")
+    bad = (~(v >= 0) | ~torch.isfinite(v)).sum()
+    if defer:
+        return v, bad
+    if bool(bad):
+        raise ValueError(SPEED_ERROR)
     return v
 
 
 def check_wind(v, direction, R, default):
     """Validate speeds (R, k) and directions (R, k) or None; returns float64 tensors."""
-    v = check_speeds(v, R)
+    v, bad = check_speeds(v, R, defer=True)
     if direction is None:
-        th = torch.full_like(v, float(default))
-    else:
-        th = torch.as_tensor(direction, dtype=torch.float64, device=v.device)
-        if th.shape != v.shape:
-            raise ValueError(f"wind_direction: expected a Tensor of the speeds' shape "
-                             f"{tuple(v.shape)} (degrees), got shape {tuple(th.shape)}")
-        if not torch.all(torch.isfinite(th)):
-            raise ValueError("wind_direction: expected finite angles in degrees")
+        if bool(bad):
+            raise ValueError(SPEED_ERROR)
+        return v, torch.full_like(v, float(default))
+    th = torch.as_tensor(direction, dtype=torch.float64, device=v.device)
+    if th.shape != v.shape:
+        raise ValueError(f"wind_direction: expected a Tensor of the speeds' shape "
+                         f"{tuple(v.shape)} (degrees), got shape {tuple(th.shape)}")
+    # both checks read back at once (on an accelerator each read is a wait for the device)
+    bad = torch.stack([bad, (~torch.isfinite(th)).sum()]).cpu()
+    if bool(bad[0]):
+        raise ValueError(SPEED_ERROR)
+    if bool(bad[1]):
+        raise ValueError("wind_direction: expected finite angles in degrees")
     return v, th
 
 
