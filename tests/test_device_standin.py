@@ -6,9 +6,8 @@ their values are computed by the CPU: every output must equal a CPU run's bit fo
 each host round trip (a value read back, a copy between host and device) is recorded with the
 line that asked for it. The budget: in the steady state at most two of each per block of
 frames (one per layer for the screens' checks) — a round trip per frame would be 8 per block
-here — with two stated exceptions, a reset batch's certified solves (one read per training)
-and the pooled kind's solve (one read per solve, every frame by default), so that a real
-device is never made to wait for the host inside a block.
+here — with one stated exception, a batch kind's certified solves (one read per training),
+so that a real device is never made to wait for the host inside a block.
 """
 import json
 import os
@@ -24,7 +23,6 @@ BLOCK = 8
 #: round trips a block may make more than twice, and why
 EXEMPT = {
     "mcengine/predictors/lagmoments.py": "_uncertified",   # once per training
-    "mcengine/predictors/pooled.py": "_solve",             # once per solve
 }
 
 

@@ -145,3 +145,35 @@ def test_frame_sums_from_the_shift_equal_the_full_sums():
              for i in range(0, T - 2, 7)]
     for a, b in zip(full, (torch.cat(z, 1) for z in zip(*parts))):
         torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-10)
+
+
+def test_a_failed_solve_gives_the_same_predictions_read_once_per_block(monkeypatch):
+    """The solves' failures are read once per block and the block rerun from its start with
+    each solve checked when one failed: the predictions are those of checking every solve at
+    once. Failures are forced on about a third of the solves, chosen by the data (the same
+    solves fail in both runs), so blocks with and without a failure both occur."""
+    from mcengine.predictors import pooled as pooled_mod
+
+    real = torch.linalg.cholesky_ex
+
+    def flaky(A, *args, **kw):
+        L, info = real(A, *args, **kw)
+        fail = (A.sum() * 1e3).floor().remainder(3) == 0
+        return L, torch.where(fail, torch.ones_like(info), info)
+
+    n, R, T = 8, 2, 40
+    _, m, _ = stream(n, R, T, 9.0, seed=3)
+    fallbacks = []
+    real_eigen = pooled_mod.eigen_solve
+    monkeypatch.setattr(torch.linalg, "cholesky_ex", flaky)
+    monkeypatch.setattr(pooled_mod, "eigen_solve",
+                        lambda *a, **k: fallbacks.append(1) or real_eigen(*a, **k))
+    deferred = PooledPredictor("a", 3, 2, ctx(n=n, R=R, block=8))
+    at_once = PooledPredictor("b", 3, 2, ctx(n=n, R=R, block=8))
+    at_once._frames = lambda *a: pooled_mod._PooledBase._frames(at_once, *a)   # every solve read
+    ya = torch.cat([deferred.step_block(m[:, t:t + 8]) for t in range(0, T, 8)], 1)
+    checked = len(fallbacks)
+    yb = torch.cat([at_once.step_block(m[:, t:t + 8]) for t in range(0, T, 8)], 1)
+    assert 0 < len(fallbacks) - checked == checked            # the fallback ran, as often
+    assert torch.equal(ya, yb)
+    torch.testing.assert_close(deferred.moments.Rww, at_once.moments.Rww, rtol=0, atol=0)

@@ -26,7 +26,7 @@ from .._torch import torch
 
 from ..schema import Field, positive
 from ._batched import bmm, matmul
-from .analytic import PatternClasses, pattern_index
+from .analytic import PatternClasses, eigen_solve, pattern_index
 from .base import Predictor, register
 from .ideal import TABLE_PARAMETERS, SpeedTable, _patterns, table_bytes
 from .regressors import band_columns, own_index, spatial_taps, stack_lags, tap_points
@@ -224,8 +224,14 @@ def lag0_products(taps, y, Q):
     return rows, g
 
 
-def _solve(Rww, rwy, rcond):
-    """Ridge-stabilised SPD solve; unexcited (edge-truncated) entries get a unit diagonal."""
+def _solve(Rww, rwy, rcond, failed=None):
+    """Ridge-stabilised SPD solve; unexcited (edge-truncated) entries get a unit diagonal.
+
+    Where a factorisation fails (a ridge too small for the precision) every system of the
+    call is solved by its eigen-pseudo-inverse instead (:func:`~.analytic.eigen_solve`).
+    With ``failed`` (a list) the failure is not read back: a bool Tensor () saying whether
+    it happened is appended, the Cholesky solution returned, and the caller redoes the work
+    with ``failed=None`` if any did — on an accelerator each read is a wait for the device."""
     diag = torch.diagonal(Rww, dim1=-2, dim2=-1)
     scale = diag.amax(-1, keepdim=True).clamp_min(torch.finfo(Rww.dtype).tiny)
     dead = diag <= rcond * scale
@@ -234,8 +240,13 @@ def _solve(Rww, rwy, rcond):
     # two triangular solves: torch's cholesky_solve has a large fixed cost per small system
     z = torch.linalg.solve_triangular(L, rwy.unsqueeze(-1), upper=False)
     a = torch.linalg.solve_triangular(L.mT, z, upper=True).squeeze(-1)
-    if bool((info != 0).any()):  # pragma: no cover - only for pathological input
-        a = torch.linalg.lstsq(A, rwy.unsqueeze(-1)).solution.squeeze(-1)
+    if failed is not None:
+        failed.append((info != 0).any())
+    elif bool((info != 0).any()):
+        # eigh, not lstsq: torch's default CPU least squares (gelsy) rounds differently
+        # from call to call, and CUDA's needs full rank
+        n = A.shape[-1]
+        a = eigen_solve(A.reshape(-1, n, n), rwy.reshape(-1, n), rcond).reshape(rwy.shape)
     return a.masked_fill(dead, 0.0)
 
 
@@ -295,6 +306,18 @@ class _PooledBase(Predictor):
     def _record(self):
         """Per-frame bookkeeping after the update (nothing by default)."""
 
+    def _frames(self, G, g, e, k, learn):
+        """The block's frames, each update then ``_refresh``: the coefficients (R, P, n) in
+        force at each frame, None = ZOH."""
+        coefs = []
+        for j in range(k):  # frames of one block: each prediction after that frame's update
+            if learn:
+                self.moments.add(G[:, j], g[:, j], e[:, j])
+                self._refresh(self.t + j)
+            self._record()
+            coefs.append(self._a)
+        return coefs
+
     def _chunk(self, M, wind_speed, W=None):
         # Per-frame spatial taps of its own (W, the point-major block other kinds share, would
         # need transposing back, and tap-major regressors repeat each frame Q times): sums over
@@ -308,13 +331,9 @@ class _PooledBase(Predictor):
         if learn:
             y = (M * self.mask).reshape(R, k, S)
             G, g, e = self.moments.frame_sums(taps, y, xo=xo, consecutive=True)
-        coefs = []                        # (R, P, n) in force at each frame, None = ZOH
-        for j in range(k):  # frames of one block: each prediction after that frame's update
-            if learn:
-                self.moments.add(G[:, j], g[:, j], e[:, j])
-                self._refresh(self.t + j)
-            self._record()
-            coefs.append(self._a)
+        else:
+            G = g = e = None
+        coefs = self._frames(G, g, e, k, learn)
         self.t += k
         if all(a is None for a in coefs):
             out = taps[:, -k:, self.s * self.s // 2]                     # the newest frames
@@ -361,11 +380,30 @@ class PooledPredictor(_PooledBase):
         if self.solve_every < 1:
             raise ValueError(f"{name}: solve_every must be >= 1, got {solve_every}")
         self.rcond = float(rcond)
+        self._failed = None
         self._reset_state()
+
+    def _frames(self, G, g, e, k, learn):
+        # The solves' failures are read once per block, not once per solve: the block runs
+        # with them unread, and again from its start, each solve checked, if one failed.
+        if not learn:
+            return super()._frames(G, g, e, k, learn)
+        m = self.moments
+        start = (m.Rww.clone(), m.rwy.clone(), m.ryy.clone(), m.weight, self._a)
+        self._failed = []
+        try:
+            coefs = super()._frames(G, g, e, k, learn)
+            failed = self._failed
+        finally:
+            self._failed = None
+        if failed and bool(torch.stack(failed).any()):
+            m.Rww, m.rwy, m.ryy, m.weight, self._a = start
+            coefs = super()._frames(G, g, e, k, learn)
+        return coefs
 
     def _refresh(self, t):
         if (t - self.first_update) % self.solve_every == 0:
-            self._a = _solve(self.moments.Rww, self.moments.rwy, self.rcond)
+            self._a = _solve(self.moments.Rww, self.moments.rwy, self.rcond, self._failed)
 
 
 @register("scheduled")
