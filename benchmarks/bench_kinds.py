@@ -15,8 +15,12 @@ runs each kind in both precisions (same run) and prints float64 / float32; a flo
 its first 10 n_reg frames in float64 (:class:`mcengine.predictors.RLS`), so compare it with
 ``--duration 0.75 --start 480``. The last column is issue 23's goal where it sets one.
 
+``--device cuda`` runs the kinds there (the clock is read after ``torch.cuda.synchronize``
+at each block's end, so it times the device's work, not the launches).
+
     python benchmarks/bench_kinds.py [--n 74] [--threads 2] [--repeats 3] [--baseline]
         [--dtypes float64 float32] [--duration 0.25] [--start 64] [--kinds rls batch ...]
+        [--device cuda] [--realisations 2]
 """
 from __future__ import annotations
 
@@ -30,6 +34,7 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir))
 
 from mcengine._alloc import keep_freed_memory  # noqa: E402
+from mcengine._torch import torch  # noqa: E402
 from mcengine.config import parse_config  # noqa: E402
 from mcengine.engine import run_chunk  # noqa: E402
 from mcengine.plan import build_plan  # noqa: E402
@@ -78,8 +83,11 @@ def _ms_per_realisation_frame(case, R, start=64, clock=time.perf_counter):
     """Steady-state ms per realisation-frame: from the first block that starts at or after
     frame ``start`` (set-up, the regressor fill and the first trainings left out)."""
     marks, done = [], [0]
+    cuda = case.config.runtime.device == "cuda"
 
     def note(k):
+        if cuda:
+            torch.cuda.synchronize()
         done[0] += k
         marks.append((clock(), done[0]))
 
@@ -105,15 +113,19 @@ def main(argv=None):
                          "would take as wall time")
     ap.add_argument("--kinds", nargs="+", default=None,
                     help="only the kinds whose label starts with one of these")
+    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    ap.add_argument("--realisations", type=int, default=2)
     args = ap.parse_args(argv)
     keep_freed_memory()                       # as the CLI runs
-    R = 2
+    R = args.realisations
     clock = time.process_time if args.clock == "cpu" else time.perf_counter
     kinds = {k: v for k, v in KINDS.items()
              if args.kinds is None or any(k.startswith(x) for x in args.kinds)}
     variants = [(dt, False) for dt in args.dtypes] + (
         [(dt, True) for dt in args.dtypes] if args.baseline else [])
     print(f"ms per realisation-frame, {args.n} x {args.n}, R = {R}, {args.threads} thread(s), "
+          f"{args.device}"
+          f"{' (' + torch.cuda.get_device_name() + ')' if args.device == 'cuda' else ''}, "
           f"median of {args.repeats}, frames {args.start}-{round(args.duration * 1e3)}, "
           f"{args.clock} time; load "
           f"{os.getloadavg()[0]:.2f}")
@@ -125,7 +137,8 @@ def main(argv=None):
                    "wind": {"model": "constant", "speed": 10.0, "duration": args.duration},
                    "ensemble": {"realisations": R}, "analysis": {"window": [0.0, args.duration]},
                    "predictors": [{"name": "p", **entry}],
-                   "runtime": {"threads": args.threads, "progress": False, "dtype": dt}}
+                   "runtime": {"threads": args.threads, "progress": False, "dtype": dt,
+                               "device": args.device}}
             cases[dt] = build_plan(parse_config(doc)).cases[0]
         times = {v: [] for v in variants}
         for _ in range(args.repeats):             # interleaved: load hits every variant alike

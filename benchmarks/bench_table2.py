@@ -18,6 +18,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir))
 
+from mcengine._torch import torch  # noqa: E402
 from mcengine.config import load_config  # noqa: E402
 from mcengine.engine import run_chunk  # noqa: E402
 from mcengine.plan import build_plan  # noqa: E402
@@ -52,10 +53,16 @@ def main(argv=None):
     case = short.cases[0]
     R = int(short.config.ensemble.realisations)
 
+    cuda = case.config.runtime.device == "cuda"
+
+    def note(k):
+        if cuda:            # time the device's work, not the launches
+            torch.cuda.synchronize()
+        marks.append((time.perf_counter(), k))
+
     t0 = time.perf_counter()
     marks = []
-    run_chunk(case, list(range(R)),
-              progress=lambda k: marks.append((time.perf_counter(), k)))
+    run_chunk(case, list(range(R)), progress=note)
     total = time.perf_counter() - t0
     T = sum(k for _, k in marks)
     # Set-up = time to the first block minus that block's share; loop = the rest per frame.
