@@ -35,11 +35,12 @@ def spatial_sample(request):
     25 m/s): 1800 frames. Many short independent strips rather than a few long ones: frames of
     one strip share its large scales, so at equal frame count the expected standard errors are
     smaller (estimated over seeds: 10-20 % at 0.5-2 m and at every lag for L0 = 80 m; equal
-    within the estimates' errors at 5-10 m for L0 = 24 m), and 6 strips of 60 m peak at 1.5 GB
-    resident (6 of 300 m: 2.7 GB). A realisation's screen depends only on its key, so
-    drawing them 6 at a time gives the numbers of one 30-realisation PhaseScreens."""
+    within the estimates' errors at 5-10 m for L0 = 24 m), and strips of 60 m are drawn 3 at
+    a time (the test process peaks at 1.1 GB resident; 6 at a time 1.25 GB, 6 of 300 m
+    2.7 GB). A realisation's screen depends only on its key, so drawing them 3 at a time
+    gives the numbers of one 30-realisation PhaseScreens."""
     L0 = request.param
-    R, batch, duration, v, dt = 30, 6, 2.4, 25.0, 0.04
+    R, batch, duration, v, dt = 30, 3, 2.4, 25.0, 0.04
     parts = []
     for lo in range(0, R, batch):
         s = PhaseScreens(n=64, r0=R0, L0=L0, dt=dt, realisations=batch,
@@ -70,16 +71,22 @@ def test_spatial_structure_function(spatial_sample):
 @pytest.fixture(scope="module", params=[5.0, 12.0, 20.0])
 def temporal_sample(request):
     v = request.param
-    R, T = 8, 8000
+    R, T, block = 8, 8000, 500
     s = PhaseScreens(n=24, r0=R0, L0=24.0, realisations=R, seed=12, duration=T / 1000,
                      max_speed=v)
-    return v, s.steps(torch.full((R, T), v))
+    # in blocks, as the engine steps: the same frames (the displacement is one running sum
+    # whatever the blocks) without 8000 frames' gather indices and copies at once (0.9 GB)
+    phi = torch.empty((R, T, 24, 24), dtype=torch.float64)
+    for t in range(0, T, block):
+        phi[:, t:t + block] = s.steps(torch.full((R, block), v))
+    return v, phi
 
 
 def test_temporal_structure_function(temporal_sample):
     v, phi = temporal_sample
     for tau_ms in (1, 2, 5, 10, 100):
-        d = ((phi[:, tau_ms:] - phi[:, :-tau_ms]) ** 2).mean(dim=(1, 2, 3)).numpy()
+        # one realisation at a time: a (T, n, n) temporary, not the whole sample's
+        d = np.array([float(((x[tau_ms:] - x[:-tau_ms]) ** 2).mean()) for x in phi])
         theory = von_karman_structure_function(v * tau_ms * 1e-3, R0, 24.0)
         sem = check_ratio(d / theory, 0.05, (v, tau_ms))
         if tau_ms <= 10:
@@ -105,7 +112,8 @@ def test_regressor_covariances(temporal_sample):
             for dx in (-1, 0, 1):
                 w = phi[:, 5 - k:T - 2 - k, 1 + dy:phi.shape[2] - 1 + dy,
                         1 + dx:phi.shape[3] - 1 + dx]
-                d_emp = torch.sub(y, w).square_().mean(dim=(1, 2, 3)).numpy()
+                d_emp = np.array([float(torch.sub(y[r], w[r]).square_().mean())
+                                  for r in range(len(y))])
                 # φ(x, t+2) = φ0(x − s(t+2)), φ(x+δ, t−k) = φ0(x + δ − s(t−k)): they are
                 # |δ + (s(t+2) − s(t−k)) ê| apart (docs/physics.md, with δ = x_j − x_i)
                 sep = np.hypot(dx * 0.5 + v * 1e-3 * (2 + k), dy * 0.5)
@@ -138,26 +146,33 @@ def test_temporal_predictor_gain_matches_theory(temporal_sample):
     T = phi.shape[1]
     # The least-squares fit of y on its Q lagged copies, from their (Q, Q) Gram matrix in
     # float64: the same solution as lstsq on the (37 M, Q) regressor matrix, whose copies
-    # (W, lstsq's workspace, W @ a) took 4.5 GB; one realisation's (Q, 4.6 M) copies at a time
-    # (370 MB), each a product, and the residual still summed point by point.
+    # (W, lstsq's workspace, W @ a) took 4.5 GB. Each lagged copy of a realisation is a
+    # contiguous run of its frames, so every Gram entry is one dot product of two views (no
+    # copy); the residual is still summed point by point, in one (4.6 M) buffer.
     R = phi.shape[0]
 
-    def regressors(r):
-        X = torch.stack([phi[r, Q - 1 - q:T - d - q].reshape(-1) for q in range(Q)])
-        return X, phi[r, Q - 1 + d:].reshape(-1)
+    def lag(r, q):                  # the regressor w(t − q): a view
+        return phi[r, Q - 1 - q:T - d - q].reshape(-1)
+
+    def target(r):
+        return phi[r, Q - 1 + d:].reshape(-1)
 
     G = torch.zeros((Q, Q), dtype=torch.float64)
     b = torch.zeros(Q, dtype=torch.float64)
     for r in range(R):
-        X, y = regressors(r)
-        G += X @ X.T
-        b += X @ y
+        for q in range(Q):
+            b[q] += torch.dot(lag(r, q), target(r))
+            for p in range(q + 1):
+                G[q, p] += torch.dot(lag(r, q), lag(r, p))
+    G = torch.tril(G) + torch.tril(G, -1).T
     a = torch.linalg.solve(G, b)
     resid = zoh = 0.0
     for r in range(R):
-        X, y = regressors(r)
-        resid += float(((y - a @ X) ** 2).sum())
-        zoh += float(((y - X[0]) ** 2).sum())
+        e = target(r).clone()
+        zoh += float(torch.dot(e - lag(r, 0), e - lag(r, 0)))
+        for q in range(Q):
+            e.sub_(lag(r, q), alpha=float(a[q]))
+        resid += float(torch.dot(e, e))
     assert zoh / resid == pytest.approx(gain, rel=0.05)
 
 
