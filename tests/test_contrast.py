@@ -90,14 +90,16 @@ def hold_pairs(n, realisations, pairs, speed, seed, jump=12.0, chunk=4):
     """
     V = jump / DT - 3 * speed
     v = torch.tensor([speed, speed, speed, V], dtype=torch.float64).repeat(pairs)
+    keys = [(seed, c, i) for c in range(realisations // chunk) for i in range(chunk)]
     out = []
-    for c in range(realisations // chunk):
-        s = PhaseScreens(n=n, pitch=PITCH, r0=R0, L0=L0, dt=DT, realisations=chunk,
-                         seed=[(seed, c, i) for i in range(chunk)], wind_direction=0.0,
+    for lo in range(0, len(keys), 2):       # two strips at a time: a screen is its key's alone
+        s = PhaseScreens(n=n, pitch=PITCH, r0=R0, L0=L0, dt=DT, realisations=2,
+                         seed=keys[lo:lo + 2], wind_direction=0.0,
                          dtype=torch.float64, duration=4 * pairs * DT, max_speed=V,
                          resolution=0.01)
-        phi = s.steps(v.expand(chunk, -1)).reshape(chunk, pairs, 4, n, n)
+        phi = s.steps(v.expand(2, -1)).reshape(2, pairs, 4, n, n)
         out.append(phi[:, :, 2] - phi[:, :, 0])
+        del s, phi
     return torch.cat(out)                                   # (R, pairs, n, n)
 
 

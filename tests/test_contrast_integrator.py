@@ -59,7 +59,10 @@ def _run(R, duration, noise_rms=0.0):
            "runtime": {"threads": 1, "progress": False},
            "outputs": {"figures": False, "contrast": {"every": 4, "pad": PAD}}}
     case = build_plan(parse_config(doc)).cases[0]
-    return case, engine.run_chunk(case, list(range(R)))
+    # two chunks: a realisation's numbers do not depend on its chunk, and each chunk's strips
+    # are drawn at once (16 realisations of 288 m: 1.6 GB resident; 8: less)
+    half = [engine.run_chunk(case, list(range(lo, min(lo + 8, R)))) for lo in range(0, R, 8)]
+    return case, {"contrast_halo": np.concatenate([h["contrast_halo"] for h in half], axis=1)}
 
 
 def _transfer(gain, d=D, M=1 << 14):
