@@ -21,15 +21,23 @@ R0, L0, DT, V, T = 0.769, 8.0, 1e-3, 12.0, 0.2
 
 def temporal_d(phi, lags):
     """Per-realisation D(τ) at ``lags`` frames: phi (R, F, n, n) -> (R, len(lags))."""
-    return np.stack([((phi[:, k:] - phi[:, :-k]) ** 2).mean(dim=(1, 2, 3)).numpy()
-                     for k in lags], 1)
+    # one realisation at a time: (F, n, n) temporaries, not the whole sample's
+    return np.array([[float(((x[k:] - x[:-k]) ** 2).mean()) for k in lags] for x in phi])
 
 
 def screen_frames(screens, shape, speed, frames):
-    """``frames`` frames at a constant ``speed`` (blocks of 500), float64; ``shape`` is (R,)
-    or (R, L) for layered screens."""
-    v = torch.full((*shape, 500), speed)
-    return torch.cat([screens.steps(v) for _ in range(frames // 500)], 1).double()
+    """``frames`` frames at a constant ``speed`` (blocks of 100: the innovations of a block
+    are drawn at once, and the frames do not depend on the blocks), float64; ``shape`` is
+    (R,) or (R, L) for layered screens."""
+    assert frames % 100 == 0, frames
+    v = torch.full((*shape, 100), speed)
+    out = None
+    for t in range(0, frames, 100):
+        x = screens.steps(v)
+        if out is None:
+            out = torch.empty((x.shape[0], frames, *x.shape[2:]), dtype=torch.float64)
+        out[:, t:t + 100] = x
+    return out
 
 
 def closed_form(speed, lags, timescale=T, r0=R0):
