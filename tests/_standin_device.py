@@ -11,7 +11,7 @@ device memory. :func:`standin` registers torch's PrivateUse1 key as a Python bac
 ``standin`` are :class:`DeviceTensor` wrappers around CPU tensors: each operation runs on the
 wrapped tensors (so the numbers are the CPU's torch path, bit for bit), mixing a wrapper with a
 CPU tensor of one or more dimensions raises as CUDA would, and each round trip is recorded with
-the mcengine line that asked for it.
+the line that asked for it (mcengine's or a plugin's).
 
 What it cannot stand in for: CUDA's own kernels (their rounding, their speed) and streams;
 ``torch.Generator(device="standin")`` is a CPU generator (the stand-in patches the class for
@@ -72,13 +72,18 @@ class DeviceTensor(torch.Tensor):
         return f"DeviceTensor({self.inner!r})"
 
 
+_ROOT = __file__.replace("\\", "/").rsplit("/tests/", 1)[0] + "/"
+
+
 def _where() -> str:
-    """The innermost mcengine frame that asked (file:line function)."""
+    """The innermost frame of this repository's code that asked (mcengine, a plugin under
+    examples/ ...; path:line function), outside the stand-in itself."""
     for fr in reversed(traceback.extract_stack()[:-2]):
-        if "/mcengine/" in fr.filename.replace("\\", "/"):
-            path = fr.filename.replace("\\", "/").split("/mcengine/", 1)[1]
-            return f"mcengine/{path}:{fr.lineno} {fr.name}"
-    return "<outside mcengine>"
+        path = fr.filename.replace("\\", "/")
+        if (path.startswith(_ROOT) and "/site-packages/" not in path
+                and not path.endswith("/_standin_device.py")):
+            return f"{path[len(_ROOT):]}:{fr.lineno} {fr.name}"
+    return "<outside the repository>"
 
 
 class _Factories(TorchFunctionMode):

@@ -8,6 +8,7 @@ takes torch's paths too: the two runs do the same arithmetic and must agree bit 
 import dataclasses
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -53,6 +54,17 @@ CASES = {
                               {"name": "ideal", "kind": "ideal", "spatial": 3, "temporal": 2}],
                "outputs": {"figures": False, "contrast": {"every": 2}},
                "analysis": {"window": [0.03, 0.08], "reference": "integrator"}},
+    # the example plugins (examples/): a predictor from outside is device-agnostic too
+    "plugins": {"system": {"n": 10, "delay": 2}, "atmosphere": {"L0": 24.0},
+                "wind": {"model": "constant", "speed": 10.0, "duration": 0.08},
+                "predictors": [{"name": "eof", "kind": "eof_predictor:EOFPredictor",
+                                "spatial": 3, "temporal": 2, "history": 0.04,
+                                "retrain": 0.02, "ridge": 1.0e-3},
+                               {"name": "fls", "kind": "minimal_predictor:ForgettingLS",
+                                "spatial": 3, "temporal": 2, "forgetting": 0.99,
+                                "every": 5}],
+                "outputs": {"figures": False},
+                "analysis": {"window": [0.03, 0.08]}},
     # a turning wind on the axis grid, float32
     "turning": {"system": {"n": 10, "delay": 2}, "atmosphere": {"L0": 24.0},
                 "wind": {"model": "constant", "speed": 12.0, "duration": 0.08,
@@ -69,7 +81,8 @@ def _case(label, block):
     doc = {"name": label, "ensemble": {"seed": 5, "realisations": 2}, **CASES[label]}
     doc["runtime"] = {"progress": False, "threads": 1, "kernel": "torch", "block": block,
                       **doc.get("runtime", {})}
-    return build_plan(parse_config(doc)).cases[0]
+    examples = Path(__file__).resolve().parent.parent / "examples" / "standin.yaml"
+    return build_plan(parse_config(doc, source=str(examples))).cases[0]
 
 
 def main(labels, block):

@@ -33,20 +33,20 @@ def runs(tmp_path_factory):
                 "MCENGINE_CACHE": str(tmp_path_factory.mktemp("cache")),
                 "PYTHONPATH": os.pathsep.join([str(HERE.parent), env.get("PYTHONPATH", "")])})
     proc = subprocess.run([sys.executable, str(HERE / "_standin_run.py"), str(BLOCK),
-                           "strip", "layers", "turning"],
+                           "strip", "layers", "turning", "plugins"],
                           cwd=HERE, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return {r["case"]: r for r in map(json.loads, proc.stdout.splitlines())}
 
 
-@pytest.mark.parametrize("case", ["strip", "layers", "turning"])
+@pytest.mark.parametrize("case", ["strip", "layers", "turning", "plugins"])
 def test_a_run_on_the_device_equals_the_cpu_run(runs, case):
     r = runs[case]
     assert "residual_rms" in r["keys"]
     assert r["differ"] == [], f"{case}: differs from the CPU run in {r['differ']}"
 
 
-@pytest.mark.parametrize("case", ["strip", "layers", "turning"])
+@pytest.mark.parametrize("case", ["strip", "layers", "turning", "plugins"])
 def test_no_round_trip_per_frame(runs, case):
     r = runs[case]
     blocks = r["blocks"]
