@@ -35,17 +35,21 @@ def spatial_sample(request):
     25 m/s): 1800 frames. Many short independent strips rather than a few long ones: frames of
     one strip share its large scales, so at equal frame count the expected standard errors are
     smaller (estimated over seeds: 10-20 % at 0.5-2 m and at every lag for L0 = 80 m; equal
-    within the estimates' errors at 5-10 m for L0 = 24 m), and strips of 60 m are drawn 3 at
-    a time (the test process peaks at 1.1 GB resident; 6 at a time 1.25 GB, 6 of 300 m
-    2.7 GB). A realisation's screen depends only on its key, so drawing them 3 at a time
-    gives the numbers of one 30-realisation PhaseScreens."""
+    within the estimates' errors at 5-10 m for L0 = 24 m). Frames 1 m apart need no 1 mm
+    lattice (the default, for per-frame displacements of millimetres): on a 1 cm one the
+    grid points are still lattice points, where the folded spectrum makes the strip's
+    covariance exact, and the strips take a tenth of the draws (4 s instead of 37 s, 0.55
+    instead of 1.1 GB). A realisation's screen depends only on its key, so drawing them 10
+    at a time gives the numbers of one 30-realisation PhaseScreens. Over seeds 11-13 the
+    ratios came out 0.97-1.02 (0.92 at 10 m, L0 = 80 m, within its 3 s.e. of 0.12) and the
+    smallest lag's s.e. 0.004-0.011."""
     L0 = request.param
-    R, batch, duration, v, dt = 30, 3, 2.4, 25.0, 0.04
+    R, batch, duration, v, dt = 30, 10, 2.4, 25.0, 0.04
     parts = []
     for lo in range(0, R, batch):
         s = PhaseScreens(n=64, r0=R0, L0=L0, dt=dt, realisations=batch,
                          seed=[(11, r) for r in range(lo, lo + batch)], duration=duration,
-                         max_speed=v, dtype=torch.float32)
+                         max_speed=v, dtype=torch.float32, resolution=0.01)
         parts.append(s.steps(torch.full((batch, round(duration / dt)), v)))
         del s  # before the next batch's strip is drawn
     return L0, torch.cat(parts).double()
