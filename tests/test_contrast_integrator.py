@@ -22,12 +22,14 @@ sample is the travel in pupil diameters, not the frames (and the cost is the str
 (48 m/s at 200 Hz): 1200 frames carry each realisation 14 D, and 16 realisations give about
 220 pupil diameters of screen. r0 = 3 m at the sensing wavelength keeps the residual near
 0.2 rad², and f·v dt = 0.034-0.23 over 3-20 λ/D spans the loop's rejection (ω = 0.22 rad,
-|H_rej|² = 0.20) to its overshoot (ω = 1.44 rad, |H_rej|² = 1.95). Measured (seed 21, printed
-on failure): the relative standard error over realisations of a ±30° band mean is 1.5-2.0 %
-in 3-5 λ/D and ≤ 1.1 % beyond, noise-free and with noise; the ratios came out 0.985-1.014 and
-0.986-1.007. So ±5 % is ≥ 2.5 SE at the worst band and ≥ 4.5 SE beyond; the test asserts SE
-< 2.5 % (±5 % ≥ 2 SE), so a tolerance the sample cannot resolve fails instead of passing by
-luck. About 30 s per run on one loaded core, two runs.
+|H_rej|² = 0.20) to its overshoot (ω = 1.44 rad, |H_rej|² = 1.95). The screens step on a
+1 cm lattice (``atmosphere.resolution``; 24 steps per frame), where the strip is as exact as
+on the default 1 mm one at a tenth of the draws. Measured (seed 21, printed on failure): the
+relative standard error over realisations of a ±30° band mean is 1.6-2.2 % in 3-5 λ/D and
+≤ 1.0 % beyond, noise-free and with noise; the ratios came out 0.995-1.006 (0.985-1.014 and
+0.986-1.007 on the 1 mm lattice). So ±5 % is ≥ 2.3 SE at the worst band and ≥ 5 SE beyond;
+the test asserts SE < 2.5 % (±5 % ≥ 2 SE), so a tolerance the sample cannot resolve fails
+instead of passing by luck. About 7 s on one core (33 s on the 1 mm lattice).
 """
 import numpy as np
 import pytest
@@ -51,7 +53,7 @@ def _run(R, duration, noise_rms=0.0):
     noise = {"noise_rms": noise_rms} if noise_rms else {"noise_ratio": 0.0}
     doc = {"name": "integrator-halo",
            "system": {"n": N, "pitch": PITCH, "delay": D, "loop_rate": RATE, **noise},
-           "atmosphere": {"r0": R0, "r0_wavelength": 2.2e-6, "L0": L0},
+           "atmosphere": {"r0": R0, "r0_wavelength": 2.2e-6, "L0": L0, "resolution": 0.01},
            "wind": {"model": "constant", "speed": V, "duration": duration},
            "ensemble": {"realisations": R, "seed": 21},
            "predictors": [{"name": "int", "kind": "integrator", "gain": GAIN, "leak": 0.0}],
@@ -59,10 +61,7 @@ def _run(R, duration, noise_rms=0.0):
            "runtime": {"threads": 1, "progress": False},
            "outputs": {"figures": False, "contrast": {"every": 4, "pad": PAD}}}
     case = build_plan(parse_config(doc)).cases[0]
-    # two chunks: a realisation's numbers do not depend on its chunk, and each chunk's strips
-    # are drawn at once (16 realisations of 288 m: 1.6 GB resident; 8: less)
-    half = [engine.run_chunk(case, list(range(lo, min(lo + 8, R)))) for lo in range(0, R, 8)]
-    return case, {"contrast_halo": np.concatenate([h["contrast_halo"] for h in half], axis=1)}
+    return case, engine.run_chunk(case, list(range(R)))
 
 
 def _transfer(gain, d=D, M=1 << 14):
@@ -108,7 +107,6 @@ def _check(halo, sigma2, label):
 
 
 @pytest.mark.slow
-@pytest.mark.exclusive
 def test_integrator_halo_is_the_rejection_at_the_tone_times_turbulence_plus_noise():
     """Noise-free, then with σ = 0.3 rad white noise per point and frame (N_g = 0.6 at g = 0.5,
     d = 2: its flat σ² N_g term then carries most of the halo across the wind at 20 λ/D): each
