@@ -79,6 +79,9 @@ def test_piston_removed_theory_is_exact_for_white_noise():
                                atol=1e-15)
 
 
+RESOLUTION = 0.02
+
+
 def hold_pairs(n, realisations, pairs, speed, seed, jump=12.0, chunk=4):
     """Noise-free hold residuals e = φ(t) − φ(t − d), d = 2 frames, on the strip.
 
@@ -86,7 +89,9 @@ def hold_pairs(n, realisations, pairs, speed, seed, jump=12.0, chunk=4):
     2 v dt apart (the trapezoidal path), and the jump V moves the screen ``jump`` metres to
     the next group, so one realisation gives many nearly independent pupils (a halo
     decorrelates only as new screen enters the pupil, over ~D of travel) at the cost of one
-    strip. A 1 cm lattice keeps 2 v dt = 2 cm a whole number of steps.
+    strip. A 2 cm lattice (RESOLUTION) keeps each group's start (a whole number of jumps of
+    12 or 18 m) and the pair's 2 v dt (2 cm at 10 m/s, 4 cm at 20) whole numbers of steps, so
+    the pair is exactly 2 v dt apart; frames 1 and 3 are not used.
     """
     V = jump / DT - 3 * speed
     v = torch.tensor([speed, speed, speed, V], dtype=torch.float64).repeat(pairs)
@@ -96,7 +101,7 @@ def hold_pairs(n, realisations, pairs, speed, seed, jump=12.0, chunk=4):
         s = PhaseScreens(n=n, pitch=PITCH, r0=R0, L0=L0, dt=DT, realisations=2,
                          seed=keys[lo:lo + 2], wind_direction=0.0,
                          dtype=torch.float64, duration=4 * pairs * DT, max_speed=V,
-                         resolution=0.01)
+                         resolution=RESOLUTION)
         phi = s.steps(v.expand(2, -1)).reshape(2, pairs, 4, n, n)
         out.append(phi[:, :, 2] - phi[:, :, 0])
         del s, phi
@@ -106,11 +111,12 @@ def hold_pairs(n, realisations, pairs, speed, seed, jump=12.0, chunk=4):
 @pytest.mark.slow
 @pytest.mark.exclusive
 def test_hold_halo_matches_theory_along_and_across_the_wind(one_thread):
-    """74², 10 m/s (about 30 s). 16 realisations × 40 pairs 18 m apart: 720 m of screen,
+    """74², 10 m/s (about 11 s). 16 realisations × 40 pairs 18 m apart: 720 m of screen,
     about 20 pupils per realisation. Measured on seeds 8 and 9: the relative SE over
     realisations of a band mean is ≤ 2.0 % (3-5 λ/D) and ≤ 1.1 % beyond 5 λ/D, so ±5 % is
     ≥ 2.5 SE at the worst band and ≥ 4.5 SE beyond it; the ratios came out 0.99-1.02 (48²:
-    0.98-1.02 on three seeds)."""
+    0.98-1.02 on three seeds) on a 1 cm lattice, 0.985-1.017 on the 2 cm one used now (the
+    band means' SE 1.7-2.0 % at 3-5 λ/D, ≤ 1.2 % beyond; 11 s instead of 17)."""
     n, pad, v = 74, 2, 10.0
     e = hold_pairs(n, 16, 40, v, seed=8, jump=18.0)
     # per realisation (R, N, N), in float32 as the engine computes it
