@@ -109,7 +109,6 @@ def hold_pairs(n, realisations, pairs, speed, seed, jump=12.0, chunk=4):
 
 
 @pytest.mark.slow
-@pytest.mark.exclusive
 def test_hold_halo_matches_theory_along_and_across_the_wind(one_thread):
     """74², 10 m/s (about 11 s). 16 realisations × 40 pairs 18 m apart: 720 m of screen,
     about 20 pupils per realisation. Measured on seeds 8 and 9: the relative SE over
