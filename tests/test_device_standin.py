@@ -16,8 +16,15 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch.utils.backend_registration as _registration
 
 HERE = Path(__file__).resolve().parent
+
+# a Python backend for PrivateUse1 needs a recent torch (older ones within the project's
+# torch>=2.2 lack the registration helper): skip there rather than fail
+pytestmark = pytest.mark.skipif(
+    not hasattr(_registration, "_setup_privateuseone_for_python_backend"),
+    reason="this torch cannot register a Python backend (torch.utils.backend_registration)")
 BLOCK = 8
 
 #: round trips a block may make more than twice, and why
