@@ -106,3 +106,17 @@ print([k for k, _, _ in rec.events])
     assert "mixed: True" in lines
     assert "refused: numpy" in lines and "refused: data_ptr" in lines
     assert lines[-1] == "['sync', 'to host', 'to device']"
+
+
+def test_the_recipe_in_docs_predictors_runs(tmp_path):
+    """docs/predictors.md's "check a plugin without a GPU" block, run as written."""
+    text = (HERE.parent / "docs" / "predictors.md").read_text(encoding="utf-8")
+    block = text.split("To check a plugin without a GPU", 1)[1].split("```python\n", 1)[1]
+    code = block.split("```", 1)[0]
+    env = dict(os.environ)
+    env.update({"CC": str(tmp_path / "cc"), "MCENGINE_CACHE": str(tmp_path / "cache"),
+                "PYTHONPATH": os.pathsep.join([str(HERE.parent), env.get("PYTHONPATH", "")])})
+    out = subprocess.run([sys.executable, "-c", code], cwd=HERE.parent, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "sync examples/minimal_predictor.py" in out.stdout, out.stdout
