@@ -129,11 +129,14 @@ class LagLayout:
     def groups(self, K, device="cpu"):
         """The runs of the first K sums that share a shift (dy, dx): (k0, k1, dy, dx, lags),
         the lags on ``device``."""
-        if torch.device(device).type != "cpu":
-            # every group's lags in one copy, each group a view of it
-            host = self.groups(K)
-            lags = self.on(("lags", K), torch.cat([g[4] for g in host]), device)
-            return [(k0, k1, dy, dx, lags[k0:k1]) for k0, k1, dy, dx, _ in host]
+        device = torch.device(device)
+        if device.type != "cpu":
+            key = (("groups", K), device)
+            if key not in self._on:     # every group's lags in one copy, each a view of it
+                host = self.groups(K)
+                lags = torch.cat([g[4] for g in host]).to(device)
+                self._on[key] = [(k0, k1, dy, dx, lags[k0:k1]) for k0, k1, dy, dx, _ in host]
+            return self._on[key]
         if K not in self._groups:
             out, c = [], self.combos[:K].tolist()
             k0 = 0
