@@ -40,9 +40,9 @@ SYNCS = {aten._local_scalar_dense.default, aten.is_nonzero.default, aten.equal.d
          aten.unique_consecutive.default, aten._unique2.default, aten.unique_dim.default,
          aten.repeat_interleave.Tensor, aten.argwhere.default}
 
-#: ops where CUDA accepts CPU tensors beside device ones (cross-device copies and indices)
-_CROSS = {aten.copy_.default, aten._to_copy.default, aten.index.Tensor,
-          aten.index_put_.default, aten.index_put.default, aten._index_put_impl_.default}
+#: indexing ops, where CUDA accepts host index tensors (copying them to the device)
+_INDEX = {aten.index.Tensor, aten.index_put_.default, aten.index_put.default,
+          aten._index_put_impl_.default}
 
 
 def _is_standin(device) -> bool:
@@ -114,10 +114,12 @@ class _Dispatch(TorchDispatchMode):
         ours = [a for a in flat if isinstance(a, DeviceTensor)]
         host = [a for a in flat if isinstance(a, torch.Tensor) and not isinstance(a, DeviceTensor)]
         rec = self.recorder
-        to_device = _is_standin(kwargs.get("device"))
+        target = kwargs.get("device")
+        to_device = _is_standin(target)
+        to_host = (func is aten._to_copy.default and target is not None
+                   and torch.device(target).type == "cpu")
         if func is aten._to_copy.default:
-            target = kwargs.get("device")
-            if ours and target is not None and torch.device(target).type == "cpu":
+            if ours and to_host:
                 rec.note("to host", func)
             elif host and to_device:
                 rec.note("to device", func)
@@ -125,30 +127,27 @@ class _Dispatch(TorchDispatchMode):
             dst, src = args[0], args[1]
             if isinstance(dst, DeviceTensor) != isinstance(src, DeviceTensor):
                 rec.note("to host" if isinstance(src, DeviceTensor) else "to device", func)
-        elif ours and func not in _CROSS:
+        elif ours and func in _INDEX:
+            if any(h.dim() > 0 for h in host):
+                rec.note("to device", func)
+        elif ours:
             mixed = [h for h in host if h.dim() > 0]
             if mixed:
                 raise RuntimeError(
                     f"stand-in device: {func} got a host tensor of shape "
                     f"{tuple(mixed[0].shape)} beside device tensors (CUDA refuses this: "
                     f"expected all tensors on the same device) at {_where()}")
-        elif ours and func in (aten.index.Tensor, aten.index_put_.default,
-                               aten.index_put.default, aten._index_put_impl_.default):
-            if any(h.dim() > 0 for h in host):
-                rec.note("to device", func)
         if ours and func in SYNCS:
             rec.note("sync", func)
         if to_device:
             kwargs["device"] = torch.device("cpu")
         inner = {id(a.inner): a for a in ours}
-        unwrap = lambda a: a.inner if isinstance(a, DeviceTensor) else a
+        unwrap = lambda a: a.inner if isinstance(a, DeviceTensor) else a   # noqa: E731
         out = func(*tree_map(unwrap, args), **tree_map(unwrap, kwargs))
-        wrap_out = bool(ours) or to_device
-        if func is aten._to_copy.default and kwargs.get("device") is not None \
-                and torch.device(kwargs["device"]).type == "cpu" and not to_device:
-            wrap_out = False
-        if func is aten.copy_.default and not isinstance(args[0], DeviceTensor):
-            wrap_out = False
+        # a result is on the device when made from device tensors or for it: not a copy to
+        # the host, nor a copy into a host tensor
+        wrap_out = (bool(ours) or to_device) and not to_host and not (
+            func is aten.copy_.default and not isinstance(args[0], DeviceTensor))
 
         def wrap(o):
             if not isinstance(o, torch.Tensor) or not wrap_out:
