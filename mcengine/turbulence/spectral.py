@@ -315,13 +315,14 @@ def check_wind(v, direction, R, default):
             raise ValueError(SPEED_ERROR)
         return v, torch.full_like(v, float(default))
     th = torch.as_tensor(direction, dtype=torch.float64, device=v.device)
-    if th.shape != v.shape:
-        raise ValueError(f"wind_direction: expected a Tensor of the speeds' shape "
-                         f"{tuple(v.shape)} (degrees), got shape {tuple(th.shape)}")
-    # both checks read back at once (on an accelerator each read is a wait for the device)
+    # both checks read back at once (on an accelerator each read is a wait for the device),
+    # refused in the order they were always refused: speeds, the shape, the angles
     bad = torch.stack([bad, (~torch.isfinite(th)).sum()]).cpu()
     if bool(bad[0]):
         raise ValueError(SPEED_ERROR)
+    if th.shape != v.shape:
+        raise ValueError(f"wind_direction: expected a Tensor of the speeds' shape "
+                         f"{tuple(v.shape)} (degrees), got shape {tuple(th.shape)}")
     if bool(bad[1]):
         raise ValueError("wind_direction: expected finite angles in degrees")
     return v, th
