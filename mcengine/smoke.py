@@ -17,7 +17,7 @@ from .wind import speed_model
 __all__ = ["smoke_doc", "SMOKE"]
 
 #: What ``--smoke`` shrinks a run to (same code path, seconds instead of minutes).
-SMOKE = {"n": 12, "duration": 0.3, "realisations": 2}
+SMOKE = {"n": 12, "duration": 0.3, "realisations": 2, "resolution": 0.01}
 
 
 def _scale(value, f, floor=None):
@@ -44,9 +44,10 @@ def smoke_doc(doc) -> dict:
 
     n → 12 points (probe points scaled with it), the run → 0.3 s or 64 frames (night/measured
     sections too), realisations → 2, one torch thread, the ideal's speed table at 0.5 m/s
-    steps, and every time-like key (``Field.time_like``: the wind's jump and turn times, the
-    wander's correlation time, each layer's wind, training windows and reset intervals of
-    every predictor, plugins included, snapshots, the analysis window) scaled by the same
+    steps, the strip's along-wind lattice at 1 cm at the finest, and every time-like key
+    (``Field.time_like``: the wind's jump and turn times, the wander's correlation time, each
+    layer's wind, training windows and reset intervals of every predictor, plugins included,
+    snapshots, the analysis window) scaled by the same
     factor, so the run keeps its shape. Frame-count floors keep the batch trainings longer
     than their regressor history.
 
@@ -122,6 +123,9 @@ def smoke_doc(doc) -> dict:
         except InputError:
             pass                         # the full run refuses it: so will the smoke run
     atm = doc["atmosphere"]
+    # The strip's along-wind lattice at 1 cm at the finest: its margin of 2 L0 at every step
+    # is most of a smoke run's set-up at 1 mm (0.3 s at 10 m/s still crosses 300 steps).
+    atm["resolution"] = max(float(atm["resolution"]), SMOKE["resolution"])
     # A generator-statistics measurement at smoke size: few frames, realisations and speeds.
     atm["statistics_frames"] = min(int(atm.get("statistics_frames", 250)), 30)
     atm["statistics_realisations"] = 2

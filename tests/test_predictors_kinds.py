@@ -194,7 +194,7 @@ def test_shared_regressors_give_the_same_predictions():
 
 def test_aperture_mask_zeroes_outside_points():
     ctx = _ctx(n=10, aperture="circular")
-    mask = torch.as_tensor(ctx.grid.mask)
+    mask = torch.tensor(ctx.grid.mask)          # a copy: the grid's mask is read-only
     M = torch.randn(R, 40, 10, 10, generator=torch.Generator().manual_seed(4), dtype=f64)
     p = build_predictor(_cfg("rls", 3, 1, forgetting=0.99), ctx)
     Y = p.step_block(M)

@@ -80,3 +80,15 @@ def test_plugin_time_keys_are_scaled(tmp_path, monkeypatch):
     assert params["memory"] == pytest.approx(2.0 * f)
     assert params["horizon"] == pytest.approx(2.0 * f)
     assert params["lag"] == 30.0
+
+
+def test_the_strip_lattice_is_coarsened_to_a_centimetre_and_never_refined():
+    """The strip's cost is its 2 L0 margin at every along-wind step: a smoke run draws it at
+    1 cm (the full run's 1 mm took most of a smoke run's set-up), and a coarser lattice the
+    experiment asks for stays as it is."""
+    base = {"name": "t", "wind": {"model": "constant", "duration": 4.0},
+            "predictors": [{"name": "f", "kind": "rls"}]}
+    assert parse_config(base).atmosphere.resolution == pytest.approx(1e-3)
+    assert parse_config(smoke_doc(base)).atmosphere.resolution == pytest.approx(0.01)
+    coarse = dict(base, atmosphere={"resolution": 0.5})
+    assert parse_config(smoke_doc(coarse)).atmosphere.resolution == pytest.approx(0.5)
