@@ -24,6 +24,9 @@ mcengine._alloc.keep_freed_memory = lambda: False
 def pytest_configure(config):
     # pytest-xdist's controller runs no test: without torch it holds 0.05 GB, not 0.26 GB
     if getattr(config, "workerinput", None) is None and config.getoption("numprocesses", None):
+        # its scheduler hands out the files in the order the workers collected them
+        # (pytest_collection_modifyitems below), not largest file first
+        config.option.loadscopereorder = False
         return
     import torch
     torch.set_num_threads(_THREADS)
@@ -90,6 +93,26 @@ def _lock_files(config):
 
 def _exclusive(item):
     return item is not None and item.get_closest_marker("exclusive") is not None
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(session, config, items):
+    """Under xdist, the files that hold exclusive tests first (most exclusive tests first),
+    their exclusive tests first in each; then the other files, those with most tests first
+    (xdist's own order). An exclusive test that starts while the other worker is inside a
+    long ordinary test waits for it with a core idle; at the start of the run the other
+    worker is mostly waiting for, or running, exclusive tests itself. Simulated on a measured
+    timeline, 2-3 % off the suite's wall time. Serial runs keep the files' order."""
+    if getattr(config, "workerinput", None) is None:
+        return
+    files = {}
+    for item in items:
+        files.setdefault(item.nodeid.split("::")[0], []).append(item)
+    def key(name):
+        n = sum(_exclusive(i) for i in files[name])
+        return (0, -n) if n else (1, -len(files[name]))
+    items[:] = [i for name in sorted(files, key=key)
+                for i in sorted(files[name], key=lambda i: not _exclusive(i))]
 
 
 @pytest.hookimpl(wrapper=True)

@@ -152,7 +152,6 @@ def _build_in_child(barrier, n):
 
 
 @needs_cc
-@pytest.mark.exclusive
 def test_processes_starting_together_compile_once(cache, tmp_path, monkeypatch):
     log = tmp_path / "cc.log"
     wrapper = tmp_path / "cc"

@@ -442,7 +442,6 @@ def test_example_yamls_validate(capsys):
 
 # -- the notebook ----------------------------------------------------------------------------
 @pytest.mark.slow
-@pytest.mark.exclusive
 def test_plugins_notebook_runs(tmp_path, monkeypatch):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
