@@ -47,9 +47,8 @@ def smoke_doc(doc) -> dict:
     steps, the strip's along-wind lattice at 1 cm at the finest, and every time-like key
     (``Field.time_like``: the wind's jump and turn times, the wander's correlation time, each
     layer's wind, training windows and reset intervals of every predictor, plugins included,
-    snapshots, the analysis window) scaled by the same
-    factor, so the run keeps its shape. Frame-count floors keep the batch trainings longer
-    than their regressor history.
+    snapshots, the analysis window) scaled by the same factor, so the run keeps its shape.
+    Frame-count floors keep the batch trainings longer than their regressor history.
 
     Parameters
     ----------
@@ -124,7 +123,7 @@ def smoke_doc(doc) -> dict:
             pass                         # the full run refuses it: so will the smoke run
     atm = doc["atmosphere"]
     # The strip's along-wind lattice at 1 cm at the finest: its margin of 2 L0 at every step
-    # is most of a smoke run's set-up at 1 mm (0.3 s at 10 m/s still crosses 300 steps).
+    # is most of a smoke run's set-up at 1 mm (0.3 s at 10 m/s is still 300 steps of 1 cm).
     atm["resolution"] = max(float(atm["resolution"]), SMOKE["resolution"])
     # A generator-statistics measurement at smoke size: few frames, realisations and speeds.
     atm["statistics_frames"] = min(int(atm.get("statistics_frames", 250)), 30)

@@ -101,8 +101,8 @@ def pytest_collection_modifyitems(session, config, items):
     their exclusive tests first in each; then the other files, those with most tests first
     (xdist's own order). An exclusive test that starts while the other worker is inside a
     long ordinary test waits for it with a core idle; at the start of the run the other
-    worker is mostly waiting for, or running, exclusive tests itself. Simulated on a measured
-    timeline, 2-3 % off the suite's wall time. Serial runs keep the files' order."""
+    worker is mostly waiting for, or running, exclusive tests itself. Serial runs keep the
+    files' order."""
     if getattr(config, "workerinput", None) is None:
         return
     files = {}
