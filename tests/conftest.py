@@ -108,6 +108,7 @@ def pytest_collection_modifyitems(session, config, items):
     files = {}
     for item in items:
         files.setdefault(item.nodeid.split("::")[0], []).append(item)
+
     def key(name):
         n = sum(_exclusive(i) for i in files[name])
         return (0, -n) if n else (1, -len(files[name]))

@@ -110,8 +110,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "backend": _backend_key(),
         "resolution": _pos("a positive along-wind screen step in metres", 1e-3, unit="m",
                            doc="Along-wind step of the exact strip screen; a frame shows "
-                           "the strip at the whole step nearest to the distance travelled (--smoke: at "
-                           "least 0.01)."),
+                           "the strip at the whole step nearest to the distance travelled "
+                           "(--smoke: at least 0.01)."),
         # hcipy pixels per phase-point pitch (backend hcipy only).
         "oversampling": Field("int", 1, "a positive integer number of hcipy pixels per pitch",
                               low=1, high=16, sweep=True, unit="pixels",
