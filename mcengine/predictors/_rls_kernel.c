@@ -77,13 +77,13 @@ struct frames {
 
 /* Filter b's d + k regressor rows into w, row kk at w + kk MP: entry (q s + a) s + c is
  * F[r, kk + Q - 1 - q, i + a, x + c] for point (i, x) of realisation r, the entries of
- * mce_regressors' block (a copy: the same values, so the same bits downstream). */
-static void gather(const struct frames *fr, long b, long k, real *restrict w)
+ * mce_regressors' block (a copy: the same values, so the same bits downstream). Inlined with
+ * s a constant (see gather), so that an s-long run is a few moves, not a call of memcpy (which
+ * GCC makes of a copy loop of unknown length: 510 calls per filter and block at s3t5). */
+static inline __attribute__((always_inline)) void
+gather_rows(const real *restrict base, long rows, long m, long s, long Q, real *restrict w)
 {
-    const long nn = fr->nside * fr->nside, g = fr->b0 + b, r = g / nn, p = g % nn;
-    const long i = p / fr->nside, x = p % fr->nside, s = fr->s, Q = fr->Q, m = fr->m;
-    const real *base = fr->F + (r * fr->T * m + i) * m + x;
-    for (long kk = 0; kk < fr->d + k; kk++)
+    for (long kk = 0; kk < rows; kk++)
         for (long q = 0; q < Q; q++) {
             const real *f = base + (kk + Q - 1 - q) * m * m;
             real *o = w + kk * MP + q * s * s;
@@ -91,6 +91,19 @@ static void gather(const struct frames *fr, long b, long k, real *restrict w)
                 for (long c = 0; c < s; c++)
                     o[a * s + c] = f[a * m + c];
         }
+}
+
+static void gather(const struct frames *fr, long b, long k, real *restrict w)
+{
+    const long nn = fr->nside * fr->nside, g = fr->b0 + b, r = g / nn, p = g % nn;
+    const long i = p / fr->nside, x = p % fr->nside, m = fr->m;
+    const real *base = fr->F + (r * fr->T * m + i) * m + x;
+    switch (fr->s) {
+    case 1: gather_rows(base, fr->d + k, m, 1, fr->Q, w); break;
+    case 3: gather_rows(base, fr->d + k, m, 3, fr->Q, w); break;
+    case 5: gather_rows(base, fr->d + k, m, 5, fr->Q, w); break;
+    default: gather_rows(base, fr->d + k, m, fr->s, fr->Q, w);
+    }
 }
 
 /* The buffer gather fills for k frames: rows MP long and zero-padded, so a dot over whole
@@ -118,6 +131,32 @@ static void filter_rows(const struct frames *fr, long b, long k, real *wloc,
         *W = w_update + b * wu_sb;
         *WP = w_predict ? w_predict + b * wp_sb : NULL;
     }
+}
+
+static inline nvec nload(const real *p)
+{
+    nvec v;
+    memcpy(&v, p, sizeof v);
+    return v;
+}
+
+static inline void nstore(real *p, nvec v)
+{
+    memcpy(p, &v, sizeof v);
+}
+
+/* len (a compile-time constant: M for a state row, NREG for a regressor row) entries as
+ * native vectors and the last len mod NL one by one: a call of memcpy (what GCC makes of a
+ * copy of a few hundred bytes) cost more than the copy, twice per frame and 92 times per
+ * filter and block. */
+static inline __attribute__((always_inline)) void copy_vals(real *restrict dst,
+                                                            const real *restrict src, int len)
+{
+    int e = 0;
+    _Pragma("GCC unroll 16") for (; e + NL <= len; e += NL)
+        nstore(dst + e, nload(src + e));
+    for (; e < len; e++)
+        dst[e] = src[e];
 }
 
 #if ROWS_IN_REGISTERS
@@ -151,7 +190,7 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
         const real *W, *WP, *yb = y + b * y_sb;
         filter_rows(fr, b, k, wloc, w_update, wu_sb, w_predict, wp_sb, &W, &WP);
         for (int i = 0; i < M; i++)
-            memcpy(s + i * NV, Sb + (long)i * M, sizeof(real) * M);
+            copy_vals((real *)(s + i * NV), Sb + (long)i * M, M);
 
         /* g = w_0^T [P_s | a] over the first n rows; two accumulators halve the add chain */
         vec g[NV], h[NV];
@@ -173,7 +212,7 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
                     __builtin_prefetch(next + 64 * q, 1, 3);
             }
             const real sc = (real)scales[j];
-            memcpy(wrow, W + j * wu_sf, sizeof(real) * NREG);
+            copy_vals(wrow, W + j * wu_sf, NREG);
             const real wta = g[NREG / VLEN][NREG % VLEN];          /* w^T a: a priori prediction */
             vec acc = (vec){0};
             ROW acc += ((const vec *)wrow)[v] * g[v];
@@ -207,7 +246,7 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
                 }
             ROW s[NREG * NV + v] -= gs[NREG] * g[v];   /* the a row */
             if (WP) {
-                memcpy(wrow, WP + j * wp_sf, sizeof(real) * NREG);
+                copy_vals(wrow, WP + j * wp_sf, NREG);
                 vec p = (vec){0};
                 ROW p += s[NREG * NV + v] * ((const vec *)wrow)[v];
                 out[b * k + j] = hsum(p);
@@ -215,7 +254,7 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
             ROW g[v] = a0[v] + a1[v];
         }
         for (int i = 0; i < M; i++)
-            memcpy(Sb + (long)i * M, s + i * NV, sizeof(real) * M);
+            copy_vals(Sb + (long)i * M, (const real *)(s + i * NV), M);
     }
     free(s);
     free(wloc);
@@ -230,17 +269,6 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
  * lanes summed by hsum) gather the halves back into the 64-byte vector first. Same bits. */
 enum { NH = 64 / NATIVE_BYTES, NVN = NV * NH };
 
-static inline nvec nload(const real *p)
-{
-    nvec v;
-    memcpy(&v, p, sizeof v);
-    return v;
-}
-
-static inline void nstore(real *p, nvec v)
-{
-    memcpy(p, &v, sizeof v);
-}
 
 /* hsum of the 64-byte lanes of sum_v x[v] * y[v], the products added in v order per lane */
 static inline real ndot(const real *restrict x, const real *restrict y)
@@ -293,7 +321,7 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
         const real *W, *WP, *yb = y + b * y_sb;
         filter_rows(fr, b, k, wloc, w_update, wu_sb, w_predict, wp_sb, &W, &WP);
         for (int i = 0; i < M; i++)
-            memcpy(s + i * MP, Sb + (long)i * M, sizeof(real) * M);
+            copy_vals(s + i * MP, Sb + (long)i * M, M);
 
         /* g = w_0^T [P_s | a] over the first n rows; two accumulators halve the add chain */
         for (int u = 0; u < NVN; u++) {
@@ -316,7 +344,7 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
             const real sc = (real)scales[j];
             const real *wr = W + j * wu_sf;
             if (!fr) {                                         /* zero padding for the dot */
-                memcpy(wrow, wr, sizeof(real) * NREG);
+                copy_vals(wrow, wr, NREG);
                 wr = wrow;
             }
             const real wta = g[NREG];                          /* w^T a: a priori prediction */
@@ -357,14 +385,14 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
             if (WP) {
                 const real *wp = WP + j * wp_sf;
                 if (!fr) {
-                    memcpy(wrow, wp, sizeof(real) * NREG);
+                    copy_vals(wrow, wp, NREG);
                     wp = wrow;
                 }
                 out[b * k + j] = ndot(s + NREG * MP, wp);
             }
         }
         for (int i = 0; i < M; i++)
-            memcpy(Sb + (long)i * M, s + i * MP, sizeof(real) * M);
+            copy_vals(Sb + (long)i * M, s + i * MP, M);
     }
     free(sv);
     free(wloc);
