@@ -7,7 +7,8 @@ vector FMA or multiply + add pipes per core, ``--vector-bytes`` wide: 32 for AVX
 AVX-512, and the clock ``--ghz``), so ``floor`` says how far from the arithmetic the kernel is:
 
 - RLS: 2 (n + 1) (n + 1) multiply-adds per filter-frame (the rank-1 update of the bordered
-  state fused with the next frame's product), float64 and float32;
+  state fused with the next frame's product), float64 and float32, from a point-major block of
+  regressors and from the padded frames (the engine's path: each filter's rows gathered);
 - the lagged sums: 143 products per point-frame;
 - a training (edge planes and the certified solves): n³/3 + 3 n² multiply-subtracts per filter,
   plus its n² divisions (not in the floor);
@@ -107,6 +108,17 @@ def main(argv=None):
             state[0] = S0.clone()
         t, out = _median(lambda: fn(state[0], w, y, w, [1.0] * k, 0.999), args.repeats, fresh)
         row(f"RLS block, {str(dt)[6:]}", t / k, S * 2 * (N + 1) ** 2, dt.itemsize,
+            "per realisation-frame", _digest(state[0], out))
+        frames = getattr(ckernel, "rls_frames_kernel", lambda *a: None)(N, dt)
+        if frames is None:
+            continue
+        # the engine's path: each filter's regressor rows gathered from the padded frames
+        s, Q, d = 3, 5, 2
+        F = torch.zeros((1, Q - 1 + d + k, n + s - 1, n + s - 1), dtype=dt)
+        F[:, :, 1:1 + n, 1:1 + n] = torch.randn((1, Q - 1 + d + k, n, n), generator=g).to(dt)
+        t, out = _median(lambda: frames(state[0], F, y, 0, s, Q, d, [1.0] * k, 0.999),
+                         args.repeats, fresh)
+        row(f"RLS from the frames, {str(dt)[6:]}", t / k, S * 2 * (N + 1) ** 2, dt.itemsize,
             "per realisation-frame", _digest(state[0], out))
 
     lay = lm.LagLayout(3, 5, 2)
