@@ -269,7 +269,6 @@ static int rls_run(real *restrict S, const real *restrict w_update, const real *
  * lanes summed by hsum) gather the halves back into the 64-byte vector first. Same bits. */
 enum { NH = 64 / NATIVE_BYTES, NVN = NV * NH };
 
-
 /* hsum of the 64-byte lanes of sum_v x[v] * y[v], the products added in v order per lane */
 static inline real ndot(const real *restrict x, const real *restrict y)
 {
