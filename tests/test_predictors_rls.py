@@ -273,8 +273,10 @@ def test_without_a_working_compiler_auto_falls_back_and_compiled_says_why(tmp_pa
         RLS(B, n, kernel="numba")
 
 
+# s = 1, 3, 5 take the gather's inlined copies, s = 7 its general one
 @pytest.mark.parametrize("s, Q, d, dtype", [(3, 5, 2, f64), (3, 2, 1, f64), (1, 3, 0, f64),
-                                            (1, 3, 2, torch.float32)])
+                                            (1, 3, 2, torch.float32), (5, 1, 1, f64),
+                                            (7, 1, 2, f64)])
 @pytest.mark.parametrize("threads, size", [(1, None), (2, 37)])
 def test_frames_kernel_reads_the_regressors_of_the_gathered_block(s, Q, d, dtype, threads,
                                                                   size):
