@@ -16,6 +16,12 @@ default analysis window starts later anyway.
 The figure of merit per realisation, frame and predictor is the RMS over the valid points of
 the residual with its pupil mean (piston) removed, in rad at the sensing wavelength.
 
+With two or more threads on CPU, a kind that declares ``runs_alongside`` (the RLS) takes its
+turn on a second thread, on its own copies of the block's inputs, while this thread gives the
+others theirs at one torch thread and draws the next block's screens and noise, then helps
+with its kernel slices (:class:`_Alongside`, docs/predictors.md): the cores stay busy instead
+of idling through the single-threaded stretches of the other turns, and no number changes.
+
 :func:`run_chunk` takes one case of the run plan (:class:`mcengine.plan.CasePlan`): frames,
 snapshot frames, resolved predictors, grid, r0 and σ_n are the plan's, never re-derived here.
 The physics components are reached through a :class:`Components` object, so tests can swap in
@@ -26,6 +32,9 @@ from __future__ import annotations
 
 import inspect
 import math
+import os
+from concurrent import futures
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from typing import Callable, Mapping, Sequence
 
@@ -39,7 +48,7 @@ from .errors import InputError
 from .predictors import Predictor, PredictorContext, build_predictor
 from .predictors.base import (PluginError, is_plugin, kind_traits, plugin_search_dir,
                               resolve_kind)
-from .predictors.ckernel import cache_dir
+from .predictors.ckernel import SharedSlices, cache_dir, record_kernels, recording, sharing
 from .predictors.statistics import (GeneratorStatistics, TheoryStatistics,
                                     statistics_source)
 from .records import (COEFFICIENTS, FRIED_PARAMETER, LAYER_WIND_DIRECTION, LAYER_WIND_SPEED,
@@ -614,6 +623,94 @@ def _handed_regressors(preds, groups) -> list:
                            and takes(p)) for p, g in zip(preds, groups)]
 
 
+def _alongside(preds, handed, device) -> tuple:
+    """The indices of the predictors whose turns may run on a second thread
+    (:attr:`~.predictors.base.Predictor.runs_alongside`; on CPU, and never one handed a
+    shared regressor block), where at least one other predictor takes its turn on the
+    engine's thread meanwhile; () otherwise."""
+    if device.type != "cpu":
+        return ()
+    side = tuple(j for j, p in enumerate(preds)
+                 if getattr(type(p), "runs_alongside", False) is True and not handed[j])
+    return side if len(side) < len(preds) else ()
+
+
+def _side_turn(pred, entry, m, vk, theta, vl, layered, t0, t1):
+    """Predictor ``pred``'s turn for a second thread: on its own copies of the block's
+    inputs, taken now (nothing it does reaches the tensors the others are handed, nor they
+    its), watched as a turn on the engine's thread is. Returns ``turn()`` -> its predictions.
+    """
+    m, vk = m.clone(), vk.clone()
+    th = None if theta is None else theta[..., t0:t1].clone()
+    vl = None if vl is None else vl[:, :, t0:t1].clone()
+
+    def turn():
+        watched, before = _ReadOnly([("the measurements M", m), ("the wind speed", vk),
+                                     ("the wind direction", th),
+                                     ("the layers' wind speeds", vl)]).start()
+        if th is not None and _has(pred, "observe_wind"):
+            _guarded(pred, entry, "observe_wind", t0, t1,
+                     (lambda: pred.observe_wind(vl, th, *layered)) if layered is not None
+                     else (lambda: pred.observe_wind(vk, th)))
+        y = _guarded(pred, entry, "step_block", t0, t1,
+                     lambda: pred.step_block(m, wind_speed=vk))
+        _ReadOnly.check(watched, before, pred, entry, t0, t1)
+        return y
+
+    return turn
+
+
+#: (pid, executor) of the second thread (a forked child needs its own)
+_SECOND = None
+
+
+class _Alongside:
+    """One block's turns of the predictors that run alongside, on the second thread, and the
+    kernel slices they share (:class:`~.predictors.ckernel.SharedSlices`).
+
+    While they run, this thread's torch operators use one thread: of the T threads of the
+    run, the second thread and T − 2 pool threads take the slices, this one its own turns
+    and then slices too (:meth:`join`), so T cores stay busy without a spinning OpenMP
+    worker among them. A thread count changes no number (:mod:`mcengine._threads`), so the
+    bits are a serial run's.
+    """
+
+    def __init__(self, turns):
+        global _SECOND
+        self.threads = torch.get_num_threads()
+        self.shared = SharedSlices(extra=self.threads - 2)
+        used = recording()       # a chunk's record of kernels includes the second thread's
+        if _SECOND is None or _SECOND[0] != os.getpid():
+            _SECOND = (os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="mcengine-side"))
+        torch.set_num_threads(1)
+        self.future = _SECOND[1].submit(self._run, turns, used)
+
+    def _run(self, turns, used):
+        torch.set_num_threads(1)
+        try:
+            with record_kernels(used), sharing(self.shared):
+                return [turn() for turn in turns]
+        finally:
+            self.shared.close()
+
+    def join(self) -> list:
+        """Help with the slices until the turns are done; their predictions, in order (what
+        a turn raised is raised here). This thread has its threads back after it."""
+        try:
+            self.shared.help()
+            return self.future.result()
+        finally:
+            torch.set_num_threads(self.threads)
+
+    def wait(self) -> None:
+        """Wait for the turns to end (they must not run on past the block, whatever this
+        thread raised) and give this thread its threads back."""
+        try:
+            futures.wait([self.future])
+        finally:
+            torch.set_num_threads(self.threads)
+
+
 class _Records:
     """What a chunk keeps per frame: residual RMS, predictor extras, probe neighbourhoods,
     coefficient snapshots; :meth:`arrays` gives them as run_chunk returns them."""
@@ -758,52 +855,85 @@ def _run_chunk(case, realisations, comp, progress, block=None):
     ring = [torch.full((R, d, n, n), math.nan, dtype=dtype, device=device) for _ in preds]
     block = int(rt.block) if block is None else int(block)
 
-    for t0, t1 in frame_blocks(T, block, records.snaps):
-        k = t1 - t0
-        vk = v[:, t0:t1]
+    def inputs(t0, t1):
+        """The block's phase screens and measurements, (R, k, n, n) each."""
         if layers:
             phi = screens.steps(vl[:, :, t0:t1], theta[:, :, t0:t1])
         elif theta is not None:
-            phi = screens.steps(vk, theta[:, t0:t1])
+            phi = screens.steps(v[:, t0:t1], theta[:, t0:t1])
         else:
-            phi = screens.steps(vk)
+            phi = screens.steps(v[:, t0:t1])
         if seeing is not None:
             phi = phi * seeing[:, t0:t1, None, None]
-        m = phi + noise.sample(k)
+        return phi, phi + noise.sample(t1 - t0)
+
+    alongside = _alongside(preds, handed, device)
+    blocks = frame_blocks(T, block, records.snaps)
+    ahead = None
+    for b, (t0, t1) in enumerate(blocks):
+        k = t1 - t0
+        vk = v[:, t0:t1]
+        phi, m = inputs(t0, t1) if ahead is None else ahead
+        ahead = None
         records.frames(t0, t1, phi, m)
-        inputs = _ReadOnly([("the measurements M", m), ("the wind speed", v),
-                            ("the wind direction", theta), ("the layers' wind speeds", vl)])
-        shared, made = {}, []
-        for j, pred in enumerate(preds):
-            entry = entries[j]
-            watched, before = inputs.start((_REGRESSORS, W) for W in shared.values())
-            W = None
-            if handed[j]:
-                if groups[j][0] == j:
-                    shared[j] = W = _guarded(pred, entry, "regressors", t0, t1,
-                                             lambda: pred.regressors(m))
-                    watched.append((_REGRESSORS, W))
-                    before.append(W._version)
-                W = shared[groups[j][0]]
-            if theta is not None and _has(pred, "observe_wind"):
-                # the oracle follows the true wind vector (each layer's, when layered)
-                _guarded(pred, entry, "observe_wind", t0, t1,
-                         (lambda: pred.observe_wind(vl[:, :, t0:t1], theta[:, :, t0:t1],
-                                                    fractions, outer)) if layers
-                         else (lambda: pred.observe_wind(vk, theta[:, t0:t1])))
-            y = _guarded(pred, entry, "step_block", t0, t1,
-                         (lambda: pred.step_block(m, wind_speed=vk)) if W is None
-                         else (lambda: pred.step_block(m, wind_speed=vk, regressors=W)))
-            y = _check_prediction(pred, entry, y, (R, k, n, n), dtype, device, t0)
+        inputs_of = _ReadOnly([("the measurements M", m), ("the wind speed", v),
+                               ("the wind direction", theta), ("the layers' wind speeds", vl)])
+        shared, made = {}, {}
+
+        def settle(j, y):
+            """Predictor j's block of predictions into the ring and the records."""
+            y = _check_prediction(preds[j], entries[j], y, (R, k, n, n), dtype, device, t0)
             # Predictions for frames t0 .. t1-1+d: the ring's d, then this block's k.
             every = torch.cat([ring[j], y], dim=1)
             ring[j] = every[:, k:]
-            made.append((pred, entry, every[:, d:]))
-            records.predictor(j, pred, t0, t1, phi - every[:, :k], index)
-            _ReadOnly.check(watched, before, pred, entry, t0, t1)
-            if handed[j] and groups[j][-1] == j:
-                del shared[groups[j][0]]           # free it as soon as the group is done
-        _check_finite(made, t0)
+            made[j] = (preds[j], entries[j], every[:, d:])
+            records.predictor(j, preds[j], t0, t1, phi - every[:, :k], index)
+
+        # With two or more threads the kinds that run alongside take their turns on a second
+        # thread, on their own copies of the inputs, while this one takes the others' (and
+        # draws the next block's frames), then helps with their kernel slices.
+        side = alongside if torch.get_num_threads() > 1 else ()
+        job = None
+        if side:
+            layered = (fractions, outer) if layers else None
+            job = _Alongside([_side_turn(preds[j], entries[j], m, vk, theta, vl, layered, t0,
+                                         t1) for j in side])
+        try:
+            for j, pred in enumerate(preds):
+                if j in side:
+                    continue
+                entry = entries[j]
+                watched, before = inputs_of.start((_REGRESSORS, W) for W in shared.values())
+                W = None
+                if handed[j]:
+                    if groups[j][0] == j:
+                        shared[j] = W = _guarded(pred, entry, "regressors", t0, t1,
+                                                 lambda: pred.regressors(m))
+                        watched.append((_REGRESSORS, W))
+                        before.append(W._version)
+                    W = shared[groups[j][0]]
+                if theta is not None and _has(pred, "observe_wind"):
+                    # the oracle follows the true wind vector (each layer's, when layered)
+                    _guarded(pred, entry, "observe_wind", t0, t1,
+                             (lambda: pred.observe_wind(vl[:, :, t0:t1], theta[:, :, t0:t1],
+                                                        fractions, outer)) if layers
+                             else (lambda: pred.observe_wind(vk, theta[:, t0:t1])))
+                y = _guarded(pred, entry, "step_block", t0, t1,
+                             (lambda: pred.step_block(m, wind_speed=vk)) if W is None
+                             else (lambda: pred.step_block(m, wind_speed=vk, regressors=W)))
+                settle(j, y)
+                _ReadOnly.check(watched, before, pred, entry, t0, t1)
+                if handed[j] and groups[j][-1] == j:
+                    del shared[groups[j][0]]           # free it as soon as the group is done
+            if job is not None:
+                if b + 1 < len(blocks):
+                    ahead = inputs(*blocks[b + 1])
+                for j, y in zip(side, job.join()):
+                    settle(j, y)
+        finally:
+            if job is not None:
+                job.wait()
+        _check_finite([made[j] for j in sorted(made)], t0)
         if progress is not None:
             progress(k)
 

@@ -110,6 +110,25 @@ def test_block_slices_and_threads_do_not_change_a_filter(kernel):
         assert torch.equal(a, runs[0][1]) and torch.equal(P, runs[0][2])
 
 
+def test_the_fold_symmetrises_slice_by_slice_with_the_whole_batch_bits():
+    """The periodic fold symmetrises the state a slice of filters at a time (a whole-batch
+    temporary was another copy of the state): exactly (S + Sᵀ)/2 of the whole batch, and the
+    scale folded in, whatever the slice."""
+    B, n = 50, 45
+    for size in (7, 50, 10 ** 6):
+        rls = RLS(B, n, 0.99, 1e3, f64)
+        rls.SLICE = size
+        g = torch.Generator().manual_seed(3)
+        rls._S.copy_(torch.randn(rls._S.shape, generator=g, dtype=f64))
+        rls._scale = 1.5
+        S = rls._S.clone()
+        S[:, :n, :n] *= 1.5
+        want = (S + S.mT).mul_(0.5)
+        want[:, n, n] = 0.0
+        rls._fold(True)
+        assert torch.equal(rls._S, want) and rls._scale == 1.0
+
+
 def test_block_falls_back_frame_by_frame_in_one_slice(monkeypatch):
     """Where the k × k factorisation fails (forced here in the first slice only) that slice
     runs frame by frame; the result still equals the frame-by-frame recursion."""

@@ -213,6 +213,13 @@ class Predictor:
     oracle = False
     #: whether it runs the RLS kernel that ``runtime.kernel: compiled`` must build
     compiled_kernel = False
+    #: whether its ``step_block`` may run on a second thread while the engine's thread gives
+    #: the other predictors their turns: it then gets its own copy of the block's inputs, and
+    #: its slices of kernel work (``ckernel._over_slices``) are shared with the engine's thread
+    #: once that thread's own turns are done (``docs/predictors.md``). Worth it for a kind
+    #: whose work is such slices; one that only calls torch operators would run them on one
+    #: thread there.
+    runs_alongside = False
     #: what its warm-up is: ``"fill"`` (the regressor fill), ``"training"`` or
     #: ``"first training"`` (``train`` seconds of batch training), ``"forgetting"`` (the
     #: start-up of a forgetting memory, ``forgetting``), None (whatever

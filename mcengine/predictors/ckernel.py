@@ -434,16 +434,146 @@ def _wrap_frames(cfn, dtype):
     return run
 
 
-_POOL = None
+#: (pid, threads) -> the pool of that many Python threads for slices
+_POOLS: dict = {}
+#: ``.shared``: the :class:`SharedSlices` this thread's :func:`_over_slices` posts to, if any
+_SHARING = threading.local()
+
+
+def _pool(threads):
+    """The process's pool of ``threads`` Python threads for slices (a forked child gets its
+    own)."""
+    key = (os.getpid(), int(threads))
+    if key not in _POOLS:
+        with _LOCK:
+            if key not in _POOLS:
+                _POOLS[key] = ThreadPoolExecutor(key[1], thread_name_prefix="mcengine-rls")
+    return _POOLS[key]
+
+
+class _Job:
+    """One :func:`_over_slices` call posted to a :class:`SharedSlices`."""
+
+    __slots__ = ("work", "slices", "taken", "running", "error")
+
+    def __init__(self, work, slices):
+        self.work, self.slices, self.taken, self.running, self.error = work, slices, 0, 0, None
+
+    def open(self):
+        return self.taken < len(self.slices) and self.error is None
+
+
+class SharedSlices:
+    """Slices of kernel work that other threads may take: how a predictor's turn on a second
+    thread shares its cores with the engine's thread (:mod:`mcengine.engine`).
+
+    The thread that runs the turn sets this as its :func:`sharing` target; its
+    :func:`_over_slices` calls then post their slices here and run them, and so do ``extra``
+    pool threads and any thread that calls :meth:`help` (the engine's, once its own turns are
+    done), each taking the next slice until none is left. Every slice is computed by exactly
+    the same code whichever thread takes it, so the bits do not depend on who helps.
+
+    Parameters
+    ----------
+    extra : int
+        Pool threads that join every posted job (beyond the posting thread and the helpers).
+    """
+
+    def __init__(self, extra=0):
+        self.extra = max(0, int(extra))
+        self._cond = threading.Condition()
+        self._jobs = []
+        self._closed = False
+
+    def _step(self, job):
+        """Take and run ``job``'s next slice; False when none was left."""
+        with self._cond:
+            if not job.open():
+                return False
+            sl = job.slices[job.taken]
+            job.taken += 1
+            job.running += 1
+        try:
+            job.work(sl)
+        except BaseException as exc:  # noqa: BLE001 - raised in the posting thread
+            with self._cond:
+                if job.error is None:
+                    job.error = exc
+        finally:
+            with self._cond:
+                job.running -= 1
+                self._cond.notify_all()
+        return True
+
+    def _drain(self, job):
+        while self._step(job):
+            pass
+
+    def run(self, work, slices):
+        """Run ``work`` over ``slices`` with whoever helps; returns when every slice is done,
+        raising the first slice's exception."""
+        job = _Job(work, slices)
+        with self._cond:
+            self._jobs.append(job)
+            self._cond.notify_all()
+        extra = [_pool(self.extra).submit(self._drain, job)
+                 for _ in range(min(self.extra, len(slices) - 1))]
+        self._drain(job)
+        for f in extra:
+            f.result()
+        with self._cond:
+            while job.running:
+                self._cond.wait()
+            self._jobs.remove(job)
+        if job.error is not None:
+            raise job.error
+
+    def close(self):
+        """No more jobs will be posted: :meth:`help` returns once the open ones are taken."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+
+    def help(self):
+        """Take slices of the posted jobs until :meth:`close` and none is left."""
+        while True:
+            with self._cond:
+                job = next((j for j in self._jobs if j.open()), None)
+                if job is None:
+                    if self._closed:
+                        return
+                    self._cond.wait()
+                    continue
+            self._step(job)
+
+
+@contextlib.contextmanager
+def sharing(shared):
+    """Within: this thread's :func:`_over_slices` calls post to ``shared``
+    (:class:`SharedSlices`) instead of using the pool."""
+    prev = getattr(_SHARING, "shared", None)
+    _SHARING.shared = shared
+    try:
+        yield shared
+    finally:
+        _SHARING.shared = prev
 
 
 def _over_slices(work, B, size):
     """``work(slice)`` over the batch cut into slices of about ``size``, on torch's CPU threads.
 
     With T > 1 intra-op threads the slices go to T Python threads (the GIL is released inside
-    operators) while torch's intra-op parallelism is set to 1, and restored afterwards.
+    operators) while torch's intra-op parallelism is set to 1, and restored afterwards. In a
+    thread :func:`sharing` a :class:`SharedSlices` they go there instead, taken by whoever
+    helps. Slices are independent (each filter's or row's values are its own), so neither
+    their count nor who runs them changes a bit.
     """
-    global _POOL
+    shared = getattr(_SHARING, "shared", None)
+    if shared is not None:
+        parts = max(1, -(-B // max(1, size)))
+        edges = [B * i // parts for i in range(parts + 1)]
+        shared.run(work, [slice(edges[i], edges[i + 1]) for i in range(parts)])
+        return
     threads = torch.get_num_threads()
     parts = max(1, -(-B // max(1, size)))
     if threads > 1 and parts > 1:
@@ -454,12 +584,10 @@ def _over_slices(work, B, size):
         for sl in slices:
             work(sl)
         return
-    if _POOL is None or _POOL[0] != (os.getpid(), threads):   # a forked child needs its own
-        _POOL = ((os.getpid(), threads),
-                 ThreadPoolExecutor(threads, thread_name_prefix="mcengine-rls"))
+    pool = _pool(threads)
     torch.set_num_threads(1)
     try:
-        for f in [_POOL[1].submit(work, sl) for sl in slices]:
+        for f in [pool.submit(work, sl) for sl in slices]:
             f.result()
     finally:
         torch.set_num_threads(threads)
@@ -571,19 +699,25 @@ def _wrap_gather(cfn):
 
 
 @contextlib.contextmanager
-def record_kernels():
+def record_kernels(used=None):
     """Note, in this thread, every kernel :func:`rls_kernel` hands out.
 
     Yields a set that fills with ``(kind, n, dtype name)``, ``kind`` "compiled" or "torch"
     (asked for, unavailable). A filter that never asks (``kernel="torch"``, a GPU) adds
-    nothing: no compiled code ran for it.
+    nothing: no compiled code ran for it. ``used``: note into that set instead (another
+    thread's, :func:`recording`).
     """
     prev = getattr(_RECORD, "used", None)
-    _RECORD.used = set()
+    _RECORD.used = set() if used is None else used
     try:
         yield _RECORD.used
     finally:
         _RECORD.used = prev
+
+
+def recording():
+    """The set an active :func:`record_kernels` of this thread fills, or None."""
+    return getattr(_RECORD, "used", None)
 
 
 def compiler_tag() -> str:

@@ -177,7 +177,12 @@ class RLS:
             P.mul_(self._scale)
             self._scale = 1.0
         if symmetrise:
-            S.copy_((S + S.mT).mul_(0.5))
+            # by slices of filters: the temporary stays a slice's (the whole state's would
+            # be another copy of it, held by whichever thread's heap took it)
+            step = max(1, self._slice_size())
+            for lo in range(0, S.shape[0], step):
+                part = S[lo:lo + step]
+                part.copy_((part + part.mT).mul_(0.5))
         if self._inactive is not None:
             P.diagonal(0, 1, 2).masked_fill_(self._inactive, self.delta)
         S[:, self.n, self.n] = 0.0      # the corner collects −Σ (err c)², read by nothing
@@ -536,6 +541,9 @@ class RLSPredictor(Predictor):
     warmup = "forgetting"
     cost_per_nreg2 = 7.8e-11
     compiled_kernel = True
+    # its work is the kernel's slices of filters (or the torch block update's): it shares the
+    # cores with the other kinds' turns instead of waiting for them
+    runs_alongside = True
     colour = "black"
     lmmse = True
 
