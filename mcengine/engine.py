@@ -660,7 +660,9 @@ def _side_turn(pred, entry, m, vk, theta, vl, layered, t0, t1):
     return turn
 
 
-#: (pid, executor) of the second thread (a forked child needs its own)
+#: (pid, executor) of the second threads (a forked child needs its own): one per chunk in
+#: flight, as a dask worker with several threads runs chunks side by side (threads are made
+#: as needed, so the bound only caps a pathological count)
 _SECOND = None
 
 
@@ -681,7 +683,7 @@ class _Alongside:
         self.shared = SharedSlices(extra=self.threads - 2)
         used = recording()       # a chunk's record of kernels includes the second thread's
         if _SECOND is None or _SECOND[0] != os.getpid():
-            _SECOND = (os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="mcengine-side"))
+            _SECOND = (os.getpid(), ThreadPoolExecutor(64, thread_name_prefix="mcengine-side"))
         torch.set_num_threads(1)
         self.future = _SECOND[1].submit(self._run, turns, used)
 

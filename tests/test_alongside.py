@@ -148,6 +148,26 @@ def test_two_kinds_alongside_take_their_turns_in_order(monkeypatch, jobs):
     _same(side, engine.run_chunk(case, [0, 1]))
 
 
+def test_chunks_run_side_by_side_in_one_process_keep_their_bits(jobs):
+    """Two chunks at once from two threads (a dask worker with two threads): each has its
+    own second thread and slices, and each gives its serial numbers."""
+    case = _case()
+    alone = [engine.run_chunk(case, [r]) for r in (0, 1)]
+    out = [None, None]
+
+    def run(r):
+        out[r] = engine.run_chunk(case, [r])
+
+    threads = [threading.Thread(target=run, args=(r,)) for r in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert len({id(j.shared) for j in jobs}) == len(jobs)
+    for r in (0, 1):
+        _same(out[r], alone[r])
+
+
 def test_no_second_thread_without_a_second_core_or_another_kind(jobs):
     """One thread, or the RLS alone: its turn stays on the engine's thread (nothing would
     take turns meanwhile)."""
