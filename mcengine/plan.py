@@ -29,7 +29,9 @@ Resolution rules (the defaults themselves live in :data:`mcengine.config.SCHEMA`
 Memory model (bytes, b = 4 or 8 for float32/float64, S = n², k = ``runtime.block``,
 regressor count n_reg = Q s²; docs/physics.md, "the exact strip"): the screen strip
 R · n · (duration · v_max + n Δ + 2 L0)/h float32 values plus the FFT of one realisation's
-periodic strip at a time; per realisation the frame block, the largest regressor block
+periodic strip at a time; per realisation the frame block (three more with a kind that runs
+alongside: its copy of the measurements, the next block's phase and measurements), the
+largest regressor block
 S (d + k) n_reg b (twice: built and reshaped) and the per-frame records; with
 ``atmosphere.r0_model`` r0(t) (T (3 · 8 + b): its innovations, series and record source, and
 the scale) and the scaled frame block k S b (:func:`mcengine.turbulence.seeing.seeing_bytes`),
@@ -757,7 +759,11 @@ def estimate_memory(case_cfg: ExperimentConfig, frames: int, max_speed: float,
     P = len(predictors)
     # speed and direction, each layer's with layers
     parts["wind"] = T * (b + 8) * 2 * max(1, len(a.layers))
-    parts["frames"] = (4 + P) * k * S * b + P * d * S * b + 2 * k * S * 8
+    # a kind alongside (Predictor.runs_alongside) adds its copy of the block's measurements
+    # and the next block's phase and measurements, drawn meanwhile
+    side = 3 if any(getattr(_kind(p), "runs_alongside", False) is True
+                    for p in predictors) else 0
+    parts["frames"] = (4 + P + side) * k * S * b + P * d * S * b + 2 * k * S * 8
     regs = [p.temporal * p.spatial ** 2 for p in predictors]
     parts["regressors"] = 2 * S * (d + k) * max(regs) * b
     # each kind states its own cost (Predictor.memory_bytes): what a chunk holds once and
