@@ -32,9 +32,7 @@ from __future__ import annotations
 
 import inspect
 import math
-import os
 from concurrent import futures
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from typing import Callable, Mapping, Sequence
 
@@ -48,7 +46,8 @@ from .errors import InputError
 from .predictors import Predictor, PredictorContext, build_predictor
 from .predictors.base import (PluginError, is_plugin, kind_traits, plugin_search_dir,
                               resolve_kind)
-from .predictors.ckernel import SharedSlices, cache_dir, record_kernels, recording, sharing
+from .predictors.ckernel import (SharedSlices, _pool, cache_dir, record_kernels, recording,
+                                 sharing)
 from .predictors.statistics import (GeneratorStatistics, TheoryStatistics,
                                     statistics_source)
 from .records import (COEFFICIENTS, FRIED_PARAMETER, LAYER_WIND_DIRECTION, LAYER_WIND_SPEED,
@@ -660,10 +659,10 @@ def _side_turn(pred, entry, m, vk, theta, vl, layered, t0, t1):
     return turn
 
 
-#: (pid, executor) of the second threads (a forked child needs its own): one per chunk in
-#: flight, as a dask worker with several threads runs chunks side by side (threads are made
-#: as needed, so the bound only caps a pathological count)
-_SECOND = None
+#: the most second threads: one per chunk in flight, as a dask worker with several threads
+#: runs chunks side by side (a pool makes them as needed, so this only caps a pathological
+#: count)
+_SECOND_THREADS = 64
 
 
 class _Alongside:
@@ -678,14 +677,11 @@ class _Alongside:
     """
 
     def __init__(self, turns):
-        global _SECOND
         self.threads = torch.get_num_threads()
         self.shared = SharedSlices(extra=self.threads - 2)
         used = recording()       # a chunk's record of kernels includes the second thread's
-        if _SECOND is None or _SECOND[0] != os.getpid():
-            _SECOND = (os.getpid(), ThreadPoolExecutor(64, thread_name_prefix="mcengine-side"))
         torch.set_num_threads(1)
-        self.future = _SECOND[1].submit(self._run, turns, used)
+        self.future = _pool(_SECOND_THREADS, "mcengine-side").submit(self._run, turns, used)
 
     def _run(self, turns, used):
         torch.set_num_threads(1)

@@ -434,20 +434,20 @@ def _wrap_frames(cfn, dtype):
     return run
 
 
-#: (pid, threads) -> the pool of that many Python threads for slices
+#: (pid, threads, name) -> the pool of that many Python threads (:func:`_pool`)
 _POOLS: dict = {}
 #: ``.shared``: the :class:`SharedSlices` this thread's :func:`_over_slices` posts to, if any
 _SHARING = threading.local()
 
 
-def _pool(threads):
-    """The process's pool of ``threads`` Python threads for slices (a forked child gets its
-    own)."""
-    key = (os.getpid(), int(threads))
+def _pool(threads, name="mcengine-rls"):
+    """The process's pool of ``threads`` Python threads called ``name`` (a forked child gets
+    its own)."""
+    key = (os.getpid(), int(threads), name)
     if key not in _POOLS:
         with _LOCK:
             if key not in _POOLS:
-                _POOLS[key] = ThreadPoolExecutor(key[1], thread_name_prefix="mcengine-rls")
+                _POOLS[key] = ThreadPoolExecutor(key[1], thread_name_prefix=name)
     return _POOLS[key]
 
 
@@ -569,17 +569,16 @@ def _over_slices(work, B, size):
     their count nor who runs them changes a bit.
     """
     shared = getattr(_SHARING, "shared", None)
-    if shared is not None:
-        parts = max(1, -(-B // max(1, size)))
-        edges = [B * i // parts for i in range(parts + 1)]
-        shared.run(work, [slice(edges[i], edges[i + 1]) for i in range(parts)])
-        return
-    threads = torch.get_num_threads()
+    threads = 1 if shared is not None else torch.get_num_threads()
     parts = max(1, -(-B // max(1, size)))
     if threads > 1 and parts > 1:
-        parts = -(-parts // threads) * threads     # whole rounds for the threads
+        # whole rounds for the threads (shared slices are taken as they come: no rounds)
+        parts = -(-parts // threads) * threads
     edges = [B * i // parts for i in range(parts + 1)]
     slices = [slice(edges[i], edges[i + 1]) for i in range(parts)]
+    if shared is not None:
+        shared.run(work, slices)
+        return
     if threads == 1 or parts == 1:
         for sl in slices:
             work(sl)
