@@ -634,6 +634,20 @@ def _alongside(preds, handed, device) -> tuple:
     return side if len(side) < len(preds) else ()
 
 
+def _step(pred, entry, m, vk, th, vl, layered, t0, t1, W=None):
+    """One predictor's turn on a block: the true wind to an oracle where the direction is
+    simulated (``th``, with layers each layer's ``vl`` and the ``layered`` fractions and outer
+    scales), then ``step_block`` (with the group's regressor block ``W`` where handed one).
+    Returns its predictions."""
+    if th is not None and _has(pred, "observe_wind"):
+        _guarded(pred, entry, "observe_wind", t0, t1,
+                 (lambda: pred.observe_wind(vl, th, *layered)) if layered is not None
+                 else (lambda: pred.observe_wind(vk, th)))
+    return _guarded(pred, entry, "step_block", t0, t1,
+                    (lambda: pred.step_block(m, wind_speed=vk)) if W is None
+                    else (lambda: pred.step_block(m, wind_speed=vk, regressors=W)))
+
+
 def _side_turn(pred, entry, m, vk, theta, vl, layered, t0, t1):
     """Predictor ``pred``'s turn for a second thread: on its own copies of the block's
     inputs, taken now (nothing it does reaches the tensors the others are handed, nor they
@@ -647,12 +661,7 @@ def _side_turn(pred, entry, m, vk, theta, vl, layered, t0, t1):
         watched, before = _ReadOnly([("the measurements M", m), ("the wind speed", vk),
                                      ("the wind direction", th),
                                      ("the layers' wind speeds", vl)]).start()
-        if th is not None and _has(pred, "observe_wind"):
-            _guarded(pred, entry, "observe_wind", t0, t1,
-                     (lambda: pred.observe_wind(vl, th, *layered)) if layered is not None
-                     else (lambda: pred.observe_wind(vk, th)))
-        y = _guarded(pred, entry, "step_block", t0, t1,
-                     lambda: pred.step_block(m, wind_speed=vk))
+        y = _step(pred, entry, m, vk, th, vl, layered, t0, t1)
         _ReadOnly.check(watched, before, pred, entry, t0, t1)
         return y
 
@@ -865,6 +874,7 @@ def _run_chunk(case, realisations, comp, progress, block=None):
             phi = phi * seeing[:, t0:t1, None, None]
         return phi, phi + noise.sample(t1 - t0)
 
+    layered = (fractions, outer) if layers else None
     alongside = _alongside(preds, handed, device)
     blocks = frame_blocks(T, block, records.snaps)
     ahead = None
@@ -893,7 +903,6 @@ def _run_chunk(case, realisations, comp, progress, block=None):
         side = alongside if torch.get_num_threads() > 1 else ()
         job = None
         if side:
-            layered = (fractions, outer) if layers else None
             job = _Alongside([_side_turn(preds[j], entries[j], m, vk, theta, vl, layered, t0,
                                          t1) for j in side])
         try:
@@ -910,15 +919,9 @@ def _run_chunk(case, realisations, comp, progress, block=None):
                         watched.append((_REGRESSORS, W))
                         before.append(W._version)
                     W = shared[groups[j][0]]
-                if theta is not None and _has(pred, "observe_wind"):
-                    # the oracle follows the true wind vector (each layer's, when layered)
-                    _guarded(pred, entry, "observe_wind", t0, t1,
-                             (lambda: pred.observe_wind(vl[:, :, t0:t1], theta[:, :, t0:t1],
-                                                        fractions, outer)) if layers
-                             else (lambda: pred.observe_wind(vk, theta[:, t0:t1])))
-                y = _guarded(pred, entry, "step_block", t0, t1,
-                             (lambda: pred.step_block(m, wind_speed=vk)) if W is None
-                             else (lambda: pred.step_block(m, wind_speed=vk, regressors=W)))
+                # the oracle follows the true wind vector (each layer's, when layered)
+                y = _step(pred, entry, m, vk, None if theta is None else theta[..., t0:t1],
+                          None if vl is None else vl[:, :, t0:t1], layered, t0, t1, W)
                 settle(j, y)
                 _ReadOnly.check(watched, before, pred, entry, t0, t1)
                 if handed[j] and groups[j][-1] == j:
